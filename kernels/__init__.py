@@ -1,0 +1,1 @@
+"""Device code (Warp kernels and functions), importable as ``wpcanode.kernels``. No torch here."""

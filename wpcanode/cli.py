@@ -1,0 +1,203 @@
+"""Command line: ``wpcanode demo | collect | eval | render | bench``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .config import ConfigError
+
+
+def _scene_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scene", default="quadrotor", help="scene name in scenes/ or a .toml path (default: quadrotor)")
+    p.add_argument("--vehicle", default=None, help="vehicle name in scenes/vehicles or a .toml path (default: the scene's)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene value, e.g. simulation.substeps=20 or vehicle.mass=1.2")
+    p.add_argument("--device", default=None, help="Warp device: cpu, cuda, cuda:N (default: Warp's default)")
+
+
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    _scene_args(p)
+    p.add_argument("--task", default="goal", help="goal | circle")
+    p.add_argument("--wind", default="sinusoid", help="none | train | constant:F | constant:Fx,Fy,Fz | sinusoid | fan | alpha:A")
+    p.add_argument("--controller", default="pid", help="pid")
+    p.add_argument("--seeds", type=int, default=1, help="episodes per start vertex (default 1: 8 episodes)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="wpcanode", description="Warp simulation and planning for context-aware Neural ODE dynamics.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="the embedded default: the reference controller in the paper's test winds, RMSE table and plots")
+    p.add_argument("--device", default=None)
+    p.add_argument("--out", default="wpcanode-demo", help="output directory (default: wpcanode-demo)")
+    p.add_argument("--seeds", type=int, default=1)
+
+    p = sub.add_parser("collect", help="collect a transition dataset with random initial states and random actions")
+    _scene_args(p)
+    p.add_argument("--worlds", type=int, required=True, help="worlds stepped in parallel")
+    p.add_argument("--steps", type=int, default=50, help="transitions per trajectory (paper: 50)")
+    p.add_argument("--trajectories", type=int, required=True)
+    p.add_argument("--wind", default="train")
+    p.add_argument("--out", required=True, help="new dataset directory")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("eval", help="closed-loop evaluation of every episode of a condition in parallel")
+    _eval_args(p)
+    p.add_argument("--json", required=True, help="metrics JSON to write")
+    p.add_argument("--png", default=None, help="also write a trajectory plot")
+
+    p = sub.add_parser("render", help="run a condition and export it as time-sampled USD and a PNG plot")
+    _eval_args(p)
+    p.add_argument("--usd", default=None, help="USD file (.usda or .usd)")
+    p.add_argument("--png", default=None, help="PNG file")
+
+    p = sub.add_parser("bench", help="benchmarks (JSON output)")
+    bsub = p.add_subparsers(dest="bench", required=True)
+    b = bsub.add_parser("sim", help="physics substeps and control steps per second against the number of worlds")
+    _scene_args(b)
+    b.add_argument("--json", required=True)
+    b.add_argument("--worlds", default=None, help="comma-separated world counts (default: up to 1M on CUDA, 4096 on CPU)")
+    b.add_argument("--torch-max-worlds", type=int, default=None, help="largest E for the torch baseline (default: all on CUDA, 4096 on CPU)")
+    b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
+    return parser
+
+
+def _load_scene(args):
+    from .scene import load_scene
+
+    return load_scene(args.scene, vehicle=args.vehicle, overrides=args.set)
+
+
+def _format_rmse(result: dict) -> str:
+    failed = result["failed_episodes"]
+    text = f"{result['rmse_mean_m']:.4f} ± {result['rmse_std_m']:.4f}"
+    return text + (f"  ({failed} of {result['episodes']} failed)" if failed else "")
+
+
+def _print_table(results: list[dict]) -> None:
+    print(f"{'task':<8}{'wind':<14}{'RMSE final 1 s (m)':<24}{'RMSE episode (m)':<20}{'failed':>8}")
+    for r in results:
+        whole = f"{r['rmse_whole_mean_m']:.4f} ± {r['rmse_whole_std_m']:.4f}"
+        final = f"{r['rmse_mean_m']:.4f} ± {r['rmse_std_m']:.4f}"
+        print(f"{r['task']:<8}{r['wind']:<14}{final:<24}{whole:<20}{r['failed_episodes']:>4}/{r['episodes']}")
+
+
+def cmd_demo(args) -> int:
+    from .evaluate import evaluate
+    from .fileio import write_json
+    from .render import write_png, write_usd
+    from .scene import load_scene
+
+    scene = load_scene()
+    out = Path(args.out)
+    results = []
+    for task in ("goal", "circle"):
+        for wind in ("sinusoid", "fan"):
+            result, rollout = evaluate(scene, task, wind, "pid", seeds=args.seeds, device=args.device, record=True)
+            results.append(result)
+            stem = f"pid-{task}-{wind}"
+            write_json(out / f"{stem}.json", result)
+            write_png(out / f"{stem}.png", rollout, f"cascaded PID, {task}, wind {wind}: RMSE {_format_rmse(result)} m", scene.task.final_window)
+            if task == "circle" and wind == "sinusoid":
+                write_usd(out / f"{stem}.usda", rollout, scene.vehicle)
+    print(f"wpcanode demo: cascaded PID reference controller, vehicle {scene.vehicle.name}, "
+          f"{results[0]['episodes']} episodes per condition ({scene.task.duration:g} s), device {results[0]['device']}")
+    _print_table(results)
+    write_json(out / "summary.json", {"results": results})
+    print(f"wrote {out}/: summary.json, pid-<task>-<wind>.json and .png, pid-circle-sinusoid.usda")
+    return 0
+
+
+def cmd_collect(args) -> int:
+    from .dataset import collect
+
+    manifest = collect(_load_scene(args), args.out, worlds=args.worlds, trajectories=args.trajectories, steps=args.steps,
+                       wind=args.wind, seed=args.seed, device=args.device, progress=not args.quiet)
+    print(f"wrote {args.out}: {manifest['transitions']} transitions in {len(manifest['shards'])} shard(s), "
+          f"{manifest['trajectories']} trajectories ({manifest['dropped_trajectories']} dropped), "
+          f"{manifest['collect_wall_time_s']:.2f} s on {manifest['device']}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .evaluate import evaluate
+    from .fileio import write_json
+    from .render import write_png
+
+    scene = _load_scene(args)
+    result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device, record=bool(args.png))
+    write_json(args.json, result)
+    if args.png:
+        write_png(args.png, rollout, f"{args.controller}, {args.task}, wind {args.wind}: RMSE {_format_rmse(result)} m", scene.task.final_window)
+    print(f"{args.controller} {args.task} wind={args.wind}: RMSE over the final {scene.task.final_window:g} s = {_format_rmse(result)} m "
+          f"(whole episode {result['rmse_whole_mean_m']:.4f} m), {result['episodes']} episodes -> {args.json}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from .evaluate import evaluate
+    from .render import write_png, write_usd
+
+    if not args.usd and not args.png:
+        raise ConfigError("render: expected --usd OUT.usda and/or --png OUT.png")
+    scene = _load_scene(args)
+    result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device, record=True)
+    if args.usd:
+        write_usd(args.usd, rollout, scene.vehicle)
+    if args.png:
+        write_png(args.png, rollout, f"{args.controller}, {args.task}, wind {args.wind}: RMSE {_format_rmse(result)} m", scene.task.final_window)
+    print(f"rendered {result['episodes']} episodes: " + ", ".join(p for p in (args.usd, args.png) if p))
+    return 0
+
+
+def _int_list(text: str, name: str) -> list[int]:
+    try:
+        values = [int(t) for t in text.split(",")]
+    except ValueError:
+        values = []
+    if not values or min(values) < 1:
+        raise ConfigError(f"{name} {text!r}: expected comma-separated positive integers, e.g. 1024,65536")
+    return values
+
+
+def cmd_bench(args) -> int:
+    import warp as wp
+
+    from .bench import bench_sim
+    from .fileio import write_json
+
+    scene = _load_scene(args)
+    d = wp.get_device(args.device)
+    if args.worlds:
+        worlds = _int_list(args.worlds, "--worlds")
+    else:
+        worlds = [2**k for k in range(10, 21, 2)] + [1_000_000] if d.is_cuda else [16, 256, 1024, 4096]
+    torch_max = args.torch_max_worlds if args.torch_max_worlds is not None else (max(worlds) if d.is_cuda else 4096)
+    report = bench_sim(scene, d, worlds, torch_max, args.min_time)
+    write_json(args.json, report)
+    print(f"wrote {args.json} ({report['device_name']})")
+    return 0
+
+
+COMMANDS = {"demo": cmd_demo, "collect": cmd_collect, "eval": cmd_eval, "render": cmd_render, "bench": cmd_bench}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    import warp as wp
+
+    from .dataset import DatasetError
+
+    wp.config.log_level = wp.LOG_WARNING
+    try:
+        return COMMANDS[args.command](args)
+    except (ConfigError, DatasetError, FileExistsError) as err:
+        print(f"wpcanode {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

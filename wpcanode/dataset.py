@@ -1,0 +1,223 @@
+"""Transition datasets: random initial states and i.i.d. random actions, fixed-length trajectories
+of E parallel worlds, written as safetensors shards with a JSON manifest (no pickle).
+
+Each shard holds, per transition: x (N, 10), u (N, 4), x_next (N, 10), e (N, 3),
+trajectory_id (N,) int64 and step (N,) int32, sorted by (trajectory, step). The manifest records
+the layout, dt, scene, vehicle, wind, seeds and every shard's sha256. A dataset directory appears
+only once complete (it is built under a temporary name and renamed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
+
+from . import __version__
+from .config import ConfigError
+from .fileio import sha256_file, staged_directory, write_json
+from .kernels import quadrotor as qk
+from .progress import Progress
+from .quadrotor import ACTION_NAMES, PRIVILEGED_NAMES, STATE_NAMES, QuadrotorEnv, world_seeds
+from .scene import QuadrotorScene
+
+FORMAT = "wpcanode-dataset"
+FORMAT_VERSION = 1
+FIELDS = {"x": (np.float32, len(STATE_NAMES)), "u": (np.float32, len(ACTION_NAMES)), "x_next": (np.float32, len(STATE_NAMES)),
+          "e": (np.float32, len(PRIVILEGED_NAMES)), "trajectory_id": (np.int64, None), "step": (np.int32, None)}
+MANIFEST = "manifest.json"
+
+
+class DatasetError(ValueError):
+    """A dataset directory is missing, incomplete, corrupt or of another layout."""
+
+
+@dataclass
+class Dataset:
+    manifest: dict
+    x: np.ndarray
+    u: np.ndarray
+    x_next: np.ndarray
+    e: np.ndarray
+    trajectory_id: np.ndarray
+    step: np.ndarray
+
+    @property
+    def dt(self) -> float:
+        return float(self.manifest["dt_s"])
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def collect(
+    scene: QuadrotorScene,
+    out: str | Path,
+    worlds: int,
+    trajectories: int,
+    steps: int = 50,
+    wind: str = "train",
+    seed: int = 0,
+    device: str | None = None,
+    trajectory_offset: int = 0,
+    progress: bool = True,
+) -> dict:
+    """Collect ``trajectories`` trajectories of ``steps`` transitions, ``worlds`` at a time; returns the manifest.
+
+    Trajectory i (global id trajectory_offset + i) is seeded from (seed, id) alone, so the data do
+    not depend on ``worlds`` or on how ids are split across processes.
+    """
+    for name, value, low in (("--worlds", worlds, 1), ("--trajectories", trajectories, 1), ("--steps", steps, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ConfigError(f"{name} {value!r}: expected an integer >= {low}")
+    worlds = min(worlds, trajectories)
+    env = QuadrotorEnv(scene, worlds, wind=wind, device=device, max_steps=steps)
+    low, high = scene.collect_action_bounds()
+    low_v, high_v = wp.vec4(*low), wp.vec4(*high)
+    actions = wp.zeros((worlds, qk.ACTION_WIDTH), dtype=float, device=env.device)
+    xs = wp.zeros((steps + 1, worlds, qk.STATE_WIDTH), dtype=float, device=env.device)
+    us = wp.zeros((steps, worlds, qk.ACTION_WIDTH), dtype=float, device=env.device)
+    es = wp.zeros((steps, worlds, qk.PRIVILEGED_WIDTH), dtype=float, device=env.device)
+    bad = int(qk.STATUS_OUT_OF_BOUNDS) | int(qk.STATUS_NONFINITE_STATE)
+    shard_size = scene.collect.shard_transitions
+    rounds = math.ceil(trajectories / worlds)
+    bar = Progress(trajectories, "collect", "trajectories", enabled=progress)
+    t0 = time.perf_counter()
+    shards: list[dict] = []
+    pending: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
+    pending_count = 0
+    dropped = 0
+
+    with staged_directory(out) as stage:
+
+        def flush() -> None:
+            nonlocal pending, pending_count
+            arrays = {k: np.concatenate(v) for k, v in pending.items()}
+            name = f"shard-{len(shards):05d}.safetensors"
+            save_file(arrays, str(stage / name), metadata={"format": FORMAT, "dt_s": repr(scene.simulation.dt)})
+            ids = arrays["trajectory_id"]
+            shards.append({"file": name, "transitions": int(len(ids)), "first_trajectory": int(ids[0]),
+                           "last_trajectory": int(ids[-1]), "sha256": sha256_file(stage / name)})
+            pending = {k: [] for k in FIELDS}
+            pending_count = 0
+
+        for r in range(rounds):
+            ids = trajectory_offset + r * worlds + np.arange(worlds)
+            env.reset(world_seeds(seed, ids))
+            for k in range(steps):
+                wp.launch(qk.uniform_random_actions, dim=worlds, inputs=[low_v, high_v, env.seed, k], outputs=[actions], device=env.device)
+                wp.copy(xs, env.x, dest_offset=k * env.x.size, count=env.x.size)
+                wp.copy(us, actions, dest_offset=k * actions.size, count=actions.size)
+                wp.copy(es, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
+                env.step(actions)
+            wp.copy(xs, env.x, dest_offset=steps * env.x.size, count=env.x.size)
+            n = min(worlds, trajectories - r * worlds)
+            keep = (env.status.numpy()[:n] & bad) == 0
+            dropped += int(n - keep.sum())
+            x_all, u_all, e_all = xs.numpy()[:, :n][:, keep], us.numpy()[:, :n][:, keep], es.numpy()[:, :n][:, keep]
+            m = int(keep.sum())
+            # (steps, m, w) -> (m * steps, w), ordered by trajectory then step.
+            pending["x"].append(x_all[:-1].transpose(1, 0, 2).reshape(-1, qk.STATE_WIDTH))
+            pending["x_next"].append(x_all[1:].transpose(1, 0, 2).reshape(-1, qk.STATE_WIDTH))
+            pending["u"].append(u_all.transpose(1, 0, 2).reshape(-1, qk.ACTION_WIDTH))
+            pending["e"].append(e_all.transpose(1, 0, 2).reshape(-1, qk.PRIVILEGED_WIDTH))
+            pending["trajectory_id"].append(np.repeat(ids[:n][keep].astype(np.int64), steps))
+            pending["step"].append(np.tile(np.arange(steps, dtype=np.int32), m))
+            pending_count += m * steps
+            if pending_count >= shard_size:
+                flush()
+            bar.update(n)
+        if pending_count:
+            flush()
+        manifest = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "scene": scene.name,
+            "vehicle": dataclasses.asdict(scene.vehicle),
+            "wind": wind,
+            "seed": seed,
+            "trajectory_offset": trajectory_offset,
+            "trajectories": trajectories - dropped,
+            "dropped_trajectories": dropped,
+            "steps_per_trajectory": steps,
+            "transitions": sum(s["transitions"] for s in shards),
+            "dt_s": scene.simulation.dt,
+            "substeps": scene.simulation.substeps,
+            "layout": {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES),
+                       "quaternion": "xyzw, body to world", "frames": "world ENU, body FLU"},
+            "random_actions": {"low": low.tolist(), "high": high.tolist()},
+            "shards": shards,
+            "device": str(env.device),
+            "collect_wall_time_s": time.perf_counter() - t0,
+            "wpcanode_version": __version__,
+            "warp_version": wp.__version__,
+        }
+        write_json(stage / MANIFEST, manifest)
+    return manifest
+
+
+def read_manifest(path: str | Path) -> dict:
+    path = Path(path)
+    mpath = path / MANIFEST
+    if not path.is_dir():
+        raise DatasetError(f"{path}: no such dataset directory")
+    if not mpath.exists():
+        raise DatasetError(f"{mpath}: missing; expected a dataset written by 'wpcanode collect'")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{mpath}: not valid JSON ({err})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise DatasetError(f"{mpath}: format = {manifest.get('format') if isinstance(manifest, dict) else None!r}; expected {FORMAT!r}")
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(f"{mpath}: format_version = {manifest.get('format_version')!r}; expected {FORMAT_VERSION}")
+    layout = manifest.get("layout", {})
+    expected = {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES)}
+    for key, names in expected.items():
+        if layout.get(key) != names:
+            raise DatasetError(f"{mpath}: layout.{key} = {layout.get(key)!r}; expected {names}")
+    return manifest
+
+
+def load_dataset(path: str | Path, verify: bool = True) -> Dataset:
+    """Read and check a dataset directory: manifest, shard hashes (``verify``), field shapes and
+    dtypes, finite values, counts. Any problem raises DatasetError naming the file and field."""
+    path = Path(path)
+    manifest = read_manifest(path)
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
+    for shard in manifest.get("shards", []):
+        spath = path / shard["file"]
+        if not spath.exists():
+            raise DatasetError(f"{spath}: missing; the manifest lists it")
+        if verify and sha256_file(spath) != shard["sha256"]:
+            raise DatasetError(f"{spath}: sha256 differs from the manifest; the file is corrupt or was changed")
+        try:
+            arrays = load_file(str(spath))
+        except (SafetensorError, OSError, ValueError) as err:
+            raise DatasetError(f"{spath}: not a readable safetensors file ({err})") from None
+        n = shard["transitions"]
+        for key, (dtype, width) in FIELDS.items():
+            if key not in arrays:
+                raise DatasetError(f"{spath}: field {key!r} missing")
+            a = arrays[key]
+            shape = (n,) if width is None else (n, width)
+            if a.dtype != dtype or a.shape != shape:
+                raise DatasetError(f"{spath}: {key} is {a.dtype}{list(a.shape)}; expected {np.dtype(dtype)}{list(shape)}")
+            if a.dtype.kind == "f" and not np.isfinite(a).all():
+                row = int(np.argwhere(~np.isfinite(a))[0][0])
+                raise DatasetError(f"{spath}: {key}[{row}] is not finite; expected finite values")
+            parts[key].append(a)
+    if not parts["x"]:
+        raise DatasetError(f"{path / MANIFEST}: lists no shards")
+    data = {k: np.concatenate(v) for k, v in parts.items()}
+    if len(data["x"]) != manifest.get("transitions"):
+        raise DatasetError(f"{path / MANIFEST}: transitions = {manifest.get('transitions')}; the shards hold {len(data['x'])}")
+    return Dataset(manifest=manifest, **data)

@@ -1,0 +1,119 @@
+"""Closed-loop evaluation: every episode of a condition (8 vertex starts x seeds) in parallel."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from . import __version__
+from .config import ConfigError
+from .controllers import CascadedPID
+from .kernels import quadrotor as qk
+from .quadrotor import QuadrotorEnv
+from .scene import QuadrotorScene
+from .tasks import Task
+
+CONTROLLERS = {"pid": CascadedPID}
+
+
+@dataclass
+class Rollout:
+    """Recorded episodes: states (T+1, E, 10), reference positions (T+1, E, 3), wind (T+1, E, 3)."""
+
+    states: np.ndarray
+    reference: np.ndarray
+    wind: np.ndarray
+    dt: float
+    status: np.ndarray
+
+    @property
+    def time(self) -> np.ndarray:
+        return np.arange(self.states.shape[0]) * self.dt
+
+
+def make_controller(name: str, env: QuadrotorEnv):
+    if name not in CONTROLLERS:
+        raise ConfigError(f"--controller {name!r}: unknown controller; expected one of {', '.join(CONTROLLERS)}")
+    return CONTROLLERS[name](env)
+
+
+def evaluate(
+    scene: QuadrotorScene,
+    task_name: str,
+    wind: str,
+    controller: str = "pid",
+    seeds: int = 1,
+    seed: int = 0,
+    device: str | None = None,
+    record: bool = False,
+) -> tuple[dict, Rollout | None]:
+    """Run 8 * seeds episodes of ``task_name`` under ``wind``; returns (metrics dict, rollout)."""
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ConfigError(f"--seeds {seeds!r}: expected an integer >= 1")
+    num = 8 * seeds
+    env = QuadrotorEnv(scene, num, wind=wind, device=device)
+    task = Task(scene, task_name, num, env.device)
+    ctrl = make_controller(controller, env)
+    x0 = np.zeros((num, qk.STATE_WIDTH), np.float32)
+    x0[:, :3] = task.initial_positions(seeds)
+    x0[:, 9] = 1.0
+    env.reset(seed, initial_state=x0)
+    task.reset()
+    ctrl.reset()
+    steps = env.max_steps
+    frames = steps + 1 if record else 0
+    states = wp.zeros((frames, num, qk.STATE_WIDTH), dtype=float, device=env.device)
+    refs = wp.zeros((frames, num, task.reference.shape[1]), dtype=float, device=env.device)
+    winds = wp.zeros((frames, num, qk.PRIVILEGED_WIDTH), dtype=float, device=env.device)
+
+    def snapshot(k: int) -> None:
+        if record:
+            wp.copy(states, env.x, dest_offset=k * env.x.size, count=env.x.size)
+            wp.copy(refs, task.reference, dest_offset=k * task.reference.size, count=task.reference.size)
+            wp.copy(winds, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
+
+    t0 = time.perf_counter()
+    for k in range(steps):
+        task.write_reference(env.step_count)
+        snapshot(k)
+        env.step(ctrl(task.reference))
+        task.accumulate(env.x, env.step_count)
+    task.write_reference(env.step_count)
+    snapshot(steps)
+    final, whole = task.rmse()
+    wall = time.perf_counter() - t0
+    status = env.status.numpy()
+    failed = (status & (int(qk.STATUS_OUT_OF_BOUNDS) | int(qk.STATUS_NONFINITE_STATE))) != 0
+    result = {
+        "scene": scene.name,
+        "vehicle": scene.vehicle.name,
+        "task": task_name,
+        "wind": wind,
+        "controller": controller,
+        "device": str(env.device),
+        "episodes": num,
+        "seeds": seeds,
+        "seed": seed,
+        "dt_s": scene.simulation.dt,
+        "substeps": scene.simulation.substeps,
+        "duration_s": scene.task.duration,
+        "final_window_s": scene.task.final_window,
+        "rmse_mean_m": float(np.mean(final)),
+        "rmse_std_m": float(np.std(final)),
+        "rmse_episode_m": [float(v) for v in final],
+        "rmse_whole_mean_m": float(np.mean(whole)),
+        "rmse_whole_std_m": float(np.std(whole)),
+        "rmse_whole_episode_m": [float(v) for v in whole],
+        "failed_episodes": int(failed.sum()),
+        "starts_m": x0[:8, :3].tolist(),
+        "wall_time_s": wall,
+        "wpcanode_version": __version__,
+        "warp_version": wp.__version__,
+    }
+    rollout = None
+    if record:
+        rollout = Rollout(states.numpy(), refs.numpy()[:, :, :3], winds.numpy(), scene.simulation.dt, status)
+    return result, rollout

@@ -1,0 +1,68 @@
+"""The paper's quadrotor tasks: goal reaching + hovering and circle tracking from the 8 vertices of
+a box, with the reference generated and the tracking error accumulated on the device."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import warp as wp
+
+from .config import ConfigError
+from .kernels import tasks as tk
+from .scene import QuadrotorScene
+
+TASKS = {"goal": int(tk.TASK_GOAL), "circle": int(tk.TASK_CIRCLE)}
+
+
+def task_kind(name: str) -> int:
+    if name not in TASKS:
+        raise ConfigError(f"--task {name!r}: unknown task; expected one of {', '.join(TASKS)}")
+    return TASKS[name]
+
+
+def vertex_starts(scene: QuadrotorScene) -> np.ndarray:
+    """(8, 3) start positions: the vertices of the box of half-size box_half_size about the centre."""
+    h = scene.task.box_half_size
+    c = np.array(scene.task.centre)
+    return np.array([c + h * np.array(s) for s in itertools.product((-1.0, 1.0), repeat=3)])
+
+
+class Task:
+    """Reference and tracking-error accumulator of one task for E worlds."""
+
+    def __init__(self, scene: QuadrotorScene, name: str, num_worlds: int, device):
+        self.name = name
+        self.kind = task_kind(name)
+        self.scene = scene
+        self.num_worlds = num_worlds
+        self.device = wp.get_device(device)
+        t = scene.task
+        row = [*t.centre, t.circle_radius, t.circle_period, t.circle_phase]
+        self.param = wp.array(np.tile(np.array(row, np.float32), (num_worlds, 1)), dtype=float, device=self.device)
+        self.reference = wp.zeros((num_worlds, tk.REFERENCE_WIDTH), dtype=float, device=self.device)
+        self.error_sums = wp.zeros((num_worlds, 4), dtype=float, device=self.device)
+        self.final_window_start = scene.episode_steps - int(round(t.final_window / scene.simulation.dt))
+
+    def reset(self) -> None:
+        self.error_sums.zero_()
+
+    def write_reference(self, step_count: wp.array) -> None:
+        """reference (E, 12) = [p, v, a, jerk] at each world's current time."""
+        wp.launch(tk.write_reference, dim=self.num_worlds, inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
+                  outputs=[self.reference], device=self.device)
+
+    def accumulate(self, x: wp.array, step_count: wp.array) -> None:
+        wp.launch(tk.accumulate_tracking_error, dim=self.num_worlds,
+                  inputs=[self.kind, self.param, self.scene.simulation.dt, self.final_window_start, x, step_count],
+                  outputs=[self.error_sums], device=self.device)
+
+    def rmse(self) -> tuple[np.ndarray, np.ndarray]:
+        """(final-window RMSE, whole-episode RMSE) per world in m (host copy)."""
+        s = self.error_sums.numpy().astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt(s[:, 2] / s[:, 3]), np.sqrt(s[:, 0] / s[:, 1])
+
+    def initial_positions(self, num_seeds: int) -> np.ndarray:
+        """(8 * num_seeds, 3) starts: every vertex, repeated for each seed."""
+        return np.tile(vertex_starts(self.scene), (num_seeds, 1))
