@@ -39,8 +39,10 @@ def _time_loop(step, sync, min_time: float, min_reps: int) -> tuple[float, int]:
 
 
 def bench_warp(scene: QuadrotorScene, worlds: int, device, min_time: float, graph: bool) -> dict:
-    env = QuadrotorEnv(scene, worlds, wind="constant:0.5", device=device, max_steps=2**30)
-    env.reset(0)
+    env = QuadrotorEnv(scene, worlds, wind="none", device=device, max_steps=2**30)
+    x0 = np.zeros((worlds, 10), np.float32)
+    x0[:, 9] = 1.0
+    env.reset(0, initial_state=x0)
     command = wp.array(env.hover_command(), dtype=float, device=env.device)
     if graph:
         g = env.capture_step(command)
@@ -62,7 +64,6 @@ def bench_torch(scene: QuadrotorScene, worlds: int, device, min_time: float) -> 
     cmd = torch.zeros(worlds, 4, device=dev)
     cmd[:, 0] = scene.vehicle.hover_thrust
     wind = torch.zeros(worlds, 3, device=dev)
-    wind[:, 0] = 0.5
 
     def step():
         state[:] = sim.step(*state, cmd, wind)
@@ -102,7 +103,7 @@ def bench_sim(scene: QuadrotorScene, device, worlds: list[int], torch_max_worlds
         "vehicle": scene.vehicle.name,
         "substeps_per_control_step": sub,
         "dt_s": scene.simulation.dt,
-        "wind": "constant:0.5",
+        "wind": "none (hovering worlds: no world terminates while timed)",
         "baseline": "wpcanode.torch_reference.TorchQuadrotor (plain torch, eager), same device",
         "results": rows,
         "warp_version": wp.__version__,

@@ -1,0 +1,31 @@
+"""Shared fixtures: every device-parametrised test runs on "cpu", and on "cuda:0" when there is one."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+wp.config.log_level = wp.LOG_WARNING
+wp.init()
+
+DEVICES = ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+
+
+@pytest.fixture(params=DEVICES)
+def device(request):
+    return request.param
+
+
+@pytest.fixture(scope="session")
+def scene():
+    from wpcanode.scene import load_scene
+
+    return load_scene()
+
+
+def hover_rows(n: int, positions=None) -> np.ndarray:
+    """(n, 10) states at rest, level, at ``positions`` (default the origin)."""
+    x = np.zeros((n, 10), np.float32)
+    if positions is not None:
+        x[:, :3] = positions
+    x[:, 9] = 1.0
+    return x
