@@ -1,0 +1,99 @@
+"""The command line, end to end on the CPU device: demo, eval, collect, render, bench, bad input."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from wpcanode.cli import main
+
+EVAL_KEYS = {"scene", "task", "wind", "controller", "episodes", "rmse_mean_m", "rmse_std_m", "rmse_episode_m"}
+
+
+def test_eval_pid_reaches_and_holds_the_goal_in_the_sinusoid_wind(tmp_path, capsys):
+    out = tmp_path / "pid.json"
+    assert main(["eval", "--scene", "quadrotor", "--task", "goal", "--wind", "sinusoid", "--controller", "pid",
+                 "--json", str(out), "--device", "cpu", "--png", str(tmp_path / "pid.png")]) == 0
+    r = json.loads(out.read_text())
+    assert EVAL_KEYS <= set(r)
+    assert r["episodes"] == 8 and len(r["rmse_episode_m"]) == 8 and r["failed_episodes"] == 0
+    assert r["rmse_mean_m"] < 0.05  # from 0.35 m away to a few cm while the wind swings 1 to 2 N
+    assert r["rmse_mean_m"] < 0.5 * r["rmse_whole_mean_m"]
+    assert (tmp_path / "pid.png").stat().st_size > 10_000
+    assert "RMSE over the final 1 s" in capsys.readouterr().out
+
+
+def test_eval_json_metrics_match_the_recorded_rollout(scene):
+    """The device-side RMSE accumulator against numpy over the recorded trajectories."""
+    from wpcanode.evaluate import evaluate
+
+    r, ro = evaluate(scene, "circle", "fan", seeds=2, device="cpu", record=True)
+    err2 = np.sum((ro.states[1:, :, :3] - ro.reference[1:]) ** 2, axis=-1)
+    final = np.sqrt(err2[-int(round(scene.task.final_window / scene.simulation.dt)):].mean(axis=0))
+    np.testing.assert_allclose(r["rmse_episode_m"], final, rtol=1e-4)
+    np.testing.assert_allclose(r["rmse_whole_episode_m"], np.sqrt(err2.mean(axis=0)), rtol=1e-4)
+    assert r["episodes"] == 16
+
+
+def test_demo_writes_the_table_plots_and_usd(tmp_path, capsys):
+    assert main(["demo", "--device", "cpu", "--out", str(tmp_path / "demo")]) == 0
+    text = capsys.readouterr().out
+    assert "goal    sinusoid" in text and "circle  fan" in text
+    names = {p.name for p in (tmp_path / "demo").iterdir()}
+    assert {"summary.json", "pid-goal-sinusoid.png", "pid-circle-fan.json", "pid-circle-sinusoid.usda"} <= names
+    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert all(r["rmse_mean_m"] < 0.05 for r in summary["results"])
+
+
+def test_render_writes_time_sampled_usd(tmp_path):
+    from pxr import Usd, UsdGeom
+
+    usd = tmp_path / "r.usda"
+    assert main(["render", "--task", "circle", "--wind", "fan", "--device", "cpu", "--usd", str(usd), "--png", str(tmp_path / "r.png")]) == 0
+    stage = Usd.Stage.Open(str(usd))
+    assert UsdGeom.GetStageUpAxis(stage) == "Z" and stage.GetEndTimeCode() == 250
+    xf = UsdGeom.Xformable(stage.GetPrimAtPath("/World/quadrotor_000"))
+    ops = xf.GetOrderedXformOps()
+    assert len(ops[0].GetTimeSamples()) == 251
+    p0, p1 = ops[0].Get(0), ops[0].Get(250)
+    assert (p0[0], p0[1], p0[2]) == pytest.approx((-0.2, -0.2, -0.2), abs=1e-6) and abs(p1[2]) < 0.05
+
+
+def test_collect_cli(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["collect", "--scene", "quadrotor", "--worlds", "8", "--steps", "50", "--trajectories", "12", "--wind", "train",
+                 "--out", str(out), "--seed", "1", "--device", "cpu", "--quiet"]) == 0
+    assert "600 transitions" in capsys.readouterr().out
+    assert json.loads((out / "manifest.json").read_text())["transitions"] == 600
+
+
+def test_bench_sim_cpu(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "sim", "--device", "cpu", "--worlds", "8,64", "--min-time", "0.05", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert [row["worlds"] for row in r["results"]] == [8, 64]
+    assert all(row["warp_eager_substeps_per_s"] > 0 and row["speedup_vs_torch"] > 0 for row in r["results"])
+    assert r["device"] == "cpu" and r["substeps_per_control_step"] == 10
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["eval", "--task", "hover", "--json", "x.json"], "--task 'hover': unknown task; expected one of goal, circle"),
+    (["eval", "--wind", "storm", "--json", "x.json"], "--wind 'storm': unknown wind"),
+    (["eval", "--seeds", "0", "--json", "x.json"], "--seeds 0: expected an integer >= 1"),
+    (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
+    (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
+    (["render", "--task", "goal"], "render: expected --usd OUT.usda and/or --png OUT.png"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main([*argv, "--device", "cpu"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err and err.startswith("wpcanode ")
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_console_script_is_installed():
+    r = subprocess.run([sys.executable, "-m", "wpcanode.cli", "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "demo" in r.stdout and "collect" in r.stdout

@@ -1,0 +1,127 @@
+"""Dataset collection and loading: round trip, trajectory consistency, independence from the
+number of parallel worlds, and rejection of missing, corrupt or mismatched data."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from safetensors.numpy import load_file, save_file
+
+from wpcanode.dataset import MANIFEST, DatasetError, collect, load_dataset
+from wpcanode.fileio import sha256_file
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory, scene):
+    out = tmp_path_factory.mktemp("data") / "quad"
+    collect(scene, out, worlds=16, trajectories=40, steps=50, wind="train", seed=3, device="cpu", progress=False)
+    return out
+
+
+def test_round_trip_and_layout(dataset_dir, scene):
+    d = load_dataset(dataset_dir)
+    m = d.manifest
+    assert len(d) == 40 * 50 == m["transitions"]
+    assert m["dt_s"] == scene.simulation.dt and m["steps_per_trajectory"] == 50
+    assert m["layout"]["x"] == ["px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw"]
+    assert d.x.dtype == np.float32 and d.trajectory_id.dtype == np.int64
+    np.testing.assert_array_equal(np.unique(d.trajectory_id), np.arange(40))
+    np.testing.assert_array_equal(d.step, np.tile(np.arange(50), 40))
+    # within a trajectory, x_next is the next x; the wind is constant per episode, in [-1, 1] N along x
+    same = d.trajectory_id[1:] == d.trajectory_id[:-1]
+    np.testing.assert_array_equal(d.x_next[:-1][same], d.x[1:][same])
+    for t in range(40):
+        e = d.e[d.trajectory_id == t]
+        assert np.all(e == e[0]) and -1 <= e[0, 0] <= 1 and np.all(e[:, 1:] == 0)
+    np.testing.assert_allclose(np.linalg.norm(d.x[:, 6:], axis=1), 1.0, atol=1e-5)
+    lo, hi = np.array(m["random_actions"]["low"]), np.array(m["random_actions"]["high"])
+    assert np.all(d.u >= lo - 1e-5) and np.all(d.u <= hi + 1e-5)
+
+
+def test_data_do_not_depend_on_the_number_of_worlds(dataset_dir, scene, tmp_path):
+    other = tmp_path / "other"
+    collect(scene, other, worlds=7, trajectories=40, steps=50, wind="train", seed=3, device="cpu", progress=False)
+    a, b = load_dataset(dataset_dir), load_dataset(other)
+    for key in ("x", "u", "x_next", "e", "trajectory_id", "step"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+
+
+def test_shards_split_at_the_configured_size(scene, tmp_path):
+    from wpcanode.scene import load_scene
+
+    small = load_scene(overrides=["collect.shard_transitions=300"])
+    m = collect(small, tmp_path / "s", worlds=4, trajectories=20, steps=50, device="cpu", progress=False)
+    assert len(m["shards"]) > 1 and sum(s["transitions"] for s in m["shards"]) == 1000
+    assert len(load_dataset(tmp_path / "s")) == 1000
+
+
+def copy(src, tmp_path):
+    dst = tmp_path / "copy"
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_missing_manifest_or_directory(dataset_dir, tmp_path):
+    with pytest.raises(DatasetError, match="no such dataset directory"):
+        load_dataset(tmp_path / "nowhere")
+    d = copy(dataset_dir, tmp_path)
+    (d / MANIFEST).unlink()
+    with pytest.raises(DatasetError, match="manifest.json: missing"):
+        load_dataset(d)
+
+
+def test_corrupt_shard_is_rejected(dataset_dir, tmp_path):
+    d = copy(dataset_dir, tmp_path)
+    shard = d / "shard-00000.safetensors"
+    raw = bytearray(shard.read_bytes())
+    raw[-10] ^= 0xFF
+    shard.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match="sha256 differs"):
+        load_dataset(d)
+
+
+def rewrite_shard(d, edit):
+    shard = d / "shard-00000.safetensors"
+    arrays = load_file(str(shard))
+    edit(arrays)
+    save_file(arrays, str(shard))
+    manifest = json.loads((d / MANIFEST).read_text())
+    manifest["shards"][0]["sha256"] = sha256_file(shard)
+    (d / MANIFEST).write_text(json.dumps(manifest))
+
+
+def test_nan_in_a_shard_is_rejected(dataset_dir, tmp_path):
+    d = copy(dataset_dir, tmp_path)
+    rewrite_shard(d, lambda a: a["x_next"].__setitem__((5, 2), np.nan))
+    with pytest.raises(DatasetError, match=r"x_next\[5\] is not finite"):
+        load_dataset(d)
+
+
+def test_wrong_field_shape_is_rejected(dataset_dir, tmp_path):
+    d = copy(dataset_dir, tmp_path)
+    rewrite_shard(d, lambda a: a.__setitem__("u", a["u"][:, :3].copy()))
+    with pytest.raises(DatasetError, match=r"u is float32\[2000, 3\]; expected float32\[2000, 4\]"):
+        load_dataset(d)
+
+
+def test_manifest_layout_mismatch_is_rejected(dataset_dir, tmp_path):
+    d = copy(dataset_dir, tmp_path)
+    manifest = json.loads((d / MANIFEST).read_text())
+    manifest["layout"]["x"] = ["px", "py", "pz"]
+    (d / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="layout.x"):
+        load_dataset(d)
+
+
+def test_no_partial_output_on_failure(scene, tmp_path):
+    out = tmp_path / "partial"
+    with pytest.raises(Exception, match="--wind"):
+        collect(scene, out, worlds=4, trajectories=8, wind="gust", device="cpu", progress=False)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+    # an existing non-empty directory is never written into
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    with pytest.raises(FileExistsError, match="not an empty directory"):
+        collect(scene, out, worlds=4, trajectories=8, device="cpu", progress=False)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
