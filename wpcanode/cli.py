@@ -1,4 +1,4 @@
-"""Command line: ``wpcanode demo | collect | eval | render | bench``."""
+"""Command line: ``wpcanode demo | collect | train | eval | render | bench``."""
 
 from __future__ import annotations
 
@@ -43,6 +43,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="new dataset directory")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("train", help="Phase 1 (f and g with privileged e) or Phase 2 (the adaptive module h) training")
+    p.add_argument("--phase", type=int, required=True, choices=(1, 2))
+    p.add_argument("--data", required=True, help="dataset directory from 'wpcanode collect'")
+    p.add_argument("--out", required=True, help="new checkpoint directory")
+    p.add_argument("--config", default="quadrotor", help="training config in scenes/train (quadrotor, quadrotor-small, quadrotor-mlp) or a .toml path")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value, e.g. phase1.epochs=5")
+    p.add_argument("--init", default=None, help="Phase 2: the Phase 1 checkpoint directory")
+    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:N)")
 
     p = sub.add_parser("eval", help="closed-loop evaluation of every episode of a condition in parallel")
     _eval_args(p)
@@ -122,6 +131,15 @@ def cmd_collect(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from .train_job import run_training
+
+    summary = run_training(args.phase, args.data, args.out, args.config, args.set, args.init, args.device)
+    print(f"wrote {args.out}: Phase {args.phase} checkpoint, metrics.jsonl, summary.json, losses.png "
+          f"({summary['epochs_run']} epochs, {summary['train_wall_time_s']:.1f} s)")
+    return 0
+
+
 def cmd_eval(args) -> int:
     from .evaluate import evaluate
     from .fileio import write_json
@@ -182,19 +200,20 @@ def cmd_bench(args) -> int:
     return 0
 
 
-COMMANDS = {"demo": cmd_demo, "collect": cmd_collect, "eval": cmd_eval, "render": cmd_render, "bench": cmd_bench}
+COMMANDS = {"demo": cmd_demo, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval, "render": cmd_render, "bench": cmd_bench}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import warp as wp
 
+    from .checkpoint import CheckpointError
     from .dataset import DatasetError
 
     wp.config.log_level = wp.LOG_WARNING
     try:
         return COMMANDS[args.command](args)
-    except (ConfigError, DatasetError, FileExistsError) as err:
+    except (ConfigError, DatasetError, CheckpointError, FileExistsError) as err:
         print(f"wpcanode {args.command}: error: {err}", file=sys.stderr)
         return 2
 

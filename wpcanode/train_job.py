@@ -1,0 +1,138 @@
+"""``wpcanode train``: a training config (model + phase settings), a dataset, a checkpoint out.
+
+Phase 1 builds the model, fits its normalisation on the training trajectories and trains g and f;
+Phase 2 starts from a Phase 1 checkpoint (``--init``) and trains h. Both write the checkpoint,
+``metrics.jsonl`` (one line per epoch), ``summary.json`` (open-loop errors on the validation
+trajectories for every latent mode the phase allows) and ``losses.png``, into a new directory that
+appears only when complete.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import torch
+
+from .checkpoint import load_checkpoint, save_checkpoint
+from .config import ConfigError, apply_overrides, from_dict, load_toml
+from .dataset import load_dataset
+from .fileio import sha256_file, staged_directory, write_json
+from .models import ContextDynamics, Layout, ModelConfig
+from .training import PhaseConfig, jsonl_logger, open_loop_errors, split_by_trajectory, train_phase1, train_phase2, trajectories_from
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    phase1: PhaseConfig = field(default_factory=PhaseConfig)
+    phase2: PhaseConfig = field(default_factory=lambda: PhaseConfig(curriculum=((0, 1),)))
+
+
+def load_train_config(name_or_path: str = "quadrotor", overrides: list[str] | None = None) -> TrainConfig:
+    p = Path(name_or_path)
+    if not (p.suffix == ".toml" and p.exists()):
+        p = Path(str(resources.files("wpcanode.scenes"))) / "train" / f"{name_or_path}.toml"
+        if not p.exists():
+            known = sorted(f.stem for f in p.parent.glob("*.toml"))
+            raise ConfigError(f"--config {name_or_path!r}: no such training config; expected a .toml path or one of {', '.join(known)}")
+    return from_dict(TrainConfig, apply_overrides(load_toml(p), overrides or []), p.name)
+
+
+def layout_from_manifest(manifest: dict) -> Layout:
+    lay = manifest["layout"]
+    state = tuple(lay["x"])
+
+    def block(names):
+        return (state.index(names[0]), state.index(names[0]) + len(names)) if set(names) <= set(state) else None
+
+    return Layout(state, tuple(lay["u"]), tuple(lay["e"]), quaternion=block(["qx", "qy", "qz", "qw"]), position=block(["px", "py", "pz"]))
+
+
+def run_training(phase: int, data: str, out: str, config: str = "quadrotor", overrides: list[str] | None = None,
+                 init: str | None = None, device: str = "cpu", echo=print) -> dict:
+    if phase not in (1, 2):
+        raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
+    if phase == 2 and not init:
+        raise ConfigError("--phase 2: expected --init DIR, the Phase 1 checkpoint whose f and g stay frozen")
+    cfg = load_train_config(config, overrides)
+    dataset = load_dataset(data)
+    layout = layout_from_manifest(dataset.manifest)
+    dt = float(dataset.manifest["dt_s"])
+    traj = trajectories_from(dataset).to(device)
+    phase_cfg = cfg.phase1 if phase == 1 else cfg.phase2
+    train, val = split_by_trajectory(traj, phase_cfg.val_fraction, phase_cfg.seed)
+    if phase == 1:
+        torch.manual_seed(phase_cfg.seed)
+        model = ContextDynamics(cfg.model, layout, dt).to(device)
+        s = train.steps
+        model.fit_normalisation(train.X[:, :s].reshape(-1, model.nx), train.U.reshape(-1, model.nu), train.E.reshape(-1, model.ne),
+                                train.X[:, 1:].reshape(-1, model.nx))
+    else:
+        model, init_meta = load_checkpoint(init, layout=layout, dt=dt, device=device)
+        if init_meta["phase"] != 1:
+            raise ConfigError(f"--init {init}: phase {init_meta['phase']} checkpoint; expected a Phase 1 checkpoint")
+    manifest_hash = sha256_file(Path(data) / "manifest.json")
+    with staged_directory(out) as stage:
+        log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r)))
+        t0 = time.perf_counter()
+        try:
+            result = (train_phase1 if phase == 1 else train_phase2)(model, train, val, phase_cfg, log=log)
+        finally:
+            log.close()
+        wall = time.perf_counter() - t0
+        latents = ("privileged", "fixed") if phase == 1 else ("privileged", "fixed", "adaptive")
+        errors = {mode: open_loop_errors(model, val, latent=mode) for mode in latents}
+        summary = {"phase": phase, "kind": cfg.model.kind, "train_trajectories": len(train), "val_trajectories": len(val),
+                   "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
+                   "open_loop_errors": errors, "device": str(device), "data": str(data), "data_manifest_sha256": manifest_hash}
+        save_checkpoint(stage, model, phase, extra={"data_manifest_sha256": manifest_hash, "init": init,
+                                                    "train_config": _asdict(cfg), "summary": {k: v for k, v in summary.items() if k != "open_loop_errors"}})
+        write_json(stage / "summary.json", summary)
+        plot_training(stage / "losses.png", result["history"], errors, f"Phase {phase} ({cfg.model.kind})")
+    echo(error_table(errors))
+    return summary
+
+
+def _asdict(cfg) -> dict:
+    import dataclasses
+
+    return dataclasses.asdict(cfg)
+
+
+def _row_text(r: dict) -> str:
+    return (f"phase {r['phase']} epoch {r['epoch']:3d}  H={r['horizon']:<3d} lr={r['lr']:.2e}  "
+            f"train {r['train_loss']:.4e}  val {r['val_loss']:.4e}  ({r['epoch_time_s']:.1f} s)")
+
+
+def error_table(errors: dict) -> str:
+    lines = [f"{'latent':<12}{'horizon':>8}{'position (m)':>15}{'attitude (deg)':>16}"]
+    for mode, rows in errors.items():
+        for h, row in rows.items():
+            lines.append(f"{mode:<12}{h:>8}{row.get('position_m', float('nan')):>15.4f}{row.get('attitude_deg', float('nan')):>16.3f}")
+    return "\n".join(lines)
+
+
+def plot_training(path: Path, history: list[dict], errors: dict, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    ep = [r["epoch"] for r in history]
+    ax[0].semilogy(ep, [r["train_loss"] for r in history], label="train")
+    ax[0].semilogy(ep, [r["val_loss"] for r in history], label="validation")
+    ax[0].set(xlabel="epoch", ylabel="loss", title="loss (horizon grows with the curriculum)")
+    ax[0].legend()
+    for mode, rows in errors.items():
+        hs = [int(h) for h in rows]
+        ax[1].plot(hs, [rows[str(h)].get("position_m", float("nan")) for h in hs], "o-", label=mode)
+    ax[1].set(xlabel="prediction horizon (steps)", ylabel="position error (m)", title="open-loop error, validation", yscale="log")
+    ax[1].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
