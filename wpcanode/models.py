@@ -112,7 +112,7 @@ class ContextDynamics(nn.Module):
         self.state_net = mlp(int(keep.sum()) + nu + self.nz, config.hidden, nx, config.activation)
         self.encoder = mlp(ne, config.encoder_hidden, self.nz, config.activation)
         self.adaptive = AdaptiveModule(nx + nu, config.history, self.nz, config.adaptive_channels, config.adaptive_hidden)
-        for name, n in (("x", nx), ("u", nu), ("e", ne), ("out", nx)):
+        for name, n in (("x", nx), ("u", nu), ("e", ne), ("out", nx), ("delta", nx)):
             self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))
 
@@ -125,8 +125,9 @@ class ContextDynamics(nn.Module):
             std = a.std(0)
             return a.mean(0).float(), torch.where(std < 1e-6, torch.ones_like(std), std).float()
 
-        target = (x_next - x) / self.dt if self.config.kind == "node" else x_next - x
-        for name, a in (("x", x), ("u", u), ("e", e), ("out", target)):
+        delta = x_next - x
+        target = delta / self.dt if self.config.kind == "node" else delta
+        for name, a in (("x", x), ("u", u), ("e", e), ("out", target), ("delta", delta)):
             mean, std = stats(a)
             getattr(self, f"{name}_mean").copy_(mean)
             getattr(self, f"{name}_std").copy_(std)
@@ -175,13 +176,16 @@ class ContextDynamics(nn.Module):
 
 
 def state_error(model: ContextDynamics, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Per-sample loss (..., ): mean squared error of the non-quaternion components in units of the
-    training std, plus the attitude term 1 - (q . q_hat)^2, which respects q ~ -q."""
+    """Per-sample loss (..., ): squared error per state component in units of the training set's
+    one-step change (so a one-step prediction that only knows the mean change scores about 1), with
+    the attitude term 1 - (q . q_hat)^2 (~ |q - q_hat|^2, and it respects q ~ -q) in place of the
+    quaternion components; averaged over the state's components."""
     mask = torch.ones(model.nx, dtype=torch.bool, device=pred.device)
-    loss = torch.zeros(pred.shape[:-1], device=pred.device, dtype=pred.dtype)
+    total = torch.zeros(pred.shape[:-1], device=pred.device, dtype=pred.dtype)
     if model.layout.quaternion:
         a, b = model.layout.quaternion
         mask[a:b] = False
-        loss = loss + 1.0 - (pred[..., a:b] * target[..., a:b]).sum(-1) ** 2
-    d = (pred - target)[..., mask] / model.x_std[mask]
-    return loss + (d * d).mean(-1)
+        attitude = 1.0 - (pred[..., a:b] * target[..., a:b]).sum(-1) ** 2
+        total = total + attitude / (model.delta_std[a:b] ** 2).mean()
+    d = (pred - target)[..., mask] / model.delta_std[mask]
+    return (total + (d * d).sum(-1)) / model.nx
