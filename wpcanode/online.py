@@ -1,0 +1,87 @@
+"""Online fine-tuning machinery (paper section IV-B): a bounded replay buffer on the device that
+records every new (x, u, z, x_next), an update step that fine-tunes the dynamics on a mix of
+replayed and offline transitions (against forgetting), and the epsilon choice between a random
+action and the planner's. The closed loop that drives them comes with the planner."""
+
+from __future__ import annotations
+
+import torch
+
+from .models import ContextDynamics, state_error
+from .training import Trajectories, sample_windows
+
+
+class ReplayBuffer:
+    """Ring buffer of ``capacity`` transitions: x (nx), u (nu), z (nz, the latent used when the
+    transition was made), x_next (nx). Adding past capacity overwrites the oldest rows."""
+
+    def __init__(self, capacity: int, nx: int, nu: int, nz: int, device="cpu"):
+        if capacity < 1:
+            raise ValueError(f"capacity = {capacity}: expected >= 1")
+        self.capacity = capacity
+        self.data = torch.zeros(capacity, 2 * nx + nu + nz, device=device)
+        self.widths = (nx, nu, nz, nx)
+        self.next = 0  # row the next transition goes to
+        self.count = 0  # valid rows
+        self.total = 0  # transitions ever added
+
+    def __len__(self) -> int:
+        return self.count
+
+    def add(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, x_next: torch.Tensor) -> None:
+        rows = torch.cat([x, u, z, x_next], dim=-1).reshape(-1, self.data.shape[1]).detach()
+        n = rows.shape[0]
+        self.total += n
+        if n >= self.capacity:  # only the newest capacity rows survive
+            rows, n = rows[-self.capacity:], self.capacity
+        idx = (self.next + torch.arange(n, device=self.data.device)) % self.capacity
+        self.data[idx] = rows.to(self.data.dtype)
+        self.next = int((self.next + n) % self.capacity)
+        self.count = min(self.capacity, self.count + n)
+
+    def sample(self, batch: int, generator: torch.Generator | None = None):
+        if self.count == 0:
+            raise ValueError("replay buffer is empty")
+        i = torch.randint(0, self.count, (batch,), generator=generator).to(self.data.device)
+        return torch.split(self.data[i], self.widths, dim=-1)
+
+
+class OnlineFineTuner:
+    """Gradient steps on the State Net with one-step prediction losses: ``replay_fraction`` of each
+    batch from the replay buffer (z as recorded), the rest from the offline trajectories
+    (z = g(e)), so the model adapts without forgetting what it learnt offline."""
+
+    def __init__(self, model: ContextDynamics, offline: Trajectories | None, lr: float = 1e-4, batch: int = 1024,
+                 replay_fraction: float = 0.5, seed: int = 0):
+        self.model, self.offline, self.batch = model, offline, batch
+        self.replay_fraction = replay_fraction if offline is not None else 1.0
+        self.opt = torch.optim.Adam(model.state_net.parameters(), lr=lr)
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def update(self, replay: ReplayBuffer) -> float:
+        model = self.model
+        model.train()
+        n_new = max(1, int(round(self.batch * self.replay_fraction)))
+        x, u, z, x_next = replay.sample(n_new, self.generator)
+        loss = state_error(model, model.step(x, u, z), x_next).mean() * n_new
+        n_old = self.batch - n_new
+        if n_old > 0:
+            x0, uo, eo, target = sample_windows(self.offline, 1, n_old, self.generator)
+            with torch.no_grad():
+                zo = model.encode(eo[:, 0])
+            loss = loss + state_error(model, model.step(x0, uo[:, 0], zo), target[:, 0]).mean() * n_old
+        loss = loss / self.batch
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return float(loss.detach())
+
+
+def epsilon_action(planned: torch.Tensor, low: torch.Tensor, high: torch.Tensor, epsilon: float,
+                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per row, with probability epsilon a uniform random action in [low, high] instead of the
+    planner's. Returns (actions (B, nu), explored (B,) bool)."""
+    b = planned.shape[0]
+    explore = torch.rand(b, generator=generator).to(planned.device) < epsilon
+    random = low + (high - low) * torch.rand(planned.shape, generator=generator).to(planned.device)
+    return torch.where(explore[:, None], random, planned), explore
