@@ -36,11 +36,13 @@ def test_fine_tuning_reduces_the_error_on_new_dynamics():
     buf = ReplayBuffer(2048, 2, 1, 1)
     buf.add(x[:2048], u[:2048], torch.zeros(2048, 1), x[:2048] + 0.1 * (-x[:2048] + 3.0))
     z = torch.zeros(2048, 1)
-    before = float(state_error(model, model.step(x[2048:], u[2048:], z), x[2048:] + 0.1 * (-x[2048:] + 3.0)).mean())
+    with torch.no_grad():
+        before = float(state_error(model, model.step(x[2048:], u[2048:], z), x[2048:] + 0.1 * (-x[2048:] + 3.0)).mean())
     tuner = OnlineFineTuner(model, offline=None, lr=3e-3, batch=256)
     for _ in range(300):
         tuner.update(buf)
-    after = float(state_error(model, model.step(x[2048:], u[2048:], z), x[2048:] + 0.1 * (-x[2048:] + 3.0)).mean())
+    with torch.no_grad():
+        after = float(state_error(model, model.step(x[2048:], u[2048:], z), x[2048:] + 0.1 * (-x[2048:] + 3.0)).mean())
     assert after < 0.05 * before
 
 
