@@ -113,7 +113,8 @@ def collect(
             ids = trajectory_offset + r * worlds + np.arange(worlds)
             env.reset(world_seeds(seed, ids))
             for k in range(steps):
-                wp.launch(qk.uniform_random_actions, dim=worlds, inputs=[low_v, high_v, env.seed, k], outputs=[actions], device=env.device)
+                stream = k // scene.collect.action_hold_steps
+                wp.launch(qk.uniform_random_actions, dim=worlds, inputs=[low_v, high_v, env.seed, stream], outputs=[actions], device=env.device)
                 wp.copy(xs, env.x, dest_offset=k * env.x.size, count=env.x.size)
                 wp.copy(us, actions, dest_offset=k * actions.size, count=actions.size)
                 wp.copy(es, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
@@ -153,7 +154,7 @@ def collect(
             "substeps": scene.simulation.substeps,
             "layout": {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES),
                        "quaternion": "xyzw, body to world", "frames": "world ENU, body FLU"},
-            "random_actions": {"low": low.tolist(), "high": high.tolist()},
+            "random_actions": {"low": low.tolist(), "high": high.tolist(), "hold_steps": scene.collect.action_hold_steps},
             "shards": shards,
             "device": str(env.device),
             "collect_wall_time_s": time.perf_counter() - t0,

@@ -159,6 +159,7 @@ class CollectConfig:
     body_rate_max: float = field(metadata=check(non_negative, "rad/s per component"))
     thrust_ratio: tuple[float, float] = field(metadata=check(positive, "times the hover thrust"))
     rate_max: tuple[float, float, float] = field(metadata=check(non_negative, "rad/s"))
+    action_hold_steps: int = field(metadata=check(positive, "control steps each random action is held"))
     shard_transitions: int = field(metadata=check(positive, "transitions per dataset shard"))
 
 
