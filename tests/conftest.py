@@ -1,4 +1,8 @@
-"""Shared fixtures: every device-parametrised test runs on "cpu", and on "cuda:0" when there is one."""
+"""Shared fixtures: every device-parametrised test runs on "cpu", and on "cuda:0" when there is one.
+WPCANODE_TEST_DEVICES=cuda:0 (comma-separated) picks the devices instead, e.g. on a GPU machine
+whose Warp has no CPU compiler."""
+
+import os
 
 import numpy as np
 import pytest
@@ -7,7 +11,8 @@ import warp as wp
 wp.config.log_level = wp.LOG_WARNING
 wp.init()
 
-DEVICES = ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+DEVICES = os.environ.get("WPCANODE_TEST_DEVICES", "").split(",") if os.environ.get("WPCANODE_TEST_DEVICES") else (
+    ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
 
 
 @pytest.fixture(params=DEVICES)

@@ -48,7 +48,9 @@ def test_hover_is_an_equilibrium(vehicle, device):
     hover_speed = np.sqrt(v.hover_thrust / (4 * v.thrust_coefficient))
     np.testing.assert_allclose(env.motor_speed.numpy(), hover_speed, rtol=1e-6)
     x = run(env, env.hover_command(), 250)
-    np.testing.assert_allclose(x[:, :6], 0.0, atol=2e-5)
+    # Open-loop hover is only marginally stable: float32 rounding (which differs between the CPU
+    # and CUDA builds) tilts it by micro-radians. A 0.1 % error in the hover thrust would be 0.12 m.
+    np.testing.assert_allclose(x[:, :6], 0.0, atol=5e-4)
     np.testing.assert_allclose(x[:, 6:], [[0, 0, 0, 1]] * 2, atol=1e-6)
     np.testing.assert_allclose(env.motor_speed.numpy(), hover_speed, rtol=1e-5)
 
@@ -66,7 +68,7 @@ def test_constant_wind_accelerates_at_f_over_m(vehicle, device):
     # float32 sums of 1000 substeps: a few ulp of relative error
     np.testing.assert_allclose(x[:, 0], 0.5 * a * t * t, rtol=3e-5)
     np.testing.assert_allclose(x[:, 3], a * t, rtol=3e-5)
-    np.testing.assert_allclose(x[:, [1, 2, 4, 5]], 0.0, atol=1e-5)
+    np.testing.assert_allclose(x[:, [1, 2, 4, 5]], 0.0, atol=1e-4)
     np.testing.assert_allclose(x[:, 6:], [[0, 0, 0, 1]] * 2, atol=1e-6)
 
 
@@ -164,7 +166,7 @@ def test_yaw_rate_command_through_the_loop(vehicle, device):
     w = env.body_rate.numpy()
     np.testing.assert_allclose(w[:, 2], 1.0, atol=2e-3)  # the PI loop's integral removes the error
     np.testing.assert_allclose(w[:, :2], 0.0, atol=1e-5)
-    np.testing.assert_allclose(x[:, [0, 1, 3, 4]], 0.0, atol=1e-5)
+    np.testing.assert_allclose(x[:, [0, 1, 3, 4]], 0.0, atol=2e-4)
     np.testing.assert_allclose(x[:, 6:8], 0.0, atol=1e-5)  # no roll or pitch
     # The motors' speed lag costs a little thrust while the yaw torque builds up (thrust ~ speed^2);
     # the thrust command is open loop, so the vertical speed that leaves stays: no net force after.

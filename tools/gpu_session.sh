@@ -6,14 +6,17 @@
 #   bench-sim   wpcanode bench sim on cuda:0 (JSON + log)
 #   tests       the test suite, which adds cuda:0 to every device-parametrised test
 set -uo pipefail
+repo=$PWD
 rm -rf /tmp/wpc && mkdir -p /tmp/wpc
 cp -r wpcanode /tmp/wpc/wpcanode && cp -r kernels /tmp/wpc/wpcanode/kernels && cp -r scenes /tmp/wpc/wpcanode/scenes
 export PYTHONPATH=/tmp/wpc:/tmp/site PYTHONUNBUFFERED=1
+cd /tmp  # not the repo root, whose wpcanode/ lacks the kernels and scenes subpackages
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv | tee "$OUT/gpu.txt"
 for step in "$@"; do
   case $step in
     bench-sim) python3 -m wpcanode.cli bench sim --device cuda:0 --json "$OUT/bench_sim_gpu.json" 2>&1 | tee "$OUT/bench_sim_gpu.log" ;;
-    tests) python3 -m pytest -q -p no:cacheprovider tests 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
+    # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there.
+    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "cuda" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;
   esac
 done
