@@ -14,7 +14,7 @@ force the next step will apply (the paper's e_k for the state x_k).
 
 import warp as wp
 
-from .winds import WIND_PARAM_WIDTH, WIND_UNIFORM_CONSTANT, wind_force
+from .winds import WIND_UNIFORM_CONSTANT, wind_force
 
 wp.set_module_options({"enable_backward": False})
 

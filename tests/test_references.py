@@ -60,7 +60,7 @@ def test_newton_lockstep_agrees_over_seconds(task, device):
     newton_quad.sync_from_env()
     wind = wp.zeros((n, 3), dtype=float, device=device)
     travelled = 0.0
-    for k in range(env.max_steps):
+    for _ in range(env.max_steps):
         tasks.write_reference(env.step_count)
         wp.copy(wind, env.privileged)
         before = env.x.numpy()[:, :3].copy()

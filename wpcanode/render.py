@@ -14,7 +14,7 @@ from .scene import VehicleConfig
 def write_usd(path: str | Path, rollout: Rollout, vehicle: VehicleConfig, max_vehicles: int = 64) -> Path:
     """One animated Xform per episode (body box + four rotor discs at the motor positions), each
     episode's path and the reference path as curves. Z up, metres, one time code per control step."""
-    from pxr import Gf, Sdf, Usd, UsdGeom
+    from pxr import Gf, Usd, UsdGeom
 
     def write(tmp: Path) -> None:
         # usd-core picks the file format from the extension: stage at a .usda name, then move.

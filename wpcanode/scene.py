@@ -184,9 +184,6 @@ class QuadrotorScene:
         r = np.array(c.rate_max)
         return np.array([c.thrust_ratio[0] * h, *(-r)]), np.array([c.thrust_ratio[1] * h, *r])
 
-    def replace_vehicle(self, vehicle: VehicleConfig) -> "QuadrotorScene":
-        return dataclasses.replace(self, vehicle=vehicle)
-
 
 def scenes_dir() -> Path:
     return Path(str(resources.files("wpcanode.scenes")))
