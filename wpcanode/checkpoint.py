@@ -5,7 +5,6 @@ loading rejects a corrupt, mismatched or foreign file with one line."""
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import torch
@@ -14,7 +13,7 @@ from safetensors.torch import load_file, save_file
 
 from . import __version__
 from .config import ConfigError, from_dict
-from .fileio import atomic_write, sha256_file, write_json
+from .fileio import atomic_write, read_format_json, sha256_file, write_json
 from .models import ContextDynamics, Layout, ModelConfig
 
 FORMAT = "wpcanode-checkpoint"
@@ -55,12 +54,7 @@ def load_checkpoint(path: str | Path, layout: Layout | None = None, dt: float | 
     for p in (meta_path, weights_path):
         if not p.exists():
             raise CheckpointError(f"{p}: missing; expected a checkpoint written by 'wpcanode train'")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise CheckpointError(f"{meta_path}: not valid JSON ({err})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{meta_path}: format {meta.get('format') if isinstance(meta, dict) else None!r}; expected {FORMAT!r} version {FORMAT_VERSION}")
+    meta = read_format_json(meta_path, FORMAT, FORMAT_VERSION, CheckpointError)
     if sha256_file(weights_path) != meta.get("weights_sha256"):
         raise CheckpointError(f"{weights_path}: sha256 differs from {META}; the weights are corrupt or were replaced")
     try:

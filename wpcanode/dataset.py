@@ -10,7 +10,6 @@ only once complete (it is built under a temporary name and renamed).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ from safetensors.numpy import load_file, save_file
 
 from . import __version__
 from .config import ConfigError
-from .fileio import sha256_file, staged_directory, write_json
+from .fileio import read_format_json, sha256_file, staged_directory, write_json
 from .kernels import quadrotor as qk
 from .progress import Progress
 from .quadrotor import ACTION_NAMES, PRIVILEGED_NAMES, STATE_NAMES, QuadrotorEnv, world_seeds
@@ -172,14 +171,7 @@ def read_manifest(path: str | Path) -> dict:
         raise DatasetError(f"{path}: no such dataset directory")
     if not mpath.exists():
         raise DatasetError(f"{mpath}: missing; expected a dataset written by 'wpcanode collect'")
-    try:
-        manifest = json.loads(mpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{mpath}: not valid JSON ({err})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise DatasetError(f"{mpath}: format = {manifest.get('format') if isinstance(manifest, dict) else None!r}; expected {FORMAT!r}")
-    if manifest.get("format_version") != FORMAT_VERSION:
-        raise DatasetError(f"{mpath}: format_version = {manifest.get('format_version')!r}; expected {FORMAT_VERSION}")
+    manifest = read_format_json(mpath, FORMAT, FORMAT_VERSION, DatasetError)
     layout = manifest.get("layout", {})
     expected = {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES)}
     for key, names in expected.items():

@@ -93,3 +93,16 @@ def sha256_file(path: str | Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def read_format_json(path: Path, fmt: str, version: int, error: type[Exception]) -> dict:
+    """Read a JSON file that names its format; raise ``error`` with one line if it is not JSON or
+    is not (fmt, version)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise error(f"{path}: not valid JSON ({err})") from None
+    found = (data.get("format"), data.get("format_version")) if isinstance(data, dict) else (None, None)
+    if found != (fmt, version):
+        raise error(f"{path}: format {found[0]!r} version {found[1]!r}; expected {fmt!r} version {version}")
+    return data
