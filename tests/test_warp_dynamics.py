@@ -1,0 +1,67 @@
+"""The State Net fused with its integrator in a Warp tile kernel against the torch model, on the
+same weights and inputs (fp32, ~1e-5 relative), for every integrator, both model kinds, several
+widths and activations, and batches from 1 upwards."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from wpcanode.models import ContextDynamics, Layout, ModelConfig
+from wpcanode.warp_dynamics import WarpStateNet
+
+QUAD = Layout(("px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw"), ("thrust", "wx", "wy", "wz"),
+              ("wind_fx", "wind_fy", "wind_fz"), quaternion=(6, 10), position=(0, 3))
+CASES = [
+    ("node", "euler", "tanh", (128, 128, 128), False),  # the paper's setting
+    ("node", "rk4", "silu", (16, 24, 16), True),
+    ("node", "midpoint", "relu", (64, 64), False),
+    ("mlp", "euler", "elu", (32,), False),
+]
+
+
+def random_model(kind, integrator, activation, hidden, use_position, seed=0):
+    torch.manual_seed(seed)
+    model = ContextDynamics(ModelConfig(kind=kind, integrator=integrator, activation=activation, hidden=hidden,
+                                        latent_dim=6, use_position=use_position, history=24), QUAD, 0.02)
+    with torch.no_grad():  # normalisers away from identity so that every term is exercised
+        for name in ("x", "u", "out"):
+            getattr(model, f"{name}_mean").normal_(0, 0.3)
+            getattr(model, f"{name}_std").uniform_(0.5, 2.0)
+    return model
+
+
+def inputs(n, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, 10, generator=g)
+    x[:, 6:] /= x[:, 6:].norm(dim=1, keepdim=True)
+    return x, torch.randn(n, 4, generator=g), torch.randn(n, 6, generator=g)
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}-{len(c[3])}x{c[3][0]}")
+def test_warp_state_net_matches_torch(case, device):
+    model = random_model(*case)
+    net = WarpStateNet(model, device)
+    sizes = (1, 7, 300) if device == "cpu" else (1, 7, 1000, 100_000)
+    for n in sizes:
+        x, u, z = inputs(n)
+        ref = model.step(x, u, z).detach().numpy()
+        out = net.step(*(wp.array(a.numpy(), dtype=float, device=device) for a in (x, u, z))).numpy()
+        np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+        np.testing.assert_allclose(np.linalg.norm(out[:, 6:], axis=1), 1.0, atol=1e-6)
+
+
+def test_warp_rollout_stays_with_torch(device):
+    """Fifty autoregressive steps: the fp32 rounding of the two implementations stays small."""
+    model = random_model("node", "euler", "tanh", (64, 64), False)
+    net = WarpStateNet(model, device)
+    x, _, z = inputs(16)
+    u = torch.randn(50, 16, 4, generator=torch.Generator().manual_seed(3))
+    xw = wp.array(x.numpy(), dtype=float, device=device)
+    zw = wp.array(z.numpy(), dtype=float, device=device)
+    with torch.no_grad():
+        xt = x
+        for k in range(50):
+            xt = model.step(xt, u[k], z)
+            xw = net.step(xw, wp.array(u[k].numpy(), dtype=float, device=device), zw)
+    np.testing.assert_allclose(xw.numpy(), xt.numpy(), rtol=1e-4, atol=1e-4 * np.abs(xt.numpy()).max())
