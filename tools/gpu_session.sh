@@ -4,7 +4,8 @@
 # installs (wpcanode/, kernels/ -> wpcanode/kernels, scenes/ -> wpcanode/scenes) under /tmp/wpc, then
 # runs the named steps, writing everything under $OUT.   Usage: tools/gpu_session.sh STEP...
 #   bench-sim   wpcanode bench sim on cuda:0 (JSON + log)
-#   tests       the test suite, which adds cuda:0 to every device-parametrised test
+#   bench-train tools/bench_train.py on cuda:0 (Phase 1 training throughput, JSON + log)
+#   tests       the device-parametrised tests on cuda:0
 set -uo pipefail
 repo=$PWD
 rm -rf /tmp/wpc && mkdir -p /tmp/wpc
@@ -15,6 +16,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv |
 for step in "$@"; do
   case $step in
     bench-sim) python3 -m wpcanode.cli bench sim --device cuda:0 --json "$OUT/bench_sim_gpu.json" 2>&1 | tee "$OUT/bench_sim_gpu.log" ;;
+    bench-train) python3 "$repo/tools/bench_train.py" --device cuda:0 --json "$OUT/bench_train_gpu.json" 2>&1 | tee "$OUT/bench_train_gpu.log" ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there.
     tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "cuda" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;

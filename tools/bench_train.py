@@ -1,0 +1,91 @@
+#!/usr/bin/env python3
+"""Phase 1 training throughput: transition-steps per second (batch x horizon per optimiser step)
+of the autoregressive H-step loss, for a model config and a few (batch, horizon) pairs, on one
+device; the dataset is collected on the spot (Warp world on the same device). JSON output.
+
+    python tools/bench_train.py --device cuda:0 --json bench_train_gpu.json
+    python tools/bench_train.py --device cpu --config quadrotor-small --pairs 512x1,512x10 --json bench_train_cpu.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import tempfile
+import time
+
+import torch
+import warp as wp
+
+from wpcanode.dataset import collect, load_dataset
+from wpcanode.fileio import write_json
+from wpcanode.models import ContextDynamics, state_error
+from wpcanode.scene import load_scene
+from wpcanode.train_job import layout_from_manifest, load_train_config
+from wpcanode.training import sample_windows, trajectories_from
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--config", default="quadrotor")
+    p.add_argument("--pairs", default="8192x1,8192x10,8192x25,32768x25", help="batch x horizon pairs")
+    p.add_argument("--trajectories", type=int, default=20000)
+    p.add_argument("--steps", type=int, default=20, help="optimiser steps timed per pair")
+    p.add_argument("--json", required=True)
+    args = p.parse_args()
+    wp.config.log_level = wp.LOG_WARNING
+    dev = torch.device(args.device)
+    warp_dev = "cpu" if dev.type == "cpu" else f"cuda:{dev.index or 0}"
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        collect(load_scene(), f"{tmp}/d", worlds=min(args.trajectories, 65536), trajectories=args.trajectories, device=warp_dev, progress=False)
+        collect_s = time.perf_counter() - t0
+        data = load_dataset(f"{tmp}/d")
+    traj = trajectories_from(data).to(dev)
+    cfg = load_train_config(args.config)
+    model = ContextDynamics(cfg.model, layout_from_manifest(data.manifest), data.dt).to(dev)
+    s = traj.steps
+    model.fit_normalisation(traj.X[:, :s].reshape(-1, model.nx), traj.U.reshape(-1, model.nu), traj.E.reshape(-1, model.ne), traj.X[:, 1:].reshape(-1, model.nx))
+    opt = torch.optim.AdamW(list(model.state_net.parameters()) + list(model.encoder.parameters()), lr=1e-3)
+    g = torch.Generator().manual_seed(0)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    rows = []
+    for pair in args.pairs.split(","):
+        batch, horizon = (int(v) for v in pair.split("x"))
+
+        def step():
+            x0, u, e, target = sample_windows(traj, horizon, batch, g)
+            loss = state_error(model, model.rollout(x0, u, model.encode(e)), target).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        step()
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(args.steps):
+            step()
+        sync()
+        sec = (time.perf_counter() - t0) / args.steps
+        rows.append({"batch": batch, "horizon": horizon, "seconds_per_step": sec, "transition_steps_per_s": batch * horizon / sec})
+        print(f"batch {batch:6d} H {horizon:3d}: {1e3 * sec:8.2f} ms/step, {batch * horizon / sec:.3e} transition-steps/s", flush=True)
+    report = {
+        "benchmark": "train-phase1-throughput",
+        "device": str(dev),
+        "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else platform.processor() or platform.machine(),
+        "config": args.config,
+        "model": {"hidden": list(cfg.model.hidden), "activation": cfg.model.activation, "integrator": cfg.model.integrator, "kind": cfg.model.kind},
+        "transitions": len(data),
+        "collect_seconds": collect_s,
+        "implementation": "torch eager, AdamW, autoregressive rollout loss (wpcanode.training)",
+        "results": rows,
+        "torch_version": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+    }
+    write_json(args.json, report)
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
