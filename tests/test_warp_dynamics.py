@@ -65,3 +65,20 @@ def test_warp_rollout_stays_with_torch(device):
             xt = model.step(xt, u[k], z)
             xw = net.step(xw, wp.array(u[k].numpy(), dtype=float, device=device), zw)
     np.testing.assert_allclose(xw.numpy(), xt.numpy(), rtol=1e-4, atol=1e-4 * np.abs(xt.numpy()).max())
+
+
+@pytest.mark.parametrize("history, channels", [(50, 64), (24, 8)])
+def test_warp_adaptive_module_matches_torch(history, channels, device):
+    from wpcanode.warp_dynamics import WarpAdaptiveModule
+
+    torch.manual_seed(2)
+    model = ContextDynamics(ModelConfig(latent_dim=6, history=history, adaptive_channels=channels, adaptive_hidden=(32, 32)), QUAD, 0.02)
+    with torch.no_grad():
+        for name in ("x", "u"):
+            getattr(model, f"{name}_mean").normal_(0, 0.3)
+            getattr(model, f"{name}_std").uniform_(0.5, 2.0)
+    e = 5
+    hist = torch.randn(e, history, 14, generator=torch.Generator().manual_seed(4))
+    ref = model.adapt(hist).detach().numpy()
+    out = WarpAdaptiveModule(model, e, device).adapt(wp.array(hist.numpy(), dtype=float, device=device)).numpy()
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())

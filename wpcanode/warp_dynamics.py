@@ -1,5 +1,6 @@
-"""The same trained weights inside Warp kernels: ``WarpStateNet`` evaluates a ContextDynamics'
-State Net fused with its integrator (kernels/node.py) on any Warp device, from device arrays."""
+"""The same trained weights inside Warp kernels, from device arrays on any Warp device:
+``WarpStateNet`` evaluates a ContextDynamics' State Net fused with its integrator (kernels/node.py),
+``WarpAdaptiveModule`` its adaptive module h (kernels/adaptive.py)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from .kernels import adaptive as nk_adaptive
 from .kernels import node as nk
 from .models import ContextDynamics
 
@@ -57,3 +59,47 @@ class WarpStateNet:
             inputs=[self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt, n, x, u, z], outputs=[out],
         )
         return out
+
+
+class WarpAdaptiveModule:
+    """z~ = h(history) of ``model`` in Warp kernels for E environments: history (E, M, nx + nu)
+    oldest first -> z (E, nz). Buffers are sized for ``num_envs`` on first use."""
+
+    def __init__(self, model: ContextDynamics, num_envs: int, device=None):
+        self.device = dev = wp.get_device(device)
+        self.num_envs = num_envs
+        a = model.adaptive
+        mean = torch.cat([model.x_mean, model.u_mean]).detach().cpu().numpy()
+        std = torch.cat([model.x_std, model.u_std]).detach().cpu().numpy()
+        self.mean = wp.array(mean, dtype=float, device=dev)
+        self.std = wp.array(std, dtype=float, device=dev)
+        channels, length = len(mean), model.config.history
+        self.inp = wp.zeros((num_envs, channels, length), dtype=float, device=dev)
+        self.convs = []
+        for m in a.conv:
+            if isinstance(m, torch.nn.Conv1d):
+                length = (length - m.kernel_size[0]) // m.stride[0] + 1
+                out = wp.zeros((num_envs, m.out_channels, length), dtype=float, device=dev)
+                self.convs.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=dev),
+                                   wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=dev), m.stride[0], out))
+        linears = [m for m in a.head if isinstance(m, torch.nn.Linear)]
+        self.dense = []
+        for j, m in enumerate(linears):
+            act = int(nk_adaptive.ACT_RELU) if j < len(linears) - 1 else int(nk_adaptive.ACT_NONE)
+            self.dense.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=dev),
+                               wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=dev), act,
+                               wp.zeros((num_envs, m.out_features), dtype=float, device=dev)))
+
+    def adapt(self, history: wp.array) -> wp.array:
+        """history (E, M, nx + nu) -> z~ (E, nz), a view of an internal buffer (no allocation)."""
+        e = self.num_envs
+        wp.launch(nk_adaptive.normalise_history, dim=history.shape, inputs=[self.mean, self.std, history], outputs=[self.inp], device=self.device)
+        h = self.inp
+        for weight, bias, stride, out in self.convs:
+            wp.launch(nk_adaptive.conv1d_relu, dim=out.shape, inputs=[weight, bias, stride, h], outputs=[out], device=self.device)
+            h = out
+        h = h.reshape((e, h.shape[1] * h.shape[2]))  # torch's flatten(1) of (E, C, L)
+        for weight, bias, act, out in self.dense:
+            wp.launch(nk_adaptive.dense, dim=out.shape, inputs=[weight, bias, act, h], outputs=[out], device=self.device)
+            h = out
+        return h

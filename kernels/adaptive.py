@@ -1,0 +1,65 @@
+"""Warp inference of the adaptive module h (1-D CNN over the (x, u) history, then an MLP): one
+thread per output element, generic over widths (runtime shapes), so a checkpoint of any size runs
+without a new compile. Layouts follow torch: activations (E, C, L), conv weights (C_out, C_in, K)."""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+ACT_NONE = wp.constant(0)
+ACT_RELU = wp.constant(1)
+
+
+@wp.kernel
+def normalise_history(
+    # Model:
+    mean: wp.array(dtype=float),
+    std: wp.array(dtype=float),
+    # Data in:
+    history: wp.array3d(dtype=float),  # (E, M, C) oldest first
+    # Data out:
+    out: wp.array3d(dtype=float),  # (E, C, M)
+):
+    e, m, c = wp.tid()
+    out[e, c, m] = (history[e, m, c] - mean[c]) / std[c]
+
+
+@wp.kernel
+def conv1d_relu(
+    # Model:
+    weight: wp.array3d(dtype=float),
+    bias: wp.array(dtype=float),
+    stride: int,
+    # Data in:
+    inp: wp.array3d(dtype=float),
+    # Data out:
+    out: wp.array3d(dtype=float),
+):
+    """out[e, o, t] = relu(bias[o] + sum_{c, k} weight[o, c, k] inp[e, c, t * stride + k])."""
+    e, o, t = wp.tid()
+    acc = bias[o]
+    for c in range(weight.shape[1]):
+        for k in range(weight.shape[2]):
+            acc += weight[o, c, k] * inp[e, c, t * stride + k]
+    out[e, o, t] = wp.max(acc, 0.0)
+
+
+@wp.kernel
+def dense(
+    # Model:
+    weight: wp.array2d(dtype=float),
+    bias: wp.array(dtype=float),
+    activation: int,
+    # Data in:
+    inp: wp.array2d(dtype=float),
+    # Data out:
+    out: wp.array2d(dtype=float),
+):
+    """out[e, o] = act(bias[o] + weight[o, :] . inp[e, :])."""
+    e, o = wp.tid()
+    acc = bias[o]
+    for i in range(weight.shape[1]):
+        acc += weight[o, i] * inp[e, i]
+    if activation == ACT_RELU:
+        acc = wp.max(acc, 0.0)
+    out[e, o] = acc
