@@ -1,0 +1,88 @@
+#!/usr/bin/env python3
+"""The paper's dynamics comparison as open-loop prediction error, one command end to end:
+collect training data (random actions, training winds), train NODE and MLP through both phases,
+collect held-out trajectories under winds inside and outside the training range, and report
+position / attitude error at 1, 10, 25 and 50 steps for Ours (Phase 1), Ours (Phase 2),
+Fixed NODE, MLP (Phase 1) and MLP (Phase 2). Prints a markdown table, writes JSON.
+
+    python tools/prediction_table.py --out runs/pred --config quadrotor-small --device cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+import warp as wp
+
+from wpcanode.checkpoint import load_checkpoint
+from wpcanode.dataset import collect, load_dataset
+from wpcanode.fileio import write_json
+from wpcanode.scene import load_scene
+from wpcanode.train_job import load_train_config, run_training
+from wpcanode.training import open_loop_errors, trajectories_from
+
+TEST_WINDS = ["train", "constant:2.0", "sinusoid", "fan"]
+ROWS = [("Ours (Phase 1)", "node", 1, "privileged"), ("Ours (Phase 2)", "node", 2, "adaptive"), ("Fixed NODE", "node", 1, "fixed"),
+        ("MLP (Phase 1)", "mlp", 1, "privileged"), ("MLP (Phase 2)", "mlp", 2, "adaptive")]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, help="new run directory (data, checkpoints, table)")
+    p.add_argument("--config", default="quadrotor-small")
+    p.add_argument("--set", action="append", default=[], help="training config override (both models)")
+    p.add_argument("--train-trajectories", type=int, default=6000)
+    p.add_argument("--test-trajectories", type=int, default=500)
+    p.add_argument("--device", default="cpu", help="torch and Warp device")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    wp.config.log_level = wp.LOG_WARNING
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=False)
+    warp_dev = "cpu" if args.device == "cpu" else args.device
+    scene = load_scene()
+    collect(scene, out / "data-train", worlds=min(args.train_trajectories, 65536), trajectories=args.train_trajectories,
+            wind="train", seed=args.seed, device=warp_dev, progress=False)
+    ckpt = {}
+    final = load_train_config(args.config, args.set).phase1.final_horizon
+    for kind in ("node", "mlp"):
+        # The paper's MLP ablation: discrete-time, trained over a fixed horizon (no curriculum).
+        over = [*args.set, f"model.kind={kind}"] + ([f"phase1.curriculum=[[0, {final}]]"] if kind == "mlp" else [])
+        for phase in (1, 2):
+            path = out / f"{kind}-phase{phase}"
+            run_training(phase, str(out / "data-train"), str(path), args.config, over,
+                         init=str(out / f"{kind}-phase1") if phase == 2 else None, device=args.device, echo=lambda *_: None)
+            ckpt[(kind, phase)] = load_checkpoint(path, device=args.device)[0]
+            print(f"trained {kind} phase {phase}", flush=True)
+    results = {}
+    for i, wind in enumerate(TEST_WINDS):
+        d = out / f"data-test-{wind.replace(':', '_')}"
+        collect(scene, d, worlds=min(args.test_trajectories, 65536), trajectories=args.test_trajectories, wind=wind,
+                seed=10_000 + args.seed + i, device=warp_dev, progress=False)
+        traj = trajectories_from(load_dataset(d)).to(args.device)
+        results[wind] = {name: open_loop_errors(ckpt[(kind, phase)], traj, latent=latent) for name, kind, phase, latent in ROWS}
+    table = markdown(results)
+    print(table)
+    (out / "table.md").write_text(table + "\n")
+    write_json(out / "prediction_table.json", {"config": args.config, "overrides": args.set, "train_trajectories": args.train_trajectories,
+                                               "test_trajectories": args.test_trajectories, "device": args.device, "torch_version": torch.__version__,
+                                               "results": results})
+
+
+def markdown(results: dict) -> str:
+    horizons = ["1", "10", "25", "50"]
+    lines = []
+    for wind, rows in results.items():
+        lines.append(f"\n**wind {wind}**: position error (m) / attitude error (deg) after H steps\n")
+        lines.append("| model | " + " | ".join(f"H = {h}" for h in horizons) + " |")
+        lines.append("| --- |" + " --- |" * len(horizons))
+        for name, errs in rows.items():
+            cells = [f"{errs[h]['position_m']:.4f} / {errs[h]['attitude_deg']:.2f}" if h in errs else "-" for h in horizons]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
