@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value, e.g. phase1.epochs=5")
     p.add_argument("--init", default=None, help="Phase 2: the Phase 1 checkpoint directory")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:N)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = sub.add_parser("eval", help="closed-loop evaluation of every episode of a condition in parallel")
     _eval_args(p)
@@ -134,7 +135,7 @@ def cmd_collect(args) -> int:
 def cmd_train(args) -> int:
     from .train_job import run_training
 
-    summary = run_training(args.phase, args.data, args.out, args.config, args.set, args.init, args.device)
+    summary = run_training(args.phase, args.data, args.out, args.config, args.set, args.init, args.device, progress=not args.quiet)
     print(f"wrote {args.out}: Phase {args.phase} checkpoint, metrics.jsonl, summary.json, losses.png "
           f"({summary['epochs_run']} epochs, {summary['train_wall_time_s']:.1f} s)")
     return 0

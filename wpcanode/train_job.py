@@ -52,7 +52,7 @@ def layout_from_manifest(manifest: dict) -> Layout:
 
 
 def run_training(phase: int, data: str, out: str, config: str = "quadrotor", overrides: list[str] | None = None,
-                 init: str | None = None, device: str = "cpu", echo=print) -> dict:
+                 init: str | None = None, device: str = "cpu", echo=print, progress: bool = False) -> dict:
     if phase not in (1, 2):
         raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
     if phase == 2 and not init:
@@ -79,7 +79,7 @@ def run_training(phase: int, data: str, out: str, config: str = "quadrotor", ove
         log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r)))
         t0 = time.perf_counter()
         try:
-            result = (train_phase1 if phase == 1 else train_phase2)(model, train, val, phase_cfg, log=log)
+            result = (train_phase1 if phase == 1 else train_phase2)(model, train, val, phase_cfg, log=log, progress=progress)
         finally:
             log.close()
         wall = time.perf_counter() - t0

@@ -24,6 +24,7 @@ import torch
 from .config import ConfigError, check, positive, unit_interval
 from .dataset import Dataset
 from .models import ContextDynamics, state_error
+from .progress import Progress
 
 
 @dataclass(frozen=True)
@@ -165,10 +166,11 @@ def open_loop_errors(model: ContextDynamics, traj: Trajectories, horizons=(1, 10
     return out
 
 
-def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Callable, log: Callable, phase: int) -> dict:
+def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Callable, log: Callable, phase: int, progress: bool) -> dict:
     """The shared epoch loop: cosine LR, gradient clipping, early stopping at the final horizon,
-    the best weights restored at the end."""
+    the best weights restored at the end; a progress bar over all batches on stderr."""
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    bar = Progress(cfg.epochs * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
     best, best_state, since_best, history = math.inf, None, 0, []
     for epoch in range(cfg.epochs):
         horizon = cfg.horizon(epoch) if phase == 1 else 0
@@ -183,6 +185,7 @@ def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Calla
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
             total += float(loss.detach())
+            bar.update()
         v = val_loss(horizon)
         row = {"phase": phase, "epoch": epoch, "horizon": horizon, "lr": cfg.lr_at(epoch, cfg.batches_per_epoch),
                "train_loss": total / cfg.batches_per_epoch, "val_loss": v, "epoch_time_s": time.perf_counter() - t0}
@@ -201,7 +204,7 @@ def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Calla
     return {"best_val_loss": best, "epochs_run": len(history), "history": history}
 
 
-def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print) -> dict:
+def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False) -> dict:
     """Phase 1: g and f end to end with the horizon curriculum."""
     if cfg.final_horizon > train.steps:
         raise ConfigError(f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps")
@@ -222,7 +225,7 @@ def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories,
         x0, u, e, target = val_batches[horizon]
         return float(state_error(model, model.rollout(x0, u, model.encode(e)), target).mean())
 
-    return _loop(model, params, cfg, batch_loss, val_loss, log, phase=1)
+    return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress)
 
 
 def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator):
@@ -234,7 +237,7 @@ def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torc
     return history_windows(model, traj, t, k), z
 
 
-def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print) -> dict:
+def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False) -> dict:
     """Phase 2: f and g frozen; h regresses z~ onto z = g(e)."""
     for p in list(model.state_net.parameters()) + list(model.encoder.parameters()):
         p.requires_grad_(False)
@@ -253,7 +256,7 @@ def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories,
         model.eval()
         return float(torch.nn.functional.mse_loss(model.adapt(val_hist), val_z))
 
-    return _loop(model, params, cfg, batch_loss, val_loss, log, phase=2)
+    return _loop(model, params, cfg, batch_loss, val_loss, log, 2, progress)
 
 
 def jsonl_logger(path, echo: Callable | None = None) -> Callable:
