@@ -31,6 +31,10 @@ def test_round_trip_and_layout(dataset_dir, scene):
     # within a trajectory, x_next is the next x; the wind is constant per episode, in [-1, 1] N along x
     same = d.trajectory_id[1:] == d.trajectory_id[:-1]
     np.testing.assert_array_equal(d.x_next[:-1][same], d.x[1:][same])
+    np.testing.assert_array_equal(d.body_rate_next[:-1][same], d.body_rate[1:][same])
+    # the measured rates follow the commanded ones (rate loop): they move towards the command
+    toward = np.sum((d.body_rate_next - d.body_rate) * (d.u[:, 1:] - d.body_rate), axis=1)
+    assert (toward > 0).mean() > 0.8
     for t in range(40):
         e = d.e[d.trajectory_id == t]
         assert np.all(e == e[0]) and -1 <= e[0, 0] <= 1 and np.all(e[:, 1:] == 0)
@@ -43,7 +47,7 @@ def test_data_do_not_depend_on_the_number_of_worlds(dataset_dir, scene, tmp_path
     other = tmp_path / "other"
     collect(scene, other, worlds=7, trajectories=40, steps=50, wind="train", seed=3, device="cpu", progress=False)
     a, b = load_dataset(dataset_dir), load_dataset(other)
-    for key in ("x", "u", "x_next", "e", "trajectory_id", "step"):
+    for key in ("x", "u", "x_next", "e", "body_rate", "body_rate_next", "trajectory_id", "step"):
         np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
 
 

@@ -1,8 +1,9 @@
 """Transition datasets: random initial states and i.i.d. random actions, fixed-length trajectories
 of E parallel worlds, written as safetensors shards with a JSON manifest (no pickle).
 
-Each shard holds, per transition: x (N, 10), u (N, 4), x_next (N, 10), e (N, 3),
-trajectory_id (N,) int64 and step (N,) int32, sorted by (trajectory, step). The manifest records
+Each shard holds, per transition: x (N, 10), u (N, 4), x_next (N, 10), e (N, 3), the measured
+body rates before and after (N, 3) each, trajectory_id (N,) int64 and step (N,) int32, sorted by
+(trajectory, step). The manifest records
 the layout, dt, scene, vehicle, wind, seeds and every shard's sha256. A dataset directory appears
 only once complete (it is built under a temporary name and renamed).
 """
@@ -30,8 +31,10 @@ from .scene import QuadrotorScene
 
 FORMAT = "wpcanode-dataset"
 FORMAT_VERSION = 1
+BODY_RATE_NAMES = ("rate_x", "rate_y", "rate_z")  # measured body rates (rad/s, FLU): not in the paper's model state
 FIELDS = {"x": (np.float32, len(STATE_NAMES)), "u": (np.float32, len(ACTION_NAMES)), "x_next": (np.float32, len(STATE_NAMES)),
-          "e": (np.float32, len(PRIVILEGED_NAMES)), "trajectory_id": (np.int64, None), "step": (np.int32, None)}
+          "e": (np.float32, len(PRIVILEGED_NAMES)), "body_rate": (np.float32, 3), "body_rate_next": (np.float32, 3),
+          "trajectory_id": (np.int64, None), "step": (np.int32, None)}
 MANIFEST = "manifest.json"
 
 
@@ -46,6 +49,8 @@ class Dataset:
     u: np.ndarray
     x_next: np.ndarray
     e: np.ndarray
+    body_rate: np.ndarray
+    body_rate_next: np.ndarray
     trajectory_id: np.ndarray
     step: np.ndarray
 
@@ -85,6 +90,7 @@ def collect(
     xs = wp.zeros((steps + 1, worlds, qk.STATE_WIDTH), dtype=float, device=env.device)
     us = wp.zeros((steps, worlds, qk.ACTION_WIDTH), dtype=float, device=env.device)
     es = wp.zeros((steps, worlds, qk.PRIVILEGED_WIDTH), dtype=float, device=env.device)
+    ws = wp.zeros((steps + 1, worlds), dtype=wp.vec3, device=env.device)
     bad = int(qk.STATUS_OUT_OF_BOUNDS) | int(qk.STATUS_NONFINITE_STATE)
     shard_size = scene.collect.shard_transitions
     rounds = math.ceil(trajectories / worlds)
@@ -117,18 +123,23 @@ def collect(
                 wp.copy(xs, env.x, dest_offset=k * env.x.size, count=env.x.size)
                 wp.copy(us, actions, dest_offset=k * actions.size, count=actions.size)
                 wp.copy(es, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
+                wp.copy(ws, env.body_rate, dest_offset=k * worlds, count=worlds)
                 env.step(actions)
             wp.copy(xs, env.x, dest_offset=steps * env.x.size, count=env.x.size)
+            wp.copy(ws, env.body_rate, dest_offset=steps * worlds, count=worlds)
             n = min(worlds, trajectories - r * worlds)
             keep = (env.status.numpy()[:n] & bad) == 0
             dropped += int(n - keep.sum())
             x_all, u_all, e_all = xs.numpy()[:, :n][:, keep], us.numpy()[:, :n][:, keep], es.numpy()[:, :n][:, keep]
+            w_all = ws.numpy()[:, :n][:, keep]
             m = int(keep.sum())
             # (steps, m, w) -> (m * steps, w), ordered by trajectory then step.
             pending["x"].append(x_all[:-1].transpose(1, 0, 2).reshape(-1, qk.STATE_WIDTH))
             pending["x_next"].append(x_all[1:].transpose(1, 0, 2).reshape(-1, qk.STATE_WIDTH))
             pending["u"].append(u_all.transpose(1, 0, 2).reshape(-1, qk.ACTION_WIDTH))
             pending["e"].append(e_all.transpose(1, 0, 2).reshape(-1, qk.PRIVILEGED_WIDTH))
+            pending["body_rate"].append(w_all[:-1].transpose(1, 0, 2).reshape(-1, 3))
+            pending["body_rate_next"].append(w_all[1:].transpose(1, 0, 2).reshape(-1, 3))
             pending["trajectory_id"].append(np.repeat(ids[:n][keep].astype(np.int64), steps))
             pending["step"].append(np.tile(np.arange(steps, dtype=np.int32), m))
             pending_count += m * steps
@@ -151,7 +162,7 @@ def collect(
             "transitions": sum(s["transitions"] for s in shards),
             "dt_s": scene.simulation.dt,
             "substeps": scene.simulation.substeps,
-            "layout": {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES),
+            "layout": {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES), "body_rate": list(BODY_RATE_NAMES),
                        "quaternion": "xyzw, body to world", "frames": "world ENU, body FLU"},
             "random_actions": {"low": low.tolist(), "high": high.tolist(), "hold_steps": scene.collect.action_hold_steps},
             "shards": shards,
