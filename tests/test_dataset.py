@@ -32,9 +32,10 @@ def test_round_trip_and_layout(dataset_dir, scene):
     same = d.trajectory_id[1:] == d.trajectory_id[:-1]
     np.testing.assert_array_equal(d.x_next[:-1][same], d.x[1:][same])
     np.testing.assert_array_equal(d.body_rate_next[:-1][same], d.body_rate[1:][same])
-    # the measured rates follow the commanded ones (rate loop): they move towards the command
-    toward = np.sum((d.body_rate_next - d.body_rate) * (d.u[:, 1:] - d.body_rate), axis=1)
-    assert (toward > 0).mean() > 0.8
+    # the measured rates follow the commanded ones (rate loop): each step's change correlates with
+    # the command's distance from the current rate (about 0.6 with the rate loop and motor lags)
+    change, gap = d.body_rate_next - d.body_rate, d.u[:, 1:] - d.body_rate
+    assert all(np.corrcoef(change[:, i], gap[:, i])[0, 1] > 0.4 for i in range(3))
     for t in range(40):
         e = d.e[d.trajectory_id == t]
         assert np.all(e == e[0]) and -1 <= e[0, 0] <= 1 and np.all(e[:, 1:] == 0)
