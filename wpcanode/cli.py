@@ -87,6 +87,13 @@ def _format_rmse(result: dict) -> str:
     return text + (f"  ({failed} of {result['episodes']} failed)" if failed else "")
 
 
+def _plot(path, rollout, result: dict, scene) -> None:
+    from .render import write_png
+
+    title = f"{result['controller']}, {result['task']}, wind {result['wind']}: RMSE {_format_rmse(result)} m"
+    write_png(path, rollout, title, scene.task.final_window)
+
+
 def _print_table(results: list[dict]) -> None:
     print(f"{'task':<8}{'wind':<14}{'RMSE final 1 s (m)':<24}{'RMSE episode (m)':<20}{'failed':>8}")
     for r in results:
@@ -98,7 +105,7 @@ def _print_table(results: list[dict]) -> None:
 def cmd_demo(args) -> int:
     from .evaluate import evaluate
     from .fileio import write_json
-    from .render import write_png, write_usd
+    from .render import write_usd
     from .scene import load_scene
 
     scene = load_scene()
@@ -110,7 +117,7 @@ def cmd_demo(args) -> int:
             results.append(result)
             stem = f"pid-{task}-{wind}"
             write_json(out / f"{stem}.json", result)
-            write_png(out / f"{stem}.png", rollout, f"cascaded PID, {task}, wind {wind}: RMSE {_format_rmse(result)} m", scene.task.final_window)
+            _plot(out / f"{stem}.png", rollout, result, scene)
             if task == "circle" and wind == "sinusoid":
                 write_usd(out / f"{stem}.usda", rollout, scene.vehicle)
     print(f"wpcanode demo: cascaded PID reference controller, vehicle {scene.vehicle.name}, "
@@ -144,13 +151,12 @@ def cmd_train(args) -> int:
 def cmd_eval(args) -> int:
     from .evaluate import evaluate
     from .fileio import write_json
-    from .render import write_png
 
     scene = _load_scene(args)
     result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device, record=bool(args.png))
     write_json(args.json, result)
     if args.png:
-        write_png(args.png, rollout, f"{args.controller}, {args.task}, wind {args.wind}: RMSE {_format_rmse(result)} m", scene.task.final_window)
+        _plot(args.png, rollout, result, scene)
     print(f"{args.controller} {args.task} wind={args.wind}: RMSE over the final {scene.task.final_window:g} s = {_format_rmse(result)} m "
           f"(whole episode {result['rmse_whole_mean_m']:.4f} m), {result['episodes']} episodes -> {args.json}")
     return 0
@@ -158,7 +164,7 @@ def cmd_eval(args) -> int:
 
 def cmd_render(args) -> int:
     from .evaluate import evaluate
-    from .render import write_png, write_usd
+    from .render import write_usd
 
     if not args.usd and not args.png:
         raise ConfigError("render: expected --usd OUT.usda and/or --png OUT.png")
@@ -167,7 +173,7 @@ def cmd_render(args) -> int:
     if args.usd:
         write_usd(args.usd, rollout, scene.vehicle)
     if args.png:
-        write_png(args.png, rollout, f"{args.controller}, {args.task}, wind {args.wind}: RMSE {_format_rmse(result)} m", scene.task.final_window)
+        _plot(args.png, rollout, result, scene)
     print(f"rendered {result['episodes']} episodes: " + ", ".join(p for p in (args.usd, args.png) if p))
     return 0
 
