@@ -1,20 +1,31 @@
-"""Warp inference of a trained State Net fused with its integrator: one thread per sample, a block
-of ``rows`` samples shares each layer as a tile matmul (weights (out, in) x activations (in, rows)).
+"""Warp inference of a trained State Net fused with its integrator and, for MPPI, with the rollout
+over the horizon and the cost: one thread per sample, a block of ``rows`` samples shares each layer
+as a tile matmul (weights (out, in) x activations (in, rows)).
 
 The kernel is built per architecture (layer widths, activation, integrator, state layout) by
-``state_net_step_kernel``; widths become compile-time tile shapes through closure constants and the
-layer loop is unrolled. All weights are loaded into one tile per block before the integrator's stages, which run in a
-runtime loop over views of it (Warp's CPU tile arena grows with every tile expression a loop
-iteration runs; loading the weights inside the loop overflowed it from two stages of a 3 x 128
-net). Explicit Runge-Kutta
-schemes whose stage s only uses stage s - 1 (Euler, midpoint, RK4), with coefficients
-x_s = x + c_s dt k_{s-1}, x_next = x + dt sum_s b_s k_s.
+``node_rollout_kernel``; widths become compile-time tile shapes through closure constants and the
+layer loop is unrolled. All weights are loaded into one tile per block before the horizon and the
+integrator's stages, which run in runtime loops over views of it (Warp's CPU tile arena grows with
+every tile expression a loop iteration runs; loading the weights inside the loop overflowed it from
+two stages of a 3 x 128 net). Explicit Runge-Kutta schemes whose stage s only uses stage s - 1
+(Euler, midpoint, RK4): x_s = x + c_s dt k_{s-1}, x_next = x + dt sum_s b_s k_s.
+
+Sample n = e K + k of environment e starts from x0[e] and applies, at step h,
+u = clamp(nominal[e, h] + noise[e, k, h], u_low, u_high) with the latent z[e]. A single model step
+is the case K = H = 1 with zero noise.
 """
 
 import warp as wp
 
 RK_STAGES = {"euler": ((0.0,), (1.0,)), "midpoint": ((0.0, 0.5), (0.0, 1.0)),
              "rk4": ((0.0, 0.5, 0.5, 1.0), (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0))}
+
+# Cost weights, one row of COST_WIDTH floats (kernels read them at run time: any combination of
+# terms without a new kernel). The reference row per step is [p (3), v (3), q (4, xyzw)].
+COST_POSITION, COST_ATTITUDE, COST_VELOCITY, COST_ACTION, COST_ACTION_RATE = 0, 1, 2, 3, 4
+COST_OBSTACLE_LAMBDA, COST_OBSTACLE_KAPPA, COST_TERMINAL_SCALE = 5, 6, 7
+COST_WIDTH = 8
+REFERENCE_WIDTH = 10
 
 
 @wp.func
@@ -35,9 +46,35 @@ def elu(x: float):
 ACTIVATIONS = {"tanh": wp.tanh, "silu": silu, "relu": relu, "elu": elu}
 
 
-def state_net_step_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int, nz: int, kind: str, integrator: str,
-                          quaternion: tuple[int, int] | None, rows: int):
-    """Build the kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net."""
+@wp.func
+def pose_cost(
+    p: wp.vec3,
+    v: wp.vec3,
+    q: wp.quat,
+    ref: wp.array3d(dtype=float),
+    e: int,
+    h: int,
+    weights: wp.array(dtype=float),
+    obstacles: wp.array2d(dtype=float),
+) -> float:
+    """w_p |p - p_ref|^2 + w_q (1 - (q . q_ref)^2) + w_v |v - v_ref|^2 + sum_obstacles lambda exp(-kappa d),
+    d the distance to an obstacle's surface (rows [centre xyz, radius])."""
+    p_ref = wp.vec3(ref[e, h, 0], ref[e, h, 1], ref[e, h, 2])
+    v_ref = wp.vec3(ref[e, h, 3], ref[e, h, 4], ref[e, h, 5])
+    q_ref = wp.quat(ref[e, h, 6], ref[e, h, 7], ref[e, h, 8], ref[e, h, 9])
+    dq = wp.dot(q, q_ref)
+    c = weights[COST_POSITION] * wp.length_sq(p - p_ref) + weights[COST_ATTITUDE] * (1.0 - dq * dq)
+    c += weights[COST_VELOCITY] * wp.length_sq(v - v_ref)
+    for o in range(obstacles.shape[0]):
+        d = wp.length(p - wp.vec3(obstacles[o, 0], obstacles[o, 1], obstacles[o, 2])) - obstacles[o, 3]
+        c += weights[COST_OBSTACLE_LAMBDA] * wp.exp(-weights[COST_OBSTACLE_KAPPA] * d)
+    return c
+
+
+def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int, nz: int, kind: str, integrator: str,
+                        quaternion: tuple[int, int] | None, position: tuple[int, int] | None, rows: int, with_cost: bool):
+    """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net;
+    with_cost adds the MPPI cost (it needs the position, velocity (after it) and quaternion blocks)."""
     n_in, n_layers = dims[0], len(dims) - 1
     n_state_in = n_in - nu - nz
     offsets = [sum(dims[1 : l + 1]) for l in range(n_layers)]
@@ -45,13 +82,17 @@ def state_net_step_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: i
     n_stages = len(c)
     act = ACTIVATIONS[activation]
     qa, qb = quaternion if quaternion else (0, 0)
+    pa = position[0] if position else 0
+    if with_cost and not (quaternion and position):
+        raise ValueError("the MPPI cost needs position and quaternion blocks in the state layout")
     vec_x = wp.types.vector(length=nx, dtype=float)
+    vec_u = wp.types.vector(length=nu, dtype=float)
     vec_in = wp.types.vector(length=n_in, dtype=float)
 
     # Warp's own tile GEMM, not MathDx: MathDx compiles for minutes per shape on the GPU (measured
     # elsewhere: ~246 s for seven shapes); which is faster at run time is for the MPPI benchmark.
     @wp.kernel(enable_backward=False, module="unique", module_options={"block_dim": rows, "enable_mathdx_gemm": False})
-    def state_net_step(
+    def node_rollout(
         # Model:
         weights: wp.array2d(dtype=float),  # layers stacked by rows: (sum of widths, max input width)
         biases: wp.array2d(dtype=float),  # (sum of widths, 1)
@@ -59,55 +100,94 @@ def state_net_step_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: i
         norm: wp.array2d(dtype=float),  # rows: x mean, x std, u mean, u std, out mean, out std (padded)
         rk: wp.array2d(dtype=float),  # (2, stages): c, b
         dt: float,
-        n: int,
+        # Planner:
+        u_low: wp.array(dtype=float),
+        u_high: wp.array(dtype=float),
+        u_ref: wp.array(dtype=float),  # the action the magnitude term pulls towards (e.g. hover)
+        cost_weights: wp.array(dtype=float),
+        obstacles: wp.array2d(dtype=float),
+        samples: int,  # K per environment
+        n: int,  # E K
         # Data in:
-        x: wp.array2d(dtype=float),
-        u: wp.array2d(dtype=float),
-        z: wp.array2d(dtype=float),
+        x0: wp.array2d(dtype=float),  # (E, nx)
+        z: wp.array2d(dtype=float),  # (E, nz)
+        nominal: wp.array3d(dtype=float),  # (E, H, nu)
+        last_action: wp.array2d(dtype=float),  # (E, nu): the action applied before, for the rate term
+        noise: wp.array4d(dtype=float),  # (E, K, H, nu)
+        reference: wp.array3d(dtype=float),  # (E, H, REFERENCE_WIDTH), with_cost only
         # Data out:
-        x_out: wp.array2d(dtype=float),
+        x_out: wp.array2d(dtype=float),  # (E K, nx): the final state
+        cost_out: wp.array(dtype=float),  # (E K,), with_cost only
     ):
         blk, lane = wp.tid()
         i = wp.min(blk * rows + lane, n - 1)  # every lane takes part in the tile ops
-        x0 = vec_x()
-        for k in range(nx):
-            x0[k] = x[i, k]
-        inp = vec_in()
-        for k in range(nu):
-            inp[n_state_in + k] = (u[i, k] - norm[2, k]) / norm[3, k]
-        for k in range(nz):
-            inp[n_state_in + nu + k] = z[i, k]
-        # Every weight once per block, before the stage loop; the layers are views into it.
+        e = i / samples
+        k = i - e * samples
         w_all = wp.tile_load(weights, shape=(wp.static(sum(dims[1:])), wp.static(max(dims[:-1]))))
         b_all = wp.tile_load(biases, shape=(wp.static(sum(dims[1:])), 1))
-        k_prev = vec_x()
-        acc = vec_x()
-        for s in range(n_stages):
-            xs = x0 + (rk[0, s] * dt) * k_prev
-            for k in range(n_state_in):
-                j = state_index[k]
-                inp[k] = (xs[j] - norm[0, j]) / norm[1, j]
-            h = wp.tile(inp)
-            for l in range(wp.static(n_layers)):
-                w = wp.tile_view(w_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), wp.static(dims[l])))
-                bias = wp.tile_view(b_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), 1))
-                h = wp.tile_matmul(w, h) + wp.tile_broadcast(bias, shape=(wp.static(dims[l + 1]), rows))
-                if wp.static(l < n_layers - 1):
-                    h = wp.tile_map(act, h)
-            r = wp.untile(h)
-            for k in range(nx):
-                k_prev[k] = norm[4, k] + norm[5, k] * r[k]
-            acc = acc + rk[1, s] * k_prev
-        x1 = x0 + dt * acc
-        if wp.static(qb > qa):
-            qn = float(0.0)
-            for k in range(qa, qb):
-                qn += x1[k] * x1[k]
-            qn = wp.sqrt(wp.max(qn, 1.0e-24))
-            for k in range(qa, qb):
-                x1[k] = x1[k] / qn
+        x = vec_x()
+        for j in range(nx):
+            x[j] = x0[e, j]
+        inp = vec_in()
+        for j in range(nz):
+            inp[n_state_in + nu + j] = z[e, j]
+        u_prev = vec_u()
+        for j in range(nu):
+            u_prev[j] = last_action[e, j]
+        total = float(0.0)
+        horizon = nominal.shape[1]
+        for h in range(horizon):
+            u = vec_u()
+            for j in range(nu):
+                u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])
+                inp[n_state_in + j] = (u[j] - norm[2, j]) / norm[3, j]
+            k_prev = vec_x()
+            acc = vec_x()
+            for s in range(n_stages):
+                xs = x + (rk[0, s] * dt) * k_prev
+                for j in range(n_state_in):
+                    m = state_index[j]
+                    inp[j] = (xs[m] - norm[0, m]) / norm[1, m]
+                a = wp.tile(inp)
+                for l in range(wp.static(n_layers)):
+                    w = wp.tile_view(w_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), wp.static(dims[l])))
+                    bias = wp.tile_view(b_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), 1))
+                    a = wp.tile_matmul(w, a) + wp.tile_broadcast(bias, shape=(wp.static(dims[l + 1]), rows))
+                    if wp.static(l < n_layers - 1):
+                        a = wp.tile_map(act, a)
+                r = wp.untile(a)
+                for j in range(nx):
+                    k_prev[j] = norm[4, j] + norm[5, j] * r[j]
+                acc = acc + rk[1, s] * k_prev
+            x = x + dt * acc
+            if wp.static(qb > qa):
+                qn = float(0.0)
+                for j in range(qa, qb):
+                    qn += x[j] * x[j]
+                qn = wp.sqrt(wp.max(qn, 1.0e-24))
+                for j in range(qa, qb):
+                    x[j] = x[j] / qn
+            if wp.static(with_cost):
+                p = wp.vec3(x[pa], x[pa + 1], x[pa + 2])
+                v = wp.vec3(x[pa + 3], x[pa + 4], x[pa + 5])
+                q = wp.quat(x[qa], x[qa + 1], x[qa + 2], x[qa + 3])
+                step_cost = pose_cost(p, v, q, reference, e, h, cost_weights, obstacles)
+                # action terms in units of the half-range of each action component
+                du = float(0.0)
+                uu = float(0.0)
+                for j in range(nu):
+                    scale = 2.0 / (u_high[j] - u_low[j])
+                    du += ((u[j] - u_prev[j]) * scale) * ((u[j] - u_prev[j]) * scale)
+                    uu += ((u[j] - u_ref[j]) * scale) * ((u[j] - u_ref[j]) * scale)
+                step_cost += cost_weights[COST_ACTION_RATE] * du + cost_weights[COST_ACTION] * uu
+                if h == horizon - 1:
+                    step_cost *= 1.0 + cost_weights[COST_TERMINAL_SCALE]
+                total += step_cost
+            u_prev = u
         if blk * rows + lane < n:
-            for k in range(nx):
-                x_out[i, k] = x1[k]
+            for j in range(nx):
+                x_out[i, j] = x[j]
+            if wp.static(with_cost):
+                cost_out[i] = total
 
-    return state_net_step
+    return node_rollout

@@ -14,7 +14,8 @@ from .models import ContextDynamics
 
 
 class WarpStateNet:
-    """x_{k+1} = step(x_k, u_k, z_k) of ``model`` for batches of any size (N, .) float32 wp.arrays.
+    """x_{k+1} = step(x_k, u_k, z_k) of ``model`` for batches of any size (N, .) float32 wp.arrays,
+    and the fused MPPI rollout (``rollout_kernel``) over the same packed weights.
 
     rows: samples per block sharing a tile (forced to 1 on the CPU device, where Warp runs one
     thread per block); default 32 on CUDA."""
@@ -24,10 +25,10 @@ class WarpStateNet:
         self.rows = 1 if self.device.is_cpu else int(rows or 32)
         cfg, lay = model.config, model.layout
         linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
-        dims = (linears[0].in_features, *[m.out_features for m in linears])
-        width = max(dims[:-1])
-        w = np.zeros((sum(dims[1:]), width), np.float32)
-        b = np.zeros((sum(dims[1:]), 1), np.float32)
+        self.dims = (linears[0].in_features, *[m.out_features for m in linears])
+        width = max(self.dims[:-1])
+        w = np.zeros((sum(self.dims[1:]), width), np.float32)
+        b = np.zeros((sum(self.dims[1:]), 1), np.float32)
         row = 0
         for m in linears:
             w[row : row + m.out_features, : m.in_features] = m.weight.detach().cpu().numpy()
@@ -46,18 +47,38 @@ class WarpStateNet:
         self.norm = wp.array(norm, dtype=float, device=dev)
         self.rk = wp.array(np.array([c, bs], np.float32), dtype=float, device=dev)
         self.dt = model.dt if cfg.kind == "node" else 1.0  # the mlp ablation's network is the step itself
-        self.kernel = nk.state_net_step_kernel(dims, cfg.activation, nx, nu, model.nz, cfg.kind, cfg.integrator, lay.quaternion, self.rows)
-        self.nx = nx
+        self.model = model
+        self.nx, self.nu, self.nz = nx, nu, model.nz
+        self._step_kernel = self.rollout_kernel(with_cost=False)
+        big = np.full(nu, 3.0e38, np.float32)
+        self._no_bounds = (wp.array(-big, dtype=float, device=dev), wp.array(big, dtype=float, device=dev))
+        self._no_cost = (wp.zeros(nu, dtype=float, device=dev), wp.zeros(nk.COST_WIDTH, dtype=float, device=dev),
+                         wp.zeros((0, 4), dtype=float, device=dev), wp.zeros((1, 1, nk.REFERENCE_WIDTH), dtype=float, device=dev),
+                         wp.zeros(1, dtype=float, device=dev))
+        self._zero_noise: dict[int, wp.array] = {}
+
+    def rollout_kernel(self, with_cost: bool):
+        cfg, lay = self.model.config, self.model.layout
+        return nk.node_rollout_kernel(self.dims, cfg.activation, self.nx, self.nu, self.nz, cfg.kind, cfg.integrator,
+                                      lay.quaternion, lay.position, self.rows, with_cost)
+
+    def model_inputs(self) -> list:
+        return [self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt]
+
+    def launch(self, kernel, n: int, planner_inputs: list, data_inputs: list, outputs: list) -> None:
+        blocks = (n + self.rows - 1) // self.rows
+        wp.launch_tiled(kernel, dim=[blocks], block_dim=self.rows, device=self.device,
+                        inputs=self.model_inputs() + planner_inputs + data_inputs, outputs=outputs)
 
     def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None) -> wp.array:
         """x (N, nx), u (N, nu), z (N, nz) -> x_next (N, nx) (written into ``out`` if given)."""
         n = x.shape[0]
         out = out if out is not None else wp.empty((n, self.nx), dtype=float, device=self.device)
-        blocks = (n + self.rows - 1) // self.rows
-        wp.launch_tiled(
-            self.kernel, dim=[blocks], block_dim=self.rows, device=self.device,
-            inputs=[self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt, n, x, u, z], outputs=[out],
-        )
+        if n not in self._zero_noise:
+            self._zero_noise[n] = wp.zeros((n, 1, 1, self.nu), dtype=float, device=self.device)
+        u_ref, weights, obstacles, reference, cost = self._no_cost
+        self.launch(self._step_kernel, n, [*self._no_bounds, u_ref, weights, obstacles, 1, n],
+                    [x, z, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference], [out, cost])
         return out
 
 
