@@ -1,0 +1,90 @@
+"""MPPI (Williams et al. 2017) around the fused rollouts of kernels/node.py: noise from a device RNG
+counter that advances on every call (so graph replays draw fresh noise), softmax weights over the
+samples' costs, the weighted update of the nominal sequence, the applied action, shift and warm start."""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.kernel
+def sample_noise(
+    # Model:
+    sigma: wp.array(dtype=float),  # (nu,)
+    seed: int,
+    # Data in/out:
+    counter: wp.array(dtype=wp.int32),  # (1,): draws so far; advanced by advance_counter
+    # Data out:
+    noise: wp.array4d(dtype=float),  # (E, K, H, nu)
+):
+    e, k, h = wp.tid()
+    samples, horizon, nu = noise.shape[1], noise.shape[2], noise.shape[3]
+    call = wp.rand_init(seed, counter[0])  # a fresh stream per call, hashed from (seed, call index)
+    rng = wp.rand_init(wp.randi(call), (e * samples + k) * horizon + h)
+    for j in range(nu):
+        noise[e, k, h, j] = sigma[j] * wp.randn(rng)
+
+
+@wp.kernel
+def advance_counter(counter: wp.array(dtype=wp.int32)):
+    counter[0] = counter[0] + 1
+
+
+@wp.kernel
+def sample_weights(
+    # Model:
+    lambda_: float,
+    # Data in:
+    cost: wp.array2d(dtype=float),  # (E, K)
+    # Data out:
+    weight: wp.array2d(dtype=float),  # (E, K): softmax(-(J - J_min) / lambda)
+):
+    e = wp.tid()
+    samples = cost.shape[1]
+    j_min = cost[e, 0]
+    for k in range(1, samples):
+        j_min = wp.min(j_min, cost[e, k])
+    total = float(0.0)
+    for k in range(samples):
+        w = wp.exp(-(cost[e, k] - j_min) / lambda_)
+        weight[e, k] = w
+        total += w
+    for k in range(samples):
+        weight[e, k] = weight[e, k] / total
+
+
+@wp.kernel
+def weighted_update(
+    # Model:
+    u_low: wp.array(dtype=float),
+    u_high: wp.array(dtype=float),
+    # Data in:
+    weight: wp.array2d(dtype=float),  # (E, K)
+    nominal: wp.array3d(dtype=float),  # (E, H, nu)
+    noise: wp.array4d(dtype=float),  # (E, K, H, nu)
+    # Data out:
+    updated: wp.array3d(dtype=float),  # (E, H, nu)
+):
+    """updated = nominal + sum_k w_k (clamp(nominal + eps_k) - nominal): the perturbation each sample
+    actually applied."""
+    e, h, j = wp.tid()
+    u = nominal[e, h, j]
+    acc = float(0.0)
+    for k in range(weight.shape[1]):
+        acc += weight[e, k] * (wp.clamp(u + noise[e, k, h, j], u_low[j], u_high[j]) - u)
+    updated[e, h, j] = u + acc
+
+
+@wp.kernel
+def apply_and_shift(
+    # Data in:
+    updated: wp.array3d(dtype=float),  # (E, H, nu)
+    # Data out:
+    action: wp.array2d(dtype=float),  # (E, nu): the first action, to apply now
+    nominal: wp.array3d(dtype=float),  # (E, H, nu): the warm start of the next call
+):
+    e, h, j = wp.tid()
+    horizon = updated.shape[1]
+    if h == 0:
+        action[e, j] = updated[e, 0, j]
+    nominal[e, h, j] = updated[e, wp.min(h + 1, horizon - 1), j]

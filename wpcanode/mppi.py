@@ -1,0 +1,145 @@
+"""MPPI with fused NODE rollouts for E environments at once (issue 4, first slice).
+
+    planner = MPPI(WarpStateNet(model, device), MPPIConfig(num_samples=1024, horizon=40), num_envs=E,
+                   u_low=..., u_high=..., u_ref=hover)
+    action = planner.command(x, z, reference)      # wp.arrays on the device; no host sync
+
+One command is five launches (noise, rollouts with costs, weights, weighted update, apply and
+shift) on preallocated arrays, so it can be captured in a graph. ``mppi_step_torch`` is the same
+step in plain torch, the correctness reference and the benchmark baseline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import warp as wp
+
+from .config import ConfigError, check, non_negative, positive
+from .kernels import mppi as mk
+from .kernels import node as nk
+from .models import ContextDynamics
+from .warp_dynamics import WarpStateNet
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    num_samples: int = field(default=1024, metadata=check(positive, "K"))
+    horizon: int = field(default=40, metadata=check(positive, "H"))
+    lambda_: float = field(default=0.05, metadata=check(positive, "temperature"))
+    noise_sigma: tuple[float, ...] = field(default=(2.45, 0.7, 0.7, 0.7), metadata=check(positive))
+    w_position: float = field(default=5.0, metadata=check(non_negative))
+    w_attitude: float = field(default=3.0, metadata=check(non_negative))
+    w_velocity: float = field(default=0.0, metadata=check(non_negative))
+    w_action: float = field(default=0.0, metadata=check(non_negative))
+    w_action_rate: float = field(default=0.0, metadata=check(non_negative))
+    obstacle_lambda: float = field(default=0.0, metadata=check(non_negative))
+    obstacle_kappa: float = field(default=10.0, metadata=check(non_negative))
+    terminal_scale: float = field(default=0.0, metadata=check(non_negative))
+    seed: int = 0
+
+    def cost_row(self) -> np.ndarray:
+        row = np.zeros(nk.COST_WIDTH, np.float32)
+        row[nk.COST_POSITION], row[nk.COST_ATTITUDE], row[nk.COST_VELOCITY] = self.w_position, self.w_attitude, self.w_velocity
+        row[nk.COST_ACTION], row[nk.COST_ACTION_RATE] = self.w_action, self.w_action_rate
+        row[nk.COST_OBSTACLE_LAMBDA], row[nk.COST_OBSTACLE_KAPPA] = self.obstacle_lambda, self.obstacle_kappa
+        row[nk.COST_TERMINAL_SCALE] = self.terminal_scale
+        return row
+
+
+class MPPI:
+    """E independent MPPI planners sharing one dynamics model."""
+
+    def __init__(self, dynamics: WarpStateNet, config: MPPIConfig, num_envs: int, u_low, u_high, u_ref, obstacles=None):
+        if num_envs < 1:
+            raise ConfigError(f"num_envs = {num_envs}: expected >= 1")
+        nu = dynamics.nu
+        for name, v in (("u_low", u_low), ("u_high", u_high), ("u_ref", u_ref), ("noise_sigma", config.noise_sigma)):
+            if len(v) != nu:
+                raise ConfigError(f"{name}: expected {nu} values (the model's action size), got {len(v)}")
+        if np.any(np.asarray(u_low) >= np.asarray(u_high)):
+            raise ConfigError("u_low: expected every bound below u_high")
+        self.dynamics, self.config, self.num_envs = dynamics, config, num_envs
+        dev = self.device = dynamics.device
+        e, k, h = num_envs, config.num_samples, config.horizon
+        self.u_low = wp.array(np.asarray(u_low, np.float32), dtype=float, device=dev)
+        self.u_high = wp.array(np.asarray(u_high, np.float32), dtype=float, device=dev)
+        self.u_ref = wp.array(np.asarray(u_ref, np.float32), dtype=float, device=dev)
+        self.sigma = wp.array(np.asarray(config.noise_sigma, np.float32), dtype=float, device=dev)
+        self.cost_weights = wp.array(config.cost_row(), dtype=float, device=dev)
+        self.obstacles = wp.array(np.zeros((0, 4), np.float32) if obstacles is None else np.asarray(obstacles, np.float32), dtype=float, device=dev)
+        self.nominal = wp.array(np.tile(np.asarray(u_ref, np.float32), (e, h, 1)), dtype=float, device=dev)
+        self.updated = wp.zeros_like(self.nominal)
+        self.last_action = wp.array(np.tile(np.asarray(u_ref, np.float32), (e, 1)), dtype=float, device=dev)
+        self.noise = wp.zeros((e, k, h, nu), dtype=float, device=dev)
+        self.cost = wp.zeros((e, k), dtype=float, device=dev)
+        self.weight = wp.zeros((e, k), dtype=float, device=dev)
+        self.final_state = wp.zeros((e * k, dynamics.nx), dtype=float, device=dev)
+        self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.kernel = dynamics.rollout_kernel(with_cost=True)
+
+    def sample(self) -> None:
+        wp.launch(mk.sample_noise, dim=self.noise.shape[:3], inputs=[self.sigma, self.config.seed, self.counter], outputs=[self.noise], device=self.device)
+        wp.launch(mk.advance_counter, dim=1, inputs=[self.counter], device=self.device)
+
+    def evaluate(self, x: wp.array, z: wp.array, reference: wp.array) -> None:
+        """Costs (E, K) of the current noise around the nominal sequences from x (E, nx) with z (E, nz)
+        against reference (E, H, 10) = [p, v, q] per step."""
+        e, k = self.cost.shape
+        self.dynamics.launch(
+            self.kernel, e * k,
+            [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, k, e * k],
+            [x, z, self.nominal, self.last_action, self.noise, reference], [self.final_state, self.cost.reshape((e * k,))],
+        )
+
+    def update(self) -> wp.array:
+        """Weights, the nominal update, the action to apply (E, nu) and the shifted warm start."""
+        e, h, nu = self.nominal.shape
+        wp.launch(mk.sample_weights, dim=e, inputs=[self.config.lambda_, self.cost], outputs=[self.weight], device=self.device)
+        wp.launch(mk.weighted_update, dim=(e, h, nu), inputs=[self.u_low, self.u_high, self.weight, self.nominal, self.noise], outputs=[self.updated], device=self.device)
+        wp.launch(mk.apply_and_shift, dim=(e, h, nu), inputs=[self.updated], outputs=[self.last_action, self.nominal], device=self.device)
+        return self.last_action
+
+    def command(self, x: wp.array, z: wp.array, reference: wp.array) -> wp.array:
+        """One MPPI iteration; returns the action (E, nu) to apply (a device array the planner owns)."""
+        self.sample()
+        self.evaluate(x, z, reference)
+        return self.update()
+
+
+def mppi_step_torch(model: ContextDynamics, config: MPPIConfig, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref,
+                    obstacles=None):
+    """The same MPPI step in plain torch (float64 welcome). x (E, nx), z (E, nz), nominal (E, H, nu),
+    last_action (E, nu), noise (E, K, H, nu), reference (E, H, 10). Returns (action (E, nu),
+    next nominal (E, H, nu), costs (E, K))."""
+    e, k, h, nu = noise.shape
+    lay = model.layout
+    pa, qa = lay.position[0], lay.quaternion[0]
+    u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
+    xs = x[:, None].expand(e, k, -1).reshape(e * k, -1)
+    zs = z[:, None].expand(e, k, -1).reshape(e * k, -1)
+    scale = 2.0 / (u_high - u_low)
+    u_prev = last_action[:, None].expand(e, k, nu).reshape(e * k, nu)
+    total = torch.zeros(e * k, dtype=x.dtype)
+    ref = reference[:, None].expand(e, k, h, -1).reshape(e * k, h, -1)
+    for step in range(h):
+        ut = u[:, :, step].reshape(e * k, nu)
+        xs = model.step(xs, ut, zs)
+        p, v, q = xs[:, pa:pa + 3], xs[:, pa + 3:pa + 6], xs[:, qa:qa + 4]
+        r = ref[:, step]
+        c = config.w_position * ((p - r[:, :3]) ** 2).sum(1) + config.w_attitude * (1 - (q * r[:, 6:10]).sum(1) ** 2)
+        c = c + config.w_velocity * ((v - r[:, 3:6]) ** 2).sum(1)
+        for o in obstacles if obstacles is not None else ():
+            c = c + config.obstacle_lambda * torch.exp(-config.obstacle_kappa * ((p - o[:3]).norm(dim=1) - o[3]))
+        c = c + config.w_action_rate * (((ut - u_prev) * scale) ** 2).sum(1) + config.w_action * (((ut - u_ref) * scale) ** 2).sum(1)
+        if step == h - 1:
+            c = c * (1 + config.terminal_scale)
+        total = total + c
+        u_prev = ut
+    cost = total.reshape(e, k)
+    w = torch.softmax(-(cost - cost.min(1, keepdim=True).values) / config.lambda_, dim=1)
+    updated = nominal + (w[:, :, None, None] * (u - nominal[:, None])).sum(1)
+    next_nominal = torch.cat([updated[:, 1:], updated[:, -1:]], dim=1)
+    return updated[:, 0], next_nominal, cost
