@@ -54,7 +54,7 @@ def main() -> None:
     for pair in args.pairs.split(","):
         batch, horizon = (int(v) for v in pair.split("x"))
 
-        def step():
+        def step(batch=batch, horizon=horizon):
             x0, u, e, target = sample_windows(traj, horizon, batch, g)
             loss = state_error(model, model.rollout(x0, u, model.encode(e)), target).mean()
             opt.zero_grad(set_to_none=True)

@@ -23,7 +23,7 @@ class WarpStateNet:
     def __init__(self, model: ContextDynamics, device=None, rows: int | None = None):
         self.device = wp.get_device(device)
         self.rows = 1 if self.device.is_cpu else int(rows or 32)
-        cfg, lay = model.config, model.layout
+        cfg = model.config
         linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
         self.dims = (linears[0].in_features, *[m.out_features for m in linears])
         width = max(self.dims[:-1])
