@@ -17,16 +17,10 @@ is the case K = H = 1 with zero noise.
 
 import warp as wp
 
+from .costs import stage_cost
+
 RK_STAGES = {"euler": ((0.0,), (1.0,)), "midpoint": ((0.0, 0.5), (0.0, 1.0)),
              "rk4": ((0.0, 0.5, 0.5, 1.0), (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0))}
-
-# Cost weights, one row of COST_WIDTH floats (kernels read them at run time: any combination of
-# terms without a new kernel). The reference row per step is [p (3), v (3), q (4, xyzw)].
-COST_POSITION, COST_ATTITUDE, COST_VELOCITY, COST_ACTION, COST_ACTION_RATE = 0, 1, 2, 3, 4
-COST_OBSTACLE_LAMBDA, COST_OBSTACLE_KAPPA, COST_TERMINAL_SCALE = 5, 6, 7
-COST_WIDTH = 8
-REFERENCE_WIDTH = 10
-
 
 @wp.func
 def silu(x: float):
@@ -44,31 +38,6 @@ def elu(x: float):
 
 
 ACTIVATIONS = {"tanh": wp.tanh, "silu": silu, "relu": relu, "elu": elu}
-
-
-@wp.func
-def pose_cost(
-    p: wp.vec3,
-    v: wp.vec3,
-    q: wp.quat,
-    ref: wp.array3d(dtype=float),
-    e: int,
-    h: int,
-    weights: wp.array(dtype=float),
-    obstacles: wp.array2d(dtype=float),
-) -> float:
-    """w_p |p - p_ref|^2 + w_q (1 - (q . q_ref)^2) + w_v |v - v_ref|^2 + sum_obstacles lambda exp(-kappa d),
-    d the distance to an obstacle's surface (rows [centre xyz, radius])."""
-    p_ref = wp.vec3(ref[e, h, 0], ref[e, h, 1], ref[e, h, 2])
-    v_ref = wp.vec3(ref[e, h, 3], ref[e, h, 4], ref[e, h, 5])
-    q_ref = wp.quat(ref[e, h, 6], ref[e, h, 7], ref[e, h, 8], ref[e, h, 9])
-    dq = wp.dot(q, q_ref)
-    c = weights[COST_POSITION] * wp.length_sq(p - p_ref) + weights[COST_ATTITUDE] * (1.0 - dq * dq)
-    c += weights[COST_VELOCITY] * wp.length_sq(v - v_ref)
-    for o in range(obstacles.shape[0]):
-        d = wp.length(p - wp.vec3(obstacles[o, 0], obstacles[o, 1], obstacles[o, 2])) - obstacles[o, 3]
-        c += weights[COST_OBSTACLE_LAMBDA] * wp.exp(-weights[COST_OBSTACLE_KAPPA] * d)
-    return c
 
 
 def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int, nz: int, kind: str, integrator: str,
@@ -114,7 +83,7 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
         nominal: wp.array3d(dtype=float),  # (E, H, nu)
         last_action: wp.array2d(dtype=float),  # (E, nu): the action applied before, for the rate term
         noise: wp.array4d(dtype=float),  # (E, K, H, nu)
-        reference: wp.array3d(dtype=float),  # (E, H, REFERENCE_WIDTH), with_cost only
+        reference: wp.array3d(dtype=float),  # (E, H, costs.REFERENCE_WIDTH), with_cost only
         # Data out:
         x_out: wp.array2d(dtype=float),  # (E K, nx): the final state
         cost_out: wp.array(dtype=float),  # (E K,), with_cost only
@@ -171,18 +140,7 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
                 p = wp.vec3(x[pa], x[pa + 1], x[pa + 2])
                 v = wp.vec3(x[pa + 3], x[pa + 4], x[pa + 5])
                 q = wp.quat(x[qa], x[qa + 1], x[qa + 2], x[qa + 3])
-                step_cost = pose_cost(p, v, q, reference, e, h, cost_weights, obstacles)
-                # action terms in units of the half-range of each action component
-                du = float(0.0)
-                uu = float(0.0)
-                for j in range(nu):
-                    scale = 2.0 / (u_high[j] - u_low[j])
-                    du += ((u[j] - u_prev[j]) * scale) * ((u[j] - u_prev[j]) * scale)
-                    uu += ((u[j] - u_ref[j]) * scale) * ((u[j] - u_ref[j]) * scale)
-                step_cost += cost_weights[COST_ACTION_RATE] * du + cost_weights[COST_ACTION] * uu
-                if h == horizon - 1:
-                    step_cost *= 1.0 + cost_weights[COST_TERMINAL_SCALE]
-                total += step_cost
+                total += stage_cost(p, v, q, u, u_prev, nu, reference, e, h, horizon, cost_weights, obstacles, u_ref, u_low, u_high)
             u_prev = u
         if blk * rows + lane < n:
             for j in range(nx):

@@ -84,3 +84,45 @@ def test_bad_planner_arguments():
         from wpcanode.config import from_dict
 
         from_dict(MPPIConfig, {"lambda_": 0.0}, "mppi")
+
+
+def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
+    """The oracle's fused rollout against flying copies of the world with the same clamped actions
+    and computing the same cost in numpy."""
+    from conftest import hover_rows
+
+    from wpcanode.mppi import OracleDynamics
+    from wpcanode.quadrotor import QuadrotorEnv
+
+    e, k, h = 2, 3, 6
+    env = QuadrotorEnv(scene, e, wind="constant:0.8", device=device)
+    env.reset(0, initial_state=hover_rows(e, positions=[[0.1, -0.2, 0.0], [-0.2, 0.2, 0.2]]))
+    env.step(env.hover_command() + np.array([1.0, 0.3, -0.2, 0.1], np.float32))  # body rates, motors, integrals non-trivial
+    v = scene.vehicle
+    cfg = MPPIConfig(num_samples=k, horizon=h, w_velocity=0.5, w_action=0.2, w_action_rate=0.3, terminal_scale=2.0, seed=1)
+    planner = MPPI(OracleDynamics(env), cfg, e, v.action_low, v.action_high, [v.hover_thrust, 0, 0, 0])
+    ref = np.zeros((e, h, 10), np.float32)
+    ref[..., 9] = 1.0
+    ref[..., 2] = 0.1
+    planner.sample()
+    planner.evaluate(env.x, env.x, wp.array(ref, dtype=float, device=device))
+    cost = planner.cost.numpy()
+    noise, nominal, last = planner.noise.numpy(), planner.nominal.numpy(), planner.last_action.numpy()
+    lo, hi, u_ref = np.array(v.action_low), np.array(v.action_high), np.array([v.hover_thrust, 0, 0, 0])
+    scale = 2 / (hi - lo)
+    for s in range(k):
+        copy = QuadrotorEnv(scene, e, wind="constant:0.8", device=device)
+        copy.reset(0, initial_state=env.x.numpy())
+        for name in ("body_rate", "motor_speed", "rate_integral", "privileged"):
+            getattr(copy, name).assign(getattr(env, name).numpy())
+        total, u_prev = np.zeros(e), last.copy()
+        for step in range(h):
+            u = np.clip(nominal[:, step] + noise[:, s, step], lo, hi).astype(np.float32)
+            copy.step(u)
+            x = copy.x.numpy()
+            c = cfg.w_position * np.sum((x[:, :3] - ref[:, step, :3]) ** 2, 1) + cfg.w_attitude * (1 - np.sum(x[:, 6:] * ref[:, step, 6:], 1) ** 2)
+            c += cfg.w_velocity * np.sum(x[:, 3:6] ** 2, 1)
+            c += cfg.w_action_rate * np.sum(((u - u_prev) * scale) ** 2, 1) + cfg.w_action * np.sum(((u - u_ref) * scale) ** 2, 1)
+            total += c * (1 + cfg.terminal_scale if step == h - 1 else 1)
+            u_prev = u
+        np.testing.assert_allclose(cost[:, s], total, rtol=1e-4)

@@ -18,9 +18,11 @@ import torch
 import warp as wp
 
 from .config import ConfigError, check, non_negative, positive
+from .kernels import costs as ck
 from .kernels import mppi as mk
-from .kernels import node as nk
+from .kernels import oracle
 from .models import ContextDynamics
+from .quadrotor import QuadrotorEnv
 from .warp_dynamics import WarpStateNet
 
 
@@ -41,18 +43,26 @@ class MPPIConfig:
     seed: int = 0
 
     def cost_row(self) -> np.ndarray:
-        row = np.zeros(nk.COST_WIDTH, np.float32)
-        row[nk.COST_POSITION], row[nk.COST_ATTITUDE], row[nk.COST_VELOCITY] = self.w_position, self.w_attitude, self.w_velocity
-        row[nk.COST_ACTION], row[nk.COST_ACTION_RATE] = self.w_action, self.w_action_rate
-        row[nk.COST_OBSTACLE_LAMBDA], row[nk.COST_OBSTACLE_KAPPA] = self.obstacle_lambda, self.obstacle_kappa
-        row[nk.COST_TERMINAL_SCALE] = self.terminal_scale
+        row = np.zeros(ck.COST_WIDTH, np.float32)
+        row[ck.COST_POSITION], row[ck.COST_ATTITUDE], row[ck.COST_VELOCITY] = self.w_position, self.w_attitude, self.w_velocity
+        row[ck.COST_ACTION], row[ck.COST_ACTION_RATE] = self.w_action, self.w_action_rate
+        row[ck.COST_OBSTACLE_LAMBDA], row[ck.COST_OBSTACLE_KAPPA] = self.obstacle_lambda, self.obstacle_kappa
+        row[ck.COST_TERMINAL_SCALE] = self.terminal_scale
         return row
 
 
-class MPPI:
-    """E independent MPPI planners sharing one dynamics model."""
+class OracleDynamics:
+    """The true simulator as MPPI's model: rollouts copy each world's full physical state from ``env``
+    (the x and z passed to ``MPPI.command`` are then not used)."""
 
-    def __init__(self, dynamics: WarpStateNet, config: MPPIConfig, num_envs: int, u_low, u_high, u_ref, obstacles=None):
+    def __init__(self, env: QuadrotorEnv):
+        self.env, self.device, self.nx, self.nu = env, env.device, 10, 4
+
+
+class MPPI:
+    """E independent MPPI planners sharing one dynamics model (a WarpStateNet or the OracleDynamics)."""
+
+    def __init__(self, dynamics: WarpStateNet | OracleDynamics, config: MPPIConfig, num_envs: int, u_low, u_high, u_ref, obstacles=None):
         if num_envs < 1:
             raise ConfigError(f"num_envs = {num_envs}: expected >= 1")
         nu = dynamics.nu
@@ -78,7 +88,7 @@ class MPPI:
         self.weight = wp.zeros((e, k), dtype=float, device=dev)
         self.final_state = wp.zeros((e * k, dynamics.nx), dtype=float, device=dev)
         self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.kernel = dynamics.rollout_kernel(with_cost=True)
+        self.kernel = dynamics.rollout_kernel(with_cost=True) if isinstance(dynamics, WarpStateNet) else None
 
     def sample(self) -> None:
         wp.launch(mk.sample_noise, dim=self.noise.shape[:3], inputs=[self.sigma, self.config.seed, self.counter], outputs=[self.noise], device=self.device)
@@ -88,11 +98,16 @@ class MPPI:
         """Costs (E, K) of the current noise around the nominal sequences from x (E, nx) with z (E, nz)
         against reference (E, H, 10) = [p, v, q] per step."""
         e, k = self.cost.shape
-        self.dynamics.launch(
-            self.kernel, e * k,
-            [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, k, e * k],
-            [x, z, self.nominal, self.last_action, self.noise, reference], [self.final_state, self.cost.reshape((e * k,))],
-        )
+        planner = [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, k]
+        if isinstance(self.dynamics, OracleDynamics):
+            env = self.dynamics.env
+            wp.launch(oracle.oracle_rollout, dim=e * k, device=self.device,
+                      inputs=[env.params, env.vehicle, env.dt, env.substeps, *planner, env.x, env.body_rate, env.motor_speed,
+                              env.rate_integral, env.privileged, self.nominal, self.last_action, self.noise, reference],
+                      outputs=[self.cost.reshape((e * k,))])
+        else:
+            self.dynamics.launch(self.kernel, e * k, [*planner, e * k], [x, z, self.nominal, self.last_action, self.noise, reference],
+                                 [self.final_state, self.cost.reshape((e * k,))])
 
     def update(self) -> wp.array:
         """Weights, the nominal update, the action to apply (E, nu) and the shifted warm start."""

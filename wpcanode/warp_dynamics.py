@@ -9,6 +9,7 @@ import torch
 import warp as wp
 
 from .kernels import adaptive as nk_adaptive
+from .kernels import costs as ck
 from .kernels import node as nk
 from .models import ContextDynamics
 
@@ -52,8 +53,8 @@ class WarpStateNet:
         self._step_kernel = self.rollout_kernel(with_cost=False)
         big = np.full(nu, 3.0e38, np.float32)
         self._no_bounds = (wp.array(-big, dtype=float, device=dev), wp.array(big, dtype=float, device=dev))
-        self._no_cost = (wp.zeros(nu, dtype=float, device=dev), wp.zeros(nk.COST_WIDTH, dtype=float, device=dev),
-                         wp.zeros((0, 4), dtype=float, device=dev), wp.zeros((1, 1, nk.REFERENCE_WIDTH), dtype=float, device=dev),
+        self._no_cost = (wp.zeros(nu, dtype=float, device=dev), wp.zeros(ck.COST_WIDTH, dtype=float, device=dev),
+                         wp.zeros((0, 4), dtype=float, device=dev), wp.zeros((1, 1, ck.REFERENCE_WIDTH), dtype=float, device=dev),
                          wp.zeros(1, dtype=float, device=dev))
         self._zero_noise: dict[int, wp.array] = {}
 
