@@ -11,18 +11,24 @@ wp.set_module_options({"enable_backward": False})
 def sample_noise(
     # Model:
     sigma: wp.array(dtype=float),  # (nu,)
+    correlation: float,  # AR(1) coefficient along the horizon: 0 = white noise per step
     seed: int,
     # Data in/out:
     counter: wp.array(dtype=wp.int32),  # (1,): draws so far; advanced by advance_counter
     # Data out:
     noise: wp.array4d(dtype=float),  # (E, K, H, nu)
 ):
-    e, k, h = wp.tid()
+    """eps_h = rho eps_{h-1} + sqrt(1 - rho^2) sigma n_h, n_h ~ N(0, 1): stationary with std sigma."""
+    e, k = wp.tid()
     samples, horizon, nu = noise.shape[1], noise.shape[2], noise.shape[3]
     call = wp.rand_init(seed, counter[0])  # a fresh stream per call, hashed from (seed, call index)
-    rng = wp.rand_init(wp.randi(call), (e * samples + k) * horizon + h)
+    rng = wp.rand_init(wp.randi(call), e * samples + k)
+    innovation = wp.sqrt(1.0 - correlation * correlation)
     for j in range(nu):
-        noise[e, k, h, j] = sigma[j] * wp.randn(rng)
+        noise[e, k, 0, j] = sigma[j] * wp.randn(rng)
+    for h in range(1, horizon):
+        for j in range(nu):
+            noise[e, k, h, j] = correlation * noise[e, k, h - 1, j] + innovation * sigma[j] * wp.randn(rng)
 
 
 @wp.kernel

@@ -81,3 +81,26 @@ def accumulate_tracking_error(
     if k > final_window_start:
         error_sums[i, 2] += e2
         error_sums[i, 3] += 1.0
+
+
+@wp.kernel
+def write_horizon_reference(
+    # Model:
+    kind: int,
+    task_param: wp.array2d(dtype=float),
+    dt: float,
+    # Data in:
+    step_count: wp.array(dtype=wp.int32),
+    # Data out:
+    reference_out: wp.array3d(dtype=float),  # (E, H, 10): [p, v, q xyzw] after 1 .. H steps
+):
+    """The planner's reference over its horizon: the task's p and v at the times of the predicted
+    states (k + 1 .. k + H), level attitude (q = identity)."""
+    i, h = wp.tid()
+    p, v, _a, _j = task_reference(kind, task_param, i, float(step_count[i] + h + 1) * dt)
+    for c in range(3):
+        reference_out[i, h, c] = p[c]
+        reference_out[i, h, 3 + c] = v[c]
+    for c in range(3):
+        reference_out[i, h, 6 + c] = 0.0
+    reference_out[i, h, 9] = 1.0

@@ -25,6 +25,16 @@ def test_eval_pid_reaches_and_holds_the_goal_in_the_sinusoid_wind(tmp_path, caps
     assert "RMSE over the final 1 s" in capsys.readouterr().out
 
 
+def test_eval_mppi_oracle_closed_loop(tmp_path):
+    """One closed-loop condition with MPPI through the true simulator (small K for the CPU)."""
+    out = tmp_path / "mppi.json"
+    assert main(["eval", "--task", "goal", "--wind", "sinusoid", "--controller", "mppi-oracle", "--device", "cpu",
+                 "--set", "mppi.num_samples=64", "--set", "mppi.horizon=20", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["controller"] == "mppi-oracle" and r["failed_episodes"] == 0
+    assert r["rmse_mean_m"] < 0.05
+
+
 def test_eval_json_metrics_match_the_recorded_rollout(scene):
     """The device-side RMSE accumulator against numpy over the recorded trajectories."""
     from wpcanode.evaluate import evaluate

@@ -54,7 +54,7 @@ def test_newton_lockstep_agrees_over_seconds(task, device):
     n = 8
     env = QuadrotorEnv(scene, n, wind="sinusoid", device=device)
     tasks = Task(scene, task, n, device)
-    pid = CascadedPID(env)
+    pid = CascadedPID(env, tasks)
     env.reset(0, initial_state=hover_rows(n, positions=tasks.initial_positions(1)))
     newton_quad = NewtonQuadrotor(env)
     newton_quad.sync_from_env()
@@ -64,7 +64,7 @@ def test_newton_lockstep_agrees_over_seconds(task, device):
         tasks.write_reference(env.step_count)
         wp.copy(wind, env.privileged)
         before = env.x.numpy()[:, :3].copy()
-        env.step(pid(tasks.reference))
+        env.step(pid())
         newton_quad.step(wind)
         travelled += np.linalg.norm(env.x.numpy()[:, :3] - before, axis=1).max()
     ours, theirs = env.x.numpy(), newton_quad.model_state()

@@ -20,7 +20,7 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     _scene_args(p)
     p.add_argument("--task", default="goal", help="goal | circle")
     p.add_argument("--wind", default="sinusoid", help="none | train | constant:F | constant:Fx,Fy,Fz | sinusoid | fan | alpha:A")
-    p.add_argument("--controller", default="pid", help="pid")
+    p.add_argument("--controller", default="pid", help="pid | mppi-oracle (MPPI through the true simulator, scene [mppi] settings)")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start vertex (default 1: 8 episodes)")
     p.add_argument("--seed", type=int, default=0)
 

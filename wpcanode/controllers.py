@@ -6,8 +6,38 @@ import math
 
 import warp as wp
 
+from .config import ConfigError
 from .kernels import cascaded_pid as pk
 from .quadrotor import QuadrotorEnv
+from .tasks import Task
+
+
+class OracleMPPI:
+    """MPPI planning through the true simulator (wpcanode.mppi.OracleDynamics) with the scene's [mppi]
+    settings and the task's reference over the horizon."""
+
+    name = "mppi-oracle"
+
+    def __init__(self, env: QuadrotorEnv, task: Task):
+        from .mppi import MPPI, MPPIConfig, OracleDynamics
+
+        c, v = env.scene.mppi, env.scene.vehicle
+        if len(env.vehicles) != 1:
+            raise ConfigError("--controller mppi-oracle: expected one vehicle for all worlds")
+        cfg = MPPIConfig(num_samples=c.num_samples, horizon=c.horizon, lambda_=c.lambda_,
+                         noise_sigma=(c.thrust_sigma_ratio * v.hover_thrust, *c.rate_sigma), noise_correlation=c.noise_correlation,
+                         w_position=c.w_position, w_attitude=c.w_attitude, w_velocity=c.w_velocity, w_action=c.w_action,
+                         w_action_rate=c.w_action_rate, seed=c.seed)
+        self.env, self.task = env, task
+        self.planner = MPPI(OracleDynamics(env), cfg, env.num_worlds, v.action_low, v.action_high, [v.hover_thrust, 0.0, 0.0, 0.0])
+        self.reference = wp.zeros((env.num_worlds, c.horizon, 10), dtype=float, device=env.device)
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self) -> wp.array:
+        self.task.write_horizon_reference(self.env.step_count, self.reference)
+        return self.planner.command(self.env.x, self.env.x, self.reference)
 
 
 class CascadedPID:
@@ -16,8 +46,8 @@ class CascadedPID:
 
     name = "pid"
 
-    def __init__(self, env: QuadrotorEnv):
-        self.env = env
+    def __init__(self, env: QuadrotorEnv, task: Task):
+        self.env, self.task = env, task
         g = env.scene.pid
         self.gains = pk.CascadedPIDGains()
         self.gains.position_kp = wp.vec3(*g.position_kp)
@@ -34,9 +64,10 @@ class CascadedPID:
     def reset(self) -> None:
         self.integral.zero_()
 
-    def __call__(self, reference: wp.array) -> wp.array:
-        """Command (E, 4) for the env's current state and the reference (E, 12) = [p, v, a, jerk]."""
-        env = self.env
+    def __call__(self) -> wp.array:
+        """Command (E, 4) for the env's current state and the task's current reference (E, 12) =
+        [p, v, a, jerk], which the caller writes (Task.write_reference) before each call."""
+        env, reference = self.env, self.task.reference
         wp.launch(
             pk.cascaded_pid_command,
             dim=env.num_worlds,

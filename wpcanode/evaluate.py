@@ -10,13 +10,13 @@ import warp as wp
 
 from . import __version__
 from .config import ConfigError
-from .controllers import CascadedPID
+from .controllers import CascadedPID, OracleMPPI
 from .kernels import quadrotor as qk
 from .quadrotor import QuadrotorEnv
 from .scene import QuadrotorScene
 from .tasks import Task
 
-CONTROLLERS = {"pid": CascadedPID}
+CONTROLLERS = {"pid": CascadedPID, "mppi-oracle": OracleMPPI}
 
 
 @dataclass
@@ -34,10 +34,20 @@ class Rollout:
         return np.arange(self.states.shape[0]) * self.dt
 
 
-def make_controller(name: str, env: QuadrotorEnv):
+def _finite_mean(a: np.ndarray) -> float:
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if len(a) else float("nan")
+
+
+def _finite_std(a: np.ndarray) -> float:
+    a = a[np.isfinite(a)]
+    return float(a.std()) if len(a) else float("nan")
+
+
+def make_controller(name: str, env: QuadrotorEnv, task: Task):
     if name not in CONTROLLERS:
         raise ConfigError(f"--controller {name!r}: unknown controller; expected one of {', '.join(CONTROLLERS)}")
-    return CONTROLLERS[name](env)
+    return CONTROLLERS[name](env, task)
 
 
 def evaluate(
@@ -56,7 +66,7 @@ def evaluate(
     num = 8 * seeds
     env = QuadrotorEnv(scene, num, wind=wind, device=device)
     task = Task(scene, task_name, num, env.device)
-    ctrl = make_controller(controller, env)
+    ctrl = make_controller(controller, env, task)
     x0 = np.zeros((num, qk.STATE_WIDTH), np.float32)
     x0[:, :3] = task.initial_positions(seeds)
     x0[:, 9] = 1.0
@@ -79,7 +89,7 @@ def evaluate(
     for k in range(steps):
         task.write_reference(env.step_count)
         snapshot(k)
-        env.step(ctrl(task.reference))
+        env.step(ctrl())
         task.accumulate(env.x, env.step_count)
     task.write_reference(env.step_count)
     snapshot(steps)
@@ -101,8 +111,9 @@ def evaluate(
         "substeps": scene.simulation.substeps,
         "duration_s": scene.task.duration,
         "final_window_s": scene.task.final_window,
-        "rmse_mean_m": float(np.mean(final)),
-        "rmse_std_m": float(np.std(final)),
+        # over the episodes that finished (a failed one's RMSE is null; failed_episodes counts them)
+        "rmse_mean_m": _finite_mean(final),
+        "rmse_std_m": _finite_std(final),
         "rmse_episode_m": [float(v) for v in final],
         "rmse_whole_mean_m": float(np.mean(whole)),
         "rmse_whole_std_m": float(np.std(whole)),

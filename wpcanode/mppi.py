@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from .config import ConfigError, check, non_negative, positive
+from .config import ConfigError, check, non_negative, positive, unit_interval
 from .kernels import costs as ck
 from .kernels import mppi as mk
 from .kernels import oracle
@@ -32,8 +32,13 @@ class MPPIConfig:
     horizon: int = field(default=40, metadata=check(positive, "H"))
     lambda_: float = field(default=0.05, metadata=check(positive, "temperature"))
     noise_sigma: tuple[float, ...] = field(default=(2.45, 0.7, 0.7, 0.7), metadata=check(positive))
+    # Correlated noise along the horizon: the rate loop is slower than a control step, so white
+    # per-step perturbations barely change a rollout's cost and their weighted mean is mostly noise.
+    noise_correlation: float = field(default=0.8, metadata=check(unit_interval, "AR(1) coefficient along the horizon, < 1"))
     w_position: float = field(default=5.0, metadata=check(non_negative))
-    w_attitude: float = field(default=3.0, metadata=check(non_negative))
+    # Small: holding position in a 1.5 N wind needs ~9 deg of tilt, which w_q = 3 (DATT's) makes
+    # cost as much as 6 cm of position error under the squared position term.
+    w_attitude: float = field(default=0.05, metadata=check(non_negative))
     w_velocity: float = field(default=0.0, metadata=check(non_negative))
     w_action: float = field(default=0.0, metadata=check(non_negative))
     w_action_rate: float = field(default=0.0, metadata=check(non_negative))
@@ -41,6 +46,10 @@ class MPPIConfig:
     obstacle_kappa: float = field(default=10.0, metadata=check(non_negative))
     terminal_scale: float = field(default=0.0, metadata=check(non_negative))
     seed: int = 0
+
+    def __post_init__(self):
+        if self.noise_correlation >= 1.0:
+            raise ValueError(f"noise_correlation = {self.noise_correlation}: expected below 1")
 
     def cost_row(self) -> np.ndarray:
         row = np.zeros(ck.COST_WIDTH, np.float32)
@@ -91,7 +100,8 @@ class MPPI:
         self.kernel = dynamics.rollout_kernel(with_cost=True) if isinstance(dynamics, WarpStateNet) else None
 
     def sample(self) -> None:
-        wp.launch(mk.sample_noise, dim=self.noise.shape[:3], inputs=[self.sigma, self.config.seed, self.counter], outputs=[self.noise], device=self.device)
+        wp.launch(mk.sample_noise, dim=self.noise.shape[:2], inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.counter],
+                  outputs=[self.noise], device=self.device)
         wp.launch(mk.advance_counter, dim=1, inputs=[self.counter], device=self.device)
 
     def evaluate(self, x: wp.array, z: wp.array, reference: wp.array) -> None:

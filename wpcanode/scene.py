@@ -151,6 +151,24 @@ class PIDConfig:
 
 
 @dataclass(frozen=True)
+class PlannerConfig:
+    """The scene's MPPI settings (wpcanode.mppi.MPPIConfig takes them with the noise in absolute units)."""
+
+    num_samples: int = field(metadata=check(positive, "K"))
+    horizon: int = field(metadata=check(positive, "H"))
+    lambda_: float = field(metadata=check(positive))
+    thrust_sigma_ratio: float = field(metadata=check(positive, "thrust noise std over the hover thrust"))
+    rate_sigma: tuple[float, float, float] = field(metadata=check(positive, "rad/s"))
+    noise_correlation: float = field(metadata=check(non_negative))
+    w_position: float = field(metadata=check(non_negative))
+    w_attitude: float = field(metadata=check(non_negative))
+    w_velocity: float = field(metadata=check(non_negative))
+    w_action: float = field(metadata=check(non_negative))
+    w_action_rate: float = field(metadata=check(non_negative))
+    seed: int
+
+
+@dataclass(frozen=True)
 class CollectConfig:
     position_low: tuple[float, float, float]
     position_high: tuple[float, float, float]
@@ -171,6 +189,7 @@ class QuadrotorScene:
     task: TaskConfig
     winds: WindsConfig
     pid: PIDConfig
+    mppi: PlannerConfig
     collect: CollectConfig
     source: str = ""  # the file it came from
 

@@ -52,6 +52,11 @@ class Task:
         wp.launch(tk.write_reference, dim=self.num_worlds, inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
                   outputs=[self.reference], device=self.device)
 
+    def write_horizon_reference(self, step_count: wp.array, out: wp.array) -> None:
+        """out (E, H, 10) = [p, v, q] of the reference at the next H steps (the planner's)."""
+        wp.launch(tk.write_horizon_reference, dim=out.shape[:2], inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
+                  outputs=[out], device=self.device)
+
     def accumulate(self, x: wp.array, step_count: wp.array) -> None:
         wp.launch(tk.accumulate_tracking_error, dim=self.num_worlds,
                   inputs=[self.kind, self.param, self.scene.simulation.dt, self.final_window_start, x, step_count],
