@@ -79,6 +79,17 @@ def fitted_model(data_dir, kind="node", integrator="euler"):
     return model, train, val
 
 
+def test_body_rates_extend_the_model_state(data_dir):
+    d = load_dataset(data_dir)
+    traj = trajectories_from(d, body_rates=True)
+    assert traj.X.shape == (256, 51, 13)
+    np.testing.assert_array_equal(traj.X[:, :-1, 10:].reshape(-1, 3).numpy(), d.body_rate)
+    layout = layout_from_manifest(d.manifest, body_rates=True)
+    assert layout.state[10:] == ("rate_x", "rate_y", "rate_z") and layout.quaternion == (6, 10)
+    model = ContextDynamics(ModelConfig(hidden=(16,), latent_dim=2, history=24, body_rates=True), layout, d.dt)
+    assert model.step(traj.X[:4, 0], traj.U[:4, 0], torch.zeros(4, 2)).shape == (4, 13)
+
+
 def test_trajectories_and_split_by_trajectory(data_dir):
     traj = trajectories_from(load_dataset(data_dir))
     assert traj.X.shape == (256, 51, 10) and traj.U.shape == (256, 50, 4)

@@ -55,6 +55,9 @@ class ModelConfig:
     latent_dim: int = field(default=8, metadata=check(positive))
     encoder_hidden: tuple[int, ...] = field(default=(64, 64), metadata=check(positive))
     use_position: bool = False  # feed the absolute position to the State Net
+    # Append the measured body rates to the model state ([p, v, q, w]): past the paper's [p, v, q],
+    # whose one-step attitude error is bounded by the rate loop's hidden state (docs/models.md).
+    body_rates: bool = False
     history: int = field(default=50, metadata=check(positive, "M, steps of (x, u) history"))
     adaptive_channels: int = field(default=64, metadata=check(positive))
     adaptive_hidden: tuple[int, ...] = field(default=(32, 32), metadata=check(positive))

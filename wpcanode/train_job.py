@@ -41,9 +41,9 @@ def load_train_config(name_or_path: str = "quadrotor", overrides: list[str] | No
     return from_dict(TrainConfig, apply_overrides(load_toml(p), overrides or []), p.name)
 
 
-def layout_from_manifest(manifest: dict) -> Layout:
+def layout_from_manifest(manifest: dict, body_rates: bool = False) -> Layout:
     lay = manifest["layout"]
-    state = tuple(lay["x"])
+    state = tuple(lay["x"]) + (tuple(lay["body_rate"]) if body_rates else ())
 
     def block(names):
         return (state.index(names[0]), state.index(names[0]) + len(names)) if set(names) <= set(state) else None
@@ -59,9 +59,9 @@ def run_training(phase: int, data: str, out: str, config: str = "quadrotor", ove
         raise ConfigError("--phase 2: expected --init DIR, the Phase 1 checkpoint whose f and g stay frozen")
     cfg = load_train_config(config, overrides)
     dataset = load_dataset(data)
-    layout = layout_from_manifest(dataset.manifest)
+    layout = layout_from_manifest(dataset.manifest, cfg.model.body_rates)
     dt = float(dataset.manifest["dt_s"])
-    traj = trajectories_from(dataset).to(device)
+    traj = trajectories_from(dataset, cfg.model.body_rates).to(device)
     phase_cfg = cfg.phase1 if phase == 1 else cfg.phase2
     train, val = split_by_trajectory(traj, phase_cfg.val_fraction, phase_cfg.seed)
     if phase == 1:

@@ -88,13 +88,17 @@ class Trajectories:
         return Trajectories(self.X.to(device), self.U.to(device), self.E.to(device))
 
 
-def trajectories_from(data: Dataset) -> Trajectories:
+def trajectories_from(data: Dataset, body_rates: bool = False) -> Trajectories:
+    """The dataset's trajectories; with body_rates the state is [x, measured body rates]."""
     s = int(data.manifest["steps_per_trajectory"])
     n = len(data) // s
     if n * s != len(data) or not np.all(data.step.reshape(n, s) == np.arange(s)):
         raise ConfigError("dataset: expected whole trajectories of steps_per_trajectory transitions, sorted by step")
-    x = torch.from_numpy(data.x.reshape(n, s, -1))
-    x_last = torch.from_numpy(data.x_next.reshape(n, s, -1)[:, -1:])
+    x_rows, next_rows = data.x, data.x_next
+    if body_rates:
+        x_rows, next_rows = np.concatenate([x_rows, data.body_rate], 1), np.concatenate([next_rows, data.body_rate_next], 1)
+    x = torch.from_numpy(x_rows.reshape(n, s, -1))
+    x_last = torch.from_numpy(next_rows.reshape(n, s, -1)[:, -1:])
     return Trajectories(torch.cat([x, x_last], dim=1), torch.from_numpy(data.u.reshape(n, s, -1)), torch.from_numpy(data.e.reshape(n, s, -1)))
 
 
