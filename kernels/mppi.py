@@ -94,3 +94,24 @@ def apply_and_shift(
     if h == 0:
         action[e, j] = updated[e, 0, j]
     nominal[e, h, j] = updated[e, wp.min(h + 1, horizon - 1), j]
+
+
+@wp.kernel
+def push_history(
+    # Data in:
+    x: wp.array2d(dtype=float),  # (E, nx): the state before the last applied action
+    u: wp.array2d(dtype=float),  # (E, nu): that action
+    # Data in/out:
+    history: wp.array3d(dtype=float),  # (E, M, nx + nu), oldest first
+):
+    """Drop the oldest (x, u) pair of each environment's history and append the newest."""
+    e = wp.tid()
+    m, width = history.shape[1], history.shape[2]
+    nx = x.shape[1]
+    for i in range(m - 1):
+        for c in range(width):
+            history[e, i, c] = history[e, i + 1, c]
+    for c in range(nx):
+        history[e, m - 1, c] = x[e, c]
+    for c in range(width - nx):
+        history[e, m - 1, nx + c] = u[e, c]

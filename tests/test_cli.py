@@ -107,3 +107,29 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, monkeypatch, 
 def test_console_script_is_installed():
     r = subprocess.run([sys.executable, "-m", "wpcanode.cli", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "demo" in r.stdout and "collect" in r.stdout
+
+
+@pytest.mark.parametrize("phase", [1, 2])
+def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
+    """One short closed loop with a (briefly) trained checkpoint: Phase 1 plans with the privileged
+    latent, Phase 2 with the adaptive module over the device-side history. Runs, not performance."""
+    from wpcanode.dataset import collect
+    from wpcanode.train_job import run_training
+
+    root = tmp_path_factory.mktemp(f"learned{phase}")
+    collect(scene, root / "d", worlds=64, trajectories=64, device="cpu", progress=False)
+    over = ["phase1.epochs=1", "phase1.batches_per_epoch=5", "phase1.curriculum=[[0, 1]]", "phase2.epochs=1", "phase2.batches_per_epoch=5"]
+    run_training(1, str(root / "d"), str(root / "p1"), "quadrotor-small", over, echo=lambda *_: None)
+    if phase == 2:
+        run_training(2, str(root / "d"), str(root / "p2"), "quadrotor-small", over, init=str(root / "p1"), echo=lambda *_: None)
+    out = root / "eval.json"
+    assert main(["eval", "--task", "goal", "--wind", "sinusoid", "--controller", "mppi", "--model", str(root / f"p{phase}"), "--device", "cpu",
+                 "--set", "mppi.num_samples=16", "--set", "mppi.horizon=5", "--set", "task.duration=0.3", "--set", "task.final_window=0.1",
+                 "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["controller"] == "mppi" and r["model"].endswith(f"p{phase}") and r["episodes"] == 8
+
+
+def test_learned_mppi_needs_a_model(tmp_path, capsys):
+    assert main(["eval", "--controller", "mppi", "--device", "cpu", "--json", str(tmp_path / "x.json")]) == 2
+    assert "--controller mppi: expected --model CKPT" in capsys.readouterr().err

@@ -20,7 +20,8 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     _scene_args(p)
     p.add_argument("--task", default="goal", help="goal | circle")
     p.add_argument("--wind", default="sinusoid", help="none | train | constant:F | constant:Fx,Fy,Fz | sinusoid | fan | alpha:A")
-    p.add_argument("--controller", default="pid", help="pid | mppi-oracle (MPPI through the true simulator, scene [mppi] settings)")
+    p.add_argument("--controller", default="pid", help="pid | mppi-oracle (MPPI through the true simulator) | mppi (with --model CKPT); scene [mppi] settings")
+    p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi (Phase 1: privileged latent; Phase 2: adaptive module)")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start vertex (default 1: 8 episodes)")
     p.add_argument("--seed", type=int, default=0)
 
@@ -153,7 +154,8 @@ def cmd_eval(args) -> int:
     from .fileio import write_json
 
     scene = _load_scene(args)
-    result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device, record=bool(args.png))
+    result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device,
+                               record=bool(args.png), model=args.model)
     write_json(args.json, result)
     if args.png:
         _plot(args.png, rollout, result, scene)
@@ -169,7 +171,8 @@ def cmd_render(args) -> int:
     if not args.usd and not args.png:
         raise ConfigError("render: expected --usd OUT.usda and/or --png OUT.png")
     scene = _load_scene(args)
-    result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device, record=True)
+    result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device,
+                               record=True, model=args.model)
     if args.usd:
         write_usd(args.usd, rollout, scene.vehicle)
     if args.png:

@@ -6,10 +6,89 @@ import math
 
 import warp as wp
 
+import numpy as np
+import torch
+
 from .config import ConfigError
+from .dataset import BODY_RATE_NAMES
 from .kernels import cascaded_pid as pk
-from .quadrotor import QuadrotorEnv
+from .quadrotor import ACTION_NAMES, PRIVILEGED_NAMES, STATE_NAMES, QuadrotorEnv
 from .tasks import Task
+
+
+def planner_config(env: QuadrotorEnv):
+    """wpcanode.mppi.MPPIConfig from the scene's [mppi] table (noise in absolute units)."""
+    from .mppi import MPPIConfig
+
+    c, v = env.scene.mppi, env.scene.vehicle
+    return MPPIConfig(num_samples=c.num_samples, horizon=c.horizon, lambda_=c.lambda_,
+                      noise_sigma=(c.thrust_sigma_ratio * v.hover_thrust, *c.rate_sigma), noise_correlation=c.noise_correlation,
+                      w_position=c.w_position, w_attitude=c.w_attitude, w_velocity=c.w_velocity, w_action=c.w_action,
+                      w_action_rate=c.w_action_rate, seed=c.seed)
+
+
+class LearnedMPPI:
+    """MPPI with a trained context-aware model (``--model CKPT``): a Phase 1 checkpoint plans with the
+    privileged latent z = g(e_k); a Phase 2 checkpoint with z~ = h(history), the (x, u) history kept on
+    the device. Samples stay inside the action range the model was trained on (the checkpoint's)."""
+
+    name = "mppi"
+
+    def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str):
+        from .checkpoint import load_checkpoint
+        from .mppi import MPPI
+        from .train_job import layout_from_manifest
+        from .warp_dynamics import WarpAdaptiveModule, WarpStateNet
+
+        if not checkpoint:
+            raise ConfigError("--controller mppi: expected --model CKPT, a checkpoint from 'wpcanode train'")
+        manifest_layout = {"layout": {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES), "body_rate": list(BODY_RATE_NAMES)}}
+        probe, meta = load_checkpoint(checkpoint)
+        layout = layout_from_manifest(manifest_layout, probe.config.body_rates)
+        device = "cpu" if env.device.is_cpu else f"cuda:{env.device.ordinal}"
+        self.model, meta = load_checkpoint(checkpoint, layout=layout, dt=env.dt, device=device)
+        self.env, self.task, self.phase = env, task, meta["phase"]
+        v = env.scene.vehicle
+        low = meta.get("action_low") or list(v.action_low)
+        high = meta.get("action_high") or list(v.action_high)
+        e, c = env.num_worlds, env.scene.mppi
+        self.dynamics = WarpStateNet(self.model, env.device)
+        self.planner = MPPI(self.dynamics, planner_config(env), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
+        self.reference = wp.zeros((e, c.horizon, 10), dtype=float, device=env.device)
+        self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
+        if self.phase == 2:
+            self.adaptive = WarpAdaptiveModule(self.model, e, env.device)
+            self.history = wp.zeros((e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device)
+        self.z = wp.zeros((e, self.model.nz), dtype=float, device=env.device)
+
+    def reset(self) -> None:
+        if self.phase == 2:  # the training means: zeros after normalisation, as in Phase 2 training
+            fill = torch.cat([self.model.x_mean, self.model.u_mean]).cpu().numpy()
+            self.history.assign(np.tile(fill, (self.env.num_worlds, self.model.config.history, 1)))
+
+    def _state(self) -> wp.array:
+        x = wp.to_torch(self.env.x)
+        if self.model.nx == 13:
+            x = torch.cat([x, wp.to_torch(self.env.body_rate).reshape(-1, 3)], dim=1)
+        wp.to_torch(self.state).copy_(x)
+        return self.state
+
+    def __call__(self) -> wp.array:
+        env = self.env
+        state = self._state()
+        if self.phase == 2:
+            z = self.adaptive.adapt(self.history)
+        else:
+            with torch.no_grad():
+                wp.to_torch(self.z).copy_(self.model.encode(wp.to_torch(env.privileged)))
+            z = self.z
+        self.task.write_horizon_reference(env.step_count, self.reference)
+        action = self.planner.command(state, z, self.reference)
+        if self.phase == 2:
+            from .kernels import mppi as mk
+
+            wp.launch(mk.push_history, dim=env.num_worlds, inputs=[state, action], outputs=[self.history], device=env.device)
+        return action
 
 
 class OracleMPPI:
@@ -18,18 +97,14 @@ class OracleMPPI:
 
     name = "mppi-oracle"
 
-    def __init__(self, env: QuadrotorEnv, task: Task):
-        from .mppi import MPPI, MPPIConfig, OracleDynamics
+    def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str | None = None):
+        from .mppi import MPPI, OracleDynamics
 
         c, v = env.scene.mppi, env.scene.vehicle
         if len(env.vehicles) != 1:
             raise ConfigError("--controller mppi-oracle: expected one vehicle for all worlds")
-        cfg = MPPIConfig(num_samples=c.num_samples, horizon=c.horizon, lambda_=c.lambda_,
-                         noise_sigma=(c.thrust_sigma_ratio * v.hover_thrust, *c.rate_sigma), noise_correlation=c.noise_correlation,
-                         w_position=c.w_position, w_attitude=c.w_attitude, w_velocity=c.w_velocity, w_action=c.w_action,
-                         w_action_rate=c.w_action_rate, seed=c.seed)
         self.env, self.task = env, task
-        self.planner = MPPI(OracleDynamics(env), cfg, env.num_worlds, v.action_low, v.action_high, [v.hover_thrust, 0.0, 0.0, 0.0])
+        self.planner = MPPI(OracleDynamics(env), planner_config(env), env.num_worlds, v.action_low, v.action_high, [v.hover_thrust, 0.0, 0.0, 0.0])
         self.reference = wp.zeros((env.num_worlds, c.horizon, 10), dtype=float, device=env.device)
 
     def reset(self) -> None:
@@ -46,7 +121,7 @@ class CascadedPID:
 
     name = "pid"
 
-    def __init__(self, env: QuadrotorEnv, task: Task):
+    def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str | None = None):
         self.env, self.task = env, task
         g = env.scene.pid
         self.gains = pk.CascadedPIDGains()

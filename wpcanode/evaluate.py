@@ -10,13 +10,13 @@ import warp as wp
 
 from . import __version__
 from .config import ConfigError
-from .controllers import CascadedPID, OracleMPPI
+from .controllers import CascadedPID, LearnedMPPI, OracleMPPI
 from .kernels import quadrotor as qk
 from .quadrotor import QuadrotorEnv
 from .scene import QuadrotorScene
 from .tasks import Task
 
-CONTROLLERS = {"pid": CascadedPID, "mppi-oracle": OracleMPPI}
+CONTROLLERS = {"pid": CascadedPID, "mppi-oracle": OracleMPPI, "mppi": LearnedMPPI}
 
 
 @dataclass
@@ -44,10 +44,10 @@ def _finite_std(a: np.ndarray) -> float:
     return float(a.std()) if len(a) else float("nan")
 
 
-def make_controller(name: str, env: QuadrotorEnv, task: Task):
+def make_controller(name: str, env: QuadrotorEnv, task: Task, model: str | None = None):
     if name not in CONTROLLERS:
         raise ConfigError(f"--controller {name!r}: unknown controller; expected one of {', '.join(CONTROLLERS)}")
-    return CONTROLLERS[name](env, task)
+    return CONTROLLERS[name](env, task, model)
 
 
 def evaluate(
@@ -59,6 +59,7 @@ def evaluate(
     seed: int = 0,
     device: str | None = None,
     record: bool = False,
+    model: str | None = None,
 ) -> tuple[dict, Rollout | None]:
     """Run 8 * seeds episodes of ``task_name`` under ``wind``; returns (metrics dict, rollout)."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
@@ -66,7 +67,7 @@ def evaluate(
     num = 8 * seeds
     env = QuadrotorEnv(scene, num, wind=wind, device=device)
     task = Task(scene, task_name, num, env.device)
-    ctrl = make_controller(controller, env, task)
+    ctrl = make_controller(controller, env, task, model)
     x0 = np.zeros((num, qk.STATE_WIDTH), np.float32)
     x0[:, :3] = task.initial_positions(seeds)
     x0[:, 9] = 1.0
@@ -103,6 +104,7 @@ def evaluate(
         "task": task_name,
         "wind": wind,
         "controller": controller,
+        "model": model,
         "device": str(env.device),
         "episodes": num,
         "seeds": seeds,

@@ -88,7 +88,9 @@ def run_training(phase: int, data: str, out: str, config: str = "quadrotor", ove
         summary = {"phase": phase, "kind": cfg.model.kind, "train_trajectories": len(train), "val_trajectories": len(val),
                    "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
                    "open_loop_errors": errors, "device": str(device), "data": str(data), "data_manifest_sha256": manifest_hash}
+        actions = dataset.manifest.get("random_actions", {})
         save_checkpoint(stage, model, phase, extra={"data_manifest_sha256": manifest_hash, "init": init,
+                                                    "action_low": actions.get("low"), "action_high": actions.get("high"),
                                                     "train_config": _asdict(cfg), "summary": {k: v for k, v in summary.items() if k != "open_loop_errors"}})
         write_json(stage / "summary.json", summary)
         plot_training(stage / "losses.png", result["history"], errors, f"Phase {phase} ({cfg.model.kind})")
