@@ -1,6 +1,7 @@
-"""Warp inference of the adaptive module h (1-D CNN over the (x, u) history, then an MLP): one
-thread per output element, generic over widths (runtime shapes), so a checkpoint of any size runs
-without a new compile. Layouts follow torch: activations (E, C, L), conv weights (C_out, C_in, K)."""
+"""Warp inference of the adaptive module h (1-D CNN over the (x, u) history, then an MLP) and of
+the environment encoder g (an MLP): one thread per output element, generic over widths (runtime
+shapes), so a checkpoint of any size runs without a new compile. Layouts follow torch: activations
+(E, C, L), conv weights (C_out, C_in, K), dense weights (out, in)."""
 
 import warp as wp
 
@@ -8,6 +9,24 @@ wp.set_module_options({"enable_backward": False})
 
 ACT_NONE = wp.constant(0)
 ACT_RELU = wp.constant(1)
+ACT_TANH = wp.constant(2)
+ACT_SILU = wp.constant(3)
+ACT_ELU = wp.constant(4)
+ACTIVATION_IDS = {"relu": 1, "tanh": 2, "silu": 3, "elu": 4}
+
+
+@wp.kernel
+def normalise_rows(
+    # Model:
+    mean: wp.array(dtype=float),
+    std: wp.array(dtype=float),
+    # Data in:
+    inp: wp.array2d(dtype=float),
+    # Data out:
+    out: wp.array2d(dtype=float),
+):
+    e, c = wp.tid()
+    out[e, c] = (inp[e, c] - mean[c]) / std[c]
 
 
 @wp.kernel
@@ -62,4 +81,10 @@ def dense(
         acc += weight[o, i] * inp[e, i]
     if activation == ACT_RELU:
         acc = wp.max(acc, 0.0)
+    elif activation == ACT_TANH:
+        acc = wp.tanh(acc)
+    elif activation == ACT_SILU:
+        acc = acc / (1.0 + wp.exp(-acc))
+    elif activation == ACT_ELU:
+        acc = wp.where(acc > 0.0, acc, wp.exp(acc) - 1.0)
     out[e, o] = acc

@@ -115,3 +115,18 @@ def push_history(
         history[e, m - 1, c] = x[e, c]
     for c in range(width - nx):
         history[e, m - 1, nx + c] = u[e, c]
+
+
+@wp.kernel
+def pack_state(
+    # Data in:
+    x: wp.array2d(dtype=float),  # (E, 10) the world's model state
+    body_rate: wp.array(dtype=wp.vec3),
+    # Data out:
+    out: wp.array2d(dtype=float),  # (E, 10) or (E, 13) with the body rates appended
+):
+    e, c = wp.tid()
+    if c < x.shape[1]:
+        out[e, c] = x[e, c]
+    else:
+        out[e, c] = body_rate[e][c - x.shape[1]]

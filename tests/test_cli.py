@@ -128,8 +128,29 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
                  "--json", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["controller"] == "mppi" and r["model"].endswith(f"p{phase}") and r["episodes"] == 8
+    # the learned controller is Warp launches only: its control step captures and replays the same
+    from wpcanode.evaluate import evaluate
+    from wpcanode.scene import load_scene
+
+    small = load_scene(overrides=["mppi.num_samples=16", "mppi.horizon=5", "task.duration=0.3", "task.final_window=0.1"])
+    runs = [evaluate(small, "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=c)[0] for c in (False, True)]
+    assert runs[0]["rmse_whole_episode_m"] == runs[1]["rmse_whole_episode_m"]
 
 
 def test_learned_mppi_needs_a_model(tmp_path, capsys):
     assert main(["eval", "--controller", "mppi", "--device", "cpu", "--json", str(tmp_path / "x.json")]) == 2
     assert "--controller mppi: expected --model CKPT" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("controller", ["pid", "mppi-oracle"])
+def test_captured_control_step_matches_eager(controller, scene, device):
+    """The whole control step (reference, controller, world step, metrics) replayed as one graph
+    gives the same episodes as stepping eagerly."""
+    from wpcanode.evaluate import evaluate
+    from wpcanode.scene import load_scene
+
+    small = load_scene(overrides=["mppi.num_samples=16", "mppi.horizon=6", "task.duration=0.4", "task.final_window=0.2"])
+    eager, _ = evaluate(small, "circle", "fan", controller, device=device, capture=False)
+    graphed, _ = evaluate(small, "circle", "fan", controller, device=device, capture=True)
+    assert graphed["rmse_episode_m"] == eager["rmse_episode_m"]
+    assert graphed["rmse_whole_episode_m"] == eager["rmse_whole_episode_m"]

@@ -82,3 +82,18 @@ def test_warp_adaptive_module_matches_torch(history, channels, device):
     ref = model.adapt(hist).detach().numpy()
     out = WarpAdaptiveModule(model, e, device).adapt(wp.array(hist.numpy(), dtype=float, device=device)).numpy()
     np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("activation", ["tanh", "silu", "elu", "relu"])
+def test_warp_encoder_matches_torch(activation, device):
+    from wpcanode.warp_dynamics import WarpEncoder
+
+    torch.manual_seed(3)
+    model = ContextDynamics(ModelConfig(latent_dim=5, encoder_hidden=(16, 8), activation=activation, history=24), QUAD, 0.02)
+    with torch.no_grad():
+        model.e_mean.normal_(0, 0.3)
+        model.e_std.uniform_(0.5, 2.0)
+    e = torch.randn(9, 3, generator=torch.Generator().manual_seed(6))
+    ref = model.encode(e).detach().numpy()
+    out = WarpEncoder(model, 9, device).encode(wp.array(e.numpy(), dtype=float, device=device)).numpy()
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-6)

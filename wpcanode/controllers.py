@@ -12,6 +12,7 @@ import torch
 from .config import ConfigError
 from .dataset import BODY_RATE_NAMES
 from .kernels import cascaded_pid as pk
+from .kernels import mppi as mk
 from .quadrotor import ACTION_NAMES, PRIVILEGED_NAMES, STATE_NAMES, QuadrotorEnv
 from .tasks import Task
 
@@ -38,7 +39,7 @@ class LearnedMPPI:
         from .checkpoint import load_checkpoint
         from .mppi import MPPI
         from .train_job import layout_from_manifest
-        from .warp_dynamics import WarpAdaptiveModule, WarpStateNet
+        from .warp_dynamics import WarpAdaptiveModule, WarpEncoder, WarpStateNet
 
         if not checkpoint:
             raise ConfigError("--controller mppi: expected --model CKPT, a checkpoint from 'wpcanode train'")
@@ -59,35 +60,23 @@ class LearnedMPPI:
         if self.phase == 2:
             self.adaptive = WarpAdaptiveModule(self.model, e, env.device)
             self.history = wp.zeros((e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device)
-        self.z = wp.zeros((e, self.model.nz), dtype=float, device=env.device)
+        else:
+            self.encoder = WarpEncoder(self.model, e, env.device)
 
     def reset(self) -> None:
         if self.phase == 2:  # the training means: zeros after normalisation, as in Phase 2 training
             fill = torch.cat([self.model.x_mean, self.model.u_mean]).cpu().numpy()
             self.history.assign(np.tile(fill, (self.env.num_worlds, self.model.config.history, 1)))
 
-    def _state(self) -> wp.array:
-        x = wp.to_torch(self.env.x)
-        if self.model.nx == 13:
-            x = torch.cat([x, wp.to_torch(self.env.body_rate).reshape(-1, 3)], dim=1)
-        wp.to_torch(self.state).copy_(x)
-        return self.state
-
     def __call__(self) -> wp.array:
+        """Warp launches only (capturable): state, latent, horizon reference, MPPI, history."""
         env = self.env
-        state = self._state()
-        if self.phase == 2:
-            z = self.adaptive.adapt(self.history)
-        else:
-            with torch.no_grad():
-                wp.to_torch(self.z).copy_(self.model.encode(wp.to_torch(env.privileged)))
-            z = self.z
+        wp.launch(mk.pack_state, dim=self.state.shape, inputs=[env.x, env.body_rate], outputs=[self.state], device=env.device)
+        z = self.adaptive.adapt(self.history) if self.phase == 2 else self.encoder.encode(env.privileged)
         self.task.write_horizon_reference(env.step_count, self.reference)
-        action = self.planner.command(state, z, self.reference)
+        action = self.planner.command(self.state, z, self.reference)
         if self.phase == 2:
-            from .kernels import mppi as mk
-
-            wp.launch(mk.push_history, dim=env.num_worlds, inputs=[state, action], outputs=[self.history], device=env.device)
+            wp.launch(mk.push_history, dim=env.num_worlds, inputs=[self.state, action], outputs=[self.history], device=env.device)
         return action
 
 

@@ -60,8 +60,12 @@ def evaluate(
     device: str | None = None,
     record: bool = False,
     model: str | None = None,
+    capture: bool | None = None,
 ) -> tuple[dict, Rollout | None]:
-    """Run 8 * seeds episodes of ``task_name`` under ``wind``; returns (metrics dict, rollout)."""
+    """Run 8 * seeds episodes of ``task_name`` under ``wind``; returns (metrics dict, rollout).
+
+    capture: replay the whole control step (reference, controller, world step, metrics) as one
+    captured graph (default: on CUDA when not recording; recording copies differ per step)."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ConfigError(f"--seeds {seeds!r}: expected an integer >= 1")
     num = 8 * seeds
@@ -86,12 +90,29 @@ def evaluate(
             wp.copy(refs, task.reference, dest_offset=k * task.reference.size, count=task.reference.size)
             wp.copy(winds, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
 
-    t0 = time.perf_counter()
-    for k in range(steps):
+    def control_step() -> None:
         task.write_reference(env.step_count)
-        snapshot(k)
         env.step(ctrl())
         task.accumulate(env.x, env.step_count)
+
+    if capture is None:
+        capture = env.device.is_cuda and not record
+    if capture and record:
+        raise ConfigError("evaluate: capture and record are exclusive (the recording copies differ per step)")
+    t0 = time.perf_counter()
+    graph = None
+    for k in range(steps):
+        if graph is not None:
+            wp.capture_launch(graph)
+            continue
+        if record:
+            task.write_reference(env.step_count)
+            snapshot(k)
+        control_step()
+        if capture:  # after one eager step (module loads), capture the step (not run) and replay it from then on
+            with wp.ScopedCapture(device=env.device) as cap:
+                control_step()
+            graph = cap.graph
     task.write_reference(env.step_count)
     snapshot(steps)
     final, whole = task.rmse()

@@ -83,9 +83,45 @@ class WarpStateNet:
         return out
 
 
+class WarpMLP:
+    """A torch nn.Sequential of Linear layers and activations, as dense kernels over (E, .) rows,
+    with its buffers preallocated for E rows."""
+
+    def __init__(self, seq: torch.nn.Sequential, activation: str, num_rows: int, device):
+        self.device = device
+        linears = [m for m in seq if isinstance(m, torch.nn.Linear)]
+        self.layers = []
+        for j, m in enumerate(linears):
+            act = nk_adaptive.ACTIVATION_IDS[activation] if j < len(linears) - 1 else int(nk_adaptive.ACT_NONE)
+            self.layers.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=device),
+                                wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=device), act,
+                                wp.zeros((num_rows, m.out_features), dtype=float, device=device)))
+
+    def __call__(self, h: wp.array) -> wp.array:
+        for weight, bias, act, out in self.layers:
+            wp.launch(nk_adaptive.dense, dim=out.shape, inputs=[weight, bias, act, h], outputs=[out], device=self.device)
+            h = out
+        return h
+
+
+class WarpEncoder:
+    """z = g(e) of ``model`` for E environments: privileged e (E, ne) -> z (E, nz) (an internal buffer)."""
+
+    def __init__(self, model: ContextDynamics, num_envs: int, device=None):
+        self.device = dev = wp.get_device(device)
+        self.mean = wp.array(model.e_mean.detach().cpu().numpy(), dtype=float, device=dev)
+        self.std = wp.array(model.e_std.detach().cpu().numpy(), dtype=float, device=dev)
+        self.inp = wp.zeros((num_envs, model.ne), dtype=float, device=dev)
+        self.mlp = WarpMLP(model.encoder, model.config.activation, num_envs, dev)
+
+    def encode(self, e: wp.array) -> wp.array:
+        wp.launch(nk_adaptive.normalise_rows, dim=e.shape, inputs=[self.mean, self.std, e], outputs=[self.inp], device=self.device)
+        return self.mlp(self.inp)
+
+
 class WarpAdaptiveModule:
     """z~ = h(history) of ``model`` in Warp kernels for E environments: history (E, M, nx + nu)
-    oldest first -> z (E, nz). Buffers are sized for ``num_envs`` on first use."""
+    oldest first -> z (E, nz). Buffers are sized for ``num_envs``."""
 
     def __init__(self, model: ContextDynamics, num_envs: int, device=None):
         self.device = dev = wp.get_device(device)
@@ -104,13 +140,7 @@ class WarpAdaptiveModule:
                 out = wp.zeros((num_envs, m.out_channels, length), dtype=float, device=dev)
                 self.convs.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=dev),
                                    wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=dev), m.stride[0], out))
-        linears = [m for m in a.head if isinstance(m, torch.nn.Linear)]
-        self.dense = []
-        for j, m in enumerate(linears):
-            act = int(nk_adaptive.ACT_RELU) if j < len(linears) - 1 else int(nk_adaptive.ACT_NONE)
-            self.dense.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=dev),
-                               wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=dev), act,
-                               wp.zeros((num_envs, m.out_features), dtype=float, device=dev)))
+        self.head = WarpMLP(a.head, "relu", num_envs, dev)
 
     def adapt(self, history: wp.array) -> wp.array:
         """history (E, M, nx + nu) -> z~ (E, nz), a view of an internal buffer (no allocation)."""
@@ -120,8 +150,4 @@ class WarpAdaptiveModule:
         for weight, bias, stride, out in self.convs:
             wp.launch(nk_adaptive.conv1d_relu, dim=out.shape, inputs=[weight, bias, stride, h], outputs=[out], device=self.device)
             h = out
-        h = h.reshape((e, h.shape[1] * h.shape[2]))  # torch's flatten(1) of (E, C, L)
-        for weight, bias, act, out in self.dense:
-            wp.launch(nk_adaptive.dense, dim=out.shape, inputs=[weight, bias, act, h], outputs=[out], device=self.device)
-            h = out
-        return h
+        return self.head(h.reshape((e, h.shape[1] * h.shape[2])))  # torch's flatten(1) of (E, C, L)
