@@ -59,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     _eval_args(p)
     p.add_argument("--json", required=True, help="metrics JSON to write")
     p.add_argument("--png", default=None, help="also write a trajectory plot")
+    p.add_argument("--graph", action="store_true", help="capture the whole control step once and replay it (not with --png)")
 
     p = sub.add_parser("render", help="run a condition and export it as time-sampled USD and a PNG plot")
     _eval_args(p)
@@ -155,7 +156,7 @@ def cmd_eval(args) -> int:
 
     scene = _load_scene(args)
     result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device,
-                               record=bool(args.png), model=args.model)
+                               record=bool(args.png), model=args.model, capture=args.graph)
     write_json(args.json, result)
     if args.png:
         _plot(args.png, rollout, result, scene)

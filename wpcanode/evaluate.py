@@ -60,12 +60,12 @@ def evaluate(
     device: str | None = None,
     record: bool = False,
     model: str | None = None,
-    capture: bool | None = None,
+    capture: bool = False,
 ) -> tuple[dict, Rollout | None]:
     """Run 8 * seeds episodes of ``task_name`` under ``wind``; returns (metrics dict, rollout).
 
     capture: replay the whole control step (reference, controller, world step, metrics) as one
-    captured graph (default: on CUDA when not recording; recording copies differ per step)."""
+    captured graph (not with record: the recording copies differ per step)."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ConfigError(f"--seeds {seeds!r}: expected an integer >= 1")
     num = 8 * seeds
@@ -95,8 +95,6 @@ def evaluate(
         env.step(ctrl())
         task.accumulate(env.x, env.step_count)
 
-    if capture is None:
-        capture = env.device.is_cuda and not record
     if capture and record:
         raise ConfigError("evaluate: capture and record are exclusive (the recording copies differ per step)")
     t0 = time.perf_counter()
@@ -144,6 +142,7 @@ def evaluate(
         "failed_episodes": int(failed.sum()),
         "starts_m": x0[:8, :3].tolist(),
         "wall_time_s": wall,
+        "graph_captured": capture,
         "wpcanode_version": __version__,
         "warp_version": wp.__version__,
     }
