@@ -47,8 +47,10 @@ def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, extra: 
     return out
 
 
-def load_checkpoint(path: str | Path, layout: Layout | None = None, dt: float | None = None, device="cpu") -> tuple[ContextDynamics, dict]:
-    """Load a checkpoint directory; with ``layout`` / ``dt`` given, reject one made for another robot or rate."""
+def load_checkpoint(path: str | Path, layout=None, dt: float | None = None, device="cpu") -> tuple[ContextDynamics, dict]:
+    """Load a checkpoint directory; with ``layout`` / ``dt`` given, reject one made for another robot or
+    rate. ``layout`` is a Layout or a function of the saved ModelConfig returning one (the expected
+    layout can depend on the architecture, e.g. on ``body_rates``)."""
     path = Path(path)
     meta_path, weights_path = path / META, path / WEIGHTS
     for p in (meta_path, weights_path):
@@ -62,6 +64,8 @@ def load_checkpoint(path: str | Path, layout: Layout | None = None, dt: float | 
         saved_layout = Layout.from_dict(meta["layout"])
     except (ConfigError, KeyError, TypeError) as err:
         raise CheckpointError(f"{meta_path}: {err}") from None
+    if callable(layout):
+        layout = layout(config)
     if layout is not None and saved_layout != layout:
         raise CheckpointError(f"{meta_path}: layout is state {list(saved_layout.state)}, action {list(saved_layout.action)}; "
                               f"expected state {list(layout.state)}, action {list(layout.action)} for this scene")

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import math
 
-import warp as wp
-
 import numpy as np
 import torch
+import warp as wp
 
 from .config import ConfigError
 from .dataset import BODY_RATE_NAMES
@@ -38,24 +37,22 @@ class LearnedMPPI:
     def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str):
         from .checkpoint import load_checkpoint
         from .mppi import MPPI
-        from .train_job import layout_from_manifest
+        from .train_job import layout_from_names
         from .warp_dynamics import WarpAdaptiveModule, WarpEncoder, WarpStateNet
 
         if not checkpoint:
             raise ConfigError("--controller mppi: expected --model CKPT, a checkpoint from 'wpcanode train'")
-        manifest_layout = {"layout": {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES), "body_rate": list(BODY_RATE_NAMES)}}
-        probe, meta = load_checkpoint(checkpoint)
-        layout = layout_from_manifest(manifest_layout, probe.config.body_rates)
+        def layout(config):  # the env's layout, with the body rates if the model's state has them
+            return layout_from_names(STATE_NAMES + (BODY_RATE_NAMES if config.body_rates else ()), ACTION_NAMES, PRIVILEGED_NAMES)
+
         device = "cpu" if env.device.is_cpu else f"cuda:{env.device.ordinal}"
         self.model, meta = load_checkpoint(checkpoint, layout=layout, dt=env.dt, device=device)
         self.env, self.task, self.phase = env, task, meta["phase"]
         v = env.scene.vehicle
         low = meta.get("action_low") or list(v.action_low)
         high = meta.get("action_high") or list(v.action_high)
-        e, c = env.num_worlds, env.scene.mppi
-        self.dynamics = WarpStateNet(self.model, env.device)
-        self.planner = MPPI(self.dynamics, planner_config(env), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
-        self.reference = wp.zeros((e, c.horizon, 10), dtype=float, device=env.device)
+        e = env.num_worlds
+        self.planner = MPPI(WarpStateNet(self.model, env.device), planner_config(env), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
         self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
         if self.phase == 2:
             self.adaptive = WarpAdaptiveModule(self.model, e, env.device)
@@ -73,8 +70,8 @@ class LearnedMPPI:
         env = self.env
         wp.launch(mk.pack_state, dim=self.state.shape, inputs=[env.x, env.body_rate], outputs=[self.state], device=env.device)
         z = self.adaptive.adapt(self.history) if self.phase == 2 else self.encoder.encode(env.privileged)
-        self.task.write_horizon_reference(env.step_count, self.reference)
-        action = self.planner.command(self.state, z, self.reference)
+        self.task.write_horizon_reference(env.step_count, self.planner.reference)
+        action = self.planner.command(self.state, z, self.planner.reference)
         if self.phase == 2:
             wp.launch(mk.push_history, dim=env.num_worlds, inputs=[self.state, action], outputs=[self.history], device=env.device)
         return action
@@ -89,19 +86,18 @@ class OracleMPPI:
     def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str | None = None):
         from .mppi import MPPI, OracleDynamics
 
-        c, v = env.scene.mppi, env.scene.vehicle
+        v = env.scene.vehicle
         if len(env.vehicles) != 1:
             raise ConfigError("--controller mppi-oracle: expected one vehicle for all worlds")
         self.env, self.task = env, task
         self.planner = MPPI(OracleDynamics(env), planner_config(env), env.num_worlds, v.action_low, v.action_high, [v.hover_thrust, 0.0, 0.0, 0.0])
-        self.reference = wp.zeros((env.num_worlds, c.horizon, 10), dtype=float, device=env.device)
 
     def reset(self) -> None:
         pass
 
     def __call__(self) -> wp.array:
-        self.task.write_horizon_reference(self.env.step_count, self.reference)
-        return self.planner.command(self.env.x, self.env.x, self.reference)
+        self.task.write_horizon_reference(self.env.step_count, self.planner.reference)
+        return self.planner.command(self.env.x, self.env.x, self.planner.reference)
 
 
 class CascadedPID:

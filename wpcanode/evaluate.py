@@ -90,8 +90,9 @@ def evaluate(
             wp.copy(refs, task.reference, dest_offset=k * task.reference.size, count=task.reference.size)
             wp.copy(winds, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
 
-    def control_step() -> None:
+    def control_step(k: int) -> None:
         task.write_reference(env.step_count)
+        snapshot(k)  # records x_k and its reference (nothing unless record)
         env.step(ctrl())
         task.accumulate(env.x, env.step_count)
 
@@ -103,13 +104,10 @@ def evaluate(
         if graph is not None:
             wp.capture_launch(graph)
             continue
-        if record:
-            task.write_reference(env.step_count)
-            snapshot(k)
-        control_step()
+        control_step(k)
         if capture:  # after one eager step (module loads), capture the step (not run) and replay it from then on
             with wp.ScopedCapture(device=env.device) as cap:
-                control_step()
+                control_step(k)
             graph = cap.graph
     task.write_reference(env.step_count)
     snapshot(steps)

@@ -67,6 +67,13 @@ class OracleDynamics:
     def __init__(self, env: QuadrotorEnv):
         self.env, self.device, self.nx, self.nu = env, env.device, 10, 4
 
+    def rollout_costs(self, planner: "MPPI", x: wp.array, z: wp.array, reference: wp.array) -> None:
+        env, (e, k) = self.env, planner.cost.shape
+        wp.launch(oracle.oracle_rollout, dim=e * k, device=self.device,
+                  inputs=[env.params, env.vehicle, env.dt, env.substeps, *planner.planner_inputs(), env.x, env.body_rate, env.motor_speed,
+                          env.rate_integral, env.privileged, planner.nominal, planner.last_action, planner.noise, reference],
+                  outputs=[planner.cost.reshape((e * k,))])
+
 
 class MPPI:
     """E independent MPPI planners sharing one dynamics model (a WarpStateNet or the OracleDynamics)."""
@@ -95,9 +102,12 @@ class MPPI:
         self.noise = wp.zeros((e, k, h, nu), dtype=float, device=dev)
         self.cost = wp.zeros((e, k), dtype=float, device=dev)
         self.weight = wp.zeros((e, k), dtype=float, device=dev)
-        self.final_state = wp.zeros((e * k, dynamics.nx), dtype=float, device=dev)
         self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
-        self.kernel = dynamics.rollout_kernel(with_cost=True) if isinstance(dynamics, WarpStateNet) else None
+        self.reference = wp.zeros((e, h, ck.REFERENCE_WIDTH), dtype=float, device=dev)  # a buffer for callers to fill
+
+    def planner_inputs(self) -> list:
+        """The planner's arguments of every rollout kernel: bounds, action reference, costs, K."""
+        return [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, self.cost.shape[1]]
 
     def sample(self) -> None:
         wp.launch(mk.sample_noise, dim=self.noise.shape[:2], inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.counter],
@@ -107,17 +117,7 @@ class MPPI:
     def evaluate(self, x: wp.array, z: wp.array, reference: wp.array) -> None:
         """Costs (E, K) of the current noise around the nominal sequences from x (E, nx) with z (E, nz)
         against reference (E, H, 10) = [p, v, q] per step."""
-        e, k = self.cost.shape
-        planner = [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, k]
-        if isinstance(self.dynamics, OracleDynamics):
-            env = self.dynamics.env
-            wp.launch(oracle.oracle_rollout, dim=e * k, device=self.device,
-                      inputs=[env.params, env.vehicle, env.dt, env.substeps, *planner, env.x, env.body_rate, env.motor_speed,
-                              env.rate_integral, env.privileged, self.nominal, self.last_action, self.noise, reference],
-                      outputs=[self.cost.reshape((e * k,))])
-        else:
-            self.dynamics.launch(self.kernel, e * k, [*planner, e * k], [x, z, self.nominal, self.last_action, self.noise, reference],
-                                 [self.final_state, self.cost.reshape((e * k,))])
+        self.dynamics.rollout_costs(self, x, z, reference)
 
     def update(self) -> wp.array:
         """Weights, the nominal update, the action to apply (E, nu) and the shifted warm start."""

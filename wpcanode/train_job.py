@@ -41,14 +41,19 @@ def load_train_config(name_or_path: str = "quadrotor", overrides: list[str] | No
     return from_dict(TrainConfig, apply_overrides(load_toml(p), overrides or []), p.name)
 
 
-def layout_from_manifest(manifest: dict, body_rates: bool = False) -> Layout:
-    lay = manifest["layout"]
-    state = tuple(lay["x"]) + (tuple(lay["body_rate"]) if body_rates else ())
+def layout_from_names(state, action, privileged) -> Layout:
+    """A Layout, with the quaternion and position blocks found by their component names."""
+    state = tuple(state)
 
     def block(names):
         return (state.index(names[0]), state.index(names[0]) + len(names)) if set(names) <= set(state) else None
 
-    return Layout(state, tuple(lay["u"]), tuple(lay["e"]), quaternion=block(["qx", "qy", "qz", "qw"]), position=block(["px", "py", "pz"]))
+    return Layout(state, tuple(action), tuple(privileged), quaternion=block(["qx", "qy", "qz", "qw"]), position=block(["px", "py", "pz"]))
+
+
+def layout_from_manifest(manifest: dict, body_rates: bool = False) -> Layout:
+    lay = manifest["layout"]
+    return layout_from_names(tuple(lay["x"]) + (tuple(lay["body_rate"]) if body_rates else ()), lay["u"], lay["e"])
 
 
 def run_training(phase: int, data: str, out: str, config: str = "quadrotor", overrides: list[str] | None = None,

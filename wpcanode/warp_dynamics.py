@@ -57,6 +57,8 @@ class WarpStateNet:
                          wp.zeros((0, 4), dtype=float, device=dev), wp.zeros((1, 1, ck.REFERENCE_WIDTH), dtype=float, device=dev),
                          wp.zeros(1, dtype=float, device=dev))
         self._zero_noise: dict[int, wp.array] = {}
+        self._cost_kernel = None
+        self._final_state: dict[int, wp.array] = {}
 
     def rollout_kernel(self, with_cost: bool):
         cfg, lay = self.model.config, self.model.layout
@@ -70,6 +72,17 @@ class WarpStateNet:
         blocks = (n + self.rows - 1) // self.rows
         wp.launch_tiled(kernel, dim=[blocks], block_dim=self.rows, device=self.device,
                         inputs=self.model_inputs() + planner_inputs + data_inputs, outputs=outputs)
+
+    def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array) -> None:
+        """MPPI's sample costs (planner.cost, (E, K)) from x (E, nx) with z (E, nz)."""
+        if self._cost_kernel is None:
+            self._cost_kernel = self.rollout_kernel(with_cost=True)
+        e, k = planner.cost.shape
+        n = e * k
+        if n not in self._final_state:
+            self._final_state[n] = wp.zeros((n, self.nx), dtype=float, device=self.device)
+        self.launch(self._cost_kernel, n, [*planner.planner_inputs(), n],
+                    [x, z, planner.nominal, planner.last_action, planner.noise, reference], [self._final_state[n], planner.cost.reshape((n,))])
 
     def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None) -> wp.array:
         """x (N, nx), u (N, nu), z (N, nz) -> x_next (N, nx) (written into ``out`` if given)."""
