@@ -9,6 +9,7 @@ appears only when complete.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from importlib import resources
@@ -96,17 +97,11 @@ def run_training(phase: int, data: str, out: str, config: str = "quadrotor", ove
         actions = dataset.manifest.get("random_actions", {})
         save_checkpoint(stage, model, phase, extra={"data_manifest_sha256": manifest_hash, "init": init,
                                                     "action_low": actions.get("low"), "action_high": actions.get("high"),
-                                                    "train_config": _asdict(cfg), "summary": {k: v for k, v in summary.items() if k != "open_loop_errors"}})
+                                                    "train_config": dataclasses.asdict(cfg), "summary": {k: v for k, v in summary.items() if k != "open_loop_errors"}})
         write_json(stage / "summary.json", summary)
         plot_training(stage / "losses.png", result["history"], errors, f"Phase {phase} ({cfg.model.kind})")
     echo(error_table(errors))
     return summary
-
-
-def _asdict(cfg) -> dict:
-    import dataclasses
-
-    return dataclasses.asdict(cfg)
 
 
 def _row_text(r: dict) -> str:

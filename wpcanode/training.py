@@ -179,7 +179,7 @@ def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Calla
     for epoch in range(cfg.epochs):
         horizon = cfg.horizon(epoch) if phase == 1 else 0
         model.train()
-        t0, total = time.perf_counter(), 0.0
+        t0, total = time.perf_counter(), torch.zeros(())
         for b in range(cfg.batches_per_epoch):
             for group in opt.param_groups:
                 group["lr"] = cfg.lr_at(epoch, b)
@@ -188,11 +188,11 @@ def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Calla
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
-            total += float(loss.detach())
+            total = total + loss.detach()  # on the device: no host sync per batch
             bar.update()
         v = val_loss(horizon)
         row = {"phase": phase, "epoch": epoch, "horizon": horizon, "lr": cfg.lr_at(epoch, cfg.batches_per_epoch),
-               "train_loss": total / cfg.batches_per_epoch, "val_loss": v, "epoch_time_s": time.perf_counter() - t0}
+               "train_loss": float(total) / cfg.batches_per_epoch, "val_loss": v, "epoch_time_s": time.perf_counter() - t0}
         history.append(row)
         log(row)
         final_stage = phase == 2 or horizon == cfg.final_horizon
