@@ -41,9 +41,13 @@ ACTIVATIONS = {"tanh": wp.tanh, "silu": silu, "relu": relu, "elu": elu}
 
 
 def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int, nz: int, kind: str, integrator: str,
-                        quaternion: tuple[int, int] | None, position: tuple[int, int] | None, rows: int, with_cost: bool):
+                        quaternion: tuple[int, int] | None, position: tuple[int, int] | None, rows: int, with_cost: bool,
+                        preload: bool = True):
     """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net;
-    with_cost adds the MPPI cost (it needs the position, velocity (after it) and quaternion blocks)."""
+    with_cost adds the MPPI cost (it needs the position, velocity (after it) and quaternion blocks).
+    preload: all weights in one tile per block before the loops (needed on the CPU device; on CUDA it
+    takes 4 B x sum(widths) x max(width) of shared memory, 200 KB for 3 x 128), else each layer's
+    tile is loaded where it is used (L2-resident weights, less shared memory per block)."""
     n_in, n_layers = dims[0], len(dims) - 1
     n_state_in = n_in - nu - nz
     offsets = [sum(dims[1 : l + 1]) for l in range(n_layers)]
@@ -92,8 +96,9 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
         i = wp.min(blk * rows + lane, n - 1)  # every lane takes part in the tile ops
         e = i / samples
         k = i - e * samples
-        w_all = wp.tile_load(weights, shape=(wp.static(sum(dims[1:])), wp.static(max(dims[:-1]))))
-        b_all = wp.tile_load(biases, shape=(wp.static(sum(dims[1:])), 1))
+        if wp.static(preload):
+            w_all = wp.tile_load(weights, shape=(wp.static(sum(dims[1:])), wp.static(max(dims[:-1]))))
+            b_all = wp.tile_load(biases, shape=(wp.static(sum(dims[1:])), 1))
         x = vec_x()
         for j in range(nx):
             x[j] = x0[e, j]
@@ -119,8 +124,12 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
                     inp[j] = (xs[m] - norm[0, m]) / norm[1, m]
                 a = wp.tile(inp)
                 for l in range(wp.static(n_layers)):
-                    w = wp.tile_view(w_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), wp.static(dims[l])))
-                    bias = wp.tile_view(b_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), 1))
+                    if wp.static(preload):
+                        w = wp.tile_view(w_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), wp.static(dims[l])))
+                        bias = wp.tile_view(b_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), 1))
+                    else:
+                        w = wp.tile_load(weights, shape=(wp.static(dims[l + 1]), wp.static(dims[l])), offset=(wp.static(offsets[l]), 0))
+                        bias = wp.tile_load(biases, shape=(wp.static(dims[l + 1]), 1), offset=(wp.static(offsets[l]), 0))
                     a = wp.tile_matmul(w, a) + wp.tile_broadcast(bias, shape=(wp.static(dims[l + 1]), rows))
                     if wp.static(l < n_layers - 1):
                         a = wp.tile_map(act, a)

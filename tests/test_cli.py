@@ -88,6 +88,20 @@ def test_bench_sim_cpu(tmp_path):
     assert r["device"] == "cpu" and r["substeps_per_control_step"] == 10
 
 
+def test_bench_mppi_cpu(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "mppi", "--device", "cpu", "--cases", "1x16x4,2x8x3", "--hidden", "16,16", "--min-time", "0.01",
+                 "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert [(row["envs"], row["samples"], row["horizon"]) for row in r["results"]] == [(1, 16, 4), (2, 8, 3)]
+    for row in r["results"]:
+        assert row["node_evals_per_step"] == row["envs"] * row["samples"] * row["horizon"]
+        for name in ("warp_eager", "torch_eager", "pytorch_mppi"):  # every baseline ran
+            assert row[f"{name}_ms_per_step"] > 0
+            assert row[f"{name}_node_evals_per_s"] == pytest.approx(row["node_evals_per_step"] / (row[f"{name}_ms_per_step"] * 1e-3))
+    assert r["model"]["state_net_hidden"] == [16, 16]
+
+
 @pytest.mark.parametrize("argv, message", [
     (["eval", "--task", "hover", "--json", "x.json"], "--task 'hover': unknown task; expected one of goal, circle"),
     (["eval", "--wind", "storm", "--json", "x.json"], "--wind 'storm': unknown wind"),
@@ -95,6 +109,8 @@ def test_bench_sim_cpu(tmp_path):
     (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
     (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
     (["render", "--task", "goal"], "render: expected --usd OUT.usda and/or --png OUT.png"),
+    (["bench", "mppi", "--cases", "1x0x40", "--json", "x.json"], "--cases '1x0x40': expected comma-separated ExKxH triples"),
+    (["bench", "mppi", "--variants", "32:fast", "--json", "x.json"], "--variants '32:fast': expected ROWS:preload or ROWS:per_layer"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)

@@ -3,7 +3,10 @@
 collect training data (random actions, training winds), train NODE and MLP through both phases,
 collect held-out trajectories under winds inside and outside the training range, and report
 position / attitude error at 1, 10, 25 and 50 steps for Ours (Phase 1), Ours (Phase 2),
-Fixed NODE, MLP (Phase 1) and MLP (Phase 2). Prints a markdown table, writes JSON.
+Fixed NODE, MLP (Phase 1) and MLP (Phase 2). Predictions start at step M (the adaptive module's
+history length) of each held-out trajectory, so Phase 2 sees a full history and Fixed NODE's
+environment (that of the episode's first step) has had M steps to change. Prints a markdown table,
+writes JSON (after every wind, so an interrupted run keeps what it measured).
 
     python tools/prediction_table.py --out runs/pred --config quadrotor-small --device cpu
 """
@@ -11,6 +14,7 @@ Fixed NODE, MLP (Phase 1) and MLP (Phase 2). Prints a markdown table, writes JSO
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import torch
@@ -35,6 +39,7 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], help="training config override (both models)")
     p.add_argument("--train-trajectories", type=int, default=6000)
     p.add_argument("--test-trajectories", type=int, default=500)
+    p.add_argument("--train-steps", type=int, default=150, help="steps per training trajectory (> M, so histories fill)")
     p.add_argument("--device", default="cpu", help="torch and Warp device")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
@@ -43,32 +48,40 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=False)
     warp_dev = "cpu" if args.device == "cpu" else args.device
     scene = load_scene()
+    cfg = load_train_config(args.config, args.set)
+    start, final = cfg.model.history, cfg.phase1.final_horizon
     collect(scene, out / "data-train", worlds=min(args.train_trajectories, 65536), trajectories=args.train_trajectories,
-            wind="train", seed=args.seed, device=warp_dev, progress=False)
-    ckpt = {}
-    final = load_train_config(args.config, args.set).phase1.final_horizon
-    for kind in ("node", "mlp"):
-        # The paper's MLP ablation: discrete-time, trained over a fixed horizon (no curriculum).
-        over = [*args.set, f"model.kind={kind}"] + ([f"phase1.curriculum=[[0, {final}]]"] if kind == "mlp" else [])
-        for phase in (1, 2):
-            path = out / f"{kind}-phase{phase}"
-            run_training(phase, str(out / "data-train"), str(path), args.config, over,
-                         init=str(out / f"{kind}-phase1") if phase == 2 else None, device=args.device, echo=lambda *_: None)
-            ckpt[(kind, phase)] = load_checkpoint(path, device=args.device)[0]
-            print(f"trained {kind} phase {phase}", flush=True)
-    results = {}
+            steps=args.train_steps, wind="train", seed=args.seed, device=warp_dev, progress=False)
+    tests = {}
     for i, wind in enumerate(TEST_WINDS):
         d = out / f"data-test-{wind.replace(':', '_')}"
-        collect(scene, d, worlds=min(args.test_trajectories, 65536), trajectories=args.test_trajectories, wind=wind,
+        collect(scene, d, worlds=min(args.test_trajectories, 65536), trajectories=args.test_trajectories, steps=start + 50, wind=wind,
                 seed=10_000 + args.seed + i, device=warp_dev, progress=False)
-        traj = trajectories_from(load_dataset(d)).to(args.device)
-        results[wind] = {name: open_loop_errors(ckpt[(kind, phase)], traj, latent=latent) for name, kind, phase, latent in ROWS}
-    table = markdown(results)
+        tests[wind] = trajectories_from(load_dataset(d), cfg.model.body_rates).to(args.device)
+    results, seconds = {wind: {} for wind in TEST_WINDS}, {}
+    for kind in ("node", "mlp"):  # each kind's rows are written as soon as it is trained
+        # The paper's MLP ablation: discrete-time, trained over a fixed horizon (no curriculum).
+        over = [*args.set, f"model.kind={kind}"] + ([f"phase1.curriculum=[[0, {final}]]"] if kind == "mlp" else [])
+        models = {}
+        for phase in (1, 2):
+            path = out / f"{kind}-phase{phase}"
+            t0 = time.perf_counter()
+            run_training(phase, str(out / "data-train"), str(path), args.config, over,
+                         init=str(out / f"{kind}-phase1") if phase == 2 else None, device=args.device, echo=lambda *_: None)
+            seconds[f"{kind}-phase{phase}"] = time.perf_counter() - t0
+            models[phase] = load_checkpoint(path, device=args.device)[0]
+            print(f"trained {kind} phase {phase} in {seconds[f'{kind}-phase{phase}']:.0f} s", flush=True)
+        for wind, traj in tests.items():
+            for name, k, phase, latent in ROWS:
+                if k == kind:
+                    results[wind][name] = open_loop_errors(models[phase], traj, latent=latent, start=start)
+        table = markdown(results)
+        (out / "table.md").write_text(table + "\n")
+        write_json(out / "prediction_table.json", {"config": args.config, "overrides": args.set, "train_trajectories": args.train_trajectories,
+                                                   "train_steps": args.train_steps, "test_trajectories": args.test_trajectories,
+                                                   "prediction_start_step": start, "device": args.device, "training_seconds": seconds,
+                                                   "torch_version": torch.__version__, "results": results})
     print(table)
-    (out / "table.md").write_text(table + "\n")
-    write_json(out / "prediction_table.json", {"config": args.config, "overrides": args.set, "train_trajectories": args.train_trajectories,
-                                               "test_trajectories": args.test_trajectories, "device": args.device, "torch_version": torch.__version__,
-                                               "results": results})
 
 
 def markdown(results: dict) -> str:

@@ -1,19 +1,27 @@
-"""Simulation benchmark: physics substeps and control steps per second against the number of
-worlds, with the plain torch implementation of the same step on the same device as the baseline."""
+"""Benchmarks with a baseline measured in the same run on the same device: ``bench_sim`` (physics
+substeps and control steps per second against the number of worlds, plain torch step as the
+baseline) and ``bench_mppi`` (one MPPI iteration with a NODE State Net: Warp planner against plain
+torch, torch with CUDA graphs and pytorch_mppi)."""
 
 from __future__ import annotations
 
 import platform
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
 import warp as wp
 
 from . import __version__
-from .quadrotor import QuadrotorEnv
+from .kernels import node as nk
+from .models import ContextDynamics, ModelConfig
+from .mppi import MPPI, MPPIConfig, mppi_step_torch
+from .quadrotor import ACTION_NAMES, PRIVILEGED_NAMES, STATE_NAMES, QuadrotorEnv
 from .scene import QuadrotorScene
 from .torch_reference import TorchQuadrotor
+from .train_job import layout_from_names
+from .warp_dynamics import WarpStateNet
 
 
 def device_name(device) -> str:
@@ -111,4 +119,171 @@ def bench_sim(scene: QuadrotorScene, device, worlds: list[int], torch_max_worlds
         "torch_threads": torch.get_num_threads(),
         "wpcanode_version": __version__,
         "numpy_version": np.__version__,
+    }
+
+
+# -- MPPI --------------------------------------------------------------------------------------------
+
+def _torch_device(device) -> torch.device:
+    d = wp.get_device(device)
+    return torch.device(f"cuda:{d.ordinal}" if d.is_cuda else "cpu")
+
+
+def _bench_model(hidden: tuple[int, ...], integrator: str, device) -> ContextDynamics:
+    """A State Net of the benchmark's architecture on the quadrotor's [p, v, q] layout (seeded
+    initial weights: the timing does not depend on training)."""
+    torch.manual_seed(0)
+    layout = layout_from_names(STATE_NAMES, ACTION_NAMES, PRIVILEGED_NAMES)
+    return ContextDynamics(ModelConfig(hidden=hidden, integrator=integrator), layout, dt=0.02).to(_torch_device(device)).eval()
+
+
+def _hover_problem(scene: QuadrotorScene, model: ContextDynamics, e: int):
+    """Hover at the origin: states (E, nx), latents (E, nz), reference (E, H, 10) rows, bounds."""
+    v = scene.vehicle
+    x = np.zeros((e, model.nx), np.float32)
+    x[:, 9] = 1.0
+    return x, np.zeros((e, model.nz), np.float32), list(v.action_low), list(v.action_high), [v.hover_thrust, 0.0, 0.0, 0.0]
+
+
+def bench_mppi_warp(scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, rows=None, preload=True) -> float:
+    x0, z0, low, high, hover = _hover_problem(scene, model, e)
+    planner = MPPI(WarpStateNet(model, device, rows=rows, preload=preload), config, e, low, high, hover)
+    ref = np.zeros(planner.reference.shape, np.float32)
+    ref[..., 9] = 1.0
+    planner.reference.assign(ref)
+    x, z = wp.array(x0, dtype=float, device=device), wp.array(z0, dtype=float, device=device)
+    if graph:
+        planner.command(x, z, planner.reference)  # compile outside the capture
+        with wp.ScopedCapture(device=device) as cap:
+            planner.command(x, z, planner.reference)
+        step = lambda: wp.capture_launch(cap.graph)  # noqa: E731
+    else:
+        step = lambda: planner.command(x, z, planner.reference)  # noqa: E731
+    return _time_loop(step, lambda: wp.synchronize_device(device), min_time, 3)[0]
+
+
+def bench_mppi_torch(scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool) -> float:
+    """The same MPPI step (wpcanode.mppi.mppi_step_torch) with torch's RNG, eager or in a CUDA graph."""
+    dev = _torch_device(device)
+    x0, z0, low, high, hover = _hover_problem(scene, model, e)
+    k, h, nu = config.num_samples, config.horizon, model.nu
+    t = lambda a: torch.tensor(np.asarray(a, np.float32), device=dev)  # noqa: E731
+    x, z, u_low, u_high, u_ref, sigma = t(x0), t(z0), t(low), t(high), t(hover), t(config.noise_sigma)
+    nominal, last = u_ref.repeat(e, h, 1), u_ref.repeat(e, 1)
+    ref = torch.zeros(e, h, 10, device=dev)
+    ref[..., 9] = 1.0
+
+    def step():
+        noise = torch.randn(e, k, h, nu, device=dev) * sigma
+        action, next_nominal, _ = mppi_step_torch(model, config, x, z, nominal, last, noise, ref, u_low, u_high, u_ref)
+        nominal.copy_(next_nominal)
+        last.copy_(action)
+
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    with torch.no_grad():
+        if graph:
+            side = torch.cuda.Stream(dev)
+            side.wait_stream(torch.cuda.current_stream(dev))
+            with torch.cuda.stream(side):
+                for _ in range(3):
+                    step()
+            torch.cuda.current_stream(dev).wait_stream(side)
+            g = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(g):
+                step()
+            return _time_loop(g.replay, sync, min_time, 3)[0]
+        return _time_loop(step, sync, min_time, 3)[0]
+
+
+def bench_pytorch_mppi(scene, model, config: MPPIConfig, e: int, device, min_time: float) -> float:
+    """pytorch_mppi (MPPI for E = 1, MPPI_Batched otherwise) with the same model as its dynamics and
+    the same position + attitude cost."""
+    import pytorch_mppi
+
+    dev = _torch_device(device)
+    x0, z0, low, high, hover = _hover_problem(scene, model, e)
+    z = torch.tensor(z0[:1], device=dev)
+    target_q = torch.tensor([0.0, 0.0, 0.0, 1.0], device=dev)
+
+    def dynamics(s, a):
+        return model.step(s, a, z.expand(s.shape[0], -1))
+
+    def running_cost(s, a):
+        return config.w_position * (s[:, :3] ** 2).sum(1) + config.w_attitude * (1 - (s[:, 6:10] @ target_q) ** 2)
+
+    common = dict(nx=model.nx, noise_sigma=torch.diag(torch.tensor(config.noise_sigma, device=dev) ** 2), num_samples=config.num_samples,
+                  horizon=config.horizon, device=dev, lambda_=config.lambda_, u_min=torch.tensor(low, device=dev),
+                  u_max=torch.tensor(high, device=dev), u_init=torch.tensor(hover, device=dev))
+    state = torch.tensor(x0, device=dev)
+    if e == 1:
+        ctrl = pytorch_mppi.MPPI(dynamics, running_cost, **common)
+        state = state[0]
+    else:
+        ctrl = pytorch_mppi.MPPI_Batched(dynamics, running_cost, num_envs=e, **common)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    with torch.no_grad():
+        return _time_loop(lambda: ctrl.command(state), sync, min_time, 3)[0]
+
+
+def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]], hidden=(128, 128, 128), integrator: str = "euler",
+               min_time: float = 1.0, variants: list[tuple[int, bool]] | None = None, baselines: bool = True, log=print) -> dict:
+    """Per-step latency and NODE evaluations per second of one MPPI iteration for each (E, K, H):
+    the Warp planner (eager, and graph-captured on CUDA; ``variants`` = (rows, preload) tile layouts
+    on CUDA), the same step in plain torch (eager, CUDA graph) and pytorch_mppi."""
+    d = wp.get_device(device)
+    model = _bench_model(tuple(hidden), integrator, d)
+    stages = len(nk.RK_STAGES[integrator][0])
+    variants = variants or [(32, True)]
+    rows_out = []
+    for e, k, h in cases:
+        config = replace(MPPIConfig(), num_samples=k, horizon=h)
+        evals = e * k * h * stages
+        row: dict = {"envs": e, "samples": k, "horizon": h, "node_evals_per_step": evals}
+        timings: dict[str, float] = {}
+        if d.is_cuda:
+            for r, pre in variants:
+                tag = f"rows{r}_{'preload' if pre else 'per_layer'}"
+                for mode, graph in (("eager", False), ("graph", True)):
+                    try:
+                        timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(scene, model, config, e, d, min_time, graph, r, pre)
+                    except Exception as err:  # a tile layout the GPU cannot hold: recorded, not fatal
+                        row[f"warp_{mode}_{tag}_error"] = f"{type(err).__name__}: {err}"[:300]
+        else:
+            timings["warp_eager"] = bench_mppi_warp(scene, model, config, e, d, min_time, False)
+        if baselines:
+            timings["torch_eager"] = bench_mppi_torch(scene, model, config, e, d, min_time, False)
+            if d.is_cuda:
+                timings["torch_graph"] = bench_mppi_torch(scene, model, config, e, d, min_time, True)
+            try:
+                timings["pytorch_mppi"] = bench_pytorch_mppi(scene, model, config, e, d, min_time)
+            except ImportError:
+                row["pytorch_mppi_error"] = "pytorch_mppi is not installed (pip install pytorch_mppi)"
+        for name, seconds in timings.items():
+            row[f"{name}_ms_per_step"] = 1e3 * seconds
+            row[f"{name}_node_evals_per_s"] = evals / seconds
+        warp = {n: s for n, s in timings.items() if n.startswith("warp")}
+        if warp:
+            best = min(warp, key=warp.get)
+            row["warp_best"], row["warp_best_ms_per_step"] = best, 1e3 * warp[best]
+            for name in ("torch_eager", "torch_graph", "pytorch_mppi"):
+                if name in timings:
+                    row[f"speedup_vs_{name}"] = timings[name] / warp[best]
+        rows_out.append(row)
+        log("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+    return {
+        "benchmark": "mppi",
+        "device": str(d),
+        "device_name": device_name(d),
+        "scene": scene.name,
+        "model": {"state_net_hidden": list(hidden), "activation": model.config.activation, "integrator": integrator,
+                  "nx": model.nx, "nu": model.nu, "nz": model.nz},
+        "step": "one MPPI iteration: noise, E K rollouts over H with costs, softmax weights, update, apply + shift",
+        "baselines": {"torch_eager": "wpcanode.mppi.mppi_step_torch, same model and costs, torch.randn noise",
+                      "torch_graph": "the same step captured in torch.cuda.CUDAGraph",
+                      "pytorch_mppi": "pytorch_mppi.MPPI (E = 1) / MPPI_Batched, same model as dynamics, position + attitude cost"},
+        "results": rows_out,
+        "warp_version": wp.__version__,
+        "torch_version": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "wpcanode_version": __version__,
     }

@@ -74,6 +74,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--worlds", default=None, help="comma-separated world counts (default: up to 1M on CUDA, 4096 on CPU)")
     b.add_argument("--torch-max-worlds", type=int, default=None, help="largest E for the torch baseline (default: all on CUDA, 4096 on CPU)")
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
+    b = bsub.add_parser("mppi", help="one MPPI iteration with a NODE State Net: Warp against torch, torch CUDA graphs and pytorch_mppi")
+    _scene_args(b)
+    b.add_argument("--json", required=True)
+    b.add_argument("--cases", default=None, help="comma-separated ExKxH cases (default: 1x4096x40,1024x1024x40 on CUDA, 1x256x20,1x1024x40 on CPU)")
+    b.add_argument("--hidden", default="128,128,128", help="State Net hidden widths")
+    b.add_argument("--integrator", default="euler", choices=["euler", "midpoint", "rk4"])
+    b.add_argument("--variants", default="32:preload,32:per_layer,64:per_layer",
+                   help="CUDA tile layouts ROWS:preload|per_layer, comma-separated (samples per block, weights loaded once or per layer)")
+    b.add_argument("--no-baselines", action="store_true", help="time the Warp planner only")
+    b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
     return parser
 
 
@@ -192,14 +202,41 @@ def _int_list(text: str, name: str) -> list[int]:
     return values
 
 
+def _cases(text: str) -> list[tuple[int, int, int]]:
+    try:
+        cases = [tuple(int(v) for v in c.lower().split("x")) for c in text.split(",")]
+    except ValueError:
+        cases = []
+    if not cases or any(len(c) != 3 or min(c) < 1 for c in cases):
+        raise ConfigError(f"--cases {text!r}: expected comma-separated ExKxH triples of positive integers, e.g. 1x4096x40")
+    return cases
+
+
+def _variants(text: str) -> list[tuple[int, bool]]:
+    out = []
+    for v in text.split(","):
+        rows, _, mode = v.partition(":")
+        if not rows.isdigit() or int(rows) < 1 or mode not in ("preload", "per_layer"):
+            raise ConfigError(f"--variants {v!r}: expected ROWS:preload or ROWS:per_layer, e.g. 32:preload")
+        out.append((int(rows), mode == "preload"))
+    return out
+
+
 def cmd_bench(args) -> int:
     import warp as wp
 
-    from .bench import bench_sim
+    from .bench import bench_mppi, bench_sim
     from .fileio import write_json
 
     scene = _load_scene(args)
     d = wp.get_device(args.device)
+    if args.bench == "mppi":
+        cases = _cases(args.cases or ("1x4096x40,1024x1024x40" if d.is_cuda else "1x256x20,1x1024x40"))
+        report = bench_mppi(scene, d, cases, _int_list(args.hidden, "--hidden"), args.integrator, args.min_time,
+                            _variants(args.variants), not args.no_baselines)
+        write_json(args.json, report)
+        print(f"wrote {args.json} ({report['device_name']})")
+        return 0
     if args.worlds:
         worlds = _int_list(args.worlds, "--worlds")
     else:

@@ -147,7 +147,7 @@ def mppi_step_torch(model: ContextDynamics, config: MPPIConfig, x, z, nominal, l
     zs = z[:, None].expand(e, k, -1).reshape(e * k, -1)
     scale = 2.0 / (u_high - u_low)
     u_prev = last_action[:, None].expand(e, k, nu).reshape(e * k, nu)
-    total = torch.zeros(e * k, dtype=x.dtype)
+    total = torch.zeros(e * k, dtype=x.dtype, device=x.device)
     ref = reference[:, None].expand(e, k, h, -1).reshape(e * k, h, -1)
     for step in range(h):
         ut = u[:, :, step].reshape(e * k, nu)

@@ -132,15 +132,18 @@ def history_windows(model: ContextDynamics, traj: Trajectories, t: torch.Tensor,
 
 
 @torch.no_grad()
-def open_loop_errors(model: ContextDynamics, traj: Trajectories, horizons=(1, 10, 25, 50), latent: str = "privileged") -> dict:
-    """Open-loop prediction error from every trajectory's first state over its whole length.
+def open_loop_errors(model: ContextDynamics, traj: Trajectories, horizons=(1, 10, 25, 50), latent: str = "privileged", start: int = 0) -> dict:
+    """Open-loop prediction error from every trajectory's state at step ``start`` over the rest of it.
 
-    latent: "privileged" (z_k = g(e_k), Phase 1), "fixed" (z = g(e_0): the Fixed NODE ablation) or
-    "adaptive" (z_k = h(history up to k), Phase 2). Returns position error (m, mean over
-    trajectories) and attitude error (deg) at each horizon that fits.
+    latent: "privileged" (z_k = g(e_k), Phase 1), "fixed" (z = g(e_0), the environment at the
+    episode's first step: the Fixed NODE ablation) or "adaptive" (z_k = h(history up to k), Phase 2;
+    start >= M gives it a full history). Returns position error (m, mean over trajectories) and
+    attitude error (deg) at each horizon that fits.
     """
     model.eval()
     n, s = len(traj), traj.steps
+    if not 0 <= start < s:
+        raise ConfigError(f"start = {start}: expected a step inside the trajectories' {s} steps")
     if latent == "privileged":
         z = model.encode(traj.E)
     elif latent == "fixed":
@@ -151,12 +154,13 @@ def open_loop_errors(model: ContextDynamics, traj: Trajectories, horizons=(1, 10
         z = model.adapt(history_windows(model, traj, t, k)).reshape(n, s, -1)
     else:
         raise ConfigError(f"latent = {latent!r}: expected privileged, fixed or adaptive")
-    pred = model.rollout(traj.X[:, 0], traj.U, z)
+    pred = model.rollout(traj.X[:, start], traj.U[:, start:], z[:, start:])
+    s -= start
     out = {}
     for h in horizons:
         if h > s:
             continue
-        p, q = pred[:, h - 1], traj.X[:, h]
+        p, q = pred[:, h - 1], traj.X[:, start + h]
         row = {}
         if model.layout.position:
             a, b = model.layout.position

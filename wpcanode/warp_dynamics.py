@@ -19,11 +19,13 @@ class WarpStateNet:
     and the fused MPPI rollout (``rollout_kernel``) over the same packed weights.
 
     rows: samples per block sharing a tile (forced to 1 on the CPU device, where Warp runs one
-    thread per block); default 32 on CUDA."""
+    thread per block); default 32 on CUDA. preload: the weights' tile loaded once per block (forced
+    on the CPU device; see kernels/node.py)."""
 
-    def __init__(self, model: ContextDynamics, device=None, rows: int | None = None):
+    def __init__(self, model: ContextDynamics, device=None, rows: int | None = None, preload: bool = True):
         self.device = wp.get_device(device)
         self.rows = 1 if self.device.is_cpu else int(rows or 32)
+        self.preload = True if self.device.is_cpu else bool(preload)
         cfg = model.config
         linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
         self.dims = (linears[0].in_features, *[m.out_features for m in linears])
@@ -63,7 +65,7 @@ class WarpStateNet:
     def rollout_kernel(self, with_cost: bool):
         cfg, lay = self.model.config, self.model.layout
         return nk.node_rollout_kernel(self.dims, cfg.activation, self.nx, self.nu, self.nz, cfg.kind, cfg.integrator,
-                                      lay.quaternion, lay.position, self.rows, with_cost)
+                                      lay.quaternion, lay.position, self.rows, with_cost, self.preload)
 
     def model_inputs(self) -> list:
         return [self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt]
