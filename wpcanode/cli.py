@@ -1,4 +1,4 @@
-"""Command line: ``wpcanode demo | collect | train | eval | render | bench``."""
+"""Command line: ``wpcanode demo | collect | train | eval | render | bench | fly | vehicle``."""
 
 from __future__ import annotations
 
@@ -65,6 +65,39 @@ def build_parser() -> argparse.ArgumentParser:
     _eval_args(p)
     p.add_argument("--usd", default=None, help="USD file (.usda or .usd)")
     p.add_argument("--png", default=None, help="PNG file")
+
+    p = sub.add_parser("fly", help="fly the planner against a PX4-style autopilot in OFFBOARD over MAVLink 2 (docs/mavlink.md)")
+    _scene_args(p)
+    p.add_argument("--connect", default="udpin:0.0.0.0:14540", help="pymavlink address (default udpin:0.0.0.0:14540, PX4's offboard port)")
+    p.add_argument("--model", default="oracle", help="a Phase 2 checkpoint directory, or 'oracle' (plans through the nominal simulator)")
+    p.add_argument("--task", default="hover", help="hover | circle (about --goal)")
+    p.add_argument("--goal", default="0,0,1", help="x,y,z in m, world ENU (default 0,0,1)")
+    p.add_argument("--duration", type=float, default=10.0, help="s of planned flight before --on-exit")
+    p.add_argument("--on-exit", default="land", help="land | disarm (also on Ctrl-C)")
+    p.add_argument("--rate", type=float, default=50.0, help="setpoint stream rate, Hz")
+    p.add_argument("--max-thrust", type=float, default=None, help="N at normalised thrust 1 (real vehicle: m g / MPC_THR_HOVER)")
+    p.add_argument("--stale-after", type=float, default=0.25, help="s without telemetry before holding")
+    p.add_argument("--timeout", type=float, default=5.0, help="s to find the autopilot / longest heartbeat gap")
+    p.add_argument("--tlog", default=None, help=".tlog of the flight (default: fly-<time>.tlog)")
+    p.add_argument("--signing-key", default=None, help="64 hex digits: MAVLink 2 signing (unsigned packets refused)")
+    p.add_argument("--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out")
+    p.add_argument("--json", default=None, help="flight summary JSON")
+
+    p = sub.add_parser("vehicle", help="a PX4-like simulated quadrotor on MAVLink 2 around the Warp world, for 'wpcanode fly'")
+    _scene_args(p)
+    p.add_argument("--connect", default="udpout:127.0.0.1:14540", help="pymavlink address (default udpout:127.0.0.1:14540)")
+    p.add_argument("--wind", default="none", help="none | constant:F | sinusoid | fan | ... (as eval)")
+    p.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second (1: real time)")
+    p.add_argument("--start", default="0,0,0", help="x,y,z start in m, world ENU")
+    p.add_argument("--duration", type=float, default=None, help="sim s before stopping (default: until Ctrl-C)")
+    p.add_argument("--offboard-loss-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s")
+    p.add_argument("--max-thrust", type=float, default=None, help="N at normalised thrust 1 (default: the motors' total)")
+    p.add_argument("--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out")
+    p.add_argument("--latency", type=float, default=0.0, help="fault injection: s added to every outgoing packet")
+    p.add_argument("--stop-telemetry-after", type=float, default=None, help="fault injection: sim s after which only HEARTBEAT is sent")
+    p.add_argument("--signing-key", default=None, help="64 hex digits: MAVLink 2 signing (unsigned packets refused)")
+    p.add_argument("--tlog", default=None, help=".tlog of everything sent and received")
+    p.add_argument("--seed", type=int, default=0, help="fault injection seed")
 
     p = sub.add_parser("bench", help="benchmarks (JSON output)")
     bsub = p.add_subparsers(dest="bench", required=True)
@@ -248,7 +281,51 @@ def cmd_bench(args) -> int:
     return 0
 
 
-COMMANDS = {"demo": cmd_demo, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval, "render": cmd_render, "bench": cmd_bench}
+def _xyz(text: str, name: str) -> tuple[float, float, float]:
+    try:
+        v = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3 or not all(abs(c) < 1e6 for c in v):
+        raise ConfigError(f"{name} {text!r}: expected x,y,z in metres, e.g. 0,0,1")
+    return v
+
+
+def cmd_fly(args) -> int:
+    import time
+
+    from .bridge import FlyOptions, run_fly
+    from .fileio import write_json
+    from .mavlink import Faults, signing_key
+
+    options = FlyOptions(task=args.task, goal=_xyz(args.goal, "--goal"), duration=args.duration, rate=args.rate, stale_after=args.stale_after,
+                         heartbeat_timeout=args.timeout, on_exit=args.on_exit, max_thrust=args.max_thrust)
+    tlog = args.tlog or time.strftime("fly-%Y%m%d-%H%M%S.tlog")
+    summary = run_fly(_load_scene(args), args.connect, args.model, options, tlog=tlog, key=signing_key(args.signing_key),
+                      device=args.device or "cpu", faults=Faults(drop=args.drop))
+    if args.json:
+        write_json(args.json, summary)
+    if summary["outcome"] == "completed":
+        print(f"fly: {options.task} at {list(options.goal)}: RMSE over the final {options.final_window:g} s = {summary['rmse_final_m']:.4f} m, "
+              f"planner {summary['plan_ms_mean']:.1f} ms/step, {summary['stale_events']} stale-telemetry events; tlog {tlog}")
+        return 0
+    print(f"fly: {summary['outcome']}: {summary.get('reason', '')}; tlog {tlog}", file=sys.stderr)
+    return 3
+
+
+def cmd_vehicle(args) -> int:
+    from .mavlink import Faults, signing_key
+    from .px4sim import VehicleOptions, run_vehicle
+
+    options = VehicleOptions(wind=args.wind, speed=args.speed, offboard_loss_timeout=args.offboard_loss_timeout, start=_xyz(args.start, "--start"),
+                             duration=args.duration, stop_telemetry_after=args.stop_telemetry_after, max_thrust=args.max_thrust)
+    run_vehicle(_load_scene(args), args.connect, options, Faults(drop=args.drop, latency=args.latency, seed=args.seed),
+                key=signing_key(args.signing_key), tlog=args.tlog, device=args.device or "cpu")
+    return 0
+
+
+COMMANDS = {"demo": cmd_demo, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval, "render": cmd_render, "bench": cmd_bench,
+            "fly": cmd_fly, "vehicle": cmd_vehicle}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -257,11 +334,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from .checkpoint import CheckpointError
     from .dataset import DatasetError
+    from .mavlink import LinkError
 
     wp.config.log_level = wp.LOG_WARNING
     try:
         return COMMANDS[args.command](args)
-    except (ConfigError, DatasetError, CheckpointError, FileExistsError) as err:
+    except (ConfigError, DatasetError, CheckpointError, LinkError, FileExistsError) as err:
         print(f"wpcanode {args.command}: error: {err}", file=sys.stderr)
         return 2
 

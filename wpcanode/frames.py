@@ -1,0 +1,70 @@
+"""The one place where frames change: the engine's world ENU (x east, y north, z up) and body FLU
+(x forward, y left, z up) against PX4's world NED (x north, y east, z down) and body FRD (x
+forward, y right, z down). Engine quaternions are [x, y, z, w] (body -> world); MAVLink's are
+[w, x, y, z] (body FRD -> world NED).
+
+Both changes are proper rotations: NED = T ENU with T swapping x and y and negating z, FRD = B FLU
+with B = diag(1, -1, -1). The attitude R_ned_frd = T R_enu_flu B (T and B are their own inverses).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def world_vector_enu_to_ned(v) -> np.ndarray:
+    """Positions, velocities, forces: (..., 3) ENU -> NED (the same map both ways)."""
+    return np.asarray(v, np.float64) @ ENU_TO_NED.T
+
+
+world_vector_ned_to_enu = world_vector_enu_to_ned
+
+
+def body_vector_flu_to_frd(v) -> np.ndarray:
+    """Body rates, body forces: (..., 3) FLU -> FRD (the same map both ways)."""
+    return np.asarray(v, np.float64) @ FLU_TO_FRD.T
+
+
+body_vector_frd_to_flu = body_vector_flu_to_frd
+
+
+def quat_xyzw_to_matrix(q) -> np.ndarray:
+    x, y, z, w = np.asarray(q, np.float64) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quat_xyzw(r) -> np.ndarray:
+    """A unit quaternion [x, y, z, w] with w >= 0 for a rotation matrix (Shepperd's method)."""
+    r = np.asarray(r, np.float64)
+    t = np.trace(r)
+    if t > 0:
+        s = 2.0 * np.sqrt(1.0 + t)
+        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        q = [0.0, 0.0, 0.0, (r[k, j] - r[j, k]) / s]
+        q[i], q[j], q[k] = 0.25 * s, (r[j, i] + r[i, j]) / s, (r[k, i] + r[i, k]) / s
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def attitude_enu_flu_to_ned_frd(q_xyzw) -> np.ndarray:
+    """Engine attitude [x, y, z, w] (FLU -> ENU) -> MAVLink [w, x, y, z] (FRD -> NED)."""
+    x, y, z, w = matrix_to_quat_xyzw(ENU_TO_NED @ quat_xyzw_to_matrix(q_xyzw) @ FLU_TO_FRD)
+    return np.array([w, x, y, z])
+
+
+def attitude_ned_frd_to_enu_flu(q_wxyz) -> np.ndarray:
+    """MAVLink [w, x, y, z] (FRD -> NED) -> engine attitude [x, y, z, w] (FLU -> ENU)."""
+    w, x, y, z = np.asarray(q_wxyz, np.float64)
+    return matrix_to_quat_xyzw(ENU_TO_NED @ quat_xyzw_to_matrix([x, y, z, w]) @ FLU_TO_FRD)
