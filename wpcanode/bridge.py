@@ -50,13 +50,14 @@ class FlyOptions:
     max_thrust: float | None = None  # N at normalised thrust 1 (default: the vehicle file's motors' total)
     system: int | None = None  # our system id (default: the autopilot's); our component is 191
     final_window: float = 2.0  # s at the end of the flight the RMSE is taken over
+    approach_speed: float = 0.5  # m/s: the goal (circle centre) moves from the engage position to --goal at this speed
 
     def __post_init__(self):
         if self.task not in ("hover", "circle"):
             raise ConfigError(f"--task {self.task!r}: expected hover or circle")
         if self.on_exit not in ("land", "disarm"):
             raise ConfigError(f"--on-exit {self.on_exit!r}: expected land or disarm")
-        for name in ("duration", "rate", "stale_after", "heartbeat_timeout", "ack_timeout"):
+        for name in ("duration", "rate", "stale_after", "heartbeat_timeout", "ack_timeout", "approach_speed"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} = {getattr(self, name)}: expected a positive number")
 
@@ -274,8 +275,13 @@ class Bridge:
         o, t, dt = self.options, self.telemetry, self.env.dt
         steps, errors, stale_events, was_stale = int(round(o.duration / dt)), [], 0, False
         plan_s = []
+        with t.lock:
+            p0 = t.position.copy()
+        goal = np.asarray(o.goal, np.float64)
+        ramp_steps = np.linalg.norm(goal - p0) / (o.approach_speed * dt)
         start = time.monotonic()
         for k in range(steps):
+            self.task.set_centre(p0 + (goal - p0) * min(1.0, k / ramp_steps if ramp_steps > 0 else 1.0))
             now = time.monotonic()
             with t.lock:
                 mode, armed, beat = t.custom_mode, t.armed, t.heartbeat_time

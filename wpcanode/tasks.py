@@ -47,6 +47,14 @@ class Task:
     def reset(self) -> None:
         self.error_sums.zero_()
 
+    def set_centre(self, centre) -> None:
+        """Move every world's goal / circle centre to ``centre`` (3,) or (E, 3), m."""
+        t = self.scene.task
+        row = np.array([0.0, 0.0, 0.0, t.circle_radius, t.circle_period, t.circle_phase], np.float32)
+        rows = np.tile(row, (self.num_worlds, 1))
+        rows[:, :3] = centre
+        self.param.assign(rows)
+
     def write_reference(self, step_count: wp.array) -> None:
         """reference (E, 12) = [p, v, a, jerk] at each world's current time."""
         wp.launch(tk.write_reference, dim=self.num_worlds, inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
