@@ -191,18 +191,23 @@ def test_offboard_refused_without_setpoints_then_accepted_with_them():
 
 # -- flights ---------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("drop", [0.0, 0.1])
-def test_hover_flight_reaches_and_holds_the_goal(tmp_path, drop):
-    """Oracle MPPI through the bridge; the vehicle drops ``drop`` of the packets each way."""
+@pytest.mark.parametrize("drop, lockstep", [(0.0, False), (0.1, False), (0.1, True)])
+def test_hover_flight_reaches_and_holds_the_goal(tmp_path, drop, lockstep):
+    """Oracle MPPI through the bridge; the vehicle drops ``drop`` of the packets each way; real time,
+    or lock-step (faster than real time: one vehicle step per setpoint)."""
     port = free_port()
-    proc = vehicle(port, "--duration", "12", "--drop", str(drop), "--seed", "3")
+    proc = vehicle(port, "--duration", "12", "--drop", str(drop), "--seed", "3", *(["--speed", "lockstep"] if lockstep else []))
     tlog = tmp_path / "flight.tlog"
+    lines = []
     try:
         summary = run_fly(load_scene(), f"udpin:127.0.0.1:{port}", "oracle",
-                          FlyOptions(goal=(0.2, -0.1, 1.0), duration=6.0, heartbeat_timeout=20.0), tlog=str(tlog))
+                          FlyOptions(goal=(0.2, -0.1, 1.0), duration=6.0, heartbeat_timeout=20.0, lockstep=lockstep), tlog=str(tlog),
+                          log=lines.append)
     finally:
         out = finish(proc)
     assert summary["outcome"] == "completed", out
+    if lockstep:
+        assert summary["flight_wall_s"] < 0.8 * summary["duration_s"], summary
     assert summary["rmse_final_m"] < 0.04 and summary["max_error_final_m"] < 0.08, summary
     np.testing.assert_allclose(summary["final_position"], [0.2, -0.1, 1.0], atol=0.08)
     assert "mode OFFBOARD" in out and "armed" in out and "mode AUTO.LAND" in out

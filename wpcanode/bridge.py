@@ -20,7 +20,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import warp as wp
 
 from . import frames
 from .config import ConfigError
@@ -50,6 +49,7 @@ class FlyOptions:
     max_thrust: float | None = None  # N at normalised thrust 1 (default: the vehicle file's motors' total)
     system: int | None = None  # our system id (default: the autopilot's); our component is 191
     final_window: float = 2.0  # s at the end of the flight the RMSE is taken over
+    lockstep: bool = False  # one setpoint per new attitude message, no repeating stream (a lock-step vehicle)
     approach_speed: float = 0.5  # m/s: the goal (circle centre) moves from the engage position to --goal at this speed
 
     def __post_init__(self):
@@ -85,7 +85,8 @@ class Telemetry:
 
 
 class Bridge:
-    def __init__(self, scene: QuadrotorScene, link: Link, model: str, options: FlyOptions = FlyOptions(), device: str = "cpu", log=print):
+    def __init__(self, scene: QuadrotorScene, link: Link, model: str, options: FlyOptions | None = None, device: str = "cpu", log=print):
+        options = options or FlyOptions()
         self.scene, self.link, self.options, self.log = scene, link, options, log
         self.telemetry = Telemetry()
         self.thrust_map = ThrustMap(options.max_thrust or scene.vehicle.max_thrust)
@@ -96,6 +97,8 @@ class Bridge:
         self._threads: list[threading.Thread] = []
         self.autopilot: tuple[int, int] | None = None
         self.boot = time.monotonic()
+        self._sent_at = -math.inf
+        self._flying = False
         self._planner(model, device)
 
     # -- planner ---------------------------------------------------------------------------------
@@ -221,14 +224,18 @@ class Bridge:
             if now >= next_sync:
                 self.link.send(mav.timesync_encode(0, time.monotonic_ns()))
                 next_sync = now + 1.0
-            if self._streaming.is_set():
-                sp = self._setpoint
-                rates = frames.body_vector_flu_to_frd(sp[1:])
-                self.link.send(mav.set_attitude_target_encode(int((now - self.boot) * 1000) & 0xFFFFFFFF, sysid, compid,
-                                                              mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, [1.0, 0.0, 0.0, 0.0],
-                                                              *rates, self.thrust_map.normalised(sp[0])))
+            if self._streaming.is_set() and not (self.options.lockstep and self._flying):
+                self.send_setpoint()  # lock-step: only until the flight loop sends one per step
             tick += period
             time.sleep(max(tick - time.monotonic(), 0.0))
+
+    def send_setpoint(self) -> None:
+        """SET_ATTITUDE_TARGET of the latest command: body rates FRD + normalised thrust (type_mask 128)."""
+        sp = self._setpoint
+        rates = frames.body_vector_flu_to_frd(sp[1:])
+        self.link.send(self.link.mav.set_attitude_target_encode(int((time.monotonic() - self.boot) * 1000) & 0xFFFFFFFF, *self.autopilot,
+                                                                mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, [1.0, 0.0, 0.0, 0.0],
+                                                                *rates, self.thrust_map.normalised(sp[0])))
 
     # -- commands --------------------------------------------------------------------------------
     def command(self, command: int, *params: float, what: str) -> None:
@@ -280,7 +287,10 @@ class Bridge:
         goal = np.asarray(o.goal, np.float64)
         ramp_steps = np.linalg.norm(goal - p0) / (o.approach_speed * dt)
         start = time.monotonic()
+        self._flying = True
         for k in range(steps):
+            if o.lockstep:
+                self._await_attitude(time.monotonic() + 0.1)
             self.task.set_centre(p0 + (goal - p0) * min(1.0, k / ramp_steps if ramp_steps > 0 else 1.0))
             now = time.monotonic()
             with t.lock:
@@ -306,15 +316,29 @@ class Bridge:
                     self.log(f"fly: telemetry stale (> {o.stale_after:g} s): holding level at hover thrust")
                 was_stale = True
                 self._setpoint = self.hover.copy()
-            time.sleep(max(start + (k + 1) * dt - time.monotonic(), 0.0))
+            if o.lockstep:
+                self._sent_at = time.monotonic()
+                self.send_setpoint()
+            else:
+                time.sleep(max(start + (k + 1) * dt - time.monotonic(), 0.0))
         final = [e for tt, e in errors if tt >= o.duration - o.final_window]
         with t.lock:
             position = None if t.position is None else t.position.tolist()
             rtt = t.rtt_s
-        return {"task": o.task, "goal": list(o.goal), "duration_s": o.duration, "planned_steps": len(errors), "stale_events": stale_events,
+        return {"task": o.task, "goal": list(o.goal), "duration_s": o.duration, "flight_wall_s": time.monotonic() - start,
+                "planned_steps": len(errors), "stale_events": stale_events,
                 "rmse_final_m": float(np.sqrt(np.mean(np.square(final)))) if final else None,
                 "max_error_final_m": float(np.max(final)) if final else None, "final_position": position,
                 "plan_ms_mean": 1e3 * float(np.mean(plan_s)) if plan_s else None, "timesync_rtt_ms": None if rtt is None else 1e3 * rtt}
+
+    def _await_attitude(self, deadline: float) -> None:
+        """Lock-step: wait for the attitude the vehicle sends after stepping on our last setpoint (or
+        until ``deadline``: then the last setpoint was lost, and is sent again by the caller)."""
+        while time.monotonic() < deadline:
+            with self.telemetry.lock:
+                if self.telemetry.attitude_time > self._sent_at:
+                    return
+            time.sleep(0.0005)
 
     def finish(self) -> None:
         """The exit action (land, or disarm by force), then stop the threads."""

@@ -81,13 +81,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", default=None, help=".tlog of the flight (default: fly-<time>.tlog)")
     p.add_argument("--signing-key", default=None, help="64 hex digits: MAVLink 2 signing (unsigned packets refused)")
     p.add_argument("--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out")
+    p.add_argument("--lockstep", action="store_true", help="for a lock-step vehicle: one setpoint per attitude message, no repeating stream")
     p.add_argument("--json", default=None, help="flight summary JSON")
 
     p = sub.add_parser("vehicle", help="a PX4-like simulated quadrotor on MAVLink 2 around the Warp world, for 'wpcanode fly'")
     _scene_args(p)
     p.add_argument("--connect", default="udpout:127.0.0.1:14540", help="pymavlink address (default udpout:127.0.0.1:14540)")
     p.add_argument("--wind", default="none", help="none | constant:F | sinusoid | fan | ... (as eval)")
-    p.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second (1: real time)")
+    p.add_argument("--speed", default="1", help="sim seconds per wall second (1: real time), or lockstep (a step per setpoint)")
     p.add_argument("--start", default="0,0,0", help="x,y,z start in m, world ENU")
     p.add_argument("--duration", type=float, default=None, help="sim s before stopping (default: until Ctrl-C)")
     p.add_argument("--offboard-loss-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s")
@@ -299,7 +300,7 @@ def cmd_fly(args) -> int:
     from .mavlink import Faults, signing_key
 
     options = FlyOptions(task=args.task, goal=_xyz(args.goal, "--goal"), duration=args.duration, rate=args.rate, stale_after=args.stale_after,
-                         heartbeat_timeout=args.timeout, on_exit=args.on_exit, max_thrust=args.max_thrust)
+                         heartbeat_timeout=args.timeout, on_exit=args.on_exit, max_thrust=args.max_thrust, lockstep=args.lockstep)
     tlog = args.tlog or time.strftime("fly-%Y%m%d-%H%M%S.tlog")
     summary = run_fly(_load_scene(args), args.connect, args.model, options, tlog=tlog, key=signing_key(args.signing_key),
                       device=args.device or "cpu", faults=Faults(drop=args.drop))
@@ -317,7 +318,12 @@ def cmd_vehicle(args) -> int:
     from .mavlink import Faults, signing_key
     from .px4sim import VehicleOptions, run_vehicle
 
-    options = VehicleOptions(wind=args.wind, speed=args.speed, offboard_loss_timeout=args.offboard_loss_timeout, start=_xyz(args.start, "--start"),
+    lockstep = args.speed == "lockstep"
+    try:
+        speed = 1.0 if lockstep else float(args.speed)
+    except ValueError:
+        raise ConfigError(f"--speed {args.speed!r}: expected a positive factor (1 = real time) or lockstep") from None
+    options = VehicleOptions(wind=args.wind, speed=speed, lockstep=lockstep, offboard_loss_timeout=args.offboard_loss_timeout, start=_xyz(args.start, "--start"),
                              duration=args.duration, stop_telemetry_after=args.stop_telemetry_after, max_thrust=args.max_thrust)
     run_vehicle(_load_scene(args), args.connect, options, Faults(drop=args.drop, latency=args.latency, seed=args.seed),
                 key=signing_key(args.signing_key), tlog=args.tlog, device=args.device or "cpu")

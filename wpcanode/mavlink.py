@@ -130,16 +130,16 @@ class Link:
     last peer, udpout:HOST:PORT sends first) with our system/component ids."""
 
     def __init__(self, url: str, system: int, component: int, tlog: str | Path | None = None, key: bytes | None = None,
-                 faults: Faults = Faults()):
+                 faults: Faults | None = None):
         if not (url.startswith("udpin:") or url.startswith("udpout:") or url.startswith("udp:") or url.startswith("tcp:")):
             raise LinkError(f"--connect {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
         try:
             self.conn = mavutil.mavlink_connection(url, source_system=system, source_component=component, dialect="common")
         except OSError as err:
             raise LinkError(f"--connect {url!r}: {err.strerror or err}") from None
-        self.url, self.faults = url, faults
+        self.url, self.faults = url, faults or Faults()
         self.lock = threading.Lock()
-        self.rng = random.Random(faults.seed)
+        self.rng = random.Random(self.faults.seed)
         self._delayed: list[tuple[float, int, object]] = []
         self._n = 0
         self.tlog = Tlog(tlog) if tlog else None

@@ -7,7 +7,9 @@ in NED/FRD, and follows SET_ATTITUDE_TARGET body-rate + normalised-thrust setpoi
 PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD (failsafe: hold
 position, AUTO.LOITER) when they stop for COM_OF_LOSS_T. Outside OFFBOARD an armed vehicle holds
 its position with the cascaded PID (a PX4 position controller stand-in); a disarmed one is not
-stepped (on the ground, or frozen). Time is simulated: ``speed`` sim seconds per wall second.
+stepped (on the ground, or frozen). Time is simulated: ``speed`` sim seconds per wall second, or
+lock-step (``lockstep``): one control step per setpoint received, as fast as the bridge plans,
+and real-time steps while none arrive (before engaging, after a loss).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ LAND_SPEED = 0.7  # m/s, PX4's MPC_LAND_SPEED default
 class VehicleOptions:
     wind: str = "none"
     speed: float = 1.0  # sim seconds per wall second
+    lockstep: bool = False  # one step per setpoint (real time while none arrive)
     offboard_loss_timeout: float = 1.0  # COM_OF_LOSS_T, s
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ENU, m
     duration: float | None = None  # sim seconds before the vehicle stops (None: until stopped)
@@ -66,7 +69,8 @@ class _HoldReference:
 
 
 class SimulatedVehicle:
-    def __init__(self, scene: QuadrotorScene, link: Link, options: VehicleOptions = VehicleOptions(), device: str = "cpu", log=print):
+    def __init__(self, scene: QuadrotorScene, link: Link, options: VehicleOptions | None = None, device: str = "cpu", log=print):
+        options = options or VehicleOptions()
         self.scene, self.link, self.options, self.log = scene, link, options, log
         self.env = QuadrotorEnv(scene, 1, wind=options.wind, device=device, max_steps=2**30)
         x0 = np.zeros((1, 10), np.float32)
@@ -86,14 +90,18 @@ class SimulatedVehicle:
         self.stop = threading.Event()
         self.events: list[tuple[float, str]] = []  # (sim time, what happened): mode changes, failsafes, commands
         self._state = self._read_state()
+        self._new_setpoint = False
 
     # -- the loop --------------------------------------------------------------------------------
     def run(self) -> None:
         dt, wall0, tick = self.env.dt, time.monotonic(), 0
         try:
             while not self.stop.is_set() and (self.options.duration is None or self.t < self.options.duration):
-                while (msg := self.link.recv(0.0)) is not None:
-                    self._handle(msg)
+                if self.options.lockstep:
+                    self._await_setpoint(time.monotonic() + dt)
+                else:
+                    while (msg := self.link.recv(0.0)) is not None:
+                        self._handle(msg)
                 self._supervise()
                 if self.armed:
                     self.env.step(self._command())
@@ -103,10 +111,22 @@ class SimulatedVehicle:
                 tick += 1
                 self.t = tick * dt
                 delay = wall0 + self.t / self.options.speed - time.monotonic()
-                if delay > 0:
+                if delay > 0 and not self.options.lockstep:
                     time.sleep(delay)
         finally:
             self.link.close()
+
+    def _await_setpoint(self, deadline: float) -> None:
+        """Lock-step: handle messages until a new setpoint arrives or the wall-clock deadline passes."""
+        self._new_setpoint = False
+        while not self._new_setpoint:
+            left = deadline - time.monotonic()
+            msg = self.link.recv(left) if left > 0 else self.link.recv(0.0)
+            if msg is None:
+                if left <= 0:
+                    return
+                continue
+            self._handle(msg)
 
     def _event(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         self.events.append((round(self.t, 3), text))
@@ -161,6 +181,7 @@ class SimulatedVehicle:
                 return
             self.setpoint = np.array([self.thrust_map.newtons(msg.thrust), *rates])
             self.setpoint_time = self.t
+            self._new_setpoint = True
         elif kind == "COMMAND_LONG":
             if msg.target_system in (0, self.options.system):
                 self._command_long(msg)
@@ -247,12 +268,13 @@ class SimulatedVehicle:
         raise KeyError(name)
 
 
-def run_vehicle(scene: QuadrotorScene, url: str, options: VehicleOptions, faults: Faults = Faults(), key: bytes | None = None,
+def run_vehicle(scene: QuadrotorScene, url: str, options: VehicleOptions, faults: Faults | None = None, key: bytes | None = None,
                 tlog: str | None = None, device: str = "cpu", log=print) -> SimulatedVehicle:
     """Run the simulated vehicle until its duration ends or Ctrl-C; returns it (events, final state)."""
-    link = Link(url, options.system, options.component, tlog=tlog, key=key, faults=faults)
+    link = Link(url, options.system, options.component, tlog=tlog, key=key, faults=faults or Faults())
     vehicle = SimulatedVehicle(scene, link, options, device, log)
-    log(f"vehicle: PX4-like quadrotor {options.system}/{options.component} on {url}, wind {options.wind}, speed x{options.speed:g}")
+    pace = "lock-step" if options.lockstep else f"speed x{options.speed:g}"
+    log(f"vehicle: PX4-like quadrotor {options.system}/{options.component} on {url}, wind {options.wind}, {pace}")
     try:
         vehicle.run()
     except KeyboardInterrupt:
