@@ -6,6 +6,32 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
+# Per-environment planner flags (MPPI.flags): a flagged environment holds its last action and its
+# nominal sequence for that call; the others plan as usual.
+PLANNER_NONFINITE_INPUT = wp.constant(1)  # x or z had NaN/inf
+PLANNER_NONFINITE_COST = wp.constant(2)  # no sample had a finite cost
+
+
+@wp.kernel
+def check_inputs(
+    # Data in:
+    x: wp.array2d(dtype=float),  # (E, nx)
+    z: wp.array2d(dtype=float),  # (E, nz)
+    # Data out:
+    flags: wp.array(dtype=wp.int32),  # (E,)
+):
+    e = wp.tid()
+    bad = bool(False)
+    for j in range(x.shape[1]):
+        if not wp.isfinite(x[e, j]):
+            bad = True
+    for j in range(z.shape[1]):
+        if not wp.isfinite(z[e, j]):
+            bad = True
+    flags[e] = 0
+    if bad:
+        flags[e] = PLANNER_NONFINITE_INPUT
+
 
 @wp.kernel
 def sample_noise(
@@ -42,21 +68,29 @@ def sample_weights(
     lambda_: float,
     # Data in:
     cost: wp.array2d(dtype=float),  # (E, K)
+    # Data in/out:
+    flags: wp.array(dtype=wp.int32),  # (E,): PLANNER_NONFINITE_COST added where no cost is finite
     # Data out:
-    weight: wp.array2d(dtype=float),  # (E, K): softmax(-(J - J_min) / lambda)
+    weight: wp.array2d(dtype=float),  # (E, K): softmax(-(J - J_min) / lambda); 0 for non-finite costs
 ):
     e = wp.tid()
     samples = cost.shape[1]
-    j_min = cost[e, 0]
-    for k in range(1, samples):
-        j_min = wp.min(j_min, cost[e, k])
+    j_min = float(wp.inf)
+    for k in range(samples):
+        if wp.isfinite(cost[e, k]):
+            j_min = wp.min(j_min, cost[e, k])
     total = float(0.0)
     for k in range(samples):
-        w = wp.exp(-(cost[e, k] - j_min) / lambda_)
+        w = float(0.0)
+        if wp.isfinite(cost[e, k]) and wp.isfinite(j_min):
+            w = wp.exp(-(cost[e, k] - j_min) / lambda_)
         weight[e, k] = w
         total += w
-    for k in range(samples):
-        weight[e, k] = weight[e, k] / total
+    if total > 0.0:
+        for k in range(samples):
+            weight[e, k] = weight[e, k] / total
+    else:
+        flags[e] = flags[e] | PLANNER_NONFINITE_COST
 
 
 @wp.kernel
@@ -68,6 +102,7 @@ def weighted_update(
     weight: wp.array2d(dtype=float),  # (E, K)
     nominal: wp.array3d(dtype=float),  # (E, H, nu)
     noise: wp.array4d(dtype=float),  # (E, K, H, nu)
+    flags: wp.array(dtype=wp.int32),  # (E,)
     # Data out:
     updated: wp.array3d(dtype=float),  # (E, H, nu)
 ):
@@ -76,8 +111,9 @@ def weighted_update(
     e, h, j = wp.tid()
     u = nominal[e, h, j]
     acc = float(0.0)
-    for k in range(weight.shape[1]):
-        acc += weight[e, k] * (wp.clamp(u + noise[e, k, h, j], u_low[j], u_high[j]) - u)
+    if flags[e] == 0:
+        for k in range(weight.shape[1]):
+            acc += weight[e, k] * (wp.clamp(u + noise[e, k, h, j], u_low[j], u_high[j]) - u)
     updated[e, h, j] = u + acc
 
 
@@ -85,11 +121,14 @@ def weighted_update(
 def apply_and_shift(
     # Data in:
     updated: wp.array3d(dtype=float),  # (E, H, nu)
+    flags: wp.array(dtype=wp.int32),  # (E,): flagged environments keep their action and nominal
     # Data out:
     action: wp.array2d(dtype=float),  # (E, nu): the first action, to apply now
     nominal: wp.array3d(dtype=float),  # (E, H, nu): the warm start of the next call
 ):
     e, h, j = wp.tid()
+    if flags[e] != 0:
+        return
     horizon = updated.shape[1]
     if h == 0:
         action[e, j] = updated[e, 0, j]

@@ -58,6 +58,33 @@ def test_warp_mppi_matches_torch_with_the_same_noise(integrator, device):
     np.testing.assert_allclose(planner.nominal.numpy(), ref_nominal.numpy(), rtol=1e-4, atol=1e-4)
 
 
+def test_nan_observation_flags_and_holds_only_that_environment(device):
+    model = small_model()
+    cfg = MPPIConfig(num_samples=32, horizon=6, seed=1)
+    e = 3
+    x = np.zeros((e, 10), np.float32)
+    x[:, 9] = 1.0
+    x[:, 0] = [0.1, -0.2, 0.3]
+    z = np.zeros((e, 4), np.float32)
+    ref = np.zeros((e, cfg.horizon, 10), np.float32)
+    ref[..., 9] = 1.0
+    actions, flags = [], []
+    for bad in (None, 1):
+        planner = MPPI(WarpStateNet(model, device), cfg, e, U_LOW, U_HIGH, HOVER)
+        xb = x.copy()
+        if bad is not None:
+            xb[bad, 3] = np.nan
+        wpa = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
+        actions.append(planner.command(wpa(xb), wpa(z), wpa(ref)).numpy().copy())
+        flags.append(planner.flagged())
+        nominal = planner.nominal.numpy()
+    assert flags[0].tolist() == [False, False, False] and flags[1].tolist() == [False, True, False]
+    np.testing.assert_array_equal(actions[1][[0, 2]], actions[0][[0, 2]])  # the other environments plan as before
+    np.testing.assert_array_equal(actions[1][1], np.float32(HOVER))  # held: its last action (the initial u_ref)
+    np.testing.assert_array_equal(nominal[1], np.tile(np.float32(HOVER), (cfg.horizon, 1)))  # nominal untouched
+    assert np.all(np.isfinite(actions[1]))
+
+
 def test_noise_is_fresh_on_every_call_and_reproducible(device):
     model = small_model()
     cfg = MPPIConfig(num_samples=16, horizon=4, seed=9)

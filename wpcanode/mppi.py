@@ -103,6 +103,7 @@ class MPPI:
         self.cost = wp.zeros((e, k), dtype=float, device=dev)
         self.weight = wp.zeros((e, k), dtype=float, device=dev)
         self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.flags = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment, this call: kernels/mppi.py PLANNER_*
         self.reference = wp.zeros((e, h, ck.REFERENCE_WIDTH), dtype=float, device=dev)  # a buffer for callers to fill
 
     def planner_inputs(self) -> list:
@@ -116,16 +117,23 @@ class MPPI:
 
     def evaluate(self, x: wp.array, z: wp.array, reference: wp.array) -> None:
         """Costs (E, K) of the current noise around the nominal sequences from x (E, nx) with z (E, nz)
-        against reference (E, H, 10) = [p, v, q] per step."""
+        against reference (E, H, 10) = [p, v, q] per step; environments whose x or z is not finite
+        are flagged (they hold their last action)."""
+        wp.launch(mk.check_inputs, dim=self.num_envs, inputs=[x, z], outputs=[self.flags], device=self.device)
         self.dynamics.rollout_costs(self, x, z, reference)
 
     def update(self) -> wp.array:
         """Weights, the nominal update, the action to apply (E, nu) and the shifted warm start."""
         e, h, nu = self.nominal.shape
-        wp.launch(mk.sample_weights, dim=e, inputs=[self.config.lambda_, self.cost], outputs=[self.weight], device=self.device)
-        wp.launch(mk.weighted_update, dim=(e, h, nu), inputs=[self.u_low, self.u_high, self.weight, self.nominal, self.noise], outputs=[self.updated], device=self.device)
-        wp.launch(mk.apply_and_shift, dim=(e, h, nu), inputs=[self.updated], outputs=[self.last_action, self.nominal], device=self.device)
+        wp.launch(mk.sample_weights, dim=e, inputs=[self.config.lambda_, self.cost, self.flags], outputs=[self.weight], device=self.device)
+        wp.launch(mk.weighted_update, dim=(e, h, nu), inputs=[self.u_low, self.u_high, self.weight, self.nominal, self.noise, self.flags],
+                  outputs=[self.updated], device=self.device)
+        wp.launch(mk.apply_and_shift, dim=(e, h, nu), inputs=[self.updated, self.flags], outputs=[self.last_action, self.nominal], device=self.device)
         return self.last_action
+
+    def flagged(self) -> np.ndarray:
+        """(E,) bool: environments that held their last action in the last call (host copy; syncs)."""
+        return self.flags.numpy() != 0
 
     def command(self, x: wp.array, z: wp.array, reference: wp.array) -> wp.array:
         """One MPPI iteration; returns the action (E, nu) to apply (a device array the planner owns)."""
