@@ -365,6 +365,29 @@ def uniform_random_actions(
 
 
 @wp.kernel
+def epsilon_policy_actions(
+    # Model:
+    low: wp.vec4,
+    high: wp.vec4,
+    epsilon: float,
+    seed: wp.array(dtype=wp.int32),
+    stream: int,
+    # Data in:
+    policy: wp.array2d(dtype=float),  # (E, 4): the policy's actions
+    # Data out:
+    action_out: wp.array2d(dtype=float),
+):
+    """With probability epsilon a uniform action in [low, high], else the policy's clamped to it; the
+    choice and the draw come from ``stream`` (hold them by passing the same stream)."""
+    i = wp.tid()
+    rng = wp.rand_init(seed[i], stream)
+    explore = wp.randf(rng) < epsilon
+    for k in range(4):
+        r = low[k] + (high[k] - low[k]) * wp.randf(rng)
+        action_out[i, k] = wp.where(explore, r, wp.clamp(policy[i, k], low[k], high[k]))
+
+
+@wp.kernel
 def rigid_body_step_kernel(
     # Model:
     params: wp.array(dtype=QuadrotorParams),

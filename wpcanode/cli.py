@@ -20,7 +20,7 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     _scene_args(p)
     p.add_argument("--task", default="goal", help="goal | circle")
     p.add_argument("--wind", default="sinusoid", help="none | train | constant:F | constant:Fx,Fy,Fz | sinusoid | fan | alpha:A")
-    p.add_argument("--controller", default="pid", help="pid | mppi-oracle (MPPI through the true simulator) | mppi (with --model CKPT); scene [mppi] settings")
+    p.add_argument("--controller", default="pid", help="pid | mppi-oracle (MPPI through the true simulator) | mppi (with --model CKPT) | mppi-fixed (Fixed NODE: Phase 1 CKPT, z = g(e_0)); scene [mppi] settings")
     p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi (Phase 1: privileged latent; Phase 2: adaptive module)")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start vertex (default 1: 8 episodes)")
     p.add_argument("--seed", type=int, default=0)
@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=50, help="transitions per trajectory (paper: 50)")
     p.add_argument("--trajectories", type=int, required=True)
     p.add_argument("--wind", default="train")
+    p.add_argument("--policy", default="random", help="random | mppi-oracle (on-policy: the oracle MPPI flying the goal task, epsilon-random)")
+    p.add_argument("--epsilon", type=float, default=0.5, help="mppi-oracle: probability of a random action per hold block")
     p.add_argument("--out", required=True, help="new dataset directory")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -178,7 +180,7 @@ def cmd_collect(args) -> int:
     from .dataset import collect
 
     manifest = collect(_load_scene(args), args.out, worlds=args.worlds, trajectories=args.trajectories, steps=args.steps,
-                       wind=args.wind, seed=args.seed, device=args.device, progress=not args.quiet)
+                       wind=args.wind, seed=args.seed, device=args.device, progress=not args.quiet, policy=args.policy, epsilon=args.epsilon)
     print(f"wrote {args.out}: {manifest['transitions']} transitions in {len(manifest['shards'])} shard(s), "
           f"{manifest['trajectories']} trajectories ({manifest['dropped_trajectories']} dropped), "
           f"{manifest['collect_wall_time_s']:.2f} s on {manifest['device']}")

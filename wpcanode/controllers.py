@@ -33,6 +33,7 @@ class LearnedMPPI:
     the device. Samples stay inside the action range the model was trained on (the checkpoint's)."""
 
     name = "mppi"
+    fixed = False  # Fixed NODE: z = g(e_0), the environment at the episode's start, for the whole episode
 
     def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str):
         from .checkpoint import load_checkpoint
@@ -48,6 +49,8 @@ class LearnedMPPI:
         device = "cpu" if env.device.is_cpu else f"cuda:{env.device.ordinal}"
         self.model, meta = load_checkpoint(checkpoint, layout=layout, dt=env.dt, device=device)
         self.env, self.task, self.phase = env, task, meta["phase"]
+        if self.fixed and self.phase != 1:
+            raise ConfigError(f"--controller {self.name}: expected a Phase 1 checkpoint (Fixed NODE plans with g(e) of the episode's start)")
         v = env.scene.vehicle
         low = meta.get("action_low") or list(v.action_low)
         high = meta.get("action_high") or list(v.action_high)
@@ -59,22 +62,37 @@ class LearnedMPPI:
             self.history = wp.zeros((e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device)
         else:
             self.encoder = WarpEncoder(self.model, e, env.device)
+            self.fixed_z = wp.zeros((e, self.model.nz), dtype=float, device=env.device)
 
     def reset(self) -> None:
+        """After the env's reset: a new history (Phase 2), or the episode's fixed latent (Fixed NODE)."""
+        self.planner.reset()
         if self.phase == 2:  # the training means: zeros after normalisation, as in Phase 2 training
             fill = torch.cat([self.model.x_mean, self.model.u_mean]).cpu().numpy()
             self.history.assign(np.tile(fill, (self.env.num_worlds, self.model.config.history, 1)))
+        elif self.fixed:
+            wp.copy(self.fixed_z, self.encoder.encode(self.env.privileged))
 
     def __call__(self) -> wp.array:
         """Warp launches only (capturable): state, latent, horizon reference, MPPI, history."""
         env = self.env
         wp.launch(mk.pack_state, dim=self.state.shape, inputs=[env.x, env.body_rate], outputs=[self.state], device=env.device)
-        z = self.adaptive.adapt(self.history) if self.phase == 2 else self.encoder.encode(env.privileged)
+        if self.phase == 2:
+            z = self.adaptive.adapt(self.history)
+        else:
+            z = self.fixed_z if self.fixed else self.encoder.encode(env.privileged)
         self.task.write_horizon_reference(env.step_count, self.planner.reference)
         action = self.planner.command(self.state, z, self.planner.reference)
         if self.phase == 2:
             wp.launch(mk.push_history, dim=env.num_worlds, inputs=[self.state, action], outputs=[self.history], device=env.device)
         return action
+
+
+class FixedNODEMPPI(LearnedMPPI):
+    """The paper's Fixed NODE ablation in the loop: a Phase 1 model with z = g(e_0) held all episode."""
+
+    name = "mppi-fixed"
+    fixed = True
 
 
 class OracleMPPI:
@@ -93,7 +111,7 @@ class OracleMPPI:
         self.planner = MPPI(OracleDynamics(env), planner_config(env), env.num_worlds, v.action_low, v.action_high, [v.hover_thrust, 0.0, 0.0, 0.0])
 
     def reset(self) -> None:
-        pass
+        self.planner.reset()
 
     def __call__(self) -> wp.array:
         self.task.write_horizon_reference(self.env.step_count, self.planner.reference)

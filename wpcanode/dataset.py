@@ -73,12 +73,24 @@ def collect(
     device: str | None = None,
     trajectory_offset: int = 0,
     progress: bool = True,
+    policy: str = "random",
+    epsilon: float = 0.5,
 ) -> dict:
     """Collect ``trajectories`` trajectories of ``steps`` transitions, ``worlds`` at a time; returns the manifest.
 
+    policy: "random" (uniform actions in the collect bounds, held for collect.action_hold_steps) or
+    "mppi-oracle" (on-policy data: the oracle MPPI flying the goal task from the random initial
+    states, its action replaced by a random one with probability ``epsilon`` per hold block; every
+    action inside the collect bounds, so a model trained on it samples the same range).
+
     Trajectory i (global id trajectory_offset + i) is seeded from (seed, id) alone, so the data do
-    not depend on ``worlds`` or on how ids are split across processes.
+    not depend on ``worlds`` or on how ids are split across processes (random policy; the MPPI
+    policy's noise also depends on the batch).
     """
+    if policy not in ("random", "mppi-oracle"):
+        raise ConfigError(f"--policy {policy!r}: expected random or mppi-oracle")
+    if not 0.0 <= epsilon <= 1.0:
+        raise ConfigError(f"--epsilon {epsilon}: expected a probability in [0, 1]")
     for name, value, low in (("--worlds", worlds, 1), ("--trajectories", trajectories, 1), ("--steps", steps, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ConfigError(f"{name} {value!r}: expected an integer >= {low}")
@@ -87,6 +99,12 @@ def collect(
     low, high = scene.collect_action_bounds()
     low_v, high_v = wp.vec4(*low), wp.vec4(*high)
     actions = wp.zeros((worlds, qk.ACTION_WIDTH), dtype=float, device=env.device)
+    planner = None
+    if policy == "mppi-oracle":
+        from .controllers import OracleMPPI
+        from .tasks import Task
+
+        planner = OracleMPPI(env, Task(scene, "goal", worlds, env.device))
     xs = wp.zeros((steps + 1, worlds, qk.STATE_WIDTH), dtype=float, device=env.device)
     us = wp.zeros((steps, worlds, qk.ACTION_WIDTH), dtype=float, device=env.device)
     es = wp.zeros((steps, worlds, qk.PRIVILEGED_WIDTH), dtype=float, device=env.device)
@@ -117,9 +135,15 @@ def collect(
         for r in range(rounds):
             ids = trajectory_offset + r * worlds + np.arange(worlds)
             env.reset(world_seeds(seed, ids))
+            if planner:
+                planner.reset()
             for k in range(steps):
                 stream = k // scene.collect.action_hold_steps
-                wp.launch(qk.uniform_random_actions, dim=worlds, inputs=[low_v, high_v, env.seed, stream], outputs=[actions], device=env.device)
+                if planner:
+                    wp.launch(qk.epsilon_policy_actions, dim=worlds, inputs=[low_v, high_v, epsilon, env.seed, stream, planner()],
+                              outputs=[actions], device=env.device)
+                else:
+                    wp.launch(qk.uniform_random_actions, dim=worlds, inputs=[low_v, high_v, env.seed, stream], outputs=[actions], device=env.device)
                 wp.copy(xs, env.x, dest_offset=k * env.x.size, count=env.x.size)
                 wp.copy(us, actions, dest_offset=k * actions.size, count=actions.size)
                 wp.copy(es, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
@@ -165,6 +189,7 @@ def collect(
             "layout": {"x": list(STATE_NAMES), "u": list(ACTION_NAMES), "e": list(PRIVILEGED_NAMES), "body_rate": list(BODY_RATE_NAMES),
                        "quaternion": "xyzw, body to world", "frames": "world ENU, body FLU"},
             "random_actions": {"low": low.tolist(), "high": high.tolist(), "hold_steps": scene.collect.action_hold_steps},
+            "policy": {"name": policy, "epsilon": epsilon if planner else 1.0},
             "shards": shards,
             "device": str(env.device),
             "collect_wall_time_s": time.perf_counter() - t0,

@@ -10,13 +10,13 @@ import warp as wp
 
 from . import __version__
 from .config import ConfigError
-from .controllers import CascadedPID, LearnedMPPI, OracleMPPI
+from .controllers import CascadedPID, FixedNODEMPPI, LearnedMPPI, OracleMPPI
 from .kernels import quadrotor as qk
 from .quadrotor import QuadrotorEnv
 from .scene import QuadrotorScene
 from .tasks import Task
 
-CONTROLLERS = {"pid": CascadedPID, "mppi-oracle": OracleMPPI, "mppi": LearnedMPPI}
+CONTROLLERS = {"pid": CascadedPID, "mppi-oracle": OracleMPPI, "mppi": LearnedMPPI, "mppi-fixed": FixedNODEMPPI}
 
 
 @dataclass

@@ -106,6 +106,13 @@ class MPPI:
         self.flags = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment, this call: kernels/mppi.py PLANNER_*
         self.reference = wp.zeros((e, h, ck.REFERENCE_WIDTH), dtype=float, device=dev)  # a buffer for callers to fill
 
+    def reset(self) -> None:
+        """Forget the warm start: nominal sequences and last actions back to u_ref (e.g. new episodes)."""
+        e, h, _ = self.nominal.shape
+        u_ref = self.u_ref.numpy()
+        self.nominal.assign(np.tile(u_ref, (e, h, 1)))
+        self.last_action.assign(np.tile(u_ref, (e, 1)))
+
     def planner_inputs(self) -> list:
         """The planner's arguments of every rollout kernel: bounds, action reference, costs, K."""
         return [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, self.cost.shape[1]]

@@ -1,0 +1,94 @@
+#!/usr/bin/env python3
+"""The paper's quadrotor experiment (its MPC table), one command: goal reaching and path (circle)
+tracking in wind (i) (sinusoid) and wind (ii) (fan) for Ours (Phase 1), Ours (Phase 2), Fixed NODE,
+MLP (Phase 1), MLP (Phase 2), the oracle MPPI and the PID reference; every episode of a condition
+(8 vertex starts x seeds) runs in parallel. Prints the table in the paper's format (RMSE over the
+final window, mean +- std over episodes, m; failed episodes counted), writes JSON and markdown.
+
+Checkpoints come from a run directory with node-phase1/, node-phase2/, mlp-phase1/, mlp-phase2/
+(what tools/prediction_table.py writes); rows whose checkpoint is missing are left out.
+
+    python tools/quadrotor_experiment.py --runs runs/pred --out runs/experiment --device cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import warp as wp
+
+from wpcanode.evaluate import evaluate
+from wpcanode.fileio import write_json
+from wpcanode.scene import load_scene
+
+ROWS = [("Ours (Phase 1)", "mppi", "node-phase1"), ("Ours (Phase 2)", "mppi", "node-phase2"), ("Fixed NODE", "mppi-fixed", "node-phase1"),
+        ("MLP (Phase 1)", "mppi", "mlp-phase1"), ("MLP (Phase 2)", "mppi", "mlp-phase2"), ("Oracle MPPI", "mppi-oracle", None),
+        ("PID", "pid", None)]
+CONDITIONS = [("sinusoid", "goal"), ("sinusoid", "circle"), ("fan", "goal"), ("fan", "circle")]
+# The paper's Table (tab:drone_env_all), same order of conditions.
+PAPER = {"Ours (Phase 1)": ["0.010±0.004", "0.036±0.020", "0.012±0.007", "0.034±0.012"],
+         "Ours (Phase 2)": ["0.031±0.016", "0.049±0.026", "0.022±0.014", "0.030±0.018"],
+         "Fixed NODE": ["0.066±0.011", "0.055±0.019", "0.065±0.008", "0.049±0.013"],
+         "MLP (Phase 1)": ["> 0.2"] * 4, "MLP (Phase 2)": ["> 0.2"] * 4}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", default=None, help="directory with node-phase1/ node-phase2/ mlp-phase1/ mlp-phase2/ checkpoints")
+    p.add_argument("--out", required=True, help="output directory (experiment.json, experiment.md)")
+    p.add_argument("--seeds", type=int, default=1, help="episodes per start vertex")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--set", action="append", default=[], help="scene override, e.g. mppi.num_samples=512")
+    p.add_argument("--rows", default=None, help="comma-separated row names to run (default: all that have checkpoints)")
+    args = p.parse_args()
+    wp.config.log_level = wp.LOG_WARNING
+    scene = load_scene(overrides=args.set)
+    out = Path(args.out)
+    wanted = set(args.rows.split(",")) if args.rows else None
+    results: dict[str, dict] = {}
+    for name, controller, ckpt in ROWS:
+        if wanted and name not in wanted:
+            continue
+        model = None
+        if ckpt:
+            path = Path(args.runs or "") / ckpt
+            if not args.runs or not (path / "checkpoint.json").exists():
+                print(f"skip {name}: no checkpoint {path}")
+                continue
+            model = str(path)
+        results[name] = {}
+        for wind, task in CONDITIONS:
+            t0 = time.perf_counter()
+            r, _ = evaluate(scene, task, wind, controller, seeds=args.seeds, device=args.device, model=model)
+            results[name][f"{wind}/{task}"] = {k: r[k] for k in ("rmse_mean_m", "rmse_std_m", "failed_episodes", "episodes")}
+            print(f"{name:16s} {wind:9s} {task:7s} {r['rmse_mean_m']:.4f} ± {r['rmse_std_m']:.4f} m, "
+                  f"{r['failed_episodes']}/{r['episodes']} failed ({time.perf_counter() - t0:.0f} s)", flush=True)
+        table = markdown(results)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "experiment.md").write_text(table + "\n")
+        write_json(out / "experiment.json", {"runs": args.runs, "seeds": args.seeds, "device": args.device, "overrides": args.set,
+                                             "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon},
+                                             "results": results})
+    print(markdown(results))
+
+
+def markdown(results: dict) -> str:
+    lines = ["| method | wind (i) goal | wind (i) path | wind (ii) goal | wind (ii) path | paper (same order) |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for name, conds in results.items():
+        cells = []
+        for wind, task in CONDITIONS:
+            c = conds.get(f"{wind}/{task}")
+            if c is None:
+                cells.append("-")
+                continue
+            fail = f" ({c['failed_episodes']}/{c['episodes']} failed)" if c["failed_episodes"] else ""
+            cells.append(f"{c['rmse_mean_m']:.3f} ± {c['rmse_std_m']:.3f}{fail}")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {' / '.join(PAPER.get(name, ['-']))} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
