@@ -6,7 +6,8 @@
 #   bench-sim   wpcanode bench sim on cuda:0 (JSON + log)
 #   bench-train tools/bench_train.py on cuda:0 (Phase 1 training throughput, JSON + log)
 #   bench-mppi  wpcanode bench mppi on cuda:0 with all baselines (pytorch_mppi from .whl/, carried)
-#   pred        tools/prediction_table.py at GPU scale (9 M transitions; --set overrides in $PRED_SET)
+#   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then tools/quadrotor_experiment.py
+#               on its checkpoints (options in $EXP_ARGS)
 #   tests       the device-parametrised tests on cuda:0
 set -uo pipefail
 repo=$PWD
@@ -16,17 +17,20 @@ fi
 rm -rf /tmp/wpc && mkdir -p /tmp/wpc
 cp -r wpcanode /tmp/wpc/wpcanode && cp -r kernels /tmp/wpc/wpcanode/kernels && cp -r scenes /tmp/wpc/wpcanode/scenes
 export PYTHONPATH=/tmp/wpc:/tmp/site PYTHONUNBUFFERED=1
+set -f  # no globbing: --set values such as [[0,1]] pass as they are
 cd /tmp  # not the repo root, whose wpcanode/ lacks the kernels and scenes subpackages
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv | tee "$OUT/gpu.txt"
 for step in "$@"; do
   case $step in
-    bench-sim) python3 -m wpcanode.cli bench sim --device cuda:0 --json "$OUT/bench_sim_gpu.json" 2>&1 | tee "$OUT/bench_sim_gpu.log" ;;
-    bench-train) python3 "$repo/tools/bench_train.py" --device cuda:0 --json "$OUT/bench_train_gpu.json" 2>&1 | tee "$OUT/bench_train_gpu.log" ;;
-    bench-mppi) python3 -m wpcanode.cli bench mppi --device cuda:0 --json "$OUT/bench_mppi_gpu.json" 2>&1 | tee "$OUT/bench_mppi_gpu.log" ;;
-    pred) python3 "$repo/tools/prediction_table.py" --out /tmp/pred --config quadrotor --device cuda:0 --train-trajectories 60000 \
-            --test-trajectories 2000 ${PRED_SET:-} 2>&1 | tee "$OUT/pred_gpu.log"
+    bench-sim) python3 -m wpcanode.cli bench sim --device cuda:0 --json "$OUT/bench_sim_gpu.json" 2>&1 ;;
+    bench-train) python3 "$repo/tools/bench_train.py" --device cuda:0 --json "$OUT/bench_train_gpu.json" 2>&1 ;;
+    bench-mppi) python3 -m wpcanode.cli bench mppi --device cuda:0 --json "$OUT/bench_mppi_gpu.json" 2>&1 ;;
+    pred) python3 "$repo/tools/prediction_table.py" --out /tmp/pred --config quadrotor --device cuda:0 --test-trajectories 2000 \
+            ${PRED_ARGS:-} 2>&1 | tee "$OUT/pred_gpu.log"
           cp /tmp/pred/table.md "$OUT/pred_table_gpu.md"; cp /tmp/pred/prediction_table.json "$OUT/pred_table_gpu.json"
-          tar -C /tmp/pred -czf "$OUT/pred_checkpoints.tgz" --exclude='data-*' . ;;
+          tar -C /tmp/pred -czf "$OUT/pred_checkpoints.tgz" --exclude='data-*' .
+          python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/pred --out /tmp/exp --device cuda:0 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu.log"
+          cp /tmp/exp/experiment.md "$OUT/experiment_gpu.md"; cp /tmp/exp/experiment.json "$OUT/experiment_gpu.json" ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there.
     tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "cuda" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;

@@ -40,6 +40,8 @@ def main() -> None:
     p.add_argument("--train-trajectories", type=int, default=6000)
     p.add_argument("--test-trajectories", type=int, default=500)
     p.add_argument("--train-steps", type=int, default=150, help="steps per training trajectory (> M, so histories fill)")
+    p.add_argument("--policy", default="random", help="training data: random | mppi-oracle (on-policy, epsilon-random; wpcanode collect --policy)")
+    p.add_argument("--epsilon", type=float, default=0.4, help="--policy mppi-oracle: probability of a random action per hold block")
     p.add_argument("--device", default="cpu", help="torch and Warp device")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
@@ -51,7 +53,7 @@ def main() -> None:
     cfg = load_train_config(args.config, args.set)
     start, final = cfg.model.history, cfg.phase1.final_horizon
     collect(scene, out / "data-train", worlds=min(args.train_trajectories, 65536), trajectories=args.train_trajectories,
-            steps=args.train_steps, wind="train", seed=args.seed, device=warp_dev, progress=False)
+            steps=args.train_steps, wind="train", seed=args.seed, device=warp_dev, progress=False, policy=args.policy, epsilon=args.epsilon)
     tests = {}
     for i, wind in enumerate(TEST_WINDS):
         d = out / f"data-test-{wind.replace(':', '_')}"
@@ -78,7 +80,7 @@ def main() -> None:
         table = markdown(results)
         (out / "table.md").write_text(table + "\n")
         write_json(out / "prediction_table.json", {"config": args.config, "overrides": args.set, "train_trajectories": args.train_trajectories,
-                                                   "train_steps": args.train_steps, "test_trajectories": args.test_trajectories,
+                                                   "train_steps": args.train_steps, "train_policy": args.policy, "test_trajectories": args.test_trajectories,
                                                    "prediction_start_step": start, "device": args.device, "training_seconds": seconds,
                                                    "torch_version": torch.__version__, "results": results})
     print(table)

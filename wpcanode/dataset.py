@@ -79,9 +79,10 @@ def collect(
     """Collect ``trajectories`` trajectories of ``steps`` transitions, ``worlds`` at a time; returns the manifest.
 
     policy: "random" (uniform actions in the collect bounds, held for collect.action_hold_steps) or
-    "mppi-oracle" (on-policy data: the oracle MPPI flying the goal task from the random initial
-    states, its action replaced by a random one with probability ``epsilon`` per hold block; every
-    action inside the collect bounds, so a model trained on it samples the same range).
+    "mppi-oracle" (on-policy data: the oracle MPPI flying the goal task (even rounds of ``worlds``
+    trajectories) or the circle (odd rounds) from the random initial states, its action replaced by
+    a random one with probability ``epsilon`` per hold block; every action inside the collect
+    bounds, so a model trained on it samples the same range).
 
     Trajectory i (global id trajectory_offset + i) is seeded from (seed, id) alone, so the data do
     not depend on ``worlds`` or on how ids are split across processes (random policy; the MPPI
@@ -104,7 +105,8 @@ def collect(
         from .controllers import OracleMPPI
         from .tasks import Task
 
-        planner = OracleMPPI(env, Task(scene, "goal", worlds, env.device))
+        tasks = [Task(scene, name, worlds, env.device) for name in ("goal", "circle")]
+        planner = OracleMPPI(env, tasks[0])
     xs = wp.zeros((steps + 1, worlds, qk.STATE_WIDTH), dtype=float, device=env.device)
     us = wp.zeros((steps, worlds, qk.ACTION_WIDTH), dtype=float, device=env.device)
     es = wp.zeros((steps, worlds, qk.PRIVILEGED_WIDTH), dtype=float, device=env.device)
@@ -136,6 +138,7 @@ def collect(
             ids = trajectory_offset + r * worlds + np.arange(worlds)
             env.reset(world_seeds(seed, ids))
             if planner:
+                planner.task = tasks[r % 2]
                 planner.reset()
             for k in range(steps):
                 stream = k // scene.collect.action_hold_steps
