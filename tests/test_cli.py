@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from wpcanode.cli import main
+from wpcanode.config import ConfigError
 
 EVAL_KEYS = {"scene", "task", "wind", "controller", "episodes", "rmse_mean_m", "rmse_std_m", "rmse_episode_m"}
 
@@ -125,6 +126,10 @@ def test_console_script_is_installed():
     assert r.returncode == 0 and "demo" in r.stdout and "collect" in r.stdout
 
 
+def small_overrides() -> list[str]:
+    return ["mppi.num_samples=16", "mppi.horizon=5", "task.duration=0.3", "task.final_window=0.1", "mppi.rollouts=warp"]
+
+
 @pytest.mark.parametrize("phase", [1, 2])
 def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
     """One short closed loop with a (briefly) trained checkpoint: Phase 1 plans with the privileged
@@ -148,9 +153,23 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
     from wpcanode.evaluate import evaluate
     from wpcanode.scene import load_scene
 
-    small = load_scene(overrides=["mppi.num_samples=16", "mppi.horizon=5", "task.duration=0.3", "task.final_window=0.1"])
+    small = load_scene(overrides=small_overrides())
     runs = [evaluate(small, "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=c)[0] for c in (False, True)]
     assert runs[0]["rmse_whole_episode_m"] == runs[1]["rmse_whole_episode_m"]
+    # torch rollouts (mppi.rollouts = auto on the CPU device) plan the same episodes to float32 rounding
+    torch_run = evaluate(load_scene(overrides=[o for o in small_overrides() if "rollouts" not in o]), "goal", "sinusoid", "mppi", device="cpu",
+                         model=str(root / f"p{phase}"))[0]
+    np.testing.assert_allclose(torch_run["rmse_whole_episode_m"], runs[0]["rmse_whole_episode_m"], rtol=2e-2)
+    with pytest.raises(ConfigError, match="--graph: this controller's rollouts run in torch"):
+        evaluate(load_scene(overrides=small_overrides()[:-1]), "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=True)
+    if phase == 1:  # Fixed NODE: z = g(e_0) all episode; the same as z = g(e_k) only while the wind does not change
+        ckpt = str(root / "p1")
+        for wind, same in (("constant:0.7", True), ("sinusoid", False)):
+            fixed, live = (evaluate(small, "goal", wind, c, device="cpu", model=ckpt)[0] for c in ("mppi-fixed", "mppi"))
+            assert (fixed["rmse_whole_episode_m"] == live["rmse_whole_episode_m"]) == same, wind
+    else:
+        with pytest.raises(ConfigError, match="mppi-fixed: expected a Phase 1 checkpoint"):
+            evaluate(small, "goal", "sinusoid", "mppi-fixed", device="cpu", model=str(root / "p2"))
 
 
 def test_learned_mppi_needs_a_model(tmp_path, capsys):

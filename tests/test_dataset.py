@@ -130,3 +130,24 @@ def test_no_partial_output_on_failure(scene, tmp_path):
     with pytest.raises(FileExistsError, match="not an empty directory"):
         collect(scene, out, worlds=4, trajectories=8, device="cpu", progress=False)
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_on_policy_data_fly_towards_the_goal_inside_the_collect_bounds(scene, tmp_path):
+    """--policy mppi-oracle: with epsilon = 0 every action is the oracle MPPI's (clamped to the collect
+    bounds), and the goal-task rounds close in on the goal; with epsilon = 1 every action is random."""
+    low, high = scene.collect_action_bounds()
+    small = scene.__class__(**{**scene.__dict__, "mppi": scene.mppi.__class__(**{**scene.mppi.__dict__, "num_samples": 32})})
+    dist = {}
+    for eps in (0.0, 1.0):
+        m = collect(small, tmp_path / f"d{eps}", worlds=8, trajectories=8, steps=40, policy="mppi-oracle", epsilon=eps, device="cpu",
+                    progress=False)
+        assert m["policy"] == {"name": "mppi-oracle", "epsilon": eps}
+        d = load_dataset(tmp_path / f"d{eps}")
+        assert np.all(d.u >= low - 1e-5) and np.all(d.u <= high + 1e-5)
+        p = d.x_next[:, :3].reshape(-1, 40, 3)
+        dist[eps] = (np.linalg.norm(p[:, -1] - scene.task.centre, axis=1).mean(), np.linalg.norm(d.x[::40, :3] - scene.task.centre, axis=1).mean())
+    final, start = dist[0.0]
+    assert final < 0.7 * start  # the planner flies to the goal (0.8 s from ~1 m away)
+    assert dist[1.0][0] > final  # random actions do not
+    with pytest.raises(Exception, match="--policy 'greedy': expected random or mppi-oracle"):
+        collect(scene, tmp_path / "bad", worlds=2, trajectories=2, policy="greedy", device="cpu", progress=False)

@@ -58,6 +58,28 @@ def test_warp_mppi_matches_torch_with_the_same_noise(integrator, device):
     np.testing.assert_allclose(planner.nominal.numpy(), ref_nominal.numpy(), rtol=1e-4, atol=1e-4)
 
 
+def test_torch_rollouts_give_the_warp_kernels_costs(device):
+    """TorchDynamics (batched GEMMs on views of the planner's arrays) and the fused Warp kernel: the
+    same costs and action for the same noise."""
+    from wpcanode.mppi import TorchDynamics
+
+    cfg = MPPIConfig(num_samples=48, horizon=7, w_velocity=0.2, w_action_rate=0.1, seed=4)
+    e = 2
+    x = np.zeros((e, 10), np.float32)
+    x[:, 9], x[:, 0] = 1.0, [0.2, -0.1]
+    z = np.random.default_rng(0).normal(size=(e, 4)).astype(np.float32)
+    ref = np.zeros((e, cfg.horizon, 10), np.float32)
+    ref[..., 9] = 1.0
+    out = []
+    for dyn in (WarpStateNet(small_model(), device), TorchDynamics(small_model(), device)):
+        planner = MPPI(dyn, cfg, e, U_LOW, U_HIGH, HOVER)
+        wpa = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
+        action = planner.command(wpa(x), wpa(z), wpa(ref)).numpy().copy()
+        out.append((planner.cost.numpy().copy(), action))
+    np.testing.assert_allclose(out[1][0], out[0][0], rtol=1e-4)
+    np.testing.assert_allclose(out[1][1], out[0][1], rtol=1e-4, atol=1e-4)
+
+
 def test_nan_observation_flags_and_holds_only_that_environment(device):
     model = small_model()
     cfg = MPPIConfig(num_samples=32, horizon=6, seed=1)

@@ -52,7 +52,9 @@ def main() -> None:
     scene = load_scene()
     cfg = load_train_config(args.config, args.set)
     start, final = cfg.model.history, cfg.phase1.final_horizon
-    collect(scene, out / "data-train", worlds=min(args.train_trajectories, 65536), trajectories=args.train_trajectories,
+    # On-policy data alternate goal and circle rounds of ``worlds`` trajectories: at least two rounds.
+    worlds = min(args.train_trajectories if args.policy == "random" else max(args.train_trajectories // 2, 1), 65536)
+    collect(scene, out / "data-train", worlds=worlds, trajectories=args.train_trajectories,
             steps=args.train_steps, wind="train", seed=args.seed, device=warp_dev, progress=False, policy=args.policy, epsilon=args.epsilon)
     tests = {}
     for i, wind in enumerate(TEST_WINDS):

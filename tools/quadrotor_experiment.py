@@ -54,7 +54,7 @@ def main() -> None:
         model = None
         if ckpt:
             path = Path(args.runs or "") / ckpt
-            if not args.runs or not (path / "checkpoint.json").exists():
+            if not args.runs or not (path / "model.json").exists():
                 print(f"skip {name}: no checkpoint {path}")
                 continue
             model = str(path)

@@ -30,10 +30,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wpcanode", description="Warp simulation and planning for context-aware Neural ODE dynamics.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("demo", help="the embedded default: the reference controller in the paper's test winds, RMSE table and plots")
+    p = sub.add_parser("demo", help="the embedded default: the shipped learned model in MPPI (and the PID reference) in the paper's test winds")
     p.add_argument("--device", default=None)
     p.add_argument("--out", default="wpcanode-demo", help="output directory (default: wpcanode-demo)")
     p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--model", default=None, help="Phase 2 checkpoint directory (default: the shipped scenes/models/quadrotor-demo)")
+    p.add_argument("--samples", type=int, default=128, help="MPPI samples K (default 128: minutes on 2 CPU cores)")
 
     p = sub.add_parser("collect", help="collect a transition dataset with random initial states and random actions")
     _scene_args(p)
@@ -143,36 +145,43 @@ def _plot(path, rollout, result: dict, scene) -> None:
 
 
 def _print_table(results: list[dict]) -> None:
-    print(f"{'task':<8}{'wind':<14}{'RMSE final 1 s (m)':<24}{'RMSE episode (m)':<20}{'failed':>8}")
+    print(f"{'controller':<12}{'task':<8}{'wind':<14}{'RMSE final 1 s (m)':<24}{'RMSE episode (m)':<20}{'failed':>8}")
     for r in results:
         whole = f"{r['rmse_whole_mean_m']:.4f} ± {r['rmse_whole_std_m']:.4f}"
         final = f"{r['rmse_mean_m']:.4f} ± {r['rmse_std_m']:.4f}"
-        print(f"{r['task']:<8}{r['wind']:<14}{final:<24}{whole:<20}{r['failed_episodes']:>4}/{r['episodes']}")
+        print(f"{r['controller']:<12}{r['task']:<8}{r['wind']:<14}{final:<24}{whole:<20}{r['failed_episodes']:>4}/{r['episodes']}")
 
 
 def cmd_demo(args) -> int:
+    """The learned pipeline on the embedded default: MPPI with the shipped Phase 2 model (z~ from the
+    flight's own history) on goal reaching and circle tracking in winds (i) and (ii), beside the PID
+    reference; RMSE table, JSON, PNG plots, a USD animation."""
     from .evaluate import evaluate
     from .fileio import write_json
     from .render import write_usd
-    from .scene import load_scene
+    from .scene import load_scene, scenes_dir
 
-    scene = load_scene()
+    scene = load_scene(overrides=[f"mppi.num_samples={args.samples}"])
+    model = args.model or str(scenes_dir() / "models" / "quadrotor-demo")
     out = Path(args.out)
     results = []
-    for task in ("goal", "circle"):
-        for wind in ("sinusoid", "fan"):
-            result, rollout = evaluate(scene, task, wind, "pid", seeds=args.seeds, device=args.device, record=True)
-            results.append(result)
-            stem = f"pid-{task}-{wind}"
-            write_json(out / f"{stem}.json", result)
-            _plot(out / f"{stem}.png", rollout, result, scene)
-            if task == "circle" and wind == "sinusoid":
-                write_usd(out / f"{stem}.usda", rollout, scene.vehicle)
-    print(f"wpcanode demo: cascaded PID reference controller, vehicle {scene.vehicle.name}, "
-          f"{results[0]['episodes']} episodes per condition ({scene.task.duration:g} s), device {results[0]['device']}")
+    for controller in ("mppi", "pid"):
+        for task in ("goal", "circle"):
+            for wind in ("sinusoid", "fan"):
+                result, rollout = evaluate(scene, task, wind, controller, seeds=args.seeds, device=args.device, record=True,
+                                           model=model if controller == "mppi" else None)
+                results.append(result)
+                stem = f"{controller}-{task}-{wind}"
+                write_json(out / f"{stem}.json", result)
+                _plot(out / f"{stem}.png", rollout, result, scene)
+                if controller == "mppi" and task == "circle" and wind == "sinusoid":
+                    write_usd(out / f"{stem}.usda", rollout, scene.vehicle)
+    print(f"wpcanode demo: learned context-aware NODE (Phase 2, {model}) in MPPI (K = {args.samples}, H = {scene.mppi.horizon}) "
+          f"against the cascaded PID, vehicle {scene.vehicle.name}, {results[0]['episodes']} episodes per condition "
+          f"({scene.task.duration:g} s), device {results[0]['device']}")
     _print_table(results)
-    write_json(out / "summary.json", {"results": results})
-    print(f"wrote {out}/: summary.json, pid-<task>-<wind>.json and .png, pid-circle-sinusoid.usda")
+    write_json(out / "summary.json", {"model": model, "num_samples": args.samples, "results": results})
+    print(f"wrote {out}/: summary.json, <controller>-<task>-<wind>.json and .png, mppi-circle-sinusoid.usda")
     return 0
 
 

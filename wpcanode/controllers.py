@@ -30,14 +30,16 @@ def planner_config(env: QuadrotorEnv):
 class LearnedMPPI:
     """MPPI with a trained context-aware model (``--model CKPT``): a Phase 1 checkpoint plans with the
     privileged latent z = g(e_k); a Phase 2 checkpoint with z~ = h(history), the (x, u) history kept on
-    the device. Samples stay inside the action range the model was trained on (the checkpoint's)."""
+    the device. Samples stay inside the action range the model was trained on (the checkpoint's).
+    The rollouts run where the scene's mppi.rollouts says (auto: torch GEMMs on the CPU device, the
+    fused Warp kernel on CUDA)."""
 
     name = "mppi"
     fixed = False  # Fixed NODE: z = g(e_0), the environment at the episode's start, for the whole episode
 
     def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str):
         from .checkpoint import load_checkpoint
-        from .mppi import MPPI
+        from .mppi import MPPI, TorchDynamics
         from .train_job import layout_from_names
         from .warp_dynamics import WarpAdaptiveModule, WarpEncoder, WarpStateNet
 
@@ -55,7 +57,11 @@ class LearnedMPPI:
         low = meta.get("action_low") or list(v.action_low)
         high = meta.get("action_high") or list(v.action_high)
         e = env.num_worlds
-        self.planner = MPPI(WarpStateNet(self.model, env.device), planner_config(env), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
+        rollouts = env.scene.mppi.rollouts
+        use_torch = rollouts == "torch" or (rollouts == "auto" and env.device.is_cpu)
+        self.capturable = not use_torch  # torch rollouts are not part of a Warp graph
+        dynamics = TorchDynamics(self.model, env.device) if use_torch else WarpStateNet(self.model, env.device)
+        self.planner = MPPI(dynamics, planner_config(env), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
         self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
         if self.phase == 2:
             self.adaptive = WarpAdaptiveModule(self.model, e, env.device)
@@ -100,6 +106,7 @@ class OracleMPPI:
     settings and the task's reference over the horizon."""
 
     name = "mppi-oracle"
+    capturable = True
 
     def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str | None = None):
         from .mppi import MPPI, OracleDynamics
@@ -123,6 +130,7 @@ class CascadedPID:
     with the scene's [pid] gains."""
 
     name = "pid"
+    capturable = True
 
     def __init__(self, env: QuadrotorEnv, task: Task, checkpoint: str | None = None):
         self.env, self.task = env, task

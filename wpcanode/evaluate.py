@@ -98,6 +98,9 @@ def evaluate(
 
     if capture and record:
         raise ConfigError("evaluate: capture and record are exclusive (the recording copies differ per step)")
+    if capture and not ctrl.capturable:
+        raise ConfigError("--graph: this controller's rollouts run in torch (mppi.rollouts = auto on the CPU device, or torch); "
+                          "expected --set mppi.rollouts=warp to capture the control step")
     t0 = time.perf_counter()
     graph = None
     for k in range(steps):

@@ -75,10 +75,30 @@ class OracleDynamics:
                   outputs=[planner.cost.reshape((e * k,))])
 
 
+class TorchDynamics:
+    """A ContextDynamics' rollouts as batched torch GEMMs (``rollout_costs_torch``) on zero-copy views
+    of the planner's Warp arrays: the fast path on the CPU device (not capturable in a Warp graph)."""
+
+    capturable = False
+
+    def __init__(self, model: ContextDynamics, device=None):
+        self.device = wp.get_device(device)
+        self.model = model.to("cpu" if self.device.is_cpu else f"cuda:{self.device.ordinal}").float().eval()
+        self.nx, self.nu, self.nz = model.nx, model.nu, model.nz
+
+    def rollout_costs(self, planner: "MPPI", x: wp.array, z: wp.array, reference: wp.array) -> None:
+        t = wp.to_torch
+        with torch.no_grad():
+            cost, _ = rollout_costs_torch(self.model, planner.config, t(x), t(z), t(planner.nominal), t(planner.last_action), t(planner.noise),
+                                          t(reference), t(planner.u_low), t(planner.u_high), t(planner.u_ref),
+                                          t(planner.obstacles) if planner.obstacles.shape[0] else None)
+            t(planner.cost).copy_(cost)
+
+
 class MPPI:
     """E independent MPPI planners sharing one dynamics model (a WarpStateNet or the OracleDynamics)."""
 
-    def __init__(self, dynamics: WarpStateNet | OracleDynamics, config: MPPIConfig, num_envs: int, u_low, u_high, u_ref, obstacles=None):
+    def __init__(self, dynamics: WarpStateNet | TorchDynamics | OracleDynamics, config: MPPIConfig, num_envs: int, u_low, u_high, u_ref, obstacles=None):
         if num_envs < 1:
             raise ConfigError(f"num_envs = {num_envs}: expected >= 1")
         nu = dynamics.nu
@@ -149,11 +169,11 @@ class MPPI:
         return self.update()
 
 
-def mppi_step_torch(model: ContextDynamics, config: MPPIConfig, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref,
-                    obstacles=None):
-    """The same MPPI step in plain torch (float64 welcome). x (E, nx), z (E, nz), nominal (E, H, nu),
-    last_action (E, nu), noise (E, K, H, nu), reference (E, H, 10). Returns (action (E, nu),
-    next nominal (E, H, nu), costs (E, K))."""
+def rollout_costs_torch(model: ContextDynamics, config: MPPIConfig, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref,
+                        obstacles=None):
+    """The samples' costs in plain torch, the same math as kernels/node.py + kernels/costs.py: x (E, nx),
+    z (E, nz), nominal (E, H, nu), last_action (E, nu), noise (E, K, H, nu), reference (E, H, 10).
+    Returns (costs (E, K), the clamped actions (E, K, H, nu))."""
     e, k, h, nu = noise.shape
     lay = model.layout
     pa, qa = lay.position[0], lay.quaternion[0]
@@ -178,7 +198,15 @@ def mppi_step_torch(model: ContextDynamics, config: MPPIConfig, x, z, nominal, l
             c = c * (1 + config.terminal_scale)
         total = total + c
         u_prev = ut
-    cost = total.reshape(e, k)
+    return total.reshape(e, k), u
+
+
+def mppi_step_torch(model: ContextDynamics, config: MPPIConfig, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref,
+                    obstacles=None):
+    """The same MPPI step in plain torch (float64 welcome). x (E, nx), z (E, nz), nominal (E, H, nu),
+    last_action (E, nu), noise (E, K, H, nu), reference (E, H, 10). Returns (action (E, nu),
+    next nominal (E, H, nu), costs (E, K))."""
+    cost, u = rollout_costs_torch(model, config, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref, obstacles)
     w = torch.softmax(-(cost - cost.min(1, keepdim=True).values) / config.lambda_, dim=1)
     updated = nominal + (w[:, :, None, None] * (u - nominal[:, None])).sum(1)
     next_nominal = torch.cat([updated[:, 1:], updated[:, -1:]], dim=1)

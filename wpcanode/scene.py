@@ -166,6 +166,14 @@ class PlannerConfig:
     w_action: float = field(metadata=check(non_negative))
     w_action_rate: float = field(metadata=check(non_negative))
     seed: int
+    # Where the learned model's rollouts run: "warp" (the fused tile kernel, kernels/node.py; capturable),
+    # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
+    # "auto" (torch on the CPU device, warp on CUDA).
+    rollouts: str = "auto"
+
+    def __post_init__(self):
+        if self.rollouts not in ("auto", "warp", "torch"):
+            raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
 
 
 @dataclass(frozen=True)
