@@ -162,6 +162,19 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
     np.testing.assert_allclose(torch_run["rmse_whole_episode_m"], runs[0]["rmse_whole_episode_m"], rtol=2e-2)
     with pytest.raises(ConfigError, match="--graph: this controller's rollouts run in torch"):
         evaluate(load_scene(overrides=small_overrides()[:-1]), "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=True)
+    # online fine-tuning in the loop: every live transition recorded, updates made, the rollouts refreshed
+    from wpcanode.online import OnlineConfig
+
+    for rollouts in ("warp", "torch"):
+        sc = load_scene(overrides=[*small_overrides()[:-1], f"mppi.rollouts={rollouts}"])
+        r_on, _ = evaluate(sc, "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), online=OnlineConfig(every=5, updates=2))
+        on = r_on["online"]
+        assert on["updates"] == 3 and on["gradient_steps"] == 6 and 8 * 14 <= on["transitions"] <= 8 * 15, on
+        assert np.isfinite(on["last_loss"])
+    with pytest.raises(ConfigError, match="--online: expected a learned controller"):
+        evaluate(small, "goal", "sinusoid", "pid", device="cpu", online=OnlineConfig())
+    assert main(["eval", "--controller", "mppi", "--model", str(root / f"p{phase}"), "--online", "--online-epsilon", "2", "--device", "cpu",
+                 "--json", str(root / "x.json")]) == 2
     if phase == 1:  # Fixed NODE: z = g(e_0) all episode; the same as z = g(e_k) only while the wind does not change
         ckpt = str(root / "p1")
         for wind, same in (("constant:0.7", True), ("sinusoid", False)):

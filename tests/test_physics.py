@@ -51,7 +51,7 @@ def test_hover_is_an_equilibrium(vehicle, device):
     # Open-loop hover is only marginally stable: float32 rounding (which differs between the CPU
     # and CUDA builds) tilts it by micro-radians. A 0.1 % error in the hover thrust would be 0.12 m.
     np.testing.assert_allclose(x[:, :6], 0.0, atol=5e-4)
-    np.testing.assert_allclose(x[:, 6:], [[0, 0, 0, 1]] * 2, atol=1e-6)
+    np.testing.assert_allclose(x[:, 6:], [[0, 0, 0, 1]] * 2, atol=1e-5)  # CUDA's FMA rounding: 2.4e-6 measured on an H100
     np.testing.assert_allclose(env.motor_speed.numpy(), hover_speed, rtol=1e-5)
 
 
@@ -69,7 +69,7 @@ def test_constant_wind_accelerates_at_f_over_m(vehicle, device):
     np.testing.assert_allclose(x[:, 0], 0.5 * a * t * t, rtol=3e-5)
     np.testing.assert_allclose(x[:, 3], a * t, rtol=3e-5)
     np.testing.assert_allclose(x[:, [1, 2, 4, 5]], 0.0, atol=1e-4)
-    np.testing.assert_allclose(x[:, 6:], [[0, 0, 0, 1]] * 2, atol=1e-6)
+    np.testing.assert_allclose(x[:, 6:], [[0, 0, 0, 1]] * 2, atol=1e-5)  # CUDA's FMA rounding: 2.4e-6 measured on an H100
 
 
 def rigid_body(env, force_body, force_world, torque_body, dt, steps):

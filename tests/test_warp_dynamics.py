@@ -67,6 +67,37 @@ def test_warp_rollout_stays_with_torch(device):
     np.testing.assert_allclose(xw.numpy(), xt.numpy(), rtol=1e-4, atol=1e-4 * np.abs(xt.numpy()).max())
 
 
+def test_shared_memory_estimate_matches_warps_requests_and_picks_a_layout_that_fits():
+    """Warp 1.19's shared-memory requests for the 3 x 128 rollout kernel, read from its launch errors
+    on an H100 (19 inputs): 305 328 B (rows 32, preloaded), 249 520 B and 351 536 B (rows 32 / 64, per
+    layer). The estimate must stay within 1 % so the layout chosen on CUDA fits."""
+    from wpcanode.warp_dynamics import tile_layout, tile_shared_bytes
+
+    dims = (19, 128, 128, 128, 10)
+    for rows, preload, measured in ((32, True, 305_328), (32, False, 249_520), (64, False, 351_536)):
+        assert abs(tile_shared_bytes(dims, rows, preload) - measured) < 0.01 * measured
+    h100 = int(232_448 * 0.97)
+    rows, preload = tile_layout(dims, h100)
+    assert tile_shared_bytes(dims, rows, preload) <= h100 and (rows, preload) == (16, False)
+    assert tile_layout((29, 64, 64, 13), h100) == (64, True)  # a small net preloads its weights
+
+
+def test_refresh_follows_fine_tuned_weights(device):
+    """After the torch weights change (online fine-tuning), refresh() makes the kernels use them."""
+    model = random_model("node", "euler", "tanh", (32, 32), False)
+    net = WarpStateNet(model, device)
+    x, u, z = inputs(9)
+    args = [wp.array(a.numpy(), dtype=float, device=device) for a in (x, u, z)]
+    before = net.step(*args).numpy().copy()
+    with torch.no_grad():
+        for p in model.state_net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    ref = model.step(x, u, z).detach().numpy()
+    assert np.abs(ref - before).max() > 1e-3
+    net.refresh()
+    np.testing.assert_allclose(net.step(*args).numpy(), ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+
+
 @pytest.mark.parametrize("history, channels", [(50, 64), (24, 8)])
 def test_warp_adaptive_module_matches_torch(history, channels, device):
     from wpcanode.warp_dynamics import WarpAdaptiveModule

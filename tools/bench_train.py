@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
 """Phase 1 training throughput: transition-steps per second (batch x horizon per optimiser step)
 of the autoregressive H-step loss, for a model config and a few (batch, horizon) pairs, on one
-device; the dataset is collected on the spot (Warp world on the same device). JSON output.
+device; the dataset is collected on the spot (Warp world on the same device). With --tta-target,
+also time-to-accuracy: wall seconds of Phase 1 training (fixed horizon, AdamW, the config's batch)
+until the validation loss at that horizon (trajectory-split validation set) reaches the target,
+with the (seconds, loss) curve. JSON output.
 
-    python tools/bench_train.py --device cuda:0 --json bench_train_gpu.json
+    python tools/bench_train.py --device cuda:0 --json bench_train_gpu.json --tta-target 1.0
     python tools/bench_train.py --device cpu --config quadrotor-small --pairs 512x1,512x10 --json bench_train_cpu.json
 """
 
@@ -22,7 +25,7 @@ from wpcanode.fileio import write_json
 from wpcanode.models import ContextDynamics, state_error
 from wpcanode.scene import load_scene
 from wpcanode.train_job import layout_from_manifest, load_train_config
-from wpcanode.training import sample_windows, trajectories_from
+from wpcanode.training import sample_windows, split_by_trajectory, trajectories_from
 
 
 def main() -> None:
@@ -33,6 +36,10 @@ def main() -> None:
     p.add_argument("--trajectories", type=int, default=20000)
     p.add_argument("--steps", type=int, default=20, help="optimiser steps timed per pair")
     p.add_argument("--json", required=True)
+    p.add_argument("--tta-target", type=float, default=None, help="time-to-accuracy: validation loss (state_error at --tta-horizon) to reach")
+    p.add_argument("--tta-horizon", type=int, default=10)
+    p.add_argument("--tta-max-s", type=float, default=900.0, help="give up after this many seconds of training")
+    p.add_argument("--tta-every", type=int, default=50, help="optimiser steps between validations")
     args = p.parse_args()
     wp.config.log_level = wp.LOG_WARNING
     dev = torch.device(args.device)
@@ -70,8 +77,10 @@ def main() -> None:
         sec = (time.perf_counter() - t0) / args.steps
         rows.append({"batch": batch, "horizon": horizon, "seconds_per_step": sec, "transition_steps_per_s": batch * horizon / sec})
         print(f"batch {batch:6d} H {horizon:3d}: {1e3 * sec:8.2f} ms/step, {batch * horizon / sec:.3e} transition-steps/s", flush=True)
+    tta = time_to_accuracy(args, cfg, data, traj, dev, sync) if args.tta_target is not None else None
     report = {
         "benchmark": "train-phase1-throughput",
+        "time_to_accuracy": tta,
         "device": str(dev),
         "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else platform.processor() or platform.machine(),
         "config": args.config,
@@ -85,6 +94,38 @@ def main() -> None:
     }
     write_json(args.json, report)
     print(f"wrote {args.json}")
+
+
+def time_to_accuracy(args, cfg, data, traj, dev, sync) -> dict:
+    """Train a fresh model at a fixed horizon until the validation loss reaches the target."""
+    torch.manual_seed(cfg.phase1.seed)
+    train, val = split_by_trajectory(traj, cfg.phase1.val_fraction, cfg.phase1.seed)
+    model = ContextDynamics(cfg.model, layout_from_manifest(data.manifest), data.dt).to(dev)
+    s, h = train.steps, args.tta_horizon
+    model.fit_normalisation(train.X[:, :s].reshape(-1, model.nx), train.U.reshape(-1, model.nu), train.E.reshape(-1, model.ne),
+                            train.X[:, 1:].reshape(-1, model.nx))
+    opt = torch.optim.AdamW(list(model.state_net.parameters()) + list(model.encoder.parameters()), lr=cfg.phase1.lr)
+    g = torch.Generator().manual_seed(0)
+    vx0, vu, ve, vt = sample_windows(val, h, 8192, torch.Generator().manual_seed(1))
+    curve, reached, steps, t0 = [], None, 0, time.perf_counter()
+    while time.perf_counter() - t0 < args.tta_max_s:
+        for _ in range(args.tta_every):
+            x0, u, e, target = sample_windows(train, h, cfg.phase1.batch_size, g)
+            loss = state_error(model, model.rollout(x0, u, model.encode(e)), target).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        steps += args.tta_every
+        with torch.no_grad():
+            v = float(state_error(model, model.rollout(vx0, vu, model.encode(ve)), vt).mean())
+        sync()
+        curve.append((round(time.perf_counter() - t0, 3), v))
+        if v <= args.tta_target:
+            reached = curve[-1][0]
+            break
+    print(f"time to val loss {args.tta_target} at H {h}: {reached if reached is not None else 'not reached'} s ({steps} steps)", flush=True)
+    return {"target_val_loss": args.tta_target, "horizon": h, "batch": cfg.phase1.batch_size, "seconds_to_target": reached,
+            "optimiser_steps": steps, "curve_seconds_val_loss": curve, "max_seconds": args.tta_max_s}
 
 
 if __name__ == "__main__":

@@ -145,7 +145,7 @@ def _hover_problem(scene: QuadrotorScene, model: ContextDynamics, e: int):
     return x, np.zeros((e, model.nz), np.float32), list(v.action_low), list(v.action_high), [v.hover_thrust, 0.0, 0.0, 0.0]
 
 
-def bench_mppi_warp(scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, rows=None, preload=True) -> float:
+def bench_mppi_warp(scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, rows=None, preload=None) -> float:
     x0, z0, low, high, hover = _hover_problem(scene, model, e)
     planner = MPPI(WarpStateNet(model, device, rows=rows, preload=preload), config, e, low, high, hover)
     ref = np.zeros(planner.reference.shape, np.float32)
@@ -233,7 +233,7 @@ def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]],
     d = wp.get_device(device)
     model = _bench_model(tuple(hidden), integrator, d)
     stages = len(nk.RK_STAGES[integrator][0])
-    variants = variants or [(32, True)]
+    variants = variants or [(None, None)]  # the layout WarpStateNet picks for the device
     rows_out = []
     for e, k, h in cases:
         config = replace(MPPIConfig(), num_samples=k, horizon=h)
@@ -242,7 +242,7 @@ def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]],
         timings: dict[str, float] = {}
         if d.is_cuda:
             for r, pre in variants:
-                tag = f"rows{r}_{'preload' if pre else 'per_layer'}"
+                tag = "auto" if r is None else f"rows{r}_{'preload' if pre else 'per_layer'}"
                 for mode, graph in (("eager", False), ("graph", True)):
                     try:
                         timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(scene, model, config, e, d, min_time, graph, r, pre)

@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True, help="metrics JSON to write")
     p.add_argument("--png", default=None, help="also write a trajectory plot")
     p.add_argument("--graph", action="store_true", help="capture the whole control step once and replay it (not with --png)")
+    p.add_argument("--online", action="store_true", help="fine-tune the learned model during the episodes (replay buffer, epsilon-random actions)")
+    p.add_argument("--online-epsilon", type=float, default=0.1, help="--online: probability of a random action per step")
+    p.add_argument("--online-every", type=int, default=10, help="--online: control steps between fine-tuning updates")
+    p.add_argument("--online-lr", type=float, default=1e-4, help="--online: learning rate")
 
     p = sub.add_parser("render", help="run a condition and export it as time-sampled USD and a PNG plot")
     _eval_args(p)
@@ -118,8 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--cases", default=None, help="comma-separated ExKxH cases (default: 1x4096x40,1024x1024x40 on CUDA, 1x256x20,1x1024x40 on CPU)")
     b.add_argument("--hidden", default="128,128,128", help="State Net hidden widths")
     b.add_argument("--integrator", default="euler", choices=["euler", "midpoint", "rk4"])
-    b.add_argument("--variants", default="32:preload,32:per_layer,64:per_layer",
-                   help="CUDA tile layouts ROWS:preload|per_layer, comma-separated (samples per block, weights loaded once or per layer)")
+    b.add_argument("--variants", default=None,
+                   help="CUDA tile layouts ROWS:preload|per_layer, comma-separated (default: the one that fits the device's shared memory)")
     b.add_argument("--no-baselines", action="store_true", help="time the Warp planner only")
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
     return parser
@@ -210,8 +214,14 @@ def cmd_eval(args) -> int:
     from .fileio import write_json
 
     scene = _load_scene(args)
+    online = None
+    if args.online:
+        from .config import from_dict
+        from .online import OnlineConfig
+
+        online = from_dict(OnlineConfig, {"epsilon": args.online_epsilon, "every": args.online_every, "lr": args.online_lr}, "--online")
     result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device,
-                               record=bool(args.png), model=args.model, capture=args.graph)
+                               record=bool(args.png), model=args.model, capture=args.graph, online=online)
     write_json(args.json, result)
     if args.png:
         _plot(args.png, rollout, result, scene)
@@ -278,7 +288,7 @@ def cmd_bench(args) -> int:
     if args.bench == "mppi":
         cases = _cases(args.cases or ("1x4096x40,1024x1024x40" if d.is_cuda else "1x256x20,1x1024x40"))
         report = bench_mppi(scene, d, cases, _int_list(args.hidden, "--hidden"), args.integrator, args.min_time,
-                            _variants(args.variants), not args.no_baselines)
+                            _variants(args.variants) if args.variants else None, not args.no_baselines)
         write_json(args.json, report)
         print(f"wrote {args.json} ({report['device_name']})")
         return 0

@@ -51,6 +51,7 @@ class LearnedMPPI:
         device = "cpu" if env.device.is_cpu else f"cuda:{env.device.ordinal}"
         self.model, meta = load_checkpoint(checkpoint, layout=layout, dt=env.dt, device=device)
         self.env, self.task, self.phase = env, task, meta["phase"]
+        self.explore = None  # set by OnlineLearning: planned action -> applied action
         if self.fixed and self.phase != 1:
             raise ConfigError(f"--controller {self.name}: expected a Phase 1 checkpoint (Fixed NODE plans with g(e) of the episode's start)")
         v = env.scene.vehicle
@@ -59,8 +60,16 @@ class LearnedMPPI:
         e = env.num_worlds
         rollouts = env.scene.mppi.rollouts
         use_torch = rollouts == "torch" or (rollouts == "auto" and env.device.is_cpu)
+        dynamics = None
+        if not use_torch:
+            try:
+                dynamics = WarpStateNet(self.model, env.device)
+            except ConfigError:  # no tile layout fits the device's shared memory
+                if rollouts == "warp":
+                    raise
+                use_torch = True
         self.capturable = not use_torch  # torch rollouts are not part of a Warp graph
-        dynamics = TorchDynamics(self.model, env.device) if use_torch else WarpStateNet(self.model, env.device)
+        dynamics = dynamics or TorchDynamics(self.model, env.device)
         self.planner = MPPI(dynamics, planner_config(env), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
         self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
         if self.phase == 2:
@@ -88,7 +97,10 @@ class LearnedMPPI:
         else:
             z = self.fixed_z if self.fixed else self.encoder.encode(env.privileged)
         self.task.write_horizon_reference(env.step_count, self.planner.reference)
+        self.z = z
         action = self.planner.command(self.state, z, self.planner.reference)
+        if self.explore is not None:  # online learning: epsilon-random actions, also into the history
+            action = self.explore(action)
         if self.phase == 2:
             wp.launch(mk.push_history, dim=env.num_worlds, inputs=[self.state, action], outputs=[self.history], device=env.device)
         return action

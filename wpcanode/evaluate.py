@@ -11,6 +11,7 @@ import warp as wp
 from . import __version__
 from .config import ConfigError
 from .controllers import CascadedPID, FixedNODEMPPI, LearnedMPPI, OracleMPPI
+from .kernels import mppi as mk
 from .kernels import quadrotor as qk
 from .quadrotor import QuadrotorEnv
 from .scene import QuadrotorScene
@@ -61,11 +62,14 @@ def evaluate(
     record: bool = False,
     model: str | None = None,
     capture: bool = False,
+    online=None,
 ) -> tuple[dict, Rollout | None]:
     """Run 8 * seeds episodes of ``task_name`` under ``wind``; returns (metrics dict, rollout).
 
     capture: replay the whole control step (reference, controller, world step, metrics) as one
-    captured graph (not with record: the recording copies differ per step)."""
+    captured graph (not with record: the recording copies differ per step).
+    online: a wpcanode.online.OnlineConfig to fine-tune a learned model during the episodes
+    (--controller mppi / mppi-fixed; eager)."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ConfigError(f"--seeds {seeds!r}: expected an integer >= 1")
     num = 8 * seeds
@@ -78,6 +82,15 @@ def evaluate(
     env.reset(seed, initial_state=x0)
     task.reset()
     ctrl.reset()
+    learner = None
+    if online is not None:
+        from .online import OnlineLearning
+
+        if not isinstance(ctrl, LearnedMPPI):
+            raise ConfigError(f"--online: expected a learned controller (mppi, mppi-fixed), got {controller!r}")
+        if capture:
+            raise ConfigError("--online and --graph are exclusive (fine-tuning steps are eager torch work)")
+        learner = OnlineLearning(ctrl, online)
     steps = env.max_steps
     frames = steps + 1 if record else 0
     states = wp.zeros((frames, num, qk.STATE_WIDTH), dtype=float, device=env.device)
@@ -93,7 +106,16 @@ def evaluate(
     def control_step(k: int) -> None:
         task.write_reference(env.step_count)
         snapshot(k)  # records x_k and its reference (nothing unless record)
-        env.step(ctrl())
+        if learner is None:
+            env.step(ctrl())
+        else:
+            live = (env.status.numpy() & int(qk.STATUS_TERMINATED)) == 0
+            u = ctrl()
+            x, z, u_t = (wp.to_torch(a).clone() for a in (ctrl.state, ctrl.z, u))
+            env.step(u)
+            wp.launch(mk.pack_state, dim=ctrl.state.shape, inputs=[env.x, env.body_rate], outputs=[ctrl.state], device=env.device)
+            live &= (env.status.numpy() & int(qk.STATUS_TERMINATED)) == 0
+            learner.record(x, u_t, z, wp.to_torch(ctrl.state).clone(), live)
         task.accumulate(env.x, env.step_count)
 
     if capture and record:
@@ -144,6 +166,7 @@ def evaluate(
         "starts_m": x0[:8, :3].tolist(),
         "wall_time_s": wall,
         "graph_captured": capture,
+        "online": learner.summary() if learner else None,
         "wpcanode_version": __version__,
         "warp_version": wp.__version__,
     }

@@ -146,9 +146,17 @@ class ContextDynamics(nn.Module):
         std = torch.cat([self.x_std, self.u_std])
         return self.adaptive((history - mean) / std)
 
+    def state_input_index(self) -> torch.Tensor:
+        """The state components the State Net sees, as indices (index_select needs no host sync, so
+        the model stays capturable in a CUDA graph; boolean-mask indexing does not)."""
+        idx = getattr(self, "_state_index", None)
+        if idx is None or idx.device != self.state_input_mask.device:
+            idx = self._state_index = torch.nonzero(self.state_input_mask).flatten()
+        return idx
+
     def network(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """The State Net in physical units: x_dot (node) or x_next - x (mlp)."""
-        xn = ((x - self.x_mean) / self.x_std)[..., self.state_input_mask]
+        xn = ((x - self.x_mean) / self.x_std).index_select(-1, self.state_input_index())
         un = (u - self.u_mean) / self.u_std
         return self.out_mean + self.out_std * self.state_net(torch.cat([xn, un, z], dim=-1))
 

@@ -81,6 +81,9 @@ class TorchDynamics:
 
     capturable = False
 
+    def refresh(self) -> None:
+        """Nothing to copy: the rollouts use the torch module itself."""
+
     def __init__(self, model: ContextDynamics, device=None):
         self.device = wp.get_device(device)
         self.model = model.to("cpu" if self.device.is_cpu else f"cuda:{self.device.ordinal}").float().eval()

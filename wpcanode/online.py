@@ -1,11 +1,19 @@
 """Online fine-tuning machinery (paper section IV-B): a bounded replay buffer on the device that
 records every new (x, u, z, x_next), an update step that fine-tunes the dynamics on a mix of
 replayed and offline transitions (against forgetting), and the epsilon choice between a random
-action and the planner's. The closed loop that drives them comes with the planner."""
+action and the planner's. ``OnlineLearning`` drives them in the closed loop (``wpcanode eval
+--online``)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
+import numpy as np
 import torch
+import warp as wp
+
+from .config import check, positive, unit_interval
+from .kernels import quadrotor as qk
 
 from .models import ContextDynamics, state_error
 from .training import Trajectories, sample_windows
@@ -85,3 +93,58 @@ def epsilon_action(planned: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
     explore = torch.rand(b, generator=generator).to(planned.device) < epsilon
     random = low + (high - low) * torch.rand(planned.shape, generator=generator).to(planned.device)
     return torch.where(explore[:, None], random, planned), explore
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    epsilon: float = field(default=0.1, metadata=check(unit_interval, "probability of a random action per step"))
+    every: int = field(default=10, metadata=check(positive, "control steps between fine-tuning updates"))
+    updates: int = field(default=5, metadata=check(positive, "gradient steps per update"))
+    lr: float = field(default=1e-4, metadata=check(positive))
+    batch: int = field(default=512, metadata=check(positive))
+    capacity: int = field(default=100_000, metadata=check(positive, "replay buffer transitions"))
+    seed: int = 0
+
+
+class OnlineLearning:
+    """Online fine-tuning in the closed loop of a learned MPPI controller (the paper's online dynamics
+    learning): epsilon-random actions (inside the model's action range) in place of the planner's,
+    every live world's (x, u, z, x_next) into the replay buffer, and ``updates`` gradient steps on the
+    State Net every ``every`` control steps, after which the planner's rollouts use the new weights.
+    Eager only (the updates are torch steps with host decisions)."""
+
+    def __init__(self, ctrl, config: OnlineConfig, offline: Trajectories | None = None):
+        self.ctrl, self.config = ctrl, config
+        model, env = ctrl.model, ctrl.env
+        dev = model.x_mean.device
+        self.buffer = ReplayBuffer(config.capacity, model.nx, model.nu, model.nz, dev)
+        self.tuner = OnlineFineTuner(model, offline, config.lr, config.batch, 1.0 if offline is None else 0.5, config.seed)
+        low, high = ctrl.planner.u_low.numpy(), ctrl.planner.u_high.numpy()
+        self.low, self.high = wp.vec4(*low), wp.vec4(*high)
+        self.actions = wp.zeros((env.num_worlds, model.nu), dtype=float, device=env.device)
+        self.step, self.updates, self.losses = 0, 0, []
+        ctrl.explore = self.explore
+
+    def explore(self, planned: wp.array) -> wp.array:
+        env = self.ctrl.env
+        wp.launch(qk.epsilon_policy_actions, dim=env.num_worlds, inputs=[self.low, self.high, self.config.epsilon, env.seed,
+                  1_000_003 + self.step, planned], outputs=[self.actions], device=env.device)
+        return self.actions
+
+    def record(self, x, u, z, x_next, live: np.ndarray) -> None:
+        """One control step's transitions (torch tensors (E, .)); ``live``: worlds that were flying
+        before and after it. Runs the fine-tuning updates when they are due."""
+        keep = torch.as_tensor(live, device=x.device)
+        self.buffer.add(x[keep], u[keep], z[keep], x_next[keep])
+        self.step += 1
+        if self.step % self.config.every == 0 and len(self.buffer):
+            for _ in range(self.config.updates):
+                self.losses.append(self.tuner.update(self.buffer))
+            self.ctrl.model.eval()
+            self.ctrl.planner.dynamics.refresh()
+            self.updates += 1
+
+    def summary(self) -> dict:
+        return {"epsilon": self.config.epsilon, "updates": self.updates, "gradient_steps": len(self.losses),
+                "transitions": self.buffer.total, "first_loss": self.losses[0] if self.losses else None,
+                "last_loss": self.losses[-1] if self.losses else None}

@@ -8,10 +8,39 @@ import numpy as np
 import torch
 import warp as wp
 
+from .config import ConfigError
 from .kernels import adaptive as nk_adaptive
 from .kernels import costs as ck
 from .kernels import node as nk
 from .models import ContextDynamics
+
+
+def tile_shared_bytes(dims: tuple[int, ...], rows: int, preload: bool) -> int:
+    """Shared memory of kernels/node.py per block, as Warp reserves it (every tile expression keeps
+    its own storage): the weight tiles, the biases, and per sample row the input, two tiles per
+    hidden layer and the output. Fitted to Warp 1.19's measured requests on an H100 (3 x 128 net:
+    305 kB at rows=32 preloaded, 250 kB / 352 kB at rows=32 / 64 per layer)."""
+    widths = sum(dims[1:])
+    weights = widths * max(dims[:-1]) if preload else sum(dims[l] * dims[l + 1] for l in range(len(dims) - 1))
+    per_row = dims[0] + 2 * sum(dims[1:-1]) + dims[-1]
+    return 4 * (weights + widths + rows * per_row) + 4 * rows  # + Warp's small static reservation
+
+
+def shared_memory_limit(device) -> int:
+    """Opt-in shared memory per block of a CUDA device (bytes), with a margin."""
+    d = wp.get_device(device)
+    props = torch.cuda.get_device_properties(d.ordinal)
+    limit = getattr(props, "shared_memory_per_block_optin", 0) or 48 * 1024
+    return int(limit * 0.97)
+
+
+def tile_layout(dims: tuple[int, ...], limit: int) -> tuple[int, bool]:
+    """The largest (rows, preload) layout whose shared memory fits ``limit`` bytes (rows 64 .. 4)."""
+    for rows in (64, 32, 16, 8, 4):
+        for preload in (True, False):
+            if tile_shared_bytes(dims, rows, preload) <= limit:
+                return rows, preload
+    return 4, False
 
 
 class WarpStateNet:
@@ -19,24 +48,24 @@ class WarpStateNet:
     and the fused MPPI rollout (``rollout_kernel``) over the same packed weights.
 
     rows: samples per block sharing a tile (forced to 1 on the CPU device, where Warp runs one
-    thread per block); default 32 on CUDA. preload: the weights' tile loaded once per block (forced
-    on the CPU device; see kernels/node.py)."""
+    thread per block). preload: the weights' tile loaded once per block (forced on the CPU device;
+    see kernels/node.py). On CUDA both default to the largest layout whose shared memory fits the
+    device (``tile_layout``); a layout that does not fit raises ConfigError."""
 
-    def __init__(self, model: ContextDynamics, device=None, rows: int | None = None, preload: bool = True):
+    def __init__(self, model: ContextDynamics, device=None, rows: int | None = None, preload: bool | None = None):
         self.device = wp.get_device(device)
-        self.rows = 1 if self.device.is_cpu else int(rows or 32)
-        self.preload = True if self.device.is_cpu else bool(preload)
         cfg = model.config
         linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
         self.dims = (linears[0].in_features, *[m.out_features for m in linears])
-        width = max(self.dims[:-1])
-        w = np.zeros((sum(self.dims[1:]), width), np.float32)
-        b = np.zeros((sum(self.dims[1:]), 1), np.float32)
-        row = 0
-        for m in linears:
-            w[row : row + m.out_features, : m.in_features] = m.weight.detach().cpu().numpy()
-            b[row : row + m.out_features, 0] = m.bias.detach().cpu().numpy()
-            row += m.out_features
+        if self.device.is_cpu:
+            self.rows, self.preload = 1, True
+        else:
+            self.rows, self.preload = tile_layout(self.dims, shared_memory_limit(self.device)) if rows is None else (int(rows), bool(True if preload is None else preload))
+            need, limit = tile_shared_bytes(self.dims, self.rows, self.preload), shared_memory_limit(self.device)
+            if need > limit:
+                raise ConfigError(f"State Net {self.dims}: the tile layout rows={self.rows}, preload={self.preload} needs ~{need} B of shared "
+                                  f"memory per block, the device allows {limit} B: expected a smaller layout, or mppi.rollouts=torch")
+        w, b = self._packed(model)
         nx, nu = model.nx, model.nu
         norm = np.zeros((6, max(nx, nu)), np.float32)
         for r, name in enumerate(("x_mean", "x_std", "u_mean", "u_std", "out_mean", "out_std")):
@@ -61,6 +90,24 @@ class WarpStateNet:
         self._zero_noise: dict[int, wp.array] = {}
         self._cost_kernel = None
         self._final_state: dict[int, wp.array] = {}
+
+    def _packed(self, model: ContextDynamics) -> tuple[np.ndarray, np.ndarray]:
+        """The State Net's layers stacked by rows: weights (sum of widths, max input width), biases."""
+        w = np.zeros((sum(self.dims[1:]), max(self.dims[:-1])), np.float32)
+        b = np.zeros((sum(self.dims[1:]), 1), np.float32)
+        row = 0
+        for m in (m for m in model.state_net if isinstance(m, torch.nn.Linear)):
+            w[row : row + m.out_features, : m.in_features] = m.weight.detach().cpu().numpy()
+            b[row : row + m.out_features, 0] = m.bias.detach().cpu().numpy()
+            row += m.out_features
+        return w, b
+
+    def refresh(self) -> None:
+        """Copy the torch model's current State Net weights into the device arrays (after online
+        fine-tuning steps); the kernels and a captured graph read them from there."""
+        w, b = self._packed(self.model)
+        self.weights.assign(w)
+        self.biases.assign(b)
 
     def rollout_kernel(self, with_cost: bool):
         cfg, lay = self.model.config, self.model.layout
