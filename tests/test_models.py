@@ -3,6 +3,7 @@ curriculum schedule, Phase 2 leaving f and g bit-identical, checkpoint round tri
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -123,6 +124,10 @@ def test_phase1_learns_and_phase2_leaves_f_and_g_bit_identical(data_dir, kind):
 def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
     model, _, _ = fitted_model(data_dir, integrator="rk4")
     save_checkpoint(tmp_path / "ck", model, phase=1)
+    umask = os.umask(0)
+    os.umask(umask)
+    for f in (tmp_path / "ck").iterdir():  # the files users keep get the usual permissions, not mkstemp's 0600
+        assert f.stat().st_mode & 0o777 == 0o666 & ~umask, f
     loaded, meta = load_checkpoint(tmp_path / "ck", layout=QUAD, dt=0.02)
     assert meta["integrator"] == "rk4" and loaded.config == model.config
     x = torch.randn(8, 10)

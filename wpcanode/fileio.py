@@ -38,8 +38,8 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     os.close(fd)
     tmp_path = Path(tmp)
     try:
-        os.chmod(tmp_path, 0o666 & ~_umask())
         write(tmp_path)
+        os.chmod(tmp_path, 0o666 & ~_umask())  # after writing: a writer may replace the file (safetensors does)
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp_path, path)
