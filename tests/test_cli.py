@@ -51,11 +51,16 @@ def test_eval_json_metrics_match_the_recorded_rollout(scene):
 def test_demo_writes_the_table_plots_and_usd(tmp_path, capsys):
     assert main(["demo", "--device", "cpu", "--out", str(tmp_path / "demo")]) == 0
     text = capsys.readouterr().out
-    assert "goal    sinusoid" in text and "circle  fan" in text
+    assert "phase2      goal    sinusoid" in text and "pid         circle  fan" in text
     names = {p.name for p in (tmp_path / "demo").iterdir()}
-    assert {"summary.json", "pid-goal-sinusoid.png", "pid-circle-fan.json", "pid-circle-sinusoid.usda"} <= names
+    assert {"summary.json", "phase2-goal-sinusoid.png", "phase1-circle-fan.json", "pid-circle-fan.json", "phase2-circle-sinusoid.usda"} <= names
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
-    assert all(r["rmse_mean_m"] < 0.05 for r in summary["results"])
+    rows = {(r["label"], r["task"], r["wind"]): r for r in summary["results"]}
+    assert all(r["rmse_mean_m"] < 0.05 for (label, _, _), r in rows.items() if label == "pid")
+    # the shipped learned model: Phase 1 flies every condition (no episode leaves the arena) and holds the goal
+    assert all(r["failed_episodes"] == 0 for (label, _, _), r in rows.items() if label == "phase1")
+    assert rows[("phase1", "goal", "sinusoid")]["rmse_mean_m"] < 0.1 and rows[("phase1", "circle", "fan")]["rmse_mean_m"] < 0.15
+    assert all(r["model"].endswith(("phase1", "phase2")) for (label, _, _), r in rows.items() if label != "pid")
 
 
 def test_render_writes_time_sampled_usd(tmp_path):

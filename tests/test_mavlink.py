@@ -163,10 +163,8 @@ def test_offboard_refused_without_setpoints_then_accepted_with_them():
     proc = vehicle(port, "--duration", "6")
     gcs = Link(f"udpin:127.0.0.1:{port}", 1, 191)
     try:
-        hb = gcs.recv(20.0)
-        while hb is not None and hb.get_type() != "HEARTBEAT":
-            hb = gcs.recv(20.0)
-        assert hb is not None and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and px4_mode_name(hb.custom_mode) == "POSCTL"
+        hb = _first_heartbeat(gcs)
+        assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and px4_mode_name(hb.custom_mode) == "POSCTL"
 
         def set_offboard():
             gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -187,6 +185,52 @@ def test_offboard_refused_without_setpoints_then_accepted_with_them():
         gcs.close()
         out = finish(proc)
     assert "Offboard refused: no setpoint stream" in out and "mode OFFBOARD" in out
+
+
+def _first_heartbeat(link: Link):
+    msg = link.recv(20.0)
+    while msg is not None and msg.get_type() != "HEARTBEAT":
+        msg = link.recv(20.0)
+    assert msg is not None, "no HEARTBEAT from the vehicle"
+    return msg
+
+
+@pytest.mark.parametrize("fault", ["interval", "latency"])
+def test_message_interval_and_latency_fault(fault):
+    """MAV_CMD_SET_MESSAGE_INTERVAL changes a stream's rate; --latency delays what the vehicle sends
+    (seen in the TIMESYNC round trip)."""
+    port = free_port()
+    proc = vehicle(port, "--duration", "8", *(["--latency", "0.15"] if fault == "latency" else []))
+    gcs = Link(f"udpin:127.0.0.1:{port}", 1, 191)
+    try:
+        _first_heartbeat(gcs)
+
+        def count(kind: str, seconds: float) -> int:
+            n, end = 0, time.monotonic() + seconds
+            while time.monotonic() < end:
+                m = gcs.recv(0.05)
+                n += m is not None and m.get_type() == kind
+            return n
+
+        if fault == "interval":
+            default = count("ATTITUDE_QUATERNION", 1.0)
+            gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                                                 100_000, 0, 0, 0, 0, 0))
+            time.sleep(0.3)
+            slowed = count("ATTITUDE_QUATERNION", 1.0)
+            assert 35 <= default <= 65 and 5 <= slowed <= 0.4 * default, (default, slowed)  # 50 Hz -> 10 Hz, with scheduling jitter
+        else:
+            sent = time.monotonic_ns()
+            gcs.send(gcs.mav.timesync_encode(0, sent))
+            deadline, rtt = time.monotonic() + 3.0, None
+            while time.monotonic() < deadline and rtt is None:
+                m = gcs.recv(0.1)
+                if m is not None and m.get_type() == "TIMESYNC" and m.ts1 == sent:
+                    rtt = (time.monotonic_ns() - sent) * 1e-9
+            assert rtt is not None and 0.15 <= rtt < 1.0, rtt
+    finally:
+        gcs.close()
+        finish(proc)
 
 
 # -- flights ---------------------------------------------------------------------------------------

@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None)
     p.add_argument("--out", default="wpcanode-demo", help="output directory (default: wpcanode-demo)")
     p.add_argument("--seeds", type=int, default=1)
-    p.add_argument("--model", default=None, help="Phase 2 checkpoint directory (default: the shipped scenes/models/quadrotor-demo)")
+    p.add_argument("--models", default=None, help="directory with phase1/ and phase2/ checkpoints (default: the shipped scenes/models/quadrotor)")
     p.add_argument("--samples", type=int, default=128, help="MPPI samples K (default 128: minutes on 2 CPU cores)")
 
     p = sub.add_parser("collect", help="collect a transition dataset with random initial states and random actions")
@@ -149,43 +149,45 @@ def _plot(path, rollout, result: dict, scene) -> None:
 
 
 def _print_table(results: list[dict]) -> None:
-    print(f"{'controller':<12}{'task':<8}{'wind':<14}{'RMSE final 1 s (m)':<24}{'RMSE episode (m)':<20}{'failed':>8}")
+    print(f"{'model':<12}{'task':<8}{'wind':<14}{'RMSE final 1 s (m)':<24}{'RMSE episode (m)':<20}{'failed':>8}")
     for r in results:
         whole = f"{r['rmse_whole_mean_m']:.4f} ± {r['rmse_whole_std_m']:.4f}"
         final = f"{r['rmse_mean_m']:.4f} ± {r['rmse_std_m']:.4f}"
-        print(f"{r['controller']:<12}{r['task']:<8}{r['wind']:<14}{final:<24}{whole:<20}{r['failed_episodes']:>4}/{r['episodes']}")
+        print(f"{r.get('label', r['controller']):<12}{r['task']:<8}{r['wind']:<14}{final:<24}{whole:<20}{r['failed_episodes']:>4}/{r['episodes']}")
 
 
 def cmd_demo(args) -> int:
-    """The learned pipeline on the embedded default: MPPI with the shipped Phase 2 model (z~ from the
-    flight's own history) on goal reaching and circle tracking in winds (i) and (ii), beside the PID
-    reference; RMSE table, JSON, PNG plots, a USD animation."""
+    """The learned pipeline on the embedded default: MPPI with the shipped context-aware NODE,
+    Phase 2 (z~ from the flight's own history) and Phase 1 (z = g(e), privileged), on goal reaching
+    and circle tracking in winds (i) and (ii), beside the PID reference; RMSE table, JSON, PNG plots,
+    a USD animation."""
     from .evaluate import evaluate
     from .fileio import write_json
     from .render import write_usd
     from .scene import load_scene, scenes_dir
 
     scene = load_scene(overrides=[f"mppi.num_samples={args.samples}"])
-    model = args.model or str(scenes_dir() / "models" / "quadrotor-demo")
+    models = Path(args.models) if args.models else scenes_dir() / "models" / "quadrotor"
     out = Path(args.out)
     results = []
-    for controller in ("mppi", "pid"):
+    for label, controller, model in (("phase2", "mppi", models / "phase2"), ("phase1", "mppi", models / "phase1"), ("pid", "pid", None)):
         for task in ("goal", "circle"):
             for wind in ("sinusoid", "fan"):
                 result, rollout = evaluate(scene, task, wind, controller, seeds=args.seeds, device=args.device, record=True,
-                                           model=model if controller == "mppi" else None)
+                                           model=str(model) if model else None)
+                result["label"] = label
                 results.append(result)
-                stem = f"{controller}-{task}-{wind}"
+                stem = f"{label}-{task}-{wind}"
                 write_json(out / f"{stem}.json", result)
                 _plot(out / f"{stem}.png", rollout, result, scene)
-                if controller == "mppi" and task == "circle" and wind == "sinusoid":
+                if label == "phase2" and task == "circle" and wind == "sinusoid":
                     write_usd(out / f"{stem}.usda", rollout, scene.vehicle)
-    print(f"wpcanode demo: learned context-aware NODE (Phase 2, {model}) in MPPI (K = {args.samples}, H = {scene.mppi.horizon}) "
-          f"against the cascaded PID, vehicle {scene.vehicle.name}, {results[0]['episodes']} episodes per condition "
-          f"({scene.task.duration:g} s), device {results[0]['device']}")
+    print(f"wpcanode demo: context-aware NODE ({models}) in MPPI (K = {args.samples}, H = {scene.mppi.horizon}), Phase 2 (adaptive "
+          f"module) and Phase 1 (privileged wind), against the cascaded PID; vehicle {scene.vehicle.name}, {results[0]['episodes']} "
+          f"episodes per condition ({scene.task.duration:g} s), device {results[0]['device']}")
     _print_table(results)
-    write_json(out / "summary.json", {"model": model, "num_samples": args.samples, "results": results})
-    print(f"wrote {out}/: summary.json, <controller>-<task>-<wind>.json and .png, mppi-circle-sinusoid.usda")
+    write_json(out / "summary.json", {"models": str(models), "num_samples": args.samples, "results": results})
+    print(f"wrote {out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, phase2-circle-sinusoid.usda")
     return 0
 
 

@@ -16,14 +16,15 @@ from .quadrotor import ACTION_NAMES, PRIVILEGED_NAMES, STATE_NAMES, QuadrotorEnv
 from .tasks import Task
 
 
-def planner_config(env: QuadrotorEnv):
+def planner_config(env: QuadrotorEnv, w_velocity: float | None = None):
     """wpcanode.mppi.MPPIConfig from the scene's [mppi] table (noise in absolute units)."""
     from .mppi import MPPIConfig
 
     c, v = env.scene.mppi, env.scene.vehicle
     return MPPIConfig(num_samples=c.num_samples, horizon=c.horizon, lambda_=c.lambda_,
                       noise_sigma=(c.thrust_sigma_ratio * v.hover_thrust, *c.rate_sigma), noise_correlation=c.noise_correlation,
-                      w_position=c.w_position, w_attitude=c.w_attitude, w_velocity=c.w_velocity, w_action=c.w_action,
+                      w_position=c.w_position, w_attitude=c.w_attitude, w_velocity=c.w_velocity if w_velocity is None else w_velocity,
+                      w_action=c.w_action,
                       w_action_rate=c.w_action_rate, seed=c.seed)
 
 
@@ -70,7 +71,8 @@ class LearnedMPPI:
                 use_torch = True
         self.capturable = not use_torch  # torch rollouts are not part of a Warp graph
         dynamics = dynamics or TorchDynamics(self.model, env.device)
-        self.planner = MPPI(dynamics, planner_config(env), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
+        w_velocity = env.scene.mppi.w_velocity_learned_path if task.name == "circle" else None
+        self.planner = MPPI(dynamics, planner_config(env, w_velocity), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
         self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
         if self.phase == 2:
             self.adaptive = WarpAdaptiveModule(self.model, e, env.device)

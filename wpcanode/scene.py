@@ -166,6 +166,9 @@ class PlannerConfig:
     w_action: float = field(metadata=check(non_negative))
     w_action_rate: float = field(metadata=check(non_negative))
     seed: int
+    # Velocity weight of learned-model planners on path tracking (the circle): without it their
+    # rollouts drift off the moving reference (measured in docs/mppi.md); the oracle tracks better without.
+    w_velocity_learned_path: float = field(default=0.5, metadata=check(non_negative))
     # Where the learned model's rollouts run: "warp" (the fused tile kernel, kernels/node.py; capturable),
     # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
     # "auto" (torch on the CPU device, warp on CUDA).
