@@ -31,6 +31,10 @@ def device_name(device) -> str:
     return platform.processor() or platform.machine()
 
 
+def format_row(row: dict) -> str:
+    return "  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items())
+
+
 def _time_loop(step, sync, min_time: float, min_reps: int) -> tuple[float, int]:
     """Seconds per call of ``step`` after one warm-up call: repeat until min_time has passed."""
     step()
@@ -102,7 +106,7 @@ def bench_sim(scene: QuadrotorScene, device, worlds: list[int], torch_max_worlds
             best = max(v for k, v in row.items() if k.startswith("warp") and k.endswith("_control_steps_per_s"))
             row["speedup_vs_torch"] = best / row["torch_control_steps_per_s"]
         rows.append(row)
-        log("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        log(format_row(row))
     return {
         "benchmark": "sim",
         "device": str(d),
@@ -269,7 +273,7 @@ def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]],
                 if name in timings:
                     row[f"speedup_vs_{name}"] = timings[name] / warp[best]
         rows_out.append(row)
-        log("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        log(format_row(row))
     return {
         "benchmark": "mppi",
         "device": str(d),

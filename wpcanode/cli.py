@@ -26,6 +26,15 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
 
 
+def _link_args(p: argparse.ArgumentParser) -> None:
+    """What both ends of the MAVLink link take (wpcanode fly, wpcanode vehicle)."""
+    p.add_argument("--max-thrust", type=float, default=None, help="N at normalised thrust 1 (default: the vehicle file's motors' total; "
+                   "a real vehicle: m g / MPC_THR_HOVER)")
+    p.add_argument("--tlog", default=None, help=".tlog of everything sent and received (fly's default: fly-<time>.tlog)")
+    p.add_argument("--signing-key", default=None, help="64 hex digits: MAVLink 2 signing (unsigned packets refused)")
+    p.add_argument("--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wpcanode", description="Warp simulation and planning for context-aware Neural ODE dynamics.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -83,12 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=10.0, help="s of planned flight before --on-exit")
     p.add_argument("--on-exit", default="land", help="land | disarm (also on Ctrl-C)")
     p.add_argument("--rate", type=float, default=50.0, help="setpoint stream rate, Hz")
-    p.add_argument("--max-thrust", type=float, default=None, help="N at normalised thrust 1 (real vehicle: m g / MPC_THR_HOVER)")
+    _link_args(p)
     p.add_argument("--stale-after", type=float, default=0.25, help="s without telemetry before holding")
     p.add_argument("--timeout", type=float, default=5.0, help="s to find the autopilot / longest heartbeat gap")
-    p.add_argument("--tlog", default=None, help=".tlog of the flight (default: fly-<time>.tlog)")
-    p.add_argument("--signing-key", default=None, help="64 hex digits: MAVLink 2 signing (unsigned packets refused)")
-    p.add_argument("--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out")
     p.add_argument("--lockstep", action="store_true", help="for a lock-step vehicle: one setpoint per attitude message, no repeating stream")
     p.add_argument("--json", default=None, help="flight summary JSON")
 
@@ -100,12 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", default="0,0,0", help="x,y,z start in m, world ENU")
     p.add_argument("--duration", type=float, default=None, help="sim s before stopping (default: until Ctrl-C)")
     p.add_argument("--offboard-loss-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s")
-    p.add_argument("--max-thrust", type=float, default=None, help="N at normalised thrust 1 (default: the motors' total)")
-    p.add_argument("--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out")
+    _link_args(p)
     p.add_argument("--latency", type=float, default=0.0, help="fault injection: s added to every outgoing packet")
     p.add_argument("--stop-telemetry-after", type=float, default=None, help="fault injection: sim s after which only HEARTBEAT is sent")
-    p.add_argument("--signing-key", default=None, help="64 hex digits: MAVLink 2 signing (unsigned packets refused)")
-    p.add_argument("--tlog", default=None, help=".tlog of everything sent and received")
     p.add_argument("--seed", type=int, default=0, help="fault injection seed")
 
     p = sub.add_parser("bench", help="benchmarks (JSON output)")
