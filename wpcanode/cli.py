@@ -318,6 +318,18 @@ def _xyz(text: str, name: str) -> tuple[float, float, float]:
     return v
 
 
+def _interrupt_on_signals() -> None:
+    """Ctrl-C and SIGTERM end a flight cleanly (land / close the log) even when the process was
+    started with SIGINT ignored (a background job, a supervisor): Python then installs no handler."""
+    import signal
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def cmd_fly(args) -> int:
     import time
 
@@ -328,6 +340,7 @@ def cmd_fly(args) -> int:
     options = FlyOptions(task=args.task, goal=_xyz(args.goal, "--goal"), duration=args.duration, rate=args.rate, stale_after=args.stale_after,
                          heartbeat_timeout=args.timeout, on_exit=args.on_exit, max_thrust=args.max_thrust, lockstep=args.lockstep)
     tlog = args.tlog or time.strftime("fly-%Y%m%d-%H%M%S.tlog")
+    _interrupt_on_signals()
     summary = run_fly(_load_scene(args), args.connect, args.model, options, tlog=tlog, key=signing_key(args.signing_key),
                       device=args.device or "cpu", faults=Faults(drop=args.drop))
     if args.json:
@@ -351,6 +364,7 @@ def cmd_vehicle(args) -> int:
         raise ConfigError(f"--speed {args.speed!r}: expected a positive factor (1 = real time) or lockstep") from None
     options = VehicleOptions(wind=args.wind, speed=speed, lockstep=lockstep, offboard_loss_timeout=args.offboard_loss_timeout, start=_xyz(args.start, "--start"),
                              duration=args.duration, stop_telemetry_after=args.stop_telemetry_after, max_thrust=args.max_thrust)
+    _interrupt_on_signals()
     run_vehicle(_load_scene(args), args.connect, options, Faults(drop=args.drop, latency=args.latency, seed=args.seed),
                 key=signing_key(args.signing_key), tlog=args.tlog, device=args.device or "cpu")
     return 0
