@@ -261,6 +261,23 @@ def test_hover_flight_reaches_and_holds_the_goal(tmp_path, drop, lockstep):
     assert not tlog.with_name(tlog.name + ".part").exists()
 
 
+def test_learned_phase2_model_flies_over_mavlink(tmp_path):
+    """The shipped Phase 2 checkpoint through the bridge (lock-step): z~ from the flight's own (x, u)
+    history, built from telemetry."""
+    from wpcanode.scene import scenes_dir
+
+    port = free_port()
+    proc = vehicle(port, "--duration", "20", "--speed", "lockstep")
+    try:
+        summary = run_fly(load_scene(overrides=["mppi.num_samples=64"]), f"udpin:127.0.0.1:{port}",
+                          str(scenes_dir() / "models" / "quadrotor" / "phase2"),
+                          FlyOptions(goal=(0.0, 0.0, 0.5), duration=4.0, heartbeat_timeout=20.0, lockstep=True), tlog=str(tmp_path / "f.tlog"))
+    finally:
+        out = finish(proc)
+    assert summary["outcome"] == "completed", out
+    assert summary["rmse_final_m"] < 0.08, summary  # measured 0.023 m (no wind)
+
+
 def test_setpoint_loss_triggers_failsafe_and_no_reengage(tmp_path):
     port = free_port()
     proc = vehicle(port, "--duration", "10", "--offboard-loss-timeout", "0.5")
