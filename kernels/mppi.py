@@ -39,6 +39,7 @@ def sample_noise(
     sigma: wp.array(dtype=float),  # (nu,)
     correlation: float,  # AR(1) coefficient along the horizon: 0 = white noise per step
     seed: int,
+    env_offset: int,  # global index of environment 0 (its stream does not depend on how envs are split)
     # Data in/out:
     counter: wp.array(dtype=wp.int32),  # (1,): draws so far; advanced by advance_counter
     # Data out:
@@ -48,7 +49,7 @@ def sample_noise(
     e, k = wp.tid()
     samples, horizon, nu = noise.shape[1], noise.shape[2], noise.shape[3]
     call = wp.rand_init(seed, counter[0])  # a fresh stream per call, hashed from (seed, call index)
-    rng = wp.rand_init(wp.randi(call), e * samples + k)
+    rng = wp.rand_init(wp.randi(call), (env_offset + e) * samples + k)
     innovation = wp.sqrt(1.0 - correlation * correlation)
     for j in range(nu):
         noise[e, k, 0, j] = sigma[j] * wp.randn(rng)

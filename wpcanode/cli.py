@@ -225,8 +225,14 @@ def cmd_eval(args) -> int:
         from .online import OnlineConfig
 
         online = from_dict(OnlineConfig, {"epsilon": args.online_epsilon, "every": args.online_every, "lr": args.online_lr}, "--online")
-    result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=args.device,
-                               record=bool(args.png), model=args.model, capture=args.graph, online=online)
+    from .distributed import local_device, ranks
+
+    device = local_device(args.device)
+    here = ranks(device)
+    result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=device,
+                               record=bool(args.png), model=args.model, capture=args.graph, online=online, ranks=here)
+    if here.rank != 0:  # rank 0 writes the gathered result
+        return 0
     write_json(args.json, result)
     if args.png:
         _plot(args.png, rollout, result, scene)

@@ -72,7 +72,7 @@ class LearnedMPPI:
         self.capturable = not use_torch  # torch rollouts are not part of a Warp graph
         dynamics = dynamics or TorchDynamics(self.model, env.device)
         w_velocity = env.scene.mppi.w_velocity_learned_path if task.name == "circle" else None
-        self.planner = MPPI(dynamics, planner_config(env, w_velocity), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0])
+        self.planner = MPPI(dynamics, planner_config(env, w_velocity), e, low, high, [v.hover_thrust, 0.0, 0.0, 0.0], env_offset=env.world_offset)
         self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
         if self.phase == 2:
             self.adaptive = WarpAdaptiveModule(self.model, e, env.device)
@@ -129,7 +129,8 @@ class OracleMPPI:
         if len(env.vehicles) != 1:
             raise ConfigError("--controller mppi-oracle: expected one vehicle for all worlds")
         self.env, self.task = env, task
-        self.planner = MPPI(OracleDynamics(env), planner_config(env), env.num_worlds, v.action_low, v.action_high, [v.hover_thrust, 0.0, 0.0, 0.0])
+        self.planner = MPPI(OracleDynamics(env), planner_config(env), env.num_worlds, v.action_low, v.action_high, [v.hover_thrust, 0.0, 0.0, 0.0],
+                            env_offset=env.world_offset)
 
     def reset(self) -> None:
         self.planner.reset()

@@ -15,6 +15,7 @@ from .kernels import mppi as mk
 from .kernels import quadrotor as qk
 from .quadrotor import QuadrotorEnv
 from .scene import QuadrotorScene
+from .distributed import Ranks
 from .tasks import Task
 
 CONTROLLERS = {"pid": CascadedPID, "mppi-oracle": OracleMPPI, "mppi": LearnedMPPI, "mppi-fixed": FixedNODEMPPI}
@@ -63,21 +64,33 @@ def evaluate(
     model: str | None = None,
     capture: bool = False,
     online=None,
+    ranks: Ranks | None = None,
 ) -> tuple[dict, Rollout | None]:
     """Run 8 * seeds episodes of ``task_name`` under ``wind``; returns (metrics dict, rollout).
 
     capture: replay the whole control step (reference, controller, world step, metrics) as one
     captured graph (not with record: the recording copies differ per step).
     online: a wpcanode.online.OnlineConfig to fine-tune a learned model during the episodes
-    (--controller mppi / mppi-fixed; eager)."""
+    (--controller mppi / mppi-fixed; eager).
+    ranks: under torchrun (wpcanode.distributed), this process runs its contiguous share of the
+    episodes as worlds [start, stop) of the whole set (world seeds and planner noise follow the
+    global index) and the metrics of every rank are gathered: the same result for any process count."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ConfigError(f"--seeds {seeds!r}: expected an integer >= 1")
-    num = 8 * seeds
-    env = QuadrotorEnv(scene, num, wind=wind, device=device)
+    ranks = ranks or Ranks()
+    total = 8 * seeds
+    start, stop = ranks.shard(total)
+    if stop <= start:
+        raise ConfigError(f"{ranks.world} processes for {total} episodes: expected at most one process per episode (raise --seeds)")
+    if record and ranks.world > 1:
+        raise ConfigError("evaluate: recording (--png, render) runs in one process, not under torchrun")
+    num = stop - start
+    env = QuadrotorEnv(scene, num, wind=wind, device=device, world_offset=start)
     task = Task(scene, task_name, num, env.device)
     ctrl = make_controller(controller, env, task, model)
     x0 = np.zeros((num, qk.STATE_WIDTH), np.float32)
-    x0[:, :3] = task.initial_positions(seeds)
+    starts = task.initial_positions(seeds)  # every episode's start (8 vertices x seeds), of all ranks
+    x0[:, :3] = starts[start:stop]
     x0[:, 9] = 1.0
     env.reset(seed, initial_state=x0)
     task.reset()
@@ -139,6 +152,10 @@ def evaluate(
     final, whole = task.rmse()
     wall = time.perf_counter() - t0
     status = env.status.numpy()
+    local_status = status
+    parts = ranks.gather((final, whole, status, wall))  # in rank order = global episode order
+    final, whole, status = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    wall = max(p[3] for p in parts)
     failed = (status & (int(qk.STATUS_OUT_OF_BOUNDS) | int(qk.STATUS_NONFINITE_STATE))) != 0
     result = {
         "scene": scene.name,
@@ -148,7 +165,8 @@ def evaluate(
         "controller": controller,
         "model": model,
         "device": str(env.device),
-        "episodes": num,
+        "episodes": total,
+        "processes": ranks.world,
         "seeds": seeds,
         "seed": seed,
         "dt_s": scene.simulation.dt,
@@ -163,7 +181,7 @@ def evaluate(
         "rmse_whole_std_m": float(np.std(whole)),
         "rmse_whole_episode_m": [float(v) for v in whole],
         "failed_episodes": int(failed.sum()),
-        "starts_m": x0[:8, :3].tolist(),
+        "starts_m": starts[:8].tolist(),
         "wall_time_s": wall,
         "graph_captured": capture,
         "online": learner.summary() if learner else None,
@@ -172,5 +190,5 @@ def evaluate(
     }
     rollout = None
     if record:
-        rollout = Rollout(states.numpy(), refs.numpy()[:, :, :3], winds.numpy(), scene.simulation.dt, status)
+        rollout = Rollout(states.numpy(), refs.numpy()[:, :, :3], winds.numpy(), scene.simulation.dt, local_status)
     return result, rollout

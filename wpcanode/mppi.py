@@ -101,7 +101,8 @@ class TorchDynamics:
 class MPPI:
     """E independent MPPI planners sharing one dynamics model (a WarpStateNet or the OracleDynamics)."""
 
-    def __init__(self, dynamics: WarpStateNet | TorchDynamics | OracleDynamics, config: MPPIConfig, num_envs: int, u_low, u_high, u_ref, obstacles=None):
+    def __init__(self, dynamics: WarpStateNet | TorchDynamics | OracleDynamics, config: MPPIConfig, num_envs: int, u_low, u_high, u_ref, obstacles=None,
+                 env_offset: int = 0):
         if num_envs < 1:
             raise ConfigError(f"num_envs = {num_envs}: expected >= 1")
         nu = dynamics.nu
@@ -111,6 +112,7 @@ class MPPI:
         if np.any(np.asarray(u_low) >= np.asarray(u_high)):
             raise ConfigError("u_low: expected every bound below u_high")
         self.dynamics, self.config, self.num_envs = dynamics, config, num_envs
+        self.env_offset = int(env_offset)  # global index of env 0: the noise streams follow it (scale-out)
         dev = self.device = dynamics.device
         e, k, h = num_envs, config.num_samples, config.horizon
         self.u_low = wp.array(np.asarray(u_low, np.float32), dtype=float, device=dev)
@@ -141,7 +143,7 @@ class MPPI:
         return [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, self.cost.shape[1]]
 
     def sample(self) -> None:
-        wp.launch(mk.sample_noise, dim=self.noise.shape[:2], inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.counter],
+        wp.launch(mk.sample_noise, dim=self.noise.shape[:2], inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.env_offset, self.counter],
                   outputs=[self.noise], device=self.device)
         wp.launch(mk.advance_counter, dim=1, inputs=[self.counter], device=self.device)
 

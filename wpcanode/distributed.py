@@ -1,0 +1,48 @@
+"""Scale-out with torch.distributed: one process per device, launched with torchrun (gloo on the
+CPU, NCCL on CUDA). Work is split by global index (episodes, worlds) and every random stream depends
+on that index, never on the rank, so merged results do not depend on the process count."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import torch.distributed as dist
+
+
+@dataclass(frozen=True)
+class Ranks:
+    rank: int = 0
+    world: int = 1
+
+    def shard(self, n: int) -> tuple[int, int]:
+        """This rank's contiguous share [start, stop) of n items (the first n % world get one more)."""
+        base, extra = divmod(n, self.world)
+        start = self.rank * base + min(self.rank, extra)
+        return start, start + base + (self.rank < extra)
+
+    def gather(self, obj) -> list:
+        """Every rank's ``obj``, in rank order (on every rank)."""
+        if self.world == 1:
+            return [obj]
+        out = [None] * self.world
+        dist.all_gather_object(out, obj)
+        return out
+
+
+def ranks(device: str | None = None) -> Ranks:
+    """The process's place under torchrun (RANK, WORLD_SIZE), initialising the process group once;
+    Ranks() when not launched by torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world == 1:
+        return Ranks()
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device and device.startswith("cuda") else "gloo")
+    return Ranks(dist.get_rank(), dist.get_world_size())
+
+
+def local_device(device: str | None) -> str | None:
+    """Under torchrun, ``cuda`` means this process's GPU (LOCAL_RANK)."""
+    if device in ("cuda", "cuda:0") and "LOCAL_RANK" in os.environ and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        return f"cuda:{int(os.environ['LOCAL_RANK'])}"
+    return device
