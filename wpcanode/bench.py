@@ -71,7 +71,7 @@ def bench_torch(scene: QuadrotorScene, worlds: int, device, min_time: float) -> 
     sim = TorchQuadrotor(scene.vehicle, scene.simulation.dt, scene.simulation.substeps, device=dev)
     x = torch.zeros(worlds, 10, device=dev)
     x[:, 9] = 1.0
-    hover_speed = float(np.sqrt(scene.vehicle.hover_thrust / (4 * scene.vehicle.thrust_coefficient)))
+    hover_speed = scene.vehicle.motor_speed(scene.vehicle.hover_thrust)
     state = [x, torch.zeros(worlds, 3, device=dev), torch.full((worlds, 4), hover_speed, device=dev), torch.zeros(worlds, 3, device=dev)]
     cmd = torch.zeros(worlds, 4, device=dev)
     cmd[:, 0] = scene.vehicle.hover_thrust

@@ -120,8 +120,6 @@ class Bridge:
                 raise ConfigError(f"--model {model}: a Phase 1 checkpoint plans with privileged wind information that a vehicle "
                                   "does not report; expected a Phase 2 checkpoint or 'oracle'")
         self.controller.reset()
-        v = scene.vehicle
-        self._hover_motor = float(np.sqrt(v.hover_thrust / (4 * v.thrust_coefficient)))
 
     def plan(self, step: int) -> np.ndarray:
         """One planner step from the latest telemetry: the command [T, wx, wy, wz] (FLU)."""
@@ -132,8 +130,7 @@ class Bridge:
         env = self.env
         env.x.assign(x[None])
         env.body_rate.assign(w[None])
-        speed = float(np.sqrt(max(self._setpoint[0], 0.0) / (4 * self.scene.vehicle.thrust_coefficient)))
-        env.motor_speed.assign(np.full((1, 4), speed or self._hover_motor, np.float32))
+        env.motor_speed.assign(np.full((1, 4), self.scene.vehicle.motor_speed(self._setpoint[0]), np.float32))  # from the last command
         env.step_count.assign(np.array([step], np.int32))
         return self.controller().numpy()[0].astype(np.float64)
 
@@ -194,8 +191,7 @@ class Bridge:
             elif kind == "ODOMETRY" and msg.frame_id == mavlink.MAV_FRAME_LOCAL_NED:
                 v = np.array([msg.vx, msg.vy, msg.vz])
                 if msg.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:  # PX4: velocity in the body frame
-                    w, x, y, z = msg.q
-                    v = frames.quat_xyzw_to_matrix([x, y, z, w]) @ v
+                    v = frames.quat_wxyz_to_matrix(msg.q) @ v
                 elif msg.child_frame_id != mavlink.MAV_FRAME_LOCAL_NED:
                     return
                 t.position = frames.world_vector_ned_to_enu([msg.x, msg.y, msg.z])
@@ -211,19 +207,15 @@ class Bridge:
             self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
 
     def _send(self) -> None:
-        period, next_heartbeat, next_sync = 1.0 / self.options.rate, 0.0, 0.0
-        tick = time.monotonic()
+        period, next_second, tick = 1.0 / self.options.rate, 0.0, time.monotonic()
         mav = self.link.mav
-        sysid, compid = self.autopilot
         while not self._stop.is_set():
             now = time.monotonic()
-            if now >= next_heartbeat:
+            if now >= next_second:  # 1 Hz: our HEARTBEAT and a TIMESYNC request
                 self.link.send(mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                     mavlink.MAV_STATE_ACTIVE))
-                next_heartbeat = now + 1.0
-            if now >= next_sync:
                 self.link.send(mav.timesync_encode(0, time.monotonic_ns()))
-                next_sync = now + 1.0
+                next_second = now + 1.0
             if self._streaming.is_set() and not (self.options.lockstep and self._flying):
                 self.send_setpoint()  # lock-step: only until the flight loop sends one per step
             tick += period

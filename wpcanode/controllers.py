@@ -90,10 +90,16 @@ class LearnedMPPI:
         elif self.fixed:
             wp.copy(self.fixed_z, self.encoder.encode(self.env.privileged))
 
+    def observe(self) -> wp.array:
+        """The env's current state in the model's layout ([p, v, q] or [p, v, q, w]), into ``self.state``."""
+        env = self.env
+        wp.launch(mk.pack_state, dim=self.state.shape, inputs=[env.x, env.body_rate], outputs=[self.state], device=env.device)
+        return self.state
+
     def __call__(self) -> wp.array:
         """Warp launches only (capturable): state, latent, horizon reference, MPPI, history."""
         env = self.env
-        wp.launch(mk.pack_state, dim=self.state.shape, inputs=[env.x, env.body_rate], outputs=[self.state], device=env.device)
+        self.observe()
         if self.phase == 2:
             z = self.adaptive.adapt(self.history)
         else:

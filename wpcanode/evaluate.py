@@ -11,7 +11,6 @@ import warp as wp
 from . import __version__
 from .config import ConfigError
 from .controllers import CascadedPID, FixedNODEMPPI, LearnedMPPI, OracleMPPI
-from .kernels import mppi as mk
 from .kernels import quadrotor as qk
 from .quadrotor import QuadrotorEnv
 from .scene import QuadrotorScene
@@ -126,9 +125,8 @@ def evaluate(
             u = ctrl()
             x, z, u_t = (wp.to_torch(a).clone() for a in (ctrl.state, ctrl.z, u))
             env.step(u)
-            wp.launch(mk.pack_state, dim=ctrl.state.shape, inputs=[env.x, env.body_rate], outputs=[ctrl.state], device=env.device)
             live &= (env.status.numpy() & int(qk.STATUS_TERMINATED)) == 0
-            learner.record(x, u_t, z, wp.to_torch(ctrl.state).clone(), live)
+            learner.record(x, u_t, z, wp.to_torch(ctrl.observe()).clone(), live)
         task.accumulate(env.x, env.step_count)
 
     if capture and record:

@@ -40,6 +40,12 @@ def quat_xyzw_to_matrix(q) -> np.ndarray:
     ])
 
 
+def quat_wxyz_to_matrix(q) -> np.ndarray:
+    """The rotation of a MAVLink (w-first) quaternion."""
+    w, x, y, z = q
+    return quat_xyzw_to_matrix([x, y, z, w])
+
+
 def matrix_to_quat_xyzw(r) -> np.ndarray:
     """A unit quaternion [x, y, z, w] with w >= 0 for a rotation matrix (Shepperd's method)."""
     r = np.asarray(r, np.float64)
@@ -66,5 +72,4 @@ def attitude_enu_flu_to_ned_frd(q_xyzw) -> np.ndarray:
 
 def attitude_ned_frd_to_enu_flu(q_wxyz) -> np.ndarray:
     """MAVLink [w, x, y, z] (FRD -> NED) -> engine attitude [x, y, z, w] (FLU -> ENU)."""
-    w, x, y, z = np.asarray(q_wxyz, np.float64)
-    return matrix_to_quat_xyzw(ENU_TO_NED @ quat_xyzw_to_matrix([x, y, z, w]) @ FLU_TO_FRD)
+    return matrix_to_quat_xyzw(ENU_TO_NED @ quat_wxyz_to_matrix(q_wxyz) @ FLU_TO_FRD)

@@ -7,12 +7,12 @@ pymavlink has no internal locking: each side receives on one thread and sends un
 
 from __future__ import annotations
 
-import heapq
 import os
 import random
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,8 +140,7 @@ class Link:
         self.url, self.faults = url, faults or Faults()
         self.lock = threading.Lock()
         self.rng = random.Random(self.faults.seed)
-        self._delayed: list[tuple[float, int, object]] = []
-        self._n = 0
+        self._delayed: deque = deque()  # (release time, message); one latency for all, so FIFO order is release order
         self.tlog = Tlog(tlog) if tlog else None
         if self.tlog:
             self.conn.message_hooks.append(lambda _conn, msg: self.tlog.record(msg))
@@ -164,8 +163,7 @@ class Link:
             return
         if self.faults.latency:
             with self.lock:
-                self._n += 1
-                heapq.heappush(self._delayed, (time.monotonic() + self.faults.latency, self._n, msg))
+                self._delayed.append((time.monotonic() + self.faults.latency, msg))
             return
         with self.lock:
             self.conn.mav.send(msg)
@@ -175,7 +173,7 @@ class Link:
         now = time.monotonic()
         with self.lock:
             while self._delayed and self._delayed[0][0] <= now:
-                self.conn.mav.send(heapq.heappop(self._delayed)[2])
+                self.conn.mav.send(self._delayed.popleft()[1])
 
     def recv(self, timeout: float = 0.0):
         """The next valid message (None after ``timeout`` s, or at once for 0), subject to the fault model."""
@@ -184,11 +182,8 @@ class Link:
             msg = self.conn.recv_match(blocking=timeout > 0, timeout=max(deadline - time.monotonic(), 0.0) if timeout > 0 else None)
             if msg is None:
                 return None
-            if msg.get_type() == "BAD_DATA" or (self.faults.drop and self.rng.random() < self.faults.drop):
-                if time.monotonic() >= deadline and timeout > 0:
-                    return None
-                continue
-            return msg
+            if msg.get_type() != "BAD_DATA" and not (self.faults.drop and self.rng.random() < self.faults.drop):
+                return msg
 
     def close(self) -> None:
         self.flush()

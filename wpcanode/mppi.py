@@ -81,13 +81,13 @@ class TorchDynamics:
 
     capturable = False
 
-    def refresh(self) -> None:
-        """Nothing to copy: the rollouts use the torch module itself."""
-
     def __init__(self, model: ContextDynamics, device=None):
         self.device = wp.get_device(device)
         self.model = model.to("cpu" if self.device.is_cpu else f"cuda:{self.device.ordinal}").float().eval()
         self.nx, self.nu, self.nz = model.nx, model.nu, model.nz
+
+    def refresh(self) -> None:
+        """Nothing to copy: the rollouts use the torch module itself."""
 
     def rollout_costs(self, planner: "MPPI", x: wp.array, z: wp.array, reference: wp.array) -> None:
         t = wp.to_torch

@@ -15,7 +15,6 @@ and real-time steps while none arrive (before engaging, after a loss).
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass
 
@@ -87,8 +86,6 @@ class SimulatedVehicle:
         self.rates = dict(DEFAULT_RATES)
         self.next_due = {name: 0.0 for name in self.rates}
         self.t = 0.0  # sim seconds
-        self.stop = threading.Event()
-        self.events: list[tuple[float, str]] = []  # (sim time, what happened): mode changes, failsafes, commands
         self._state = self._read_state()
         self._new_setpoint = False
 
@@ -96,7 +93,7 @@ class SimulatedVehicle:
     def run(self) -> None:
         dt, wall0, tick = self.env.dt, time.monotonic(), 0
         try:
-            while not self.stop.is_set() and (self.options.duration is None or self.t < self.options.duration):
+            while self.options.duration is None or self.t < self.options.duration:
                 if self.options.lockstep:
                     self._await_setpoint(time.monotonic() + dt)
                 else:
@@ -129,7 +126,6 @@ class SimulatedVehicle:
             self._handle(msg)
 
     def _event(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        self.events.append((round(self.t, 3), text))
         self.log(f"vehicle t={self.t:7.2f}s: {text}")
         self.link.send(self.link.mav.statustext_encode(severity, text.encode()[:50]))
 
@@ -254,7 +250,7 @@ class SimulatedVehicle:
         if name == "LOCAL_POSITION_NED":
             return mav.local_position_ned_encode(ms, *p, *v)
         if name == "ODOMETRY":  # PX4: pose in LOCAL_NED, velocity in BODY_FRD
-            v_body = frames.quat_xyzw_to_matrix([*q[1:], q[0]]).T @ v
+            v_body = frames.quat_wxyz_to_matrix(q).T @ v
             nan21 = [math.nan] * 21
             return mav.odometry_encode(int(self.t * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *p, list(q), *v_body,
                                        *rate, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_VIO, 100)
@@ -270,7 +266,7 @@ class SimulatedVehicle:
 
 def run_vehicle(scene: QuadrotorScene, url: str, options: VehicleOptions, faults: Faults | None = None, key: bytes | None = None,
                 tlog: str | None = None, device: str = "cpu", log=print) -> SimulatedVehicle:
-    """Run the simulated vehicle until its duration ends or Ctrl-C; returns it (events, final state)."""
+    """Run the simulated vehicle until its duration ends or Ctrl-C; returns it (its final state)."""
     link = Link(url, options.system, options.component, tlog=tlog, key=key, faults=faults or Faults())
     vehicle = SimulatedVehicle(scene, link, options, device, log)
     pace = "lock-step" if options.lockstep else f"speed x{options.speed:g}"

@@ -60,6 +60,10 @@ class VehicleConfig:
     def hover_thrust(self) -> float:
         return self.mass * self.gravity
 
+    def motor_speed(self, thrust: float) -> float:
+        """The equal speed of the four motors that gives total ``thrust`` (N), rad/s."""
+        return float(np.sqrt(max(thrust, 0.0) / (4 * self.thrust_coefficient)))
+
     def motor_positions(self) -> np.ndarray:
         """(4, 3) motor positions in the body frame (m)."""
         a = np.deg2rad(self.motor_angles_deg)

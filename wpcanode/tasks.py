@@ -38,8 +38,7 @@ class Task:
         self.num_worlds = num_worlds
         self.device = wp.get_device(device)
         t = scene.task
-        row = [*t.centre, t.circle_radius, t.circle_period, t.circle_phase]
-        self.param = wp.array(np.tile(np.array(row, np.float32), (num_worlds, 1)), dtype=float, device=self.device)
+        self.param = wp.array(self._param_rows(t.centre), dtype=float, device=self.device)
         self.reference = wp.zeros((num_worlds, tk.REFERENCE_WIDTH), dtype=float, device=self.device)
         self.error_sums = wp.zeros((num_worlds, 4), dtype=float, device=self.device)
         self.final_window_start = scene.episode_steps - int(round(t.final_window / scene.simulation.dt))
@@ -47,13 +46,16 @@ class Task:
     def reset(self) -> None:
         self.error_sums.zero_()
 
+    def _param_rows(self, centre) -> np.ndarray:
+        """(E, 6) task parameters [centre, circle radius, period, phase]; centre (3,) or (E, 3)."""
+        t = self.scene.task
+        rows = np.tile(np.array([0.0, 0.0, 0.0, t.circle_radius, t.circle_period, t.circle_phase], np.float32), (self.num_worlds, 1))
+        rows[:, :3] = centre
+        return rows
+
     def set_centre(self, centre) -> None:
         """Move every world's goal / circle centre to ``centre`` (3,) or (E, 3), m."""
-        t = self.scene.task
-        row = np.array([0.0, 0.0, 0.0, t.circle_radius, t.circle_period, t.circle_phase], np.float32)
-        rows = np.tile(row, (self.num_worlds, 1))
-        rows[:, :3] = centre
-        self.param.assign(rows)
+        self.param.assign(self._param_rows(centre))
 
     def write_reference(self, step_count: wp.array) -> None:
         """reference (E, 12) = [p, v, a, jerk] at each world's current time."""
