@@ -1,19 +1,28 @@
 """Warp inference of a trained State Net fused with its integrator and, for MPPI, with the rollout
-over the horizon and the cost: one thread per sample, a block of ``rows`` samples shares each layer
-as a tile matmul (weights (out, in) x activations (in, rows)).
+over the horizon and the cost. A block of ``threads`` threads owns ``rows`` samples: the layers are
+tile matmuls (weights (out, in) x activations (in, rows)) that all the block's threads share, and
+thread ``lane < rows`` runs sample ``lane``'s scalar work (normalisation, integrator, quaternion
+renormalisation, cost), writing its inputs into the shared input tile (tile_scatter_masked) and
+reading its outputs back (tile_extract). Lanes >= rows repeat the last sample's scalar work and
+only help with the matmuls, so ``threads`` can exceed ``rows``: the matmul work per sample is large
+(3 x 128: ~75 k FLOP per evaluation), the scalar work small.
 
-The kernel is built per architecture (layer widths, activation, integrator, state layout) by
-``node_rollout_kernel``; widths become compile-time tile shapes through closure constants and the
-layer loop is unrolled. All weights are loaded into one tile per block before the horizon and the
-integrator's stages, which run in runtime loops over views of it (Warp's CPU tile arena grows with
-every tile expression a loop iteration runs; loading the weights inside the loop overflowed it from
-two stages of a 3 x 128 net). Explicit Runge-Kutta schemes whose stage s only uses stage s - 1
+The kernel is built per architecture (layer widths, activation, integrator, state layout) and tile
+layout (``TileLayout``) by ``node_rollout_kernel``; widths become compile-time tile shapes through
+closure constants. Hidden layers of one width run in a runtime loop over views of one stacked
+weight tile, so their activation tiles exist once (Warp reserves shared memory for every tile
+expression in the code, not per execution). ``preload``: all weights loaded into tiles once per
+block before the horizon (needed on the CPU device, whose tile arena grows with every tile
+expression a loop iteration runs); otherwise each layer's weights are loaded where they are used
+(L2-resident, less shared memory). Explicit Runge-Kutta schemes whose stage s only uses stage s - 1
 (Euler, midpoint, RK4): x_s = x + c_s dt k_{s-1}, x_next = x + dt sum_s b_s k_s.
 
 Sample n = e K + k of environment e starts from x0[e] and applies, at step h,
 u = clamp(nominal[e, h] + noise[e, k, h], u_low, u_high) with the latent z[e]. A single model step
 is the case K = H = 1 with zero noise.
 """
+
+from typing import NamedTuple
 
 import warp as wp
 
@@ -40,31 +49,48 @@ def elu(x: float):
 ACTIVATIONS = {"tanh": wp.tanh, "silu": silu, "relu": relu, "elu": elu}
 
 
+class TileLayout(NamedTuple):
+    """How a block of the rollout kernel is laid out: samples per block, threads per block, and
+    whether the weights are preloaded (see the module docstring)."""
+
+    rows: int
+    threads: int
+    preload: bool
+
+
+CPU_LAYOUT = TileLayout(1, 1, True)  # Warp runs one lane per block on the CPU device
+
+
 def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int, nz: int, kind: str, integrator: str,
-                        quaternion: tuple[int, int] | None, position: tuple[int, int] | None, rows: int, with_cost: bool,
-                        preload: bool = True):
+                        quaternion: tuple[int, int] | None, position: tuple[int, int] | None, layout: TileLayout, with_cost: bool):
     """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net;
-    with_cost adds the MPPI cost (it needs the position, velocity (after it) and quaternion blocks).
-    preload: all weights in one tile per block before the loops (needed on the CPU device; on CUDA it
-    takes 4 B x sum(widths) x max(width) of shared memory, 200 KB for 3 x 128), else each layer's
-    tile is loaded where it is used (L2-resident weights, less shared memory per block)."""
+    with_cost adds the MPPI cost (it needs the position, velocity (after it) and quaternion blocks)."""
+    rows, threads, preload = layout
+    if not 1 <= rows <= threads:
+        raise ValueError(f"tile layout {layout}: expected 1 <= rows <= threads")
     n_in, n_layers = dims[0], len(dims) - 1
     n_state_in = n_in - nu - nz
     offsets = [sum(dims[1 : l + 1]) for l in range(n_layers)]
+    width = dims[1]
+    # Layers 1 .. n_layers - 2 map width -> width when every hidden layer has one width: they run in
+    # a runtime loop over one stacked tile; otherwise every layer is its own unrolled tile expression.
+    looped = n_layers >= 3 and len(set(dims[1:-1])) == 1
+    mid = n_layers - 2 if looped else 0
+    unrolled = [0, n_layers - 1] if looped else list(range(n_layers))
     c, b = RK_STAGES[integrator] if kind == "node" else ((0.0,), (1.0,))
     n_stages = len(c)
     act = ACTIVATIONS[activation]
     qa, qb = quaternion if quaternion else (0, 0)
     pa = position[0] if position else 0
+    last = n_layers - 1
     if with_cost and not (quaternion and position):
         raise ValueError("the MPPI cost needs position and quaternion blocks in the state layout")
     vec_x = wp.types.vector(length=nx, dtype=float)
     vec_u = wp.types.vector(length=nu, dtype=float)
-    vec_in = wp.types.vector(length=n_in, dtype=float)
 
     # Warp's own tile GEMM, not MathDx: MathDx compiles for minutes per shape on the GPU (measured
     # elsewhere: ~246 s for seven shapes); which is faster at run time is for the MPPI benchmark.
-    @wp.kernel(enable_backward=False, module="unique", module_options={"block_dim": rows, "enable_mathdx_gemm": False})
+    @wp.kernel(enable_backward=False, module="unique", module_options={"block_dim": threads, "enable_mathdx_gemm": False})
     def node_rollout(
         # Model:
         weights: wp.array2d(dtype=float),  # layers stacked by rows: (sum of widths, max input width)
@@ -93,49 +119,74 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
         cost_out: wp.array(dtype=float),  # (E K,), with_cost only
     ):
         blk, lane = wp.tid()
-        i = wp.min(blk * rows + lane, n - 1)  # every lane takes part in the tile ops
+        col = wp.min(lane, wp.static(rows - 1))  # this thread's sample column in the tiles
+        owner = lane < wp.static(rows)
+        i = wp.min(blk * wp.static(rows) + col, n - 1)  # every lane takes part in the tile ops
         e = i / samples
         k = i - e * samples
         if wp.static(preload):
-            w_all = wp.tile_load(weights, shape=(wp.static(sum(dims[1:])), wp.static(max(dims[:-1]))))
             b_all = wp.tile_load(biases, shape=(wp.static(sum(dims[1:])), 1))
+            if wp.static(looped):  # exact tiles: first layer, the stacked width -> width layers, last layer
+                w_first = wp.tile_load(weights, shape=(wp.static(dims[1]), wp.static(dims[0])))
+                w_mid = wp.tile_load(weights, shape=(wp.static(mid * width), wp.static(width)), offset=(wp.static(offsets[1]), 0))
+                w_last = wp.tile_load(weights, shape=(wp.static(dims[-1]), wp.static(width)), offset=(wp.static(offsets[last]), 0))
+            else:  # one padded tile of every layer
+                w_all = wp.tile_load(weights, shape=(wp.static(sum(dims[1:])), wp.static(max(dims[:-1]))))
+        inp_t = wp.tile_zeros(shape=(wp.static(n_in), wp.static(rows)), dtype=float, storage="shared")
+        for j in range(wp.static(nz)):  # the latent is the same at every step
+            wp.tile_scatter_masked(inp_t, wp.static(n_state_in + nu) + j, col, z[e, j], owner)
         x = vec_x()
         for j in range(nx):
             x[j] = x0[e, j]
-        inp = vec_in()
-        for j in range(nz):
-            inp[n_state_in + nu + j] = z[e, j]
         u_prev = vec_u()
         for j in range(nu):
             u_prev[j] = last_action[e, j]
         total = float(0.0)
         horizon = nominal.shape[1]
+        n_mid = (weights.shape[0] - wp.static(dims[1] + dims[-1])) / wp.static(width)  # = mid
         for h in range(horizon):
             u = vec_u()
-            for j in range(nu):
+            for j in range(wp.static(nu)):
                 u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])
-                inp[n_state_in + j] = (u[j] - norm[2, j]) / norm[3, j]
+                wp.tile_scatter_masked(inp_t, wp.static(n_state_in) + j, col, (u[j] - norm[2, j]) / norm[3, j], owner)
             k_prev = vec_x()
             acc = vec_x()
             for s in range(n_stages):
                 xs = x + (rk[0, s] * dt) * k_prev
-                for j in range(n_state_in):
+                for j in range(wp.static(n_state_in)):
                     m = state_index[j]
-                    inp[j] = (xs[m] - norm[0, m]) / norm[1, m]
-                a = wp.tile(inp)
-                for l in range(wp.static(n_layers)):
-                    if wp.static(preload):
-                        w = wp.tile_view(w_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), wp.static(dims[l])))
-                        bias = wp.tile_view(b_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), 1))
-                    else:
-                        w = wp.tile_load(weights, shape=(wp.static(dims[l + 1]), wp.static(dims[l])), offset=(wp.static(offsets[l]), 0))
-                        bias = wp.tile_load(biases, shape=(wp.static(dims[l + 1]), 1), offset=(wp.static(offsets[l]), 0))
-                    a = wp.tile_matmul(w, a) + wp.tile_broadcast(bias, shape=(wp.static(dims[l + 1]), rows))
-                    if wp.static(l < n_layers - 1):
-                        a = wp.tile_map(act, a)
-                r = wp.untile(a)
+                    wp.tile_scatter_masked(inp_t, j, col, (xs[m] - norm[0, m]) / norm[1, m], owner)
+                for l in range(wp.static(n_layers)):  # unrolled; the width -> width layers in a runtime loop
+                    if wp.static(l in unrolled):
+                        if wp.static(preload and looped and l == 0):
+                            w = w_first
+                        elif wp.static(preload and looped):
+                            w = w_last
+                        elif wp.static(preload):
+                            w = wp.tile_view(w_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), wp.static(dims[l])))
+                        if wp.static(preload):
+                            bias = wp.tile_view(b_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), 1))
+                        else:
+                            w = wp.tile_load(weights, shape=(wp.static(dims[l + 1]), wp.static(dims[l])), offset=(wp.static(offsets[l]), 0))
+                            bias = wp.tile_load(biases, shape=(wp.static(dims[l + 1]), 1), offset=(wp.static(offsets[l]), 0))
+                        if wp.static(l == 0):
+                            a = wp.tile_matmul(w, inp_t) + wp.tile_broadcast(bias, shape=(wp.static(dims[1]), wp.static(rows)))
+                        else:
+                            a = wp.tile_matmul(w, a) + wp.tile_broadcast(bias, shape=(wp.static(dims[l + 1]), wp.static(rows)))
+                        if wp.static(l < n_layers - 1):
+                            a = wp.tile_map(act, a)
+                    elif wp.static(l == 1):
+                        for hid in range(n_mid):  # a runtime bound: Warp unrolls constant ranges
+                            row = wp.static(offsets[1]) + hid * wp.static(width)
+                            if wp.static(preload):  # (own names: a loop-carried name must keep one tile type)
+                                w_h = wp.tile_view(w_mid, offset=(row - wp.static(offsets[1]), 0), shape=(wp.static(width), wp.static(width)))
+                                b_h = wp.tile_view(b_all, offset=(row, 0), shape=(wp.static(width), 1))
+                            else:
+                                w_h = wp.tile_load(weights, shape=(wp.static(width), wp.static(width)), offset=(row, 0))
+                                b_h = wp.tile_load(biases, shape=(wp.static(width), 1), offset=(row, 0))
+                            a = wp.tile_map(act, wp.tile_matmul(w_h, a) + wp.tile_broadcast(b_h, shape=(wp.static(width), wp.static(rows))))
                 for j in range(nx):
-                    k_prev[j] = norm[4, j] + norm[5, j] * r[j]
+                    k_prev[j] = norm[4, j] + norm[5, j] * wp.tile_extract(a, j, col)
                 acc = acc + rk[1, s] * k_prev
             x = x + dt * acc
             if wp.static(qb > qa):
@@ -151,7 +202,7 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
                 q = wp.quat(x[qa], x[qa + 1], x[qa + 2], x[qa + 3])
                 total += stage_cost(p, v, q, u, u_prev, nu, reference, e, h, horizon, cost_weights, obstacles, u_ref, u_low, u_high)
             u_prev = u
-        if blk * rows + lane < n:
+        if owner and blk * wp.static(rows) + lane < n:
             for j in range(nx):
                 x_out[i, j] = x[j]
             if wp.static(with_cost):

@@ -116,7 +116,7 @@ def test_bench_mppi_cpu(tmp_path):
     (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
     (["render", "--task", "goal"], "render: expected --usd OUT.usda and/or --png OUT.png"),
     (["bench", "mppi", "--cases", "1x0x40", "--json", "x.json"], "--cases '1x0x40': expected comma-separated ExKxH triples"),
-    (["bench", "mppi", "--variants", "32:fast", "--json", "x.json"], "--variants '32:fast': expected ROWS:preload or ROWS:per_layer"),
+    (["bench", "mppi", "--variants", "32:fast", "--json", "x.json"], "--variants '32:fast': expected ROWS:THREADS:preload or ROWS:THREADS:per_layer"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)

@@ -7,6 +7,7 @@ import pytest
 import torch
 import warp as wp
 
+from wpcanode.config import ConfigError
 from wpcanode.models import ContextDynamics, Layout, ModelConfig
 from wpcanode.warp_dynamics import WarpStateNet
 
@@ -67,19 +68,32 @@ def test_warp_rollout_stays_with_torch(device):
     np.testing.assert_allclose(xw.numpy(), xt.numpy(), rtol=1e-4, atol=1e-4 * np.abs(xt.numpy()).max())
 
 
-def test_shared_memory_estimate_matches_warps_requests_and_picks_a_layout_that_fits():
-    """Warp 1.19's shared-memory requests for the 3 x 128 rollout kernel, read from its launch errors
-    on an H100 (19 inputs): 305 328 B (rows 32, preloaded), 249 520 B and 351 536 B (rows 32 / 64, per
-    layer). The estimate must stay within 1 % so the layout chosen on CUDA fits."""
-    from wpcanode.warp_dynamics import tile_layout, tile_shared_bytes
+def test_layout_choice_counts_shared_memory_like_warp():
+    """Warp's code generator counts the rollout kernel's shared tiles for a CUDA target (no GPU needed;
+    for the previous kernel design this count equalled the H100's launch requests to the byte). The
+    count grows with the samples per block and with preloading, the hidden layers of one width are
+    counted once (a runtime loop), and the chosen layout is the first candidate that fits."""
+    from wpcanode.kernels.node import TileLayout
+    from wpcanode.warp_dynamics import CUDA_LAYOUTS, choose_layout, kernel_shared_bytes
 
-    dims = (19, 128, 128, 128, 10)
-    for rows, preload, measured in ((32, True, 305_328), (32, False, 249_520), (64, False, 351_536)):
-        assert abs(tile_shared_bytes(dims, rows, preload) - measured) < 0.01 * measured
+    def build(hidden, layout):
+        net = WarpStateNet(random_model("node", "euler", "tanh", hidden, False), "cpu")
+        return net._kernel(layout, with_cost=True)
+
+    deep = lambda lay: build((128,) * 5, lay)  # noqa: E731
+    b = {lay: kernel_shared_bytes(deep(lay)) for lay in (TileLayout(16, 128, False), TileLayout(32, 128, False), TileLayout(32, 128, True))}
+    assert b[TileLayout(16, 128, False)] < b[TileLayout(32, 128, False)] < b[TileLayout(32, 128, True)]
+    # per layer: at least the input, the three width x width weight loads (one tile in the loop) and two
+    # activation tiles per distinct layer expression; far below five unrolled layers' worth
+    per_layer = b[TileLayout(32, 128, False)]
+    assert 4 * 128 * 128 < per_layer < 4 * (3 * 128 * 128 + 5 * 2 * 128 * 32)
+    assert kernel_shared_bytes(build((128,) * 3, TileLayout(32, 128, False))) == per_layer  # depth is free
     h100 = int(232_448 * 0.97)
-    rows, preload = tile_layout(dims, h100)
-    assert tile_shared_bytes(dims, rows, preload) <= h100 and (rows, preload) == (16, False)
-    assert tile_layout((29, 64, 64, 13), h100) == (64, True)  # a small net preloads its weights
+    chosen = choose_layout(deep, h100, 90)
+    assert kernel_shared_bytes(deep(chosen)) <= h100
+    assert all(kernel_shared_bytes(deep(lay)) > h100 for lay in CUDA_LAYOUTS[: CUDA_LAYOUTS.index(chosen)])
+    with pytest.raises(ConfigError, match="needs .* B of shared memory per block, the device allows 1000 B"):
+        choose_layout(deep, 1000, 90)
 
 
 def test_refresh_follows_fine_tuned_weights(device):

@@ -149,9 +149,9 @@ def _hover_problem(scene: QuadrotorScene, model: ContextDynamics, e: int):
     return x, np.zeros((e, model.nz), np.float32), list(v.action_low), list(v.action_high), [v.hover_thrust, 0.0, 0.0, 0.0]
 
 
-def bench_mppi_warp(scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, rows=None, preload=None) -> float:
+def bench_mppi_warp(scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, layout=None) -> float:
     x0, z0, low, high, hover = _hover_problem(scene, model, e)
-    planner = MPPI(WarpStateNet(model, device, rows=rows, preload=preload), config, e, low, high, hover)
+    planner = MPPI(WarpStateNet(model, device, layout), config, e, low, high, hover)
     ref = np.zeros(planner.reference.shape, np.float32)
     ref[..., 9] = 1.0
     planner.reference.assign(ref)
@@ -230,14 +230,14 @@ def bench_pytorch_mppi(scene, model, config: MPPIConfig, e: int, device, min_tim
 
 
 def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]], hidden=(128, 128, 128), integrator: str = "euler",
-               min_time: float = 1.0, variants: list[tuple[int, bool]] | None = None, baselines: bool = True, log=print) -> dict:
+               min_time: float = 1.0, variants: list | None = None, baselines: bool = True, log=print) -> dict:
     """Per-step latency and NODE evaluations per second of one MPPI iteration for each (E, K, H):
-    the Warp planner (eager, and graph-captured on CUDA; ``variants`` = (rows, preload) tile layouts
+    the Warp planner (eager, and graph-captured on CUDA; ``variants``: kernels/node.py TileLayouts
     on CUDA), the same step in plain torch (eager, CUDA graph) and pytorch_mppi."""
     d = wp.get_device(device)
     model = _bench_model(tuple(hidden), integrator, d)
     stages = len(nk.RK_STAGES[integrator][0])
-    variants = variants or [(None, None)]  # the layout WarpStateNet picks for the device
+    variants = variants or [None]  # the layout WarpStateNet picks for the device
     rows_out = []
     for e, k, h in cases:
         config = replace(MPPIConfig(), num_samples=k, horizon=h)
@@ -245,11 +245,12 @@ def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]],
         row: dict = {"envs": e, "samples": k, "horizon": h, "node_evals_per_step": evals}
         timings: dict[str, float] = {}
         if d.is_cuda:
-            for r, pre in variants:
-                tag = "auto" if r is None else f"rows{r}_{'preload' if pre else 'per_layer'}"
+            row["auto_layout"] = list(WarpStateNet(model, d).layout)
+            for lay in variants:
+                tag = "auto" if lay is None else f"rows{lay.rows}_threads{lay.threads}_{'preload' if lay.preload else 'per_layer'}"
                 for mode, graph in (("eager", False), ("graph", True)):
                     try:
-                        timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(scene, model, config, e, d, min_time, graph, r, pre)
+                        timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(scene, model, config, e, d, min_time, graph, lay)
                     except Exception as err:  # a tile layout the GPU cannot hold: recorded, not fatal
                         row[f"warp_{mode}_{tag}_error"] = f"{type(err).__name__}: {err}"[:300]
         else:

@@ -126,7 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--hidden", default="128,128,128", help="State Net hidden widths")
     b.add_argument("--integrator", default="euler", choices=["euler", "midpoint", "rk4"])
     b.add_argument("--variants", default=None,
-                   help="CUDA tile layouts ROWS:preload|per_layer, comma-separated (default: the one that fits the device's shared memory)")
+                   help="CUDA tile layouts ROWS:THREADS:preload|per_layer, comma-separated, or 'all' (every layout of "
+                        "warp_dynamics.CUDA_LAYOUTS; default: the first of them that fits the device's shared memory)")
     b.add_argument("--no-baselines", action="store_true", help="time the Warp planner only")
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
     return parser
@@ -278,13 +279,20 @@ def _cases(text: str) -> list[tuple[int, int, int]]:
     return cases
 
 
-def _variants(text: str) -> list[tuple[int, bool]]:
+def _variants(text: str) -> list:
+    from .kernels.node import TileLayout
+    from .warp_dynamics import CUDA_LAYOUTS
+
+    if text == "all":
+        return list(CUDA_LAYOUTS)
     out = []
     for v in text.split(","):
-        rows, _, mode = v.partition(":")
-        if not rows.isdigit() or int(rows) < 1 or mode not in ("preload", "per_layer"):
-            raise ConfigError(f"--variants {v!r}: expected ROWS:preload or ROWS:per_layer, e.g. 32:preload")
-        out.append((int(rows), mode == "preload"))
+        parts = v.split(":")
+        if len(parts) != 3 or not all(p.isdigit() and int(p) >= 1 for p in parts[:2]) or parts[2] not in ("preload", "per_layer") \
+                or int(parts[0]) > int(parts[1]):
+            raise ConfigError(f"--variants {v!r}: expected ROWS:THREADS:preload or ROWS:THREADS:per_layer with ROWS <= THREADS, "
+                              "e.g. 32:128:preload, or 'all'")
+        out.append(TileLayout(int(parts[0]), int(parts[1]), parts[2] == "preload"))
     return out
 
 

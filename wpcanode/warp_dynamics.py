@@ -15,56 +15,64 @@ from .kernels import node as nk
 from .models import ContextDynamics
 
 
-def tile_shared_bytes(dims: tuple[int, ...], rows: int, preload: bool) -> int:
-    """Shared memory of kernels/node.py per block, as Warp reserves it (every tile expression keeps
-    its own storage): the weight tiles, the biases, and per sample row the input, two tiles per
-    hidden layer and the output. Fitted to Warp 1.19's measured requests on an H100 (3 x 128 net:
-    305 kB at rows=32 preloaded, 250 kB / 352 kB at rows=32 / 64 per layer)."""
-    widths = sum(dims[1:])
-    weights = widths * max(dims[:-1]) if preload else sum(dims[l] * dims[l + 1] for l in range(len(dims) - 1))
-    per_row = dims[0] + 2 * sum(dims[1:-1]) + dims[-1]
-    return 4 * (weights + widths + rows * per_row) + 4 * rows  # + Warp's small static reservation
+# Tile layouts tried on CUDA, fastest first (H100 measurements: docs/benchmarks.md); the first whose
+# shared memory fits the device is used.
+CUDA_LAYOUTS = (nk.TileLayout(32, 128, True), nk.TileLayout(16, 128, True), nk.TileLayout(64, 256, False),
+                nk.TileLayout(32, 128, False), nk.TileLayout(16, 128, False), nk.TileLayout(8, 64, False), nk.TileLayout(4, 32, False))
 
 
-def shared_memory_limit(device) -> int:
-    """Opt-in shared memory per block of a CUDA device (bytes), with a margin."""
+def kernel_shared_bytes(kernel, arch: int = 90) -> int:
+    """The static shared memory per block that Warp reserves for ``kernel`` when it compiles it for
+    CUDA compute capability ``arch`` (its code generator's own count of the tile variables; no GPU
+    or compiler needed). Matched Warp 1.19's launch requests on an H100 to the byte."""
+    from warp._src.context import ModuleBuilder
+
+    options = dict(kernel.module.options)
+    options["output_arch"] = arch
+    ModuleBuilder(kernel.module, options, target="cuda")
+    return kernel.adj.get_total_required_shared()
+
+
+def shared_memory_limit(device) -> tuple[int, int]:
+    """(opt-in shared memory per block in bytes, with a 3 % margin; compute capability as an int)."""
     d = wp.get_device(device)
     props = torch.cuda.get_device_properties(d.ordinal)
     limit = getattr(props, "shared_memory_per_block_optin", 0) or 48 * 1024
-    return int(limit * 0.97)
+    return int(limit * 0.97), props.major * 10 + props.minor
 
 
-def tile_layout(dims: tuple[int, ...], limit: int) -> tuple[int, bool]:
-    """The largest (rows, preload) layout whose shared memory fits ``limit`` bytes (rows 64 .. 4)."""
-    for rows in (64, 32, 16, 8, 4):
-        for preload in (True, False):
-            if tile_shared_bytes(dims, rows, preload) <= limit:
-                return rows, preload
-    return 4, False
+def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS) -> nk.TileLayout:
+    """The first of ``layouts`` whose kernel (``build(layout)``) fits ``limit`` bytes of shared memory
+    per block on compute capability ``arch``; ConfigError naming the last one tried if none does."""
+    for layout in layouts:
+        need = kernel_shared_bytes(build(layout), arch)
+        if need <= limit:
+            return layout
+    raise ConfigError(f"the tile layout {layout} needs {need} B of shared memory per block, the device allows {limit} B: "
+                      "expected a smaller layout (fewer rows, no preload), or mppi.rollouts=torch")
 
 
 class WarpStateNet:
     """x_{k+1} = step(x_k, u_k, z_k) of ``model`` for batches of any size (N, .) float32 wp.arrays,
     and the fused MPPI rollout (``rollout_kernel``) over the same packed weights.
 
-    rows: samples per block sharing a tile (forced to 1 on the CPU device, where Warp runs one
-    thread per block). preload: the weights' tile loaded once per block (forced on the CPU device;
-    see kernels/node.py). On CUDA both default to the largest layout whose shared memory fits the
-    device (``tile_layout``); a layout that does not fit raises ConfigError."""
+    layout: the kernels' tile layout (kernels/node.py TileLayout); on the CPU device one lane per
+    block with preloaded weights. On CUDA the default is the first of CUDA_LAYOUTS whose shared memory
+    fits the device; a given layout that does not fit raises ConfigError."""
 
-    def __init__(self, model: ContextDynamics, device=None, rows: int | None = None, preload: bool | None = None):
+    def __init__(self, model: ContextDynamics, device=None, layout: nk.TileLayout | None = None):
         self.device = wp.get_device(device)
         cfg = model.config
         linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
         self.dims = (linears[0].in_features, *[m.out_features for m in linears])
+        self.model = model
+        self.nx, self.nu, self.nz = model.nx, model.nu, model.nz
         if self.device.is_cpu:
-            self.rows, self.preload = 1, True
+            self.layout = nk.CPU_LAYOUT
         else:
-            self.rows, self.preload = tile_layout(self.dims, shared_memory_limit(self.device)) if rows is None else (int(rows), bool(True if preload is None else preload))
-            need, limit = tile_shared_bytes(self.dims, self.rows, self.preload), shared_memory_limit(self.device)
-            if need > limit:
-                raise ConfigError(f"State Net {self.dims}: the tile layout rows={self.rows}, preload={self.preload} needs ~{need} B of shared "
-                                  f"memory per block, the device allows {limit} B: expected a smaller layout, or mppi.rollouts=torch")
+            limit, arch = shared_memory_limit(self.device)
+            self.layout = choose_layout(lambda lay: self._kernel(lay, with_cost=True), limit, arch,
+                                        CUDA_LAYOUTS if layout is None else (nk.TileLayout(*layout),))
         w, b = self._packed(model)
         nx, nu = model.nx, model.nu
         norm = np.zeros((6, max(nx, nu)), np.float32)
@@ -79,8 +87,6 @@ class WarpStateNet:
         self.norm = wp.array(norm, dtype=float, device=dev)
         self.rk = wp.array(np.array([c, bs], np.float32), dtype=float, device=dev)
         self.dt = model.dt if cfg.kind == "node" else 1.0  # the mlp ablation's network is the step itself
-        self.model = model
-        self.nx, self.nu, self.nz = nx, nu, model.nz
         self._step_kernel = self.rollout_kernel(with_cost=False)
         big = np.full(nu, 3.0e38, np.float32)
         self._no_bounds = (wp.array(-big, dtype=float, device=dev), wp.array(big, dtype=float, device=dev))
@@ -109,17 +115,20 @@ class WarpStateNet:
         self.weights.assign(w)
         self.biases.assign(b)
 
-    def rollout_kernel(self, with_cost: bool):
+    def _kernel(self, layout: nk.TileLayout, with_cost: bool):
         cfg, lay = self.model.config, self.model.layout
         return nk.node_rollout_kernel(self.dims, cfg.activation, self.nx, self.nu, self.nz, cfg.kind, cfg.integrator,
-                                      lay.quaternion, lay.position, self.rows, with_cost, self.preload)
+                                      lay.quaternion, lay.position, layout, with_cost)
+
+    def rollout_kernel(self, with_cost: bool):
+        return self._kernel(self.layout, with_cost)
 
     def model_inputs(self) -> list:
         return [self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt]
 
     def launch(self, kernel, n: int, planner_inputs: list, data_inputs: list, outputs: list) -> None:
-        blocks = (n + self.rows - 1) // self.rows
-        wp.launch_tiled(kernel, dim=[blocks], block_dim=self.rows, device=self.device,
+        rows, threads, _ = self.layout
+        wp.launch_tiled(kernel, dim=[(n + rows - 1) // rows], block_dim=threads, device=self.device,
                         inputs=self.model_inputs() + planner_inputs + data_inputs, outputs=outputs)
 
     def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array) -> None:
