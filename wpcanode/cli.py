@@ -197,9 +197,15 @@ def cmd_demo(args) -> int:
 
 def cmd_collect(args) -> int:
     from .dataset import collect
+    from .distributed import local_device, ranks
 
+    device = local_device(args.device)
+    here = ranks(device)
     manifest = collect(_load_scene(args), args.out, worlds=args.worlds, trajectories=args.trajectories, steps=args.steps,
-                       wind=args.wind, seed=args.seed, device=args.device, progress=not args.quiet, policy=args.policy, epsilon=args.epsilon)
+                       wind=args.wind, seed=args.seed, device=device, progress=not args.quiet, policy=args.policy, epsilon=args.epsilon,
+                       ranks=here)
+    if here.rank != 0:
+        return 0
     print(f"wrote {args.out}: {manifest['transitions']} transitions in {len(manifest['shards'])} shard(s), "
           f"{manifest['trajectories']} trajectories ({manifest['dropped_trajectories']} dropped), "
           f"{manifest['collect_wall_time_s']:.2f} s on {manifest['device']}")
@@ -207,9 +213,14 @@ def cmd_collect(args) -> int:
 
 
 def cmd_train(args) -> int:
+    from .distributed import local_device, ranks
     from .train_job import run_training
 
-    summary = run_training(args.phase, args.data, args.out, args.config, args.set, args.init, args.device, progress=not args.quiet)
+    device = local_device(args.device)
+    here = ranks(device)
+    summary = run_training(args.phase, args.data, args.out, args.config, args.set, args.init, device, progress=not args.quiet, ranks=here)
+    if here.rank != 0:
+        return 0
     print(f"wrote {args.out}: Phase {args.phase} checkpoint, metrics.jsonl, summary.json, losses.png "
           f"({summary['epochs_run']} epochs, {summary['train_wall_time_s']:.1f} s)")
     return 0

@@ -5,13 +5,17 @@ Each shard holds, per transition: x (N, 10), u (N, 4), x_next (N, 10), e (N, 3),
 body rates before and after (N, 3) each, trajectory_id (N,) int64 and step (N,) int32, sorted by
 (trajectory, step). The manifest records
 the layout, dt, scene, vehicle, wind, seeds and every shard's sha256. A dataset directory appears
-only once complete (it is built under a temporary name and renamed).
+only once complete (it is built under a temporary name and renamed). Under torchrun each process
+collects its contiguous share of the trajectory ids into a part directory and rank 0 merges the
+parts, in id order, into the dataset.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +27,7 @@ from safetensors.numpy import load_file, save_file
 
 from . import __version__
 from .config import ConfigError
+from .distributed import Ranks
 from .fileio import read_format_json, sha256_file, staged_directory, write_json
 from .kernels import quadrotor as qk
 from .progress import Progress
@@ -75,6 +80,7 @@ def collect(
     progress: bool = True,
     policy: str = "random",
     epsilon: float = 0.5,
+    ranks: Ranks | None = None,
 ) -> dict:
     """Collect ``trajectories`` trajectories of ``steps`` transitions, ``worlds`` at a time; returns the manifest.
 
@@ -86,7 +92,10 @@ def collect(
 
     Trajectory i (global id trajectory_offset + i) is seeded from (seed, id) alone, so the data do
     not depend on ``worlds`` or on how ids are split across processes (random policy; the MPPI
-    policy's noise also depends on the batch).
+    policy's task alternates by round of ``worlds``, so its data depend on the split).
+
+    ranks: under torchrun, this process collects its share of the ids; rank 0 returns the merged
+    manifest, the others their part's.
     """
     if policy not in ("random", "mppi-oracle"):
         raise ConfigError(f"--policy {policy!r}: expected random or mppi-oracle")
@@ -95,6 +104,9 @@ def collect(
     for name, value, low in (("--worlds", worlds, 1), ("--trajectories", trajectories, 1), ("--steps", steps, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ConfigError(f"{name} {value!r}: expected an integer >= {low}")
+    ranks = ranks or Ranks()
+    if ranks.world > 1:
+        return _collect_sharded(scene, Path(out), worlds, trajectories, steps, wind, seed, device, trajectory_offset, progress, policy, epsilon, ranks)
     worlds = min(worlds, trajectories)
     env = QuadrotorEnv(scene, worlds, wind=wind, device=device, max_steps=steps)
     low, high = scene.collect_action_bounds()
@@ -200,6 +212,40 @@ def collect(
             "warp_version": wp.__version__,
         }
         write_json(stage / MANIFEST, manifest)
+    return manifest
+
+
+def _collect_sharded(scene, out: Path, worlds, trajectories, steps, wind, seed, device, trajectory_offset, progress, policy, epsilon,
+                     ranks: Ranks) -> dict:
+    """collect() across processes: rank r writes its ids to a part directory beside ``out``; after
+    a barrier rank 0 moves every part's shards, in rank (= id) order, into the dataset and writes
+    the merged manifest."""
+    start, stop = ranks.shard(trajectories)
+    if stop == start:
+        raise ConfigError(f"--trajectories {trajectories}: expected at least one trajectory per process ({ranks.world} processes)")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):  # every rank fails alike, before collecting
+        raise FileExistsError(f"{out}: exists and is not an empty directory; expected a new output directory")
+    t0 = time.perf_counter()
+    parts = [out.parent / f".{out.name}.rank{r}-of-{ranks.world}" for r in range(ranks.world)]
+    mine = collect(scene, parts[ranks.rank], worlds, stop - start, steps, wind, seed, device, trajectory_offset + start,
+                   progress and ranks.rank == 0, policy, epsilon)
+    ranks.barrier()
+    if ranks.rank != 0:
+        return mine
+    with staged_directory(out) as stage:
+        manifests = [read_manifest(p) for p in parts]
+        shards = []
+        for part, m in zip(parts, manifests):
+            for shard in m["shards"]:
+                name = f"shard-{len(shards):05d}.safetensors"
+                os.replace(part / shard["file"], stage / name)
+                shards.append({**shard, "file": name})
+        manifest = {**manifests[0], "trajectory_offset": trajectory_offset, "shards": shards, "processes": ranks.world,
+                    **{k: sum(m[k] for m in manifests) for k in ("trajectories", "dropped_trajectories", "transitions")},
+                    "collect_wall_time_s": time.perf_counter() - t0}
+        write_json(stage / MANIFEST, manifest)
+    for part in parts:
+        shutil.rmtree(part)
     return manifest
 
 

@@ -21,6 +21,10 @@ class Ranks:
         start = self.rank * base + min(self.rank, extra)
         return start, start + base + (self.rank < extra)
 
+    def barrier(self) -> None:
+        if self.world > 1:
+            dist.barrier()
+
     def gather(self, obj) -> list:
         """Every rank's ``obj``, in rank order (on every rank)."""
         if self.world == 1:
@@ -37,7 +41,13 @@ def ranks(device: str | None = None) -> Ranks:
     if world == 1:
         return Ranks()
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if device and device.startswith("cuda") else "gloo")
+        if device and device.startswith("cuda"):
+            import torch
+
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))  # NCCL collectives run on the current device
+            dist.init_process_group("nccl")
+        else:
+            dist.init_process_group("gloo")
     return Ranks(dist.get_rank(), dist.get_world_size())
 
 

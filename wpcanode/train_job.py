@@ -4,13 +4,15 @@ Phase 1 builds the model, fits its normalisation on the training trajectories an
 Phase 2 starts from a Phase 1 checkpoint (``--init``) and trains h. Both write the checkpoint,
 ``metrics.jsonl`` (one line per epoch), ``summary.json`` (open-loop errors on the validation
 trajectories for every latent mode the phase allows) and ``losses.png``, into a new directory that
-appears only when complete.
+appears only when complete. Under torchrun (``ranks``) the phases run data parallel
+(wpcanode.training) and rank 0 alone writes the directory.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -20,6 +22,7 @@ import torch
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ConfigError, apply_overrides, from_dict, load_toml
 from .dataset import load_dataset
+from .distributed import Ranks
 from .fileio import sha256_file, staged_directory, write_json
 from .models import ContextDynamics, Layout, ModelConfig
 from .training import PhaseConfig, jsonl_logger, open_loop_errors, split_by_trajectory, train_phase1, train_phase2, trajectories_from
@@ -58,7 +61,7 @@ def layout_from_manifest(manifest: dict, body_rates: bool = False) -> Layout:
 
 
 def run_training(phase: int, data: str, out: str, config: str = "quadrotor", overrides: list[str] | None = None,
-                 init: str | None = None, device: str = "cpu", echo=print, progress: bool = False) -> dict:
+                 init: str | None = None, device: str = "cpu", echo=print, progress: bool = False, ranks: Ranks | None = None) -> dict:
     if phase not in (1, 2):
         raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
     if phase == 2 and not init:
@@ -81,19 +84,26 @@ def run_training(phase: int, data: str, out: str, config: str = "quadrotor", ove
         if init_meta["phase"] != 1:
             raise ConfigError(f"--init {init}: phase {init_meta['phase']} checkpoint; expected a Phase 1 checkpoint")
     manifest_hash = sha256_file(Path(data) / "manifest.json")
-    with staged_directory(out) as stage:
-        log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r)))
+    ranks = ranks or Ranks()
+    writer = ranks.rank == 0
+    with staged_directory(out) if writer else nullcontext() as stage:
+        log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r))) if writer else _no_log
         t0 = time.perf_counter()
         try:
-            result = (train_phase1 if phase == 1 else train_phase2)(model, train, val, phase_cfg, log=log, progress=progress)
+            result = (train_phase1 if phase == 1 else train_phase2)(model, train, val, phase_cfg, log=log, progress=progress and writer,
+                                                                    ranks=ranks)
         finally:
             log.close()
         wall = time.perf_counter() - t0
+        if not writer:
+            return {"phase": phase, "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
+                    "rank": ranks.rank}
         latents = ("privileged", "fixed") if phase == 1 else ("privileged", "fixed", "adaptive")
         errors = {mode: open_loop_errors(model, val, latent=mode) for mode in latents}
         summary = {"phase": phase, "kind": cfg.model.kind, "train_trajectories": len(train), "val_trajectories": len(val),
                    "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
-                   "open_loop_errors": errors, "device": str(device), "data": str(data), "data_manifest_sha256": manifest_hash}
+                   "open_loop_errors": errors, "device": str(device), "data": str(data), "data_manifest_sha256": manifest_hash,
+                   "processes": ranks.world}
         actions = dataset.manifest.get("random_actions", {})
         save_checkpoint(stage, model, phase, extra={"data_manifest_sha256": manifest_hash, "init": init,
                                                     "action_low": actions.get("low"), "action_high": actions.get("high"),
@@ -102,6 +112,13 @@ def run_training(phase: int, data: str, out: str, config: str = "quadrotor", ove
         plot_training(stage / "losses.png", result["history"], errors, f"Phase {phase} ({cfg.model.kind})")
     echo(error_table(errors))
     return summary
+
+
+def _no_log(row: dict) -> None:
+    """The log of ranks other than 0: nothing written."""
+
+
+_no_log.close = lambda: None  # type: ignore[attr-defined]
 
 
 def _row_text(r: dict) -> str:

@@ -8,6 +8,11 @@ the adaptive module h to regress z~ = h(history) onto z = g(e) with an MSE loss.
 Validation is split by trajectory; the learning rate follows a cosine schedule; early stopping
 watches the validation loss once the curriculum has reached its final horizon; seeds make runs
 repeatable. Metrics go to a JSONL log, one line per epoch.
+
+Data parallel under torchrun (``ranks``): every process draws the same global batch indices from the
+same generator and evaluates its contiguous share of the batch; DistributedDataParallel averages the
+gradients, and each share's loss is scaled so that the average is the gradient of the global batch's
+mean loss. Validation is computed on every process alike, so early stopping agrees everywhere.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import torch
 
 from .config import ConfigError, check, positive, unit_interval
 from .dataset import Dataset
+from .distributed import Ranks
 from .models import ContextDynamics, state_error
 from .progress import Progress
 
@@ -111,10 +117,14 @@ def split_by_trajectory(traj: Trajectories, val_fraction: float, seed: int) -> t
     return traj.subset(perm[n_val:]), traj.subset(perm[:n_val])
 
 
-def sample_windows(traj: Trajectories, horizon: int, batch: int, g: torch.Generator):
-    """Random windows of ``horizon`` steps: x0 (B, nx), u (B, H, nu), e (B, H, ne), target (B, H, nx)."""
-    t = torch.randint(0, len(traj), (batch,), generator=g, device="cpu").to(traj.X.device)
-    s = torch.randint(0, traj.steps - horizon + 1, (batch,), generator=g, device="cpu").to(traj.X.device)
+def sample_windows(traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
+    """Random windows of ``horizon`` steps: x0 (B, nx), u (B, H, nu), e (B, H, ne), target (B, H, nx);
+    ``part`` = [start, stop): only those windows of the batch (the same draws from ``g`` either way)."""
+    t = torch.randint(0, len(traj), (batch,), generator=g, device="cpu")
+    s = torch.randint(0, traj.steps - horizon + 1, (batch,), generator=g, device="cpu")
+    if part is not None:
+        t, s = t[part[0] : part[1]], s[part[0] : part[1]]
+    t, s = t.to(traj.X.device), s.to(traj.X.device)
     k = s[:, None] + torch.arange(horizon, device=traj.X.device)[None]
     return traj.X[t, s], traj.U[t[:, None], k], traj.E[t[:, None], k], traj.X[t[:, None], k + 1]
 
@@ -174,9 +184,37 @@ def open_loop_errors(model: ContextDynamics, traj: Trajectories, horizons=(1, 10
     return out
 
 
-def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Callable, log: Callable, phase: int, progress: bool) -> dict:
+class _BatchLoss(torch.nn.Module):
+    """One batch's loss as a module's forward (what DistributedDataParallel wraps): ``loss(model, h)``."""
+
+    def __init__(self, model: ContextDynamics, loss: Callable):
+        super().__init__()
+        self.model, self.loss = model, loss
+
+    def forward(self, horizon: int) -> torch.Tensor:
+        return self.loss(self.model, horizon)
+
+
+def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Callable, log: Callable, phase: int, progress: bool,
+          ranks: Ranks) -> dict:
     """The shared epoch loop: cosine LR, gradient clipping, early stopping at the final horizon,
-    the best weights restored at the end; a progress bar over all batches on stderr."""
+    the best weights restored at the end; a progress bar over all batches on stderr. With several
+    ranks the batch loss runs through DistributedDataParallel (only ``params`` require gradients)."""
+    trained = {id(p) for p in params}
+    frozen = [p for p in model.parameters() if p.requires_grad and id(p) not in trained]
+    for p in frozen:  # DDP reduces every parameter that requires a gradient
+        p.requires_grad_(False)
+    step_loss = _BatchLoss(model, batch_loss)
+    if ranks.world > 1:
+        step_loss = torch.nn.parallel.DistributedDataParallel(step_loss, broadcast_buffers=False)
+    try:
+        return _epochs(model, params, cfg, step_loss, val_loss, log, phase, progress, ranks)
+    finally:
+        for p in frozen:
+            p.requires_grad_(True)
+
+
+def _epochs(model, params, cfg: PhaseConfig, step_loss, val_loss: Callable, log: Callable, phase: int, progress: bool, ranks: Ranks) -> dict:
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     bar = Progress(cfg.epochs * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
     best, best_state, since_best, history = math.inf, None, 0, []
@@ -187,7 +225,7 @@ def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Calla
         for b in range(cfg.batches_per_epoch):
             for group in opt.param_groups:
                 group["lr"] = cfg.lr_at(epoch, b)
-            loss = batch_loss(horizon)
+            loss = step_loss(horizon)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
@@ -195,6 +233,9 @@ def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Calla
             total = total + loss.detach()  # on the device: no host sync per batch
             bar.update()
         v = val_loss(horizon)
+        if ranks.world > 1:  # each rank's loss is its share's part of the batch mean, scaled by the world size
+            torch.distributed.all_reduce(total)
+            total = total / ranks.world
         row = {"phase": phase, "epoch": epoch, "horizon": horizon, "lr": cfg.lr_at(epoch, cfg.batches_per_epoch),
                "train_loss": float(total) / cfg.batches_per_epoch, "val_loss": v, "epoch_time_s": time.perf_counter() - t0}
         history.append(row)
@@ -212,17 +253,29 @@ def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Calla
     return {"best_val_loss": best, "epochs_run": len(history), "history": history}
 
 
-def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False) -> dict:
+def _share(ranks: Ranks, batch: int) -> tuple[tuple[int, int], float]:
+    """This rank's windows of a batch and the factor that turns their mean loss into its part of the
+    gradient DDP averages: world x share / batch."""
+    start, stop = ranks.shard(batch)
+    if stop == start:
+        raise ConfigError(f"batch_size {batch}: expected at least one window per process ({ranks.world} processes)")
+    return (start, stop), ranks.world * (stop - start) / batch
+
+
+def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False,
+                 ranks: Ranks | None = None) -> dict:
     """Phase 1: g and f end to end with the horizon curriculum."""
+    ranks = ranks or Ranks()
     if cfg.final_horizon > train.steps:
         raise ConfigError(f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps")
     g = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     params = list(model.state_net.parameters()) + list(model.encoder.parameters())
+    part, scale = _share(ranks, cfg.batch_size)
 
-    def batch_loss(horizon):
-        x0, u, e, target = sample_windows(train, horizon, cfg.batch_size, g)
-        return state_error(model, model.rollout(x0, u, model.encode(e)), target).mean()
+    def batch_loss(m, horizon):
+        x0, u, e, target = sample_windows(train, horizon, cfg.batch_size, g, part)
+        return scale * state_error(m, m.rollout(x0, u, m.encode(e)), target).mean()
 
     vg = torch.Generator().manual_seed(cfg.seed + 1)
     val_batches = {h: sample_windows(val, h, min(cfg.batch_size, 8192), vg) for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}}
@@ -233,29 +286,35 @@ def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories,
         x0, u, e, target = val_batches[horizon]
         return float(state_error(model, model.rollout(x0, u, model.encode(e)), target).mean())
 
-    return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress)
+    return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress, ranks)
 
 
-def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator):
-    """Random (history, z = g(e_k)) pairs, k in [1, S - 1]."""
-    t = torch.randint(0, len(traj), (batch,), generator=g).to(traj.X.device)
-    k = torch.randint(1, traj.steps, (batch,), generator=g).to(traj.X.device)
+def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
+    """Random (history, z = g(e_k)) pairs, k in [1, S - 1] (``part``: as in sample_windows)."""
+    t = torch.randint(0, len(traj), (batch,), generator=g)
+    k = torch.randint(1, traj.steps, (batch,), generator=g)
+    if part is not None:
+        t, k = t[part[0] : part[1]], k[part[0] : part[1]]
+    t, k = t.to(traj.X.device), k.to(traj.X.device)
     with torch.no_grad():
         z = model.encode(traj.E[t, k])
     return history_windows(model, traj, t, k), z
 
 
-def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False) -> dict:
+def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False,
+                 ranks: Ranks | None = None) -> dict:
     """Phase 2: f and g frozen; h regresses z~ onto z = g(e)."""
+    ranks = ranks or Ranks()
     for p in list(model.state_net.parameters()) + list(model.encoder.parameters()):
         p.requires_grad_(False)
     g = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     params = list(model.adaptive.parameters())
+    part, scale = _share(ranks, cfg.batch_size)
 
-    def batch_loss(_h):
-        hist, z = latent_batch(model, train, cfg.batch_size, g)
-        return torch.nn.functional.mse_loss(model.adapt(hist), z)
+    def batch_loss(m, _h):
+        hist, z = latent_batch(m, train, cfg.batch_size, g, part)
+        return scale * torch.nn.functional.mse_loss(m.adapt(hist), z)
 
     val_hist, val_z = latent_batch(model, val, min(cfg.batch_size, 8192), torch.Generator().manual_seed(cfg.seed + 1))
 
@@ -264,7 +323,7 @@ def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories,
         model.eval()
         return float(torch.nn.functional.mse_loss(model.adapt(val_hist), val_z))
 
-    return _loop(model, params, cfg, batch_loss, val_loss, log, 2, progress)
+    return _loop(model, params, cfg, batch_loss, val_loss, log, 2, progress, ranks)
 
 
 def jsonl_logger(path, echo: Callable | None = None) -> Callable:
