@@ -6,6 +6,7 @@ process within fp32 reduction tolerance."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -95,3 +96,19 @@ def test_two_process_training_equals_one_process(tmp_path):
             torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)
     before, _ = load_checkpoint(tmp_path / "two-p1")
     assert not torch.equal(next(before.adaptive.parameters()), next(m2.adaptive.parameters()))  # Phase 2 trained h
+
+
+def test_scaling_benchmark_runs_one_and_two_processes(tmp_path):
+    """tools/bench_scaling.py on the CPU (gloo): every process count's aggregate throughput of each
+    workload, from every rank, and speed-ups against one process."""
+    out = tmp_path / "scaling.json"
+    r = subprocess.run([sys.executable, "tools/bench_scaling.py", "--device", "cpu", "--procs", "1,2", "--worlds", "64", "--envs", "2",
+                        "--samples", "8", "--horizon", "4", "--batch", "64", "--train-steps", "2", "--min-time", "0.05", "--json", str(out)],
+                       capture_output=True, text=True, timeout=300, cwd=str(Path(__file__).parents[1]))
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    report = json.loads(out.read_text())
+    assert [row["processes"] for row in report["results"]] == [1, 2] and report["scaling"].startswith("weak")
+    for row in report["results"]:
+        for k in ("sim", "mppi", "train"):
+            assert len(row[k]["per_process_per_s"]) == row["processes"] and row[k]["aggregate_per_s"] > 0
+    assert all(report["results"][0][k]["speedup"] == 1.0 for k in ("sim", "mppi", "train"))
