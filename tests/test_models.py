@@ -119,6 +119,18 @@ def test_phase1_learns_and_phase2_leaves_f_and_g_bit_identical(data_dir, kind):
     assert all(torch.equal(after[k], v) for k, v in frozen.items())
     assert any(not torch.equal(after[k], v) for k, v in adaptive_before.items())
     assert r2["history"][-1]["val_loss"] < r2["history"][0]["train_loss"]
+    # the optional state-prediction term (through the frozen f): still f and g untouched, and its
+    # validation loss is the latent MSE plus the weighted 3-step state error of z~
+    cfg3 = PhaseConfig(epochs=2, batch_size=256, lr=3e-3, lr_min=1e-4, batches_per_epoch=10, curriculum=((0, 3),), state_loss=0.5)
+    r3 = train_phase2(model, train, val, cfg3, log=lambda r: None)
+    assert all(torch.equal(model.state_dict()[k], v) for k, v in frozen.items())
+    from wpcanode.training import latent_batch
+
+    hist, z, (x0, u, target) = latent_batch(model, val, min(cfg3.batch_size, 8192), torch.Generator().manual_seed(cfg3.seed + 1), horizon=3)
+    with torch.no_grad():
+        z_hat = model.adapt(hist)
+        expected = torch.nn.functional.mse_loss(z_hat, z) + 0.5 * state_error(model, model.rollout(x0, u, z_hat), target).mean()
+    assert r3["best_val_loss"] == pytest.approx(float(expected), rel=1e-5)
 
 
 def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
