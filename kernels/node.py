@@ -143,7 +143,9 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
             u_prev[j] = last_action[e, j]
         total = float(0.0)
         horizon = nominal.shape[1]
-        n_mid = (weights.shape[0] - wp.static(dims[1] + dims[-1])) / wp.static(width)  # = mid
+        n_mid = int(0)
+        if wp.static(looped):  # = mid, from a runtime shape: Warp unrolls loops over constant ranges
+            n_mid = (weights.shape[0] - wp.static(dims[1] + dims[-1])) / wp.static(width)
         for h in range(horizon):
             u = vec_u()
             for j in range(wp.static(nu)):
@@ -176,7 +178,7 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
                         if wp.static(l < n_layers - 1):
                             a = wp.tile_map(act, a)
                     elif wp.static(l == 1):
-                        for hid in range(n_mid):  # a runtime bound: Warp unrolls constant ranges
+                        for hid in range(n_mid):
                             row = wp.static(offsets[1]) + hid * wp.static(width)
                             if wp.static(preload):  # (own names: a loop-carried name must keep one tile type)
                                 w_h = wp.tile_view(w_mid, offset=(row - wp.static(offsets[1]), 0), shape=(wp.static(width), wp.static(width)))
