@@ -6,7 +6,7 @@
 #   bench-sim   wpcanode bench sim on cuda:0 (JSON + log)
 #   bench-train tools/bench_train.py on cuda:0 (Phase 1 training throughput, JSON + log; options in $TRAIN_ARGS)
 #   bench-mppi  wpcanode bench mppi on cuda:0 with all baselines (pytorch_mppi from .whl/, carried), every tile
-#               layout of $MPPI_VARIANTS (default all)
+#               layout of $MPPI_VARIANTS (default all), more options in $MPPI_ARGS
 #   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then tools/quadrotor_experiment.py
 #               on its checkpoints (options in $EXP_ARGS)
 #   tests       the device-parametrised tests on cuda:0
@@ -25,7 +25,7 @@ for step in "$@"; do
   case $step in
     bench-sim) python3 -m wpcanode.cli bench sim --device cuda:0 --json "$OUT/bench_sim_gpu.json" 2>&1 ;;
     bench-train) python3 "$repo/tools/bench_train.py" --device cuda:0 --json "$OUT/bench_train_gpu.json" ${TRAIN_ARGS:-} 2>&1 | tee "$OUT/bench_train_gpu.log" ;;
-    bench-mppi) python3 -m wpcanode.cli bench mppi --device cuda:0 --variants "${MPPI_VARIANTS:-all}" --json "$OUT/bench_mppi_gpu.json" 2>&1 | tee "$OUT/bench_mppi_gpu.log" ;;
+    bench-mppi) python3 -m wpcanode.cli bench mppi --device cuda:0 --variants "${MPPI_VARIANTS:-all}" ${MPPI_ARGS:-} --json "$OUT/bench_mppi_gpu.json" 2>&1 | tee "$OUT/bench_mppi_gpu.log" ;;
     pred) python3 "$repo/tools/prediction_table.py" --out /tmp/pred --config quadrotor --device cuda:0 --test-trajectories 2000 \
             ${PRED_ARGS:-} 2>&1 | tee "$OUT/pred_gpu.log"
           cp /tmp/pred/table.md "$OUT/pred_table_gpu.md"; cp /tmp/pred/prediction_table.json "$OUT/pred_table_gpu.json"
