@@ -133,6 +133,25 @@ def test_phase1_learns_and_phase2_leaves_f_and_g_bit_identical(data_dir, kind):
     assert r3["best_val_loss"] == pytest.approx(float(expected), rel=1e-5)
 
 
+def test_phase2_startup_fraction_draws_histories_from_the_trajectory_start(data_dir):
+    """phase2.startup_fraction: that share of the histories ends within the first M steps (partly
+    filled with the training means, as at the start of a flight); 0 keeps the uniform draw."""
+    from wpcanode.training import latent_batch
+
+    model, train, _ = fitted_model(data_dir)
+    m, fill = model.config.history, torch.cat([model.x_mean, model.u_mean])
+
+    def empty_rows(fraction):
+        hist, _, _ = latent_batch(model, train, 4000, torch.Generator().manual_seed(0), startup_fraction=fraction)
+        return (hist == fill).all(-1).sum(1)  # rows before the trajectory's start, per history
+
+    k_uniform, k_startup = empty_rows(0.0), empty_rows(1.0)
+    assert (k_startup > 0).all() and int(k_startup.max()) == m - 1  # every history starts inside the first M steps
+    share = float((k_uniform > 0).float().mean())  # uniform k in [1, S): (M - 1) / (S - 1) of them
+    assert share == pytest.approx((m - 1) / (train.steps - 1), abs=0.03)
+    assert float((empty_rows(0.5) > 0).float().mean()) == pytest.approx(0.5 + 0.5 * share, abs=0.03)
+
+
 def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
     model, _, _ = fitted_model(data_dir, integrator="rk4")
     save_checkpoint(tmp_path / "ck", model, phase=1)

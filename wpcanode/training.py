@@ -48,6 +48,9 @@ class PhaseConfig:
     # Phase 2 only: weight of the state prediction term added to the latent MSE (0: the paper's
     # loss): the error of the frozen f rolled out over the curriculum's horizon with z~ = h(history).
     state_loss: float = field(default=0.0, metadata=check(non_negative))
+    # Phase 2 only: fraction of the histories that end in the first M steps of a trajectory (the
+    # start-up with a partly empty history, as at the start of a flight); 0: k uniform over the steps.
+    startup_fraction: float = field(default=0.0, metadata=check(unit_interval))
     # Phase 1: (first epoch, horizon) pairs, epochs ascending from 0, horizons ascending from 1.
     curriculum: tuple[tuple[int, int], ...] = ((0, 1), (3, 5), (6, 10), (10, 25))
 
@@ -293,11 +296,15 @@ def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories,
 
 
 def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None,
-                 horizon: int = 1):
+                 horizon: int = 1, startup_fraction: float = 0.0):
     """Random (history, z = g(e_k)) pairs, k in [1, S - horizon] (``part``: as in sample_windows), and
-    the window from k: x_k, u (B, horizon, nu), targets x_{k+1..k+horizon}."""
+    the window from k: x_k, u (B, horizon, nu), targets x_{k+1..k+horizon}. A ``startup_fraction`` of
+    the k are drawn from [1, M - 1] instead (histories that begin before the trajectory's start)."""
     t = torch.randint(0, len(traj), (batch,), generator=g)
     k = torch.randint(1, traj.steps - horizon + 1, (batch,), generator=g)
+    if startup_fraction > 0:
+        early = torch.rand(batch, generator=g) < startup_fraction
+        k = torch.where(early, torch.randint(1, min(model.config.history, traj.steps - horizon + 1), (batch,), generator=g), k)
     if part is not None:
         t, k = t[part[0] : part[1]], k[part[0] : part[1]]
     t, k = t.to(traj.X.device), k.to(traj.X.device)
@@ -330,7 +337,7 @@ def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories,
         return out
 
     def batch_loss(m, _h):
-        return scale * loss(m, *latent_batch(m, train, cfg.batch_size, g, part, horizon))
+        return scale * loss(m, *latent_batch(m, train, cfg.batch_size, g, part, horizon, cfg.startup_fraction))
 
     val_batch = latent_batch(model, val, min(cfg.batch_size, 8192), torch.Generator().manual_seed(cfg.seed + 1), horizon=horizon)
 
