@@ -119,37 +119,6 @@ def test_phase1_learns_and_phase2_leaves_f_and_g_bit_identical(data_dir, kind):
     assert all(torch.equal(after[k], v) for k, v in frozen.items())
     assert any(not torch.equal(after[k], v) for k, v in adaptive_before.items())
     assert r2["history"][-1]["val_loss"] < r2["history"][0]["train_loss"]
-    # the optional state-prediction term (through the frozen f): still f and g untouched, and its
-    # validation loss is the latent MSE plus the weighted 3-step state error of z~
-    cfg3 = PhaseConfig(epochs=2, batch_size=256, lr=3e-3, lr_min=1e-4, batches_per_epoch=10, curriculum=((0, 3),), state_loss=0.5)
-    r3 = train_phase2(model, train, val, cfg3, log=lambda r: None)
-    assert all(torch.equal(model.state_dict()[k], v) for k, v in frozen.items())
-    from wpcanode.training import latent_batch
-
-    hist, z, (x0, u, target) = latent_batch(model, val, min(cfg3.batch_size, 8192), torch.Generator().manual_seed(cfg3.seed + 1), horizon=3)
-    with torch.no_grad():
-        z_hat = model.adapt(hist)
-        expected = torch.nn.functional.mse_loss(z_hat, z) + 0.5 * state_error(model, model.rollout(x0, u, z_hat), target).mean()
-    assert r3["best_val_loss"] == pytest.approx(float(expected), rel=1e-5)
-
-
-def test_phase2_startup_fraction_draws_histories_from_the_trajectory_start(data_dir):
-    """phase2.startup_fraction: that share of the histories ends within the first M steps (partly
-    filled with the training means, as at the start of a flight); 0 keeps the uniform draw."""
-    from wpcanode.training import latent_batch
-
-    model, train, _ = fitted_model(data_dir)
-    m, fill = model.config.history, torch.cat([model.x_mean, model.u_mean])
-
-    def empty_rows(fraction):
-        hist, _, _ = latent_batch(model, train, 4000, torch.Generator().manual_seed(0), startup_fraction=fraction)
-        return (hist == fill).all(-1).sum(1)  # rows before the trajectory's start, per history
-
-    k_uniform, k_startup = empty_rows(0.0), empty_rows(1.0)
-    assert (k_startup > 0).all() and int(k_startup.max()) == m - 1  # every history starts inside the first M steps
-    share = float((k_uniform > 0).float().mean())  # uniform k in [1, S): (M - 1) / (S - 1) of them
-    assert share == pytest.approx((m - 1) / (train.steps - 1), abs=0.03)
-    assert float((empty_rows(0.5) > 0).float().mean()) == pytest.approx(0.5 + 0.5 * share, abs=0.03)
 
 
 def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .config import ConfigError, check, non_negative, positive, unit_interval
+from .config import ConfigError, check, positive, unit_interval
 from .dataset import Dataset
 from .distributed import Ranks
 from .models import ContextDynamics, state_error
@@ -45,12 +45,6 @@ class PhaseConfig:
     val_fraction: float = field(default=0.1, metadata=check(unit_interval))
     patience: int = field(default=8, metadata=check(positive, "epochs without improvement at the final horizon"))
     seed: int = 0
-    # Phase 2 only: weight of the state prediction term added to the latent MSE (0: the paper's
-    # loss): the error of the frozen f rolled out over the curriculum's horizon with z~ = h(history).
-    state_loss: float = field(default=0.0, metadata=check(non_negative))
-    # Phase 2 only: fraction of the histories that end in the first M steps of a trajectory (the
-    # start-up with a partly empty history, as at the start of a flight); 0: k uniform over the steps.
-    startup_fraction: float = field(default=0.0, metadata=check(unit_interval))
     # Phase 1: (first epoch, horizon) pairs, epochs ascending from 0, horizons ascending from 1.
     curriculum: tuple[tuple[int, int], ...] = ((0, 1), (3, 5), (6, 10), (10, 25))
 
@@ -295,23 +289,16 @@ def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories,
     return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress, ranks)
 
 
-def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None,
-                 horizon: int = 1, startup_fraction: float = 0.0):
-    """Random (history, z = g(e_k)) pairs, k in [1, S - horizon] (``part``: as in sample_windows), and
-    the window from k: x_k, u (B, horizon, nu), targets x_{k+1..k+horizon}. A ``startup_fraction`` of
-    the k are drawn from [1, M - 1] instead (histories that begin before the trajectory's start)."""
+def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
+    """Random (history, z = g(e_k)) pairs, k in [1, S - 1] (``part``: as in sample_windows)."""
     t = torch.randint(0, len(traj), (batch,), generator=g)
-    k = torch.randint(1, traj.steps - horizon + 1, (batch,), generator=g)
-    if startup_fraction > 0:
-        early = torch.rand(batch, generator=g) < startup_fraction
-        k = torch.where(early, torch.randint(1, min(model.config.history, traj.steps - horizon + 1), (batch,), generator=g), k)
+    k = torch.randint(1, traj.steps, (batch,), generator=g)
     if part is not None:
         t, k = t[part[0] : part[1]], k[part[0] : part[1]]
     t, k = t.to(traj.X.device), k.to(traj.X.device)
     with torch.no_grad():
         z = model.encode(traj.E[t, k])
-    w = k[:, None] + torch.arange(horizon, device=k.device)[None]
-    return history_windows(model, traj, t, k), z, (traj.X[t, k], traj.U[t[:, None], w], traj.X[t[:, None], w + 1])
+    return history_windows(model, traj, t, k), z
 
 
 def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False,
@@ -324,27 +311,17 @@ def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories,
     torch.manual_seed(cfg.seed)
     params = list(model.adaptive.parameters())
     part, scale = _share(ranks, cfg.batch_size)
-    horizon = cfg.final_horizon if cfg.state_loss > 0 else 1
-    if horizon >= train.steps:
-        raise ConfigError(f"phase2.curriculum: state-loss horizon {horizon} leaves no history window in the trajectories' {train.steps} steps")
-
-    def loss(m, hist, z, window):
-        z_hat = m.adapt(hist)
-        out = torch.nn.functional.mse_loss(z_hat, z)
-        if cfg.state_loss > 0:
-            x0, u, target = window
-            out = out + cfg.state_loss * state_error(m, m.rollout(x0, u, z_hat), target).mean()
-        return out
 
     def batch_loss(m, _h):
-        return scale * loss(m, *latent_batch(m, train, cfg.batch_size, g, part, horizon, cfg.startup_fraction))
+        hist, z = latent_batch(m, train, cfg.batch_size, g, part)
+        return scale * torch.nn.functional.mse_loss(m.adapt(hist), z)
 
-    val_batch = latent_batch(model, val, min(cfg.batch_size, 8192), torch.Generator().manual_seed(cfg.seed + 1), horizon=horizon)
+    val_hist, val_z = latent_batch(model, val, min(cfg.batch_size, 8192), torch.Generator().manual_seed(cfg.seed + 1))
 
     @torch.no_grad()
     def val_loss(_h):
         model.eval()
-        return float(loss(model, *val_batch))
+        return float(torch.nn.functional.mse_loss(model.adapt(val_hist), val_z))
 
     return _loop(model, params, cfg, batch_loss, val_loss, log, 2, progress, ranks)
 
