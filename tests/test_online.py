@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from wpcanode.models import ContextDynamics, Layout, ModelConfig, state_error
-from wpcanode.online import OnlineFineTuner, ReplayBuffer, epsilon_action
+from wpcanode.online import OnlineFineTuner, ReplayBuffer
 
 
 def test_replay_buffer_is_bounded_and_keeps_the_newest():
@@ -47,11 +47,26 @@ def test_fine_tuning_reduces_the_error_on_new_dynamics():
 
 
 def test_epsilon_action():
-    g = torch.Generator().manual_seed(1)
-    planned = torch.full((10000, 4), 0.5)
+    """kernels/quadrotor.py epsilon_policy_actions (what collect --policy mppi-oracle and eval --online use)."""
+    import numpy as np
+    import warp as wp
+
+    from wpcanode.kernels import quadrotor as qk
+
+    n = 10000
+    planned = wp.array(np.full((n, 4), 0.5, np.float32), dtype=float, device="cpu")
+    seeds = wp.array(np.arange(n, dtype=np.int32) * 7919 + 1, dtype=wp.int32, device="cpu")
     low, high = torch.tensor([0.0, -1, -1, -1]), torch.tensor([1.0, 1, 1, 1])
-    a, explored = epsilon_action(planned, low, high, 0.2, g)
+
+    def draw(epsilon):
+        out = wp.zeros((n, 4), dtype=float, device="cpu")
+        wp.launch(qk.epsilon_policy_actions, dim=n, inputs=[wp.vec4(*low.tolist()), wp.vec4(*high.tolist()), epsilon, seeds, 3, planned],
+                  outputs=[out], device="cpu")
+        a = torch.from_numpy(out.numpy().copy())
+        return a, (a != 0.5).any(1)
+
+    a, explored = draw(0.2)
     assert abs(explored.float().mean().item() - 0.2) < 0.02
     assert torch.all(a[~explored] == 0.5)
     assert torch.all(a >= low) and torch.all(a <= high) and not torch.all(a[explored] == 0.5)
-    assert epsilon_action(planned, low, high, 0.0, g)[1].sum() == 0
+    assert draw(0.0)[1].sum() == 0

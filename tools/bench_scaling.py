@@ -38,15 +38,14 @@ def worker(args) -> None:
     import warp as wp
 
     from wpcanode.bench import _bench_model, bench_mppi_warp, bench_warp
-    from wpcanode.distributed import local_device, ranks
+    from wpcanode.distributed import placement
     from wpcanode.fileio import write_json
     from wpcanode.mppi import MPPIConfig
     from wpcanode.scene import load_scene
     from wpcanode.training import PhaseConfig, Trajectories, train_phase1
 
     wp.config.log_level = wp.LOG_WARNING
-    device = local_device(args.device if args.device == "cpu" else "cuda")
-    here = ranks(device)
+    device, here = placement(args.device if args.device == "cpu" else "cuda")
     wp.init()
     scene = load_scene()
     d = wp.get_device(device)

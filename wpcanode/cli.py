@@ -197,10 +197,9 @@ def cmd_demo(args) -> int:
 
 def cmd_collect(args) -> int:
     from .dataset import collect
-    from .distributed import local_device, ranks
+    from .distributed import placement
 
-    device = local_device(args.device)
-    here = ranks(device)
+    device, here = placement(args.device)
     manifest = collect(_load_scene(args), args.out, worlds=args.worlds, trajectories=args.trajectories, steps=args.steps,
                        wind=args.wind, seed=args.seed, device=device, progress=not args.quiet, policy=args.policy, epsilon=args.epsilon,
                        ranks=here)
@@ -213,11 +212,10 @@ def cmd_collect(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from .distributed import local_device, ranks
+    from .distributed import placement
     from .train_job import run_training
 
-    device = local_device(args.device)
-    here = ranks(device)
+    device, here = placement(args.device)
     summary = run_training(args.phase, args.data, args.out, args.config, args.set, args.init, device, progress=not args.quiet, ranks=here)
     if here.rank != 0:
         return 0
@@ -237,10 +235,9 @@ def cmd_eval(args) -> int:
         from .online import OnlineConfig
 
         online = from_dict(OnlineConfig, {"epsilon": args.online_epsilon, "every": args.online_every, "lr": args.online_lr}, "--online")
-    from .distributed import local_device, ranks
+    from .distributed import placement
 
-    device = local_device(args.device)
-    here = ranks(device)
+    device, here = placement(args.device)
     result, rollout = evaluate(scene, args.task, args.wind, args.controller, seeds=args.seeds, seed=args.seed, device=device,
                                record=bool(args.png), model=args.model, capture=args.graph, online=online, ranks=here)
     if here.rank != 0:  # rank 0 writes the gathered result

@@ -28,7 +28,7 @@ from safetensors.numpy import load_file, save_file
 from . import __version__
 from .config import ConfigError
 from .distributed import Ranks
-from .fileio import read_format_json, sha256_file, staged_directory, write_json
+from .fileio import read_format_json, require_new_directory, sha256_file, staged_directory, write_json
 from .kernels import quadrotor as qk
 from .progress import Progress
 from .quadrotor import ACTION_NAMES, PRIVILEGED_NAMES, STATE_NAMES, QuadrotorEnv, world_seeds
@@ -223,8 +223,7 @@ def _collect_sharded(scene, out: Path, worlds, trajectories, steps, wind, seed, 
     start, stop = ranks.shard(trajectories)
     if stop == start:
         raise ConfigError(f"--trajectories {trajectories}: expected at least one trajectory per process ({ranks.world} processes)")
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):  # every rank fails alike, before collecting
-        raise FileExistsError(f"{out}: exists and is not an empty directory; expected a new output directory")
+    require_new_directory(out)  # every rank fails alike, before collecting
     t0 = time.perf_counter()
     parts = [out.parent / f".{out.name}.rank{r}-of-{ranks.world}" for r in range(ranks.world)]
     mine = collect(scene, parts[ranks.rank], worlds, stop - start, steps, wind, seed, device, trajectory_offset + start,

@@ -51,6 +51,12 @@ def ranks(device: str | None = None) -> Ranks:
     return Ranks(dist.get_rank(), dist.get_world_size())
 
 
+def placement(device: str | None) -> tuple[str | None, Ranks]:
+    """(this process's device, its Ranks): what every command run under torchrun starts with."""
+    device = local_device(device)
+    return device, ranks(device)
+
+
 def local_device(device: str | None) -> str | None:
     """Under torchrun, ``cuda`` means this process's GPU (LOCAL_RANK)."""
     if device in ("cuda", "cuda:0") and "LOCAL_RANK" in os.environ and int(os.environ.get("WORLD_SIZE", "1")) > 1:

@@ -11,10 +11,10 @@ import warp as wp
 from . import __version__
 from .config import ConfigError
 from .controllers import CascadedPID, FixedNODEMPPI, LearnedMPPI, OracleMPPI
+from .distributed import Ranks
 from .kernels import quadrotor as qk
 from .quadrotor import QuadrotorEnv
 from .scene import QuadrotorScene
-from .distributed import Ranks
 from .tasks import Task
 
 CONTROLLERS = {"pid": CascadedPID, "mppi-oracle": OracleMPPI, "mppi": LearnedMPPI, "mppi-fixed": FixedNODEMPPI}

@@ -66,13 +66,19 @@ def write_json(path: str | Path, data: Any) -> Path:
     return atomic_write(path, lambda p: p.write_text(text))
 
 
+def require_new_directory(path: str | Path) -> None:
+    """FileExistsError unless ``path`` is absent or an empty directory."""
+    path = Path(path)
+    if path.exists() and (not path.is_dir() or any(path.iterdir())):
+        raise FileExistsError(f"{path}: exists and is not an empty directory; expected a new output directory")
+
+
 @contextlib.contextmanager
 def staged_directory(path: str | Path) -> Iterator[Path]:
     """Build a directory under a temporary name beside ``path`` and rename it into place only when
     the block succeeds. ``path`` must not exist or be empty."""
     path = Path(path)
-    if path.exists() and (not path.is_dir() or any(path.iterdir())):
-        raise FileExistsError(f"{path}: exists and is not an empty directory; expected a new output directory")
+    require_new_directory(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
     try:

@@ -1,8 +1,8 @@
 """Online fine-tuning machinery (paper section IV-B): a bounded replay buffer on the device that
 records every new (x, u, z, x_next), an update step that fine-tunes the dynamics on a mix of
-replayed and offline transitions (against forgetting), and the epsilon choice between a random
-action and the planner's. ``OnlineLearning`` drives them in the closed loop (``wpcanode eval
---online``)."""
+replayed and offline transitions (against forgetting); ``OnlineLearning`` drives them in the closed
+loop (``wpcanode eval --online``) with the epsilon choice between a random action and the planner's
+(kernels/quadrotor.py epsilon_policy_actions, shared with ``collect --policy mppi-oracle``)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ import warp as wp
 
 from .config import check, positive, unit_interval
 from .kernels import quadrotor as qk
-
 from .models import ContextDynamics, state_error
 from .training import Trajectories, sample_windows
 
@@ -83,16 +82,6 @@ class OnlineFineTuner:
         loss.backward()
         self.opt.step()
         return float(loss.detach())
-
-
-def epsilon_action(planned: torch.Tensor, low: torch.Tensor, high: torch.Tensor, epsilon: float,
-                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per row, with probability epsilon a uniform random action in [low, high] instead of the
-    planner's. Returns (actions (B, nu), explored (B,) bool)."""
-    b = planned.shape[0]
-    explore = torch.rand(b, generator=generator).to(planned.device) < epsilon
-    random = low + (high - low) * torch.rand(planned.shape, generator=generator).to(planned.device)
-    return torch.where(explore[:, None], random, planned), explore
 
 
 @dataclass(frozen=True)

@@ -87,13 +87,14 @@ def run_training(phase: int, data: str, out: str, config: str = "quadrotor", ove
     ranks = ranks or Ranks()
     writer = ranks.rank == 0
     with staged_directory(out) if writer else nullcontext() as stage:
-        log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r))) if writer else _no_log
+        log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r))) if writer else (lambda row: None)
         t0 = time.perf_counter()
         try:
             result = (train_phase1 if phase == 1 else train_phase2)(model, train, val, phase_cfg, log=log, progress=progress and writer,
                                                                     ranks=ranks)
         finally:
-            log.close()
+            if writer:
+                log.close()
         wall = time.perf_counter() - t0
         if not writer:
             return {"phase": phase, "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
@@ -112,13 +113,6 @@ def run_training(phase: int, data: str, out: str, config: str = "quadrotor", ove
         plot_training(stage / "losses.png", result["history"], errors, f"Phase {phase} ({cfg.model.kind})")
     echo(error_table(errors))
     return summary
-
-
-def _no_log(row: dict) -> None:
-    """The log of ranks other than 0: nothing written."""
-
-
-_no_log.close = lambda: None  # type: ignore[attr-defined]
 
 
 def _row_text(r: dict) -> str:

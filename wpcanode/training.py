@@ -117,14 +117,20 @@ def split_by_trajectory(traj: Trajectories, val_fraction: float, seed: int) -> t
     return traj.subset(perm[n_val:]), traj.subset(perm[:n_val])
 
 
+def _draw(traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None, first: int, stop: int):
+    """A batch's trajectory indices t and steps in [first, stop), drawn on the CPU from ``g``; only
+    the rows [start, stop) of ``part`` move to the device (every rank draws the whole batch alike)."""
+    t = torch.randint(0, len(traj), (batch,), generator=g, device="cpu")
+    s = torch.randint(first, stop, (batch,), generator=g, device="cpu")
+    if part is not None:
+        t, s = t[part[0] : part[1]], s[part[0] : part[1]]
+    return t.to(traj.X.device), s.to(traj.X.device)
+
+
 def sample_windows(traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
     """Random windows of ``horizon`` steps: x0 (B, nx), u (B, H, nu), e (B, H, ne), target (B, H, nx);
     ``part`` = [start, stop): only those windows of the batch (the same draws from ``g`` either way)."""
-    t = torch.randint(0, len(traj), (batch,), generator=g, device="cpu")
-    s = torch.randint(0, traj.steps - horizon + 1, (batch,), generator=g, device="cpu")
-    if part is not None:
-        t, s = t[part[0] : part[1]], s[part[0] : part[1]]
-    t, s = t.to(traj.X.device), s.to(traj.X.device)
+    t, s = _draw(traj, batch, g, part, 0, traj.steps - horizon + 1)
     k = s[:, None] + torch.arange(horizon, device=traj.X.device)[None]
     return traj.X[t, s], traj.U[t[:, None], k], traj.E[t[:, None], k], traj.X[t[:, None], k + 1]
 
@@ -291,11 +297,7 @@ def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories,
 
 def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
     """Random (history, z = g(e_k)) pairs, k in [1, S - 1] (``part``: as in sample_windows)."""
-    t = torch.randint(0, len(traj), (batch,), generator=g)
-    k = torch.randint(1, traj.steps, (batch,), generator=g)
-    if part is not None:
-        t, k = t[part[0] : part[1]], k[part[0] : part[1]]
-    t, k = t.to(traj.X.device), k.to(traj.X.device)
+    t, k = _draw(traj, batch, g, part, 1, traj.steps)
     with torch.no_grad():
         z = model.encode(traj.E[t, k])
     return history_windows(model, traj, t, k), z

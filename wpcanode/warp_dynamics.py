@@ -67,6 +67,7 @@ class WarpStateNet:
         self.dims = (linears[0].in_features, *[m.out_features for m in linears])
         self.model = model
         self.nx, self.nu, self.nz = model.nx, model.nu, model.nz
+        self._kernels: dict[tuple, object] = {}  # (layout, with_cost) -> kernel: the one built to measure a layout is reused
         if self.device.is_cpu:
             self.layout = nk.CPU_LAYOUT
         else:
@@ -74,7 +75,7 @@ class WarpStateNet:
             self.layout = choose_layout(lambda lay: self._kernel(lay, with_cost=True), limit, arch,
                                         CUDA_LAYOUTS if layout is None else (nk.TileLayout(*layout),))
         w, b = self._packed(model)
-        nx, nu = model.nx, model.nu
+        nx, nu = self.nx, self.nu
         norm = np.zeros((6, max(nx, nu)), np.float32)
         for r, name in enumerate(("x_mean", "x_std", "u_mean", "u_std", "out_mean", "out_std")):
             v = getattr(model, name).detach().cpu().numpy()
@@ -94,7 +95,6 @@ class WarpStateNet:
                          wp.zeros((0, 4), dtype=float, device=dev), wp.zeros((1, 1, ck.REFERENCE_WIDTH), dtype=float, device=dev),
                          wp.zeros(1, dtype=float, device=dev))
         self._zero_noise: dict[int, wp.array] = {}
-        self._cost_kernel = None
         self._final_state: dict[int, wp.array] = {}
 
     def _packed(self, model: ContextDynamics) -> tuple[np.ndarray, np.ndarray]:
@@ -116,9 +116,12 @@ class WarpStateNet:
         self.biases.assign(b)
 
     def _kernel(self, layout: nk.TileLayout, with_cost: bool):
-        cfg, lay = self.model.config, self.model.layout
-        return nk.node_rollout_kernel(self.dims, cfg.activation, self.nx, self.nu, self.nz, cfg.kind, cfg.integrator,
-                                      lay.quaternion, lay.position, layout, with_cost)
+        key = (tuple(layout), with_cost)
+        if key not in self._kernels:
+            cfg, lay = self.model.config, self.model.layout
+            self._kernels[key] = nk.node_rollout_kernel(self.dims, cfg.activation, self.nx, self.nu, self.nz, cfg.kind, cfg.integrator,
+                                                        lay.quaternion, lay.position, layout, with_cost)
+        return self._kernels[key]
 
     def rollout_kernel(self, with_cost: bool):
         return self._kernel(self.layout, with_cost)
@@ -133,13 +136,11 @@ class WarpStateNet:
 
     def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array) -> None:
         """MPPI's sample costs (planner.cost, (E, K)) from x (E, nx) with z (E, nz)."""
-        if self._cost_kernel is None:
-            self._cost_kernel = self.rollout_kernel(with_cost=True)
         e, k = planner.cost.shape
         n = e * k
         if n not in self._final_state:
             self._final_state[n] = wp.zeros((n, self.nx), dtype=float, device=self.device)
-        self.launch(self._cost_kernel, n, [*planner.planner_inputs(), n],
+        self.launch(self.rollout_kernel(with_cost=True), n, [*planner.planner_inputs(), n],
                     [x, z, planner.nominal, planner.last_action, planner.noise, reference], [self._final_state[n], planner.cost.reshape((n,))])
 
     def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None) -> wp.array:
