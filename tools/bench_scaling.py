@@ -38,7 +38,7 @@ def worker(args) -> None:
     import warp as wp
 
     from wpcanode.bench import _bench_model, bench_mppi_warp, bench_warp
-    from wpcanode.distributed import placement
+    from wpcanode.distributed import placement, shutdown
     from wpcanode.fileio import write_json
     from wpcanode.mppi import MPPIConfig
     from wpcanode.scene import load_scene
@@ -84,6 +84,7 @@ def worker(args) -> None:
     timed("train", train, args.batch * args.train_horizon)
     if here.rank == 0:
         write_json(args.part, out)
+    shutdown()
 
 
 def machine(device: str) -> dict:

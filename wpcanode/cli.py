@@ -404,12 +404,16 @@ def main(argv: list[str] | None = None) -> int:
     from .dataset import DatasetError
     from .mavlink import LinkError
 
+    from .distributed import shutdown
+
     wp.config.log_level = wp.LOG_WARNING
     try:
-        return COMMANDS[args.command](args)
+        status = COMMANDS[args.command](args)
     except (ConfigError, DatasetError, CheckpointError, LinkError, FileExistsError) as err:
         print(f"wpcanode {args.command}: error: {err}", file=sys.stderr)
         return 2
+    shutdown()
+    return status
 
 
 if __name__ == "__main__":

@@ -51,6 +51,14 @@ def ranks(device: str | None = None) -> Ranks:
     return Ranks(dist.get_rank(), dist.get_world_size())
 
 
+def shutdown() -> None:
+    """Under torchrun, once a command is done: wait for every rank, then leave the process group (a
+    rank that exits while another still works, without this, can abort in gloo's teardown)."""
+    if dist.is_initialized():
+        dist.barrier()
+        dist.destroy_process_group()
+
+
 def placement(device: str | None) -> tuple[str | None, Ranks]:
     """(this process's device, its Ranks): what every command run under torchrun starts with."""
     device = local_device(device)
