@@ -158,15 +158,13 @@ def push_history(
 
 
 @wp.kernel
-def pack_state(
+def gather_columns(
+    # Model:
+    columns: wp.array(dtype=wp.int32),  # (n,) columns of x to keep
     # Data in:
-    x: wp.array2d(dtype=float),  # (E, 10) the world's model state
-    body_rate: wp.array(dtype=wp.vec3),
+    x: wp.array2d(dtype=float),  # (E, nx) the robot's observed state
     # Data out:
-    out: wp.array2d(dtype=float),  # (E, 10) or (E, 13) with the body rates appended
+    out: wp.array2d(dtype=float),  # (E, n) a model's state
 ):
     e, c = wp.tid()
-    if c < x.shape[1]:
-        out[e, c] = x[e, c]
-    else:
-        out[e, c] = body_rate[e][c - x.shape[1]]
+    out[e, c] = x[e, columns[c]]

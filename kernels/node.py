@@ -1,14 +1,15 @@
 """Warp inference of a trained State Net fused with its integrator and, for MPPI, with the rollout
 over the horizon and the cost. A block of ``threads`` threads owns ``rows`` samples: the layers are
 tile matmuls (weights (out, in) x activations (in, rows)) that all the block's threads share, and
-thread ``lane < rows`` runs sample ``lane``'s scalar work (normalisation, integrator, quaternion
+thread ``lane < rows`` runs sample ``lane``'s scalar work (normalisation, integrator, unit-block
 renormalisation, cost), writing its inputs into the shared input tile (tile_scatter_masked) and
 reading its outputs back (tile_extract). Lanes >= rows repeat the last sample's scalar work and
 only help with the matmuls, so ``threads`` can exceed ``rows``: the matmul work per sample is large
 (3 x 128: ~75 k FLOP per evaluation), the scalar work small.
 
-The kernel is built per architecture (layer widths, activation, integrator, state layout) and tile
-layout (``TileLayout``) by ``node_rollout_kernel``; widths become compile-time tile shapes through
+The kernel is built per architecture (layer widths, activation, integrator, the state's unit blocks),
+tile layout (``TileLayout``) and robot stage cost (a ``wp.func`` closed over, see wpcanode.robot.StageCost)
+by ``node_rollout_kernel``; widths become compile-time tile shapes through
 closure constants. Hidden layers of one width run in a runtime loop over views of one stacked
 weight tile, so their activation tiles exist once (Warp reserves shared memory for every tile
 expression in the code, not per execution). ``preload``: all weights loaded into tiles once per
@@ -26,7 +27,7 @@ from typing import NamedTuple
 
 import warp as wp
 
-from .costs import stage_cost
+from .costs import action_cost, terminal_scale
 
 RK_STAGES = {"euler": ((0.0,), (1.0,)), "midpoint": ((0.0, 0.5), (0.0, 1.0)),
              "rk4": ((0.0, 0.5, 0.5, 1.0), (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0))}
@@ -62,15 +63,17 @@ CPU_LAYOUT = TileLayout(1, 1, True)  # Warp runs one lane per block on the CPU d
 
 
 def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int, nz: int, kind: str, integrator: str,
-                        quaternion: tuple[int, int] | None, position: tuple[int, int] | None, layout: TileLayout, with_cost: bool):
+                        unit_blocks: tuple[tuple[int, int], ...], layout: TileLayout, state_cost=None):
     """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net;
-    with_cost adds the MPPI cost (it needs the position, velocity (after it) and quaternion blocks)."""
+    unit_blocks: up to two [start, stop) ranges of the state renormalised after every step (quaternion,
+    heading); state_cost: a robot's wp.func state_cost(x, reference, e, h, weights, obstacles) (adds
+    the MPPI cost with the generic action and terminal terms), or None for the bare model step."""
     rows, threads, preload = layout
     if not 1 <= rows <= threads:
         raise ValueError(f"tile layout {layout}: expected 1 <= rows <= threads")
     n_in, n_layers = dims[0], len(dims) - 1
     n_state_in = n_in - nu - nz
-    offsets = [sum(dims[1 : l + 1]) for l in range(n_layers)]
+    offsets = [sum(dims[1 : layer + 1]) for layer in range(n_layers)]
     width = dims[1]
     # Layers 1 .. n_layers - 2 map width -> width when every hidden layer has one width: they run in
     # a runtime loop over one stacked tile; otherwise every layer is its own unrolled tile expression.
@@ -80,11 +83,11 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
     c, b = RK_STAGES[integrator] if kind == "node" else ((0.0,), (1.0,))
     n_stages = len(c)
     act = ACTIVATIONS[activation]
-    qa, qb = quaternion if quaternion else (0, 0)
-    pa = position[0] if position else 0
+    if len(unit_blocks) > 2:
+        raise ValueError(f"unit_blocks {unit_blocks}: expected at most two (quaternion, heading)")
+    (ua, ub), (va, vb) = (tuple(unit_blocks) + ((0, 0), (0, 0)))[:2]
+    with_cost = state_cost is not None
     last = n_layers - 1
-    if with_cost and not (quaternion and position):
-        raise ValueError("the MPPI cost needs position and quaternion blocks in the state layout")
     vec_x = wp.types.vector(length=nx, dtype=float)
     vec_u = wp.types.vector(length=nu, dtype=float)
 
@@ -103,7 +106,7 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
         u_low: wp.array(dtype=float),
         u_high: wp.array(dtype=float),
         u_ref: wp.array(dtype=float),  # the action the magnitude term pulls towards (e.g. hover)
-        cost_weights: wp.array(dtype=float),
+        cost_weights: wp.array(dtype=float),  # kernels/costs.py row
         obstacles: wp.array2d(dtype=float),
         samples: int,  # K per environment
         n: int,  # E K
@@ -113,7 +116,7 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
         nominal: wp.array3d(dtype=float),  # (E, H, nu)
         last_action: wp.array2d(dtype=float),  # (E, nu): the action applied before, for the rate term
         noise: wp.array4d(dtype=float),  # (E, K, H, nu)
-        reference: wp.array3d(dtype=float),  # (E, H, costs.REFERENCE_WIDTH), with_cost only
+        reference: wp.array3d(dtype=float),  # (E, H, the cost's reference width), with_cost only
         # Data out:
         x_out: wp.array2d(dtype=float),  # (E K, nx): the final state
         cost_out: wp.array(dtype=float),  # (E K,), with_cost only
@@ -158,26 +161,26 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
                 for j in range(wp.static(n_state_in)):
                     m = state_index[j]
                     wp.tile_scatter_masked(inp_t, j, col, (xs[m] - norm[0, m]) / norm[1, m], owner)
-                for l in range(wp.static(n_layers)):  # unrolled; the width -> width layers in a runtime loop
-                    if wp.static(l in unrolled):
-                        if wp.static(preload and looped and l == 0):
+                for layer in range(wp.static(n_layers)):  # unrolled; the width -> width layers in a runtime loop
+                    if wp.static(layer in unrolled):
+                        if wp.static(preload and looped and layer == 0):
                             w = w_first
                         elif wp.static(preload and looped):
                             w = w_last
                         elif wp.static(preload):
-                            w = wp.tile_view(w_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), wp.static(dims[l])))
+                            w = wp.tile_view(w_all, offset=(wp.static(offsets[layer]), 0), shape=(wp.static(dims[layer + 1]), wp.static(dims[layer])))
                         if wp.static(preload):
-                            bias = wp.tile_view(b_all, offset=(wp.static(offsets[l]), 0), shape=(wp.static(dims[l + 1]), 1))
+                            bias = wp.tile_view(b_all, offset=(wp.static(offsets[layer]), 0), shape=(wp.static(dims[layer + 1]), 1))
                         else:
-                            w = wp.tile_load(weights, shape=(wp.static(dims[l + 1]), wp.static(dims[l])), offset=(wp.static(offsets[l]), 0))
-                            bias = wp.tile_load(biases, shape=(wp.static(dims[l + 1]), 1), offset=(wp.static(offsets[l]), 0))
-                        if wp.static(l == 0):
+                            w = wp.tile_load(weights, shape=(wp.static(dims[layer + 1]), wp.static(dims[layer])), offset=(wp.static(offsets[layer]), 0))
+                            bias = wp.tile_load(biases, shape=(wp.static(dims[layer + 1]), 1), offset=(wp.static(offsets[layer]), 0))
+                        if wp.static(layer == 0):
                             a = wp.tile_matmul(w, inp_t) + wp.tile_broadcast(bias, shape=(wp.static(dims[1]), wp.static(rows)))
                         else:
-                            a = wp.tile_matmul(w, a) + wp.tile_broadcast(bias, shape=(wp.static(dims[l + 1]), wp.static(rows)))
-                        if wp.static(l < n_layers - 1):
+                            a = wp.tile_matmul(w, a) + wp.tile_broadcast(bias, shape=(wp.static(dims[layer + 1]), wp.static(rows)))
+                        if wp.static(layer < n_layers - 1):
                             a = wp.tile_map(act, a)
-                    elif wp.static(l == 1):
+                    elif wp.static(layer == 1):
                         for hid in range(n_mid):
                             row = wp.static(offsets[1]) + hid * wp.static(width)
                             if wp.static(preload):  # (own names: a loop-carried name must keep one tile type)
@@ -191,18 +194,24 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
                     k_prev[j] = norm[4, j] + norm[5, j] * wp.tile_extract(a, j, col)
                 acc = acc + rk[1, s] * k_prev
             x = x + dt * acc
-            if wp.static(qb > qa):
+            if wp.static(ub > ua):
                 qn = float(0.0)
-                for j in range(qa, qb):
+                for j in range(ua, ub):
                     qn += x[j] * x[j]
                 qn = wp.sqrt(wp.max(qn, 1.0e-24))
-                for j in range(qa, qb):
+                for j in range(ua, ub):
                     x[j] = x[j] / qn
+            if wp.static(vb > va):
+                hn = float(0.0)
+                for j in range(va, vb):
+                    hn += x[j] * x[j]
+                hn = wp.sqrt(wp.max(hn, 1.0e-24))
+                for j in range(va, vb):
+                    x[j] = x[j] / hn
             if wp.static(with_cost):
-                p = wp.vec3(x[pa], x[pa + 1], x[pa + 2])
-                v = wp.vec3(x[pa + 3], x[pa + 4], x[pa + 5])
-                q = wp.quat(x[qa], x[qa + 1], x[qa + 2], x[qa + 3])
-                total += stage_cost(p, v, q, u, u_prev, nu, reference, e, h, horizon, cost_weights, obstacles, u_ref, u_low, u_high)
+                c = state_cost(x, reference, e, h, cost_weights, obstacles)
+                c += action_cost(u, u_prev, nu, cost_weights, u_ref, u_low, u_high)
+                total += terminal_scale(c, h, horizon, cost_weights)
             u_prev = u
         if owner and blk * wp.static(rows) + lane < n:
             for j in range(nx):

@@ -4,12 +4,13 @@ whose Warp has no CPU compiler."""
 
 import os
 
-import numpy as np
 import pytest
 import warp as wp
 
+from wpcanode.core.warp_init import init_warp
+
 wp.config.log_level = wp.LOG_WARNING
-wp.init()
+init_warp()
 
 DEVICES = os.environ.get("WPCANODE_TEST_DEVICES", "").split(",") if os.environ.get("WPCANODE_TEST_DEVICES") else (
     ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
@@ -22,15 +23,13 @@ def device(request):
 
 @pytest.fixture(scope="session")
 def scene():
-    from wpcanode.scene import load_scene
+    from wpcanode.robots.quadrotor.scene import load_scene
 
     return load_scene()
 
 
-def hover_rows(n: int, positions=None) -> np.ndarray:
-    """(n, 10) states at rest, level, at ``positions`` (default the origin)."""
-    x = np.zeros((n, 10), np.float32)
-    if positions is not None:
-        x[:, :3] = positions
-    x[:, 9] = 1.0
-    return x
+def hover_rows(n: int, positions=None):
+    """(n, 13) quadrotor states at rest, level, at ``positions`` (default the origin)."""
+    from wpcanode.robots.quadrotor.env import rest_states
+
+    return rest_states(n, positions)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from wpcanode.cli import main
-from wpcanode.config import ConfigError
+from wpcanode.core.config import ConfigError
 
 EVAL_KEYS = {"scene", "task", "wind", "controller", "episodes", "rmse_mean_m", "rmse_std_m", "rmse_episode_m"}
 
@@ -114,7 +114,7 @@ def test_bench_mppi_cpu(tmp_path):
     (["eval", "--seeds", "0", "--json", "x.json"], "--seeds 0: expected an integer >= 1"),
     (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
     (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
-    (["render", "--task", "goal"], "render: expected --usd OUT.usda and/or --png OUT.png"),
+    (["render", "--task", "goal"], "render: expected --usd OUT.usda, --png OUT.png and/or --gif OUT.gif"),
     (["bench", "mppi", "--cases", "1x0x40", "--json", "x.json"], "--cases '1x0x40': expected comma-separated ExKxH triples"),
     (["bench", "mppi", "--variants", "32:fast", "--json", "x.json"], "--variants '32:fast': expected ROWS:THREADS:preload or ROWS:THREADS:per_layer"),
 ])
@@ -139,8 +139,8 @@ def small_overrides() -> list[str]:
 def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
     """One short closed loop with a (briefly) trained checkpoint: Phase 1 plans with the privileged
     latent, Phase 2 with the adaptive module over the device-side history. Runs, not performance."""
-    from wpcanode.dataset import collect
-    from wpcanode.train_job import run_training
+    from wpcanode.learning.dataset import collect
+    from wpcanode.learning.train_job import run_training
 
     root = tmp_path_factory.mktemp(f"learned{phase}")
     collect(scene, root / "d", worlds=64, trajectories=64, device="cpu", progress=False)
@@ -156,7 +156,7 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
     assert r["controller"] == "mppi" and r["model"].endswith(f"p{phase}") and r["episodes"] == 8
     # the learned controller is Warp launches only: its control step captures and replays the same
     from wpcanode.evaluate import evaluate
-    from wpcanode.scene import load_scene
+    from wpcanode.robots.quadrotor.scene import load_scene
 
     small = load_scene(overrides=small_overrides())
     runs = [evaluate(small, "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=c)[0] for c in (False, True)]
@@ -168,7 +168,7 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
     with pytest.raises(ConfigError, match="--graph: this controller's rollouts run in torch"):
         evaluate(load_scene(overrides=small_overrides()[:-1]), "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=True)
     # online fine-tuning in the loop: every live transition recorded, updates made, the rollouts refreshed
-    from wpcanode.online import OnlineConfig
+    from wpcanode.learning.online import OnlineConfig
 
     for rollouts in ("warp", "torch"):
         sc = load_scene(overrides=[*small_overrides()[:-1], f"mppi.rollouts={rollouts}"])
@@ -200,7 +200,7 @@ def test_captured_control_step_matches_eager(controller, scene, device):
     """The whole control step (reference, controller, world step, metrics) replayed as one graph
     gives the same episodes as stepping eagerly."""
     from wpcanode.evaluate import evaluate
-    from wpcanode.scene import load_scene
+    from wpcanode.robots.quadrotor.scene import load_scene
 
     small = load_scene(overrides=["mppi.num_samples=16", "mppi.horizon=6", "task.duration=0.4", "task.final_window=0.2"])
     eager, _ = evaluate(small, "circle", "fan", controller, device=device, capture=False)

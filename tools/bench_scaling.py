@@ -7,7 +7,7 @@ between barriers:
   sim    the Warp quadrotor world (graph-captured on CUDA), --worlds per process: env-steps/s
   mppi   one MPPI iteration of the fused NODE planner (3 x 128 State Net), --envs per process
          (K = --samples, H = --horizon): env-steps/s
-  train  data-parallel Phase 1 steps (DistributedDataParallel, wpcanode.training), --batch windows of
+  train  data-parallel Phase 1 steps (DistributedDataParallel, wpcanode.learning.training), --batch windows of
          --train-horizon steps per process: transition-steps/s
 
 Weak scaling (fixed work per process), the way data-parallel jobs grow; speed-up(N) = aggregate
@@ -38,16 +38,15 @@ def worker(args) -> None:
     import warp as wp
 
     from wpcanode.bench import _bench_model, bench_mppi_warp, bench_warp
-    from wpcanode.distributed import placement, shutdown
-    from wpcanode.fileio import write_json
-    from wpcanode.mppi import MPPIConfig
-    from wpcanode.scene import load_scene
-    from wpcanode.training import PhaseConfig, Trajectories, train_phase1
+    from wpcanode.core.distributed import placement, shutdown
+    from wpcanode.core.fileio import write_json
+    from wpcanode.learning.training import PhaseConfig, Trajectories, train_phase1
+    from wpcanode.robot import get_robot
 
     wp.config.log_level = wp.LOG_WARNING
     device, here = placement(args.device if args.device == "cpu" else "cuda")
-    wp.init()
-    scene = load_scene()
+    robot = get_robot(args.robot)
+    scene = robot.load_scene()
     d = wp.get_device(device)
     out: dict = {"processes": here.world}
 
@@ -61,10 +60,10 @@ def worker(args) -> None:
         per_rank = here.gather(work / seconds)
         out[name] = {"aggregate_per_s": sum(per_rank), "per_process_per_s": per_rank, "wall_s": wall}
 
-    timed("sim", lambda: bench_warp(scene, args.worlds, d, args.min_time, d.is_cuda)["seconds_per_control_step"], args.worlds)
-    model = _bench_model((128, 128, 128), "euler", d)
-    config = replace(MPPIConfig(), num_samples=args.samples, horizon=args.horizon)
-    timed("mppi", lambda: bench_mppi_warp(scene, model, config, args.envs, d, args.min_time, d.is_cuda), args.envs)
+    timed("sim", lambda: bench_warp(robot, scene, args.worlds, d, args.min_time, d.is_cuda)["seconds_per_control_step"], args.worlds)
+    model = _bench_model(robot, (128, 128, 128), "euler", d, scene.dt)
+    config = replace(scene.mppi, num_samples=args.samples, horizon=args.horizon)
+    timed("mppi", lambda: bench_mppi_warp(robot, scene, model, config, args.envs, d, args.min_time, d.is_cuda), args.envs)
 
     g = torch.Generator().manual_seed(0)
     n, s = 512, 60
@@ -101,6 +100,7 @@ def machine(device: str) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default=None, help="which robot (default: the first registered)")
     p.add_argument("--device", default="cuda", choices=["cuda", "cpu"])
     p.add_argument("--procs", default=None, help="comma-separated process counts (default: 1, 2, 4, 8 up to the GPU count)")
     p.add_argument("--json", required=False)
@@ -142,7 +142,7 @@ def main() -> None:
         for k in ("sim", "mppi", "train"):
             row[k]["speedup"] = row[k]["aggregate_per_s"] / base[k]["aggregate_per_s"]
             row[k]["efficiency"] = row[k]["speedup"] * base["processes"] / row["processes"]
-    from wpcanode.fileio import write_json
+    from wpcanode.core.fileio import write_json
 
     write_json(args.json, {
         "benchmark": "scaling", "device": args.device, "machine": machine(args.device), "scaling": "weak (fixed work per process)",

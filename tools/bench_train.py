@@ -20,12 +20,12 @@ import time
 import torch
 import warp as wp
 
-from wpcanode.dataset import collect, load_dataset
-from wpcanode.fileio import write_json
-from wpcanode.models import ContextDynamics, state_error
-from wpcanode.scene import load_scene
-from wpcanode.train_job import layout_from_manifest, load_train_config
-from wpcanode.training import sample_windows, split_by_trajectory, trajectories_from
+from wpcanode.core.fileio import write_json
+from wpcanode.learning.dataset import collect, load_dataset
+from wpcanode.learning.models import ContextDynamics, state_error
+from wpcanode.learning.train_job import load_train_config, model_layout
+from wpcanode.learning.training import sample_windows, split_by_trajectory, trajectories_from
+from wpcanode.robot import get_robot
 
 
 def main() -> None:
@@ -46,12 +46,14 @@ def main() -> None:
     warp_dev = "cpu" if dev.type == "cpu" else f"cuda:{dev.index or 0}"
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        collect(load_scene(), f"{tmp}/d", worlds=min(args.trajectories, 65536), trajectories=args.trajectories, device=warp_dev, progress=False)
+        robot = get_robot("quadrotor")
+        collect(robot.load_scene(), f"{tmp}/d", worlds=min(args.trajectories, 65536), trajectories=args.trajectories, device=warp_dev, progress=False)
         collect_s = time.perf_counter() - t0
         data = load_dataset(f"{tmp}/d")
-    traj = trajectories_from(data).to(dev)
-    cfg = load_train_config(args.config)
-    model = ContextDynamics(cfg.model, layout_from_manifest(data.manifest), data.dt).to(dev)
+    cfg = load_train_config(robot, args.config)
+    layout = model_layout(robot, cfg.model)
+    traj = trajectories_from(data, layout.columns_in(robot.layout)).to(dev)
+    model = ContextDynamics(cfg.model, layout, data.dt).to(dev)
     s = traj.steps
     model.fit_normalisation(traj.X[:, :s].reshape(-1, model.nx), traj.U.reshape(-1, model.nu), traj.E.reshape(-1, model.ne), traj.X[:, 1:].reshape(-1, model.nx))
     opt = torch.optim.AdamW(list(model.state_net.parameters()) + list(model.encoder.parameters()), lr=1e-3)
@@ -77,7 +79,7 @@ def main() -> None:
         sec = (time.perf_counter() - t0) / args.steps
         rows.append({"batch": batch, "horizon": horizon, "seconds_per_step": sec, "transition_steps_per_s": batch * horizon / sec})
         print(f"batch {batch:6d} H {horizon:3d}: {1e3 * sec:8.2f} ms/step, {batch * horizon / sec:.3e} transition-steps/s", flush=True)
-    tta = time_to_accuracy(args, cfg, data, traj, dev, sync) if args.tta_target is not None else None
+    tta = time_to_accuracy(args, cfg, layout, data, traj, dev, sync) if args.tta_target is not None else None
     report = {
         "benchmark": "train-phase1-throughput",
         "time_to_accuracy": tta,
@@ -87,7 +89,7 @@ def main() -> None:
         "model": {"hidden": list(cfg.model.hidden), "activation": cfg.model.activation, "integrator": cfg.model.integrator, "kind": cfg.model.kind},
         "transitions": len(data),
         "collect_seconds": collect_s,
-        "implementation": "torch eager, AdamW, autoregressive rollout loss (wpcanode.training)",
+        "implementation": "torch eager, AdamW, autoregressive rollout loss (wpcanode.learning.training)",
         "results": rows,
         "torch_version": torch.__version__,
         "torch_threads": torch.get_num_threads(),
@@ -96,11 +98,11 @@ def main() -> None:
     print(f"wrote {args.json}")
 
 
-def time_to_accuracy(args, cfg, data, traj, dev, sync) -> dict:
+def time_to_accuracy(args, cfg, layout, data, traj, dev, sync) -> dict:
     """Train a fresh model at a fixed horizon until the validation loss reaches the target."""
     torch.manual_seed(cfg.phase1.seed)
     train, val = split_by_trajectory(traj, cfg.phase1.val_fraction, cfg.phase1.seed)
-    model = ContextDynamics(cfg.model, layout_from_manifest(data.manifest), data.dt).to(dev)
+    model = ContextDynamics(cfg.model, layout, data.dt).to(dev)
     s, h = train.steps, args.tta_horizon
     model.fit_normalisation(train.X[:, :s].reshape(-1, model.nx), train.U.reshape(-1, model.nu), train.E.reshape(-1, model.ne),
                             train.X[:, 1:].reshape(-1, model.nx))

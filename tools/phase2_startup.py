@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
 """Phase 2 in the loop, episode by episode: where does the adaptive module lose against Phase 1?
-Runs a Phase 2 checkpoint's MPPI planner (wpcanode.controllers.LearnedMPPI) over the experiment's
+Runs a Phase 2 checkpoint's MPPI planner (wpcanode.planning.controllers.LearnedMPPI) over the experiment's
 8 vertex starts per condition, with the latent z~ = h(history) from the first step, or with the
 privileged z = g(e_k) for the first --privileged-steps steps (the history fills meanwhile) and z~
 after; logs the latent error |z~ - g(e_k)|^2 per episode and the final-1-s RMSE per episode. JSON out.
 
-    python tools/phase2_startup.py --model scenes/models/quadrotor/phase2 --privileged-steps 0,60 --json out.json
+    python tools/phase2_startup.py --model scenes/quadrotor/models/phase2 --privileged-steps 0,60 --json out.json
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ import argparse
 import numpy as np
 import torch
 import warp as wp
+from wpcanode.kernels.status import FAILED
 
-from wpcanode.controllers import LearnedMPPI
-from wpcanode.fileio import write_json
-from wpcanode.kernels import quadrotor as qk
-from wpcanode.quadrotor import QuadrotorEnv
-from wpcanode.scene import load_scene
-from wpcanode.tasks import Task
+from wpcanode.core.fileio import write_json
+from wpcanode.planning.controllers import LearnedMPPI
+from wpcanode.robots.quadrotor.env import QuadrotorEnv
+from wpcanode.robots.quadrotor.scene import load_scene
+from wpcanode.robots.quadrotor.tasks import Task
 
 CONDITIONS = [("sinusoid", "goal"), ("sinusoid", "circle"), ("fan", "goal"), ("fan", "circle")]
 
@@ -46,19 +46,17 @@ def episode_set(scene, model: str, wind: str, task_name: str, privileged_steps: 
         return z
 
     ctrl.adaptive.adapt = latent
-    x0 = np.zeros((8, qk.STATE_WIDTH), np.float32)
-    x0[:, :3] = task.initial_positions(1)
-    x0[:, 9] = 1.0
+    x0 = task.episode_starts(1)
     env.reset(0, initial_state=x0)
     task.reset()
     ctrl.reset()
     for _ in range(env.max_steps):
         task.write_reference(env.step_count)
         env.step(ctrl())
-        task.accumulate(env.x, env.step_count)
+        task.accumulate(env)
     final, _ = task.rmse()
     err = np.array(latent_sq)  # (steps, 8)
-    failed = (env.status.numpy() & (int(qk.STATUS_OUT_OF_BOUNDS) | int(qk.STATUS_NONFINITE_STATE))) != 0
+    failed = (env.status.numpy() & FAILED) != 0
     return {"rmse_final_m": final.tolist(), "failed": failed.tolist(), "rmse_mean_m": float(np.nanmean(final)),
             "latent_mse_first_50": err[:50].mean(0).tolist(), "latent_mse_after_50": err[50:].mean(0).tolist(),
             "starts": x0[:, :3].tolist()}

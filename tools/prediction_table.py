@@ -20,12 +20,12 @@ from pathlib import Path
 import torch
 import warp as wp
 
-from wpcanode.checkpoint import load_checkpoint
-from wpcanode.dataset import collect, load_dataset
-from wpcanode.fileio import write_json
-from wpcanode.scene import load_scene
-from wpcanode.train_job import load_train_config, run_training
-from wpcanode.training import open_loop_errors, trajectories_from
+from wpcanode.core.fileio import write_json
+from wpcanode.learning.checkpoint import load_checkpoint
+from wpcanode.learning.dataset import collect, load_dataset
+from wpcanode.learning.train_job import load_train_config, model_layout, run_training
+from wpcanode.learning.training import open_loop_errors, trajectories_from
+from wpcanode.robot import get_robot
 
 TEST_WINDS = ["train", "constant:2.0", "sinusoid", "fan"]
 ROWS = [("Ours (Phase 1)", "node", 1, "privileged"), ("Ours (Phase 2)", "node", 2, "adaptive"), ("Fixed NODE", "node", 1, "fixed"),
@@ -49,19 +49,21 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=False)
     warp_dev = "cpu" if args.device == "cpu" else args.device
-    scene = load_scene()
-    cfg = load_train_config(args.config, args.set)
+    robot = get_robot("quadrotor")
+    scene = robot.load_scene()
+    cfg = load_train_config(robot, args.config, args.set)
+    columns = model_layout(robot, cfg.model).columns_in(robot.layout)
     start, final = cfg.model.history, cfg.phase1.final_horizon
     # On-policy data alternate goal and circle rounds of ``worlds`` trajectories: at least two rounds.
     worlds = min(args.train_trajectories if args.policy == "random" else max(args.train_trajectories // 2, 1), 65536)
     collect(scene, out / "data-train", worlds=worlds, trajectories=args.train_trajectories,
-            steps=args.train_steps, wind="train", seed=args.seed, device=warp_dev, progress=False, policy=args.policy, epsilon=args.epsilon)
+            steps=args.train_steps, context="train", seed=args.seed, device=warp_dev, progress=False, policy=args.policy, epsilon=args.epsilon)
     tests = {}
     for i, wind in enumerate(TEST_WINDS):
         d = out / f"data-test-{wind.replace(':', '_')}"
-        collect(scene, d, worlds=min(args.test_trajectories, 65536), trajectories=args.test_trajectories, steps=start + 50, wind=wind,
+        collect(scene, d, worlds=min(args.test_trajectories, 65536), trajectories=args.test_trajectories, steps=start + 50, context=wind,
                 seed=10_000 + args.seed + i, device=warp_dev, progress=False)
-        tests[wind] = trajectories_from(load_dataset(d), cfg.model.body_rates).to(args.device)
+        tests[wind] = trajectories_from(load_dataset(d), columns).to(args.device)
     results, seconds = {wind: {} for wind in TEST_WINDS}, {}
     for kind in ("node", "mlp"):  # each kind's rows are written as soon as it is trained
         # The paper's MLP ablation: discrete-time, trained over a fixed horizon (no curriculum).

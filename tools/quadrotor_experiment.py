@@ -19,9 +19,9 @@ from pathlib import Path
 
 import warp as wp
 
+from wpcanode.core.fileio import write_json
 from wpcanode.evaluate import evaluate
-from wpcanode.fileio import write_json
-from wpcanode.scene import load_scene
+from wpcanode.robots.quadrotor.scene import load_scene
 
 ROWS = [("Ours (Phase 1)", "mppi", "node-phase1"), ("Ours (Phase 2)", "mppi", "node-phase2"), ("Fixed NODE", "mppi-fixed", "node-phase1"),
         ("MLP (Phase 1)", "mppi", "mlp-phase1"), ("MLP (Phase 2)", "mppi", "mlp-phase2"), ("Oracle MPPI", "mppi-oracle", None),

@@ -1,7 +1,7 @@
-"""Benchmarks with a baseline measured in the same run on the same device: ``bench_sim`` (physics
-substeps and control steps per second against the number of worlds, plain torch step as the
-baseline) and ``bench_mppi`` (one MPPI iteration with a NODE State Net: Warp planner against plain
-torch, torch with CUDA graphs and pytorch_mppi)."""
+"""Benchmarks of any robot with a baseline measured in the same run on the same device: ``bench_sim``
+(physics substeps and control steps per second against the number of worlds, the robot's plain
+torch step as the baseline) and ``bench_mppi`` (one MPPI iteration with a NODE State Net on the
+robot's layout and cost: Warp planner against plain torch, torch with CUDA graphs and pytorch_mppi)."""
 
 from __future__ import annotations
 
@@ -15,13 +15,12 @@ import warp as wp
 
 from . import __version__
 from .kernels import node as nk
-from .models import ContextDynamics, ModelConfig
-from .mppi import MPPI, MPPIConfig, mppi_step_torch
-from .quadrotor import ACTION_NAMES, PRIVILEGED_NAMES, STATE_NAMES, QuadrotorEnv
-from .scene import QuadrotorScene
-from .torch_reference import TorchQuadrotor
-from .train_job import layout_from_names
-from .warp_dynamics import WarpStateNet
+from .learning.models import ContextDynamics, ModelConfig
+from .planning.mppi import MPPI, MPPIConfig, mppi_step_torch
+from .planning.warp_dynamics import WarpStateNet
+from .robot import Robot
+
+__all__ = ["bench_mppi", "bench_sim", "device_name"]
 
 
 def device_name(device) -> str:
@@ -50,12 +49,10 @@ def _time_loop(step, sync, min_time: float, min_reps: int) -> tuple[float, int]:
                 return elapsed / reps, reps
 
 
-def bench_warp(scene: QuadrotorScene, worlds: int, device, min_time: float, graph: bool) -> dict:
-    env = QuadrotorEnv(scene, worlds, wind="none", device=device, max_steps=2**30)
-    x0 = np.zeros((worlds, 10), np.float32)
-    x0[:, 9] = 1.0
-    env.reset(0, initial_state=x0)
-    command = wp.array(env.hover_command(), dtype=float, device=env.device)
+def bench_warp(robot: Robot, scene, worlds: int, device, min_time: float, graph: bool) -> dict:
+    env = robot.make_env(scene, worlds, device=device, max_steps=2**30)
+    env.reset(0, initial_state=robot.bench_state(scene, worlds))
+    command = wp.array(np.tile(np.asarray(robot.nominal_action(scene), np.float32), (worlds, 1)), dtype=float, device=env.device)
     if graph:
         g = env.capture_step(command)
         step = lambda: wp.capture_launch(g)  # noqa: E731
@@ -65,41 +62,29 @@ def bench_warp(scene: QuadrotorScene, worlds: int, device, min_time: float, grap
     return {"seconds_per_control_step": seconds, "reps": reps}
 
 
-def bench_torch(scene: QuadrotorScene, worlds: int, device, min_time: float) -> dict:
-    d = wp.get_device(device)
-    dev = torch.device(f"cuda:{d.ordinal}" if d.is_cuda else "cpu")
-    sim = TorchQuadrotor(scene.vehicle, scene.simulation.dt, scene.simulation.substeps, device=dev)
-    x = torch.zeros(worlds, 10, device=dev)
-    x[:, 9] = 1.0
-    hover_speed = scene.vehicle.motor_speed(scene.vehicle.hover_thrust)
-    state = [x, torch.zeros(worlds, 3, device=dev), torch.full((worlds, 4), hover_speed, device=dev), torch.zeros(worlds, 3, device=dev)]
-    cmd = torch.zeros(worlds, 4, device=dev)
-    cmd[:, 0] = scene.vehicle.hover_thrust
-    wind = torch.zeros(worlds, 3, device=dev)
-
-    def step():
-        state[:] = sim.step(*state, cmd, wind)
-
+def bench_torch(robot: Robot, scene, worlds: int, device, min_time: float) -> dict:
+    dev = _torch_device(device)
+    step = robot.torch_step(scene, worlds, dev)
     sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
     with torch.no_grad():
         seconds, reps = _time_loop(step, sync, min_time, 3)
     return {"seconds_per_control_step": seconds, "reps": reps}
 
 
-def bench_sim(scene: QuadrotorScene, device, worlds: list[int], torch_max_worlds: int, min_time: float = 1.0, log=print) -> dict:
+def bench_sim(robot: Robot, scene, device, worlds: list[int], torch_max_worlds: int, min_time: float = 1.0, log=print) -> dict:
     """Time the Warp world (eager, and graph-captured on CUDA) and the torch baseline for each E."""
     d = wp.get_device(device)
-    sub = scene.simulation.substeps
+    sub = robot.substeps(scene)
     rows = []
     for e in worlds:
         row = {"worlds": e}
         for mode, graph in (("warp_eager", False), ("warp_graph", True)) if d.is_cuda else (("warp_eager", False),):
-            r = bench_warp(scene, e, d, min_time, graph)
+            r = bench_warp(robot, scene, e, d, min_time, graph)
             row[f"{mode}_control_steps_per_s"] = e / r["seconds_per_control_step"]
             row[f"{mode}_substeps_per_s"] = e * sub / r["seconds_per_control_step"]
             row[f"{mode}_ms_per_step"] = 1e3 * r["seconds_per_control_step"]
         if e <= torch_max_worlds:
-            r = bench_torch(scene, e, d, min_time)
+            r = bench_torch(robot, scene, e, d, min_time)
             row["torch_control_steps_per_s"] = e / r["seconds_per_control_step"]
             row["torch_substeps_per_s"] = e * sub / r["seconds_per_control_step"]
             row["torch_ms_per_step"] = 1e3 * r["seconds_per_control_step"]
@@ -109,14 +94,15 @@ def bench_sim(scene: QuadrotorScene, device, worlds: list[int], torch_max_worlds
         log(format_row(row))
     return {
         "benchmark": "sim",
+        "robot": robot.name,
         "device": str(d),
         "device_name": device_name(d),
         "scene": scene.name,
-        "vehicle": scene.vehicle.name,
+        **robot.describe(scene),
         "substeps_per_control_step": sub,
-        "dt_s": scene.simulation.dt,
-        "wind": "none (hovering worlds: no world terminates while timed)",
-        "baseline": "wpcanode.torch_reference.TorchQuadrotor (plain torch, eager), same device",
+        "dt_s": scene.dt,
+        "context": "the robot's default (no disturbance): no world terminates while timed",
+        "baseline": f"the {robot.name}'s plain torch step (Robot.torch_step), eager, same device",
         "results": rows,
         "warp_version": wp.__version__,
         "torch_version": torch.__version__,
@@ -133,27 +119,29 @@ def _torch_device(device) -> torch.device:
     return torch.device(f"cuda:{d.ordinal}" if d.is_cuda else "cpu")
 
 
-def _bench_model(hidden: tuple[int, ...], integrator: str, device) -> ContextDynamics:
-    """A State Net of the benchmark's architecture on the quadrotor's [p, v, q] layout (seeded
-    initial weights: the timing does not depend on training)."""
+def _bench_model(robot: Robot, hidden: tuple[int, ...], integrator: str, device, dt: float) -> ContextDynamics:
+    """A State Net of the benchmark's architecture on the robot's model layout (seeded initial
+    weights: the timing does not depend on training)."""
     torch.manual_seed(0)
-    layout = layout_from_names(STATE_NAMES, ACTION_NAMES, PRIVILEGED_NAMES)
-    return ContextDynamics(ModelConfig(hidden=hidden, integrator=integrator), layout, dt=0.02).to(_torch_device(device)).eval()
+    layout = robot.layout.select(robot.model_blocks)
+    return ContextDynamics(ModelConfig(hidden=hidden, integrator=integrator), layout, dt=dt).to(_torch_device(device)).eval()
 
 
-def _hover_problem(scene: QuadrotorScene, model: ContextDynamics, e: int):
-    """Hover at the origin: states (E, nx), latents (E, nz), reference (E, H, 10) rows, bounds."""
-    v = scene.vehicle
-    x = np.zeros((e, model.nx), np.float32)
-    x[:, 9] = 1.0
-    return x, np.zeros((e, model.nz), np.float32), list(v.action_low), list(v.action_high), [v.hover_thrust, 0.0, 0.0, 0.0]
+def _problem(robot: Robot, scene, model: ContextDynamics, e: int, horizon: int, device):
+    """At rest at the robot's bench state, the robot's first task: states (E, nx), latents (E, nz),
+    reference (E, H, R), bounds, nominal action."""
+    x = robot.bench_state(scene, e)[:, model.layout.columns_in(robot.layout)]
+    task = robot.make_task(scene, robot.tasks[0], e, device)
+    cost = robot.stage_cost(model.layout)
+    ref = wp.zeros((e, horizon, cost.reference_width), dtype=float, device=device)
+    task.write_horizon_reference(wp.zeros(e, dtype=wp.int32, device=device), ref)
+    low, high = (np.asarray(b, np.float32).tolist() for b in robot.action_bounds(scene))
+    return x, np.zeros((e, model.nz), np.float32), ref.numpy(), low, high, np.asarray(robot.nominal_action(scene), np.float32).tolist(), cost
 
 
-def bench_mppi_warp(scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, layout=None) -> float:
-    x0, z0, low, high, hover = _hover_problem(scene, model, e)
-    planner = MPPI(WarpStateNet(model, device, layout), config, e, low, high, hover)
-    ref = np.zeros(planner.reference.shape, np.float32)
-    ref[..., 9] = 1.0
+def bench_mppi_warp(robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, layout=None) -> float:
+    x0, z0, ref, low, high, nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
+    planner = MPPI(WarpStateNet(model, device, layout), config, cost, e, low, high, nominal)
     planner.reference.assign(ref)
     x, z = wp.array(x0, dtype=float, device=device), wp.array(z0, dtype=float, device=device)
     if graph:
@@ -166,20 +154,18 @@ def bench_mppi_warp(scene, model, config: MPPIConfig, e: int, device, min_time: 
     return _time_loop(step, lambda: wp.synchronize_device(device), min_time, 3)[0]
 
 
-def bench_mppi_torch(scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool) -> float:
-    """The same MPPI step (wpcanode.mppi.mppi_step_torch) with torch's RNG, eager or in a CUDA graph."""
+def bench_mppi_torch(robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool) -> float:
+    """The same MPPI step (wpcanode.planning.mppi.mppi_step_torch) with torch's RNG, eager or in a CUDA graph."""
     dev = _torch_device(device)
-    x0, z0, low, high, hover = _hover_problem(scene, model, e)
+    x0, z0, ref0, low, high, u_nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
     k, h, nu = config.num_samples, config.horizon, model.nu
     t = lambda a: torch.tensor(np.asarray(a, np.float32), device=dev)  # noqa: E731
-    x, z, u_low, u_high, u_ref, sigma = t(x0), t(z0), t(low), t(high), t(hover), t(config.noise_sigma)
+    x, z, u_low, u_high, u_ref, sigma, ref = t(x0), t(z0), t(low), t(high), t(u_nominal), t(config.noise_sigma), t(ref0)
     nominal, last = u_ref.repeat(e, h, 1), u_ref.repeat(e, 1)
-    ref = torch.zeros(e, h, 10, device=dev)
-    ref[..., 9] = 1.0
 
     def step():
         noise = torch.randn(e, k, h, nu, device=dev) * sigma
-        action, next_nominal, _ = mppi_step_torch(model, config, x, z, nominal, last, noise, ref, u_low, u_high, u_ref)
+        action, next_nominal, _ = mppi_step_torch(model, config, cost.torch, x, z, nominal, last, noise, ref, u_low, u_high, u_ref)
         nominal.copy_(next_nominal)
         last.copy_(action)
 
@@ -199,21 +185,21 @@ def bench_mppi_torch(scene, model, config: MPPIConfig, e: int, device, min_time:
         return _time_loop(step, sync, min_time, 3)[0]
 
 
-def bench_pytorch_mppi(scene, model, config: MPPIConfig, e: int, device, min_time: float) -> float:
+def bench_pytorch_mppi(robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float) -> float:
     """pytorch_mppi (MPPI for E = 1, MPPI_Batched otherwise) with the same model as its dynamics and
-    the same position + attitude cost."""
+    the robot's state cost against the first step's reference."""
     import pytorch_mppi
 
     dev = _torch_device(device)
-    x0, z0, low, high, hover = _hover_problem(scene, model, e)
+    x0, z0, ref0, low, high, hover, cost = _problem(robot, scene, model, e, config.horizon, device)
     z = torch.tensor(z0[:1], device=dev)
-    target_q = torch.tensor([0.0, 0.0, 0.0, 1.0], device=dev)
+    ref_row = torch.tensor(ref0[0, 0], device=dev)
 
     def dynamics(s, a):
         return model.step(s, a, z.expand(s.shape[0], -1))
 
     def running_cost(s, a):
-        return config.w_position * (s[:, :3] ** 2).sum(1) + config.w_attitude * (1 - (s[:, 6:10] @ target_q) ** 2)
+        return cost.torch(s, ref_row.expand(s.shape[0], -1), config)
 
     common = dict(nx=model.nx, noise_sigma=torch.diag(torch.tensor(config.noise_sigma, device=dev) ** 2), num_samples=config.num_samples,
                   horizon=config.horizon, device=dev, lambda_=config.lambda_, u_min=torch.tensor(low, device=dev),
@@ -229,18 +215,18 @@ def bench_pytorch_mppi(scene, model, config: MPPIConfig, e: int, device, min_tim
         return _time_loop(lambda: ctrl.command(state), sync, min_time, 3)[0]
 
 
-def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]], hidden=(128, 128, 128), integrator: str = "euler",
+def bench_mppi(robot: Robot, scene, device, cases: list[tuple[int, int, int]], hidden=(128, 128, 128), integrator: str = "euler",
                min_time: float = 1.0, variants: list | None = None, baselines: bool = True, log=print) -> dict:
     """Per-step latency and NODE evaluations per second of one MPPI iteration for each (E, K, H):
     the Warp planner (eager, and graph-captured on CUDA; ``variants``: kernels/node.py TileLayouts
     on CUDA), the same step in plain torch (eager, CUDA graph) and pytorch_mppi."""
     d = wp.get_device(device)
-    model = _bench_model(tuple(hidden), integrator, d)
+    model = _bench_model(robot, tuple(hidden), integrator, d, scene.dt)
     stages = len(nk.RK_STAGES[integrator][0])
     variants = variants or [None]  # the layout WarpStateNet picks for the device
     rows_out = []
     for e, k, h in cases:
-        config = replace(MPPIConfig(), num_samples=k, horizon=h)
+        config = replace(scene.mppi, num_samples=k, horizon=h)
         evals = e * k * h * stages
         row: dict = {"envs": e, "samples": k, "horizon": h, "node_evals_per_step": evals}
         timings: dict[str, float] = {}
@@ -250,17 +236,17 @@ def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]],
                 tag = "auto" if lay is None else f"rows{lay.rows}_threads{lay.threads}_{'preload' if lay.preload else 'per_layer'}"
                 for mode, graph in (("eager", False), ("graph", True)):
                     try:
-                        timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(scene, model, config, e, d, min_time, graph, lay)
+                        timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(robot, scene, model, config, e, d, min_time, graph, lay)
                     except Exception as err:  # a tile layout the GPU cannot hold: recorded, not fatal
                         row[f"warp_{mode}_{tag}_error"] = f"{type(err).__name__}: {err}"[:300]
         else:
-            timings["warp_eager"] = bench_mppi_warp(scene, model, config, e, d, min_time, False)
+            timings["warp_eager"] = bench_mppi_warp(robot, scene, model, config, e, d, min_time, False)
         if baselines:
-            timings["torch_eager"] = bench_mppi_torch(scene, model, config, e, d, min_time, False)
+            timings["torch_eager"] = bench_mppi_torch(robot, scene, model, config, e, d, min_time, False)
             if d.is_cuda:
-                timings["torch_graph"] = bench_mppi_torch(scene, model, config, e, d, min_time, True)
+                timings["torch_graph"] = bench_mppi_torch(robot, scene, model, config, e, d, min_time, True)
             try:
-                timings["pytorch_mppi"] = bench_pytorch_mppi(scene, model, config, e, d, min_time)
+                timings["pytorch_mppi"] = bench_pytorch_mppi(robot, scene, model, config, e, d, min_time)
             except ImportError:
                 row["pytorch_mppi_error"] = "pytorch_mppi is not installed (pip install pytorch_mppi)"
         for name, seconds in timings.items():
@@ -277,15 +263,16 @@ def bench_mppi(scene: QuadrotorScene, device, cases: list[tuple[int, int, int]],
         log(format_row(row))
     return {
         "benchmark": "mppi",
+        "robot": robot.name,
         "device": str(d),
         "device_name": device_name(d),
         "scene": scene.name,
         "model": {"state_net_hidden": list(hidden), "activation": model.config.activation, "integrator": integrator,
                   "nx": model.nx, "nu": model.nu, "nz": model.nz},
         "step": "one MPPI iteration: noise, E K rollouts over H with costs, softmax weights, update, apply + shift",
-        "baselines": {"torch_eager": "wpcanode.mppi.mppi_step_torch, same model and costs, torch.randn noise",
+        "baselines": {"torch_eager": "wpcanode.planning.mppi.mppi_step_torch, same model and costs, torch.randn noise",
                       "torch_graph": "the same step captured in torch.cuda.CUDAGraph",
-                      "pytorch_mppi": "pytorch_mppi.MPPI (E = 1) / MPPI_Batched, same model as dynamics, position + attitude cost"},
+                      "pytorch_mppi": "pytorch_mppi.MPPI (E = 1) / MPPI_Batched, same model as dynamics, the robot's state cost"},
         "results": rows_out,
         "warp_version": wp.__version__,
         "torch_version": torch.__version__,

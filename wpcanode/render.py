@@ -1,4 +1,6 @@
-"""Look at a rollout: time-sampled USD (usd-core) for usdview/Omniverse and a PNG plot."""
+"""Look at a rollout of any robot: a PNG of the episodes (top view, error over time, the first
+episode's axes, the privileged information), an animated GIF of a few episodes from above, and the
+robot's own time-sampled USD (``Robot.write_usd``)."""
 
 from __future__ import annotations
 
@@ -6,80 +8,33 @@ from pathlib import Path
 
 import numpy as np
 
+from .core.fileio import atomic_write
 from .evaluate import Rollout
-from .fileio import atomic_write
-from .scene import VehicleConfig
+
+__all__ = ["write_animation", "write_png"]
 
 
-def write_usd(path: str | Path, rollout: Rollout, vehicle: VehicleConfig, max_vehicles: int = 64) -> Path:
-    """One animated Xform per episode (body box + four rotor discs at the motor positions), each
-    episode's path and the reference path as curves. Z up, metres, one time code per control step."""
-    from pxr import Gf, Usd, UsdGeom
-
-    def write(tmp: Path) -> None:
-        # usd-core picks the file format from the extension: stage at a .usda name, then move.
-        staging = tmp.with_suffix(".usda")
-        stage = Usd.Stage.CreateNew(str(staging))
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-        frames = rollout.states.shape[0]
-        stage.SetStartTimeCode(0)
-        stage.SetEndTimeCode(frames - 1)
-        stage.SetTimeCodesPerSecond(1.0 / rollout.dt)
-        root = UsdGeom.Xform.Define(stage, "/World")
-        stage.SetDefaultPrim(root.GetPrim())
-        arm = vehicle.arm_length
-        motors = vehicle.motor_positions()
-        n = min(rollout.states.shape[1], max_vehicles)
-        for e in range(n):
-            xf = UsdGeom.Xform.Define(stage, f"/World/quadrotor_{e:03d}")
-            translate = xf.AddTranslateOp()
-            orient = xf.AddOrientOp()
-            for k in range(frames):
-                s = rollout.states[k, e]
-                translate.Set(Gf.Vec3d(*map(float, s[:3])), k)
-                orient.Set(Gf.Quatf(float(s[9]), float(s[6]), float(s[7]), float(s[8])), k)
-            body = UsdGeom.Cube.Define(stage, f"/World/quadrotor_{e:03d}/body")
-            body.AddScaleOp().Set(Gf.Vec3f(0.6 * arm, 0.6 * arm, 0.15 * arm))
-            body.CreateSizeAttr(1.0)
-            for m, r in enumerate(motors):
-                rotor = UsdGeom.Cylinder.Define(stage, f"/World/quadrotor_{e:03d}/rotor_{m}")
-                rotor.AddTranslateOp().Set(Gf.Vec3d(float(r[0]), float(r[1]), 0.1 * arm))
-                rotor.CreateRadiusAttr(0.45 * arm)
-                rotor.CreateHeightAttr(0.02 * arm)
-                rotor.CreateAxisAttr(UsdGeom.Tokens.z)
-            path = UsdGeom.BasisCurves.Define(stage, f"/World/path_{e:03d}")
-            _set_curve(path, rollout.states[:, e, :3], (0.2, 0.4, 0.9))
-        ref = UsdGeom.BasisCurves.Define(stage, "/World/reference")
-        _set_curve(ref, rollout.reference[:, 0], (0.9, 0.2, 0.2))
-        stage.GetRootLayer().Save()
-        staging.replace(tmp)
-
-    def _set_curve(curve, points: np.ndarray, color) -> None:
-        from pxr import Gf, Vt
-
-        curve.CreateTypeAttr("linear")
-        curve.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, p)) for p in points]))
-        curve.CreateCurveVertexCountsAttr([len(points)])
-        curve.CreateWidthsAttr([0.005])
-        curve.CreateDisplayColorAttr([Gf.Vec3f(*color)])
-
-    return atomic_write(path, write)
-
-
-def write_png(path: str | Path, rollout: Rollout, title: str, final_window: float) -> Path:
-    """Top view of every episode against the reference, position error over time, the three axes
-    of episode 0 against its reference, and the wind force along x."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def write_png(path: str | Path, rollout: Rollout, title: str, robot, scene, context: str, window_s: float | None = None) -> Path:
+    """Top view of every episode against the reference (over what the robot draws of its scene),
+    position error over time (``window_s``: the metric's final window shaded), the position axes of
+    episode 0 against its reference, and the first privileged component of every episode."""
+    plt = _pyplot()
     t = rollout.time
-    p, ref = rollout.states[:, :, :3], rollout.reference
+    n = rollout.reference.shape[2]
+    p, ref = rollout.states[:, :, :n], rollout.reference
     err = np.linalg.norm(p - ref, axis=-1)
     fig, ax = plt.subplots(2, 2, figsize=(11, 8.5))
     a = ax[0, 0]
+    robot.draw_scene(a, scene, context)
     for e in range(p.shape[1]):
         a.plot(p[:, e, 0], p[:, e, 1], lw=0.8, alpha=0.8)
         a.plot(p[0, e, 0], p[0, e, 1], "k.", ms=4)
@@ -88,23 +43,76 @@ def write_png(path: str | Path, rollout: Rollout, title: str, final_window: floa
     a.legend(loc="upper right")
     a = ax[0, 1]
     a.plot(t, err, lw=0.8)
-    a.axvspan(t[-1] - final_window, t[-1], color="0.9", label="RMSE window")
+    if window_s:
+        a.axvspan(t[-1] - window_s, t[-1], color="0.9", label="metric window")
+        a.legend(loc="upper right")
     a.set(xlabel="t (s)", ylabel="|p - p_ref| (m)", title="position error, every episode", yscale="log")
-    a.legend(loc="upper right")
     a = ax[1, 0]
-    for c, name in enumerate("xyz"):
+    for c, name in enumerate("xyz"[:n]):
         line = a.plot(t, p[:, 0, c], lw=1.2, label=name)[0]
         a.plot(t, ref[:, 0, c], "--", color=line.get_color(), lw=1.0)
     a.set(xlabel="t (s)", ylabel="position (m)", title="episode 0 (dashed: reference)")
     a.legend(loc="upper right")
     a = ax[1, 1]
-    a.plot(t, rollout.wind[:, :, 0], lw=0.6)
-    a.set(xlabel="t (s)", ylabel="F_x (N)", title="wind force along x, every episode")
+    a.plot(t, rollout.privileged[:, :, 0], lw=0.6)
+    a.set(xlabel="t (s)", ylabel=robot.layout.privileged[0], title=f"privileged {robot.layout.privileged[0]}, every episode")
     fig.suptitle(title)
     fig.tight_layout()
 
     def write(tmp: Path) -> None:
         fig.savefig(tmp, format="png", dpi=110)
         plt.close(fig)
+
+    return atomic_write(path, write)
+
+
+def write_animation(path: str | Path, rollout: Rollout, robot, scene, context: str, title: str = "", episodes: int = 4, max_frames: int = 120,
+                    seconds: float | None = None) -> Path:
+    """An animated GIF of the first ``episodes`` episodes from above: every robot's position with its
+    heading arrow and trail, the reference point, over what the robot draws of its scene. At most
+    ``max_frames`` frames, played in ``seconds`` (default: real time)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    plt = _pyplot()
+    frames_total, e = rollout.states.shape[0], min(episodes, rollout.states.shape[1])
+    stride = max(1, int(np.ceil(frames_total / max_frames)))
+    index = np.arange(0, frames_total, stride)
+    p, ref = rollout.states[:, :e, :2], rollout.reference[:, :e, :2]
+    heading = robot.heading(rollout.states[:, :e])
+    fig, ax = plt.subplots(figsize=(6, 5))
+    robot.draw_scene(ax, scene, context)
+    lo = np.minimum(p.reshape(-1, 2).min(0), ref.reshape(-1, 2).min(0))
+    hi = np.maximum(p.reshape(-1, 2).max(0), ref.reshape(-1, 2).max(0))
+    pad = 0.1 * max(float(np.max(hi - lo)), 0.1)
+    ax.set(xlim=(lo[0] - pad, hi[0] + pad), ylim=(lo[1] - pad, hi[1] + pad), aspect="equal", xlabel="x (m)", ylabel="y (m)")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    trails = [ax.plot([], [], lw=1.0, color=colors[i % len(colors)])[0] for i in range(e)]
+    bodies = [ax.plot([], [], "o", ms=7, color=colors[i % len(colors)])[0] for i in range(e)]
+    targets = ax.plot([], [], "rx", ms=8, label="reference")[0]
+    arrow_len = 0.06 * float(np.max(hi - lo) + 2 * pad)
+    arrows = ax.quiver(p[0, :, 0], p[0, :, 1], heading[0, :, 0], heading[0, :, 1], color=colors[:e] if e <= len(colors) else None,
+                       angles="xy", scale_units="xy", scale=1.0 / arrow_len, width=0.006)
+    label = ax.set_title("")
+    ax.legend(loc="upper right")
+
+    def draw(k: int):
+        f = index[k]
+        for i in range(e):
+            trails[i].set_data(p[: f + 1, i, 0], p[: f + 1, i, 1])
+            bodies[i].set_data([p[f, i, 0]], [p[f, i, 1]])
+        targets.set_data(ref[f, :, 0], ref[f, :, 1])
+        arrows.set_offsets(p[f])
+        arrows.set_UVC(heading[f, :, 0], heading[f, :, 1])
+        label.set_text(f"{title}  t = {f * rollout.dt:4.1f} s" if title else f"t = {f * rollout.dt:4.1f} s")
+        return (*trails, *bodies, targets, arrows, label)
+
+    fps = len(index) / seconds if seconds else 1.0 / (rollout.dt * stride)
+    anim = FuncAnimation(fig, draw, frames=len(index), blit=False)
+
+    def write(tmp: Path) -> None:
+        staging = tmp.with_suffix(".gif")  # Pillow picks the format from the extension
+        anim.save(str(staging), writer=PillowWriter(fps=max(1.0, min(fps, 30.0))))
+        plt.close(fig)
+        staging.replace(tmp)
 
     return atomic_write(path, write)

@@ -1,0 +1,163 @@
+"""Dataset collection and loading: round trip, trajectory consistency, independence from the
+number of parallel worlds, and rejection of missing, corrupt or mismatched data."""
+
+import json
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from safetensors.numpy import load_file, save_file
+
+from wpcanode.core.fileio import sha256_file
+from wpcanode.learning.dataset import MANIFEST, DatasetError, collect, load_dataset
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory, scene):
+    out = tmp_path_factory.mktemp("data") / "quad"
+    collect(scene, out, worlds=16, trajectories=40, steps=50, context="train", seed=3, device="cpu", progress=False)
+    return out
+
+
+def test_round_trip_and_layout(dataset_dir, scene):
+    d = load_dataset(dataset_dir)
+    m = d.manifest
+    assert len(d) == 40 * 50 == m["transitions"]
+    assert m["dt_s"] == scene.simulation.dt and m["steps_per_trajectory"] == 50
+    assert m["robot"] == "quadrotor" and d.robot == "quadrotor" and d.layout.nx == 13
+    assert m["layout"]["state"] == ["px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "rate_x", "rate_y", "rate_z"]
+    assert d.x.dtype == np.float32 and d.trajectory_id.dtype == np.int64
+    np.testing.assert_array_equal(np.unique(d.trajectory_id), np.arange(40))
+    np.testing.assert_array_equal(d.step, np.tile(np.arange(50), 40))
+    # within a trajectory, x_next is the next x; the wind is constant per episode, in [-1, 1] N along x
+    same = d.trajectory_id[1:] == d.trajectory_id[:-1]
+    np.testing.assert_array_equal(d.x_next[:-1][same], d.x[1:][same])
+    # the measured rates follow the commanded ones (rate loop): each step's change correlates with
+    # the command's distance from the current rate (about 0.6 with the rate loop and motor lags)
+    change, gap = d.x_next[:, 10:] - d.x[:, 10:], d.u[:, 1:] - d.x[:, 10:]
+    assert all(np.corrcoef(change[:, i], gap[:, i])[0, 1] > 0.4 for i in range(3))
+    for t in range(40):
+        e = d.e[d.trajectory_id == t]
+        assert np.all(e == e[0]) and -1 <= e[0, 0] <= 1 and np.all(e[:, 1:] == 0)
+    np.testing.assert_allclose(np.linalg.norm(d.x[:, 6:10], axis=1), 1.0, atol=1e-5)
+    lo, hi = np.array(m["random_actions"]["low"]), np.array(m["random_actions"]["high"])
+    assert np.all(d.u >= lo - 1e-5) and np.all(d.u <= hi + 1e-5)
+
+
+def test_data_do_not_depend_on_the_number_of_worlds(dataset_dir, scene, tmp_path):
+    other = tmp_path / "other"
+    collect(scene, other, worlds=7, trajectories=40, steps=50, context="train", seed=3, device="cpu", progress=False)
+    a, b = load_dataset(dataset_dir), load_dataset(other)
+    for key in ("x", "u", "x_next", "e", "trajectory_id", "step"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+
+
+def test_shards_split_at_the_configured_size(scene, tmp_path):
+    from wpcanode.robots.quadrotor.scene import load_scene
+
+    small = load_scene(overrides=["collect.shard_transitions=300"])
+    m = collect(small, tmp_path / "s", worlds=4, trajectories=20, steps=50, device="cpu", progress=False)
+    assert len(m["shards"]) > 1 and sum(s["transitions"] for s in m["shards"]) == 1000
+    assert len(load_dataset(tmp_path / "s")) == 1000
+
+
+def copy(src, tmp_path):
+    dst = tmp_path / "copy"
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_missing_manifest_or_directory(dataset_dir, tmp_path):
+    with pytest.raises(DatasetError, match="no such dataset directory"):
+        load_dataset(tmp_path / "nowhere")
+    d = copy(dataset_dir, tmp_path)
+    (d / MANIFEST).unlink()
+    with pytest.raises(DatasetError, match="manifest.json: missing"):
+        load_dataset(d)
+
+
+def test_corrupt_shard_is_rejected(dataset_dir, tmp_path):
+    d = copy(dataset_dir, tmp_path)
+    shard = d / "shard-00000.safetensors"
+    raw = bytearray(shard.read_bytes())
+    raw[-10] ^= 0xFF
+    shard.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match="sha256 differs"):
+        load_dataset(d)
+
+
+def rewrite_shard(d, edit):
+    shard = d / "shard-00000.safetensors"
+    arrays = load_file(str(shard))
+    edit(arrays)
+    save_file(arrays, str(shard))
+    manifest = json.loads((d / MANIFEST).read_text())
+    manifest["shards"][0]["sha256"] = sha256_file(shard)
+    (d / MANIFEST).write_text(json.dumps(manifest))
+
+
+def test_nan_in_a_shard_is_rejected(dataset_dir, tmp_path):
+    d = copy(dataset_dir, tmp_path)
+    rewrite_shard(d, lambda a: a["x_next"].__setitem__((5, 2), np.nan))
+    with pytest.raises(DatasetError, match=r"x_next\[5\] is not finite"):
+        load_dataset(d)
+
+
+def test_wrong_field_shape_is_rejected(dataset_dir, tmp_path):
+    d = copy(dataset_dir, tmp_path)
+    rewrite_shard(d, lambda a: a.__setitem__("u", a["u"][:, :3].copy()))
+    with pytest.raises(DatasetError, match=r"u is float32\[2000, 3\]; expected float32\[2000, 4\]"):
+        load_dataset(d)
+
+
+def test_manifest_layout_mismatch_is_rejected(dataset_dir, tmp_path):
+    d = copy(dataset_dir, tmp_path)
+    manifest = json.loads((d / MANIFEST).read_text())
+    manifest["layout"]["state"] = ["px", "py", "pz"]
+    manifest["layout"]["blocks"] = [["position", 0, 3]]
+    (d / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match=r"layout state \['px', 'py', 'pz'\]; expected the quadrotor robot's"):
+        load_dataset(d)
+    manifest["robot"] = "submarine"
+    (d / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="--robot 'submarine': unknown robot"):
+        load_dataset(d)
+    del manifest["robot"]
+    (d / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="robot = None; expected the name of the robot"):
+        load_dataset(d)
+
+
+def test_no_partial_output_on_failure(scene, tmp_path):
+    out = tmp_path / "partial"
+    with pytest.raises(Exception, match="--wind"):
+        collect(scene, out, worlds=4, trajectories=8, context="gust", device="cpu", progress=False)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+    # an existing non-empty directory is never written into
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    with pytest.raises(FileExistsError, match="not an empty directory"):
+        collect(scene, out, worlds=4, trajectories=8, device="cpu", progress=False)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_on_policy_data_fly_towards_the_goal_inside_the_collect_bounds(scene, tmp_path):
+    """--policy mppi-oracle: with epsilon = 0 every action is the oracle MPPI's (clamped to the collect
+    bounds), and the goal-task rounds close in on the goal; with epsilon = 1 every action is random."""
+    low, high = scene.collect_action_bounds()
+    small = replace(scene, mppi=replace(scene.mppi, num_samples=32))
+    dist = {}
+    for eps in (0.0, 1.0):
+        m = collect(small, tmp_path / f"d{eps}", worlds=8, trajectories=8, steps=40, policy="mppi-oracle", epsilon=eps, device="cpu",
+                    progress=False)
+        assert m["policy"] == {"name": "mppi-oracle", "epsilon": eps}
+        d = load_dataset(tmp_path / f"d{eps}")
+        assert np.all(d.u >= low - 1e-5) and np.all(d.u <= high + 1e-5)
+        p = d.x_next[:, :3].reshape(-1, 40, 3)
+        dist[eps] = (np.linalg.norm(p[:, -1] - scene.task.centre, axis=1).mean(), np.linalg.norm(d.x[::40, :3] - scene.task.centre, axis=1).mean())
+    final, start = dist[0.0]
+    assert final < 0.7 * start  # the planner flies to the goal (0.8 s from ~1 m away)
+    assert dist[1.0][0] > final  # random actions do not
+    with pytest.raises(Exception, match="--policy 'greedy': expected one of random, mppi-oracle"):
+        collect(scene, tmp_path / "bad", worlds=2, trajectories=2, policy="greedy", device="cpu", progress=False)

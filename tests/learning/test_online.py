@@ -1,0 +1,47 @@
+"""Online fine-tuning machinery: replay buffer bounds, fine-tuning on new dynamics."""
+
+import pytest
+import torch
+
+from wpcanode.learning.models import ContextDynamics, ModelConfig, state_error
+from wpcanode.learning.online import OnlineFineTuner, ReplayBuffer
+from wpcanode.robot import Layout
+
+
+def test_replay_buffer_is_bounded_and_keeps_the_newest():
+    buf = ReplayBuffer(10, nx=2, nu=1, nz=1)
+    for k in range(4):  # 4 batches of 3 rows: 12 rows into 10 slots
+        rows = torch.arange(3 * k, 3 * k + 3, dtype=torch.float32)[:, None]
+        buf.add(rows.expand(3, 2), rows, rows, rows.expand(3, 2))
+    assert len(buf) == 10 and buf.total == 12 and buf.next == 2
+    kept = sorted(buf.data[:, 0].tolist())
+    assert kept == list(range(2, 12))  # rows 0 and 1 were overwritten
+    buf.add(torch.zeros(25, 2), torch.zeros(25, 1), torch.zeros(25, 1), torch.zeros(25, 2))  # more than capacity at once
+    assert len(buf) == 10 and buf.total == 37 and torch.all(buf.data == 0)
+    x, u, z, x_next = buf.sample(64, torch.Generator().manual_seed(0))
+    assert x.shape == (64, 2) and u.shape == (64, 1) and z.shape == (64, 1) and x_next.shape == (64, 2)
+    with pytest.raises(ValueError, match="empty"):
+        ReplayBuffer(4, 2, 1, 1).sample(1)
+    with pytest.raises(ValueError, match="capacity"):
+        ReplayBuffer(0, 2, 1, 1)
+
+
+def test_fine_tuning_reduces_the_error_on_new_dynamics():
+    """A model of x' = -x fine-tuned on transitions of x' = -x + 3 (an unseen disturbance) learns it."""
+    torch.manual_seed(0)
+    layout = Layout(("a", "b"), ("u",), ("e",), (("velocity", 0, 2),))
+    model = ContextDynamics(ModelConfig(hidden=(32,), latent_dim=1, encoder_hidden=(4,), history=24, adaptive_channels=4, adaptive_hidden=(4,)), layout, 0.1)
+    x = torch.randn(4096, 2)
+    u = torch.zeros(4096, 1)
+    model.fit_normalisation(x, u, torch.zeros(4096, 1), x + 0.1 * (-x + 3.0))
+    buf = ReplayBuffer(2048, 2, 1, 1)
+    buf.add(x[:2048], u[:2048], torch.zeros(2048, 1), x[:2048] + 0.1 * (-x[:2048] + 3.0))
+    z = torch.zeros(2048, 1)
+    with torch.no_grad():
+        before = float(state_error(model, model.step(x[2048:], u[2048:], z), x[2048:] + 0.1 * (-x[2048:] + 3.0)).mean())
+    tuner = OnlineFineTuner(model, offline=None, lr=3e-3, batch=256)
+    for _ in range(300):
+        tuner.update(buf)
+    with torch.no_grad():
+        after = float(state_error(model, model.step(x[2048:], u[2048:], z), x[2048:] + 0.1 * (-x[2048:] + 3.0)).mean())
+    assert after < 0.05 * before

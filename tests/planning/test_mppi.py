@@ -1,0 +1,189 @@
+"""MPPI with fused NODE rollouts against the same step in plain torch, given the same noise."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from wpcanode.core.config import ConfigError
+from wpcanode.learning.models import ContextDynamics, ModelConfig
+from wpcanode.planning.mppi import MPPI, MPPIConfig, mppi_step_torch
+from wpcanode.planning.warp_dynamics import WarpStateNet
+from wpcanode.robot import get_robot
+
+ROBOT = get_robot("quadrotor")
+QUAD = ROBOT.layout.select(("position", "velocity", "quaternion"))  # [p, v, q]
+COST = ROBOT.stage_cost(QUAD)
+U_LOW, U_HIGH, HOVER = [0.0, -10.0, -10.0, -3.0], [24.0, 10.0, 10.0, 3.0], [9.81, 0.0, 0.0, 0.0]
+SIGMA = (2.45, 0.7, 0.7, 0.7)
+
+
+def config(w_velocity=0.0, **kw) -> MPPIConfig:
+    return MPPIConfig(noise_sigma=SIGMA, cost={"w_position": 5.0, "w_attitude": 0.05, "w_velocity": w_velocity}, **kw)
+
+
+def small_model(integrator="euler"):
+    torch.manual_seed(0)
+    model = ContextDynamics(ModelConfig(hidden=(32, 32), latent_dim=4, integrator=integrator, history=24), QUAD, 0.02)
+    with torch.no_grad():
+        model.u_mean.copy_(torch.tensor([9.81, 0, 0, 0]))
+        model.u_std.copy_(torch.tensor([3.0, 2.0, 2.0, 1.0]))
+        model.out_std.mul_(0.5)
+    return model
+
+
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_warp_mppi_matches_torch_with_the_same_noise(integrator, device):
+    model = small_model(integrator)
+    cfg = config(num_samples=64, horizon=8, lambda_=0.5, w_velocity=0.3, w_action=0.1, w_action_rate=0.2,
+                 obstacle_lambda=2.0, obstacle_kappa=5.0, terminal_scale=1.0, seed=3)
+    e = 3
+    obstacles = np.array([[0.3, 0.0, 0.1, 0.05]], np.float32)
+    planner = MPPI(WarpStateNet(model, device), cfg, COST, e, U_LOW, U_HIGH, HOVER, obstacles=obstacles)
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(e, 10, generator=g) * 0.3
+    x[:, 6:] = torch.tensor([0.0, 0.0, 0.0, 1.0]) + 0.05 * x[:, 6:]
+    x[:, 6:] /= x[:, 6:].norm(dim=1, keepdim=True)
+    z = torch.randn(e, 4, generator=g)
+    ref = torch.zeros(e, cfg.horizon, 10)
+    ref[..., 9] = 1.0
+    ref[..., 0] = 0.2
+    wpa = lambda t: wp.array(t.numpy().astype(np.float32), dtype=float, device=device)  # noqa: E731
+    nominal0 = torch.tensor(planner.nominal.numpy()) + 0.3 * torch.randn(e, cfg.horizon, 4, generator=g)
+    planner.nominal.assign(nominal0.numpy())
+    last0 = torch.tensor(planner.last_action.numpy())
+    action = planner.command(wpa(x), wpa(z), wpa(ref)).numpy()
+    noise = torch.tensor(planner.noise.numpy())
+    assert noise.abs().max() > 0 and abs(float(noise[..., 1].std()) - 0.7) < 0.1
+    d = torch.float64
+    with torch.no_grad():
+        ref_action, ref_nominal, ref_cost = mppi_step_torch(
+            model.double(), cfg, COST.torch, x.to(d), z.to(d), nominal0.to(d), last0.to(d), noise.to(d), ref.to(d),
+            torch.tensor(U_LOW, dtype=d), torch.tensor(U_HIGH, dtype=d), torch.tensor(HOVER, dtype=d), torch.tensor(obstacles, dtype=d))
+    np.testing.assert_allclose(planner.cost.numpy(), ref_cost.numpy(), rtol=1e-4)
+    np.testing.assert_allclose(action, ref_action.numpy(), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(planner.nominal.numpy(), ref_nominal.numpy(), rtol=1e-4, atol=1e-4)
+
+
+def test_torch_rollouts_give_the_warp_kernels_costs(device):
+    """TorchDynamics (batched GEMMs on views of the planner's arrays) and the fused Warp kernel: the
+    same costs and action for the same noise."""
+    from wpcanode.planning.mppi import TorchDynamics
+
+    cfg = config(num_samples=48, horizon=7, w_velocity=0.2, w_action_rate=0.1, seed=4)
+    e = 2
+    x = np.zeros((e, 10), np.float32)
+    x[:, 9], x[:, 0] = 1.0, [0.2, -0.1]
+    z = np.random.default_rng(0).normal(size=(e, 4)).astype(np.float32)
+    ref = np.zeros((e, cfg.horizon, 10), np.float32)
+    ref[..., 9] = 1.0
+    out = []
+    for dyn in (WarpStateNet(small_model(), device), TorchDynamics(small_model(), device)):
+        planner = MPPI(dyn, cfg, COST, e, U_LOW, U_HIGH, HOVER)
+        wpa = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
+        action = planner.command(wpa(x), wpa(z), wpa(ref)).numpy().copy()
+        out.append((planner.cost.numpy().copy(), action))
+    np.testing.assert_allclose(out[1][0], out[0][0], rtol=1e-4)
+    np.testing.assert_allclose(out[1][1], out[0][1], rtol=1e-4, atol=1e-4)
+
+
+def test_nan_observation_flags_and_holds_only_that_environment(device):
+    model = small_model()
+    cfg = config(num_samples=32, horizon=6, seed=1)
+    e = 3
+    x = np.zeros((e, 10), np.float32)
+    x[:, 9] = 1.0
+    x[:, 0] = [0.1, -0.2, 0.3]
+    z = np.zeros((e, 4), np.float32)
+    ref = np.zeros((e, cfg.horizon, 10), np.float32)
+    ref[..., 9] = 1.0
+    actions, flags = [], []
+    for bad in (None, 1):
+        planner = MPPI(WarpStateNet(model, device), cfg, COST, e, U_LOW, U_HIGH, HOVER)
+        xb = x.copy()
+        if bad is not None:
+            xb[bad, 3] = np.nan
+        wpa = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
+        actions.append(planner.command(wpa(xb), wpa(z), wpa(ref)).numpy().copy())
+        flags.append(planner.flagged())
+        nominal = planner.nominal.numpy()
+    assert flags[0].tolist() == [False, False, False] and flags[1].tolist() == [False, True, False]
+    np.testing.assert_array_equal(actions[1][[0, 2]], actions[0][[0, 2]])  # the other environments plan as before
+    np.testing.assert_array_equal(actions[1][1], np.float32(HOVER))  # held: its last action (the initial u_ref)
+    np.testing.assert_array_equal(nominal[1], np.tile(np.float32(HOVER), (cfg.horizon, 1)))  # nominal untouched
+    assert np.all(np.isfinite(actions[1]))
+
+
+def test_noise_is_fresh_on_every_call_and_reproducible(device):
+    model = small_model()
+    cfg = config(num_samples=16, horizon=4, seed=9)
+    draws = []
+    for _ in range(2):
+        planner = MPPI(WarpStateNet(model, device), cfg, COST, 2, U_LOW, U_HIGH, HOVER)
+        planner.sample()
+        first = planner.noise.numpy().copy()
+        planner.sample()
+        draws.append((first, planner.noise.numpy().copy()))
+    assert not np.allclose(draws[0][0], draws[0][1])
+    np.testing.assert_array_equal(draws[0][0], draws[1][0])
+    np.testing.assert_array_equal(draws[0][1], draws[1][1])
+
+
+def test_bad_planner_arguments():
+    model = small_model()
+    net = WarpStateNet(model, "cpu")
+    with pytest.raises(ConfigError, match="u_low: expected 4 values"):
+        MPPI(net, config(), COST, 1, [0.0], U_HIGH, HOVER)
+    with pytest.raises(ConfigError, match="num_envs = 0"):
+        MPPI(net, config(), COST, 0, U_LOW, U_HIGH, HOVER)
+    with pytest.raises(ConfigError, match="mppi.noise_sigma: expected 4 values"):
+        MPPI(net, MPPIConfig(cost=config().cost), COST, 1, U_LOW, U_HIGH, HOVER)
+    with pytest.raises(ConfigError, match="mppi.w_velocity: missing; expected the cost weights w_position, w_attitude, w_velocity"):
+        MPPI(net, MPPIConfig(noise_sigma=SIGMA, cost={"w_position": 1.0, "w_attitude": 1.0}), COST, 1, U_LOW, U_HIGH, HOVER)
+    with pytest.raises(ValueError, match="lambda_ = 0.0: expected a positive number"):
+        from wpcanode.core.config import from_dict
+
+        from_dict(MPPIConfig, {"lambda_": 0.0}, "mppi")
+
+
+def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
+    """The oracle's fused rollout against flying copies of the world with the same clamped actions
+    and computing the same cost in numpy."""
+    from conftest import hover_rows
+
+    from wpcanode.robots.quadrotor.env import QuadrotorEnv
+    from wpcanode.robots.quadrotor.oracle import OracleDynamics
+
+    e, k, h = 2, 3, 6
+    env = QuadrotorEnv(scene, e, wind="constant:0.8", device=device)
+    env.reset(0, initial_state=hover_rows(e, positions=[[0.1, -0.2, 0.0], [-0.2, 0.2, 0.2]]))
+    env.step(env.hover_command() + np.array([1.0, 0.3, -0.2, 0.1], np.float32))  # body rates, motors, integrals non-trivial
+    v = scene.vehicle
+    cfg = config(num_samples=k, horizon=h, w_velocity=0.5, w_action=0.2, w_action_rate=0.3, terminal_scale=2.0, seed=1)
+    planner = MPPI(OracleDynamics(env), cfg, ROBOT.stage_cost(ROBOT.layout), e, v.action_low, v.action_high, [v.hover_thrust, 0, 0, 0])
+    ref = np.zeros((e, h, 10), np.float32)
+    ref[..., 9] = 1.0
+    ref[..., 2] = 0.1
+    planner.sample()
+    planner.evaluate(env.x, env.x, wp.array(ref, dtype=float, device=device))
+    cost = planner.cost.numpy()
+    noise, nominal, last = planner.noise.numpy(), planner.nominal.numpy(), planner.last_action.numpy()
+    lo, hi, u_ref = np.array(v.action_low), np.array(v.action_high), np.array([v.hover_thrust, 0, 0, 0])
+    scale = 2 / (hi - lo)
+    for s in range(k):
+        copy = QuadrotorEnv(scene, e, wind="constant:0.8", device=device)
+        copy.reset(0, initial_state=env.x.numpy())
+        for name in ("motor_speed", "rate_integral", "privileged"):
+            getattr(copy, name).assign(getattr(env, name).numpy())
+        total, u_prev = np.zeros(e), last.copy()
+        for step in range(h):
+            u = np.clip(nominal[:, step] + noise[:, s, step], lo, hi).astype(np.float32)
+            copy.step(u)
+            x = copy.x.numpy()
+            w = cfg.cost
+            c = w["w_position"] * np.sum((x[:, :3] - ref[:, step, :3]) ** 2, 1) + w["w_attitude"] * (1 - np.sum(x[:, 6:10] * ref[:, step, 6:], 1) ** 2)
+            c += w["w_velocity"] * np.sum(x[:, 3:6] ** 2, 1)
+            c += cfg.w_action_rate * np.sum(((u - u_prev) * scale) ** 2, 1) + cfg.w_action * np.sum(((u - u_ref) * scale) ** 2, 1)
+            total += c * (1 + cfg.terminal_scale if step == h - 1 else 1)
+            u_prev = u
+        np.testing.assert_allclose(cost[:, s], total, rtol=1e-4)

@@ -1,0 +1,177 @@
+"""The State Net fused with its integrator in a Warp tile kernel against the torch model, on the
+same weights and inputs (fp32, ~1e-5 relative), for every integrator, both model kinds, several
+widths and activations, state layouts with one or two unit blocks, and batches from 1 upwards."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from wpcanode.core.config import ConfigError
+from wpcanode.learning.models import ContextDynamics, ModelConfig
+from wpcanode.planning.warp_dynamics import WarpStateNet
+from wpcanode.robot import Layout
+
+QUAD = Layout(("px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw"), ("thrust", "wx", "wy", "wz"),
+              ("wind_fx", "wind_fy", "wind_fz"), (("position", 0, 3), ("velocity", 3, 6), ("quaternion", 6, 10)))
+# a made-up layout with two unit blocks, a heading before a quaternion, to exercise the generic code
+TWO_UNITS = Layout(("x", "y", "c", "s", "vx", "vy", "qx", "qy", "qz", "qw"), ("a", "b", "c", "d"), ("e0", "e1", "e2"),
+                   (("position", 0, 2), ("heading", 2, 4), ("velocity", 4, 6), ("quaternion", 6, 10)))
+CASES = [
+    ("node", "euler", "tanh", (128, 128, 128), False),  # the paper's setting
+    ("node", "rk4", "silu", (16, 24, 16), True),
+    ("node", "midpoint", "relu", (64, 64), False),
+    ("mlp", "euler", "elu", (32,), False),
+]
+
+
+def random_model(kind, integrator, activation, hidden, use_position, seed=0, layout=QUAD):
+    torch.manual_seed(seed)
+    model = ContextDynamics(ModelConfig(kind=kind, integrator=integrator, activation=activation, hidden=hidden,
+                                        latent_dim=6, use_position=use_position, history=24), layout, 0.02)
+    with torch.no_grad():  # normalisers away from identity so that every term is exercised
+        for name in ("x", "u", "out"):
+            getattr(model, f"{name}_mean").normal_(0, 0.3)
+            getattr(model, f"{name}_std").uniform_(0.5, 2.0)
+    return model
+
+
+def inputs(n, seed=1, layout=QUAD):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, 10, generator=g)
+    for a, b in layout.unit_blocks():
+        x[:, a:b] /= x[:, a:b].norm(dim=1, keepdim=True)
+    return x, torch.randn(n, 4, generator=g), torch.randn(n, 6, generator=g)
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}-{len(c[3])}x{c[3][0]}")
+def test_warp_state_net_matches_torch(case, device):
+    model = random_model(*case)
+    net = WarpStateNet(model, device)
+    sizes = (1, 7, 300) if device == "cpu" else (1, 7, 1000, 100_000)
+    for n in sizes:
+        x, u, z = inputs(n)
+        ref = model.step(x, u, z).detach().numpy()
+        out = net.step(*(wp.array(a.numpy(), dtype=float, device=device) for a in (x, u, z))).numpy()
+        np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+        np.testing.assert_allclose(np.linalg.norm(out[:, 6:], axis=1), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_two_unit_blocks_are_renormalised_like_torch(integrator, device):
+    model = random_model("node", integrator, "tanh", (32, 32), False, layout=TWO_UNITS)
+    net = WarpStateNet(model, device)
+    x, u, z = inputs(50, layout=TWO_UNITS)
+    ref = model.step(x, u, z).detach().numpy()
+    out = net.step(*(wp.array(a.numpy(), dtype=float, device=device) for a in (x, u, z))).numpy()
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+    for a, b in TWO_UNITS.unit_blocks():
+        np.testing.assert_allclose(np.linalg.norm(out[:, a:b], axis=1), 1.0, atol=1e-6)
+
+
+def test_warp_rollout_stays_with_torch(device):
+    """Fifty autoregressive steps: the fp32 rounding of the two implementations stays small."""
+    model = random_model("node", "euler", "tanh", (64, 64), False)
+    net = WarpStateNet(model, device)
+    x, _, z = inputs(16)
+    u = torch.randn(50, 16, 4, generator=torch.Generator().manual_seed(3))
+    xw = wp.array(x.numpy(), dtype=float, device=device)
+    zw = wp.array(z.numpy(), dtype=float, device=device)
+    with torch.no_grad():
+        xt = x
+        for k in range(50):
+            xt = model.step(xt, u[k], z)
+            xw = net.step(xw, wp.array(u[k].numpy(), dtype=float, device=device), zw)
+    np.testing.assert_allclose(xw.numpy(), xt.numpy(), rtol=1e-4, atol=1e-4 * np.abs(xt.numpy()).max())
+
+
+def test_layout_choice_counts_shared_memory_like_warp():
+    """Warp's code generator counts the rollout kernel's shared tiles for a CUDA target (no GPU needed;
+    for the previous kernel design this count equalled the H100's launch requests to the byte). The
+    count grows with the samples per block and with preloading, the hidden layers of one width are
+    counted once (a runtime loop), and the chosen layout is the first candidate that fits."""
+    from wpcanode.kernels.node import TileLayout
+
+    from wpcanode.planning.warp_dynamics import CUDA_LAYOUTS, choose_layout, kernel_shared_bytes
+
+    def build(hidden, layout):
+        net = WarpStateNet(random_model("node", "euler", "tanh", hidden, False), "cpu")
+        return net._kernel(layout, None)
+
+    deep = lambda lay: build((128,) * 5, lay)  # noqa: E731
+    b = {lay: kernel_shared_bytes(deep(lay)) for lay in (TileLayout(16, 128, False), TileLayout(32, 128, False), TileLayout(32, 128, True))}
+    assert b[TileLayout(16, 128, False)] < b[TileLayout(32, 128, False)] < b[TileLayout(32, 128, True)]
+    # per layer: at least the input, the three width x width weight loads (one tile in the loop) and two
+    # activation tiles per distinct layer expression; far below five unrolled layers' worth
+    per_layer = b[TileLayout(32, 128, False)]
+    assert 4 * 128 * 128 < per_layer < 4 * (3 * 128 * 128 + 5 * 2 * 128 * 32)
+    assert kernel_shared_bytes(build((128,) * 3, TileLayout(32, 128, False))) == per_layer  # depth is free
+    h100 = int(232_448 * 0.97)
+    chosen = choose_layout(deep, h100, 90)
+    assert kernel_shared_bytes(deep(chosen)) <= h100
+    assert all(kernel_shared_bytes(deep(lay)) > h100 for lay in CUDA_LAYOUTS[: CUDA_LAYOUTS.index(chosen)])
+    with pytest.raises(ConfigError, match="needs .* B of shared memory per block, the device allows 1000 B"):
+        choose_layout(deep, 1000, 90)
+    # the MPPI cost is scalar code: the kernel with a robot's cost reserves the same shared memory
+    from wpcanode.robot import get_robot
+
+    net = WarpStateNet(random_model("node", "euler", "tanh", (128,) * 3, False), "cpu")
+    cost = get_robot("quadrotor").stage_cost(QUAD).func
+    assert kernel_shared_bytes(net._kernel(TileLayout(32, 128, True), cost)) == kernel_shared_bytes(net._kernel(TileLayout(32, 128, True), None))
+
+
+def test_refresh_follows_fine_tuned_weights(device):
+    """After the torch weights change (online fine-tuning), refresh() makes the kernels use them."""
+    model = random_model("node", "euler", "tanh", (32, 32), False)
+    net = WarpStateNet(model, device)
+    x, u, z = inputs(9)
+    args = [wp.array(a.numpy(), dtype=float, device=device) for a in (x, u, z)]
+    before = net.step(*args).numpy().copy()
+    with torch.no_grad():
+        for p in model.state_net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    ref = model.step(x, u, z).detach().numpy()
+    assert np.abs(ref - before).max() > 1e-3
+    net.refresh()
+    np.testing.assert_allclose(net.step(*args).numpy(), ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("history, channels, kernels, stride", [(50, 64, (8, 5, 5), 2), (24, 8, (8, 5, 5), 2), (12, 16, (4, 3, 3), 1)])
+def test_warp_adaptive_module_matches_torch(history, channels, kernels, stride, device):
+    from wpcanode.planning.warp_dynamics import WarpAdaptiveModule
+
+    torch.manual_seed(2)
+    model = ContextDynamics(ModelConfig(latent_dim=6, history=history, adaptive_channels=channels, adaptive_hidden=(32, 32),
+                                        adaptive_kernels=kernels, adaptive_stride=stride), QUAD, 0.02)
+    with torch.no_grad():
+        for name in ("x", "u"):
+            getattr(model, f"{name}_mean").normal_(0, 0.3)
+            getattr(model, f"{name}_std").uniform_(0.5, 2.0)
+    e = 5
+    hist = torch.randn(e, history, 14, generator=torch.Generator().manual_seed(4))
+    ref = model.adapt(hist).detach().numpy()
+    out = WarpAdaptiveModule(model, e, device).adapt(wp.array(hist.numpy(), dtype=float, device=device)).numpy()
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("activation", ["tanh", "silu", "elu", "relu"])
+def test_warp_encoder_matches_torch(activation, device):
+    from wpcanode.planning.warp_dynamics import WarpEncoder
+
+    torch.manual_seed(3)
+    model = ContextDynamics(ModelConfig(latent_dim=5, encoder_hidden=(16, 8), activation=activation, history=24), QUAD, 0.02)
+    with torch.no_grad():
+        model.e_mean.normal_(0, 0.3)
+        model.e_std.uniform_(0.5, 2.0)
+    e = torch.randn(9, 3, generator=torch.Generator().manual_seed(6))
+    ref = model.encode(e).detach().numpy()
+    out = WarpEncoder(model, 9, device).encode(wp.array(e.numpy(), dtype=float, device=device)).numpy()
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-6)
+
+
+def test_history_too_short_for_the_convolutions_is_one_line():
+    with pytest.raises(ValueError, match=r"history = 23: expected at least 24 steps for the adaptive module's three convolutions"):
+        ModelConfig(history=23)
+    with pytest.raises(ValueError, match=r"history = 10: expected at least 11 steps .* \(kernels \[3, 3, 3\], stride 2\)"):
+        ModelConfig(history=10, adaptive_kernels=(3, 3, 3), adaptive_stride=2)  # (11 - 3) // 2 + 1 - 2 - 2 = 1 step left
+    ModelConfig(history=11, adaptive_kernels=(3, 3, 3), adaptive_stride=2)

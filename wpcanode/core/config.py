@@ -1,0 +1,164 @@
+"""Typed configuration: frozen dataclasses filled from TOML tables, strictly.
+
+Unknown or missing keys, wrong types and out-of-range values raise ConfigError with one line that
+names the file, the dotted key and what was expected. Dataclass fields declare their check in
+``metadata={"check": ...}``; nested dataclasses are nested TOML tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any
+
+
+class UserError(ValueError):
+    """Bad input from the user (a file, a flag, a packet): the CLI prints its one line and exits 2."""
+
+
+class ConfigError(UserError):
+    """A configuration value is missing, unknown, mistyped or out of range."""
+
+
+def positive(v: Any) -> str | None:
+    return None if all(x > 0 for x in _flat(v)) else "a positive number"
+
+
+def non_negative(v: Any) -> str | None:
+    return None if all(x >= 0 for x in _flat(v)) else "a number >= 0"
+
+
+def unit_interval(v: Any) -> str | None:
+    return None if all(0 <= x <= 1 for x in _flat(v)) else "a number in [0, 1]"
+
+
+def _flat(v: Any) -> tuple:
+    return tuple(v) if isinstance(v, tuple) else (v,)
+
+
+def check(fn, doc: str = "") -> dict:
+    """Field metadata: ``field(metadata=check(positive))``."""
+    return {"check": fn, "doc": doc}
+
+
+def _convert(value: Any, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if tp is Any:  # checked by the dataclass itself (__post_init__)
+        return value
+    if origin is dict:
+        key_type, value_type = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a table, got {value!r}")
+        return {_convert(k, key_type, where): _convert(v, value_type, f"{where}.{k}") for k, v in value.items()}
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):  # already built (and checked) by its own loader
+            return value
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a table, got {type(value).__name__}")
+        return from_dict(tp, value, where)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: expected a list of {len(args)} values, got {len(value)}")
+        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported config type {tp!r} at {where}")
+
+
+def from_dict(cls: type, data: dict, where: str) -> Any:
+    """Build dataclass ``cls`` from ``data``; ``where`` prefixes every error (file: section)."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: unknown key; expected one of {', '.join(fields)}")
+    kwargs = {}
+    for name, f in fields.items():
+        key = f"{where}.{name}"
+        if name not in data:
+            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
+                continue
+            raise ConfigError(f"{key}: missing; expected {_describe(hints[name])}")
+        value = _convert(data[name], hints[name], key)
+        fn = f.metadata.get("check")
+        problem = fn(value) if fn else None
+        if problem:
+            raise ConfigError(f"{key} = {data[name]!r}: expected {problem}")
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except ValueError as err:  # cross-field checks in __post_init__ name their own keys
+        raise ConfigError(f"{where}.{err}") from None
+
+
+def _describe(tp: Any) -> str:
+    if dataclasses.is_dataclass(tp):
+        return "a table"
+    if typing.get_origin(tp) is tuple:
+        return "a list"
+    if typing.get_origin(tp) is dict:
+        return "a table"
+    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(tp, str(tp))
+
+
+def load_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML ({err})") from None
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b=value`` -> (["a", "b"], value) with the value parsed as a TOML value (bare words are strings)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected key=value, e.g. simulation.substeps=20")
+    key, raw = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.strip().split("."), value
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Return a copy of the TOML tree with ``key=value`` overrides applied (unknown keys are caught
+    later by from_dict, with their full dotted name)."""
+    import copy
+
+    out = copy.deepcopy(data)
+    for text in overrides:
+        path, value = parse_override(text)
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {text!r}: {part} is not a table")
+        node[path[-1]] = value
+    return out

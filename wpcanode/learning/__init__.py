@@ -1,0 +1,11 @@
+"""Learning the context-aware dynamics (paper section IV) for any robot: the models (State Net,
+environment encoder, adaptive module), integrators, datasets, two-phase training with the horizon
+curriculum, checkpoints and online fine-tuning."""
+
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .dataset import Dataset, DatasetError, collect, load_dataset
+from .models import ContextDynamics, ModelConfig
+from .train_job import load_train_config, run_training
+
+__all__ = ["CheckpointError", "ContextDynamics", "Dataset", "DatasetError", "ModelConfig", "collect", "load_checkpoint", "load_dataset",
+           "load_train_config", "run_training", "save_checkpoint"]

@@ -1,0 +1,83 @@
+"""Checkpoints: ``model.safetensors`` (weights and normalisers) + ``model.json`` (robot, architecture,
+layout, dt, integrator, training data hash, phase, metrics, versions). No pickle; atomic writes;
+loading rejects a corrupt, mismatched or foreign file with one line."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from .. import __version__
+from ..core.config import ConfigError, UserError, from_dict
+from ..core.fileio import atomic_write, read_format_json, sha256_file, write_json
+from ..robot import Layout
+from .models import ContextDynamics, ModelConfig
+
+FORMAT = "wpcanode-checkpoint"
+FORMAT_VERSION = 2  # 2: the robot's name and the layout's named blocks
+WEIGHTS, META = "model.safetensors", "model.json"
+
+
+class CheckpointError(UserError):
+    """A checkpoint is missing, corrupt, of another format, robot or architecture."""
+
+
+def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, robot: str, extra: dict | None = None) -> Path:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    atomic_write(out / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"format": FORMAT}))
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "robot": robot,
+        "phase": phase,
+        "architecture": dataclasses.asdict(model.config),
+        "layout": model.layout.to_dict(),
+        "dt_s": model.dt,
+        "integrator": model.config.integrator,
+        "weights_sha256": sha256_file(out / WEIGHTS),
+        "wpcanode_version": __version__,
+        "torch_version": torch.__version__,
+        **(extra or {}),
+    }
+    write_json(out / META, meta)
+    return out
+
+
+def load_checkpoint(path: str | Path, robot=None, dt: float | None = None, device="cpu") -> tuple[ContextDynamics, dict]:
+    """Load a checkpoint directory. With ``robot`` (a wpcanode.robot.Robot) given, reject one made for
+    another robot or whose state is not part of the robot's; with ``dt``, one made for another rate."""
+    path = Path(path)
+    meta_path, weights_path = path / META, path / WEIGHTS
+    for p in (meta_path, weights_path):
+        if not p.exists():
+            raise CheckpointError(f"{p}: missing; expected a checkpoint written by 'wpcanode train'")
+    meta = read_format_json(meta_path, FORMAT, FORMAT_VERSION, CheckpointError)
+    if sha256_file(weights_path) != meta.get("weights_sha256"):
+        raise CheckpointError(f"{weights_path}: sha256 differs from {META}; the weights are corrupt or were replaced")
+    try:
+        config = from_dict(ModelConfig, meta["architecture"], f"{meta_path.name}: architecture")
+        layout = Layout.from_dict(meta["layout"])
+    except (ConfigError, KeyError, TypeError) as err:
+        raise CheckpointError(f"{meta_path}: {err}") from None
+    if robot is not None:
+        if meta.get("robot") != robot.name:
+            raise CheckpointError(f"{meta_path}: a model of the {meta.get('robot')!r} robot; expected one of {robot.name!r}")
+        try:
+            layout.columns_in(robot.layout)
+        except ConfigError as err:
+            raise CheckpointError(f"{meta_path}: {err}") from None
+    if dt is not None and abs(float(meta["dt_s"]) - dt) > 1e-12:
+        raise CheckpointError(f"{meta_path}: dt_s = {meta['dt_s']}; expected {dt} (the model was trained at another control step)")
+    model = ContextDynamics(config, layout, float(meta["dt_s"]))
+    try:
+        model.load_state_dict(load_file(str(weights_path)), strict=True)
+    except (SafetensorError, RuntimeError, OSError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"{weights_path}: weights do not fit the architecture in {META} ({first})") from None
+    return model.to(device), meta

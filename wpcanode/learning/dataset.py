@@ -1,0 +1,313 @@
+"""Transition datasets for any robot: random initial states and random (or on-policy) actions,
+fixed-length trajectories of E parallel worlds, written as safetensors shards with a JSON manifest
+(no pickle).
+
+Each shard holds, per transition: x (N, nx) the robot's observed state (its Layout), u (N, nu),
+x_next (N, nx), e (N, ne), trajectory_id (N,) int64 and step (N,) int32, sorted by (trajectory,
+step). The manifest records the robot, its layout, dt, the scene, the context, seeds and every
+shard's sha256. A dataset directory appears only once complete (it is built under a temporary name
+and renamed). Under torchrun each process collects its contiguous share of the trajectory ids into
+a part directory and rank 0 merges the parts, in id order, into the dataset.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
+
+from .. import __version__
+from ..core.config import ConfigError, UserError
+from ..core.distributed import Ranks
+from ..core.fileio import read_format_json, require_new_directory, sha256_file, staged_directory, write_json
+from ..core.progress import Progress
+from ..core.seeds import world_seeds
+from ..kernels import actions as ak
+from ..kernels.status import FAILED
+from ..robot import Layout, get_robot
+
+FORMAT = "wpcanode-dataset"
+FORMAT_VERSION = 2  # 2: any robot; x is the robot's whole observed state (the quadrotor's body rates included)
+MANIFEST = "manifest.json"
+POLICIES = ("random", "mppi-oracle")
+
+
+def fields(layout: Layout) -> dict[str, tuple[type, int | None]]:
+    """Every shard's arrays: name -> (dtype, width or None for a column)."""
+    return {"x": (np.float32, layout.nx), "u": (np.float32, layout.nu), "x_next": (np.float32, layout.nx), "e": (np.float32, layout.ne),
+            "trajectory_id": (np.int64, None), "step": (np.int32, None)}
+
+
+class DatasetError(UserError):
+    """A dataset directory is missing, incomplete, corrupt or of another layout."""
+
+
+@dataclass
+class Dataset:
+    manifest: dict
+    x: np.ndarray
+    u: np.ndarray
+    x_next: np.ndarray
+    e: np.ndarray
+    trajectory_id: np.ndarray
+    step: np.ndarray
+
+    @property
+    def dt(self) -> float:
+        return float(self.manifest["dt_s"])
+
+    @property
+    def robot(self) -> str:
+        return self.manifest["robot"]
+
+    @property
+    def layout(self) -> Layout:
+        return Layout.from_dict(self.manifest["layout"])
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def collect(
+    scene,
+    out: str | Path,
+    worlds: int,
+    trajectories: int,
+    steps: int = 50,
+    context: str | None = None,
+    seed: int = 0,
+    device: str | None = None,
+    trajectory_offset: int = 0,
+    progress: bool = True,
+    policy: str = "random",
+    epsilon: float = 0.5,
+    ranks: Ranks | None = None,
+) -> dict:
+    """Collect ``trajectories`` trajectories of ``steps`` transitions of the scene's robot, ``worlds``
+    at a time, under ``context`` (default: the robot's training context); returns the manifest.
+
+    policy: "random" (uniform actions in the robot's collect bounds, held for collect.action_hold_steps)
+    or "mppi-oracle" (on-policy data: the oracle MPPI flying the robot's tasks in turn, one per round
+    of ``worlds`` trajectories, from the random initial states, its action replaced by a random one
+    with probability ``epsilon`` per hold block; every action inside the collect bounds, so a model
+    trained on it samples the same range).
+
+    Trajectory i (global id trajectory_offset + i) is seeded from (seed, id) alone, so the data do
+    not depend on ``worlds`` or on how ids are split across processes (random policy; the MPPI
+    policy's task alternates by round of ``worlds``, so its data depend on the split).
+
+    ranks: under torchrun, this process collects its share of the ids; rank 0 returns the merged
+    manifest, the others their part's.
+    """
+    robot = get_robot(scene.robot)
+    context = context or robot.train_context
+    if policy not in POLICIES:
+        raise ConfigError(f"--policy {policy!r}: expected one of {', '.join(POLICIES)}")
+    if not 0.0 <= epsilon <= 1.0:
+        raise ConfigError(f"--epsilon {epsilon}: expected a probability in [0, 1]")
+    for name, value, low in (("--worlds", worlds, 1), ("--trajectories", trajectories, 1), ("--steps", steps, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ConfigError(f"{name} {value!r}: expected an integer >= {low}")
+    ranks = ranks or Ranks()
+    if ranks.world > 1:
+        return _collect_sharded(scene, Path(out), worlds, trajectories, steps, context, seed, device, trajectory_offset, progress, policy, epsilon,
+                                ranks)
+    worlds = min(worlds, trajectories)
+    env = robot.make_env(scene, worlds, context=context, device=device, max_steps=steps)
+    layout = robot.layout
+    low, high = robot.collect_bounds(scene)
+    low_d = wp.array(np.asarray(low, np.float32), dtype=float, device=env.device)
+    high_d = wp.array(np.asarray(high, np.float32), dtype=float, device=env.device)
+    actions = wp.zeros((worlds, layout.nu), dtype=float, device=env.device)
+    planner = None
+    if policy == "mppi-oracle":
+        from ..planning.controllers import OracleMPPI
+
+        tasks = [robot.make_task(scene, name, worlds, env.device) for name in robot.tasks]
+        planner = OracleMPPI(env, tasks[0])
+    xs = wp.zeros((steps + 1, worlds, layout.nx), dtype=float, device=env.device)
+    us = wp.zeros((steps, worlds, layout.nu), dtype=float, device=env.device)
+    es = wp.zeros((steps, worlds, layout.ne), dtype=float, device=env.device)
+    shard_size = scene.collect.shard_transitions
+    hold = scene.collect.action_hold_steps
+    rounds = math.ceil(trajectories / worlds)
+    bar = Progress(trajectories, "collect", "trajectories", enabled=progress)
+    t0 = time.perf_counter()
+    shards: list[dict] = []
+    spec = fields(layout)
+    pending: dict[str, list[np.ndarray]] = {k: [] for k in spec}
+    pending_count = 0
+    dropped = 0
+
+    with staged_directory(out) as stage:
+
+        def flush() -> None:
+            nonlocal pending, pending_count
+            arrays = {k: np.concatenate(v) for k, v in pending.items()}
+            name = f"shard-{len(shards):05d}.safetensors"
+            save_file(arrays, str(stage / name), metadata={"format": FORMAT, "dt_s": repr(scene.dt)})
+            ids = arrays["trajectory_id"]
+            shards.append({"file": name, "transitions": int(len(ids)), "first_trajectory": int(ids[0]),
+                           "last_trajectory": int(ids[-1]), "sha256": sha256_file(stage / name)})
+            pending = {k: [] for k in spec}
+            pending_count = 0
+
+        for r in range(rounds):
+            ids = trajectory_offset + r * worlds + np.arange(worlds)
+            env.reset(world_seeds(seed, ids))
+            if planner:
+                planner.task = tasks[r % len(tasks)]
+                planner.reset()
+            for k in range(steps):
+                stream = k // hold
+                if planner:
+                    wp.launch(ak.epsilon_policy_actions, dim=worlds, inputs=[low_d, high_d, epsilon, env.seed, stream, planner()],
+                              outputs=[actions], device=env.device)
+                else:
+                    wp.launch(ak.uniform_random_actions, dim=worlds, inputs=[low_d, high_d, env.seed, stream], outputs=[actions], device=env.device)
+                wp.copy(xs, env.x, dest_offset=k * env.x.size, count=env.x.size)
+                wp.copy(us, actions, dest_offset=k * actions.size, count=actions.size)
+                wp.copy(es, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
+                env.step(actions)
+            wp.copy(xs, env.x, dest_offset=steps * env.x.size, count=env.x.size)
+            n = min(worlds, trajectories - r * worlds)
+            keep = (env.status.numpy()[:n] & FAILED) == 0
+            dropped += int(n - keep.sum())
+            x_all, u_all, e_all = xs.numpy()[:, :n][:, keep], us.numpy()[:, :n][:, keep], es.numpy()[:, :n][:, keep]
+            m = int(keep.sum())
+            # (steps, m, w) -> (m * steps, w), ordered by trajectory then step.
+            pending["x"].append(x_all[:-1].transpose(1, 0, 2).reshape(-1, layout.nx))
+            pending["x_next"].append(x_all[1:].transpose(1, 0, 2).reshape(-1, layout.nx))
+            pending["u"].append(u_all.transpose(1, 0, 2).reshape(-1, layout.nu))
+            pending["e"].append(e_all.transpose(1, 0, 2).reshape(-1, layout.ne))
+            pending["trajectory_id"].append(np.repeat(ids[:n][keep].astype(np.int64), steps))
+            pending["step"].append(np.tile(np.arange(steps, dtype=np.int32), m))
+            pending_count += m * steps
+            if pending_count >= shard_size:
+                flush()
+            bar.update(n)
+        if pending_count:
+            flush()
+        manifest = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "robot": robot.name,
+            "scene": scene.name,
+            **robot.describe(scene),
+            "context": context,
+            "seed": seed,
+            "trajectory_offset": trajectory_offset,
+            "trajectories": trajectories - dropped,
+            "dropped_trajectories": dropped,
+            "steps_per_trajectory": steps,
+            "transitions": sum(s["transitions"] for s in shards),
+            "dt_s": scene.dt,
+            "layout": layout.to_dict(),
+            "random_actions": {"low": np.asarray(low).tolist(), "high": np.asarray(high).tolist(), "hold_steps": hold},
+            "policy": {"name": policy, "epsilon": epsilon if planner else 1.0},
+            "shards": shards,
+            "device": str(env.device),
+            "collect_wall_time_s": time.perf_counter() - t0,
+            "wpcanode_version": __version__,
+            "warp_version": wp.__version__,
+        }
+        write_json(stage / MANIFEST, manifest)
+    return manifest
+
+
+def _collect_sharded(scene, out: Path, worlds, trajectories, steps, context, seed, device, trajectory_offset, progress, policy, epsilon,
+                     ranks: Ranks) -> dict:
+    """collect() across processes: rank r writes its ids to a part directory beside ``out``; after
+    a barrier rank 0 moves every part's shards, in rank (= id) order, into the dataset and writes
+    the merged manifest."""
+    start, stop = ranks.shard(trajectories)
+    if stop == start:
+        raise ConfigError(f"--trajectories {trajectories}: expected at least one trajectory per process ({ranks.world} processes)")
+    require_new_directory(out)  # every rank fails alike, before collecting
+    t0 = time.perf_counter()
+    parts = [out.parent / f".{out.name}.rank{r}-of-{ranks.world}" for r in range(ranks.world)]
+    mine = collect(scene, parts[ranks.rank], worlds, stop - start, steps, context, seed, device, trajectory_offset + start,
+                   progress and ranks.rank == 0, policy, epsilon)
+    ranks.barrier()
+    if ranks.rank != 0:
+        return mine
+    with staged_directory(out) as stage:
+        manifests = [read_manifest(p) for p in parts]
+        shards = []
+        for part, m in zip(parts, manifests):
+            for shard in m["shards"]:
+                name = f"shard-{len(shards):05d}.safetensors"
+                os.replace(part / shard["file"], stage / name)
+                shards.append({**shard, "file": name})
+        manifest = {**manifests[0], "trajectory_offset": trajectory_offset, "shards": shards, "processes": ranks.world,
+                    **{k: sum(m[k] for m in manifests) for k in ("trajectories", "dropped_trajectories", "transitions")},
+                    "collect_wall_time_s": time.perf_counter() - t0}
+        write_json(stage / MANIFEST, manifest)
+    for part in parts:
+        shutil.rmtree(part)
+    return manifest
+
+
+def read_manifest(path: str | Path) -> dict:
+    path = Path(path)
+    mpath = path / MANIFEST
+    if not path.is_dir():
+        raise DatasetError(f"{path}: no such dataset directory")
+    if not mpath.exists():
+        raise DatasetError(f"{mpath}: missing; expected a dataset written by 'wpcanode collect'")
+    manifest = read_format_json(mpath, FORMAT, FORMAT_VERSION, DatasetError)
+    if not isinstance(manifest.get("robot"), str):
+        raise DatasetError(f"{mpath}: robot = {manifest.get('robot')!r}; expected the name of the robot the data are of")
+    try:
+        robot = get_robot(manifest["robot"])
+        layout = Layout.from_dict(manifest.get("layout", {}))
+    except ConfigError as err:
+        raise DatasetError(f"{mpath}: {err}") from None
+    if layout != robot.layout:
+        raise DatasetError(f"{mpath}: layout state {list(layout.state)}; expected the {robot.name} robot's {list(robot.layout.state)}")
+    return manifest
+
+
+def load_dataset(path: str | Path, verify: bool = True) -> Dataset:
+    """Read and check a dataset directory: manifest, shard hashes (``verify``), field shapes and
+    dtypes, finite values, counts. Any problem raises DatasetError naming the file and field."""
+    path = Path(path)
+    manifest = read_manifest(path)
+    spec = fields(Layout.from_dict(manifest["layout"]))
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in spec}
+    for shard in manifest.get("shards", []):
+        spath = path / shard["file"]
+        if not spath.exists():
+            raise DatasetError(f"{spath}: missing; the manifest lists it")
+        if verify and sha256_file(spath) != shard["sha256"]:
+            raise DatasetError(f"{spath}: sha256 differs from the manifest; the file is corrupt or was changed")
+        try:
+            arrays = load_file(str(spath))
+        except (SafetensorError, OSError, ValueError) as err:
+            raise DatasetError(f"{spath}: not a readable safetensors file ({err})") from None
+        n = shard["transitions"]
+        for key, (dtype, width) in spec.items():
+            if key not in arrays:
+                raise DatasetError(f"{spath}: field {key!r} missing")
+            a = arrays[key]
+            shape = (n,) if width is None else (n, width)
+            if a.dtype != dtype or a.shape != shape:
+                raise DatasetError(f"{spath}: {key} is {a.dtype}{list(a.shape)}; expected {np.dtype(dtype)}{list(shape)}")
+            if a.dtype.kind == "f" and not np.isfinite(a).all():
+                row = int(np.argwhere(~np.isfinite(a))[0][0])
+                raise DatasetError(f"{spath}: {key}[{row}] is not finite; expected finite values")
+            parts[key].append(a)
+    if not parts["x"]:
+        raise DatasetError(f"{path / MANIFEST}: lists no shards")
+    data = {k: np.concatenate(v) for k, v in parts.items()}
+    if len(data["x"]) != manifest.get("transitions"):
+        raise DatasetError(f"{path / MANIFEST}: transitions = {manifest.get('transitions')}; the shards hold {len(data['x'])}")
+    return Dataset(manifest=manifest, **data)

@@ -1,0 +1,195 @@
+"""Context-aware dynamics models (paper section IV), for any robot: the state layout's blocks
+(wpcanode.robot.Layout) say what is position, what is a unit quaternion or heading.
+
+- State Net f(x, u, z) -> x_dot, an MLP; integrated over one control step with u held
+  (``kind = "node"``), or the discrete-time ablation x_next = x + MLP(x, u, z) (``kind = "mlp"``).
+- Environment encoder g(e) -> z (Phase 1, privileged information).
+- Adaptive module h({(x_i, u_i)}_{i=k-M}^{k-1}) -> z~, a 1-D CNN with every state and action
+  component its own channel (the RMA/DATT template), trained in Phase 2 to regress g(e).
+
+Inputs and outputs are normalised with statistics fitted on the training set and stored with the
+model (buffers, so they travel in the checkpoint). The state's unit blocks (quaternion, heading) are
+renormalised after every step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from ..core.config import check, positive
+from ..robot import Layout
+from .integrators import INTEGRATORS
+
+ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU, "relu": nn.ReLU, "elu": nn.ELU}
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    kind: str = "node"  # node | mlp
+    integrator: str = "euler"  # euler | midpoint | rk4 (node only)
+    hidden: tuple[int, ...] = field(default=(128, 128, 128), metadata=check(positive))
+    activation: str = "tanh"
+    latent_dim: int = field(default=8, metadata=check(positive))
+    encoder_hidden: tuple[int, ...] = field(default=(64, 64), metadata=check(positive))
+    use_position: bool = False  # feed the absolute position to the State Net
+    # The state blocks the model sees (wpcanode.robot.Layout kinds); empty: the robot's default (the
+    # paper's state). E.g. the quadrotor's [p, v, q] plus its measured body rates (docs/models.md).
+    blocks: tuple[str, ...] = ()
+    history: int = field(default=50, metadata=check(positive, "M, steps of (x, u) history"))
+    adaptive_channels: int = field(default=64, metadata=check(positive))
+    adaptive_hidden: tuple[int, ...] = field(default=(32, 32), metadata=check(positive))
+    # The adaptive module's three 1-D convolutions: kernel sizes, and the first one's stride (RMA/DATT: 8, 5, 5 and 2).
+    adaptive_kernels: tuple[int, int, int] = field(default=(8, 5, 5), metadata=check(positive))
+    adaptive_stride: int = field(default=2, metadata=check(positive))
+
+    def __post_init__(self):
+        if self.kind not in ("node", "mlp"):
+            raise ValueError(f"kind = {self.kind!r}: expected 'node' or 'mlp'")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator = {self.integrator!r}: expected one of {', '.join(INTEGRATORS)}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation = {self.activation!r}: expected one of {', '.join(ACTIVATIONS)}")
+        if adaptive_length(self.history, self.adaptive_kernels, self.adaptive_stride) < 1:
+            k, st = self.adaptive_kernels, self.adaptive_stride
+            need = k[0] + st * (k[1] + k[2] - 2)
+            raise ValueError(f"history = {self.history}: expected at least {need} steps for the adaptive module's three convolutions "
+                             f"(kernels {list(k)}, stride {st})")
+
+
+def adaptive_length(history: int, kernels: tuple[int, int, int], stride: int) -> int:
+    """The time length after the adaptive module's three convolutions (< 1: the history is too short)."""
+    return ((history - kernels[0]) // stride + 1) - (kernels[1] - 1) - (kernels[2] - 1)
+
+
+def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(n_in, width), ACTIVATIONS[activation]()]
+        n_in = width
+    layers.append(nn.Linear(n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+class AdaptiveModule(nn.Module):
+    """h: (B, M, C) history -> (B, nz). Conv1d(C->c, k0, stride s), Conv1d(c->c, k1), Conv1d(c->c, k2),
+    ReLU after each, flatten, MLP (the RMA/DATT template: k = 8, 5, 5, s = 2)."""
+
+    def __init__(self, channels_in: int, history: int, latent_dim: int, channels: int, hidden: tuple[int, ...],
+                 kernels: tuple[int, int, int] = (8, 5, 5), stride: int = 2):
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv1d(channels_in, channels, kernels[0], stride=stride), nn.ReLU(),
+            nn.Conv1d(channels, channels, kernels[1]), nn.ReLU(),
+            nn.Conv1d(channels, channels, kernels[2]), nn.ReLU(),
+        )
+        self.head = mlp(channels * adaptive_length(history, kernels, stride), hidden, latent_dim, "relu")
+
+    def forward(self, history: torch.Tensor) -> torch.Tensor:
+        return self.head(self.conv(history.transpose(1, 2)).flatten(1))
+
+
+class ContextDynamics(nn.Module):
+    """The context-aware dynamics model: state_net, encoder, adaptive module and normalisers."""
+
+    def __init__(self, config: ModelConfig, layout: Layout, dt: float):
+        super().__init__()
+        self.config, self.layout, self.dt = config, layout, float(dt)
+        nx, nu, ne = len(layout.state), len(layout.action), len(layout.privileged)
+        self.nx, self.nu, self.ne, self.nz = nx, nu, ne, config.latent_dim
+        keep = torch.ones(nx, dtype=torch.bool)
+        position = layout.block("position")
+        if position and not config.use_position:
+            keep[position[0]:position[1]] = False
+        self.register_buffer("state_input_mask", keep)
+        self.state_net = mlp(int(keep.sum()) + nu + self.nz, config.hidden, nx, config.activation)
+        self.encoder = mlp(ne, config.encoder_hidden, self.nz, config.activation)
+        self.adaptive = AdaptiveModule(nx + nu, config.history, self.nz, config.adaptive_channels, config.adaptive_hidden,
+                                       config.adaptive_kernels, config.adaptive_stride)
+        for name, n in (("x", nx), ("u", nu), ("e", ne), ("out", nx), ("delta", nx)):
+            self.register_buffer(f"{name}_mean", torch.zeros(n))
+            self.register_buffer(f"{name}_std", torch.ones(n))
+
+    # -- normalisation ---------------------------------------------------------------------------
+    def fit_normalisation(self, x: torch.Tensor, u: torch.Tensor, e: torch.Tensor, x_next: torch.Tensor) -> None:
+        """Fit the input/output statistics on training transitions (N, .)."""
+
+        def stats(a: torch.Tensor):
+            a = a.double()
+            std = a.std(0)
+            return a.mean(0).float(), torch.where(std < 1e-6, torch.ones_like(std), std).float()
+
+        delta = x_next - x
+        target = delta / self.dt if self.config.kind == "node" else delta
+        for name, a in (("x", x), ("u", u), ("e", e), ("out", target), ("delta", delta)):
+            mean, std = stats(a)
+            getattr(self, f"{name}_mean").copy_(mean)
+            getattr(self, f"{name}_std").copy_(std)
+
+    # -- the model -------------------------------------------------------------------------------
+    def encode(self, e: torch.Tensor) -> torch.Tensor:
+        """g: privileged e (..., ne) -> z (..., nz)."""
+        return self.encoder((e - self.e_mean) / self.e_std)
+
+    def adapt(self, history: torch.Tensor) -> torch.Tensor:
+        """h: history (B, M, nx + nu) of (x, u) rows, oldest first -> z~ (B, nz)."""
+        mean = torch.cat([self.x_mean, self.u_mean])
+        std = torch.cat([self.x_std, self.u_std])
+        return self.adaptive((history - mean) / std)
+
+    def state_input_index(self) -> torch.Tensor:
+        """The state components the State Net sees, as indices (index_select needs no host sync, so
+        the model stays capturable in a CUDA graph; boolean-mask indexing does not)."""
+        idx = getattr(self, "_state_index", None)
+        if idx is None or idx.device != self.state_input_mask.device:
+            idx = self._state_index = torch.nonzero(self.state_input_mask).flatten()
+        return idx
+
+    def network(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The State Net in physical units: x_dot (node) or x_next - x (mlp)."""
+        xn = ((x - self.x_mean) / self.x_std).index_select(-1, self.state_input_index())
+        un = (u - self.u_mean) / self.u_std
+        return self.out_mean + self.out_std * self.state_net(torch.cat([xn, un, z], dim=-1))
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """x_{k+1} from x_k (B, nx), u_k (B, nu) held over dt, z (B, nz)."""
+        if self.config.kind == "node":
+            x1 = INTEGRATORS[self.config.integrator](lambda s: self.network(s, u, z), x, self.dt)
+        else:
+            x1 = x + self.network(x, u, z)
+        return self.renormalise(x1)
+
+    def renormalise(self, x: torch.Tensor) -> torch.Tensor:
+        """The unit blocks (quaternion, heading) back to unit length."""
+        for a, b in self.layout.unit_blocks():
+            q = x[..., a:b]
+            x = torch.cat([x[..., :a], q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12), x[..., b:]], dim=-1)
+        return x
+
+    def rollout(self, x0: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Autoregressive prediction: x0 (B, nx), u (B, H, nu), z (B, H, nz) or (B, nz) -> (B, H, nx)."""
+        if z.dim() == 2:
+            z = z.unsqueeze(1).expand(-1, u.shape[1], -1)
+        out, x = [], x0
+        for k in range(u.shape[1]):
+            x = self.step(x, u[:, k], z[:, k])
+            out.append(x)
+        return torch.stack(out, dim=1)
+
+
+def state_error(model: ContextDynamics, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-sample loss (..., ): squared error per state component in units of the training set's
+    one-step change (so a one-step prediction that only knows the mean change scores about 1), with
+    the attitude term 1 - (q . q_hat)^2 (~ |q - q_hat|^2, and it respects q ~ -q) in place of the
+    quaternion components; averaged over the state's components."""
+    mask = torch.ones(model.nx, dtype=torch.bool, device=pred.device)
+    total = torch.zeros(pred.shape[:-1], device=pred.device, dtype=pred.dtype)
+    if model.layout.block("quaternion"):
+        a, b = model.layout.block("quaternion")
+        mask[a:b] = False
+        attitude = 1.0 - (pred[..., a:b] * target[..., a:b]).sum(-1) ** 2
+        total = total + attitude / (model.delta_std[a:b] ** 2).mean()
+    d = (pred - target)[..., mask] / model.delta_std[mask]
+    return (total + (d * d).sum(-1)) / model.nx

@@ -1,0 +1,138 @@
+"""Online fine-tuning machinery (paper section IV-B): a bounded replay buffer on the device that
+records every new (x, u, z, x_next), an update step that fine-tunes the dynamics on a mix of
+replayed and offline transitions (against forgetting); ``OnlineLearning`` drives them in the closed
+loop (``wpcanode eval --online``) with the epsilon choice between a random action and the planner's
+(kernels/actions.py epsilon_policy_actions, shared with ``collect --policy mppi-oracle``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import warp as wp
+
+from ..core.config import check, positive, unit_interval
+from ..kernels import actions as ak
+from .models import ContextDynamics, state_error
+from .training import Trajectories, sample_windows
+
+
+class ReplayBuffer:
+    """Ring buffer of ``capacity`` transitions: x (nx), u (nu), z (nz, the latent used when the
+    transition was made), x_next (nx). Adding past capacity overwrites the oldest rows."""
+
+    def __init__(self, capacity: int, nx: int, nu: int, nz: int, device="cpu"):
+        if capacity < 1:
+            raise ValueError(f"capacity = {capacity}: expected >= 1")
+        self.capacity = capacity
+        self.data = torch.zeros(capacity, 2 * nx + nu + nz, device=device)
+        self.widths = (nx, nu, nz, nx)
+        self.next = 0  # row the next transition goes to
+        self.count = 0  # valid rows
+        self.total = 0  # transitions ever added
+
+    def __len__(self) -> int:
+        return self.count
+
+    def add(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, x_next: torch.Tensor) -> None:
+        rows = torch.cat([x, u, z, x_next], dim=-1).reshape(-1, self.data.shape[1]).detach()
+        n = rows.shape[0]
+        self.total += n
+        if n >= self.capacity:  # only the newest capacity rows survive
+            rows, n = rows[-self.capacity:], self.capacity
+        idx = (self.next + torch.arange(n, device=self.data.device)) % self.capacity
+        self.data[idx] = rows.to(self.data.dtype)
+        self.next = int((self.next + n) % self.capacity)
+        self.count = min(self.capacity, self.count + n)
+
+    def sample(self, batch: int, generator: torch.Generator | None = None):
+        if self.count == 0:
+            raise ValueError("replay buffer is empty")
+        i = torch.randint(0, self.count, (batch,), generator=generator).to(self.data.device)
+        return torch.split(self.data[i], self.widths, dim=-1)
+
+
+class OnlineFineTuner:
+    """Gradient steps on the State Net with one-step prediction losses: ``replay_fraction`` of each
+    batch from the replay buffer (z as recorded), the rest from the offline trajectories
+    (z = g(e)), so the model adapts without forgetting what it learnt offline."""
+
+    def __init__(self, model: ContextDynamics, offline: Trajectories | None, lr: float = 1e-4, batch: int = 1024,
+                 replay_fraction: float = 0.5, seed: int = 0):
+        self.model, self.offline, self.batch = model, offline, batch
+        self.replay_fraction = replay_fraction if offline is not None else 1.0
+        self.opt = torch.optim.Adam(model.state_net.parameters(), lr=lr)
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def update(self, replay: ReplayBuffer) -> float:
+        model = self.model
+        model.train()
+        n_new = max(1, int(round(self.batch * self.replay_fraction)))
+        x, u, z, x_next = replay.sample(n_new, self.generator)
+        loss = state_error(model, model.step(x, u, z), x_next).mean() * n_new
+        n_old = self.batch - n_new
+        if n_old > 0:
+            x0, uo, eo, target = sample_windows(self.offline, 1, n_old, self.generator)
+            with torch.no_grad():
+                zo = model.encode(eo[:, 0])
+            loss = loss + state_error(model, model.step(x0, uo[:, 0], zo), target[:, 0]).mean() * n_old
+        loss = loss / self.batch
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return float(loss.detach())
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    epsilon: float = field(default=0.1, metadata=check(unit_interval, "probability of a random action per step"))
+    every: int = field(default=10, metadata=check(positive, "control steps between fine-tuning updates"))
+    updates: int = field(default=5, metadata=check(positive, "gradient steps per update"))
+    lr: float = field(default=1e-4, metadata=check(positive))
+    batch: int = field(default=512, metadata=check(positive))
+    capacity: int = field(default=100_000, metadata=check(positive, "replay buffer transitions"))
+    seed: int = 0
+
+
+class OnlineLearning:
+    """Online fine-tuning in the closed loop of a learned MPPI controller (the paper's online dynamics
+    learning): epsilon-random actions (inside the model's action range) in place of the planner's,
+    every live world's (x, u, z, x_next) into the replay buffer, and ``updates`` gradient steps on the
+    State Net every ``every`` control steps, after which the planner's rollouts use the new weights.
+    Eager only (the updates are torch steps with host decisions)."""
+
+    def __init__(self, ctrl, config: OnlineConfig, offline: Trajectories | None = None):
+        self.ctrl, self.config = ctrl, config
+        model, env = ctrl.model, ctrl.env
+        dev = model.x_mean.device
+        self.buffer = ReplayBuffer(config.capacity, model.nx, model.nu, model.nz, dev)
+        self.tuner = OnlineFineTuner(model, offline, config.lr, config.batch, 1.0 if offline is None else 0.5, config.seed)
+        self.low, self.high = ctrl.planner.u_low, ctrl.planner.u_high
+        self.actions = wp.zeros((env.num_worlds, model.nu), dtype=float, device=env.device)
+        self.step, self.updates, self.losses = 0, 0, []
+        ctrl.explore = self.explore
+
+    def explore(self, planned: wp.array) -> wp.array:
+        env = self.ctrl.env
+        wp.launch(ak.epsilon_policy_actions, dim=env.num_worlds, inputs=[self.low, self.high, self.config.epsilon, env.seed,
+                  1_000_003 + self.step, planned], outputs=[self.actions], device=env.device)
+        return self.actions
+
+    def record(self, x, u, z, x_next, live: np.ndarray) -> None:
+        """One control step's transitions (torch tensors (E, .)); ``live``: worlds that were flying
+        before and after it. Runs the fine-tuning updates when they are due."""
+        keep = torch.as_tensor(live, device=x.device)
+        self.buffer.add(x[keep], u[keep], z[keep], x_next[keep])
+        self.step += 1
+        if self.step % self.config.every == 0 and len(self.buffer):
+            for _ in range(self.config.updates):
+                self.losses.append(self.tuner.update(self.buffer))
+            self.ctrl.model.eval()
+            self.ctrl.planner.dynamics.refresh()
+            self.updates += 1
+
+    def summary(self) -> dict:
+        return {"epsilon": self.config.epsilon, "updates": self.updates, "gradient_steps": len(self.losses),
+                "transitions": self.buffer.total, "first_loss": self.losses[0] if self.losses else None,
+                "last_loss": self.losses[-1] if self.losses else None}

@@ -1,0 +1,156 @@
+"""``wpcanode train``: a training config (model + phase settings), a dataset, a checkpoint out. The
+dataset names its robot; the config is a path or a name in scenes/<robot>/train/.
+
+Phase 1 builds the model, fits its normalisation on the training trajectories and trains g and f;
+Phase 2 starts from a Phase 1 checkpoint (``--init``) and trains h. Both write the checkpoint,
+``metrics.jsonl`` (one line per epoch), ``summary.json`` (open-loop errors on the validation
+trajectories for every latent mode the phase allows) and ``losses.png``, into a new directory that
+appears only when complete. Under torchrun (``ranks``) the phases run data parallel
+(wpcanode.training) and rank 0 alone writes the directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from ..core.config import ConfigError, apply_overrides, from_dict, load_toml
+from ..core.distributed import Ranks
+from ..core.fileio import sha256_file, staged_directory, write_json
+from ..robot import Layout, Robot, get_robot
+from .checkpoint import load_checkpoint, save_checkpoint
+from .dataset import load_dataset
+from .models import ContextDynamics, ModelConfig
+from .training import (
+    PhaseConfig,
+    jsonl_logger,
+    open_loop_errors,
+    split_by_trajectory,
+    train_phase1,
+    train_phase2,
+    trajectories_from,
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    phase1: PhaseConfig = field(default_factory=PhaseConfig)
+    phase2: PhaseConfig = field(default_factory=lambda: PhaseConfig(curriculum=((0, 1),)))
+
+
+def load_train_config(robot: Robot, name_or_path: str | None = None, overrides: list[str] | None = None) -> TrainConfig:
+    """A training config: a .toml path, or a name in scenes/<robot>/train (default: the robot's)."""
+    p = robot.resolve(name_or_path or robot.default_train_config, "train", "training config")
+    return from_dict(TrainConfig, apply_overrides(load_toml(p), overrides or []), p.name)
+
+
+def model_layout(robot: Robot, config: ModelConfig) -> Layout:
+    """The state a model of ``config`` sees: its blocks of the robot's layout (default: the robot's model blocks)."""
+    return robot.layout.select(config.blocks or robot.model_blocks)
+
+
+def run_training(phase: int, data: str, out: str, config: str | None = None, overrides: list[str] | None = None,
+                 init: str | None = None, device: str = "cpu", echo=print, progress: bool = False, ranks: Ranks | None = None) -> dict:
+    """Phase 1 or 2 on a dataset; ``config`` names a training config of the dataset's robot (default its own)."""
+    if phase not in (1, 2):
+        raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
+    if phase == 2 and not init:
+        raise ConfigError("--phase 2: expected --init DIR, the Phase 1 checkpoint whose f and g stay frozen")
+    dataset = load_dataset(data)
+    robot = get_robot(dataset.robot)
+    cfg = load_train_config(robot, config, overrides)
+    layout = model_layout(robot, cfg.model)
+    dt = dataset.dt
+    traj = trajectories_from(dataset, layout.columns_in(robot.layout)).to(device)
+    phase_cfg = cfg.phase1 if phase == 1 else cfg.phase2
+    train, val = split_by_trajectory(traj, phase_cfg.val_fraction, phase_cfg.seed)
+    if phase == 1:
+        torch.manual_seed(phase_cfg.seed)
+        model = ContextDynamics(cfg.model, layout, dt).to(device)
+        s = train.steps
+        model.fit_normalisation(train.X[:, :s].reshape(-1, model.nx), train.U.reshape(-1, model.nu), train.E.reshape(-1, model.ne),
+                                train.X[:, 1:].reshape(-1, model.nx))
+    else:
+        model, init_meta = load_checkpoint(init, robot=robot, dt=dt, device=device)
+        if init_meta["phase"] != 1:
+            raise ConfigError(f"--init {init}: phase {init_meta['phase']} checkpoint; expected a Phase 1 checkpoint")
+        if model.layout != layout:
+            raise ConfigError(f"--init {init}: its state is {list(model.layout.state)}; expected {list(layout.state)} (model.blocks of this config)")
+    manifest_hash = sha256_file(Path(data) / "manifest.json")
+    ranks = ranks or Ranks()
+    writer = ranks.rank == 0
+    with staged_directory(out) if writer else nullcontext() as stage:
+        log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r))) if writer else (lambda row: None)
+        t0 = time.perf_counter()
+        try:
+            result = (train_phase1 if phase == 1 else train_phase2)(model, train, val, phase_cfg, log=log, progress=progress and writer,
+                                                                    ranks=ranks)
+        finally:
+            if writer:
+                log.close()
+        wall = time.perf_counter() - t0
+        if not writer:
+            return {"phase": phase, "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
+                    "rank": ranks.rank}
+        latents = ("privileged", "fixed") if phase == 1 else ("privileged", "fixed", "adaptive")
+        errors = {mode: open_loop_errors(model, val, latent=mode) for mode in latents}
+        summary = {"phase": phase, "kind": cfg.model.kind, "train_trajectories": len(train), "val_trajectories": len(val),
+                   "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
+                   "open_loop_errors": errors, "device": str(device), "data": str(data), "data_manifest_sha256": manifest_hash,
+                   "processes": ranks.world, "robot": robot.name}
+        actions = dataset.manifest.get("random_actions", {})
+        save_checkpoint(stage, model, phase, robot.name, extra={"data_manifest_sha256": manifest_hash, "init": init,
+                                                    "action_low": actions.get("low"), "action_high": actions.get("high"),
+                                                    "train_config": dataclasses.asdict(cfg), "summary": {k: v for k, v in summary.items() if k != "open_loop_errors"}})
+        write_json(stage / "summary.json", summary)
+        plot_training(stage / "losses.png", result["history"], errors, f"Phase {phase} ({cfg.model.kind})")
+    echo(error_table(errors))
+    return summary
+
+
+def _row_text(r: dict) -> str:
+    return (f"phase {r['phase']} epoch {r['epoch']:3d}  H={r['horizon']:<3d} lr={r['lr']:.2e}  "
+            f"train {r['train_loss']:.4e}  val {r['val_loss']:.4e}  ({r['epoch_time_s']:.1f} s)")
+
+
+ERROR_COLUMNS = (("position_m", "position (m)", ".4f"), ("attitude_deg", "attitude (deg)", ".3f"), ("heading_deg", "heading (deg)", ".3f"))
+
+
+def error_table(errors: dict) -> str:
+    """The open-loop errors per latent mode and horizon, one column per error the layout has."""
+    present = {k for rows in errors.values() for row in rows.values() for k in row}
+    columns = [c for c in ERROR_COLUMNS if c[0] in present]
+    lines = [f"{'latent':<12}{'horizon':>8}" + "".join(f"{title:>16}" for _, title, _ in columns)]
+    for mode, rows in errors.items():
+        for h, row in rows.items():
+            lines.append(f"{mode:<12}{h:>8}" + "".join(f"{row[key]:>16{fmt}}" for key, _, fmt in columns))
+    return "\n".join(lines)
+
+
+def plot_training(path: Path, history: list[dict], errors: dict, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    ep = [r["epoch"] for r in history]
+    ax[0].semilogy(ep, [r["train_loss"] for r in history], label="train")
+    ax[0].semilogy(ep, [r["val_loss"] for r in history], label="validation")
+    ax[0].set(xlabel="epoch", ylabel="loss", title="loss (horizon grows with the curriculum)")
+    ax[0].legend()
+    for mode, rows in errors.items():
+        hs = [int(h) for h in rows]
+        ax[1].plot(hs, [rows[str(h)].get("position_m", float("nan")) for h in hs], "o-", label=mode)
+    ax[1].set(xlabel="prediction horizon (steps)", ylabel="position error (m)", title="open-loop error, validation", yscale="log")
+    ax[1].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

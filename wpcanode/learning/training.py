@@ -1,0 +1,348 @@
+"""Two-phase training (paper section IV).
+
+Phase 1 trains the environment encoder g and the State Net f end to end on (x, u, e, x') with
+privileged e, under a horizon curriculum: the loss is the autoregressive H-step prediction error,
+H growing from 1 to the final horizon on the configured schedule. Phase 2 freezes f and g and trains
+the adaptive module h to regress z~ = h(history) onto z = g(e) with an MSE loss.
+
+Validation is split by trajectory; the learning rate follows a cosine schedule; early stopping
+watches the validation loss once the curriculum has reached its final horizon; seeds make runs
+repeatable. Metrics go to a JSONL log, one line per epoch.
+
+Data parallel under torchrun (``ranks``): every process draws the same global batch indices from the
+same generator and evaluates its contiguous share of the batch; DistributedDataParallel averages the
+gradients, and each share's loss is scaled so that the average is the gradient of the global batch's
+mean loss. Validation is computed on every process alike, so early stopping agrees everywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..core.config import ConfigError, check, positive, unit_interval
+from ..core.distributed import Ranks
+from ..core.progress import Progress
+from .dataset import Dataset
+from .models import ContextDynamics, state_error
+
+
+@dataclass(frozen=True)
+class PhaseConfig:
+    epochs: int = field(default=30, metadata=check(positive))
+    batch_size: int = field(default=4096, metadata=check(positive))
+    lr: float = field(default=1e-3, metadata=check(positive))
+    lr_min: float = field(default=1e-5, metadata=check(positive))
+    weight_decay: float = 0.0
+    grad_clip: float = field(default=1.0, metadata=check(positive))
+    batches_per_epoch: int = field(default=100, metadata=check(positive))
+    val_fraction: float = field(default=0.1, metadata=check(unit_interval))
+    patience: int = field(default=8, metadata=check(positive, "epochs without improvement at the final horizon"))
+    seed: int = 0
+    # Phase 1: (first epoch, horizon) pairs, epochs ascending from 0, horizons ascending from 1.
+    curriculum: tuple[tuple[int, int], ...] = ((0, 1), (3, 5), (6, 10), (10, 25))
+
+    def __post_init__(self):
+        c = self.curriculum
+        if not c or c[0][0] != 0 or any(len(s) != 2 for s in c):
+            raise ValueError(f"curriculum = {c!r}: expected [[0, H0], [epoch, H], ...] starting at epoch 0")
+        if any(b[0] <= a[0] or b[1] < a[1] for a, b in zip(c, c[1:])) or c[0][1] < 1:
+            raise ValueError(f"curriculum = {c!r}: expected epochs strictly and horizons weakly increasing, horizons >= 1")
+
+    def horizon(self, epoch: int) -> int:
+        """The curriculum's prediction horizon at ``epoch``."""
+        h = self.curriculum[0][1]
+        for start, horizon in self.curriculum:
+            if epoch >= start:
+                h = horizon
+        return h
+
+    @property
+    def final_horizon(self) -> int:
+        return self.curriculum[-1][1]
+
+    def lr_at(self, epoch: int, batch: int) -> float:
+        progress = (epoch + batch / self.batches_per_epoch) / self.epochs
+        return self.lr_min + 0.5 * (self.lr - self.lr_min) * (1.0 + math.cos(math.pi * min(progress, 1.0)))
+
+
+@dataclass
+class Trajectories:
+    """Fixed-length trajectories as tensors: X (T, S + 1, nx), U (T, S, nu), E (T, S, ne)."""
+
+    X: torch.Tensor
+    U: torch.Tensor
+    E: torch.Tensor
+
+    @property
+    def steps(self) -> int:
+        return self.U.shape[1]
+
+    def __len__(self) -> int:
+        return self.U.shape[0]
+
+    def subset(self, index: torch.Tensor) -> "Trajectories":
+        return Trajectories(self.X[index], self.U[index], self.E[index])
+
+    def to(self, device) -> "Trajectories":
+        return Trajectories(self.X.to(device), self.U.to(device), self.E.to(device))
+
+
+def trajectories_from(data: Dataset, columns: np.ndarray | None = None) -> Trajectories:
+    """The dataset's trajectories, with the state's ``columns`` (a model layout's Layout.columns_in
+    the robot's; default all)."""
+    s = int(data.manifest["steps_per_trajectory"])
+    n = len(data) // s
+    if n * s != len(data) or not np.all(data.step.reshape(n, s) == np.arange(s)):
+        raise ConfigError("dataset: expected whole trajectories of steps_per_trajectory transitions, sorted by step")
+    x_rows, next_rows = data.x, data.x_next
+    if columns is not None:
+        x_rows, next_rows = np.ascontiguousarray(x_rows[:, columns]), np.ascontiguousarray(next_rows[:, columns])
+    x = torch.from_numpy(x_rows.reshape(n, s, -1))
+    x_last = torch.from_numpy(next_rows.reshape(n, s, -1)[:, -1:])
+    return Trajectories(torch.cat([x, x_last], dim=1), torch.from_numpy(data.u.reshape(n, s, -1)), torch.from_numpy(data.e.reshape(n, s, -1)))
+
+
+def split_by_trajectory(traj: Trajectories, val_fraction: float, seed: int) -> tuple[Trajectories, Trajectories]:
+    g = torch.Generator().manual_seed(seed)
+    perm = torch.randperm(len(traj), generator=g)
+    n_val = max(1, int(round(val_fraction * len(traj)))) if val_fraction > 0 else 0
+    if n_val >= len(traj):
+        raise ConfigError(f"val_fraction = {val_fraction}: leaves no training trajectories out of {len(traj)}")
+    return traj.subset(perm[n_val:]), traj.subset(perm[:n_val])
+
+
+def _draw(traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None, first: int, stop: int):
+    """A batch's trajectory indices t and steps in [first, stop), drawn on the CPU from ``g``; only
+    the rows [start, stop) of ``part`` move to the device (every rank draws the whole batch alike)."""
+    t = torch.randint(0, len(traj), (batch,), generator=g, device="cpu")
+    s = torch.randint(first, stop, (batch,), generator=g, device="cpu")
+    if part is not None:
+        t, s = t[part[0] : part[1]], s[part[0] : part[1]]
+    return t.to(traj.X.device), s.to(traj.X.device)
+
+
+def sample_windows(traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
+    """Random windows of ``horizon`` steps: x0 (B, nx), u (B, H, nu), e (B, H, ne), target (B, H, nx);
+    ``part`` = [start, stop): only those windows of the batch (the same draws from ``g`` either way)."""
+    t, s = _draw(traj, batch, g, part, 0, traj.steps - horizon + 1)
+    k = s[:, None] + torch.arange(horizon, device=traj.X.device)[None]
+    return traj.X[t, s], traj.U[t[:, None], k], traj.E[t[:, None], k], traj.X[t[:, None], k + 1]
+
+
+def history_windows(model: ContextDynamics, traj: Trajectories, t: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """(B, M, nx + nu) histories {(x_i, u_i)}_{i=k-M}^{k-1}; rows before the trajectory's start are
+    filled with the training means (zeros after normalisation)."""
+    m = model.config.history
+    i = k[:, None] - m + torch.arange(m, device=k.device)[None]
+    valid = (i >= 0)[..., None]
+    ic = i.clamp_min(0)
+    rows = torch.cat([traj.X[t[:, None], ic], traj.U[t[:, None], ic]], dim=-1)
+    fill = torch.cat([model.x_mean, model.u_mean])
+    return torch.where(valid, rows, fill)
+
+
+@torch.no_grad()
+def open_loop_errors(model: ContextDynamics, traj: Trajectories, horizons=(1, 10, 25, 50), latent: str = "privileged", start: int = 0) -> dict:
+    """Open-loop prediction error from every trajectory's state at step ``start`` over the rest of it.
+
+    latent: "privileged" (z_k = g(e_k), Phase 1), "fixed" (z = g(e_0), the environment at the
+    episode's first step: the Fixed NODE ablation) or "adaptive" (z_k = h(history up to k), Phase 2;
+    start >= M gives it a full history). Returns the position error (m, mean over trajectories),
+    the attitude (quaternion) or heading error (deg) and the state loss at each horizon that fits.
+    """
+    model.eval()
+    n, s = len(traj), traj.steps
+    if not 0 <= start < s:
+        raise ConfigError(f"start = {start}: expected a step inside the trajectories' {s} steps")
+    if latent == "privileged":
+        z = model.encode(traj.E)
+    elif latent == "fixed":
+        z = model.encode(traj.E[:, :1]).expand(-1, s, -1)
+    elif latent == "adaptive":
+        t = torch.arange(n, device=traj.X.device).repeat_interleave(s)
+        k = torch.arange(s, device=traj.X.device).repeat(n)
+        z = model.adapt(history_windows(model, traj, t, k)).reshape(n, s, -1)
+    else:
+        raise ConfigError(f"latent = {latent!r}: expected privileged, fixed or adaptive")
+    pred = model.rollout(traj.X[:, start], traj.U[:, start:], z[:, start:])
+    s -= start
+    out = {}
+    for h in horizons:
+        if h > s:
+            continue
+        p, q = pred[:, h - 1], traj.X[:, start + h]
+        row = {}
+        lay = model.layout
+        if lay.block("position"):
+            a, b = lay.block("position")
+            row["position_m"] = float((p[:, a:b] - q[:, a:b]).norm(dim=-1).mean())
+        if lay.block("quaternion"):
+            a, b = lay.block("quaternion")
+            dot = (p[:, a:b] * q[:, a:b]).sum(-1).abs().clamp(max=1.0)
+            row["attitude_deg"] = float(torch.rad2deg(2 * torch.acos(dot)).mean())
+        if lay.block("heading"):
+            a, b = lay.block("heading")
+            dot = (p[:, a:b] * q[:, a:b]).sum(-1).clamp(-1.0, 1.0)  # unit vectors: the angle between them
+            row["heading_deg"] = float(torch.rad2deg(torch.acos(dot)).mean())
+        row["state_loss"] = float(state_error(model, p, q).mean())
+        out[str(h)] = row
+    return out
+
+
+class _BatchLoss(torch.nn.Module):
+    """One batch's loss as a module's forward (what DistributedDataParallel wraps): ``loss(model, h)``."""
+
+    def __init__(self, model: ContextDynamics, loss: Callable):
+        super().__init__()
+        self.model, self.loss = model, loss
+
+    def forward(self, horizon: int) -> torch.Tensor:
+        return self.loss(self.model, horizon)
+
+
+def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Callable, log: Callable, phase: int, progress: bool,
+          ranks: Ranks) -> dict:
+    """The shared epoch loop: cosine LR, gradient clipping, early stopping at the final horizon,
+    the best weights restored at the end; a progress bar over all batches on stderr. With several
+    ranks the batch loss runs through DistributedDataParallel (only ``params`` require gradients)."""
+    trained = {id(p) for p in params}
+    frozen = [p for p in model.parameters() if p.requires_grad and id(p) not in trained]
+    for p in frozen:  # DDP reduces every parameter that requires a gradient
+        p.requires_grad_(False)
+    step_loss = _BatchLoss(model, batch_loss)
+    if ranks.world > 1:
+        step_loss = torch.nn.parallel.DistributedDataParallel(step_loss, broadcast_buffers=False)
+    try:
+        return _epochs(model, params, cfg, step_loss, val_loss, log, phase, progress, ranks)
+    finally:
+        for p in frozen:
+            p.requires_grad_(True)
+
+
+def _epochs(model, params, cfg: PhaseConfig, step_loss, val_loss: Callable, log: Callable, phase: int, progress: bool, ranks: Ranks) -> dict:
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    bar = Progress(cfg.epochs * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
+    best, best_state, since_best, history = math.inf, None, 0, []
+    for epoch in range(cfg.epochs):
+        horizon = cfg.horizon(epoch) if phase == 1 else 0
+        model.train()
+        t0, total = time.perf_counter(), torch.zeros(())
+        for b in range(cfg.batches_per_epoch):
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr_at(epoch, b)
+            loss = step_loss(horizon)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            opt.step()
+            total = total + loss.detach()  # on the device: no host sync per batch
+            bar.update()
+        v = val_loss(horizon)
+        if ranks.world > 1:  # each rank's loss is its share's part of the batch mean, scaled by the world size
+            torch.distributed.all_reduce(total)
+            total = total / ranks.world
+        row = {"phase": phase, "epoch": epoch, "horizon": horizon, "lr": cfg.lr_at(epoch, cfg.batches_per_epoch),
+               "train_loss": float(total) / cfg.batches_per_epoch, "val_loss": v, "epoch_time_s": time.perf_counter() - t0}
+        history.append(row)
+        log(row)
+        final_stage = phase == 2 or horizon == cfg.final_horizon
+        if final_stage and v < best:
+            best, since_best = v, 0
+            best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
+        elif final_stage:
+            since_best += 1
+            if since_best >= cfg.patience:
+                break
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    return {"best_val_loss": best, "epochs_run": len(history), "history": history}
+
+
+def _share(ranks: Ranks, batch: int) -> tuple[tuple[int, int], float]:
+    """This rank's windows of a batch and the factor that turns their mean loss into its part of the
+    gradient DDP averages: world x share / batch."""
+    start, stop = ranks.shard(batch)
+    if stop == start:
+        raise ConfigError(f"batch_size {batch}: expected at least one window per process ({ranks.world} processes)")
+    return (start, stop), ranks.world * (stop - start) / batch
+
+
+def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False,
+                 ranks: Ranks | None = None) -> dict:
+    """Phase 1: g and f end to end with the horizon curriculum."""
+    ranks = ranks or Ranks()
+    if cfg.final_horizon > train.steps:
+        raise ConfigError(f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps")
+    g = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    params = list(model.state_net.parameters()) + list(model.encoder.parameters())
+    part, scale = _share(ranks, cfg.batch_size)
+
+    def batch_loss(m, horizon):
+        x0, u, e, target = sample_windows(train, horizon, cfg.batch_size, g, part)
+        return scale * state_error(m, m.rollout(x0, u, m.encode(e)), target).mean()
+
+    vg = torch.Generator().manual_seed(cfg.seed + 1)
+    val_batches = {h: sample_windows(val, h, min(cfg.batch_size, 8192), vg) for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}}
+
+    @torch.no_grad()
+    def val_loss(horizon):
+        model.eval()
+        x0, u, e, target = val_batches[horizon]
+        return float(state_error(model, model.rollout(x0, u, model.encode(e)), target).mean())
+
+    return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress, ranks)
+
+
+def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
+    """Random (history, z = g(e_k)) pairs, k in [1, S - 1] (``part``: as in sample_windows)."""
+    t, k = _draw(traj, batch, g, part, 1, traj.steps)
+    with torch.no_grad():
+        z = model.encode(traj.E[t, k])
+    return history_windows(model, traj, t, k), z
+
+
+def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False,
+                 ranks: Ranks | None = None) -> dict:
+    """Phase 2: f and g frozen; h regresses z~ onto z = g(e)."""
+    ranks = ranks or Ranks()
+    for p in list(model.state_net.parameters()) + list(model.encoder.parameters()):
+        p.requires_grad_(False)
+    g = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    params = list(model.adaptive.parameters())
+    part, scale = _share(ranks, cfg.batch_size)
+
+    def batch_loss(m, _h):
+        hist, z = latent_batch(m, train, cfg.batch_size, g, part)
+        return scale * torch.nn.functional.mse_loss(m.adapt(hist), z)
+
+    val_hist, val_z = latent_batch(model, val, min(cfg.batch_size, 8192), torch.Generator().manual_seed(cfg.seed + 1))
+
+    @torch.no_grad()
+    def val_loss(_h):
+        model.eval()
+        return float(torch.nn.functional.mse_loss(model.adapt(val_hist), val_z))
+
+    return _loop(model, params, cfg, batch_loss, val_loss, log, 2, progress, ranks)
+
+
+def jsonl_logger(path, echo: Callable | None = None) -> Callable:
+    """A log function appending one JSON line per call to ``path`` (flushed each time)."""
+    fh = open(path, "a")
+
+    def log(row: dict) -> None:
+        fh.write(json.dumps(row) + "\n")
+        fh.flush()
+        if echo:
+            echo(row)
+
+    log.close = fh.close  # type: ignore[attr-defined]
+    return log

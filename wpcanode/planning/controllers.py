@@ -1,0 +1,134 @@
+"""The generic MPPI controllers of any robot's E worlds: through a learned model (``LearnedMPPI``,
+Phase 1 or Phase 2; ``FixedNODEMPPI``, the paper's Fixed NODE) or through the true simulator
+(``OracleMPPI``). Each is built as ``Controller(env, task, checkpoint)`` and called once per control
+step for the action (E, nu), a device array; the call is Warp launches only, so it can be captured."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import warp as wp
+
+from ..core.config import ConfigError
+from ..kernels import mppi as mk
+from ..robot import get_robot
+
+__all__ = ["CONTROLLERS", "FixedNODEMPPI", "LearnedMPPI", "OracleMPPI"]
+
+
+class LearnedMPPI:
+    """MPPI with a trained context-aware model (``--model CKPT``): a Phase 1 checkpoint plans with the
+    privileged latent z = g(e_k); a Phase 2 checkpoint with z~ = h(history), the (x, u) history kept on
+    the device. The model's state is its blocks of the robot's observed state. Samples stay inside the
+    action range the model was trained on (the checkpoint's). The rollouts run where the scene's
+    mppi.rollouts says (auto: torch GEMMs on the CPU device, the fused Warp kernel on CUDA); the
+    scene's per-task overrides for learned planners apply."""
+
+    name = "mppi"
+    fixed = False  # Fixed NODE: z = g(e_0), the environment at the episode's start, for the whole episode
+
+    def __init__(self, env, task, checkpoint: str | None):
+        from ..learning.checkpoint import load_checkpoint
+        from .mppi import MPPI, TorchDynamics
+        from .warp_dynamics import WarpAdaptiveModule, WarpEncoder, WarpStateNet
+
+        if not checkpoint:
+            raise ConfigError(f"--controller {self.name}: expected --model CKPT, a checkpoint from 'wpcanode train'")
+        robot = get_robot(env.scene.robot)
+        device = "cpu" if env.device.is_cpu else f"cuda:{env.device.ordinal}"
+        self.model, meta = load_checkpoint(checkpoint, robot=robot, dt=env.dt, device=device)
+        self.env, self.task, self.phase = env, task, meta["phase"]
+        self.explore = None  # set by OnlineLearning: planned action -> applied action
+        if self.fixed and self.phase != 1:
+            raise ConfigError(f"--controller {self.name}: expected a Phase 1 checkpoint (Fixed NODE plans with g(e) of the episode's start)")
+        robot_low, robot_high = robot.action_bounds(env.scene)
+        low = meta.get("action_low") or list(robot_low)
+        high = meta.get("action_high") or list(robot_high)
+        e = env.num_worlds
+        config = env.scene.mppi.for_task(task.name, learned=True)
+        use_torch = config.rollouts == "torch" or (config.rollouts == "auto" and env.device.is_cpu)
+        dynamics = None
+        if not use_torch:
+            try:
+                dynamics = WarpStateNet(self.model, env.device)
+            except ConfigError:  # no tile layout fits the device's shared memory
+                if config.rollouts == "warp":
+                    raise
+                use_torch = True
+        self.capturable = not use_torch  # torch rollouts are not part of a Warp graph
+        dynamics = dynamics or TorchDynamics(self.model, env.device)
+        self.planner = MPPI(dynamics, config, robot.stage_cost(self.model.layout), e, low, high, robot.nominal_action(env.scene),
+                            env_offset=env.world_offset)
+        self.columns = wp.array(self.model.layout.columns_in(robot.layout), dtype=wp.int32, device=env.device)
+        self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
+        if self.phase == 2:
+            self.adaptive = WarpAdaptiveModule(self.model, e, env.device)
+            self.history = wp.zeros((e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device)
+        else:
+            self.encoder = WarpEncoder(self.model, e, env.device)
+            self.fixed_z = wp.zeros((e, self.model.nz), dtype=float, device=env.device)
+
+    def reset(self) -> None:
+        """After the env's reset: a new history (Phase 2), or the episode's fixed latent (Fixed NODE)."""
+        self.planner.reset()
+        if self.phase == 2:  # the training means: zeros after normalisation, as in Phase 2 training
+            fill = torch.cat([self.model.x_mean, self.model.u_mean]).cpu().numpy()
+            self.history.assign(np.tile(fill, (self.env.num_worlds, self.model.config.history, 1)))
+        elif self.fixed:
+            wp.copy(self.fixed_z, self.encoder.encode(self.env.privileged))
+
+    def observe(self) -> wp.array:
+        """The env's observed state in the model's layout, into ``self.state``."""
+        wp.launch(mk.gather_columns, dim=self.state.shape, inputs=[self.columns, self.env.x], outputs=[self.state], device=self.env.device)
+        return self.state
+
+    def __call__(self) -> wp.array:
+        """Warp launches only (capturable): state, latent, horizon reference, MPPI, history."""
+        env = self.env
+        self.observe()
+        if self.phase == 2:
+            z = self.adaptive.adapt(self.history)
+        else:
+            z = self.fixed_z if self.fixed else self.encoder.encode(env.privileged)
+        self.task.write_horizon_reference(env.step_count, self.planner.reference)
+        self.z = z
+        action = self.planner.command(self.state, z, self.planner.reference)
+        if self.explore is not None:  # online learning: epsilon-random actions, also into the history
+            action = self.explore(action)
+        if self.phase == 2:
+            wp.launch(mk.push_history, dim=env.num_worlds, inputs=[self.state, action], outputs=[self.history], device=env.device)
+        return action
+
+
+class FixedNODEMPPI(LearnedMPPI):
+    """The paper's Fixed NODE ablation in the loop: a Phase 1 model with z = g(e_0) held all episode."""
+
+    name = "mppi-fixed"
+    fixed = True
+
+
+class OracleMPPI:
+    """MPPI planning through the true simulator (the robot's oracle dynamics) with the scene's [mppi]
+    settings (and its per-task overrides for oracle planners) and the task's reference over the horizon."""
+
+    name = "mppi-oracle"
+    capturable = True
+
+    def __init__(self, env, task, checkpoint: str | None = None):
+        from .mppi import MPPI
+
+        robot = get_robot(env.scene.robot)
+        self.env, self.task, self.robot = env, task, robot
+        low, high = robot.action_bounds(env.scene)
+        self.planner = MPPI(robot.oracle_dynamics(env), env.scene.mppi.for_task(task.name, learned=False), robot.stage_cost(robot.layout),
+                            env.num_worlds, low, high, robot.nominal_action(env.scene), env_offset=env.world_offset)
+
+    def reset(self) -> None:
+        self.planner.reset()
+
+    def __call__(self) -> wp.array:
+        self.task.write_horizon_reference(self.env.step_count, self.planner.reference)
+        return self.planner.command(self.env.x, self.env.privileged, self.planner.reference)
+
+
+CONTROLLERS = {"mppi-oracle": OracleMPPI, "mppi": LearnedMPPI, "mppi-fixed": FixedNODEMPPI}

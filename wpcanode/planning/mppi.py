@@ -1,0 +1,252 @@
+"""MPPI (Williams et al. 2017) with fused rollouts for E environments at once, for any robot.
+
+    cost = robot.stage_cost(model.layout)                      # the robot's state cost (wpcanode.robot.StageCost)
+    planner = MPPI(WarpStateNet(model, device), scene.mppi, cost, num_envs=E, u_low=..., u_high=..., u_ref=...)
+    action = planner.command(x, z, reference)                  # wp.arrays on the device; no host sync
+
+One command is five launches (noise, rollouts with costs, weights, weighted update, apply and
+shift) on preallocated arrays, so it can be captured in a graph. ``mppi_step_torch`` is the same
+step in plain torch, the correctness reference and the benchmark baseline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+import warp as wp
+
+from ..core.config import ConfigError, check, from_dict, non_negative, positive, unit_interval
+from ..kernels import costs as ck
+from ..kernels import mppi as mk
+from ..learning.models import ContextDynamics
+from ..robot import StageCost
+
+__all__ = ["MPPI", "MPPIConfig", "TorchDynamics", "mppi_config", "mppi_step_torch", "rollout_costs_torch"]
+
+PLANNER_KINDS = ("learned", "oracle")  # sub-tables of a task override: for that kind of planner only
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """The planner's settings: the scene's [mppi] table (``mppi_config`` builds it from one)."""
+
+    num_samples: int = field(default=1024, metadata=check(positive, "K"))
+    horizon: int = field(default=40, metadata=check(positive, "H"))
+    lambda_: float = field(default=0.05, metadata=check(positive, "temperature"))
+    noise_sigma: tuple[float, ...] = field(default=(), metadata=check(positive, "per action component, its units"))
+    # Correlated noise along the horizon: a robot whose low-level loop is slower than a control step
+    # barely feels white per-step perturbations, so their weighted mean is mostly noise (docs/mppi.md).
+    noise_correlation: float = field(default=0.8, metadata=check(unit_interval, "AR(1) coefficient along the horizon, < 1"))
+    cost: dict[str, float] = field(default_factory=dict)  # the robot's state-cost weights (StageCost.terms)
+    w_action: float = field(default=0.0, metadata=check(non_negative))
+    w_action_rate: float = field(default=0.0, metadata=check(non_negative))
+    obstacle_lambda: float = field(default=0.0, metadata=check(non_negative))
+    obstacle_kappa: float = field(default=10.0, metadata=check(non_negative))
+    terminal_scale: float = field(default=0.0, metadata=check(non_negative))
+    seed: int = 0
+    # Where a learned model's rollouts run: "warp" (the fused tile kernel, kernels/node.py; capturable),
+    # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
+    # "auto" (torch on the CPU device, warp on CUDA).
+    rollouts: str = "auto"
+    # Per-task overrides: {task: {key: value, "learned": {...}, "oracle": {...}}}; the keys of this
+    # table or cost weights, the kind sub-tables for that kind of planner only.
+    tasks: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.noise_correlation >= 1.0:
+            raise ValueError(f"noise_correlation = {self.noise_correlation}: expected below 1")
+        if self.rollouts not in ("auto", "warp", "torch"):
+            raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
+        for name, table in self.tasks.items():
+            if not isinstance(table, dict) or any(k in PLANNER_KINDS and not isinstance(v, dict) for k, v in table.items()):
+                raise ValueError(f"tasks.{name}: expected a table of overrides (with optional learned / oracle tables)")
+            for learned in (True, False):
+                self.for_task(name, learned)  # every override names a known key with a valid value
+
+    def for_task(self, task: str, learned: bool) -> MPPIConfig:
+        """This config with the overrides of ``task`` for a learned-model (or oracle) planner."""
+        table = self.tasks.get(task, {})
+        changes = {k: v for k, v in table.items() if k not in PLANNER_KINDS}
+        changes.update(table.get("learned" if learned else "oracle", {}))
+        if not changes:
+            return self
+        cost, values = dict(self.cost), {}
+        for key, value in changes.items():
+            if key in cost:
+                cost[key] = value
+            elif key in {f.name for f in dataclasses.fields(self)} - {"cost", "tasks"}:
+                values[key] = value
+            else:
+                raise ConfigError(f"tasks.{task}.{key}: unknown key; expected an [mppi] setting or one of the cost weights {', '.join(cost)}")
+        return from_dict(MPPIConfig, {**dataclasses.asdict(self), **values, "cost": cost, "tasks": {}}, f"mppi.tasks.{task}")
+
+    def weight_row(self, terms: tuple[str, ...]) -> np.ndarray:
+        """The rollout kernels' weight row (kernels/costs.py): generic terms, then ``terms`` of the cost."""
+        missing = [t for t in terms if t not in self.cost]
+        if missing:
+            raise ConfigError(f"mppi.{missing[0]}: missing; expected the cost weights {', '.join(terms)}")
+        row = np.zeros(ck.COST_STATE + len(terms), np.float32)
+        row[ck.COST_ACTION], row[ck.COST_ACTION_RATE], row[ck.COST_TERMINAL_SCALE] = self.w_action, self.w_action_rate, self.terminal_scale
+        row[ck.COST_OBSTACLE_LAMBDA], row[ck.COST_OBSTACLE_KAPPA] = self.obstacle_lambda, self.obstacle_kappa
+        row[ck.COST_STATE:] = [self.cost[t] for t in terms]
+        return row
+
+
+def mppi_config(table: dict, cost_terms: tuple[str, ...], tasks: tuple[str, ...], where: str) -> MPPIConfig:
+    """An MPPIConfig from a scene's [mppi] table, whose cost weights (``cost_terms``) sit beside the
+    planner's settings (so ``--set mppi.w_position=3`` reaches them); task overrides only for ``tasks``."""
+    table = dict(table)
+    cost = {t: table.pop(t) for t in cost_terms if t in table}
+    missing = [t for t in cost_terms if t not in cost]
+    if missing:
+        raise ConfigError(f"{where}.{missing[0]}: missing; expected the cost weights {', '.join(cost_terms)}")
+    unknown = sorted(set(table.get("tasks", {})) - set(tasks))
+    if unknown:
+        raise ConfigError(f"{where}.tasks.{unknown[0]}: unknown task; expected one of {', '.join(tasks)}")
+    return from_dict(MPPIConfig, {**table, "cost": cost}, where)
+
+
+class TorchDynamics:
+    """A ContextDynamics' rollouts as batched torch GEMMs (``rollout_costs_torch``) on zero-copy views
+    of the planner's Warp arrays: the fast path on the CPU device (not capturable in a Warp graph)."""
+
+    capturable = False
+
+    def __init__(self, model: ContextDynamics, device=None):
+        self.device = wp.get_device(device)
+        self.model = model.to("cpu" if self.device.is_cpu else f"cuda:{self.device.ordinal}").float().eval()
+        self.nx, self.nu, self.nz = model.nx, model.nu, model.nz
+
+    def refresh(self) -> None:
+        """Nothing to copy: the rollouts use the torch module itself."""
+
+    def rollout_costs(self, planner: MPPI, x: wp.array, z: wp.array, reference: wp.array) -> None:
+        t = wp.to_torch
+        with torch.no_grad():
+            cost, _ = rollout_costs_torch(self.model, planner.config, planner.stage_cost.torch, t(x), t(z), t(planner.nominal), t(planner.last_action),
+                                          t(planner.noise), t(reference), t(planner.u_low), t(planner.u_high), t(planner.u_ref),
+                                          t(planner.obstacles) if planner.obstacles.shape[0] else None)
+            t(planner.cost).copy_(cost)
+
+
+class MPPI:
+    """E independent MPPI planners sharing one dynamics model (a WarpStateNet, a TorchDynamics or a
+    robot's oracle dynamics) and one stage cost.
+
+    dynamics: has ``device``, ``nu`` and ``rollout_costs(planner, x, z, reference)`` writing planner.cost.
+    cost: the robot's StageCost for the dynamics' state layout; its weights come from ``config``.
+    u_low, u_high, u_ref: (nu,) action bounds and the action the magnitude term pulls towards (also
+    the sequences' start). obstacles: (O, 4) rows [centre xyz, radius] for the barrier term.
+    env_offset: global index of environment 0 (the noise streams follow it, for scale-out)."""
+
+    def __init__(self, dynamics, config: MPPIConfig, cost: StageCost, num_envs: int, u_low, u_high, u_ref, obstacles=None, env_offset: int = 0):
+        if num_envs < 1:
+            raise ConfigError(f"num_envs = {num_envs}: expected >= 1")
+        nu = dynamics.nu
+        for name, v in (("u_low", u_low), ("u_high", u_high), ("u_ref", u_ref), ("mppi.noise_sigma", config.noise_sigma)):
+            if len(v) != nu:
+                raise ConfigError(f"{name}: expected {nu} values (the model's action size), got {len(v)}")
+        if np.any(np.asarray(u_low) >= np.asarray(u_high)):
+            raise ConfigError("u_low: expected every bound below u_high")
+        self.dynamics, self.config, self.stage_cost, self.num_envs = dynamics, config, cost, num_envs
+        self.env_offset = int(env_offset)
+        dev = self.device = dynamics.device
+        e, k, h = num_envs, config.num_samples, config.horizon
+        self.u_low = wp.array(np.asarray(u_low, np.float32), dtype=float, device=dev)
+        self.u_high = wp.array(np.asarray(u_high, np.float32), dtype=float, device=dev)
+        self.u_ref = wp.array(np.asarray(u_ref, np.float32), dtype=float, device=dev)
+        self.sigma = wp.array(np.asarray(config.noise_sigma, np.float32), dtype=float, device=dev)
+        self.cost_weights = wp.array(config.weight_row(cost.terms), dtype=float, device=dev)
+        self.obstacles = wp.array(np.zeros((0, 4), np.float32) if obstacles is None else np.asarray(obstacles, np.float32), dtype=float, device=dev)
+        self.nominal = wp.array(np.tile(np.asarray(u_ref, np.float32), (e, h, 1)), dtype=float, device=dev)
+        self.updated = wp.zeros_like(self.nominal)
+        self.last_action = wp.array(np.tile(np.asarray(u_ref, np.float32), (e, 1)), dtype=float, device=dev)
+        self.noise = wp.zeros((e, k, h, nu), dtype=float, device=dev)
+        self.cost = wp.zeros((e, k), dtype=float, device=dev)
+        self.weight = wp.zeros((e, k), dtype=float, device=dev)
+        self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.flags = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment, this call: kernels/mppi.py PLANNER_*
+        self.reference = wp.zeros((e, h, cost.reference_width), dtype=float, device=dev)  # a buffer for callers to fill
+
+    def reset(self) -> None:
+        """Forget the warm start: nominal sequences and last actions back to u_ref (e.g. new episodes)."""
+        e, h, _ = self.nominal.shape
+        u_ref = self.u_ref.numpy()
+        self.nominal.assign(np.tile(u_ref, (e, h, 1)))
+        self.last_action.assign(np.tile(u_ref, (e, 1)))
+
+    def planner_inputs(self) -> list:
+        """The planner's arguments of every rollout kernel: bounds, action reference, cost weights, obstacles, K."""
+        return [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, self.cost.shape[1]]
+
+    def sample(self) -> None:
+        wp.launch(mk.sample_noise, dim=self.noise.shape[:2], inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.env_offset, self.counter],
+                  outputs=[self.noise], device=self.device)
+        wp.launch(mk.advance_counter, dim=1, inputs=[self.counter], device=self.device)
+
+    def evaluate(self, x: wp.array, z: wp.array, reference: wp.array) -> None:
+        """Costs (E, K) of the current noise around the nominal sequences from x (E, nx) with z (E, nz)
+        against reference (E, H, reference_width); environments whose x or z is not finite are
+        flagged (they hold their last action)."""
+        wp.launch(mk.check_inputs, dim=self.num_envs, inputs=[x, z], outputs=[self.flags], device=self.device)
+        self.dynamics.rollout_costs(self, x, z, reference)
+
+    def update(self) -> wp.array:
+        """Weights, the nominal update, the action to apply (E, nu) and the shifted warm start."""
+        e, h, nu = self.nominal.shape
+        wp.launch(mk.sample_weights, dim=e, inputs=[self.config.lambda_, self.cost, self.flags], outputs=[self.weight], device=self.device)
+        wp.launch(mk.weighted_update, dim=(e, h, nu), inputs=[self.u_low, self.u_high, self.weight, self.nominal, self.noise, self.flags],
+                  outputs=[self.updated], device=self.device)
+        wp.launch(mk.apply_and_shift, dim=(e, h, nu), inputs=[self.updated, self.flags], outputs=[self.last_action, self.nominal], device=self.device)
+        return self.last_action
+
+    def flagged(self) -> np.ndarray:
+        """(E,) bool: environments that held their last action in the last call (host copy; syncs)."""
+        return self.flags.numpy() != 0
+
+    def command(self, x: wp.array, z: wp.array, reference: wp.array) -> wp.array:
+        """One MPPI iteration; returns the action (E, nu) to apply (a device array the planner owns)."""
+        self.sample()
+        self.evaluate(x, z, reference)
+        return self.update()
+
+
+def rollout_costs_torch(model: ContextDynamics, config: MPPIConfig, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref,
+                        obstacles=None):
+    """The samples' costs in plain torch, the same math as kernels/node.py + kernels/costs.py: x (E, nx),
+    z (E, nz), nominal (E, H, nu), last_action (E, nu), noise (E, K, H, nu), reference (E, H, R);
+    ``state_cost`` the robot's StageCost.torch. Returns (costs (E, K), the clamped actions (E, K, H, nu))."""
+    e, k, h, nu = noise.shape
+    u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
+    xs = x[:, None].expand(e, k, -1).reshape(e * k, -1)
+    zs = z[:, None].expand(e, k, -1).reshape(e * k, -1)
+    scale = 2.0 / (u_high - u_low)
+    u_prev = last_action[:, None].expand(e, k, nu).reshape(e * k, nu)
+    total = torch.zeros(e * k, dtype=x.dtype, device=x.device)
+    ref = reference[:, None].expand(e, k, h, -1).reshape(e * k, h, -1)
+    for step in range(h):
+        ut = u[:, :, step].reshape(e * k, nu)
+        xs = model.step(xs, ut, zs)
+        c = state_cost(xs, ref[:, step], config, obstacles)
+        c = c + config.w_action_rate * (((ut - u_prev) * scale) ** 2).sum(1) + config.w_action * (((ut - u_ref) * scale) ** 2).sum(1)
+        if step == h - 1:
+            c = c * (1 + config.terminal_scale)
+        total = total + c
+        u_prev = ut
+    return total.reshape(e, k), u
+
+
+def mppi_step_torch(model: ContextDynamics, config: MPPIConfig, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref,
+                    obstacles=None):
+    """The same MPPI step in plain torch (float64 welcome). x (E, nx), z (E, nz), nominal (E, H, nu),
+    last_action (E, nu), noise (E, K, H, nu), reference (E, H, R). Returns (action (E, nu),
+    next nominal (E, H, nu), costs (E, K))."""
+    cost, u = rollout_costs_torch(model, config, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref, obstacles)
+    w = torch.softmax(-(cost - cost.min(1, keepdim=True).values) / config.lambda_, dim=1)
+    updated = nominal + (w[:, :, None, None] * (u - nominal[:, None])).sum(1)
+    next_nominal = torch.cat([updated[:, 1:], updated[:, -1:]], dim=1)
+    return updated[:, 0], next_nominal, cost

@@ -1,0 +1,225 @@
+"""The same trained weights inside Warp kernels, from device arrays on any Warp device:
+``WarpStateNet`` evaluates a ContextDynamics' State Net fused with its integrator (kernels/node.py),
+``WarpAdaptiveModule`` its adaptive module h (kernels/adaptive.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import warp as wp
+
+from ..core.config import ConfigError
+from ..kernels import adaptive as nk_adaptive
+from ..kernels import costs as ck
+from ..kernels import node as nk
+from ..learning.models import ContextDynamics
+
+__all__ = ["CUDA_LAYOUTS", "WarpAdaptiveModule", "WarpEncoder", "WarpStateNet", "choose_layout", "kernel_shared_bytes"]
+
+
+# Tile layouts tried on CUDA, fastest first (H100 measurements: docs/benchmarks.md); the first whose
+# shared memory fits the device is used.
+CUDA_LAYOUTS = (nk.TileLayout(32, 128, True), nk.TileLayout(16, 128, True), nk.TileLayout(64, 256, False),
+                nk.TileLayout(32, 128, False), nk.TileLayout(16, 128, False), nk.TileLayout(8, 64, False), nk.TileLayout(4, 32, False))
+
+
+def kernel_shared_bytes(kernel, arch: int = 90) -> int:
+    """The static shared memory per block that Warp reserves for ``kernel`` when it compiles it for
+    CUDA compute capability ``arch`` (its code generator's own count of the tile variables; no GPU
+    or compiler needed). Matched Warp 1.19's launch requests on an H100 to the byte."""
+    from warp._src.context import ModuleBuilder
+
+    options = dict(kernel.module.options)
+    options["output_arch"] = arch
+    ModuleBuilder(kernel.module, options, target="cuda")
+    return kernel.adj.get_total_required_shared()
+
+
+def shared_memory_limit(device) -> tuple[int, int]:
+    """(opt-in shared memory per block in bytes, with a 3 % margin; compute capability as an int)."""
+    d = wp.get_device(device)
+    props = torch.cuda.get_device_properties(d.ordinal)
+    limit = getattr(props, "shared_memory_per_block_optin", 0) or 48 * 1024
+    return int(limit * 0.97), props.major * 10 + props.minor
+
+
+def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS) -> nk.TileLayout:
+    """The first of ``layouts`` whose kernel (``build(layout)``) fits ``limit`` bytes of shared memory
+    per block on compute capability ``arch``; ConfigError naming the last one tried if none does."""
+    for layout in layouts:
+        need = kernel_shared_bytes(build(layout), arch)
+        if need <= limit:
+            return layout
+    raise ConfigError(f"the tile layout {layout} needs {need} B of shared memory per block, the device allows {limit} B: "
+                      "expected a smaller layout (fewer rows, no preload), or mppi.rollouts=torch")
+
+
+class WarpStateNet:
+    """x_{k+1} = step(x_k, u_k, z_k) of ``model`` for batches of any size (N, .) float32 wp.arrays,
+    and the fused MPPI rollout with a robot's stage cost (``rollout_costs``) over the same packed weights.
+
+    layout: the kernels' tile layout (kernels/node.py TileLayout); on the CPU device one lane per
+    block with preloaded weights. On CUDA the default is the first of CUDA_LAYOUTS whose shared memory
+    fits the device; a given layout that does not fit raises ConfigError."""
+
+    def __init__(self, model: ContextDynamics, device=None, layout: nk.TileLayout | None = None):
+        self.device = wp.get_device(device)
+        cfg = model.config
+        linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
+        self.dims = (linears[0].in_features, *[m.out_features for m in linears])
+        self.model = model
+        self.nx, self.nu, self.nz = model.nx, model.nu, model.nz
+        self._kernels: dict[tuple, object] = {}  # (layout, cost func) -> kernel: the one built to measure a layout is reused
+        if self.device.is_cpu:
+            self.layout = nk.CPU_LAYOUT
+        else:  # the cost is scalar code: it adds no shared memory, so the bare step measures the layout
+            limit, arch = shared_memory_limit(self.device)
+            self.layout = choose_layout(lambda lay: self._kernel(lay, None), limit, arch,
+                                        CUDA_LAYOUTS if layout is None else (nk.TileLayout(*layout),))
+        w, b = self._packed(model)
+        nx, nu = self.nx, self.nu
+        norm = np.zeros((6, max(nx, nu)), np.float32)
+        for r, name in enumerate(("x_mean", "x_std", "u_mean", "u_std", "out_mean", "out_std")):
+            v = getattr(model, name).detach().cpu().numpy()
+            norm[r, : len(v)] = v
+        c, bs = nk.RK_STAGES[cfg.integrator] if cfg.kind == "node" else ((0.0,), (1.0,))
+        dev = self.device
+        self.weights = wp.array(w, dtype=float, device=dev)
+        self.biases = wp.array(b, dtype=float, device=dev)
+        self.state_index = wp.array(np.flatnonzero(model.state_input_mask.cpu().numpy()).astype(np.int32), dtype=int, device=dev)
+        self.norm = wp.array(norm, dtype=float, device=dev)
+        self.rk = wp.array(np.array([c, bs], np.float32), dtype=float, device=dev)
+        self.dt = model.dt if cfg.kind == "node" else 1.0  # the mlp ablation's network is the step itself
+        self._step_kernel = self._kernel(self.layout, None)
+        big = np.full(nu, 3.0e38, np.float32)
+        self._no_bounds = (wp.array(-big, dtype=float, device=dev), wp.array(big, dtype=float, device=dev))
+        self._no_cost = (wp.zeros(nu, dtype=float, device=dev), wp.zeros(ck.COST_STATE, dtype=float, device=dev),
+                         wp.zeros((0, 4), dtype=float, device=dev), wp.zeros((1, 1, 1), dtype=float, device=dev),
+                         wp.zeros(1, dtype=float, device=dev))
+        self._zero_noise: dict[int, wp.array] = {}
+        self._final_state: dict[int, wp.array] = {}
+
+    def _packed(self, model: ContextDynamics) -> tuple[np.ndarray, np.ndarray]:
+        """The State Net's layers stacked by rows: weights (sum of widths, max input width), biases."""
+        w = np.zeros((sum(self.dims[1:]), max(self.dims[:-1])), np.float32)
+        b = np.zeros((sum(self.dims[1:]), 1), np.float32)
+        row = 0
+        for m in (m for m in model.state_net if isinstance(m, torch.nn.Linear)):
+            w[row : row + m.out_features, : m.in_features] = m.weight.detach().cpu().numpy()
+            b[row : row + m.out_features, 0] = m.bias.detach().cpu().numpy()
+            row += m.out_features
+        return w, b
+
+    def refresh(self) -> None:
+        """Copy the torch model's current State Net weights into the device arrays (after online
+        fine-tuning steps); the kernels and a captured graph read them from there."""
+        w, b = self._packed(self.model)
+        self.weights.assign(w)
+        self.biases.assign(b)
+
+    def _kernel(self, layout: nk.TileLayout, state_cost):
+        """The rollout kernel of this net for a tile layout, with a robot's state cost (a wp.func) or none."""
+        key = (tuple(layout), state_cost)
+        if key not in self._kernels:
+            cfg = self.model.config
+            self._kernels[key] = nk.node_rollout_kernel(self.dims, cfg.activation, self.nx, self.nu, self.nz, cfg.kind, cfg.integrator,
+                                                        self.model.layout.unit_blocks(), layout, state_cost)
+        return self._kernels[key]
+
+    def model_inputs(self) -> list:
+        return [self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt]
+
+    def launch(self, kernel, n: int, planner_inputs: list, data_inputs: list, outputs: list) -> None:
+        rows, threads, _ = self.layout
+        wp.launch_tiled(kernel, dim=[(n + rows - 1) // rows], block_dim=threads, device=self.device,
+                        inputs=self.model_inputs() + planner_inputs + data_inputs, outputs=outputs)
+
+    def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array) -> None:
+        """MPPI's sample costs (planner.cost, (E, K)) from x (E, nx) with z (E, nz)."""
+        e, k = planner.cost.shape
+        n = e * k
+        if n not in self._final_state:
+            self._final_state[n] = wp.zeros((n, self.nx), dtype=float, device=self.device)
+        self.launch(self._kernel(self.layout, planner.stage_cost.func), n, [*planner.planner_inputs(), n],
+                    [x, z, planner.nominal, planner.last_action, planner.noise, reference], [self._final_state[n], planner.cost.reshape((n,))])
+
+    def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None) -> wp.array:
+        """x (N, nx), u (N, nu), z (N, nz) -> x_next (N, nx) (written into ``out`` if given)."""
+        n = x.shape[0]
+        out = out if out is not None else wp.empty((n, self.nx), dtype=float, device=self.device)
+        if n not in self._zero_noise:
+            self._zero_noise[n] = wp.zeros((n, 1, 1, self.nu), dtype=float, device=self.device)
+        u_ref, weights, obstacles, reference, cost = self._no_cost
+        self.launch(self._step_kernel, n, [*self._no_bounds, u_ref, weights, obstacles, 1, n],
+                    [x, z, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference], [out, cost])
+        return out
+
+
+class WarpMLP:
+    """A torch nn.Sequential of Linear layers and activations, as dense kernels over (E, .) rows,
+    with its buffers preallocated for E rows."""
+
+    def __init__(self, seq: torch.nn.Sequential, activation: str, num_rows: int, device):
+        self.device = device
+        linears = [m for m in seq if isinstance(m, torch.nn.Linear)]
+        self.layers = []
+        for j, m in enumerate(linears):
+            act = nk_adaptive.ACTIVATION_IDS[activation] if j < len(linears) - 1 else int(nk_adaptive.ACT_NONE)
+            self.layers.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=device),
+                                wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=device), act,
+                                wp.zeros((num_rows, m.out_features), dtype=float, device=device)))
+
+    def __call__(self, h: wp.array) -> wp.array:
+        for weight, bias, act, out in self.layers:
+            wp.launch(nk_adaptive.dense, dim=out.shape, inputs=[weight, bias, act, h], outputs=[out], device=self.device)
+            h = out
+        return h
+
+
+class WarpEncoder:
+    """z = g(e) of ``model`` for E environments: privileged e (E, ne) -> z (E, nz) (an internal buffer)."""
+
+    def __init__(self, model: ContextDynamics, num_envs: int, device=None):
+        self.device = dev = wp.get_device(device)
+        self.mean = wp.array(model.e_mean.detach().cpu().numpy(), dtype=float, device=dev)
+        self.std = wp.array(model.e_std.detach().cpu().numpy(), dtype=float, device=dev)
+        self.inp = wp.zeros((num_envs, model.ne), dtype=float, device=dev)
+        self.mlp = WarpMLP(model.encoder, model.config.activation, num_envs, dev)
+
+    def encode(self, e: wp.array) -> wp.array:
+        wp.launch(nk_adaptive.normalise_rows, dim=e.shape, inputs=[self.mean, self.std, e], outputs=[self.inp], device=self.device)
+        return self.mlp(self.inp)
+
+
+class WarpAdaptiveModule:
+    """z~ = h(history) of ``model`` in Warp kernels for E environments: history (E, M, nx + nu)
+    oldest first -> z (E, nz). Buffers are sized for ``num_envs``."""
+
+    def __init__(self, model: ContextDynamics, num_envs: int, device=None):
+        self.device = dev = wp.get_device(device)
+        self.num_envs = num_envs
+        a = model.adaptive
+        mean = torch.cat([model.x_mean, model.u_mean]).detach().cpu().numpy()
+        std = torch.cat([model.x_std, model.u_std]).detach().cpu().numpy()
+        self.mean = wp.array(mean, dtype=float, device=dev)
+        self.std = wp.array(std, dtype=float, device=dev)
+        channels, length = len(mean), model.config.history
+        self.inp = wp.zeros((num_envs, channels, length), dtype=float, device=dev)
+        self.convs = []
+        for m in a.conv:
+            if isinstance(m, torch.nn.Conv1d):
+                length = (length - m.kernel_size[0]) // m.stride[0] + 1
+                out = wp.zeros((num_envs, m.out_channels, length), dtype=float, device=dev)
+                self.convs.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=dev),
+                                   wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=dev), m.stride[0], out))
+        self.head = WarpMLP(a.head, "relu", num_envs, dev)
+
+    def adapt(self, history: wp.array) -> wp.array:
+        """history (E, M, nx + nu) -> z~ (E, nz), a view of an internal buffer (no allocation)."""
+        e = self.num_envs
+        wp.launch(nk_adaptive.normalise_history, dim=history.shape, inputs=[self.mean, self.std, history], outputs=[self.inp], device=self.device)
+        h = self.inp
+        for weight, bias, stride, out in self.convs:
+            wp.launch(nk_adaptive.conv1d_relu, dim=out.shape, inputs=[weight, bias, stride, h], outputs=[out], device=self.device)
+            h = out
+        return self.head(h.reshape((e, h.shape[1] * h.shape[2])))  # torch's flatten(1) of (E, C, L)

@@ -1,0 +1,384 @@
+"""What a robot provides, and the registry of robots.
+
+A robot is a plug-in: host code in ``wpcanode/robots/<name>/``, device code in ``kernels/<name>/``,
+data in ``scenes/<name>/``. The generic engine (learning, planning, evaluation, benchmarks, the CLI)
+reaches a robot only through :class:`Robot`, looked up by name with :func:`get_robot`, which imports
+the robot's package on first use: ``import wpcanode`` imports no robot, and a robot that needs a heavy
+simulator (mujoco-warp) loads it only when it is asked for.
+
+The pieces (docs/robots.md has a worked example):
+
+- :class:`Layout`: the names of the state, action and privileged components and the state's named
+  blocks (position, velocity, quaternion, heading as cos/sin, body rates). Models, losses, metrics
+  and costs find what they need by block kind, never by index.
+- the **scene** (a frozen dataclass from ``scenes/<name>/*.toml``, see :class:`Scene`): rates, tasks,
+  contexts, the MPPI settings (``wpcanode.planning.mppi.MPPIConfig``), data collection.
+- the **env** (:class:`Env`): E worlds on one Warp device, ``reset`` / ``step`` / ``capture_step``,
+  the observed state ``x`` (E, nx) in the robot's layout and the privileged ``e`` (E, ne).
+- the **tasks** (:class:`Task`): references on the device, episode starts, metrics.
+- the **stage cost** (:class:`StageCost`): a ``wp.func`` the rollout-kernel factories close over,
+  its torch twin, and the names of its weights in the ``[mppi]`` table.
+- the **oracle dynamics** (MPPI through the true simulator) and any reference controllers.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+from .core.config import ConfigError
+
+__all__ = ["BLOCK_KINDS", "Env", "Layout", "Robot", "Scene", "StageCost", "Task", "get_robot", "register", "robot_names"]
+
+# Block kinds and what the generic engine does with each.
+BLOCK_KINDS = {
+    "position": "m; left out of the State Net's input unless model.use_position (the dynamics do not depend on where the robot is)",
+    "velocity": "m/s",
+    "quaternion": "unit quaternion (x, y, z, w): renormalised after every model step, attitude loss 1 - (q . q')^2",
+    "heading": "unit heading vector (cos, sin): renormalised after every model step",
+    "body_rate": "rad/s, body frame",
+}
+UNIT_BLOCKS = ("quaternion", "heading")  # renormalised to unit length after every model step
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Names of the state, action and privileged components, and the state's blocks: (kind, start,
+    stop) triples that cover the state, each kind at most once, in state order."""
+
+    state: tuple[str, ...]
+    action: tuple[str, ...]
+    privileged: tuple[str, ...]
+    blocks: tuple[tuple[str, int, int], ...]
+
+    def __post_init__(self):
+        covered = 0
+        for kind, start, stop in self.blocks:
+            if kind not in BLOCK_KINDS:
+                raise ConfigError(f"layout block {kind!r}: expected one of {', '.join(BLOCK_KINDS)}")
+            if start != covered or stop <= start:
+                raise ConfigError(f"layout block {kind!r} = [{start}, {stop}): expected blocks that cover the state in order, from {covered}")
+            covered = stop
+        if covered != len(self.state):
+            raise ConfigError(f"layout blocks cover {covered} of the state's {len(self.state)} components; expected all")
+        kinds = [b[0] for b in self.blocks]
+        if len(set(kinds)) != len(kinds):
+            raise ConfigError(f"layout blocks {kinds}: expected each kind at most once")
+        for kind in UNIT_BLOCKS:
+            if kind in kinds and self.block(kind)[1] - self.block(kind)[0] != {"quaternion": 4, "heading": 2}[kind]:
+                raise ConfigError(f"layout block {kind!r}: expected {'4' if kind == 'quaternion' else '2'} components")
+
+    @property
+    def nx(self) -> int:
+        return len(self.state)
+
+    @property
+    def nu(self) -> int:
+        return len(self.action)
+
+    @property
+    def ne(self) -> int:
+        return len(self.privileged)
+
+    def block(self, kind: str) -> tuple[int, int] | None:
+        """[start, stop) of the block of this kind, or None."""
+        for k, start, stop in self.blocks:
+            if k == kind:
+                return start, stop
+        return None
+
+    def unit_blocks(self) -> tuple[tuple[int, int], ...]:
+        """[start, stop) of every block renormalised after a model step, in state order."""
+        return tuple((a, b) for k, a, b in self.blocks if k in UNIT_BLOCKS)
+
+    def select(self, kinds: Sequence[str]) -> Layout:
+        """The layout of just these blocks (in this layout's order): what a model keeps of the state."""
+        missing = [k for k in kinds if self.block(k) is None]
+        if missing:
+            raise ConfigError(f"model.blocks {list(kinds)}: {missing[0]!r} is not a block of this robot's state; "
+                              f"expected some of {', '.join(b[0] for b in self.blocks)}")
+        state, blocks = [], []
+        for kind, start, stop in self.blocks:
+            if kind in kinds:
+                blocks.append((kind, len(state), len(state) + stop - start))
+                state += self.state[start:stop]
+        return Layout(tuple(state), self.action, self.privileged, tuple(blocks))
+
+    def columns_in(self, full: Layout) -> np.ndarray:
+        """Indices into ``full``'s state of this layout's components (a model's state in the robot's
+        observation); ConfigError unless this layout is part of ``full`` with the same actions and context."""
+        if self.action != full.action or self.privileged != full.privileged or not set(self.state) <= set(full.state):
+            raise ConfigError(f"layout state {list(self.state)}, action {list(self.action)}, privileged {list(self.privileged)}: expected "
+                              f"part of state {list(full.state)} with action {list(full.action)}, privileged {list(full.privileged)}")
+        return np.array([full.state.index(n) for n in self.state], np.int32)
+
+    def to_dict(self) -> dict:
+        return {"state": list(self.state), "action": list(self.action), "privileged": list(self.privileged),
+                "blocks": [list(b) for b in self.blocks]}
+
+    @staticmethod
+    def from_dict(d: dict) -> Layout:
+        try:
+            return Layout(tuple(d["state"]), tuple(d["action"]), tuple(d["privileged"]), tuple((str(k), int(a), int(b)) for k, a, b in d["blocks"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ConfigError(f"layout {d!r}: expected state, action, privileged and blocks ({err})") from None
+
+
+@dataclass(frozen=True)
+class StageCost:
+    """A robot's state cost for one model layout.
+
+    func: a ``wp.func`` ``state_cost(x, reference, e, h, weights, obstacles) -> float`` with x the
+        model state (a Warp vector of the layout's width), reference (E, H, reference_width) the
+        task's reference over the horizon, e the environment, h the step, weights the planner's row
+        (``kernels/costs.py``: generic terms first, this cost's terms from COST_STATE on, in ``terms``
+        order), obstacles (O, 4) rows [centre xyz, radius]. The rollout kernels add the generic action
+        terms and the terminal scale.
+    torch: the same cost in torch, ``(x (B, nx), reference (B, R), config, obstacles (O, 4) | None) -> (B,)``
+        with the weights read from ``config.cost`` and ``config.obstacle_*``.
+    terms: the cost's weight names (keys of the [mppi] table).
+    """
+
+    func: Any
+    torch: Callable
+    terms: tuple[str, ...]
+    reference_width: int
+
+
+class Scene(Protocol):
+    """What the generic engine reads of a robot's scene (each robot's scene is its own frozen dataclass)."""
+
+    robot: ClassVar[str]  # the registered robot name
+    name: str
+    source: str  # the file it came from
+
+    @property
+    def dt(self) -> float: ...  # s per control step (one model step)
+
+    @property
+    def episode_steps(self) -> int: ...  # control steps per evaluation episode
+
+    @property
+    def mppi(self) -> Any: ...  # wpcanode.planning.mppi.MPPIConfig
+
+    @property
+    def collect(self) -> Any: ...  # has shard_transitions and action_hold_steps
+
+
+class Env(Protocol):
+    """E worlds of one robot on one Warp device. ``step`` is launches only (no host sync), so it can be
+    captured; ``x``, ``privileged``, ``step_count`` and ``status`` are device arrays that the step writes."""
+
+    scene: Any
+    num_worlds: int
+    world_offset: int  # global index of world 0 (seeds follow it: scale-out)
+    device: Any
+    dt: float
+    max_steps: int
+    x: Any  # (E, nx) float: the observed state in the robot's layout
+    privileged: Any  # (E, ne) float: e_k, the context the next step applies
+    seed: Any  # (E,) int32: every world's RNG seed (random actions draw from it)
+    step_count: Any  # (E,) int32
+    status: Any  # (E,) int32: kernels/status.py bits
+
+    def reset(self, seed: int | np.ndarray = 0, mask: np.ndarray | None = None, initial_state=None) -> None: ...
+
+    def step(self, actions) -> None: ...
+
+    def capture_step(self, actions) -> Any: ...
+
+
+class Task(Protocol):
+    """One task for E worlds: references on the device, the episodes' starts and their metrics."""
+
+    name: str
+    num_worlds: int
+    reference: Any  # (E, R0) the reference now; its first columns are the reference position
+    starts_per_seed: int  # episodes per seed
+
+    def reset(self) -> None: ...
+
+    def write_reference(self, step_count) -> None: ...  # reference at each world's current time
+
+    def write_horizon_reference(self, step_count, out) -> None: ...  # (E, H, reference_width) for the planner
+
+    def accumulate(self, env: Env) -> None: ...  # after every control step
+
+    def episode_starts(self, seeds: int, seed: int) -> np.ndarray: ...  # (starts_per_seed * seeds, nx) initial states of all episodes
+
+    def metrics(self) -> dict[str, np.ndarray]: ...  # per world; the first is the task's headline metric (m)
+
+    def describe(self) -> dict: ...  # what the evaluation JSON records of the task
+
+
+class Robot:
+    """A robot behind the engine. Subclasses set the class attributes and implement the methods
+    that raise NotImplementedError; the rest have working defaults."""
+
+    name: ClassVar[str]
+    layout: ClassVar[Layout]  # the observed state (the env's x), actions, privileged information
+    model_blocks: ClassVar[tuple[str, ...]]  # the blocks a model uses by default (the paper's state)
+    tasks: ClassVar[tuple[str, ...]]  # task names; the first is the default
+    context_flag: ClassVar[str]  # the CLI's name for the context (quadrotor: wind), an alias of --context
+    context_help: ClassVar[str]  # the context forms, for --help
+    default_context: ClassVar[str]  # for eval
+    train_context: ClassVar[str]  # for collect
+    default_controller: ClassVar[str] = "mppi-oracle"
+    default_scene: ClassVar[str]  # scenes/<name>/<default_scene>.toml
+    default_train_config: ClassVar[str]  # scenes/<name>/train/<default_train_config>.toml
+    action_units: ClassVar[tuple[str, ...]]
+    scene_options: ClassVar[tuple[tuple[str, str], ...]] = ()  # extra load_scene keyword arguments as CLI options: (name, help)
+
+    # -- files ---------------------------------------------------------------------------------
+    def scenes_dir(self) -> Path:
+        """scenes/<name>/, shipped inside the package as wpcanode.scenes."""
+        return scenes_dir(self.name)
+
+    def resolve(self, name_or_path: str, subdir: str = "", what: str = "scene") -> Path:
+        """A .toml path as given, or scenes/<robot>/<subdir>/<name>.toml."""
+        return resolve_file(self.name, name_or_path, subdir, what)
+
+    def load_scene(self, name_or_path: str | None = None, overrides: Sequence[str] = (), **options) -> Any:
+        """The scene (scenes/<name>/<default_scene>.toml unless named); ``overrides`` are section.key=value."""
+        raise NotImplementedError
+
+    # -- worlds and tasks ----------------------------------------------------------------------
+    def make_env(self, scene, num_worlds: int, context: Any = None, device=None, max_steps: int | None = None, world_offset: int = 0) -> Env:
+        raise NotImplementedError
+
+    def make_task(self, scene, name: str, num_worlds: int, device) -> Task:
+        raise NotImplementedError
+
+    def reference_controllers(self) -> dict[str, type]:
+        """Controllers of this robot beside the generic planners (name -> class(env, task, checkpoint))."""
+        return {}
+
+    # -- planning ------------------------------------------------------------------------------
+    def stage_cost(self, layout: Layout) -> StageCost:
+        """The state cost for a model of ``layout`` (the robot's own layout for the oracle)."""
+        raise NotImplementedError
+
+    def oracle_dynamics(self, env: Env) -> Any:
+        """MPPI's dynamics through the true simulator: ``rollout_costs(planner, x, z, reference)``."""
+        raise NotImplementedError
+
+    def action_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) (nu,) of the env's actions."""
+        raise NotImplementedError
+
+    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) (nu,) of data collection's random actions (inside action_bounds)."""
+        raise NotImplementedError
+
+    def nominal_action(self, scene) -> np.ndarray:
+        """(nu,) the action MPPI's sequences start from and its magnitude term pulls towards."""
+        raise NotImplementedError
+
+    def describe(self, scene) -> dict:
+        """What the evaluation JSON and the dataset manifest record of the scene (beyond its name)."""
+        return {}
+
+    # -- CLI, demo, benchmarks, pictures -------------------------------------------------------
+    def add_commands(self, subparsers, scene_args: Callable) -> dict[str, Callable]:
+        """Extra CLI commands of this robot (name -> handler(args) -> exit code); ``scene_args(parser)``
+        adds the generic --robot, --scene, --set and --device options to a subparser."""
+        return {}
+
+    def demo(self, args) -> int:
+        """``wpcanode demo``: the robot's embedded default run with its shipped models."""
+        raise NotImplementedError
+
+    def bench_state(self, scene, num_worlds: int) -> np.ndarray:
+        """(E, nx) initial states for ``bench sim`` (worlds that stay alive while timed)."""
+        raise NotImplementedError
+
+    def torch_step(self, scene, num_worlds: int, device) -> Callable[[], None]:
+        """One control step of E worlds in plain torch on ``device`` (the bench sim baseline), as a
+        closure over its own state."""
+        raise NotImplementedError
+
+    def substeps(self, scene) -> int:
+        """Physics substeps per control step (bench sim counts them)."""
+        raise NotImplementedError
+
+    def draw_scene(self, ax, scene, context: str) -> None:
+        """Draw what lies under the robot's top view (floors, obstacles) on a matplotlib axis; nothing by default."""
+
+    def heading(self, x: np.ndarray) -> np.ndarray:
+        """(..., 2) unit heading in the xy plane of states (..., nx), for the animation's arrows."""
+        raise NotImplementedError
+
+    def write_usd(self, path, rollout, scene) -> Path:
+        raise NotImplementedError
+
+
+def scenes_dir(robot: str) -> Path:
+    """scenes/<robot>/ (shipped inside the package as wpcanode.scenes)."""
+    from importlib import resources
+
+    return Path(str(resources.files("wpcanode.scenes"))) / robot
+
+
+def resolve_file(robot: str, name_or_path: str, subdir: str = "", what: str = "scene") -> Path:
+    """A .toml path as given, or scenes/<robot>/<subdir>/<name>.toml; ConfigError listing the known names."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" and p.exists():
+        return p
+    folder = scenes_dir(robot) / subdir
+    candidate = folder / f"{name_or_path}.toml"
+    if candidate.exists():
+        return candidate
+    known = sorted(f.stem for f in folder.glob("*.toml"))
+    raise ConfigError(f"{name_or_path!r}: no such {robot} {what}; expected a .toml path or one of {', '.join(known)}")
+
+
+# -- the registry ------------------------------------------------------------------------------
+_ENTRIES: dict[str, str] = {}  # name -> "module:attribute"
+_LOADED: dict[str, Robot] = {}
+
+
+def register(name: str, entry: str) -> None:
+    """Register a robot: ``entry`` is "package.module:attribute" of its Robot instance, imported on
+    first use. Packages outside wpcanode register through the ``wpcanode.robots`` entry-point group."""
+    _ENTRIES[name] = entry
+
+
+def _discover() -> None:
+    if _ENTRIES:
+        return
+    from .robots import BUILTIN
+
+    for name, entry in BUILTIN.items():
+        register(name, entry)
+    for ep in metadata.entry_points(group="wpcanode.robots"):
+        if ep.name not in _ENTRIES:
+            register(ep.name, ep.value)
+
+
+def robot_names() -> list[str]:
+    """Registered robots, the default first."""
+    _discover()
+    from .robots import DEFAULT
+
+    return sorted(_ENTRIES, key=lambda n: (n != DEFAULT, n))
+
+
+def get_robot(name: str | None = None) -> Robot:
+    """The registered robot ``name`` (default: the first of robot_names()), imported on first use."""
+    from .core.warp_init import init_warp
+
+    names = robot_names()
+    name = name or names[0]
+    if name not in _ENTRIES:
+        raise ConfigError(f"--robot {name!r}: unknown robot; expected one of {', '.join(names)}")
+    if name not in _LOADED:
+        init_warp()
+        module, _, attribute = _ENTRIES[name].partition(":")
+        _LOADED[name] = getattr(importlib.import_module(module), attribute)
+    return _LOADED[name]

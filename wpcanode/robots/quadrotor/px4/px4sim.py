@@ -1,0 +1,275 @@
+"""A PX4-like vehicle on the wire around the Warp quadrotor world (``wpcanode vehicle``): what the
+bridge is tested against, since no PX4 can be installed here.
+
+It speaks as a PX4 quadrotor (HEARTBEAT with PX4's base/custom mode, COMMAND_ACK for arm/disarm,
+mode changes, land and SET_MESSAGE_INTERVAL, TIMESYNC), streams telemetry at PX4's default rates
+in NED/FRD, and follows SET_ATTITUDE_TARGET body-rate + normalised-thrust setpoints in OFFBOARD. As
+PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD (failsafe: hold
+position, AUTO.LOITER) when they stop for COM_OF_LOSS_T. Outside OFFBOARD an armed vehicle holds
+its position with the cascaded PID (a PX4 position controller stand-in); a disarmed one is not
+stepped (on the ground, or frozen). Time is simulated: ``speed`` sim seconds per wall second, or
+lock-step (``lockstep``): one control step per setpoint received, as fast as the bridge plans,
+and real-time steps while none arrive (before engaging, after a loss).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ....kernels.quadrotor import tasks as tk
+from ..env import QuadrotorEnv, rest_states
+from ..pid import CascadedPID
+from ..scene import QuadrotorScene
+from . import frames
+from .mavlink import PX4_MAIN, Faults, Link, LinkError, ThrustMap, is_offboard, mavlink, px4_mode, px4_mode_name
+
+# PX4's default stream rates on the offboard link (Hz).
+DEFAULT_RATES = {"HEARTBEAT": 1.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 30.0, "ODOMETRY": 30.0,
+                 "ATTITUDE_TARGET": 10.0, "TIMESYNC": 1.0}
+FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in the air
+LAND_SPEED = 0.7  # m/s, PX4's MPC_LAND_SPEED default
+
+
+@dataclass(frozen=True)
+class VehicleOptions:
+    wind: str = "none"
+    speed: float = 1.0  # sim seconds per wall second
+    lockstep: bool = False  # one step per setpoint (real time while none arrive)
+    offboard_loss_timeout: float = 1.0  # COM_OF_LOSS_T, s
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ENU, m
+    duration: float | None = None  # sim seconds before the vehicle stops (None: until stopped)
+    stop_telemetry_after: float | None = None  # fault: sim second after which every stream but HEARTBEAT stops
+    max_thrust: float | None = None  # N at normalised thrust 1 (default: the vehicle's motors' total)
+    system: int = 1
+    component: int = 1
+
+    def __post_init__(self):
+        if not self.speed > 0:
+            raise LinkError(f"--speed {self.speed}: expected a positive factor (1 = real time)")
+        if not self.offboard_loss_timeout > 0:
+            raise LinkError(f"--offboard-loss-timeout {self.offboard_loss_timeout}: expected seconds > 0")
+
+
+class _HoldReference:
+    """The cascaded PID's reference (1, 12) [p, v, a, jerk]: a position to hold."""
+
+    def __init__(self, device):
+        self.reference = wp.zeros((1, tk.REFERENCE_WIDTH), dtype=float, device=device)
+
+    def hold(self, position) -> None:
+        row = np.zeros((1, tk.REFERENCE_WIDTH), np.float32)
+        row[0, :3] = position
+        self.reference.assign(row)
+
+
+class SimulatedVehicle:
+    def __init__(self, scene: QuadrotorScene, link: Link, options: VehicleOptions | None = None, device: str = "cpu", log=print):
+        options = options or VehicleOptions()
+        self.scene, self.link, self.options, self.log = scene, link, options, log
+        self.env = QuadrotorEnv(scene, 1, wind=options.wind, device=device, max_steps=2**30)
+        self.env.reset(0, initial_state=rest_states(1, [options.start]))
+        self.hold_ref = _HoldReference(self.env.device)
+        self.hold_ref.hold(options.start)
+        self.pid = CascadedPID(self.env, self.hold_ref)
+        self.command = wp.zeros((1, 4), dtype=float, device=self.env.device)
+        self.thrust_map = ThrustMap(options.max_thrust or scene.vehicle.max_thrust)
+        self.armed, self.mode = False, px4_mode("POSCTL")
+        self.setpoint: np.ndarray | None = None  # [T N, wx, wy, wz FLU]
+        self.setpoint_time = -math.inf  # sim time of the last setpoint
+        self.rates = dict(DEFAULT_RATES)
+        self.next_due = {name: 0.0 for name in self.rates}
+        self.t = 0.0  # sim seconds
+        self._state = self._read_state()
+        self._new_setpoint = False
+
+    # -- the loop --------------------------------------------------------------------------------
+    def run(self) -> None:
+        dt, wall0, tick = self.env.dt, time.monotonic(), 0
+        try:
+            while self.options.duration is None or self.t < self.options.duration:
+                if self.options.lockstep:
+                    self._await_setpoint(time.monotonic() + dt)
+                else:
+                    while (msg := self.link.recv(0.0)) is not None:
+                        self._handle(msg)
+                self._supervise()
+                if self.armed:
+                    self.env.step(self._command())
+                    self._state = self._read_state()
+                self._stream()
+                self.link.flush()
+                tick += 1
+                self.t = tick * dt
+                delay = wall0 + self.t / self.options.speed - time.monotonic()
+                if delay > 0 and not self.options.lockstep:
+                    time.sleep(delay)
+        finally:
+            self.link.close()
+
+    def _await_setpoint(self, deadline: float) -> None:
+        """Lock-step: handle messages until a new setpoint arrives or the wall-clock deadline passes."""
+        self._new_setpoint = False
+        while not self._new_setpoint:
+            left = deadline - time.monotonic()
+            msg = self.link.recv(left) if left > 0 else self.link.recv(0.0)
+            if msg is None:
+                if left <= 0:
+                    return
+                continue
+            self._handle(msg)
+
+    def _event(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        self.log(f"vehicle t={self.t:7.2f}s: {text}")
+        self.link.send(self.link.mav.statustext_encode(severity, text.encode()[:50]))
+
+    def _read_state(self):
+        x = self.env.x.numpy()[0].copy()
+        return x[:10], x[10:13]
+
+    def _setpoints_live(self) -> bool:
+        return self.t - self.setpoint_time <= self.options.offboard_loss_timeout
+
+    def _supervise(self) -> None:
+        """PX4's offboard loss failsafe, and the end of a landing."""
+        if self.armed and is_offboard(self.mode) and not self._setpoints_live():
+            self._set_mode(px4_mode("AUTO", "LOITER"))
+            self._event("Failsafe: offboard setpoints lost, holding position", mavlink.MAV_SEVERITY_CRITICAL)
+        if self.armed and self.mode == px4_mode("AUTO", "LAND"):
+            p = self._state[0][:3]
+            if p[2] <= 0.02:
+                self.armed = False
+                self._event("Landing detected, disarmed")
+            else:
+                self.hold_ref.hold([self.land_xy[0], self.land_xy[1], max(p[2] - LAND_SPEED * 0.5, 0.0)])
+
+    def _set_mode(self, mode: int) -> None:
+        if mode != self.mode:
+            self.mode = mode
+            self.hold_ref.hold(self._state[0][:3])  # every non-offboard mode starts by holding here
+            if mode == px4_mode("AUTO", "LAND"):
+                self.land_xy = self._state[0][:2].copy()
+            self._event(f"mode {px4_mode_name(mode)}")
+
+    def _command(self) -> wp.array:
+        if is_offboard(self.mode) and self.setpoint is not None:
+            self.command.assign(self.setpoint[None].astype(np.float32))
+            return self.command
+        return self.pid()
+
+    # -- incoming --------------------------------------------------------------------------------
+    def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "SET_ATTITUDE_TARGET":
+            if msg.target_system not in (0, self.options.system):
+                return
+            if not msg.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE or msg.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+                return  # only body rates + thrust are followed (type_mask 128)
+            rates = frames.body_vector_frd_to_flu([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
+            if not np.all(np.isfinite(rates)) or not math.isfinite(msg.thrust):
+                return
+            self.setpoint = np.array([self.thrust_map.newtons(msg.thrust), *rates])
+            self.setpoint_time = self.t
+            self._new_setpoint = True
+        elif kind == "COMMAND_LONG":
+            if msg.target_system in (0, self.options.system):
+                self._command_long(msg)
+        elif kind == "TIMESYNC" and msg.tc1 == 0:
+            self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+
+    def _ack(self, msg, result: int) -> None:
+        self.link.send(self.link.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _command_long(self, msg) -> None:
+        c, ok, rejected = msg.command, mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 == 1.0:
+                if not self.armed:
+                    self.armed = True
+                    self.hold_ref.hold(self._state[0][:3])
+                    self.pid.reset()
+                    self._event("armed")
+                self._ack(msg, ok)
+            elif self._state[0][2] > 0.05 and int(msg.param2) != FORCE_DISARM and self.env.step_count.numpy()[0] > 0:
+                self._ack(msg, mavlink.MAV_RESULT_DENIED)  # PX4 refuses to disarm in the air unless forced
+            else:
+                self.armed = False
+                self._event("disarmed")
+                self._ack(msg, ok)
+        elif c == mavlink.MAV_CMD_DO_SET_MODE:
+            main, sub = int(msg.param2), int(msg.param3)
+            if not int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main not in PX4_MAIN.values():
+                self._ack(msg, mavlink.MAV_RESULT_DENIED)
+            elif main == PX4_MAIN["OFFBOARD"] and not self._setpoints_live():
+                self._ack(msg, rejected)  # PX4: no offboard without a live setpoint stream
+                self._event("Offboard refused: no setpoint stream", mavlink.MAV_SEVERITY_WARNING)
+            else:
+                self._set_mode((main << 16) | (sub << 24))
+                self._ack(msg, ok)
+        elif c == mavlink.MAV_CMD_NAV_LAND:
+            self._set_mode(px4_mode("AUTO", "LAND"))
+            self._ack(msg, ok)
+        elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = mavlink.mavlink_map[int(msg.param1)].msgname if int(msg.param1) in mavlink.mavlink_map else None
+            if name not in self.rates:
+                self._ack(msg, mavlink.MAV_RESULT_DENIED)
+            else:
+                us = msg.param2
+                self.rates[name] = DEFAULT_RATES[name] if us == 0 else (0.0 if us < 0 else 1e6 / us)
+                self._ack(msg, ok)
+        else:
+            self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    # -- outgoing --------------------------------------------------------------------------------
+    def _stream(self) -> None:
+        stopped = self.options.stop_telemetry_after is not None and self.t >= self.options.stop_telemetry_after
+        for name, rate in self.rates.items():
+            if rate <= 0 or self.t < self.next_due[name] or (stopped and name != "HEARTBEAT"):
+                continue
+            self.next_due[name] = max(self.next_due[name] + 1.0 / rate, self.t)
+            self.link.send(self._message(name))
+
+    def _message(self, name: str):
+        mav, ms, (x, w) = self.link.mav, int(self.t * 1000), self._state
+        p, v = frames.world_vector_enu_to_ned(x[:3]), frames.world_vector_enu_to_ned(x[3:6])
+        q = frames.attitude_enu_flu_to_ned_frd(x[6:10])
+        rate = frames.body_vector_flu_to_frd(w)
+        if name == "HEARTBEAT":
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+            status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+            return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, self.mode, status)
+        if name == "ATTITUDE_QUATERNION":
+            return mav.attitude_quaternion_encode(ms, *q, *rate, [0.0] * 4)
+        if name == "LOCAL_POSITION_NED":
+            return mav.local_position_ned_encode(ms, *p, *v)
+        if name == "ODOMETRY":  # PX4: pose in LOCAL_NED, velocity in BODY_FRD
+            v_body = frames.quat_wxyz_to_matrix(q).T @ v
+            nan21 = [math.nan] * 21
+            return mav.odometry_encode(int(self.t * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *p, list(q), *v_body,
+                                       *rate, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_VIO, 100)
+        if name == "ATTITUDE_TARGET":
+            sp = self.setpoint if self.setpoint is not None else np.zeros(4)
+            r = frames.body_vector_flu_to_frd(sp[1:])
+            return mav.attitude_target_encode(ms, mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, [1.0, 0.0, 0.0, 0.0], *r,
+                                              self.thrust_map.normalised(sp[0]))
+        if name == "TIMESYNC":
+            return mav.timesync_encode(0, time.monotonic_ns())
+        raise KeyError(name)
+
+
+def run_vehicle(scene: QuadrotorScene, url: str, options: VehicleOptions, faults: Faults | None = None, key: bytes | None = None,
+                tlog: str | None = None, device: str = "cpu", log=print) -> SimulatedVehicle:
+    """Run the simulated vehicle until its duration ends or Ctrl-C; returns it (its final state)."""
+    link = Link(url, options.system, options.component, tlog=tlog, key=key, faults=faults or Faults())
+    vehicle = SimulatedVehicle(scene, link, options, device, log)
+    pace = "lock-step" if options.lockstep else f"speed x{options.speed:g}"
+    log(f"vehicle: PX4-like quadrotor {options.system}/{options.component} on {url}, wind {options.wind}, {pace}")
+    try:
+        vehicle.run()
+    except KeyboardInterrupt:
+        log("vehicle: stopped")
+    return vehicle

@@ -1,0 +1,136 @@
+"""The quadrotor behind the robot interface (wpcanode.robot.Robot): the paper's section V platform."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import torch
+
+from ...core.config import ConfigError
+from ...kernels.quadrotor.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
+from ...robot import Layout, Robot, StageCost
+from .env import ACTION_UNITS, LAYOUT, QuadrotorEnv, rest_states
+from .scene import TASKS, QuadrotorScene, load_scene
+from .winds import SPEC_FORMS
+
+
+def pose_cost_torch(p, v, q, ref, config, obstacles=None):
+    """kernels/quadrotor/cost.py pose_cost in torch: p, v (B, 3), q (B, 4), ref (B, 10) [p, v, q]."""
+    w = config.cost
+    c = w["w_position"] * ((p - ref[:, :3]) ** 2).sum(1) + w["w_attitude"] * (1 - (q * ref[:, 6:10]).sum(1) ** 2)
+    c = c + w["w_velocity"] * ((v - ref[:, 3:6]) ** 2).sum(1)
+    for o in obstacles if obstacles is not None else ():
+        c = c + config.obstacle_lambda * torch.exp(-config.obstacle_kappa * ((p - o[:3]).norm(dim=1) - o[3]))
+    return c
+
+
+class QuadrotorRobot(Robot):
+    name = "quadrotor"
+    layout = LAYOUT
+    model_blocks = ("position", "velocity", "quaternion")  # the paper's [p, v, q]
+    tasks = TASKS
+    context_flag = "wind"
+    context_help = SPEC_FORMS
+    default_context = "sinusoid"
+    train_context = "train"
+    default_controller = "pid"
+    default_scene = "quadrotor"
+    default_train_config = "quadrotor"
+    action_units = ACTION_UNITS
+    scene_options = (("vehicle", "vehicle name in scenes/quadrotor/vehicles or a .toml path (default: the scene's)"),)
+
+    def load_scene(self, name_or_path: str | None = None, overrides=(), vehicle: str | None = None) -> QuadrotorScene:
+        """scenes/quadrotor/<name>.toml; ``vehicle`` a name in scenes/quadrotor/vehicles or a path."""
+        return load_scene(name_or_path or self.default_scene, vehicle, list(overrides))
+
+    def make_env(self, scene, num_worlds, context=None, device=None, max_steps=None, world_offset=0) -> QuadrotorEnv:
+        return QuadrotorEnv(scene, num_worlds, wind=context or "none", device=device, max_steps=max_steps, world_offset=world_offset)
+
+    def make_task(self, scene, name, num_worlds, device):
+        from .tasks import Task
+
+        return Task(scene, name, num_worlds, device)
+
+    def reference_controllers(self) -> dict[str, type]:
+        from .pid import CascadedPID
+
+        return {"pid": CascadedPID}
+
+    @functools.cache
+    def stage_cost(self, layout: Layout) -> StageCost:
+        blocks = [layout.block(k) for k in ("position", "velocity", "quaternion")]
+        if None in blocks:
+            raise ConfigError(f"state {list(layout.state)}: the quadrotor's MPPI cost needs the position, velocity and quaternion blocks")
+        (p, _), (v, _), (q, _) = blocks
+
+        def cost_torch(x, ref, config, obstacles=None):
+            return pose_cost_torch(x[:, p:p + 3], x[:, v:v + 3], x[:, q:q + 4], ref, config, obstacles)
+
+        return StageCost(make_state_cost(p, v, q), cost_torch, COST_TERMS, REFERENCE_WIDTH)
+
+    def oracle_dynamics(self, env):
+        from .oracle import OracleDynamics
+
+        return OracleDynamics(env)
+
+    def action_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        return np.array(scene.vehicle.action_low), np.array(scene.vehicle.action_high)
+
+    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        return scene.collect_action_bounds()
+
+    def nominal_action(self, scene) -> np.ndarray:
+        return np.array([scene.vehicle.hover_thrust, 0.0, 0.0, 0.0])
+
+    def describe(self, scene) -> dict:
+        return {"vehicle": scene.vehicle.name, "substeps": scene.simulation.substeps}
+
+    def add_commands(self, subparsers, scene_args) -> dict:
+        from .cli import add_commands
+
+        return add_commands(subparsers, scene_args)
+
+    def demo(self, args) -> int:
+        from .demo import run_demo
+
+        return run_demo(self, args)
+
+    def bench_state(self, scene, num_worlds: int) -> np.ndarray:
+        return rest_states(num_worlds)
+
+    def torch_step(self, scene, num_worlds: int, device):
+        from .torch_reference import TorchQuadrotor
+
+        v = scene.vehicle
+        sim = TorchQuadrotor(v, scene.simulation.dt, scene.simulation.substeps, device=device)
+        x = torch.zeros(num_worlds, 10, device=device)
+        x[:, 9] = 1.0
+        state = [x, torch.zeros(num_worlds, 3, device=device), torch.full((num_worlds, 4), v.motor_speed(v.hover_thrust), device=device),
+                 torch.zeros(num_worlds, 3, device=device)]
+        cmd = torch.zeros(num_worlds, 4, device=device)
+        cmd[:, 0] = v.hover_thrust
+        wind = torch.zeros(num_worlds, 3, device=device)
+
+        def step():
+            state[:] = sim.step(*state, cmd, wind)
+
+        return step
+
+    def substeps(self, scene) -> int:
+        return scene.simulation.substeps
+
+    def heading(self, x: np.ndarray) -> np.ndarray:
+        """The body x axis projected on the xy plane (from the quaternion)."""
+        qx, qy, qz, qw = (x[..., 6 + i] for i in range(4))
+        h = np.stack([1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz)], axis=-1)
+        return h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-9)
+
+    def write_usd(self, path, rollout, scene):
+        from .render import write_usd
+
+        return write_usd(path, rollout, scene.vehicle)
+
+
+ROBOT = QuadrotorRobot()
+__all__ = ["ROBOT", "QuadrotorRobot"]
