@@ -15,8 +15,15 @@ COST_STATE = 5  # the robot's first state-cost weight
 
 
 @wp.func
-def action_cost(u: Any, u_prev: Any, nu: int, weights: wp.array(dtype=float), u_ref: wp.array(dtype=float), u_low: wp.array(dtype=float),
-                u_high: wp.array(dtype=float)) -> float:
+def action_cost(
+    u: Any,
+    u_prev: Any,
+    nu: int,
+    weights: wp.array(dtype=float),
+    u_ref: wp.array(dtype=float),
+    u_low: wp.array(dtype=float),
+    u_high: wp.array(dtype=float),
+) -> float:
     """The action's magnitude (towards u_ref) and rate terms, in units of each component's half-range."""
     du = float(0.0)
     uu = float(0.0)

@@ -29,8 +29,12 @@ import warp as wp
 
 from .costs import action_cost, terminal_scale
 
-RK_STAGES = {"euler": ((0.0,), (1.0,)), "midpoint": ((0.0, 0.5), (0.0, 1.0)),
-             "rk4": ((0.0, 0.5, 0.5, 1.0), (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0))}
+RK_STAGES = {
+    "euler": ((0.0,), (1.0,)),
+    "midpoint": ((0.0, 0.5), (0.0, 1.0)),
+    "rk4": ((0.0, 0.5, 0.5, 1.0), (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)),
+}
+
 
 @wp.func
 def silu(x: float):
@@ -62,8 +66,18 @@ class TileLayout(NamedTuple):
 CPU_LAYOUT = TileLayout(1, 1, True)  # Warp runs one lane per block on the CPU device
 
 
-def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int, nz: int, kind: str, integrator: str,
-                        unit_blocks: tuple[tuple[int, int], ...], layout: TileLayout, state_cost=None):
+def node_rollout_kernel(
+    dims: tuple[int, ...],
+    activation: str,
+    nx: int,
+    nu: int,
+    nz: int,
+    kind: str,
+    integrator: str,
+    unit_blocks: tuple[tuple[int, int], ...],
+    layout: TileLayout,
+    state_cost=None,
+):
     """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net;
     unit_blocks: up to two [start, stop) ranges of the state renormalised after every step (quaternion,
     heading); state_cost: a robot's wp.func state_cost(x, reference, e, h, weights, obstacles) (adds
@@ -93,7 +107,9 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
 
     # Warp's own tile GEMM, not MathDx: MathDx compiles for minutes per shape on the GPU (measured
     # elsewhere: ~246 s for seven shapes); which is faster at run time is for the MPPI benchmark.
-    @wp.kernel(enable_backward=False, module="unique", module_options={"block_dim": threads, "enable_mathdx_gemm": False})
+    @wp.kernel(
+        enable_backward=False, module="unique", module_options={"block_dim": threads, "enable_mathdx_gemm": False}
+    )
     def node_rollout(
         # Model:
         weights: wp.array2d(dtype=float),  # layers stacked by rows: (sum of widths, max input width)
@@ -131,8 +147,12 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
             b_all = wp.tile_load(biases, shape=(wp.static(sum(dims[1:])), 1))
             if wp.static(looped):  # exact tiles: first layer, the stacked width -> width layers, last layer
                 w_first = wp.tile_load(weights, shape=(wp.static(dims[1]), wp.static(dims[0])))
-                w_mid = wp.tile_load(weights, shape=(wp.static(mid * width), wp.static(width)), offset=(wp.static(offsets[1]), 0))
-                w_last = wp.tile_load(weights, shape=(wp.static(dims[-1]), wp.static(width)), offset=(wp.static(offsets[last]), 0))
+                w_mid = wp.tile_load(
+                    weights, shape=(wp.static(mid * width), wp.static(width)), offset=(wp.static(offsets[1]), 0)
+                )
+                w_last = wp.tile_load(
+                    weights, shape=(wp.static(dims[-1]), wp.static(width)), offset=(wp.static(offsets[last]), 0)
+                )
             else:  # one padded tile of every layer
                 w_all = wp.tile_load(weights, shape=(wp.static(sum(dims[1:])), wp.static(max(dims[:-1]))))
         inp_t = wp.tile_zeros(shape=(wp.static(n_in), wp.static(rows)), dtype=float, storage="shared")
@@ -168,28 +188,52 @@ def node_rollout_kernel(dims: tuple[int, ...], activation: str, nx: int, nu: int
                         elif wp.static(preload and looped):
                             w = w_last
                         elif wp.static(preload):
-                            w = wp.tile_view(w_all, offset=(wp.static(offsets[layer]), 0), shape=(wp.static(dims[layer + 1]), wp.static(dims[layer])))
+                            w = wp.tile_view(
+                                w_all,
+                                offset=(wp.static(offsets[layer]), 0),
+                                shape=(wp.static(dims[layer + 1]), wp.static(dims[layer])),
+                            )
                         if wp.static(preload):
-                            bias = wp.tile_view(b_all, offset=(wp.static(offsets[layer]), 0), shape=(wp.static(dims[layer + 1]), 1))
+                            bias = wp.tile_view(
+                                b_all, offset=(wp.static(offsets[layer]), 0), shape=(wp.static(dims[layer + 1]), 1)
+                            )
                         else:
-                            w = wp.tile_load(weights, shape=(wp.static(dims[layer + 1]), wp.static(dims[layer])), offset=(wp.static(offsets[layer]), 0))
-                            bias = wp.tile_load(biases, shape=(wp.static(dims[layer + 1]), 1), offset=(wp.static(offsets[layer]), 0))
+                            w = wp.tile_load(
+                                weights,
+                                shape=(wp.static(dims[layer + 1]), wp.static(dims[layer])),
+                                offset=(wp.static(offsets[layer]), 0),
+                            )
+                            bias = wp.tile_load(
+                                biases, shape=(wp.static(dims[layer + 1]), 1), offset=(wp.static(offsets[layer]), 0)
+                            )
                         if wp.static(layer == 0):
-                            a = wp.tile_matmul(w, inp_t) + wp.tile_broadcast(bias, shape=(wp.static(dims[1]), wp.static(rows)))
+                            a = wp.tile_matmul(w, inp_t) + wp.tile_broadcast(
+                                bias, shape=(wp.static(dims[1]), wp.static(rows))
+                            )
                         else:
-                            a = wp.tile_matmul(w, a) + wp.tile_broadcast(bias, shape=(wp.static(dims[layer + 1]), wp.static(rows)))
+                            a = wp.tile_matmul(w, a) + wp.tile_broadcast(
+                                bias, shape=(wp.static(dims[layer + 1]), wp.static(rows))
+                            )
                         if wp.static(layer < n_layers - 1):
                             a = wp.tile_map(act, a)
                     elif wp.static(layer == 1):
                         for hid in range(n_mid):
                             row = wp.static(offsets[1]) + hid * wp.static(width)
                             if wp.static(preload):  # (own names: a loop-carried name must keep one tile type)
-                                w_h = wp.tile_view(w_mid, offset=(row - wp.static(offsets[1]), 0), shape=(wp.static(width), wp.static(width)))
+                                w_h = wp.tile_view(
+                                    w_mid,
+                                    offset=(row - wp.static(offsets[1]), 0),
+                                    shape=(wp.static(width), wp.static(width)),
+                                )
                                 b_h = wp.tile_view(b_all, offset=(row, 0), shape=(wp.static(width), 1))
                             else:
                                 w_h = wp.tile_load(weights, shape=(wp.static(width), wp.static(width)), offset=(row, 0))
                                 b_h = wp.tile_load(biases, shape=(wp.static(width), 1), offset=(row, 0))
-                            a = wp.tile_map(act, wp.tile_matmul(w_h, a) + wp.tile_broadcast(b_h, shape=(wp.static(width), wp.static(rows))))
+                            a = wp.tile_map(
+                                act,
+                                wp.tile_matmul(w_h, a)
+                                + wp.tile_broadcast(b_h, shape=(wp.static(width), wp.static(rows))),
+                            )
                 for j in range(nx):
                     k_prev[j] = norm[4, j] + norm[5, j] * wp.tile_extract(a, j, col)
                 acc = acc + rk[1, s] * k_prev

@@ -12,8 +12,11 @@ from wpcanode.core.warp_init import init_warp
 wp.config.log_level = wp.LOG_WARNING
 init_warp()
 
-DEVICES = os.environ.get("WPCANODE_TEST_DEVICES", "").split(",") if os.environ.get("WPCANODE_TEST_DEVICES") else (
-    ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
+DEVICES = (
+    os.environ.get("WPCANODE_TEST_DEVICES", "").split(",")
+    if os.environ.get("WPCANODE_TEST_DEVICES")
+    else (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
+)
 
 
 @pytest.fixture(params=DEVICES)

@@ -15,8 +15,28 @@ EVAL_KEYS = {"scene", "task", "wind", "controller", "episodes", "rmse_mean_m", "
 
 def test_eval_pid_reaches_and_holds_the_goal_in_the_sinusoid_wind(tmp_path, capsys):
     out = tmp_path / "pid.json"
-    assert main(["eval", "--scene", "quadrotor", "--task", "goal", "--wind", "sinusoid", "--controller", "pid",
-                 "--json", str(out), "--device", "cpu", "--png", str(tmp_path / "pid.png")]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--scene",
+                "quadrotor",
+                "--task",
+                "goal",
+                "--wind",
+                "sinusoid",
+                "--controller",
+                "pid",
+                "--json",
+                str(out),
+                "--device",
+                "cpu",
+                "--png",
+                str(tmp_path / "pid.png"),
+            ]
+        )
+        == 0
+    )
     r = json.loads(out.read_text())
     assert EVAL_KEYS <= set(r)
     assert r["episodes"] == 8 and len(r["rmse_episode_m"]) == 8 and r["failed_episodes"] == 0
@@ -29,8 +49,28 @@ def test_eval_pid_reaches_and_holds_the_goal_in_the_sinusoid_wind(tmp_path, caps
 def test_eval_mppi_oracle_closed_loop(tmp_path):
     """One closed-loop condition with MPPI through the true simulator (small K for the CPU)."""
     out = tmp_path / "mppi.json"
-    assert main(["eval", "--task", "goal", "--wind", "sinusoid", "--controller", "mppi-oracle", "--device", "cpu",
-                 "--set", "mppi.num_samples=64", "--set", "mppi.horizon=20", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--task",
+                "goal",
+                "--wind",
+                "sinusoid",
+                "--controller",
+                "mppi-oracle",
+                "--device",
+                "cpu",
+                "--set",
+                "mppi.num_samples=64",
+                "--set",
+                "mppi.horizon=20",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     r = json.loads(out.read_text())
     assert r["controller"] == "mppi-oracle" and r["failed_episodes"] == 0
     assert r["rmse_mean_m"] < 0.05
@@ -42,7 +82,7 @@ def test_eval_json_metrics_match_the_recorded_rollout(scene):
 
     r, ro = evaluate(scene, "circle", "fan", seeds=2, device="cpu", record=True)
     err2 = np.sum((ro.states[1:, :, :3] - ro.reference[1:]) ** 2, axis=-1)
-    final = np.sqrt(err2[-int(round(scene.task.final_window / scene.simulation.dt)):].mean(axis=0))
+    final = np.sqrt(err2[-int(round(scene.task.final_window / scene.simulation.dt)) :].mean(axis=0))
     np.testing.assert_allclose(r["rmse_episode_m"], final, rtol=1e-4)
     np.testing.assert_allclose(r["rmse_whole_episode_m"], np.sqrt(err2.mean(axis=0)), rtol=1e-4)
     assert r["episodes"] == 16
@@ -53,13 +93,22 @@ def test_demo_writes_the_table_plots_and_usd(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "phase2      goal    sinusoid" in text and "pid         circle  fan" in text
     names = {p.name for p in (tmp_path / "demo").iterdir()}
-    assert {"summary.json", "phase2-goal-sinusoid.png", "phase1-circle-fan.json", "pid-circle-fan.json", "phase2-circle-sinusoid.usda"} <= names
+    assert {
+        "summary.json",
+        "phase2-goal-sinusoid.png",
+        "phase1-circle-fan.json",
+        "pid-circle-fan.json",
+        "phase2-circle-sinusoid.usda",
+    } <= names
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     rows = {(r["label"], r["task"], r["wind"]): r for r in summary["results"]}
     assert all(r["rmse_mean_m"] < 0.05 for (label, _, _), r in rows.items() if label == "pid")
     # the shipped learned model: Phase 1 flies every condition (no episode leaves the arena) and holds the goal
     assert all(r["failed_episodes"] == 0 for (label, _, _), r in rows.items() if label == "phase1")
-    assert rows[("phase1", "goal", "sinusoid")]["rmse_mean_m"] < 0.1 and rows[("phase1", "circle", "fan")]["rmse_mean_m"] < 0.15
+    assert (
+        rows[("phase1", "goal", "sinusoid")]["rmse_mean_m"] < 0.1
+        and rows[("phase1", "circle", "fan")]["rmse_mean_m"] < 0.15
+    )
     assert all(r["model"].endswith(("phase1", "phase2")) for (label, _, _), r in rows.items() if label != "pid")
 
 
@@ -67,7 +116,24 @@ def test_render_writes_time_sampled_usd(tmp_path):
     from pxr import Usd, UsdGeom
 
     usd = tmp_path / "r.usda"
-    assert main(["render", "--task", "circle", "--wind", "fan", "--device", "cpu", "--usd", str(usd), "--png", str(tmp_path / "r.png")]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--task",
+                "circle",
+                "--wind",
+                "fan",
+                "--device",
+                "cpu",
+                "--usd",
+                str(usd),
+                "--png",
+                str(tmp_path / "r.png"),
+            ]
+        )
+        == 0
+    )
     stage = Usd.Stage.Open(str(usd))
     assert UsdGeom.GetStageUpAxis(stage) == "Z" and stage.GetEndTimeCode() == 250
     xf = UsdGeom.Xformable(stage.GetPrimAtPath("/World/quadrotor_000"))
@@ -79,8 +145,31 @@ def test_render_writes_time_sampled_usd(tmp_path):
 
 def test_collect_cli(tmp_path, capsys):
     out = tmp_path / "d"
-    assert main(["collect", "--scene", "quadrotor", "--worlds", "8", "--steps", "50", "--trajectories", "12", "--wind", "train",
-                 "--out", str(out), "--seed", "1", "--device", "cpu", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "collect",
+                "--scene",
+                "quadrotor",
+                "--worlds",
+                "8",
+                "--steps",
+                "50",
+                "--trajectories",
+                "12",
+                "--wind",
+                "train",
+                "--out",
+                str(out),
+                "--seed",
+                "1",
+                "--device",
+                "cpu",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert "600 transitions" in capsys.readouterr().out
     assert json.loads((out / "manifest.json").read_text())["transitions"] == 600
 
@@ -96,28 +185,56 @@ def test_bench_sim_cpu(tmp_path):
 
 def test_bench_mppi_cpu(tmp_path):
     out = tmp_path / "bench.json"
-    assert main(["bench", "mppi", "--device", "cpu", "--cases", "1x16x4,2x8x3", "--hidden", "16,16", "--min-time", "0.01",
-                 "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "mppi",
+                "--device",
+                "cpu",
+                "--cases",
+                "1x16x4,2x8x3",
+                "--hidden",
+                "16,16",
+                "--min-time",
+                "0.01",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     r = json.loads(out.read_text())
     assert [(row["envs"], row["samples"], row["horizon"]) for row in r["results"]] == [(1, 16, 4), (2, 8, 3)]
     for row in r["results"]:
         assert row["node_evals_per_step"] == row["envs"] * row["samples"] * row["horizon"]
         for name in ("warp_eager", "torch_eager", "pytorch_mppi"):  # every baseline ran
             assert row[f"{name}_ms_per_step"] > 0
-            assert row[f"{name}_node_evals_per_s"] == pytest.approx(row["node_evals_per_step"] / (row[f"{name}_ms_per_step"] * 1e-3))
+            assert row[f"{name}_node_evals_per_s"] == pytest.approx(
+                row["node_evals_per_step"] / (row[f"{name}_ms_per_step"] * 1e-3)
+            )
     assert r["model"]["state_net_hidden"] == [16, 16]
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["eval", "--task", "hover", "--json", "x.json"], "--task 'hover': unknown task; expected one of goal, circle"),
-    (["eval", "--wind", "storm", "--json", "x.json"], "--wind 'storm': unknown wind"),
-    (["eval", "--seeds", "0", "--json", "x.json"], "--seeds 0: expected an integer >= 1"),
-    (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
-    (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
-    (["render", "--task", "goal"], "render: expected --usd OUT.usda, --png OUT.png and/or --gif OUT.gif"),
-    (["bench", "mppi", "--cases", "1x0x40", "--json", "x.json"], "--cases '1x0x40': expected comma-separated ExKxH triples"),
-    (["bench", "mppi", "--variants", "32:fast", "--json", "x.json"], "--variants '32:fast': expected ROWS:THREADS:preload or ROWS:THREADS:per_layer"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["eval", "--task", "hover", "--json", "x.json"], "--task 'hover': unknown task; expected one of goal, circle"),
+        (["eval", "--wind", "storm", "--json", "x.json"], "--wind 'storm': unknown wind"),
+        (["eval", "--seeds", "0", "--json", "x.json"], "--seeds 0: expected an integer >= 1"),
+        (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
+        (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
+        (["render", "--task", "goal"], "render: expected --usd OUT.usda, --png OUT.png and/or --gif OUT.gif"),
+        (
+            ["bench", "mppi", "--cases", "1x0x40", "--json", "x.json"],
+            "--cases '1x0x40': expected comma-separated ExKxH triples",
+        ),
+        (
+            ["bench", "mppi", "--variants", "32:fast", "--json", "x.json"],
+            "--variants '32:fast': expected ROWS:THREADS:preload or ROWS:THREADS:per_layer",
+        ),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main([*argv, "--device", "cpu"]) == 2
@@ -144,14 +261,47 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
 
     root = tmp_path_factory.mktemp(f"learned{phase}")
     collect(scene, root / "d", worlds=64, trajectories=64, device="cpu", progress=False)
-    over = ["phase1.epochs=1", "phase1.batches_per_epoch=5", "phase1.curriculum=[[0, 1]]", "phase2.epochs=1", "phase2.batches_per_epoch=5"]
+    over = [
+        "phase1.epochs=1",
+        "phase1.batches_per_epoch=5",
+        "phase1.curriculum=[[0, 1]]",
+        "phase2.epochs=1",
+        "phase2.batches_per_epoch=5",
+    ]
     run_training(1, str(root / "d"), str(root / "p1"), "quadrotor-small", over, echo=lambda *_: None)
     if phase == 2:
-        run_training(2, str(root / "d"), str(root / "p2"), "quadrotor-small", over, init=str(root / "p1"), echo=lambda *_: None)
+        run_training(
+            2, str(root / "d"), str(root / "p2"), "quadrotor-small", over, init=str(root / "p1"), echo=lambda *_: None
+        )
     out = root / "eval.json"
-    assert main(["eval", "--task", "goal", "--wind", "sinusoid", "--controller", "mppi", "--model", str(root / f"p{phase}"), "--device", "cpu",
-                 "--set", "mppi.num_samples=16", "--set", "mppi.horizon=5", "--set", "task.duration=0.3", "--set", "task.final_window=0.1",
-                 "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--task",
+                "goal",
+                "--wind",
+                "sinusoid",
+                "--controller",
+                "mppi",
+                "--model",
+                str(root / f"p{phase}"),
+                "--device",
+                "cpu",
+                "--set",
+                "mppi.num_samples=16",
+                "--set",
+                "mppi.horizon=5",
+                "--set",
+                "task.duration=0.3",
+                "--set",
+                "task.final_window=0.1",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     r = json.loads(out.read_text())
     assert r["controller"] == "mppi" and r["model"].endswith(f"p{phase}") and r["episodes"] == 8
     # the learned controller is Warp launches only: its control step captures and replays the same
@@ -159,31 +309,75 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
     from wpcanode.robots.quadrotor.scene import load_scene
 
     small = load_scene(overrides=small_overrides())
-    runs = [evaluate(small, "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=c)[0] for c in (False, True)]
+    runs = [
+        evaluate(small, "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=c)[0]
+        for c in (False, True)
+    ]
     assert runs[0]["rmse_whole_episode_m"] == runs[1]["rmse_whole_episode_m"]
     # torch rollouts (mppi.rollouts = auto on the CPU device) plan the same episodes to float32 rounding
-    torch_run = evaluate(load_scene(overrides=[o for o in small_overrides() if "rollouts" not in o]), "goal", "sinusoid", "mppi", device="cpu",
-                         model=str(root / f"p{phase}"))[0]
+    torch_run = evaluate(
+        load_scene(overrides=[o for o in small_overrides() if "rollouts" not in o]),
+        "goal",
+        "sinusoid",
+        "mppi",
+        device="cpu",
+        model=str(root / f"p{phase}"),
+    )[0]
     np.testing.assert_allclose(torch_run["rmse_whole_episode_m"], runs[0]["rmse_whole_episode_m"], rtol=2e-2)
     with pytest.raises(ConfigError, match="--graph: this controller's rollouts run in torch"):
-        evaluate(load_scene(overrides=small_overrides()[:-1]), "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), capture=True)
+        evaluate(
+            load_scene(overrides=small_overrides()[:-1]),
+            "goal",
+            "sinusoid",
+            "mppi",
+            device="cpu",
+            model=str(root / f"p{phase}"),
+            capture=True,
+        )
     # online fine-tuning in the loop: every live transition recorded, updates made, the rollouts refreshed
     from wpcanode.learning.online import OnlineConfig
 
     for rollouts in ("warp", "torch"):
         sc = load_scene(overrides=[*small_overrides()[:-1], f"mppi.rollouts={rollouts}"])
-        r_on, _ = evaluate(sc, "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"), online=OnlineConfig(every=5, updates=2))
+        r_on, _ = evaluate(
+            sc,
+            "goal",
+            "sinusoid",
+            "mppi",
+            device="cpu",
+            model=str(root / f"p{phase}"),
+            online=OnlineConfig(every=5, updates=2),
+        )
         on = r_on["online"]
         assert on["updates"] == 3 and on["gradient_steps"] == 6 and 8 * 14 <= on["transitions"] <= 8 * 15, on
         assert np.isfinite(on["last_loss"])
     with pytest.raises(ConfigError, match="--online: expected a learned controller"):
         evaluate(small, "goal", "sinusoid", "pid", device="cpu", online=OnlineConfig())
-    assert main(["eval", "--controller", "mppi", "--model", str(root / f"p{phase}"), "--online", "--online-epsilon", "2", "--device", "cpu",
-                 "--json", str(root / "x.json")]) == 2
+    assert (
+        main(
+            [
+                "eval",
+                "--controller",
+                "mppi",
+                "--model",
+                str(root / f"p{phase}"),
+                "--online",
+                "--online-epsilon",
+                "2",
+                "--device",
+                "cpu",
+                "--json",
+                str(root / "x.json"),
+            ]
+        )
+        == 2
+    )
     if phase == 1:  # Fixed NODE: z = g(e_0) all episode; the same as z = g(e_k) only while the wind does not change
         ckpt = str(root / "p1")
         for wind, same in (("constant:0.7", True), ("sinusoid", False)):
-            fixed, live = (evaluate(small, "goal", wind, c, device="cpu", model=ckpt)[0] for c in ("mppi-fixed", "mppi"))
+            fixed, live = (
+                evaluate(small, "goal", wind, c, device="cpu", model=ckpt)[0] for c in ("mppi-fixed", "mppi")
+            )
             assert (fixed["rmse_whole_episode_m"] == live["rmse_whole_episode_m"]) == same, wind
     else:
         with pytest.raises(ConfigError, match="mppi-fixed: expected a Phase 1 checkpoint"):
@@ -202,7 +396,9 @@ def test_captured_control_step_matches_eager(controller, scene, device):
     from wpcanode.evaluate import evaluate
     from wpcanode.robots.quadrotor.scene import load_scene
 
-    small = load_scene(overrides=["mppi.num_samples=16", "mppi.horizon=6", "task.duration=0.4", "task.final_window=0.2"])
+    small = load_scene(
+        overrides=["mppi.num_samples=16", "mppi.horizon=6", "task.duration=0.4", "task.final_window=0.2"]
+    )
     eager, _ = evaluate(small, "circle", "fan", controller, device=device, capture=False)
     graphed, _ = evaluate(small, "circle", "fan", controller, device=device, capture=True)
     assert graphed["rmse_episode_m"] == eager["rmse_episode_m"]

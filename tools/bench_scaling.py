@@ -15,7 +15,8 @@ throughput at N / at 1, target >= 0.9 N (sim, mppi) and >= 0.8 N (train). NCCL_N
 (no NVLink multicast) for every launch.
 
     python tools/bench_scaling.py --device cuda --procs 1,2,4,8 --json scaling.json
-    python tools/bench_scaling.py --device cpu --procs 1,2 --worlds 256 --envs 2 --samples 32 --horizon 8 --batch 256 --json s.json
+    python tools/bench_scaling.py --device cpu --procs 1,2 --worlds 256 --envs 2 --samples 32 --horizon 8 \
+        --batch 256 --json s.json
 """
 
 from __future__ import annotations
@@ -60,18 +61,32 @@ def worker(args) -> None:
         per_rank = here.gather(work / seconds)
         out[name] = {"aggregate_per_s": sum(per_rank), "per_process_per_s": per_rank, "wall_s": wall}
 
-    timed("sim", lambda: bench_warp(robot, scene, args.worlds, d, args.min_time, d.is_cuda)["seconds_per_control_step"], args.worlds)
+    timed(
+        "sim",
+        lambda: bench_warp(robot, scene, args.worlds, d, args.min_time, d.is_cuda)["seconds_per_control_step"],
+        args.worlds,
+    )
     model = _bench_model(robot, (128, 128, 128), "euler", d, scene.dt)
     config = replace(scene.mppi, num_samples=args.samples, horizon=args.horizon)
-    timed("mppi", lambda: bench_mppi_warp(robot, scene, model, config, args.envs, d, args.min_time, d.is_cuda), args.envs)
+    timed(
+        "mppi", lambda: bench_mppi_warp(robot, scene, model, config, args.envs, d, args.min_time, d.is_cuda), args.envs
+    )
 
     g = torch.Generator().manual_seed(0)
     n, s = 512, 60
     x = torch.randn(n, s + 1, model.nx, generator=g)
-    traj = Trajectories(x.to(model.x_mean.device), torch.randn(n, s, model.nu, generator=g).to(model.x_mean.device),
-                        torch.randn(n, s, model.ne, generator=g).to(model.x_mean.device))
-    cfg = PhaseConfig(epochs=1, batches_per_epoch=args.train_steps, batch_size=args.batch * here.world, val_fraction=0.0,
-                      curriculum=((0, args.train_horizon),))
+    traj = Trajectories(
+        x.to(model.x_mean.device),
+        torch.randn(n, s, model.nu, generator=g).to(model.x_mean.device),
+        torch.randn(n, s, model.ne, generator=g).to(model.x_mean.device),
+    )
+    cfg = PhaseConfig(
+        epochs=1,
+        batches_per_epoch=args.train_steps,
+        batch_size=args.batch * here.world,
+        val_fraction=0.0,
+        curriculum=((0, args.train_horizon),),
+    )
 
     def train() -> float:
         t0 = time.perf_counter()
@@ -87,12 +102,19 @@ def worker(args) -> None:
 
 
 def machine(device: str) -> dict:
-    info = {"host": platform.node(), "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
-            "torch_version": torch.__version__, "python": platform.python_version()}
+    info = {
+        "host": platform.node(),
+        "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "torch_version": torch.__version__,
+        "python": platform.python_version(),
+    }
     if device != "cpu" and torch.cuda.is_available():
         info["gpus"] = [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())]
         try:
-            info["nvidia_smi_topology"] = subprocess.run(["nvidia-smi", "topo", "-m"], capture_output=True, text=True, timeout=30).stdout
+            info["nvidia_smi_topology"] = subprocess.run(
+                ["nvidia-smi", "topo", "-m"], capture_output=True, text=True, timeout=30
+            ).stdout
         except (OSError, subprocess.SubprocessError):
             pass
     return info
@@ -102,7 +124,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default=None, help="which robot (default: the first registered)")
     p.add_argument("--device", default="cuda", choices=["cuda", "cpu"])
-    p.add_argument("--procs", default=None, help="comma-separated process counts (default: 1, 2, 4, 8 up to the GPU count)")
+    p.add_argument(
+        "--procs", default=None, help="comma-separated process counts (default: 1, 2, 4, 8 up to the GPU count)"
+    )
     p.add_argument("--json", required=False)
     p.add_argument("--worlds", type=int, default=65536, help="sim: worlds per process")
     p.add_argument("--envs", type=int, default=256, help="mppi: environments per process")
@@ -130,13 +154,31 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for n in procs:
             part = Path(tmp) / f"n{n}.json"
-            cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(n), __file__, "--worker",
-                   "--part", str(part), *_strip(sys.argv[1:])]
+            cmd = [
+                sys.executable,
+                "-m",
+                "torch.distributed.run",
+                "--standalone",
+                "--nproc_per_node",
+                str(n),
+                __file__,
+                "--worker",
+                "--part",
+                str(part),
+                *_strip(sys.argv[1:]),
+            ]
             r = subprocess.run(cmd, env=env, capture_output=True, text=True)
             if r.returncode != 0:
-                sys.exit(f"bench_scaling: {n} process(es) failed (exit {r.returncode}):\n{r.stdout[-3000:]}{r.stderr[-3000:]}")
+                sys.exit(
+                    f"bench_scaling: {n} process(es) failed (exit "
+                    f"{r.returncode}):\n{r.stdout[-3000:]}{r.stderr[-3000:]}"
+                )
             results.append(json.loads(part.read_text()))
-            print(f"N={n}: " + "  ".join(f"{k} {results[-1][k]['aggregate_per_s']:.3e}/s" for k in ("sim", "mppi", "train")), flush=True)
+            print(
+                f"N={n}: "
+                + "  ".join(f"{k} {results[-1][k]['aggregate_per_s']:.3e}/s" for k in ("sim", "mppi", "train")),
+                flush=True,
+            )
     base = results[0]
     for row in results:
         for k in ("sim", "mppi", "train"):
@@ -144,13 +186,32 @@ def main() -> None:
             row[k]["efficiency"] = row[k]["speedup"] * base["processes"] / row["processes"]
     from wpcanode.core.fileio import write_json
 
-    write_json(args.json, {
-        "benchmark": "scaling", "device": args.device, "machine": machine(args.device), "scaling": "weak (fixed work per process)",
-        "work_per_process": {"sim_worlds": args.worlds, "mppi_envs": args.envs, "mppi_samples": args.samples, "mppi_horizon": args.horizon,
-                             "train_batch": args.batch, "train_horizon": args.train_horizon, "state_net": [128, 128, 128]},
-        "units": {"sim": "env-steps/s (control steps x worlds)", "mppi": "env-steps/s (MPPI iterations x envs)",
-                  "train": "transition-steps/s (windows x horizon per optimiser step)"},
-        "targets": {"sim": 0.9, "mppi": 0.9, "train": 0.8}, "nccl_nvls_enable": "0", "results": results})
+    write_json(
+        args.json,
+        {
+            "benchmark": "scaling",
+            "device": args.device,
+            "machine": machine(args.device),
+            "scaling": "weak (fixed work per process)",
+            "work_per_process": {
+                "sim_worlds": args.worlds,
+                "mppi_envs": args.envs,
+                "mppi_samples": args.samples,
+                "mppi_horizon": args.horizon,
+                "train_batch": args.batch,
+                "train_horizon": args.train_horizon,
+                "state_net": [128, 128, 128],
+            },
+            "units": {
+                "sim": "env-steps/s (control steps x worlds)",
+                "mppi": "env-steps/s (MPPI iterations x envs)",
+                "train": "transition-steps/s (windows x horizon per optimiser step)",
+            },
+            "targets": {"sim": 0.9, "mppi": 0.9, "train": 0.8},
+            "nccl_nvls_enable": "0",
+            "results": results,
+        },
+    )
     print(f"wrote {args.json}")
 
 

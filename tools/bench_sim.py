@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Simulation benchmark (same as ``wpcanode bench sim``): prints a table and writes JSON.
 
-    python tools/bench_sim.py --device cuda:0 --json bench_sim.json
+python tools/bench_sim.py --device cuda:0 --json bench_sim.json
 """
 
 import sys

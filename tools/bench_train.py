@@ -36,7 +36,12 @@ def main() -> None:
     p.add_argument("--trajectories", type=int, default=20000)
     p.add_argument("--steps", type=int, default=20, help="optimiser steps timed per pair")
     p.add_argument("--json", required=True)
-    p.add_argument("--tta-target", type=float, default=None, help="time-to-accuracy: validation loss (state_error at --tta-horizon) to reach")
+    p.add_argument(
+        "--tta-target",
+        type=float,
+        default=None,
+        help="time-to-accuracy: validation loss (state_error at --tta-horizon) to reach",
+    )
     p.add_argument("--tta-horizon", type=int, default=10)
     p.add_argument("--tta-max-s", type=float, default=900.0, help="give up after this many seconds of training")
     p.add_argument("--tta-every", type=int, default=50, help="optimiser steps between validations")
@@ -47,7 +52,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         robot = get_robot("quadrotor")
-        collect(robot.load_scene(), f"{tmp}/d", worlds=min(args.trajectories, 65536), trajectories=args.trajectories, device=warp_dev, progress=False)
+        collect(
+            robot.load_scene(),
+            f"{tmp}/d",
+            worlds=min(args.trajectories, 65536),
+            trajectories=args.trajectories,
+            device=warp_dev,
+            progress=False,
+        )
         collect_s = time.perf_counter() - t0
         data = load_dataset(f"{tmp}/d")
     cfg = load_train_config(robot, args.config)
@@ -55,7 +67,12 @@ def main() -> None:
     traj = trajectories_from(data, layout.columns_in(robot.layout)).to(dev)
     model = ContextDynamics(cfg.model, layout, data.dt).to(dev)
     s = traj.steps
-    model.fit_normalisation(traj.X[:, :s].reshape(-1, model.nx), traj.U.reshape(-1, model.nu), traj.E.reshape(-1, model.ne), traj.X[:, 1:].reshape(-1, model.nx))
+    model.fit_normalisation(
+        traj.X[:, :s].reshape(-1, model.nx),
+        traj.U.reshape(-1, model.nu),
+        traj.E.reshape(-1, model.ne),
+        traj.X[:, 1:].reshape(-1, model.nx),
+    )
     opt = torch.optim.AdamW(list(model.state_net.parameters()) + list(model.encoder.parameters()), lr=1e-3)
     g = torch.Generator().manual_seed(0)
     sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
@@ -77,16 +94,34 @@ def main() -> None:
             step()
         sync()
         sec = (time.perf_counter() - t0) / args.steps
-        rows.append({"batch": batch, "horizon": horizon, "seconds_per_step": sec, "transition_steps_per_s": batch * horizon / sec})
-        print(f"batch {batch:6d} H {horizon:3d}: {1e3 * sec:8.2f} ms/step, {batch * horizon / sec:.3e} transition-steps/s", flush=True)
+        rows.append(
+            {
+                "batch": batch,
+                "horizon": horizon,
+                "seconds_per_step": sec,
+                "transition_steps_per_s": batch * horizon / sec,
+            }
+        )
+        print(
+            f"batch {batch:6d} H {horizon:3d}: {1e3 * sec:8.2f} ms/step, {batch * horizon / sec:.3e} "
+            "transition-steps/s",
+            flush=True,
+        )
     tta = time_to_accuracy(args, cfg, layout, data, traj, dev, sync) if args.tta_target is not None else None
     report = {
         "benchmark": "train-phase1-throughput",
         "time_to_accuracy": tta,
         "device": str(dev),
-        "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else platform.processor() or platform.machine(),
+        "device_name": torch.cuda.get_device_name(dev)
+        if dev.type == "cuda"
+        else platform.processor() or platform.machine(),
         "config": args.config,
-        "model": {"hidden": list(cfg.model.hidden), "activation": cfg.model.activation, "integrator": cfg.model.integrator, "kind": cfg.model.kind},
+        "model": {
+            "hidden": list(cfg.model.hidden),
+            "activation": cfg.model.activation,
+            "integrator": cfg.model.integrator,
+            "kind": cfg.model.kind,
+        },
         "transitions": len(data),
         "collect_seconds": collect_s,
         "implementation": "torch eager, AdamW, autoregressive rollout loss (wpcanode.learning.training)",
@@ -104,8 +139,12 @@ def time_to_accuracy(args, cfg, layout, data, traj, dev, sync) -> dict:
     train, val = split_by_trajectory(traj, cfg.phase1.val_fraction, cfg.phase1.seed)
     model = ContextDynamics(cfg.model, layout, data.dt).to(dev)
     s, h = train.steps, args.tta_horizon
-    model.fit_normalisation(train.X[:, :s].reshape(-1, model.nx), train.U.reshape(-1, model.nu), train.E.reshape(-1, model.ne),
-                            train.X[:, 1:].reshape(-1, model.nx))
+    model.fit_normalisation(
+        train.X[:, :s].reshape(-1, model.nx),
+        train.U.reshape(-1, model.nu),
+        train.E.reshape(-1, model.ne),
+        train.X[:, 1:].reshape(-1, model.nx),
+    )
     opt = torch.optim.AdamW(list(model.state_net.parameters()) + list(model.encoder.parameters()), lr=cfg.phase1.lr)
     g = torch.Generator().manual_seed(0)
     vx0, vu, ve, vt = sample_windows(val, h, 8192, torch.Generator().manual_seed(1))
@@ -125,9 +164,20 @@ def time_to_accuracy(args, cfg, layout, data, traj, dev, sync) -> dict:
         if v <= args.tta_target:
             reached = curve[-1][0]
             break
-    print(f"time to val loss {args.tta_target} at H {h}: {reached if reached is not None else 'not reached'} s ({steps} steps)", flush=True)
-    return {"target_val_loss": args.tta_target, "horizon": h, "batch": cfg.phase1.batch_size, "seconds_to_target": reached,
-            "optimiser_steps": steps, "curve_seconds_val_loss": curve, "max_seconds": args.tta_max_s}
+    print(
+        f"time to val loss {args.tta_target} at H {h}: {reached if reached is not None else 'not reached'} s "
+        f"({steps} steps)",
+        flush=True,
+    )
+    return {
+        "target_val_loss": args.tta_target,
+        "horizon": h,
+        "batch": cfg.phase1.batch_size,
+        "seconds_to_target": reached,
+        "optimiser_steps": steps,
+        "curve_seconds_val_loss": curve,
+        "max_seconds": args.tta_max_s,
+    }
 
 
 if __name__ == "__main__":

@@ -57,9 +57,14 @@ def episode_set(scene, model: str, wind: str, task_name: str, privileged_steps: 
     final, _ = task.rmse()
     err = np.array(latent_sq)  # (steps, 8)
     failed = (env.status.numpy() & FAILED) != 0
-    return {"rmse_final_m": final.tolist(), "failed": failed.tolist(), "rmse_mean_m": float(np.nanmean(final)),
-            "latent_mse_first_50": err[:50].mean(0).tolist(), "latent_mse_after_50": err[50:].mean(0).tolist(),
-            "starts": x0[:, :3].tolist()}
+    return {
+        "rmse_final_m": final.tolist(),
+        "failed": failed.tolist(),
+        "rmse_mean_m": float(np.nanmean(final)),
+        "latent_mse_first_50": err[:50].mean(0).tolist(),
+        "latent_mse_after_50": err[50:].mean(0).tolist(),
+        "starts": x0[:, :3].tolist(),
+    }
 
 
 def main() -> None:
@@ -77,8 +82,11 @@ def main() -> None:
         for wind, task in CONDITIONS:
             r = episode_set(scene, args.model, wind, task, n, args.device)
             out["results"][f"privileged_{n}/{wind}/{task}"] = r
-            print(f"privileged {n:3d} steps  {wind:8s} {task:6s}  mean {r['rmse_mean_m']:.4f} m  per episode "
-                  + " ".join(f"{v:.3f}" for v in r["rmse_final_m"]), flush=True)
+            print(
+                f"privileged {n:3d} steps  {wind:8s} {task:6s}  mean {r['rmse_mean_m']:.4f} m  per episode "
+                + " ".join(f"{v:.3f}" for v in r["rmse_final_m"]),
+                flush=True,
+            )
             write_json(args.json, out)
 
 

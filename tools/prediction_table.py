@@ -28,8 +28,13 @@ from wpcanode.learning.training import open_loop_errors, trajectories_from
 from wpcanode.robot import get_robot
 
 TEST_WINDS = ["train", "constant:2.0", "sinusoid", "fan"]
-ROWS = [("Ours (Phase 1)", "node", 1, "privileged"), ("Ours (Phase 2)", "node", 2, "adaptive"), ("Fixed NODE", "node", 1, "fixed"),
-        ("MLP (Phase 1)", "mlp", 1, "privileged"), ("MLP (Phase 2)", "mlp", 2, "adaptive")]
+ROWS = [
+    ("Ours (Phase 1)", "node", 1, "privileged"),
+    ("Ours (Phase 2)", "node", 2, "adaptive"),
+    ("Fixed NODE", "node", 1, "fixed"),
+    ("MLP (Phase 1)", "mlp", 1, "privileged"),
+    ("MLP (Phase 2)", "mlp", 2, "adaptive"),
+]
 
 
 def main() -> None:
@@ -39,9 +44,17 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], help="training config override (both models)")
     p.add_argument("--train-trajectories", type=int, default=6000)
     p.add_argument("--test-trajectories", type=int, default=500)
-    p.add_argument("--train-steps", type=int, default=150, help="steps per training trajectory (> M, so histories fill)")
-    p.add_argument("--policy", default="random", help="training data: random | mppi-oracle (on-policy, epsilon-random; wpcanode collect --policy)")
-    p.add_argument("--epsilon", type=float, default=0.4, help="--policy mppi-oracle: probability of a random action per hold block")
+    p.add_argument(
+        "--train-steps", type=int, default=150, help="steps per training trajectory (> M, so histories fill)"
+    )
+    p.add_argument(
+        "--policy",
+        default="random",
+        help="training data: random | mppi-oracle (on-policy, epsilon-random; wpcanode collect --policy)",
+    )
+    p.add_argument(
+        "--epsilon", type=float, default=0.4, help="--policy mppi-oracle: probability of a random action per hold block"
+    )
     p.add_argument("--device", default="cpu", help="torch and Warp device")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
@@ -56,13 +69,33 @@ def main() -> None:
     start, final = cfg.model.history, cfg.phase1.final_horizon
     # On-policy data alternate goal and circle rounds of ``worlds`` trajectories: at least two rounds.
     worlds = min(args.train_trajectories if args.policy == "random" else max(args.train_trajectories // 2, 1), 65536)
-    collect(scene, out / "data-train", worlds=worlds, trajectories=args.train_trajectories,
-            steps=args.train_steps, context="train", seed=args.seed, device=warp_dev, progress=False, policy=args.policy, epsilon=args.epsilon)
+    collect(
+        scene,
+        out / "data-train",
+        worlds=worlds,
+        trajectories=args.train_trajectories,
+        steps=args.train_steps,
+        context="train",
+        seed=args.seed,
+        device=warp_dev,
+        progress=False,
+        policy=args.policy,
+        epsilon=args.epsilon,
+    )
     tests = {}
     for i, wind in enumerate(TEST_WINDS):
         d = out / f"data-test-{wind.replace(':', '_')}"
-        collect(scene, d, worlds=min(args.test_trajectories, 65536), trajectories=args.test_trajectories, steps=start + 50, context=wind,
-                seed=10_000 + args.seed + i, device=warp_dev, progress=False)
+        collect(
+            scene,
+            d,
+            worlds=min(args.test_trajectories, 65536),
+            trajectories=args.test_trajectories,
+            steps=start + 50,
+            context=wind,
+            seed=10_000 + args.seed + i,
+            device=warp_dev,
+            progress=False,
+        )
         tests[wind] = trajectories_from(load_dataset(d), columns).to(args.device)
     results, seconds = {wind: {} for wind in TEST_WINDS}, {}
     for kind in ("node", "mlp"):  # each kind's rows are written as soon as it is trained
@@ -72,8 +105,16 @@ def main() -> None:
         for phase in (1, 2):
             path = out / f"{kind}-phase{phase}"
             t0 = time.perf_counter()
-            run_training(phase, str(out / "data-train"), str(path), args.config, over,
-                         init=str(out / f"{kind}-phase1") if phase == 2 else None, device=args.device, echo=lambda *_: None)
+            run_training(
+                phase,
+                str(out / "data-train"),
+                str(path),
+                args.config,
+                over,
+                init=str(out / f"{kind}-phase1") if phase == 2 else None,
+                device=args.device,
+                echo=lambda *_: None,
+            )
             seconds[f"{kind}-phase{phase}"] = time.perf_counter() - t0
             models[phase] = load_checkpoint(path, device=args.device)[0]
             print(f"trained {kind} phase {phase} in {seconds[f'{kind}-phase{phase}']:.0f} s", flush=True)
@@ -83,10 +124,22 @@ def main() -> None:
                     results[wind][name] = open_loop_errors(models[phase], traj, latent=latent, start=start)
         table = markdown(results)
         (out / "table.md").write_text(table + "\n")
-        write_json(out / "prediction_table.json", {"config": args.config, "overrides": args.set, "train_trajectories": args.train_trajectories,
-                                                   "train_steps": args.train_steps, "train_policy": args.policy, "test_trajectories": args.test_trajectories,
-                                                   "prediction_start_step": start, "device": args.device, "training_seconds": seconds,
-                                                   "torch_version": torch.__version__, "results": results})
+        write_json(
+            out / "prediction_table.json",
+            {
+                "config": args.config,
+                "overrides": args.set,
+                "train_trajectories": args.train_trajectories,
+                "train_steps": args.train_steps,
+                "train_policy": args.policy,
+                "test_trajectories": args.test_trajectories,
+                "prediction_start_step": start,
+                "device": args.device,
+                "training_seconds": seconds,
+                "torch_version": torch.__version__,
+                "results": results,
+            },
+        )
     print(table)
 
 
@@ -98,7 +151,9 @@ def markdown(results: dict) -> str:
         lines.append("| model | " + " | ".join(f"H = {h}" for h in horizons) + " |")
         lines.append("| --- |" + " --- |" * len(horizons))
         for name, errs in rows.items():
-            cells = [f"{errs[h]['position_m']:.4f} / {errs[h]['attitude_deg']:.2f}" if h in errs else "-" for h in horizons]
+            cells = [
+                f"{errs[h]['position_m']:.4f} / {errs[h]['attitude_deg']:.2f}" if h in errs else "-" for h in horizons
+            ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -23,20 +23,31 @@ from wpcanode.core.fileio import write_json
 from wpcanode.evaluate import evaluate
 from wpcanode.robots.quadrotor.scene import load_scene
 
-ROWS = [("Ours (Phase 1)", "mppi", "node-phase1"), ("Ours (Phase 2)", "mppi", "node-phase2"), ("Fixed NODE", "mppi-fixed", "node-phase1"),
-        ("MLP (Phase 1)", "mppi", "mlp-phase1"), ("MLP (Phase 2)", "mppi", "mlp-phase2"), ("Oracle MPPI", "mppi-oracle", None),
-        ("PID", "pid", None)]
+ROWS = [
+    ("Ours (Phase 1)", "mppi", "node-phase1"),
+    ("Ours (Phase 2)", "mppi", "node-phase2"),
+    ("Fixed NODE", "mppi-fixed", "node-phase1"),
+    ("MLP (Phase 1)", "mppi", "mlp-phase1"),
+    ("MLP (Phase 2)", "mppi", "mlp-phase2"),
+    ("Oracle MPPI", "mppi-oracle", None),
+    ("PID", "pid", None),
+]
 CONDITIONS = [("sinusoid", "goal"), ("sinusoid", "circle"), ("fan", "goal"), ("fan", "circle")]
 # The paper's Table (tab:drone_env_all), same order of conditions.
-PAPER = {"Ours (Phase 1)": ["0.010±0.004", "0.036±0.020", "0.012±0.007", "0.034±0.012"],
-         "Ours (Phase 2)": ["0.031±0.016", "0.049±0.026", "0.022±0.014", "0.030±0.018"],
-         "Fixed NODE": ["0.066±0.011", "0.055±0.019", "0.065±0.008", "0.049±0.013"],
-         "MLP (Phase 1)": ["> 0.2"] * 4, "MLP (Phase 2)": ["> 0.2"] * 4}
+PAPER = {
+    "Ours (Phase 1)": ["0.010±0.004", "0.036±0.020", "0.012±0.007", "0.034±0.012"],
+    "Ours (Phase 2)": ["0.031±0.016", "0.049±0.026", "0.022±0.014", "0.030±0.018"],
+    "Fixed NODE": ["0.066±0.011", "0.055±0.019", "0.065±0.008", "0.049±0.013"],
+    "MLP (Phase 1)": ["> 0.2"] * 4,
+    "MLP (Phase 2)": ["> 0.2"] * 4,
+}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--runs", default=None, help="directory with node-phase1/ node-phase2/ mlp-phase1/ mlp-phase2/ checkpoints")
+    p.add_argument(
+        "--runs", default=None, help="directory with node-phase1/ node-phase2/ mlp-phase1/ mlp-phase2/ checkpoints"
+    )
     p.add_argument("--out", required=True, help="output directory (experiment.json, experiment.md)")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start vertex")
     p.add_argument("--device", default="cpu")
@@ -62,21 +73,36 @@ def main() -> None:
         for wind, task in CONDITIONS:
             t0 = time.perf_counter()
             r, _ = evaluate(scene, task, wind, controller, seeds=args.seeds, device=args.device, model=model)
-            results[name][f"{wind}/{task}"] = {k: r[k] for k in ("rmse_mean_m", "rmse_std_m", "failed_episodes", "episodes")}
-            print(f"{name:16s} {wind:9s} {task:7s} {r['rmse_mean_m']:.4f} ± {r['rmse_std_m']:.4f} m, "
-                  f"{r['failed_episodes']}/{r['episodes']} failed ({time.perf_counter() - t0:.0f} s)", flush=True)
+            results[name][f"{wind}/{task}"] = {
+                k: r[k] for k in ("rmse_mean_m", "rmse_std_m", "failed_episodes", "episodes")
+            }
+            print(
+                f"{name:16s} {wind:9s} {task:7s} {r['rmse_mean_m']:.4f} ± {r['rmse_std_m']:.4f} m, "
+                f"{r['failed_episodes']}/{r['episodes']} failed ({time.perf_counter() - t0:.0f} s)",
+                flush=True,
+            )
         table = markdown(results)
         out.mkdir(parents=True, exist_ok=True)
         (out / "experiment.md").write_text(table + "\n")
-        write_json(out / "experiment.json", {"runs": args.runs, "seeds": args.seeds, "device": args.device, "overrides": args.set,
-                                             "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon},
-                                             "results": results})
+        write_json(
+            out / "experiment.json",
+            {
+                "runs": args.runs,
+                "seeds": args.seeds,
+                "device": args.device,
+                "overrides": args.set,
+                "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon},
+                "results": results,
+            },
+        )
     print(markdown(results))
 
 
 def markdown(results: dict) -> str:
-    lines = ["| method | wind (i) goal | wind (i) path | wind (ii) goal | wind (ii) path | paper (same order) |",
-             "| --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "| method | wind (i) goal | wind (i) path | wind (ii) goal | wind (ii) path | paper (same order) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
     for name, conds in results.items():
         cells = []
         for wind, task in CONDITIONS:

@@ -52,7 +52,9 @@ def _time_loop(step, sync, min_time: float, min_reps: int) -> tuple[float, int]:
 def bench_warp(robot: Robot, scene, worlds: int, device, min_time: float, graph: bool) -> dict:
     env = robot.make_env(scene, worlds, device=device, max_steps=2**30)
     env.reset(0, initial_state=robot.bench_state(scene, worlds))
-    command = wp.array(np.tile(np.asarray(robot.nominal_action(scene), np.float32), (worlds, 1)), dtype=float, device=env.device)
+    command = wp.array(
+        np.tile(np.asarray(robot.nominal_action(scene), np.float32), (worlds, 1)), dtype=float, device=env.device
+    )
     if graph:
         g = env.capture_step(command)
         step = lambda: wp.capture_launch(g)  # noqa: E731
@@ -71,7 +73,9 @@ def bench_torch(robot: Robot, scene, worlds: int, device, min_time: float) -> di
     return {"seconds_per_control_step": seconds, "reps": reps}
 
 
-def bench_sim(robot: Robot, scene, device, worlds: list[int], torch_max_worlds: int, min_time: float = 1.0, log=print) -> dict:
+def bench_sim(
+    robot: Robot, scene, device, worlds: list[int], torch_max_worlds: int, min_time: float = 1.0, log=print
+) -> dict:
     """Time the Warp world (eager, and graph-captured on CUDA) and the torch baseline for each E."""
     d = wp.get_device(device)
     sub = robot.substeps(scene)
@@ -114,6 +118,7 @@ def bench_sim(robot: Robot, scene, device, worlds: list[int], torch_max_worlds: 
 
 # -- MPPI --------------------------------------------------------------------------------------------
 
+
 def _torch_device(device) -> torch.device:
     d = wp.get_device(device)
     return torch.device(f"cuda:{d.ordinal}" if d.is_cuda else "cpu")
@@ -124,7 +129,11 @@ def _bench_model(robot: Robot, hidden: tuple[int, ...], integrator: str, device,
     weights: the timing does not depend on training)."""
     torch.manual_seed(0)
     layout = robot.layout.select(robot.model_blocks)
-    return ContextDynamics(ModelConfig(hidden=hidden, integrator=integrator), layout, dt=dt).to(_torch_device(device)).eval()
+    return (
+        ContextDynamics(ModelConfig(hidden=hidden, integrator=integrator), layout, dt=dt)
+        .to(_torch_device(device))
+        .eval()
+    )
 
 
 def _problem(robot: Robot, scene, model: ContextDynamics, e: int, horizon: int, device):
@@ -136,10 +145,20 @@ def _problem(robot: Robot, scene, model: ContextDynamics, e: int, horizon: int, 
     ref = wp.zeros((e, horizon, cost.reference_width), dtype=float, device=device)
     task.write_horizon_reference(wp.zeros(e, dtype=wp.int32, device=device), ref)
     low, high = (np.asarray(b, np.float32).tolist() for b in robot.action_bounds(scene))
-    return x, np.zeros((e, model.nz), np.float32), ref.numpy(), low, high, np.asarray(robot.nominal_action(scene), np.float32).tolist(), cost
+    return (
+        x,
+        np.zeros((e, model.nz), np.float32),
+        ref.numpy(),
+        low,
+        high,
+        np.asarray(robot.nominal_action(scene), np.float32).tolist(),
+        cost,
+    )
 
 
-def bench_mppi_warp(robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, layout=None) -> float:
+def bench_mppi_warp(
+    robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, layout=None
+) -> float:
     x0, z0, ref, low, high, nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
     planner = MPPI(WarpStateNet(model, device, layout), config, cost, e, low, high, nominal)
     planner.reference.assign(ref)
@@ -154,7 +173,9 @@ def bench_mppi_warp(robot: Robot, scene, model, config: MPPIConfig, e: int, devi
     return _time_loop(step, lambda: wp.synchronize_device(device), min_time, 3)[0]
 
 
-def bench_mppi_torch(robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool) -> float:
+def bench_mppi_torch(
+    robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool
+) -> float:
     """The same MPPI step (wpcanode.planning.mppi.mppi_step_torch) with torch's RNG, eager or in a CUDA graph."""
     dev = _torch_device(device)
     x0, z0, ref0, low, high, u_nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
@@ -165,7 +186,9 @@ def bench_mppi_torch(robot: Robot, scene, model, config: MPPIConfig, e: int, dev
 
     def step():
         noise = torch.randn(e, k, h, nu, device=dev) * sigma
-        action, next_nominal, _ = mppi_step_torch(model, config, cost.torch, x, z, nominal, last, noise, ref, u_low, u_high, u_ref)
+        action, next_nominal, _ = mppi_step_torch(
+            model, config, cost.torch, x, z, nominal, last, noise, ref, u_low, u_high, u_ref
+        )
         nominal.copy_(next_nominal)
         last.copy_(action)
 
@@ -201,9 +224,17 @@ def bench_pytorch_mppi(robot: Robot, scene, model, config: MPPIConfig, e: int, d
     def running_cost(s, a):
         return cost.torch(s, ref_row.expand(s.shape[0], -1), config)
 
-    common = dict(nx=model.nx, noise_sigma=torch.diag(torch.tensor(config.noise_sigma, device=dev) ** 2), num_samples=config.num_samples,
-                  horizon=config.horizon, device=dev, lambda_=config.lambda_, u_min=torch.tensor(low, device=dev),
-                  u_max=torch.tensor(high, device=dev), u_init=torch.tensor(hover, device=dev))
+    common = dict(
+        nx=model.nx,
+        noise_sigma=torch.diag(torch.tensor(config.noise_sigma, device=dev) ** 2),
+        num_samples=config.num_samples,
+        horizon=config.horizon,
+        device=dev,
+        lambda_=config.lambda_,
+        u_min=torch.tensor(low, device=dev),
+        u_max=torch.tensor(high, device=dev),
+        u_init=torch.tensor(hover, device=dev),
+    )
     state = torch.tensor(x0, device=dev)
     if e == 1:
         ctrl = pytorch_mppi.MPPI(dynamics, running_cost, **common)
@@ -215,8 +246,18 @@ def bench_pytorch_mppi(robot: Robot, scene, model, config: MPPIConfig, e: int, d
         return _time_loop(lambda: ctrl.command(state), sync, min_time, 3)[0]
 
 
-def bench_mppi(robot: Robot, scene, device, cases: list[tuple[int, int, int]], hidden=(128, 128, 128), integrator: str = "euler",
-               min_time: float = 1.0, variants: list | None = None, baselines: bool = True, log=print) -> dict:
+def bench_mppi(
+    robot: Robot,
+    scene,
+    device,
+    cases: list[tuple[int, int, int]],
+    hidden=(128, 128, 128),
+    integrator: str = "euler",
+    min_time: float = 1.0,
+    variants: list | None = None,
+    baselines: bool = True,
+    log=print,
+) -> dict:
     """Per-step latency and NODE evaluations per second of one MPPI iteration for each (E, K, H):
     the Warp planner (eager, and graph-captured on CUDA; ``variants``: kernels/node.py TileLayouts
     on CUDA), the same step in plain torch (eager, CUDA graph) and pytorch_mppi."""
@@ -233,10 +274,16 @@ def bench_mppi(robot: Robot, scene, device, cases: list[tuple[int, int, int]], h
         if d.is_cuda:
             row["auto_layout"] = list(WarpStateNet(model, d).layout)
             for lay in variants:
-                tag = "auto" if lay is None else f"rows{lay.rows}_threads{lay.threads}_{'preload' if lay.preload else 'per_layer'}"
+                tag = (
+                    "auto"
+                    if lay is None
+                    else f"rows{lay.rows}_threads{lay.threads}_{'preload' if lay.preload else 'per_layer'}"
+                )
                 for mode, graph in (("eager", False), ("graph", True)):
                     try:
-                        timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(robot, scene, model, config, e, d, min_time, graph, lay)
+                        timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(
+                            robot, scene, model, config, e, d, min_time, graph, lay
+                        )
                     except Exception as err:  # a tile layout the GPU cannot hold: recorded, not fatal
                         row[f"warp_{mode}_{tag}_error"] = f"{type(err).__name__}: {err}"[:300]
         else:
@@ -267,12 +314,20 @@ def bench_mppi(robot: Robot, scene, device, cases: list[tuple[int, int, int]], h
         "device": str(d),
         "device_name": device_name(d),
         "scene": scene.name,
-        "model": {"state_net_hidden": list(hidden), "activation": model.config.activation, "integrator": integrator,
-                  "nx": model.nx, "nu": model.nu, "nz": model.nz},
+        "model": {
+            "state_net_hidden": list(hidden),
+            "activation": model.config.activation,
+            "integrator": integrator,
+            "nx": model.nx,
+            "nu": model.nu,
+            "nz": model.nz,
+        },
         "step": "one MPPI iteration: noise, E K rollouts over H with costs, softmax weights, update, apply + shift",
-        "baselines": {"torch_eager": "wpcanode.planning.mppi.mppi_step_torch, same model and costs, torch.randn noise",
-                      "torch_graph": "the same step captured in torch.cuda.CUDAGraph",
-                      "pytorch_mppi": "pytorch_mppi.MPPI (E = 1) / MPPI_Batched, same model as dynamics, the robot's state cost"},
+        "baselines": {
+            "torch_eager": "wpcanode.planning.mppi.mppi_step_torch, same model and costs, torch.randn noise",
+            "torch_graph": "the same step captured in torch.cuda.CUDAGraph",
+            "pytorch_mppi": "pytorch_mppi.MPPI (E = 1) / MPPI_Batched, same model as dynamics, the robot's state cost",
+        },
         "results": rows_out,
         "warp_version": wp.__version__,
         "torch_version": torch.__version__,

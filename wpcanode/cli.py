@@ -25,17 +25,34 @@ def scene_args(p: argparse.ArgumentParser, robot) -> None:
     """--robot, --scene, the robot's scene options, --set, --device."""
     from .robot import robot_names
 
-    p.add_argument("--robot", default=robot.name, choices=robot_names(), help=f"which robot (default: {robot_names()[0]})")
-    p.add_argument("--scene", default=robot.default_scene, help=f"scene name in scenes/{robot.name}/ or a .toml path (default: {robot.default_scene})")
+    p.add_argument(
+        "--robot", default=robot.name, choices=robot_names(), help=f"which robot (default: {robot_names()[0]})"
+    )
+    p.add_argument(
+        "--scene",
+        default=robot.default_scene,
+        help=f"scene name in scenes/{robot.name}/ or a .toml path (default: {robot.default_scene})",
+    )
     for name, text in robot.scene_options:
         p.add_argument(f"--{name}", default=None, help=text)
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene value, e.g. mppi.num_samples=64")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scene value, e.g. mppi.num_samples=64",
+    )
     p.add_argument("--device", default=None, help="Warp device: cpu, cuda, cuda:N (default: Warp's default)")
 
 
 def _context_arg(p: argparse.ArgumentParser, robot, default: str) -> None:
     flags = ["--context"] + ([f"--{robot.context_flag}"] if robot.context_flag != "context" else [])
-    p.add_argument(*flags, dest="context", default=default, help=f"the {robot.name}'s context ({robot.context_flag}): {robot.context_help}")
+    p.add_argument(
+        *flags,
+        dest="context",
+        default=default,
+        help=f"the {robot.name}'s context ({robot.context_flag}): {robot.context_help}",
+    )
 
 
 def _eval_args(p: argparse.ArgumentParser, robot) -> None:
@@ -44,9 +61,14 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
     scene_args(p, robot)
     p.add_argument("--task", default=robot.tasks[0], help=" | ".join(robot.tasks))
     _context_arg(p, robot, robot.default_context)
-    p.add_argument("--controller", default=robot.default_controller,
-                   help=f"{' | '.join(controllers(robot))} (mppi: --model CKPT, Phase 1 privileged latent or Phase 2 adaptive module; "
-                        f"mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e_0); mppi-oracle: through the true simulator); the scene's [mppi]")
+    p.add_argument(
+        "--controller",
+        default=robot.default_controller,
+        help=f"{' | '.join(controllers(robot))} (mppi: --model CKPT, Phase 1 privileged latent or Phase 2 adaptive "
+        "module; "
+        "mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e_0); mppi-oracle: through the true simulator); the "
+        "scene's [mppi]",
+    )
     p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi / mppi-fixed")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start (default 1)")
     p.add_argument("--seed", type=int, default=0)
@@ -57,26 +79,42 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     from .robot import get_robot
 
     robot = robot or get_robot()
-    parser = argparse.ArgumentParser(prog="wpcanode", description="Warp simulation and planning for context-aware Neural ODE dynamics.")
+    parser = argparse.ArgumentParser(
+        prog="wpcanode", description="Warp simulation and planning for context-aware Neural ODE dynamics."
+    )
     parser.add_argument("--robot", default=robot.name, help="which robot (also accepted after the command)")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("demo", help="the embedded default: the robot's shipped learned models in MPPI, tables, JSON and pictures")
+    p = sub.add_parser(
+        "demo", help="the embedded default: the robot's shipped learned models in MPPI, tables, JSON and pictures"
+    )
     p.add_argument("--robot", default=robot.name)
     p.add_argument("--device", default=None)
     p.add_argument("--out", default="wpcanode-demo", help="output directory (default: wpcanode-demo)")
     p.add_argument("--seeds", type=int, default=1)
-    p.add_argument("--models", default=None, help=f"directory with phase1/ and phase2/ checkpoints (default: the shipped scenes/{robot.name}/models)")
+    p.add_argument(
+        "--models",
+        default=None,
+        help=f"directory with phase1/ and phase2/ checkpoints (default: the shipped scenes/{robot.name}/models)",
+    )
     p.add_argument("--samples", type=int, default=128, help="MPPI samples K (default 128: minutes on 2 CPU cores)")
 
-    p = sub.add_parser("collect", help="collect a transition dataset with random initial states and random (or on-policy) actions")
+    p = sub.add_parser(
+        "collect", help="collect a transition dataset with random initial states and random (or on-policy) actions"
+    )
     scene_args(p, robot)
     p.add_argument("--worlds", type=int, required=True, help="worlds stepped in parallel")
     p.add_argument("--steps", type=int, default=50, help="transitions per trajectory (paper: 50)")
     p.add_argument("--trajectories", type=int, required=True)
     _context_arg(p, robot, robot.train_context)
-    p.add_argument("--policy", default="random", help="random | mppi-oracle (on-policy: the oracle MPPI flying the robot's tasks, epsilon-random)")
-    p.add_argument("--epsilon", type=float, default=0.5, help="mppi-oracle: probability of a random action per hold block")
+    p.add_argument(
+        "--policy",
+        default="random",
+        help="random | mppi-oracle (on-policy: the oracle MPPI flying the robot's tasks, epsilon-random)",
+    )
+    p.add_argument(
+        "--epsilon", type=float, default=0.5, help="mppi-oracle: probability of a random action per hold block"
+    )
     p.add_argument("--out", required=True, help="new dataset directory")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -86,8 +124,12 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--phase", type=int, required=True, choices=(1, 2))
     p.add_argument("--data", required=True, help="dataset directory from 'wpcanode collect' (it names its robot)")
     p.add_argument("--out", required=True, help="new checkpoint directory")
-    p.add_argument("--config", default=None, help="training config in scenes/<robot>/train (default: the robot's) or a .toml path")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value, e.g. phase1.epochs=5")
+    p.add_argument(
+        "--config", default=None, help="training config in scenes/<robot>/train (default: the robot's) or a .toml path"
+    )
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value, e.g. phase1.epochs=5"
+    )
     p.add_argument("--init", default=None, help="Phase 2: the Phase 1 checkpoint directory")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:N)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -96,9 +138,17 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     _eval_args(p, robot)
     p.add_argument("--json", required=True, help="metrics JSON to write")
     p.add_argument("--png", default=None, help="also write a trajectory plot")
-    p.add_argument("--graph", action="store_true", help="capture the whole control step once and replay it (not with --png)")
-    p.add_argument("--online", action="store_true", help="fine-tune the learned model during the episodes (replay buffer, epsilon-random actions)")
-    p.add_argument("--online-epsilon", type=float, default=0.1, help="--online: probability of a random action per step")
+    p.add_argument(
+        "--graph", action="store_true", help="capture the whole control step once and replay it (not with --png)"
+    )
+    p.add_argument(
+        "--online",
+        action="store_true",
+        help="fine-tune the learned model during the episodes (replay buffer, epsilon-random actions)",
+    )
+    p.add_argument(
+        "--online-epsilon", type=float, default=0.1, help="--online: probability of a random action per step"
+    )
     p.add_argument("--online-every", type=int, default=10, help="--online: control steps between fine-tuning updates")
     p.add_argument("--online-lr", type=float, default=1e-4, help="--online: learning rate")
 
@@ -114,22 +164,45 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     b = bsub.add_parser("sim", help="physics substeps and control steps per second against the number of worlds")
     scene_args(b, robot)
     b.add_argument("--json", required=True)
-    b.add_argument("--worlds", default=None, help="comma-separated world counts (default: up to 1M on CUDA, 4096 on CPU)")
-    b.add_argument("--torch-max-worlds", type=int, default=None, help="largest E for the torch baseline (default: all on CUDA, 4096 on CPU)")
+    b.add_argument(
+        "--worlds", default=None, help="comma-separated world counts (default: up to 1M on CUDA, 4096 on CPU)"
+    )
+    b.add_argument(
+        "--torch-max-worlds",
+        type=int,
+        default=None,
+        help="largest E for the torch baseline (default: all on CUDA, 4096 on CPU)",
+    )
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
-    b = bsub.add_parser("mppi", help="one MPPI iteration with a NODE State Net: Warp against torch, torch CUDA graphs and pytorch_mppi")
+    b = bsub.add_parser(
+        "mppi", help="one MPPI iteration with a NODE State Net: Warp against torch, torch CUDA graphs and pytorch_mppi"
+    )
     scene_args(b, robot)
     b.add_argument("--json", required=True)
-    b.add_argument("--cases", default=None, help="comma-separated ExKxH cases (default: 1x4096x40,1024x1024x40 on CUDA, 1x256x20,1x1024x40 on CPU)")
+    b.add_argument(
+        "--cases",
+        default=None,
+        help="comma-separated ExKxH cases (default: 1x4096x40,1024x1024x40 on CUDA, 1x256x20,1x1024x40 on CPU)",
+    )
     b.add_argument("--hidden", default="128,128,128", help="State Net hidden widths")
     b.add_argument("--integrator", default="euler", choices=["euler", "midpoint", "rk4"])
-    b.add_argument("--variants", default=None,
-                   help="CUDA tile layouts ROWS:THREADS:preload|per_layer, comma-separated, or 'all' (every layout of "
-                        "warp_dynamics.CUDA_LAYOUTS; default: the first of them that fits the device's shared memory)")
+    b.add_argument(
+        "--variants",
+        default=None,
+        help="CUDA tile layouts ROWS:THREADS:preload|per_layer, comma-separated, or 'all' (every layout of "
+        "warp_dynamics.CUDA_LAYOUTS; default: the first of them that fits the device's shared memory)",
+    )
     b.add_argument("--no-baselines", action="store_true", help="time the Warp planner only")
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
 
-    handlers = {"demo": cmd_demo, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval, "render": cmd_render, "bench": cmd_bench}
+    handlers = {
+        "demo": cmd_demo,
+        "collect": cmd_collect,
+        "train": cmd_train,
+        "eval": cmd_eval,
+        "render": cmd_render,
+        "bench": cmd_bench,
+    }
     handlers.update(robot.add_commands(sub, lambda q: scene_args(q, robot)))
     return parser, handlers
 
@@ -165,7 +238,8 @@ def plot_rollout(path, rollout, result: dict, robot, scene) -> None:
     """The PNG of a recorded evaluation, titled with its condition and metric."""
     from .render import write_png
 
-    title = f"{result['controller']}, {result['task']}, {robot.context_flag} {result['context']}: {describe_metric(result)} {format_metric(result)} m"
+    condition = f"{result['controller']}, {result['task']}, {robot.context_flag} {result['context']}"
+    title = f"{condition}: {describe_metric(result)} {format_metric(result)} m"
     write_png(path, rollout, title, robot, scene, result["context"], result.get("final_window_s"))
 
 
@@ -174,10 +248,17 @@ def print_table(results: list[dict], columns: list[tuple[str, str]], context_tit
     the failed episodes."""
     task_width = max(8, max(len(r["task"]) for r in results) + 2)
     widths = [24] + [20] * (len(columns) - 1)
-    print(f"{'model':<12}{'task':<{task_width}}{context_title:<14}" + "".join(f"{t:<{w}}" for (t, _), w in zip(columns, widths)) + f"{'failed':>8}")
+    print(
+        f"{'model':<12}{'task':<{task_width}}{context_title:<14}"
+        + "".join(f"{t:<{w}}" for (t, _), w in zip(columns, widths))
+        + f"{'failed':>8}"
+    )
     for r in results:
-        cells = "".join(f"{r[f'{m}_mean_m']:.4f} ± {r[f'{m}_std_m']:.4f}".ljust(w) for (_, m), w in zip(columns, widths))
-        print(f"{r.get('label', r['controller']):<12}{r['task']:<{task_width}}{r['context']:<14}{cells}{r['failed_episodes']:>4}/{r['episodes']}")
+        cells = "".join(
+            f"{r[f'{m}_mean_m']:.4f} ± {r[f'{m}_std_m']:.4f}".ljust(w) for (_, m), w in zip(columns, widths)
+        )
+        label = r.get("label", r["controller"])
+        print(f"{label:<12}{r['task']:<{task_width}}{r['context']:<14}{cells}{r['failed_episodes']:>4}/{r['episodes']}")
 
 
 def cmd_demo(args) -> int:
@@ -189,14 +270,27 @@ def cmd_collect(args) -> int:
     from .learning.dataset import collect
 
     device, here = placement(args.device)
-    manifest = collect(_load_scene(args), args.out, worlds=args.worlds, trajectories=args.trajectories, steps=args.steps,
-                       context=args.context, seed=args.seed, device=device, progress=not args.quiet, policy=args.policy, epsilon=args.epsilon,
-                       ranks=here)
+    manifest = collect(
+        _load_scene(args),
+        args.out,
+        worlds=args.worlds,
+        trajectories=args.trajectories,
+        steps=args.steps,
+        context=args.context,
+        seed=args.seed,
+        device=device,
+        progress=not args.quiet,
+        policy=args.policy,
+        epsilon=args.epsilon,
+        ranks=here,
+    )
     if here.rank != 0:
         return 0
-    print(f"wrote {args.out}: {manifest['transitions']} transitions in {len(manifest['shards'])} shard(s), "
-          f"{manifest['trajectories']} trajectories ({manifest['dropped_trajectories']} dropped), "
-          f"{manifest['collect_wall_time_s']:.2f} s on {manifest['device']}")
+    print(
+        f"wrote {args.out}: {manifest['transitions']} transitions in {len(manifest['shards'])} shard(s), "
+        f"{manifest['trajectories']} trajectories ({manifest['dropped_trajectories']} dropped), "
+        f"{manifest['collect_wall_time_s']:.2f} s on {manifest['device']}"
+    )
     return 0
 
 
@@ -206,13 +300,19 @@ def cmd_train(args) -> int:
     from .learning.train_job import run_training
 
     if args.robot is not None and read_manifest(args.data)["robot"] != args.robot:
-        raise ConfigError(f"--robot {args.robot}: the dataset {args.data} is of the {read_manifest(args.data)['robot']!r} robot")
+        raise ConfigError(
+            f"--robot {args.robot}: the dataset {args.data} is of the {read_manifest(args.data)['robot']!r} robot"
+        )
     device, here = placement(args.device)
-    summary = run_training(args.phase, args.data, args.out, args.config, args.set, args.init, device, progress=not args.quiet, ranks=here)
+    summary = run_training(
+        args.phase, args.data, args.out, args.config, args.set, args.init, device, progress=not args.quiet, ranks=here
+    )
     if here.rank != 0:
         return 0
-    print(f"wrote {args.out}: Phase {args.phase} checkpoint, metrics.jsonl, summary.json, losses.png "
-          f"({summary['epochs_run']} epochs, {summary['train_wall_time_s']:.1f} s)")
+    print(
+        f"wrote {args.out}: Phase {args.phase} checkpoint, metrics.jsonl, summary.json, losses.png "
+        f"({summary['epochs_run']} epochs, {summary['train_wall_time_s']:.1f} s)"
+    )
     return 0
 
 
@@ -227,17 +327,34 @@ def cmd_eval(args) -> int:
         from .core.config import from_dict
         from .learning.online import OnlineConfig
 
-        online = from_dict(OnlineConfig, {"epsilon": args.online_epsilon, "every": args.online_every, "lr": args.online_lr}, "--online")
+        online = from_dict(
+            OnlineConfig, {"epsilon": args.online_epsilon, "every": args.online_every, "lr": args.online_lr}, "--online"
+        )
     device, here = placement(args.device)
-    result, rollout = evaluate(scene, args.task, args.context, args.controller, seeds=args.seeds, seed=args.seed, device=device,
-                               record=bool(args.png), model=args.model, capture=args.graph, online=online, ranks=here)
+    result, rollout = evaluate(
+        scene,
+        args.task,
+        args.context,
+        args.controller,
+        seeds=args.seeds,
+        seed=args.seed,
+        device=device,
+        record=bool(args.png),
+        model=args.model,
+        capture=args.graph,
+        online=online,
+        ranks=here,
+    )
     if here.rank != 0:  # rank 0 writes the gathered result
         return 0
     write_json(args.json, result)
     if args.png:
         plot_rollout(args.png, rollout, result, _robot(args), scene)
-    print(f"{args.controller} {args.task} {_robot(args).context_flag}={args.context}: {describe_metric(result)} = {format_metric(result)} m, "
-          f"{result['episodes']} episodes -> {args.json}")
+    print(
+        f"{args.controller} {args.task} {_robot(args).context_flag}={args.context}: {describe_metric(result)} = "
+        f"{format_metric(result)} m, "
+        f"{result['episodes']} episodes -> {args.json}"
+    )
     return 0
 
 
@@ -248,14 +365,31 @@ def cmd_render(args) -> int:
     if not (args.usd or args.png or args.gif):
         raise ConfigError("render: expected --usd OUT.usda, --png OUT.png and/or --gif OUT.gif")
     robot, scene = _robot(args), _load_scene(args)
-    result, rollout = evaluate(scene, args.task, args.context, args.controller, seeds=args.seeds, seed=args.seed, device=args.device,
-                               record=True, model=args.model)
+    result, rollout = evaluate(
+        scene,
+        args.task,
+        args.context,
+        args.controller,
+        seeds=args.seeds,
+        seed=args.seed,
+        device=args.device,
+        record=True,
+        model=args.model,
+    )
     if args.usd:
         robot.write_usd(args.usd, rollout, scene)
     if args.png:
         plot_rollout(args.png, rollout, result, robot, scene)
     if args.gif:
-        write_animation(args.gif, rollout, robot, scene, args.context, title=f"{args.controller}, {args.task}", episodes=args.episodes)
+        write_animation(
+            args.gif,
+            rollout,
+            robot,
+            scene,
+            args.context,
+            title=f"{args.controller}, {args.task}",
+            episodes=args.episodes,
+        )
     print(f"rendered {result['episodes']} episodes: " + ", ".join(p for p in (args.usd, args.png, args.gif) if p))
     return 0
 
@@ -276,7 +410,9 @@ def _cases(text: str) -> list[tuple[int, int, int]]:
     except ValueError:
         cases = []
     if not cases or any(len(c) != 3 or min(c) < 1 for c in cases):
-        raise ConfigError(f"--cases {text!r}: expected comma-separated ExKxH triples of positive integers, e.g. 1x4096x40")
+        raise ConfigError(
+            f"--cases {text!r}: expected comma-separated ExKxH triples of positive integers, e.g. 1x4096x40"
+        )
     return cases
 
 
@@ -289,10 +425,16 @@ def _variants(text: str) -> list:
     out = []
     for v in text.split(","):
         parts = v.split(":")
-        if len(parts) != 3 or not all(p.isdigit() and int(p) >= 1 for p in parts[:2]) or parts[2] not in ("preload", "per_layer") \
-                or int(parts[0]) > int(parts[1]):
-            raise ConfigError(f"--variants {v!r}: expected ROWS:THREADS:preload or ROWS:THREADS:per_layer with ROWS <= THREADS, "
-                              "e.g. 32:128:preload, or 'all'")
+        if (
+            len(parts) != 3
+            or not all(p.isdigit() and int(p) >= 1 for p in parts[:2])
+            or parts[2] not in ("preload", "per_layer")
+            or int(parts[0]) > int(parts[1])
+        ):
+            raise ConfigError(
+                f"--variants {v!r}: expected ROWS:THREADS:preload or ROWS:THREADS:per_layer with ROWS <= THREADS, "
+                "e.g. 32:128:preload, or 'all'"
+            )
         out.append(TileLayout(int(parts[0]), int(parts[1]), parts[2] == "preload"))
     return out
 
@@ -307,8 +449,17 @@ def cmd_bench(args) -> int:
     d = wp.get_device(args.device)
     if args.bench == "mppi":
         cases = _cases(args.cases or ("1x4096x40,1024x1024x40" if d.is_cuda else "1x256x20,1x1024x40"))
-        report = bench_mppi(robot, scene, d, cases, _int_list(args.hidden, "--hidden"), args.integrator, args.min_time,
-                            _variants(args.variants) if args.variants else None, not args.no_baselines)
+        report = bench_mppi(
+            robot,
+            scene,
+            d,
+            cases,
+            _int_list(args.hidden, "--hidden"),
+            args.integrator,
+            args.min_time,
+            _variants(args.variants) if args.variants else None,
+            not args.no_baselines,
+        )
         write_json(args.json, report)
         print(f"wrote {args.json} ({report['device_name']})")
         return 0

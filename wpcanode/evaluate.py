@@ -93,7 +93,9 @@ def evaluate(
     total = probe.starts_per_seed * seeds
     start, stop = ranks.shard(total)
     if stop <= start:
-        raise ConfigError(f"{ranks.world} processes for {total} episodes: expected at most one process per episode (raise --seeds)")
+        raise ConfigError(
+            f"{ranks.world} processes for {total} episodes: expected at most one process per episode (raise --seeds)"
+        )
     if record and ranks.world > 1:
         raise ConfigError("evaluate: recording (--png, render) runs in one process, not under torchrun")
     if capture and record:
@@ -116,8 +118,10 @@ def evaluate(
             raise ConfigError("--online and --graph are exclusive (fine-tuning steps are eager torch work)")
         learner = OnlineLearning(ctrl, online)
     if capture and not ctrl.capturable:
-        raise ConfigError("--graph: this controller's rollouts run in torch (mppi.rollouts = auto on the CPU device, or torch); "
-                          "expected --set mppi.rollouts=warp to capture the control step")
+        raise ConfigError(
+            "--graph: this controller's rollouts run in torch (mppi.rollouts = auto on the CPU device, or torch); "
+            "expected --set mppi.rollouts=warp to capture the control step"
+        )
     steps = env.max_steps
     frames = steps + 1 if record else 0
     position = robot.layout.block("position") or (0, 0)
@@ -185,18 +189,23 @@ def evaluate(
         **probe.describe(),
         "metric": next(iter(metrics)),
     }
-    for name, values in metrics.items():  # over the episodes that finished (a failed one's value is null; failed_episodes counts them)
+    for (
+        name,
+        values,
+    ) in metrics.items():  # over the episodes that finished (a failed one's value is null; failed_episodes counts them)
         result[f"{name}_mean_m"] = _finite_mean(values)
         result[f"{name}_std_m"] = _finite_std(values)
         result[f"{name}_episode_m"] = [float(v) for v in values]
-    result.update({
-        "failed_episodes": int(failed.sum()),
-        "wall_time_s": wall,
-        "graph_captured": capture,
-        "online": learner.summary() if learner else None,
-        "wpcanode_version": __version__,
-        "warp_version": wp.__version__,
-    })
+    result.update(
+        {
+            "failed_episodes": int(failed.sum()),
+            "wall_time_s": wall,
+            "graph_captured": capture,
+            "online": learner.summary() if learner else None,
+            "wpcanode_version": __version__,
+            "warp_version": wp.__version__,
+        }
+    )
     rollout = None
     if record:
         rollout = Rollout(states.numpy(), refs.numpy()[:, :, :npos], contexts.numpy(), scene.dt, local_status)

@@ -23,7 +23,9 @@ def _pyplot():
     return plt
 
 
-def write_png(path: str | Path, rollout: Rollout, title: str, robot, scene, context: str, window_s: float | None = None) -> Path:
+def write_png(
+    path: str | Path, rollout: Rollout, title: str, robot, scene, context: str, window_s: float | None = None
+) -> Path:
     """Top view of every episode against the reference (over what the robot draws of its scene),
     position error over time (``window_s``: the metric's final window shaded), the position axes of
     episode 0 against its reference, and the first privileged component of every episode."""
@@ -55,7 +57,11 @@ def write_png(path: str | Path, rollout: Rollout, title: str, robot, scene, cont
     a.legend(loc="upper right")
     a = ax[1, 1]
     a.plot(t, rollout.privileged[:, :, 0], lw=0.6)
-    a.set(xlabel="t (s)", ylabel=robot.layout.privileged[0], title=f"privileged {robot.layout.privileged[0]}, every episode")
+    a.set(
+        xlabel="t (s)",
+        ylabel=robot.layout.privileged[0],
+        title=f"privileged {robot.layout.privileged[0]}, every episode",
+    )
     fig.suptitle(title)
     fig.tight_layout()
 
@@ -66,8 +72,17 @@ def write_png(path: str | Path, rollout: Rollout, title: str, robot, scene, cont
     return atomic_write(path, write)
 
 
-def write_animation(path: str | Path, rollout: Rollout, robot, scene, context: str, title: str = "", episodes: int = 4, max_frames: int = 120,
-                    seconds: float | None = None) -> Path:
+def write_animation(
+    path: str | Path,
+    rollout: Rollout,
+    robot,
+    scene,
+    context: str,
+    title: str = "",
+    episodes: int = 4,
+    max_frames: int = 120,
+    seconds: float | None = None,
+) -> Path:
     """An animated GIF of the first ``episodes`` episodes from above: every robot's position with its
     heading arrow and trail, the reference point, over what the robot draws of its scene. At most
     ``max_frames`` frames, played in ``seconds`` (default: real time)."""
@@ -84,14 +99,25 @@ def write_animation(path: str | Path, rollout: Rollout, robot, scene, context: s
     lo = np.minimum(p.reshape(-1, 2).min(0), ref.reshape(-1, 2).min(0))
     hi = np.maximum(p.reshape(-1, 2).max(0), ref.reshape(-1, 2).max(0))
     pad = 0.1 * max(float(np.max(hi - lo)), 0.1)
-    ax.set(xlim=(lo[0] - pad, hi[0] + pad), ylim=(lo[1] - pad, hi[1] + pad), aspect="equal", xlabel="x (m)", ylabel="y (m)")
+    ax.set(
+        xlim=(lo[0] - pad, hi[0] + pad), ylim=(lo[1] - pad, hi[1] + pad), aspect="equal", xlabel="x (m)", ylabel="y (m)"
+    )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     trails = [ax.plot([], [], lw=1.0, color=colors[i % len(colors)])[0] for i in range(e)]
     bodies = [ax.plot([], [], "o", ms=7, color=colors[i % len(colors)])[0] for i in range(e)]
     targets = ax.plot([], [], "rx", ms=8, label="reference")[0]
     arrow_len = 0.06 * float(np.max(hi - lo) + 2 * pad)
-    arrows = ax.quiver(p[0, :, 0], p[0, :, 1], heading[0, :, 0], heading[0, :, 1], color=colors[:e] if e <= len(colors) else None,
-                       angles="xy", scale_units="xy", scale=1.0 / arrow_len, width=0.006)
+    arrows = ax.quiver(
+        p[0, :, 0],
+        p[0, :, 1],
+        heading[0, :, 0],
+        heading[0, :, 1],
+        color=colors[:e] if e <= len(colors) else None,
+        angles="xy",
+        scale_units="xy",
+        scale=1.0 / arrow_len,
+        width=0.006,
+    )
     label = ax.set_title("")
     ax.legend(loc="upper right")
 

@@ -34,11 +34,23 @@ import numpy as np
 
 from .core.config import ConfigError
 
-__all__ = ["BLOCK_KINDS", "Env", "Layout", "Robot", "Scene", "StageCost", "Task", "get_robot", "register", "robot_names"]
+__all__ = [
+    "BLOCK_KINDS",
+    "Env",
+    "Layout",
+    "Robot",
+    "Scene",
+    "StageCost",
+    "Task",
+    "get_robot",
+    "register",
+    "robot_names",
+]
 
 # Block kinds and what the generic engine does with each.
 BLOCK_KINDS = {
-    "position": "m; left out of the State Net's input unless model.use_position (the dynamics do not depend on where the robot is)",
+    "position": "m; left out of the State Net's input unless model.use_position (the dynamics do not depend on where "
+    "the robot is)",
     "velocity": "m/s",
     "quaternion": "unit quaternion (x, y, z, w): renormalised after every model step, attitude loss 1 - (q . q')^2",
     "heading": "unit heading vector (cos, sin): renormalised after every model step",
@@ -63,10 +75,15 @@ class Layout:
             if kind not in BLOCK_KINDS:
                 raise ConfigError(f"layout block {kind!r}: expected one of {', '.join(BLOCK_KINDS)}")
             if start != covered or stop <= start:
-                raise ConfigError(f"layout block {kind!r} = [{start}, {stop}): expected blocks that cover the state in order, from {covered}")
+                raise ConfigError(
+                    f"layout block {kind!r} = [{start}, {stop}): expected blocks that cover the state in order, from "
+                    f"{covered}"
+                )
             covered = stop
         if covered != len(self.state):
-            raise ConfigError(f"layout blocks cover {covered} of the state's {len(self.state)} components; expected all")
+            raise ConfigError(
+                f"layout blocks cover {covered} of the state's {len(self.state)} components; expected all"
+            )
         kinds = [b[0] for b in self.blocks]
         if len(set(kinds)) != len(kinds):
             raise ConfigError(f"layout blocks {kinds}: expected each kind at most once")
@@ -101,8 +118,10 @@ class Layout:
         """The layout of just these blocks (in this layout's order): what a model keeps of the state."""
         missing = [k for k in kinds if self.block(k) is None]
         if missing:
-            raise ConfigError(f"model.blocks {list(kinds)}: {missing[0]!r} is not a block of this robot's state; "
-                              f"expected some of {', '.join(b[0] for b in self.blocks)}")
+            raise ConfigError(
+                f"model.blocks {list(kinds)}: {missing[0]!r} is not a block of this robot's state; "
+                f"expected some of {', '.join(b[0] for b in self.blocks)}"
+            )
         state, blocks = [], []
         for kind, start, stop in self.blocks:
             if kind in kinds:
@@ -114,18 +133,30 @@ class Layout:
         """Indices into ``full``'s state of this layout's components (a model's state in the robot's
         observation); ConfigError unless this layout is part of ``full`` with the same actions and context."""
         if self.action != full.action or self.privileged != full.privileged or not set(self.state) <= set(full.state):
-            raise ConfigError(f"layout state {list(self.state)}, action {list(self.action)}, privileged {list(self.privileged)}: expected "
-                              f"part of state {list(full.state)} with action {list(full.action)}, privileged {list(full.privileged)}")
+            raise ConfigError(
+                f"layout state {list(self.state)}, action {list(self.action)}, privileged {list(self.privileged)}: "
+                "expected "
+                f"part of state {list(full.state)} with action {list(full.action)}, privileged {list(full.privileged)}"
+            )
         return np.array([full.state.index(n) for n in self.state], np.int32)
 
     def to_dict(self) -> dict:
-        return {"state": list(self.state), "action": list(self.action), "privileged": list(self.privileged),
-                "blocks": [list(b) for b in self.blocks]}
+        return {
+            "state": list(self.state),
+            "action": list(self.action),
+            "privileged": list(self.privileged),
+            "blocks": [list(b) for b in self.blocks],
+        }
 
     @staticmethod
     def from_dict(d: dict) -> Layout:
         try:
-            return Layout(tuple(d["state"]), tuple(d["action"]), tuple(d["privileged"]), tuple((str(k), int(a), int(b)) for k, a, b in d["blocks"]))
+            return Layout(
+                tuple(d["state"]),
+                tuple(d["action"]),
+                tuple(d["privileged"]),
+                tuple((str(k), int(a), int(b)) for k, a, b in d["blocks"]),
+            )
         except (KeyError, TypeError, ValueError) as err:
             raise ConfigError(f"layout {d!r}: expected state, action, privileged and blocks ({err})") from None
 
@@ -210,7 +241,9 @@ class Task(Protocol):
 
     def accumulate(self, env: Env) -> None: ...  # after every control step
 
-    def episode_starts(self, seeds: int, seed: int) -> np.ndarray: ...  # (starts_per_seed * seeds, nx) initial states of all episodes
+    def episode_starts(
+        self, seeds: int, seed: int
+    ) -> np.ndarray: ...  # (starts_per_seed * seeds, nx) initial states of all episodes
 
     def metrics(self) -> dict[str, np.ndarray]: ...  # per world; the first is the task's headline metric (m)
 
@@ -233,7 +266,9 @@ class Robot:
     default_scene: ClassVar[str]  # scenes/<name>/<default_scene>.toml
     default_train_config: ClassVar[str]  # scenes/<name>/train/<default_train_config>.toml
     action_units: ClassVar[tuple[str, ...]]
-    scene_options: ClassVar[tuple[tuple[str, str], ...]] = ()  # extra load_scene keyword arguments as CLI options: (name, help)
+    scene_options: ClassVar[
+        tuple[tuple[str, str], ...]
+    ] = ()  # extra load_scene keyword arguments as CLI options: (name, help)
 
     # -- files ---------------------------------------------------------------------------------
     def scenes_dir(self) -> Path:
@@ -249,7 +284,15 @@ class Robot:
         raise NotImplementedError
 
     # -- worlds and tasks ----------------------------------------------------------------------
-    def make_env(self, scene, num_worlds: int, context: Any = None, device=None, max_steps: int | None = None, world_offset: int = 0) -> Env:
+    def make_env(
+        self,
+        scene,
+        num_worlds: int,
+        context: Any = None,
+        device=None,
+        max_steps: int | None = None,
+        world_offset: int = 0,
+    ) -> Env:
         raise NotImplementedError
 
     def make_task(self, scene, name: str, num_worlds: int, device) -> Task:

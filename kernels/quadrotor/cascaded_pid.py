@@ -69,7 +69,12 @@ def cascaded_pid_command(
         correction = correction * (gains.speed_max / speed)
     e_v = v_ref + correction - v
     integral = velocity_integral[i]
-    acc = a_ref + wp.cw_mul(gains.velocity_kp, e_v) + wp.cw_mul(gains.velocity_ki, integral) + wp.vec3(0.0, 0.0, prm.gravity)
+    acc = (
+        a_ref
+        + wp.cw_mul(gains.velocity_kp, e_v)
+        + wp.cw_mul(gains.velocity_ki, integral)
+        + wp.vec3(0.0, 0.0, prm.gravity)
+    )
 
     # Keep the desired tilt within tilt_max: scale the horizontal part, never the vertical one.
     acc_z = wp.max(acc[2], 0.1 * prm.gravity)

@@ -33,7 +33,9 @@ def pose_cost(
     c = weights[COST_POSITION] * wp.length_sq(p - p_ref) + weights[COST_ATTITUDE] * (1.0 - dq * dq)
     c += weights[COST_VELOCITY] * wp.length_sq(v - v_ref)
     for o in range(obstacles.shape[0]):
-        c += obstacle_barrier(wp.length(p - wp.vec3(obstacles[o, 0], obstacles[o, 1], obstacles[o, 2])) - obstacles[o, 3], weights)
+        c += obstacle_barrier(
+            wp.length(p - wp.vec3(obstacles[o, 0], obstacles[o, 1], obstacles[o, 2])) - obstacles[o, 3], weights
+        )
     return c
 
 
@@ -42,11 +44,22 @@ def make_state_cost(position: int, velocity: int, quaternion: int):
     these indices (wpcanode.robot.StageCost.func)."""
 
     @wp.func
-    def state_cost(x: Any, ref: wp.array3d(dtype=float), e: int, h: int, weights: wp.array(dtype=float),
-                   obstacles: wp.array2d(dtype=float)) -> float:
+    def state_cost(
+        x: Any,
+        ref: wp.array3d(dtype=float),
+        e: int,
+        h: int,
+        weights: wp.array(dtype=float),
+        obstacles: wp.array2d(dtype=float),
+    ) -> float:
         p = wp.vec3(x[wp.static(position)], x[wp.static(position + 1)], x[wp.static(position + 2)])
         v = wp.vec3(x[wp.static(velocity)], x[wp.static(velocity + 1)], x[wp.static(velocity + 2)])
-        q = wp.quat(x[wp.static(quaternion)], x[wp.static(quaternion + 1)], x[wp.static(quaternion + 2)], x[wp.static(quaternion + 3)])
+        q = wp.quat(
+            x[wp.static(quaternion)],
+            x[wp.static(quaternion + 1)],
+            x[wp.static(quaternion + 2)],
+            x[wp.static(quaternion + 3)],
+        )
         return pose_cost(p, v, q, ref, e, h, weights, obstacles)
 
     return state_cost

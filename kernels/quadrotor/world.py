@@ -119,7 +119,9 @@ def motor_step(speed: wp.vec4, speed_cmd: wp.vec4, time_constant: float, dt: flo
 def motor_wrench(params: QuadrotorParams, speed: wp.vec4) -> wp.vec4:
     """Motor speeds -> [T, tau_x, tau_y, tau_z] in the body frame through the actuation matrix."""
     k = params.thrust_coefficient
-    thrusts = wp.vec4(k * speed[0] * speed[0], k * speed[1] * speed[1], k * speed[2] * speed[2], k * speed[3] * speed[3])
+    thrusts = wp.vec4(
+        k * speed[0] * speed[0], k * speed[1] * speed[1], k * speed[2] * speed[2], k * speed[3] * speed[3]
+    )
     return params.actuation * thrusts
 
 
@@ -257,11 +259,15 @@ def quadrotor_step(
 
     p, v, q, w = read_state(x, i)
     wind = wp.vec3(privileged[i, 0], privileged[i, 1], privileged[i, 2])
-    p1, v1, q1, w1, speed1, integral1 = control_step(prm, cmd, wind, p, v, q, w, motor_speed[i], rate_integral[i], substeps, dt)
+    p1, v1, q1, w1, speed1, integral1 = control_step(
+        prm, cmd, wind, p, v, q, w, motor_speed[i], rate_integral[i], substeps, dt
+    )
     step_k = step_count[i] + 1
     step_count[i] = step_k
 
-    finite = wp.isfinite(wp.dot(p1, p1) + wp.dot(v1, v1) + wp.dot(w1, w1) + wp.dot(speed1, speed1) + q1[0] + q1[1] + q1[2] + q1[3])
+    finite = wp.isfinite(
+        wp.dot(p1, p1) + wp.dot(v1, v1) + wp.dot(w1, w1) + wp.dot(speed1, speed1) + q1[0] + q1[1] + q1[2] + q1[3]
+    )
     if not finite:
         status[i] = flags | STATUS_NONFINITE_STATE | STATUS_TERMINATED
         return
@@ -326,9 +332,11 @@ def quadrotor_reset(
         roll = wp.randf(rng, -1.0, 1.0) * ranges.tilt_max
         pitch = wp.randf(rng, -1.0, 1.0) * ranges.tilt_max
         yaw = wp.randf(rng, -wp.pi, wp.pi)
-        q = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw) * wp.quat_from_axis_angle(
-            wp.vec3(0.0, 1.0, 0.0), pitch
-        ) * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
+        q = (
+            wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
+            * wp.quat_from_axis_angle(wp.vec3(0.0, 1.0, 0.0), pitch)
+            * wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), roll)
+        )
         w = wp.vec3(wp.randf(rng, -1.0, 1.0), wp.randf(rng, -1.0, 1.0), wp.randf(rng, -1.0, 1.0)) * ranges.body_rate_max
     write_state(x, i, p, v, q, w)
     motor_speed[i] = hover_motor_speeds(prm)

@@ -34,8 +34,22 @@ def test_shards_cover_every_index_once():
 
 def torchrun(*args: str, timeout: float = 300) -> None:
     """``wpcanode ARGS`` as 2 gloo processes under torchrun."""
-    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "wpcanode.cli", *args],
-                       capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            "-m",
+            "wpcanode.cli",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     return r.stdout
 
@@ -43,7 +57,21 @@ def torchrun(*args: str, timeout: float = 300) -> None:
 @pytest.mark.parametrize("controller, wind", [("mppi-oracle", "fan"), ("pid", "train")])
 def test_two_process_eval_equals_one_process(controller, wind, tmp_path):
     out = tmp_path / "eval.json"
-    args = ["eval", "--task", "circle", "--wind", wind, "--controller", controller, "--seeds", "2", "--device", "cpu", "--json", str(out)]
+    args = [
+        "eval",
+        "--task",
+        "circle",
+        "--wind",
+        wind,
+        "--controller",
+        controller,
+        "--seeds",
+        "2",
+        "--device",
+        "cpu",
+        "--json",
+        str(out),
+    ]
     for o in SMALL:
         args += ["--set", o]
     torchrun(*args)
@@ -62,9 +90,35 @@ def test_more_processes_than_episodes_is_refused():
 
 def test_two_process_collect_equals_one_process(tmp_path):
     """Each process collects its share of the trajectory ids; rank 0 merges: the same arrays, bit for bit."""
-    torchrun("collect", "--out", str(tmp_path / "two"), "--worlds", "8", "--trajectories", "13", "--steps", "12", "--wind", "sinusoid",
-             "--seed", "5", "--device", "cpu", "--quiet")
-    collect(load_scene(), tmp_path / "one", worlds=8, trajectories=13, steps=12, context="sinusoid", seed=5, device="cpu", progress=False)
+    torchrun(
+        "collect",
+        "--out",
+        str(tmp_path / "two"),
+        "--worlds",
+        "8",
+        "--trajectories",
+        "13",
+        "--steps",
+        "12",
+        "--wind",
+        "sinusoid",
+        "--seed",
+        "5",
+        "--device",
+        "cpu",
+        "--quiet",
+    )
+    collect(
+        load_scene(),
+        tmp_path / "one",
+        worlds=8,
+        trajectories=13,
+        steps=12,
+        context="sinusoid",
+        seed=5,
+        device="cpu",
+        progress=False,
+    )
     two, one = load_dataset(tmp_path / "two"), load_dataset(tmp_path / "one")
     assert two.manifest["processes"] == 2 and two.manifest["trajectories"] == one.manifest["trajectories"] == 13
     for field in ("x", "u", "x_next", "e", "trajectory_id", "step"):
@@ -75,20 +129,60 @@ def test_two_process_collect_equals_one_process(tmp_path):
 def test_two_process_training_equals_one_process(tmp_path):
     """Data-parallel Phase 1 and Phase 2 (DDP over gloo, each process half of every batch): the same
     losses and weights as one process up to fp32 reduction order; rank 0 alone writes the checkpoint."""
-    collect(load_scene(), tmp_path / "d", worlds=64, trajectories=64, steps=60, context="train", seed=2, device="cpu", progress=False)
-    over = ["phase1.epochs=2", "phase1.batches_per_epoch=6", "phase1.batch_size=256", "phase1.curriculum=[[0, 1], [1, 3]]",
-            "phase2.epochs=2", "phase2.batches_per_epoch=6", "phase2.batch_size=128"]
+    collect(
+        load_scene(),
+        tmp_path / "d",
+        worlds=64,
+        trajectories=64,
+        steps=60,
+        context="train",
+        seed=2,
+        device="cpu",
+        progress=False,
+    )
+    over = [
+        "phase1.epochs=2",
+        "phase1.batches_per_epoch=6",
+        "phase1.batch_size=256",
+        "phase1.curriculum=[[0, 1], [1, 3]]",
+        "phase2.epochs=2",
+        "phase2.batches_per_epoch=6",
+        "phase2.batch_size=128",
+    ]
     sets = [a for o in over for a in ("--set", o)]
     for phase, init in ((1, []), (2, ["--init", str(tmp_path / "two-p1")])):
-        torchrun("train", "--phase", str(phase), "--data", str(tmp_path / "d"), "--out", str(tmp_path / f"two-p{phase}"),
-                 "--config", "quadrotor-small", "--device", "cpu", "--quiet", *sets, *init)
-        run_training(phase, str(tmp_path / "d"), str(tmp_path / f"one-p{phase}"), "quadrotor-small", over,
-                     init=str(tmp_path / "one-p1") if phase == 2 else None, echo=lambda *_: None)
+        torchrun(
+            "train",
+            "--phase",
+            str(phase),
+            "--data",
+            str(tmp_path / "d"),
+            "--out",
+            str(tmp_path / f"two-p{phase}"),
+            "--config",
+            "quadrotor-small",
+            "--device",
+            "cpu",
+            "--quiet",
+            *sets,
+            *init,
+        )
+        run_training(
+            phase,
+            str(tmp_path / "d"),
+            str(tmp_path / f"one-p{phase}"),
+            "quadrotor-small",
+            over,
+            init=str(tmp_path / "one-p1") if phase == 2 else None,
+            echo=lambda *_: None,
+        )
         one = [json.loads(line) for line in (tmp_path / f"one-p{phase}" / "metrics.jsonl").read_text().splitlines()]
         two = [json.loads(line) for line in (tmp_path / f"two-p{phase}" / "metrics.jsonl").read_text().splitlines()]
         assert len(one) == len(two) == 2
         for a, b in zip(one, two):
-            assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-4) and a["val_loss"] == pytest.approx(b["val_loss"], rel=1e-4)
+            assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-4) and a["val_loss"] == pytest.approx(
+                b["val_loss"], rel=1e-4
+            )
         m1, _ = load_checkpoint(tmp_path / f"one-p{phase}")
         m2, meta2 = load_checkpoint(tmp_path / f"two-p{phase}")
         assert meta2["summary"]["processes"] == 2
@@ -102,9 +196,36 @@ def test_scaling_benchmark_runs_one_and_two_processes(tmp_path):
     """tools/bench_scaling.py on the CPU (gloo): every process count's aggregate throughput of each
     workload, from every rank, and speed-ups against one process."""
     out = tmp_path / "scaling.json"
-    r = subprocess.run([sys.executable, "tools/bench_scaling.py", "--device", "cpu", "--procs", "1,2", "--worlds", "64", "--envs", "2",
-                        "--samples", "8", "--horizon", "4", "--batch", "64", "--train-steps", "2", "--min-time", "0.05", "--json", str(out)],
-                       capture_output=True, text=True, timeout=300, cwd=str(Path(__file__).parents[2]))
+    r = subprocess.run(
+        [
+            sys.executable,
+            "tools/bench_scaling.py",
+            "--device",
+            "cpu",
+            "--procs",
+            "1,2",
+            "--worlds",
+            "64",
+            "--envs",
+            "2",
+            "--samples",
+            "8",
+            "--horizon",
+            "4",
+            "--batch",
+            "64",
+            "--train-steps",
+            "2",
+            "--min-time",
+            "0.05",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=str(Path(__file__).parents[2]),
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     report = json.loads(out.read_text())
     assert [row["processes"] for row in report["results"]] == [1, 2] and report["scaling"].startswith("weak")

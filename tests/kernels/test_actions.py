@@ -37,12 +37,16 @@ def test_epsilon_action(nu):
 
     def draw(epsilon):
         out = wp.zeros((N, nu), dtype=float, device="cpu")
-        wp.launch(ak.epsilon_policy_actions, dim=N, inputs=[lo, hi, epsilon, seeds, 3, planned], outputs=[out], device="cpu")
+        wp.launch(
+            ak.epsilon_policy_actions, dim=N, inputs=[lo, hi, epsilon, seeds, 3, planned], outputs=[out], device="cpu"
+        )
         a = out.numpy().copy()
         return a, (a != np.clip(0.25, low, high)).any(1)
 
     a, explored = draw(0.2)
     assert abs(explored.mean() - 0.2) < 0.02
-    np.testing.assert_array_equal(a[~explored], np.broadcast_to(np.clip(0.25, low, high), a[~explored].shape))  # the policy's, clamped
+    np.testing.assert_array_equal(
+        a[~explored], np.broadcast_to(np.clip(0.25, low, high), a[~explored].shape)
+    )  # the policy's, clamped
     assert np.all(a >= low) and np.all(a <= high)
     assert draw(0.0)[1].sum() == 0 and draw(1.0)[1].mean() > 0.99

@@ -26,7 +26,21 @@ def test_round_trip_and_layout(dataset_dir, scene):
     assert len(d) == 40 * 50 == m["transitions"]
     assert m["dt_s"] == scene.simulation.dt and m["steps_per_trajectory"] == 50
     assert m["robot"] == "quadrotor" and d.robot == "quadrotor" and d.layout.nx == 13
-    assert m["layout"]["state"] == ["px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "rate_x", "rate_y", "rate_z"]
+    assert m["layout"]["state"] == [
+        "px",
+        "py",
+        "pz",
+        "vx",
+        "vy",
+        "vz",
+        "qx",
+        "qy",
+        "qz",
+        "qw",
+        "rate_x",
+        "rate_y",
+        "rate_z",
+    ]
     assert d.x.dtype == np.float32 and d.trajectory_id.dtype == np.int64
     np.testing.assert_array_equal(np.unique(d.trajectory_id), np.arange(40))
     np.testing.assert_array_equal(d.step, np.tile(np.arange(50), 40))
@@ -149,13 +163,25 @@ def test_on_policy_data_fly_towards_the_goal_inside_the_collect_bounds(scene, tm
     small = replace(scene, mppi=replace(scene.mppi, num_samples=32))
     dist = {}
     for eps in (0.0, 1.0):
-        m = collect(small, tmp_path / f"d{eps}", worlds=8, trajectories=8, steps=40, policy="mppi-oracle", epsilon=eps, device="cpu",
-                    progress=False)
+        m = collect(
+            small,
+            tmp_path / f"d{eps}",
+            worlds=8,
+            trajectories=8,
+            steps=40,
+            policy="mppi-oracle",
+            epsilon=eps,
+            device="cpu",
+            progress=False,
+        )
         assert m["policy"] == {"name": "mppi-oracle", "epsilon": eps}
         d = load_dataset(tmp_path / f"d{eps}")
         assert np.all(d.u >= low - 1e-5) and np.all(d.u <= high + 1e-5)
         p = d.x_next[:, :3].reshape(-1, 40, 3)
-        dist[eps] = (np.linalg.norm(p[:, -1] - scene.task.centre, axis=1).mean(), np.linalg.norm(d.x[::40, :3] - scene.task.centre, axis=1).mean())
+        dist[eps] = (
+            np.linalg.norm(p[:, -1] - scene.task.centre, axis=1).mean(),
+            np.linalg.norm(d.x[::40, :3] - scene.task.centre, axis=1).mean(),
+        )
     final, start = dist[0.0]
     assert final < 0.7 * start  # the planner flies to the goal (0.8 s from ~1 m away)
     assert dist[1.0][0] > final  # random actions do not

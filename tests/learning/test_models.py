@@ -20,7 +20,9 @@ from wpcanode.robot import get_robot
 
 ROBOT = get_robot("quadrotor")
 QUAD = ROBOT.layout.select(ROBOT.model_blocks)  # the paper's [p, v, q]
-SMALL = ModelConfig(hidden=(32, 32), latent_dim=4, encoder_hidden=(16,), history=24, adaptive_channels=8, adaptive_hidden=(16,))
+SMALL = ModelConfig(
+    hidden=(32, 32), latent_dim=4, encoder_hidden=(16,), history=24, adaptive_channels=8, adaptive_hidden=(16,)
+)
 
 
 @pytest.mark.parametrize("name", list(INTEGRATORS))
@@ -77,7 +79,9 @@ def fitted_model(data_dir, kind="node", integrator="euler"):
 
     model = ContextDynamics(replace(SMALL, kind=kind, integrator=integrator), QUAD, d.dt)
     s = train.steps
-    model.fit_normalisation(train.X[:, :s].reshape(-1, 10), train.U.reshape(-1, 4), train.E.reshape(-1, 3), train.X[:, 1:].reshape(-1, 10))
+    model.fit_normalisation(
+        train.X[:, :s].reshape(-1, 10), train.U.reshape(-1, 4), train.E.reshape(-1, 3), train.X[:, 1:].reshape(-1, 10)
+    )
     return model, train, val
 
 
@@ -86,10 +90,16 @@ def test_model_blocks_select_the_state(data_dir):
     with the body rates the state is [p, v, q, w]."""
     d = load_dataset(data_dir)
     assert model_layout(ROBOT, ModelConfig()) == QUAD and QUAD.state == ROBOT.layout.state[:10]
-    config = ModelConfig(hidden=(16,), latent_dim=2, history=24, blocks=("position", "velocity", "quaternion", "body_rate"))
+    config = ModelConfig(
+        hidden=(16,), latent_dim=2, history=24, blocks=("position", "velocity", "quaternion", "body_rate")
+    )
     layout = model_layout(ROBOT, config)
     traj = trajectories_from(d, layout.columns_in(ROBOT.layout))
-    assert traj.X.shape == (256, 51, 13) and layout.state[10:] == ("rate_x", "rate_y", "rate_z") and layout.block("quaternion") == (6, 10)
+    assert (
+        traj.X.shape == (256, 51, 13)
+        and layout.state[10:] == ("rate_x", "rate_y", "rate_z")
+        and layout.block("quaternion") == (6, 10)
+    )
     np.testing.assert_array_equal(traj.X[:, :-1].reshape(-1, 13).numpy(), d.x)
     model = ContextDynamics(config, layout, d.dt)
     assert model.step(traj.X[:4, 0], traj.U[:4, 0], torch.zeros(4, 2)).shape == (4, 13)
@@ -112,7 +122,9 @@ def test_phase1_learns_and_phase2_leaves_f_and_g_bit_identical(data_dir, kind):
     with torch.no_grad():
         z = model.encode(val.E[:, :1])
         untrained = float(state_error(model, model.rollout(val.X[:, 0], val.U[:, :1], z), val.X[:, 1:2]).mean())
-    cfg1 = PhaseConfig(epochs=6, batch_size=256, lr=3e-3, lr_min=1e-4, batches_per_epoch=25, patience=10, curriculum=((0, 1), (3, 4)))
+    cfg1 = PhaseConfig(
+        epochs=6, batch_size=256, lr=3e-3, lr_min=1e-4, batches_per_epoch=25, patience=10, curriculum=((0, 1), (3, 4))
+    )
     r1 = train_phase1(model, train, val, cfg1, log=lambda r: None)
     h = r1["history"]
     assert h[2]["val_loss"] < 0.85 * untrained  # it learns (see docs/models.md on the floor)
@@ -135,7 +147,12 @@ def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
     for f in (tmp_path / "ck").iterdir():  # the files users keep get the usual permissions, not mkstemp's 0600
         assert f.stat().st_mode & 0o777 == 0o666 & ~umask, f
     loaded, meta = load_checkpoint(tmp_path / "ck", robot=ROBOT, dt=0.02)
-    assert meta["integrator"] == "rk4" and loaded.config == model.config and meta["robot"] == "quadrotor" and loaded.layout == QUAD
+    assert (
+        meta["integrator"] == "rk4"
+        and loaded.config == model.config
+        and meta["robot"] == "quadrotor"
+        and loaded.layout == QUAD
+    )
     x = torch.randn(8, 10)
     u, z = torch.randn(8, 4), torch.randn(8, 4)
     assert torch.equal(loaded.step(x, u, z), model.step(x, u, z))
@@ -171,13 +188,21 @@ def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
 
 
 def test_train_cli_phases_and_bad_input(data_dir, tmp_path):
-    over = ["phase1.epochs=3", "phase1.batches_per_epoch=10", "phase1.curriculum=[[0, 1], [2, 3]]", "phase2.epochs=2", "phase2.batches_per_epoch=10"]
+    over = [
+        "phase1.epochs=3",
+        "phase1.batches_per_epoch=10",
+        "phase1.curriculum=[[0, 1], [2, 3]]",
+        "phase2.epochs=2",
+        "phase2.batches_per_epoch=10",
+    ]
     s1 = run_training(1, str(data_dir), str(tmp_path / "p1"), "quadrotor-small", over, echo=lambda *_: None)
     assert set(s1["open_loop_errors"]) == {"privileged", "fixed"} and s1["epochs_run"] == 3
     names = {p.name for p in (tmp_path / "p1").iterdir()}
     assert {"model.safetensors", "model.json", "metrics.jsonl", "summary.json", "losses.png"} <= names
     assert len((tmp_path / "p1" / "metrics.jsonl").read_text().splitlines()) == 3
-    s2 = run_training(2, str(data_dir), str(tmp_path / "p2"), "quadrotor-small", over, init=str(tmp_path / "p1"), echo=lambda *_: None)
+    s2 = run_training(
+        2, str(data_dir), str(tmp_path / "p2"), "quadrotor-small", over, init=str(tmp_path / "p1"), echo=lambda *_: None
+    )
     assert "adaptive" in s2["open_loop_errors"]
     with pytest.raises(ConfigError, match="expected --init"):
         run_training(2, str(data_dir), str(tmp_path / "p3"), "quadrotor-small", over)

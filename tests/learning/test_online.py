@@ -16,7 +16,9 @@ def test_replay_buffer_is_bounded_and_keeps_the_newest():
     assert len(buf) == 10 and buf.total == 12 and buf.next == 2
     kept = sorted(buf.data[:, 0].tolist())
     assert kept == list(range(2, 12))  # rows 0 and 1 were overwritten
-    buf.add(torch.zeros(25, 2), torch.zeros(25, 1), torch.zeros(25, 1), torch.zeros(25, 2))  # more than capacity at once
+    buf.add(
+        torch.zeros(25, 2), torch.zeros(25, 1), torch.zeros(25, 1), torch.zeros(25, 2)
+    )  # more than capacity at once
     assert len(buf) == 10 and buf.total == 37 and torch.all(buf.data == 0)
     x, u, z, x_next = buf.sample(64, torch.Generator().manual_seed(0))
     assert x.shape == (64, 2) and u.shape == (64, 1) and z.shape == (64, 1) and x_next.shape == (64, 2)
@@ -30,7 +32,13 @@ def test_fine_tuning_reduces_the_error_on_new_dynamics():
     """A model of x' = -x fine-tuned on transitions of x' = -x + 3 (an unseen disturbance) learns it."""
     torch.manual_seed(0)
     layout = Layout(("a", "b"), ("u",), ("e",), (("velocity", 0, 2),))
-    model = ContextDynamics(ModelConfig(hidden=(32,), latent_dim=1, encoder_hidden=(4,), history=24, adaptive_channels=4, adaptive_hidden=(4,)), layout, 0.1)
+    model = ContextDynamics(
+        ModelConfig(
+            hidden=(32,), latent_dim=1, encoder_hidden=(4,), history=24, adaptive_channels=4, adaptive_hidden=(4,)
+        ),
+        layout,
+        0.1,
+    )
     x = torch.randn(4096, 2)
     u = torch.zeros(4096, 1)
     model.fit_normalisation(x, u, torch.zeros(4096, 1), x + 0.1 * (-x + 3.0))

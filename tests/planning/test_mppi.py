@@ -35,8 +35,18 @@ def small_model(integrator="euler"):
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])
 def test_warp_mppi_matches_torch_with_the_same_noise(integrator, device):
     model = small_model(integrator)
-    cfg = config(num_samples=64, horizon=8, lambda_=0.5, w_velocity=0.3, w_action=0.1, w_action_rate=0.2,
-                 obstacle_lambda=2.0, obstacle_kappa=5.0, terminal_scale=1.0, seed=3)
+    cfg = config(
+        num_samples=64,
+        horizon=8,
+        lambda_=0.5,
+        w_velocity=0.3,
+        w_action=0.1,
+        w_action_rate=0.2,
+        obstacle_lambda=2.0,
+        obstacle_kappa=5.0,
+        terminal_scale=1.0,
+        seed=3,
+    )
     e = 3
     obstacles = np.array([[0.3, 0.0, 0.1, 0.05]], np.float32)
     planner = MPPI(WarpStateNet(model, device), cfg, COST, e, U_LOW, U_HIGH, HOVER, obstacles=obstacles)
@@ -58,8 +68,20 @@ def test_warp_mppi_matches_torch_with_the_same_noise(integrator, device):
     d = torch.float64
     with torch.no_grad():
         ref_action, ref_nominal, ref_cost = mppi_step_torch(
-            model.double(), cfg, COST.torch, x.to(d), z.to(d), nominal0.to(d), last0.to(d), noise.to(d), ref.to(d),
-            torch.tensor(U_LOW, dtype=d), torch.tensor(U_HIGH, dtype=d), torch.tensor(HOVER, dtype=d), torch.tensor(obstacles, dtype=d))
+            model.double(),
+            cfg,
+            COST.torch,
+            x.to(d),
+            z.to(d),
+            nominal0.to(d),
+            last0.to(d),
+            noise.to(d),
+            ref.to(d),
+            torch.tensor(U_LOW, dtype=d),
+            torch.tensor(U_HIGH, dtype=d),
+            torch.tensor(HOVER, dtype=d),
+            torch.tensor(obstacles, dtype=d),
+        )
     np.testing.assert_allclose(planner.cost.numpy(), ref_cost.numpy(), rtol=1e-4)
     np.testing.assert_allclose(action, ref_action.numpy(), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(planner.nominal.numpy(), ref_nominal.numpy(), rtol=1e-4, atol=1e-4)
@@ -138,8 +160,18 @@ def test_bad_planner_arguments():
         MPPI(net, config(), COST, 0, U_LOW, U_HIGH, HOVER)
     with pytest.raises(ConfigError, match="mppi.noise_sigma: expected 4 values"):
         MPPI(net, MPPIConfig(cost=config().cost), COST, 1, U_LOW, U_HIGH, HOVER)
-    with pytest.raises(ConfigError, match="mppi.w_velocity: missing; expected the cost weights w_position, w_attitude, w_velocity"):
-        MPPI(net, MPPIConfig(noise_sigma=SIGMA, cost={"w_position": 1.0, "w_attitude": 1.0}), COST, 1, U_LOW, U_HIGH, HOVER)
+    with pytest.raises(
+        ConfigError, match="mppi.w_velocity: missing; expected the cost weights w_position, w_attitude, w_velocity"
+    ):
+        MPPI(
+            net,
+            MPPIConfig(noise_sigma=SIGMA, cost={"w_position": 1.0, "w_attitude": 1.0}),
+            COST,
+            1,
+            U_LOW,
+            U_HIGH,
+            HOVER,
+        )
     with pytest.raises(ValueError, match="lambda_ = 0.0: expected a positive number"):
         from wpcanode.core.config import from_dict
 
@@ -157,10 +189,20 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
     e, k, h = 2, 3, 6
     env = QuadrotorEnv(scene, e, wind="constant:0.8", device=device)
     env.reset(0, initial_state=hover_rows(e, positions=[[0.1, -0.2, 0.0], [-0.2, 0.2, 0.2]]))
-    env.step(env.hover_command() + np.array([1.0, 0.3, -0.2, 0.1], np.float32))  # body rates, motors, integrals non-trivial
+    env.step(
+        env.hover_command() + np.array([1.0, 0.3, -0.2, 0.1], np.float32)
+    )  # body rates, motors, integrals non-trivial
     v = scene.vehicle
     cfg = config(num_samples=k, horizon=h, w_velocity=0.5, w_action=0.2, w_action_rate=0.3, terminal_scale=2.0, seed=1)
-    planner = MPPI(OracleDynamics(env), cfg, ROBOT.stage_cost(ROBOT.layout), e, v.action_low, v.action_high, [v.hover_thrust, 0, 0, 0])
+    planner = MPPI(
+        OracleDynamics(env),
+        cfg,
+        ROBOT.stage_cost(ROBOT.layout),
+        e,
+        v.action_low,
+        v.action_high,
+        [v.hover_thrust, 0, 0, 0],
+    )
     ref = np.zeros((e, h, 10), np.float32)
     ref[..., 9] = 1.0
     ref[..., 2] = 0.1
@@ -181,9 +223,13 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
             copy.step(u)
             x = copy.x.numpy()
             w = cfg.cost
-            c = w["w_position"] * np.sum((x[:, :3] - ref[:, step, :3]) ** 2, 1) + w["w_attitude"] * (1 - np.sum(x[:, 6:10] * ref[:, step, 6:], 1) ** 2)
+            c = w["w_position"] * np.sum((x[:, :3] - ref[:, step, :3]) ** 2, 1) + w["w_attitude"] * (
+                1 - np.sum(x[:, 6:10] * ref[:, step, 6:], 1) ** 2
+            )
             c += w["w_velocity"] * np.sum(x[:, 3:6] ** 2, 1)
-            c += cfg.w_action_rate * np.sum(((u - u_prev) * scale) ** 2, 1) + cfg.w_action * np.sum(((u - u_ref) * scale) ** 2, 1)
+            c += cfg.w_action_rate * np.sum(((u - u_prev) * scale) ** 2, 1) + cfg.w_action * np.sum(
+                ((u - u_ref) * scale) ** 2, 1
+            )
             total += c * (1 + cfg.terminal_scale if step == h - 1 else 1)
             u_prev = u
         np.testing.assert_allclose(cost[:, s], total, rtol=1e-4)

@@ -12,11 +12,19 @@ from wpcanode.learning.models import ContextDynamics, ModelConfig
 from wpcanode.planning.warp_dynamics import WarpStateNet
 from wpcanode.robot import Layout
 
-QUAD = Layout(("px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw"), ("thrust", "wx", "wy", "wz"),
-              ("wind_fx", "wind_fy", "wind_fz"), (("position", 0, 3), ("velocity", 3, 6), ("quaternion", 6, 10)))
+QUAD = Layout(
+    ("px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw"),
+    ("thrust", "wx", "wy", "wz"),
+    ("wind_fx", "wind_fy", "wind_fz"),
+    (("position", 0, 3), ("velocity", 3, 6), ("quaternion", 6, 10)),
+)
 # a made-up layout with two unit blocks, a heading before a quaternion, to exercise the generic code
-TWO_UNITS = Layout(("x", "y", "c", "s", "vx", "vy", "qx", "qy", "qz", "qw"), ("a", "b", "c", "d"), ("e0", "e1", "e2"),
-                   (("position", 0, 2), ("heading", 2, 4), ("velocity", 4, 6), ("quaternion", 6, 10)))
+TWO_UNITS = Layout(
+    ("x", "y", "c", "s", "vx", "vy", "qx", "qy", "qz", "qw"),
+    ("a", "b", "c", "d"),
+    ("e0", "e1", "e2"),
+    (("position", 0, 2), ("heading", 2, 4), ("velocity", 4, 6), ("quaternion", 6, 10)),
+)
 CASES = [
     ("node", "euler", "tanh", (128, 128, 128), False),  # the paper's setting
     ("node", "rk4", "silu", (16, 24, 16), True),
@@ -27,8 +35,19 @@ CASES = [
 
 def random_model(kind, integrator, activation, hidden, use_position, seed=0, layout=QUAD):
     torch.manual_seed(seed)
-    model = ContextDynamics(ModelConfig(kind=kind, integrator=integrator, activation=activation, hidden=hidden,
-                                        latent_dim=6, use_position=use_position, history=24), layout, 0.02)
+    model = ContextDynamics(
+        ModelConfig(
+            kind=kind,
+            integrator=integrator,
+            activation=activation,
+            hidden=hidden,
+            latent_dim=6,
+            use_position=use_position,
+            history=24,
+        ),
+        layout,
+        0.02,
+    )
     with torch.no_grad():  # normalisers away from identity so that every term is exercised
         for name in ("x", "u", "out"):
             getattr(model, f"{name}_mean").normal_(0, 0.3)
@@ -99,7 +118,10 @@ def test_layout_choice_counts_shared_memory_like_warp():
         return net._kernel(layout, None)
 
     deep = lambda lay: build((128,) * 5, lay)  # noqa: E731
-    b = {lay: kernel_shared_bytes(deep(lay)) for lay in (TileLayout(16, 128, False), TileLayout(32, 128, False), TileLayout(32, 128, True))}
+    b = {
+        lay: kernel_shared_bytes(deep(lay))
+        for lay in (TileLayout(16, 128, False), TileLayout(32, 128, False), TileLayout(32, 128, True))
+    }
     assert b[TileLayout(16, 128, False)] < b[TileLayout(32, 128, False)] < b[TileLayout(32, 128, True)]
     # per layer: at least the input, the three width x width weight loads (one tile in the loop) and two
     # activation tiles per distinct layer expression; far below five unrolled layers' worth
@@ -117,7 +139,9 @@ def test_layout_choice_counts_shared_memory_like_warp():
 
     net = WarpStateNet(random_model("node", "euler", "tanh", (128,) * 3, False), "cpu")
     cost = get_robot("quadrotor").stage_cost(QUAD).func
-    assert kernel_shared_bytes(net._kernel(TileLayout(32, 128, True), cost)) == kernel_shared_bytes(net._kernel(TileLayout(32, 128, True), None))
+    assert kernel_shared_bytes(net._kernel(TileLayout(32, 128, True), cost)) == kernel_shared_bytes(
+        net._kernel(TileLayout(32, 128, True), None)
+    )
 
 
 def test_refresh_follows_fine_tuned_weights(device):
@@ -136,13 +160,25 @@ def test_refresh_follows_fine_tuned_weights(device):
     np.testing.assert_allclose(net.step(*args).numpy(), ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
 
 
-@pytest.mark.parametrize("history, channels, kernels, stride", [(50, 64, (8, 5, 5), 2), (24, 8, (8, 5, 5), 2), (12, 16, (4, 3, 3), 1)])
+@pytest.mark.parametrize(
+    "history, channels, kernels, stride", [(50, 64, (8, 5, 5), 2), (24, 8, (8, 5, 5), 2), (12, 16, (4, 3, 3), 1)]
+)
 def test_warp_adaptive_module_matches_torch(history, channels, kernels, stride, device):
     from wpcanode.planning.warp_dynamics import WarpAdaptiveModule
 
     torch.manual_seed(2)
-    model = ContextDynamics(ModelConfig(latent_dim=6, history=history, adaptive_channels=channels, adaptive_hidden=(32, 32),
-                                        adaptive_kernels=kernels, adaptive_stride=stride), QUAD, 0.02)
+    model = ContextDynamics(
+        ModelConfig(
+            latent_dim=6,
+            history=history,
+            adaptive_channels=channels,
+            adaptive_hidden=(32, 32),
+            adaptive_kernels=kernels,
+            adaptive_stride=stride,
+        ),
+        QUAD,
+        0.02,
+    )
     with torch.no_grad():
         for name in ("x", "u"):
             getattr(model, f"{name}_mean").normal_(0, 0.3)
@@ -159,7 +195,9 @@ def test_warp_encoder_matches_torch(activation, device):
     from wpcanode.planning.warp_dynamics import WarpEncoder
 
     torch.manual_seed(3)
-    model = ContextDynamics(ModelConfig(latent_dim=5, encoder_hidden=(16, 8), activation=activation, history=24), QUAD, 0.02)
+    model = ContextDynamics(
+        ModelConfig(latent_dim=5, encoder_hidden=(16, 8), activation=activation, history=24), QUAD, 0.02
+    )
     with torch.no_grad():
         model.e_mean.normal_(0, 0.3)
         model.e_std.uniform_(0.5, 2.0)
@@ -170,8 +208,14 @@ def test_warp_encoder_matches_torch(activation, device):
 
 
 def test_history_too_short_for_the_convolutions_is_one_line():
-    with pytest.raises(ValueError, match=r"history = 23: expected at least 24 steps for the adaptive module's three convolutions"):
+    with pytest.raises(
+        ValueError, match=r"history = 23: expected at least 24 steps for the adaptive module's three convolutions"
+    ):
         ModelConfig(history=23)
-    with pytest.raises(ValueError, match=r"history = 10: expected at least 11 steps .* \(kernels \[3, 3, 3\], stride 2\)"):
-        ModelConfig(history=10, adaptive_kernels=(3, 3, 3), adaptive_stride=2)  # (11 - 3) // 2 + 1 - 2 - 2 = 1 step left
+    with pytest.raises(
+        ValueError, match=r"history = 10: expected at least 11 steps .* \(kernels \[3, 3, 3\], stride 2\)"
+    ):
+        ModelConfig(
+            history=10, adaptive_kernels=(3, 3, 3), adaptive_stride=2
+        )  # (11 - 3) // 2 + 1 - 2 - 2 = 1 step left
     ModelConfig(history=11, adaptive_kernels=(3, 3, 3), adaptive_stride=2)

@@ -7,5 +7,16 @@ from .dataset import Dataset, DatasetError, collect, load_dataset
 from .models import ContextDynamics, ModelConfig
 from .train_job import load_train_config, run_training
 
-__all__ = ["CheckpointError", "ContextDynamics", "Dataset", "DatasetError", "ModelConfig", "collect", "load_checkpoint", "load_dataset",
-           "load_train_config", "run_training", "save_checkpoint"]
+__all__ = [
+    "CheckpointError",
+    "ContextDynamics",
+    "Dataset",
+    "DatasetError",
+    "ModelConfig",
+    "collect",
+    "load_checkpoint",
+    "load_dataset",
+    "load_train_config",
+    "run_training",
+    "save_checkpoint",
+]

@@ -49,7 +49,9 @@ def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, robot: 
     return out
 
 
-def load_checkpoint(path: str | Path, robot=None, dt: float | None = None, device="cpu") -> tuple[ContextDynamics, dict]:
+def load_checkpoint(
+    path: str | Path, robot=None, dt: float | None = None, device="cpu"
+) -> tuple[ContextDynamics, dict]:
     """Load a checkpoint directory. With ``robot`` (a wpcanode.robot.Robot) given, reject one made for
     another robot or whose state is not part of the robot's; with ``dt``, one made for another rate."""
     path = Path(path)
@@ -67,13 +69,17 @@ def load_checkpoint(path: str | Path, robot=None, dt: float | None = None, devic
         raise CheckpointError(f"{meta_path}: {err}") from None
     if robot is not None:
         if meta.get("robot") != robot.name:
-            raise CheckpointError(f"{meta_path}: a model of the {meta.get('robot')!r} robot; expected one of {robot.name!r}")
+            raise CheckpointError(
+                f"{meta_path}: a model of the {meta.get('robot')!r} robot; expected one of {robot.name!r}"
+            )
         try:
             layout.columns_in(robot.layout)
         except ConfigError as err:
             raise CheckpointError(f"{meta_path}: {err}") from None
     if dt is not None and abs(float(meta["dt_s"]) - dt) > 1e-12:
-        raise CheckpointError(f"{meta_path}: dt_s = {meta['dt_s']}; expected {dt} (the model was trained at another control step)")
+        raise CheckpointError(
+            f"{meta_path}: dt_s = {meta['dt_s']}; expected {dt} (the model was trained at another control step)"
+        )
     model = ContextDynamics(config, layout, float(meta["dt_s"]))
     try:
         model.load_state_dict(load_file(str(weights_path)), strict=True)

@@ -42,8 +42,14 @@ POLICIES = ("random", "mppi-oracle")
 
 def fields(layout: Layout) -> dict[str, tuple[type, int | None]]:
     """Every shard's arrays: name -> (dtype, width or None for a column)."""
-    return {"x": (np.float32, layout.nx), "u": (np.float32, layout.nu), "x_next": (np.float32, layout.nx), "e": (np.float32, layout.ne),
-            "trajectory_id": (np.int64, None), "step": (np.int32, None)}
+    return {
+        "x": (np.float32, layout.nx),
+        "u": (np.float32, layout.nu),
+        "x_next": (np.float32, layout.nx),
+        "e": (np.float32, layout.ne),
+        "trajectory_id": (np.int64, None),
+        "step": (np.int32, None),
+    }
 
 
 class DatasetError(UserError):
@@ -118,8 +124,21 @@ def collect(
             raise ConfigError(f"{name} {value!r}: expected an integer >= {low}")
     ranks = ranks or Ranks()
     if ranks.world > 1:
-        return _collect_sharded(scene, Path(out), worlds, trajectories, steps, context, seed, device, trajectory_offset, progress, policy, epsilon,
-                                ranks)
+        return _collect_sharded(
+            scene,
+            Path(out),
+            worlds,
+            trajectories,
+            steps,
+            context,
+            seed,
+            device,
+            trajectory_offset,
+            progress,
+            policy,
+            epsilon,
+            ranks,
+        )
     worlds = min(worlds, trajectories)
     env = robot.make_env(scene, worlds, context=context, device=device, max_steps=steps)
     layout = robot.layout
@@ -155,8 +174,15 @@ def collect(
             name = f"shard-{len(shards):05d}.safetensors"
             save_file(arrays, str(stage / name), metadata={"format": FORMAT, "dt_s": repr(scene.dt)})
             ids = arrays["trajectory_id"]
-            shards.append({"file": name, "transitions": int(len(ids)), "first_trajectory": int(ids[0]),
-                           "last_trajectory": int(ids[-1]), "sha256": sha256_file(stage / name)})
+            shards.append(
+                {
+                    "file": name,
+                    "transitions": int(len(ids)),
+                    "first_trajectory": int(ids[0]),
+                    "last_trajectory": int(ids[-1]),
+                    "sha256": sha256_file(stage / name),
+                }
+            )
             pending = {k: [] for k in spec}
             pending_count = 0
 
@@ -169,10 +195,21 @@ def collect(
             for k in range(steps):
                 stream = k // hold
                 if planner:
-                    wp.launch(ak.epsilon_policy_actions, dim=worlds, inputs=[low_d, high_d, epsilon, env.seed, stream, planner()],
-                              outputs=[actions], device=env.device)
+                    wp.launch(
+                        ak.epsilon_policy_actions,
+                        dim=worlds,
+                        inputs=[low_d, high_d, epsilon, env.seed, stream, planner()],
+                        outputs=[actions],
+                        device=env.device,
+                    )
                 else:
-                    wp.launch(ak.uniform_random_actions, dim=worlds, inputs=[low_d, high_d, env.seed, stream], outputs=[actions], device=env.device)
+                    wp.launch(
+                        ak.uniform_random_actions,
+                        dim=worlds,
+                        inputs=[low_d, high_d, env.seed, stream],
+                        outputs=[actions],
+                        device=env.device,
+                    )
                 wp.copy(xs, env.x, dest_offset=k * env.x.size, count=env.x.size)
                 wp.copy(us, actions, dest_offset=k * actions.size, count=actions.size)
                 wp.copy(es, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
@@ -223,19 +260,46 @@ def collect(
     return manifest
 
 
-def _collect_sharded(scene, out: Path, worlds, trajectories, steps, context, seed, device, trajectory_offset, progress, policy, epsilon,
-                     ranks: Ranks) -> dict:
+def _collect_sharded(
+    scene,
+    out: Path,
+    worlds,
+    trajectories,
+    steps,
+    context,
+    seed,
+    device,
+    trajectory_offset,
+    progress,
+    policy,
+    epsilon,
+    ranks: Ranks,
+) -> dict:
     """collect() across processes: rank r writes its ids to a part directory beside ``out``; after
     a barrier rank 0 moves every part's shards, in rank (= id) order, into the dataset and writes
     the merged manifest."""
     start, stop = ranks.shard(trajectories)
     if stop == start:
-        raise ConfigError(f"--trajectories {trajectories}: expected at least one trajectory per process ({ranks.world} processes)")
+        raise ConfigError(
+            f"--trajectories {trajectories}: expected at least one trajectory per process ({ranks.world} processes)"
+        )
     require_new_directory(out)  # every rank fails alike, before collecting
     t0 = time.perf_counter()
     parts = [out.parent / f".{out.name}.rank{r}-of-{ranks.world}" for r in range(ranks.world)]
-    mine = collect(scene, parts[ranks.rank], worlds, stop - start, steps, context, seed, device, trajectory_offset + start,
-                   progress and ranks.rank == 0, policy, epsilon)
+    mine = collect(
+        scene,
+        parts[ranks.rank],
+        worlds,
+        stop - start,
+        steps,
+        context,
+        seed,
+        device,
+        trajectory_offset + start,
+        progress and ranks.rank == 0,
+        policy,
+        epsilon,
+    )
     ranks.barrier()
     if ranks.rank != 0:
         return mine
@@ -247,9 +311,14 @@ def _collect_sharded(scene, out: Path, worlds, trajectories, steps, context, see
                 name = f"shard-{len(shards):05d}.safetensors"
                 os.replace(part / shard["file"], stage / name)
                 shards.append({**shard, "file": name})
-        manifest = {**manifests[0], "trajectory_offset": trajectory_offset, "shards": shards, "processes": ranks.world,
-                    **{k: sum(m[k] for m in manifests) for k in ("trajectories", "dropped_trajectories", "transitions")},
-                    "collect_wall_time_s": time.perf_counter() - t0}
+        manifest = {
+            **manifests[0],
+            "trajectory_offset": trajectory_offset,
+            "shards": shards,
+            "processes": ranks.world,
+            **{k: sum(m[k] for m in manifests) for k in ("trajectories", "dropped_trajectories", "transitions")},
+            "collect_wall_time_s": time.perf_counter() - t0,
+        }
         write_json(stage / MANIFEST, manifest)
     for part in parts:
         shutil.rmtree(part)
@@ -265,14 +334,18 @@ def read_manifest(path: str | Path) -> dict:
         raise DatasetError(f"{mpath}: missing; expected a dataset written by 'wpcanode collect'")
     manifest = read_format_json(mpath, FORMAT, FORMAT_VERSION, DatasetError)
     if not isinstance(manifest.get("robot"), str):
-        raise DatasetError(f"{mpath}: robot = {manifest.get('robot')!r}; expected the name of the robot the data are of")
+        raise DatasetError(
+            f"{mpath}: robot = {manifest.get('robot')!r}; expected the name of the robot the data are of"
+        )
     try:
         robot = get_robot(manifest["robot"])
         layout = Layout.from_dict(manifest.get("layout", {}))
     except ConfigError as err:
         raise DatasetError(f"{mpath}: {err}") from None
     if layout != robot.layout:
-        raise DatasetError(f"{mpath}: layout state {list(layout.state)}; expected the {robot.name} robot's {list(robot.layout.state)}")
+        raise DatasetError(
+            f"{mpath}: layout state {list(layout.state)}; expected the {robot.name} robot's {list(robot.layout.state)}"
+        )
     return manifest
 
 
@@ -300,7 +373,9 @@ def load_dataset(path: str | Path, verify: bool = True) -> Dataset:
             a = arrays[key]
             shape = (n,) if width is None else (n, width)
             if a.dtype != dtype or a.shape != shape:
-                raise DatasetError(f"{spath}: {key} is {a.dtype}{list(a.shape)}; expected {np.dtype(dtype)}{list(shape)}")
+                raise DatasetError(
+                    f"{spath}: {key} is {a.dtype}{list(a.shape)}; expected {np.dtype(dtype)}{list(shape)}"
+                )
             if a.dtype.kind == "f" and not np.isfinite(a).all():
                 row = int(np.argwhere(~np.isfinite(a))[0][0])
                 raise DatasetError(f"{spath}: {key}[{row}] is not finite; expected finite values")
@@ -309,5 +384,7 @@ def load_dataset(path: str | Path, verify: bool = True) -> Dataset:
         raise DatasetError(f"{path / MANIFEST}: lists no shards")
     data = {k: np.concatenate(v) for k, v in parts.items()}
     if len(data["x"]) != manifest.get("transitions"):
-        raise DatasetError(f"{path / MANIFEST}: transitions = {manifest.get('transitions')}; the shards hold {len(data['x'])}")
+        raise DatasetError(
+            f"{path / MANIFEST}: transitions = {manifest.get('transitions')}; the shards hold {len(data['x'])}"
+        )
     return Dataset(manifest=manifest, **data)

@@ -55,8 +55,11 @@ class ModelConfig:
         if adaptive_length(self.history, self.adaptive_kernels, self.adaptive_stride) < 1:
             k, st = self.adaptive_kernels, self.adaptive_stride
             need = k[0] + st * (k[1] + k[2] - 2)
-            raise ValueError(f"history = {self.history}: expected at least {need} steps for the adaptive module's three convolutions "
-                             f"(kernels {list(k)}, stride {st})")
+            raise ValueError(
+                f"history = {self.history}: expected at least {need} steps for the adaptive module's three "
+                "convolutions "
+                f"(kernels {list(k)}, stride {st})"
+            )
 
 
 def adaptive_length(history: int, kernels: tuple[int, int, int], stride: int) -> int:
@@ -77,13 +80,24 @@ class AdaptiveModule(nn.Module):
     """h: (B, M, C) history -> (B, nz). Conv1d(C->c, k0, stride s), Conv1d(c->c, k1), Conv1d(c->c, k2),
     ReLU after each, flatten, MLP (the RMA/DATT template: k = 8, 5, 5, s = 2)."""
 
-    def __init__(self, channels_in: int, history: int, latent_dim: int, channels: int, hidden: tuple[int, ...],
-                 kernels: tuple[int, int, int] = (8, 5, 5), stride: int = 2):
+    def __init__(
+        self,
+        channels_in: int,
+        history: int,
+        latent_dim: int,
+        channels: int,
+        hidden: tuple[int, ...],
+        kernels: tuple[int, int, int] = (8, 5, 5),
+        stride: int = 2,
+    ):
         super().__init__()
         self.conv = nn.Sequential(
-            nn.Conv1d(channels_in, channels, kernels[0], stride=stride), nn.ReLU(),
-            nn.Conv1d(channels, channels, kernels[1]), nn.ReLU(),
-            nn.Conv1d(channels, channels, kernels[2]), nn.ReLU(),
+            nn.Conv1d(channels_in, channels, kernels[0], stride=stride),
+            nn.ReLU(),
+            nn.Conv1d(channels, channels, kernels[1]),
+            nn.ReLU(),
+            nn.Conv1d(channels, channels, kernels[2]),
+            nn.ReLU(),
         )
         self.head = mlp(channels * adaptive_length(history, kernels, stride), hidden, latent_dim, "relu")
 
@@ -102,12 +116,19 @@ class ContextDynamics(nn.Module):
         keep = torch.ones(nx, dtype=torch.bool)
         position = layout.block("position")
         if position and not config.use_position:
-            keep[position[0]:position[1]] = False
+            keep[position[0] : position[1]] = False
         self.register_buffer("state_input_mask", keep)
         self.state_net = mlp(int(keep.sum()) + nu + self.nz, config.hidden, nx, config.activation)
         self.encoder = mlp(ne, config.encoder_hidden, self.nz, config.activation)
-        self.adaptive = AdaptiveModule(nx + nu, config.history, self.nz, config.adaptive_channels, config.adaptive_hidden,
-                                       config.adaptive_kernels, config.adaptive_stride)
+        self.adaptive = AdaptiveModule(
+            nx + nu,
+            config.history,
+            self.nz,
+            config.adaptive_channels,
+            config.adaptive_hidden,
+            config.adaptive_kernels,
+            config.adaptive_stride,
+        )
         for name, n in (("x", nx), ("u", nu), ("e", ne), ("out", nx), ("delta", nx)):
             self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))

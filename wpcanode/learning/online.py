@@ -40,7 +40,7 @@ class ReplayBuffer:
         n = rows.shape[0]
         self.total += n
         if n >= self.capacity:  # only the newest capacity rows survive
-            rows, n = rows[-self.capacity:], self.capacity
+            rows, n = rows[-self.capacity :], self.capacity
         idx = (self.next + torch.arange(n, device=self.data.device)) % self.capacity
         self.data[idx] = rows.to(self.data.dtype)
         self.next = int((self.next + n) % self.capacity)
@@ -58,8 +58,15 @@ class OnlineFineTuner:
     batch from the replay buffer (z as recorded), the rest from the offline trajectories
     (z = g(e)), so the model adapts without forgetting what it learnt offline."""
 
-    def __init__(self, model: ContextDynamics, offline: Trajectories | None, lr: float = 1e-4, batch: int = 1024,
-                 replay_fraction: float = 0.5, seed: int = 0):
+    def __init__(
+        self,
+        model: ContextDynamics,
+        offline: Trajectories | None,
+        lr: float = 1e-4,
+        batch: int = 1024,
+        replay_fraction: float = 0.5,
+        seed: int = 0,
+    ):
         self.model, self.offline, self.batch = model, offline, batch
         self.replay_fraction = replay_fraction if offline is not None else 1.0
         self.opt = torch.optim.Adam(model.state_net.parameters(), lr=lr)
@@ -107,7 +114,9 @@ class OnlineLearning:
         model, env = ctrl.model, ctrl.env
         dev = model.x_mean.device
         self.buffer = ReplayBuffer(config.capacity, model.nx, model.nu, model.nz, dev)
-        self.tuner = OnlineFineTuner(model, offline, config.lr, config.batch, 1.0 if offline is None else 0.5, config.seed)
+        self.tuner = OnlineFineTuner(
+            model, offline, config.lr, config.batch, 1.0 if offline is None else 0.5, config.seed
+        )
         self.low, self.high = ctrl.planner.u_low, ctrl.planner.u_high
         self.actions = wp.zeros((env.num_worlds, model.nu), dtype=float, device=env.device)
         self.step, self.updates, self.losses = 0, 0, []
@@ -115,8 +124,13 @@ class OnlineLearning:
 
     def explore(self, planned: wp.array) -> wp.array:
         env = self.ctrl.env
-        wp.launch(ak.epsilon_policy_actions, dim=env.num_worlds, inputs=[self.low, self.high, self.config.epsilon, env.seed,
-                  1_000_003 + self.step, planned], outputs=[self.actions], device=env.device)
+        wp.launch(
+            ak.epsilon_policy_actions,
+            dim=env.num_worlds,
+            inputs=[self.low, self.high, self.config.epsilon, env.seed, 1_000_003 + self.step, planned],
+            outputs=[self.actions],
+            device=env.device,
+        )
         return self.actions
 
     def record(self, x, u, z, x_next, live: np.ndarray) -> None:
@@ -133,6 +147,11 @@ class OnlineLearning:
             self.updates += 1
 
     def summary(self) -> dict:
-        return {"epsilon": self.config.epsilon, "updates": self.updates, "gradient_steps": len(self.losses),
-                "transitions": self.buffer.total, "first_loss": self.losses[0] if self.losses else None,
-                "last_loss": self.losses[-1] if self.losses else None}
+        return {
+            "epsilon": self.config.epsilon,
+            "updates": self.updates,
+            "gradient_steps": len(self.losses),
+            "transitions": self.buffer.total,
+            "first_loss": self.losses[0] if self.losses else None,
+            "last_loss": self.losses[-1] if self.losses else None,
+        }

@@ -55,8 +55,18 @@ def model_layout(robot: Robot, config: ModelConfig) -> Layout:
     return robot.layout.select(config.blocks or robot.model_blocks)
 
 
-def run_training(phase: int, data: str, out: str, config: str | None = None, overrides: list[str] | None = None,
-                 init: str | None = None, device: str = "cpu", echo=print, progress: bool = False, ranks: Ranks | None = None) -> dict:
+def run_training(
+    phase: int,
+    data: str,
+    out: str,
+    config: str | None = None,
+    overrides: list[str] | None = None,
+    init: str | None = None,
+    device: str = "cpu",
+    echo=print,
+    progress: bool = False,
+    ranks: Ranks | None = None,
+) -> dict:
     """Phase 1 or 2 on a dataset; ``config`` names a training config of the dataset's robot (default its own)."""
     if phase not in (1, 2):
         raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
@@ -74,14 +84,21 @@ def run_training(phase: int, data: str, out: str, config: str | None = None, ove
         torch.manual_seed(phase_cfg.seed)
         model = ContextDynamics(cfg.model, layout, dt).to(device)
         s = train.steps
-        model.fit_normalisation(train.X[:, :s].reshape(-1, model.nx), train.U.reshape(-1, model.nu), train.E.reshape(-1, model.ne),
-                                train.X[:, 1:].reshape(-1, model.nx))
+        model.fit_normalisation(
+            train.X[:, :s].reshape(-1, model.nx),
+            train.U.reshape(-1, model.nu),
+            train.E.reshape(-1, model.ne),
+            train.X[:, 1:].reshape(-1, model.nx),
+        )
     else:
         model, init_meta = load_checkpoint(init, robot=robot, dt=dt, device=device)
         if init_meta["phase"] != 1:
             raise ConfigError(f"--init {init}: phase {init_meta['phase']} checkpoint; expected a Phase 1 checkpoint")
         if model.layout != layout:
-            raise ConfigError(f"--init {init}: its state is {list(model.layout.state)}; expected {list(layout.state)} (model.blocks of this config)")
+            raise ConfigError(
+                f"--init {init}: its state is {list(model.layout.state)}; expected {list(layout.state)} "
+                "(model.blocks of this config)"
+            )
     manifest_hash = sha256_file(Path(data) / "manifest.json")
     ranks = ranks or Ranks()
     writer = ranks.rank == 0
@@ -89,25 +106,53 @@ def run_training(phase: int, data: str, out: str, config: str | None = None, ove
         log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r))) if writer else (lambda row: None)
         t0 = time.perf_counter()
         try:
-            result = (train_phase1 if phase == 1 else train_phase2)(model, train, val, phase_cfg, log=log, progress=progress and writer,
-                                                                    ranks=ranks)
+            result = (train_phase1 if phase == 1 else train_phase2)(
+                model, train, val, phase_cfg, log=log, progress=progress and writer, ranks=ranks
+            )
         finally:
             if writer:
                 log.close()
         wall = time.perf_counter() - t0
         if not writer:
-            return {"phase": phase, "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
-                    "rank": ranks.rank}
+            return {
+                "phase": phase,
+                "best_val_loss": result["best_val_loss"],
+                "epochs_run": result["epochs_run"],
+                "train_wall_time_s": wall,
+                "rank": ranks.rank,
+            }
         latents = ("privileged", "fixed") if phase == 1 else ("privileged", "fixed", "adaptive")
         errors = {mode: open_loop_errors(model, val, latent=mode) for mode in latents}
-        summary = {"phase": phase, "kind": cfg.model.kind, "train_trajectories": len(train), "val_trajectories": len(val),
-                   "best_val_loss": result["best_val_loss"], "epochs_run": result["epochs_run"], "train_wall_time_s": wall,
-                   "open_loop_errors": errors, "device": str(device), "data": str(data), "data_manifest_sha256": manifest_hash,
-                   "processes": ranks.world, "robot": robot.name}
+        summary = {
+            "phase": phase,
+            "kind": cfg.model.kind,
+            "train_trajectories": len(train),
+            "val_trajectories": len(val),
+            "best_val_loss": result["best_val_loss"],
+            "epochs_run": result["epochs_run"],
+            "train_wall_time_s": wall,
+            "open_loop_errors": errors,
+            "device": str(device),
+            "data": str(data),
+            "data_manifest_sha256": manifest_hash,
+            "processes": ranks.world,
+            "robot": robot.name,
+        }
         actions = dataset.manifest.get("random_actions", {})
-        save_checkpoint(stage, model, phase, robot.name, extra={"data_manifest_sha256": manifest_hash, "init": init,
-                                                    "action_low": actions.get("low"), "action_high": actions.get("high"),
-                                                    "train_config": dataclasses.asdict(cfg), "summary": {k: v for k, v in summary.items() if k != "open_loop_errors"}})
+        save_checkpoint(
+            stage,
+            model,
+            phase,
+            robot.name,
+            extra={
+                "data_manifest_sha256": manifest_hash,
+                "init": init,
+                "action_low": actions.get("low"),
+                "action_high": actions.get("high"),
+                "train_config": dataclasses.asdict(cfg),
+                "summary": {k: v for k, v in summary.items() if k != "open_loop_errors"},
+            },
+        )
         write_json(stage / "summary.json", summary)
         plot_training(stage / "losses.png", result["history"], errors, f"Phase {phase} ({cfg.model.kind})")
     echo(error_table(errors))
@@ -115,11 +160,17 @@ def run_training(phase: int, data: str, out: str, config: str | None = None, ove
 
 
 def _row_text(r: dict) -> str:
-    return (f"phase {r['phase']} epoch {r['epoch']:3d}  H={r['horizon']:<3d} lr={r['lr']:.2e}  "
-            f"train {r['train_loss']:.4e}  val {r['val_loss']:.4e}  ({r['epoch_time_s']:.1f} s)")
+    return (
+        f"phase {r['phase']} epoch {r['epoch']:3d}  H={r['horizon']:<3d} lr={r['lr']:.2e}  "
+        f"train {r['train_loss']:.4e}  val {r['val_loss']:.4e}  ({r['epoch_time_s']:.1f} s)"
+    )
 
 
-ERROR_COLUMNS = (("position_m", "position (m)", ".4f"), ("attitude_deg", "attitude (deg)", ".3f"), ("heading_deg", "heading (deg)", ".3f"))
+ERROR_COLUMNS = (
+    ("position_m", "position (m)", ".4f"),
+    ("attitude_deg", "attitude (deg)", ".3f"),
+    ("heading_deg", "heading (deg)", ".3f"),
+)
 
 
 def error_table(errors: dict) -> str:
@@ -148,7 +199,12 @@ def plot_training(path: Path, history: list[dict], errors: dict, title: str) -> 
     for mode, rows in errors.items():
         hs = [int(h) for h in rows]
         ax[1].plot(hs, [rows[str(h)].get("position_m", float("nan")) for h in hs], "o-", label=mode)
-    ax[1].set(xlabel="prediction horizon (steps)", ylabel="position error (m)", title="open-loop error, validation", yscale="log")
+    ax[1].set(
+        xlabel="prediction horizon (steps)",
+        ylabel="position error (m)",
+        title="open-loop error, validation",
+        yscale="log",
+    )
     ax[1].legend()
     fig.suptitle(title)
     fig.tight_layout()

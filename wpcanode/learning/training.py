@@ -53,7 +53,9 @@ class PhaseConfig:
         if not c or c[0][0] != 0 or any(len(s) != 2 for s in c):
             raise ValueError(f"curriculum = {c!r}: expected [[0, H0], [epoch, H], ...] starting at epoch 0")
         if any(b[0] <= a[0] or b[1] < a[1] for a, b in zip(c, c[1:])) or c[0][1] < 1:
-            raise ValueError(f"curriculum = {c!r}: expected epochs strictly and horizons weakly increasing, horizons >= 1")
+            raise ValueError(
+                f"curriculum = {c!r}: expected epochs strictly and horizons weakly increasing, horizons >= 1"
+            )
 
     def horizon(self, epoch: int) -> int:
         """The curriculum's prediction horizon at ``epoch``."""
@@ -106,7 +108,11 @@ def trajectories_from(data: Dataset, columns: np.ndarray | None = None) -> Traje
         x_rows, next_rows = np.ascontiguousarray(x_rows[:, columns]), np.ascontiguousarray(next_rows[:, columns])
     x = torch.from_numpy(x_rows.reshape(n, s, -1))
     x_last = torch.from_numpy(next_rows.reshape(n, s, -1)[:, -1:])
-    return Trajectories(torch.cat([x, x_last], dim=1), torch.from_numpy(data.u.reshape(n, s, -1)), torch.from_numpy(data.e.reshape(n, s, -1)))
+    return Trajectories(
+        torch.cat([x, x_last], dim=1),
+        torch.from_numpy(data.u.reshape(n, s, -1)),
+        torch.from_numpy(data.e.reshape(n, s, -1)),
+    )
 
 
 def split_by_trajectory(traj: Trajectories, val_fraction: float, seed: int) -> tuple[Trajectories, Trajectories]:
@@ -128,7 +134,9 @@ def _draw(traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, i
     return t.to(traj.X.device), s.to(traj.X.device)
 
 
-def sample_windows(traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
+def sample_windows(
+    traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part: tuple[int, int] | None = None
+):
     """Random windows of ``horizon`` steps: x0 (B, nx), u (B, H, nu), e (B, H, ne), target (B, H, nx);
     ``part`` = [start, stop): only those windows of the batch (the same draws from ``g`` either way)."""
     t, s = _draw(traj, batch, g, part, 0, traj.steps - horizon + 1)
@@ -149,7 +157,9 @@ def history_windows(model: ContextDynamics, traj: Trajectories, t: torch.Tensor,
 
 
 @torch.no_grad()
-def open_loop_errors(model: ContextDynamics, traj: Trajectories, horizons=(1, 10, 25, 50), latent: str = "privileged", start: int = 0) -> dict:
+def open_loop_errors(
+    model: ContextDynamics, traj: Trajectories, horizons=(1, 10, 25, 50), latent: str = "privileged", start: int = 0
+) -> dict:
     """Open-loop prediction error from every trajectory's state at step ``start`` over the rest of it.
 
     latent: "privileged" (z_k = g(e_k), Phase 1), "fixed" (z = g(e_0), the environment at the
@@ -207,8 +217,17 @@ class _BatchLoss(torch.nn.Module):
         return self.loss(self.model, horizon)
 
 
-def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Callable, log: Callable, phase: int, progress: bool,
-          ranks: Ranks) -> dict:
+def _loop(
+    model,
+    params,
+    cfg: PhaseConfig,
+    batch_loss: Callable,
+    val_loss: Callable,
+    log: Callable,
+    phase: int,
+    progress: bool,
+    ranks: Ranks,
+) -> dict:
     """The shared epoch loop: cosine LR, gradient clipping, early stopping at the final horizon,
     the best weights restored at the end; a progress bar over all batches on stderr. With several
     ranks the batch loss runs through DistributedDataParallel (only ``params`` require gradients)."""
@@ -226,7 +245,17 @@ def _loop(model, params, cfg: PhaseConfig, batch_loss: Callable, val_loss: Calla
             p.requires_grad_(True)
 
 
-def _epochs(model, params, cfg: PhaseConfig, step_loss, val_loss: Callable, log: Callable, phase: int, progress: bool, ranks: Ranks) -> dict:
+def _epochs(
+    model,
+    params,
+    cfg: PhaseConfig,
+    step_loss,
+    val_loss: Callable,
+    log: Callable,
+    phase: int,
+    progress: bool,
+    ranks: Ranks,
+) -> dict:
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     bar = Progress(cfg.epochs * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
     best, best_state, since_best, history = math.inf, None, 0, []
@@ -248,8 +277,15 @@ def _epochs(model, params, cfg: PhaseConfig, step_loss, val_loss: Callable, log:
         if ranks.world > 1:  # each rank's loss is its share's part of the batch mean, scaled by the world size
             torch.distributed.all_reduce(total)
             total = total / ranks.world
-        row = {"phase": phase, "epoch": epoch, "horizon": horizon, "lr": cfg.lr_at(epoch, cfg.batches_per_epoch),
-               "train_loss": float(total) / cfg.batches_per_epoch, "val_loss": v, "epoch_time_s": time.perf_counter() - t0}
+        row = {
+            "phase": phase,
+            "epoch": epoch,
+            "horizon": horizon,
+            "lr": cfg.lr_at(epoch, cfg.batches_per_epoch),
+            "train_loss": float(total) / cfg.batches_per_epoch,
+            "val_loss": v,
+            "epoch_time_s": time.perf_counter() - t0,
+        }
         history.append(row)
         log(row)
         final_stage = phase == 2 or horizon == cfg.final_horizon
@@ -274,12 +310,21 @@ def _share(ranks: Ranks, batch: int) -> tuple[tuple[int, int], float]:
     return (start, stop), ranks.world * (stop - start) / batch
 
 
-def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False,
-                 ranks: Ranks | None = None) -> dict:
+def train_phase1(
+    model: ContextDynamics,
+    train: Trajectories,
+    val: Trajectories,
+    cfg: PhaseConfig,
+    log=print,
+    progress: bool = False,
+    ranks: Ranks | None = None,
+) -> dict:
     """Phase 1: g and f end to end with the horizon curriculum."""
     ranks = ranks or Ranks()
     if cfg.final_horizon > train.steps:
-        raise ConfigError(f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps")
+        raise ConfigError(
+            f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps"
+        )
     g = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     params = list(model.state_net.parameters()) + list(model.encoder.parameters())
@@ -290,7 +335,9 @@ def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories,
         return scale * state_error(m, m.rollout(x0, u, m.encode(e)), target).mean()
 
     vg = torch.Generator().manual_seed(cfg.seed + 1)
-    val_batches = {h: sample_windows(val, h, min(cfg.batch_size, 8192), vg) for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}}
+    val_batches = {
+        h: sample_windows(val, h, min(cfg.batch_size, 8192), vg) for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}
+    }
 
     @torch.no_grad()
     def val_loss(horizon):
@@ -301,7 +348,9 @@ def train_phase1(model: ContextDynamics, train: Trajectories, val: Trajectories,
     return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress, ranks)
 
 
-def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None):
+def latent_batch(
+    model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None
+):
     """Random (history, z = g(e_k)) pairs, k in [1, S - 1] (``part``: as in sample_windows)."""
     t, k = _draw(traj, batch, g, part, 1, traj.steps)
     with torch.no_grad():
@@ -309,8 +358,15 @@ def latent_batch(model: ContextDynamics, traj: Trajectories, batch: int, g: torc
     return history_windows(model, traj, t, k), z
 
 
-def train_phase2(model: ContextDynamics, train: Trajectories, val: Trajectories, cfg: PhaseConfig, log=print, progress: bool = False,
-                 ranks: Ranks | None = None) -> dict:
+def train_phase2(
+    model: ContextDynamics,
+    train: Trajectories,
+    val: Trajectories,
+    cfg: PhaseConfig,
+    log=print,
+    progress: bool = False,
+    ranks: Ranks | None = None,
+) -> dict:
     """Phase 2: f and g frozen; h regresses z~ onto z = g(e)."""
     ranks = ranks or Ranks()
     for p in list(model.state_net.parameters()) + list(model.encoder.parameters()):

@@ -5,5 +5,16 @@ from .controllers import CONTROLLERS, FixedNODEMPPI, LearnedMPPI, OracleMPPI
 from .mppi import MPPI, MPPIConfig, TorchDynamics, mppi_step_torch
 from .warp_dynamics import WarpAdaptiveModule, WarpEncoder, WarpStateNet
 
-__all__ = ["CONTROLLERS", "MPPI", "FixedNODEMPPI", "LearnedMPPI", "MPPIConfig", "OracleMPPI", "TorchDynamics", "WarpAdaptiveModule", "WarpEncoder",
-           "WarpStateNet", "mppi_step_torch"]
+__all__ = [
+    "CONTROLLERS",
+    "MPPI",
+    "FixedNODEMPPI",
+    "LearnedMPPI",
+    "MPPIConfig",
+    "OracleMPPI",
+    "TorchDynamics",
+    "WarpAdaptiveModule",
+    "WarpEncoder",
+    "WarpStateNet",
+    "mppi_step_torch",
+]

@@ -40,7 +40,10 @@ class LearnedMPPI:
         self.env, self.task, self.phase = env, task, meta["phase"]
         self.explore = None  # set by OnlineLearning: planned action -> applied action
         if self.fixed and self.phase != 1:
-            raise ConfigError(f"--controller {self.name}: expected a Phase 1 checkpoint (Fixed NODE plans with g(e) of the episode's start)")
+            raise ConfigError(
+                f"--controller {self.name}: expected a Phase 1 checkpoint (Fixed NODE plans with g(e) of the "
+                "episode's start)"
+            )
         robot_low, robot_high = robot.action_bounds(env.scene)
         low = meta.get("action_low") or list(robot_low)
         high = meta.get("action_high") or list(robot_high)
@@ -57,13 +60,23 @@ class LearnedMPPI:
                 use_torch = True
         self.capturable = not use_torch  # torch rollouts are not part of a Warp graph
         dynamics = dynamics or TorchDynamics(self.model, env.device)
-        self.planner = MPPI(dynamics, config, robot.stage_cost(self.model.layout), e, low, high, robot.nominal_action(env.scene),
-                            env_offset=env.world_offset)
+        self.planner = MPPI(
+            dynamics,
+            config,
+            robot.stage_cost(self.model.layout),
+            e,
+            low,
+            high,
+            robot.nominal_action(env.scene),
+            env_offset=env.world_offset,
+        )
         self.columns = wp.array(self.model.layout.columns_in(robot.layout), dtype=wp.int32, device=env.device)
         self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
         if self.phase == 2:
             self.adaptive = WarpAdaptiveModule(self.model, e, env.device)
-            self.history = wp.zeros((e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device)
+            self.history = wp.zeros(
+                (e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device
+            )
         else:
             self.encoder = WarpEncoder(self.model, e, env.device)
             self.fixed_z = wp.zeros((e, self.model.nz), dtype=float, device=env.device)
@@ -79,7 +92,13 @@ class LearnedMPPI:
 
     def observe(self) -> wp.array:
         """The env's observed state in the model's layout, into ``self.state``."""
-        wp.launch(mk.gather_columns, dim=self.state.shape, inputs=[self.columns, self.env.x], outputs=[self.state], device=self.env.device)
+        wp.launch(
+            mk.gather_columns,
+            dim=self.state.shape,
+            inputs=[self.columns, self.env.x],
+            outputs=[self.state],
+            device=self.env.device,
+        )
         return self.state
 
     def __call__(self) -> wp.array:
@@ -96,7 +115,13 @@ class LearnedMPPI:
         if self.explore is not None:  # online learning: epsilon-random actions, also into the history
             action = self.explore(action)
         if self.phase == 2:
-            wp.launch(mk.push_history, dim=env.num_worlds, inputs=[self.state, action], outputs=[self.history], device=env.device)
+            wp.launch(
+                mk.push_history,
+                dim=env.num_worlds,
+                inputs=[self.state, action],
+                outputs=[self.history],
+                device=env.device,
+            )
         return action
 
 
@@ -120,8 +145,16 @@ class OracleMPPI:
         robot = get_robot(env.scene.robot)
         self.env, self.task, self.robot = env, task, robot
         low, high = robot.action_bounds(env.scene)
-        self.planner = MPPI(robot.oracle_dynamics(env), env.scene.mppi.for_task(task.name, learned=False), robot.stage_cost(robot.layout),
-                            env.num_worlds, low, high, robot.nominal_action(env.scene), env_offset=env.world_offset)
+        self.planner = MPPI(
+            robot.oracle_dynamics(env),
+            env.scene.mppi.for_task(task.name, learned=False),
+            robot.stage_cost(robot.layout),
+            env.num_worlds,
+            low,
+            high,
+            robot.nominal_action(env.scene),
+            env_offset=env.world_offset,
+        )
 
     def reset(self) -> None:
         self.planner.reset()

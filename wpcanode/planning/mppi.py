@@ -40,7 +40,9 @@ class MPPIConfig:
     noise_sigma: tuple[float, ...] = field(default=(), metadata=check(positive, "per action component, its units"))
     # Correlated noise along the horizon: a robot whose low-level loop is slower than a control step
     # barely feels white per-step perturbations, so their weighted mean is mostly noise (docs/mppi.md).
-    noise_correlation: float = field(default=0.8, metadata=check(unit_interval, "AR(1) coefficient along the horizon, < 1"))
+    noise_correlation: float = field(
+        default=0.8, metadata=check(unit_interval, "AR(1) coefficient along the horizon, < 1")
+    )
     cost: dict[str, float] = field(default_factory=dict)  # the robot's state-cost weights (StageCost.terms)
     w_action: float = field(default=0.0, metadata=check(non_negative))
     w_action_rate: float = field(default=0.0, metadata=check(non_negative))
@@ -62,7 +64,9 @@ class MPPIConfig:
         if self.rollouts not in ("auto", "warp", "torch"):
             raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
         for name, table in self.tasks.items():
-            if not isinstance(table, dict) or any(k in PLANNER_KINDS and not isinstance(v, dict) for k, v in table.items()):
+            if not isinstance(table, dict) or any(
+                k in PLANNER_KINDS and not isinstance(v, dict) for k, v in table.items()
+            ):
                 raise ValueError(f"tasks.{name}: expected a table of overrides (with optional learned / oracle tables)")
             for learned in (True, False):
                 self.for_task(name, learned)  # every override names a known key with a valid value
@@ -81,8 +85,13 @@ class MPPIConfig:
             elif key in {f.name for f in dataclasses.fields(self)} - {"cost", "tasks"}:
                 values[key] = value
             else:
-                raise ConfigError(f"tasks.{task}.{key}: unknown key; expected an [mppi] setting or one of the cost weights {', '.join(cost)}")
-        return from_dict(MPPIConfig, {**dataclasses.asdict(self), **values, "cost": cost, "tasks": {}}, f"mppi.tasks.{task}")
+                raise ConfigError(
+                    f"tasks.{task}.{key}: unknown key; expected an [mppi] setting or one of the cost weights "
+                    f"{', '.join(cost)}"
+                )
+        return from_dict(
+            MPPIConfig, {**dataclasses.asdict(self), **values, "cost": cost, "tasks": {}}, f"mppi.tasks.{task}"
+        )
 
     def weight_row(self, terms: tuple[str, ...]) -> np.ndarray:
         """The rollout kernels' weight row (kernels/costs.py): generic terms, then ``terms`` of the cost."""
@@ -90,9 +99,13 @@ class MPPIConfig:
         if missing:
             raise ConfigError(f"mppi.{missing[0]}: missing; expected the cost weights {', '.join(terms)}")
         row = np.zeros(ck.COST_STATE + len(terms), np.float32)
-        row[ck.COST_ACTION], row[ck.COST_ACTION_RATE], row[ck.COST_TERMINAL_SCALE] = self.w_action, self.w_action_rate, self.terminal_scale
+        row[ck.COST_ACTION], row[ck.COST_ACTION_RATE], row[ck.COST_TERMINAL_SCALE] = (
+            self.w_action,
+            self.w_action_rate,
+            self.terminal_scale,
+        )
         row[ck.COST_OBSTACLE_LAMBDA], row[ck.COST_OBSTACLE_KAPPA] = self.obstacle_lambda, self.obstacle_kappa
-        row[ck.COST_STATE:] = [self.cost[t] for t in terms]
+        row[ck.COST_STATE :] = [self.cost[t] for t in terms]
         return row
 
 
@@ -127,9 +140,21 @@ class TorchDynamics:
     def rollout_costs(self, planner: MPPI, x: wp.array, z: wp.array, reference: wp.array) -> None:
         t = wp.to_torch
         with torch.no_grad():
-            cost, _ = rollout_costs_torch(self.model, planner.config, planner.stage_cost.torch, t(x), t(z), t(planner.nominal), t(planner.last_action),
-                                          t(planner.noise), t(reference), t(planner.u_low), t(planner.u_high), t(planner.u_ref),
-                                          t(planner.obstacles) if planner.obstacles.shape[0] else None)
+            cost, _ = rollout_costs_torch(
+                self.model,
+                planner.config,
+                planner.stage_cost.torch,
+                t(x),
+                t(z),
+                t(planner.nominal),
+                t(planner.last_action),
+                t(planner.noise),
+                t(reference),
+                t(planner.u_low),
+                t(planner.u_high),
+                t(planner.u_ref),
+                t(planner.obstacles) if planner.obstacles.shape[0] else None,
+            )
             t(planner.cost).copy_(cost)
 
 
@@ -143,11 +168,27 @@ class MPPI:
     the sequences' start). obstacles: (O, 4) rows [centre xyz, radius] for the barrier term.
     env_offset: global index of environment 0 (the noise streams follow it, for scale-out)."""
 
-    def __init__(self, dynamics, config: MPPIConfig, cost: StageCost, num_envs: int, u_low, u_high, u_ref, obstacles=None, env_offset: int = 0):
+    def __init__(
+        self,
+        dynamics,
+        config: MPPIConfig,
+        cost: StageCost,
+        num_envs: int,
+        u_low,
+        u_high,
+        u_ref,
+        obstacles=None,
+        env_offset: int = 0,
+    ):
         if num_envs < 1:
             raise ConfigError(f"num_envs = {num_envs}: expected >= 1")
         nu = dynamics.nu
-        for name, v in (("u_low", u_low), ("u_high", u_high), ("u_ref", u_ref), ("mppi.noise_sigma", config.noise_sigma)):
+        for name, v in (
+            ("u_low", u_low),
+            ("u_high", u_high),
+            ("u_ref", u_ref),
+            ("mppi.noise_sigma", config.noise_sigma),
+        ):
             if len(v) != nu:
                 raise ConfigError(f"{name}: expected {nu} values (the model's action size), got {len(v)}")
         if np.any(np.asarray(u_low) >= np.asarray(u_high)):
@@ -161,7 +202,11 @@ class MPPI:
         self.u_ref = wp.array(np.asarray(u_ref, np.float32), dtype=float, device=dev)
         self.sigma = wp.array(np.asarray(config.noise_sigma, np.float32), dtype=float, device=dev)
         self.cost_weights = wp.array(config.weight_row(cost.terms), dtype=float, device=dev)
-        self.obstacles = wp.array(np.zeros((0, 4), np.float32) if obstacles is None else np.asarray(obstacles, np.float32), dtype=float, device=dev)
+        self.obstacles = wp.array(
+            np.zeros((0, 4), np.float32) if obstacles is None else np.asarray(obstacles, np.float32),
+            dtype=float,
+            device=dev,
+        )
         self.nominal = wp.array(np.tile(np.asarray(u_ref, np.float32), (e, h, 1)), dtype=float, device=dev)
         self.updated = wp.zeros_like(self.nominal)
         self.last_action = wp.array(np.tile(np.asarray(u_ref, np.float32), (e, 1)), dtype=float, device=dev)
@@ -184,8 +229,13 @@ class MPPI:
         return [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, self.cost.shape[1]]
 
     def sample(self) -> None:
-        wp.launch(mk.sample_noise, dim=self.noise.shape[:2], inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.env_offset, self.counter],
-                  outputs=[self.noise], device=self.device)
+        wp.launch(
+            mk.sample_noise,
+            dim=self.noise.shape[:2],
+            inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.env_offset, self.counter],
+            outputs=[self.noise],
+            device=self.device,
+        )
         wp.launch(mk.advance_counter, dim=1, inputs=[self.counter], device=self.device)
 
     def evaluate(self, x: wp.array, z: wp.array, reference: wp.array) -> None:
@@ -198,10 +248,27 @@ class MPPI:
     def update(self) -> wp.array:
         """Weights, the nominal update, the action to apply (E, nu) and the shifted warm start."""
         e, h, nu = self.nominal.shape
-        wp.launch(mk.sample_weights, dim=e, inputs=[self.config.lambda_, self.cost, self.flags], outputs=[self.weight], device=self.device)
-        wp.launch(mk.weighted_update, dim=(e, h, nu), inputs=[self.u_low, self.u_high, self.weight, self.nominal, self.noise, self.flags],
-                  outputs=[self.updated], device=self.device)
-        wp.launch(mk.apply_and_shift, dim=(e, h, nu), inputs=[self.updated, self.flags], outputs=[self.last_action, self.nominal], device=self.device)
+        wp.launch(
+            mk.sample_weights,
+            dim=e,
+            inputs=[self.config.lambda_, self.cost, self.flags],
+            outputs=[self.weight],
+            device=self.device,
+        )
+        wp.launch(
+            mk.weighted_update,
+            dim=(e, h, nu),
+            inputs=[self.u_low, self.u_high, self.weight, self.nominal, self.noise, self.flags],
+            outputs=[self.updated],
+            device=self.device,
+        )
+        wp.launch(
+            mk.apply_and_shift,
+            dim=(e, h, nu),
+            inputs=[self.updated, self.flags],
+            outputs=[self.last_action, self.nominal],
+            device=self.device,
+        )
         return self.last_action
 
     def flagged(self) -> np.ndarray:
@@ -215,8 +282,21 @@ class MPPI:
         return self.update()
 
 
-def rollout_costs_torch(model: ContextDynamics, config: MPPIConfig, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref,
-                        obstacles=None):
+def rollout_costs_torch(
+    model: ContextDynamics,
+    config: MPPIConfig,
+    state_cost,
+    x,
+    z,
+    nominal,
+    last_action,
+    noise,
+    reference,
+    u_low,
+    u_high,
+    u_ref,
+    obstacles=None,
+):
     """The samples' costs in plain torch, the same math as kernels/node.py + kernels/costs.py: x (E, nx),
     z (E, nz), nominal (E, H, nu), last_action (E, nu), noise (E, K, H, nu), reference (E, H, R);
     ``state_cost`` the robot's StageCost.torch. Returns (costs (E, K), the clamped actions (E, K, H, nu))."""
@@ -232,7 +312,11 @@ def rollout_costs_torch(model: ContextDynamics, config: MPPIConfig, state_cost, 
         ut = u[:, :, step].reshape(e * k, nu)
         xs = model.step(xs, ut, zs)
         c = state_cost(xs, ref[:, step], config, obstacles)
-        c = c + config.w_action_rate * (((ut - u_prev) * scale) ** 2).sum(1) + config.w_action * (((ut - u_ref) * scale) ** 2).sum(1)
+        c = (
+            c
+            + config.w_action_rate * (((ut - u_prev) * scale) ** 2).sum(1)
+            + config.w_action * (((ut - u_ref) * scale) ** 2).sum(1)
+        )
         if step == h - 1:
             c = c * (1 + config.terminal_scale)
         total = total + c
@@ -240,12 +324,27 @@ def rollout_costs_torch(model: ContextDynamics, config: MPPIConfig, state_cost, 
     return total.reshape(e, k), u
 
 
-def mppi_step_torch(model: ContextDynamics, config: MPPIConfig, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref,
-                    obstacles=None):
+def mppi_step_torch(
+    model: ContextDynamics,
+    config: MPPIConfig,
+    state_cost,
+    x,
+    z,
+    nominal,
+    last_action,
+    noise,
+    reference,
+    u_low,
+    u_high,
+    u_ref,
+    obstacles=None,
+):
     """The same MPPI step in plain torch (float64 welcome). x (E, nx), z (E, nz), nominal (E, H, nu),
     last_action (E, nu), noise (E, K, H, nu), reference (E, H, R). Returns (action (E, nu),
     next nominal (E, H, nu), costs (E, K))."""
-    cost, u = rollout_costs_torch(model, config, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref, obstacles)
+    cost, u = rollout_costs_torch(
+        model, config, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref, obstacles
+    )
     w = torch.softmax(-(cost - cost.min(1, keepdim=True).values) / config.lambda_, dim=1)
     updated = nominal + (w[:, :, None, None] * (u - nominal[:, None])).sum(1)
     next_nominal = torch.cat([updated[:, 1:], updated[:, -1:]], dim=1)

@@ -19,8 +19,15 @@ __all__ = ["CUDA_LAYOUTS", "WarpAdaptiveModule", "WarpEncoder", "WarpStateNet", 
 
 # Tile layouts tried on CUDA, fastest first (H100 measurements: docs/benchmarks.md); the first whose
 # shared memory fits the device is used.
-CUDA_LAYOUTS = (nk.TileLayout(32, 128, True), nk.TileLayout(16, 128, True), nk.TileLayout(64, 256, False),
-                nk.TileLayout(32, 128, False), nk.TileLayout(16, 128, False), nk.TileLayout(8, 64, False), nk.TileLayout(4, 32, False))
+CUDA_LAYOUTS = (
+    nk.TileLayout(32, 128, True),
+    nk.TileLayout(16, 128, True),
+    nk.TileLayout(64, 256, False),
+    nk.TileLayout(32, 128, False),
+    nk.TileLayout(16, 128, False),
+    nk.TileLayout(8, 64, False),
+    nk.TileLayout(4, 32, False),
+)
 
 
 def kernel_shared_bytes(kernel, arch: int = 90) -> int:
@@ -50,8 +57,10 @@ def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS) -> nk.Tile
         need = kernel_shared_bytes(build(layout), arch)
         if need <= limit:
             return layout
-    raise ConfigError(f"the tile layout {layout} needs {need} B of shared memory per block, the device allows {limit} B: "
-                      "expected a smaller layout (fewer rows, no preload), or mppi.rollouts=torch")
+    raise ConfigError(
+        f"the tile layout {layout} needs {need} B of shared memory per block, the device allows {limit} B: "
+        "expected a smaller layout (fewer rows, no preload), or mppi.rollouts=torch"
+    )
 
 
 class WarpStateNet:
@@ -69,13 +78,19 @@ class WarpStateNet:
         self.dims = (linears[0].in_features, *[m.out_features for m in linears])
         self.model = model
         self.nx, self.nu, self.nz = model.nx, model.nu, model.nz
-        self._kernels: dict[tuple, object] = {}  # (layout, cost func) -> kernel: the one built to measure a layout is reused
+        self._kernels: dict[
+            tuple, object
+        ] = {}  # (layout, cost func) -> kernel: the one built to measure a layout is reused
         if self.device.is_cpu:
             self.layout = nk.CPU_LAYOUT
         else:  # the cost is scalar code: it adds no shared memory, so the bare step measures the layout
             limit, arch = shared_memory_limit(self.device)
-            self.layout = choose_layout(lambda lay: self._kernel(lay, None), limit, arch,
-                                        CUDA_LAYOUTS if layout is None else (nk.TileLayout(*layout),))
+            self.layout = choose_layout(
+                lambda lay: self._kernel(lay, None),
+                limit,
+                arch,
+                CUDA_LAYOUTS if layout is None else (nk.TileLayout(*layout),),
+            )
         w, b = self._packed(model)
         nx, nu = self.nx, self.nu
         norm = np.zeros((6, max(nx, nu)), np.float32)
@@ -86,16 +101,22 @@ class WarpStateNet:
         dev = self.device
         self.weights = wp.array(w, dtype=float, device=dev)
         self.biases = wp.array(b, dtype=float, device=dev)
-        self.state_index = wp.array(np.flatnonzero(model.state_input_mask.cpu().numpy()).astype(np.int32), dtype=int, device=dev)
+        self.state_index = wp.array(
+            np.flatnonzero(model.state_input_mask.cpu().numpy()).astype(np.int32), dtype=int, device=dev
+        )
         self.norm = wp.array(norm, dtype=float, device=dev)
         self.rk = wp.array(np.array([c, bs], np.float32), dtype=float, device=dev)
         self.dt = model.dt if cfg.kind == "node" else 1.0  # the mlp ablation's network is the step itself
         self._step_kernel = self._kernel(self.layout, None)
         big = np.full(nu, 3.0e38, np.float32)
         self._no_bounds = (wp.array(-big, dtype=float, device=dev), wp.array(big, dtype=float, device=dev))
-        self._no_cost = (wp.zeros(nu, dtype=float, device=dev), wp.zeros(ck.COST_STATE, dtype=float, device=dev),
-                         wp.zeros((0, 4), dtype=float, device=dev), wp.zeros((1, 1, 1), dtype=float, device=dev),
-                         wp.zeros(1, dtype=float, device=dev))
+        self._no_cost = (
+            wp.zeros(nu, dtype=float, device=dev),
+            wp.zeros(ck.COST_STATE, dtype=float, device=dev),
+            wp.zeros((0, 4), dtype=float, device=dev),
+            wp.zeros((1, 1, 1), dtype=float, device=dev),
+            wp.zeros(1, dtype=float, device=dev),
+        )
         self._zero_noise: dict[int, wp.array] = {}
         self._final_state: dict[int, wp.array] = {}
 
@@ -122,8 +143,18 @@ class WarpStateNet:
         key = (tuple(layout), state_cost)
         if key not in self._kernels:
             cfg = self.model.config
-            self._kernels[key] = nk.node_rollout_kernel(self.dims, cfg.activation, self.nx, self.nu, self.nz, cfg.kind, cfg.integrator,
-                                                        self.model.layout.unit_blocks(), layout, state_cost)
+            self._kernels[key] = nk.node_rollout_kernel(
+                self.dims,
+                cfg.activation,
+                self.nx,
+                self.nu,
+                self.nz,
+                cfg.kind,
+                cfg.integrator,
+                self.model.layout.unit_blocks(),
+                layout,
+                state_cost,
+            )
         return self._kernels[key]
 
     def model_inputs(self) -> list:
@@ -131,8 +162,14 @@ class WarpStateNet:
 
     def launch(self, kernel, n: int, planner_inputs: list, data_inputs: list, outputs: list) -> None:
         rows, threads, _ = self.layout
-        wp.launch_tiled(kernel, dim=[(n + rows - 1) // rows], block_dim=threads, device=self.device,
-                        inputs=self.model_inputs() + planner_inputs + data_inputs, outputs=outputs)
+        wp.launch_tiled(
+            kernel,
+            dim=[(n + rows - 1) // rows],
+            block_dim=threads,
+            device=self.device,
+            inputs=self.model_inputs() + planner_inputs + data_inputs,
+            outputs=outputs,
+        )
 
     def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array) -> None:
         """MPPI's sample costs (planner.cost, (E, K)) from x (E, nx) with z (E, nz)."""
@@ -140,8 +177,13 @@ class WarpStateNet:
         n = e * k
         if n not in self._final_state:
             self._final_state[n] = wp.zeros((n, self.nx), dtype=float, device=self.device)
-        self.launch(self._kernel(self.layout, planner.stage_cost.func), n, [*planner.planner_inputs(), n],
-                    [x, z, planner.nominal, planner.last_action, planner.noise, reference], [self._final_state[n], planner.cost.reshape((n,))])
+        self.launch(
+            self._kernel(self.layout, planner.stage_cost.func),
+            n,
+            [*planner.planner_inputs(), n],
+            [x, z, planner.nominal, planner.last_action, planner.noise, reference],
+            [self._final_state[n], planner.cost.reshape((n,))],
+        )
 
     def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None) -> wp.array:
         """x (N, nx), u (N, nu), z (N, nz) -> x_next (N, nx) (written into ``out`` if given)."""
@@ -150,8 +192,13 @@ class WarpStateNet:
         if n not in self._zero_noise:
             self._zero_noise[n] = wp.zeros((n, 1, 1, self.nu), dtype=float, device=self.device)
         u_ref, weights, obstacles, reference, cost = self._no_cost
-        self.launch(self._step_kernel, n, [*self._no_bounds, u_ref, weights, obstacles, 1, n],
-                    [x, z, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference], [out, cost])
+        self.launch(
+            self._step_kernel,
+            n,
+            [*self._no_bounds, u_ref, weights, obstacles, 1, n],
+            [x, z, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference],
+            [out, cost],
+        )
         return out
 
 
@@ -165,13 +212,20 @@ class WarpMLP:
         self.layers = []
         for j, m in enumerate(linears):
             act = nk_adaptive.ACTIVATION_IDS[activation] if j < len(linears) - 1 else int(nk_adaptive.ACT_NONE)
-            self.layers.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=device),
-                                wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=device), act,
-                                wp.zeros((num_rows, m.out_features), dtype=float, device=device)))
+            self.layers.append(
+                (
+                    wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=device),
+                    wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=device),
+                    act,
+                    wp.zeros((num_rows, m.out_features), dtype=float, device=device),
+                )
+            )
 
     def __call__(self, h: wp.array) -> wp.array:
         for weight, bias, act, out in self.layers:
-            wp.launch(nk_adaptive.dense, dim=out.shape, inputs=[weight, bias, act, h], outputs=[out], device=self.device)
+            wp.launch(
+                nk_adaptive.dense, dim=out.shape, inputs=[weight, bias, act, h], outputs=[out], device=self.device
+            )
             h = out
         return h
 
@@ -187,7 +241,13 @@ class WarpEncoder:
         self.mlp = WarpMLP(model.encoder, model.config.activation, num_envs, dev)
 
     def encode(self, e: wp.array) -> wp.array:
-        wp.launch(nk_adaptive.normalise_rows, dim=e.shape, inputs=[self.mean, self.std, e], outputs=[self.inp], device=self.device)
+        wp.launch(
+            nk_adaptive.normalise_rows,
+            dim=e.shape,
+            inputs=[self.mean, self.std, e],
+            outputs=[self.inp],
+            device=self.device,
+        )
         return self.mlp(self.inp)
 
 
@@ -210,16 +270,34 @@ class WarpAdaptiveModule:
             if isinstance(m, torch.nn.Conv1d):
                 length = (length - m.kernel_size[0]) // m.stride[0] + 1
                 out = wp.zeros((num_envs, m.out_channels, length), dtype=float, device=dev)
-                self.convs.append((wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=dev),
-                                   wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=dev), m.stride[0], out))
+                self.convs.append(
+                    (
+                        wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=dev),
+                        wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=dev),
+                        m.stride[0],
+                        out,
+                    )
+                )
         self.head = WarpMLP(a.head, "relu", num_envs, dev)
 
     def adapt(self, history: wp.array) -> wp.array:
         """history (E, M, nx + nu) -> z~ (E, nz), a view of an internal buffer (no allocation)."""
         e = self.num_envs
-        wp.launch(nk_adaptive.normalise_history, dim=history.shape, inputs=[self.mean, self.std, history], outputs=[self.inp], device=self.device)
+        wp.launch(
+            nk_adaptive.normalise_history,
+            dim=history.shape,
+            inputs=[self.mean, self.std, history],
+            outputs=[self.inp],
+            device=self.device,
+        )
         h = self.inp
         for weight, bias, stride, out in self.convs:
-            wp.launch(nk_adaptive.conv1d_relu, dim=out.shape, inputs=[weight, bias, stride, h], outputs=[out], device=self.device)
+            wp.launch(
+                nk_adaptive.conv1d_relu,
+                dim=out.shape,
+                inputs=[weight, bias, stride, h],
+                outputs=[out],
+                device=self.device,
+            )
             h = out
         return self.head(h.reshape((e, h.shape[1] * h.shape[2])))  # torch's flatten(1) of (E, C, L)

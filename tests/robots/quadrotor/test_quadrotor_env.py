@@ -95,12 +95,15 @@ def test_nonfinite_state_is_flagged_and_held(scene, device):
     assert env.status.numpy()[0] == 0
 
 
-@pytest.mark.parametrize("bad, match", [
-    (np.full((3, 4), np.nan), r"actions\[0, 0\] = nan: expected a finite number"),
-    (np.tile([30.0, 0, 0, 0], (3, 1)), r"actions\[0, 0\] = 30: expected thrust in \[0, 24\] N"),
-    (np.tile([9.81, 0, 0, 5.0], (3, 1)), r"actions\[0, 3\] = 5: expected wz in \[-3, 3\] rad/s"),
-    (np.zeros((2, 4)), r"actions: expected shape \(3, 4\)"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.full((3, 4), np.nan), r"actions\[0, 0\] = nan: expected a finite number"),
+        (np.tile([30.0, 0, 0, 0], (3, 1)), r"actions\[0, 0\] = 30: expected thrust in \[0, 24\] N"),
+        (np.tile([9.81, 0, 0, 5.0], (3, 1)), r"actions\[0, 3\] = 5: expected wz in \[-3, 3\] rad/s"),
+        (np.zeros((2, 4)), r"actions: expected shape \(3, 4\)"),
+    ],
+)
 def test_host_actions_are_checked(scene, bad, match):
     env = QuadrotorEnv(scene, 3, device="cpu")
     env.reset(0)

@@ -41,8 +41,22 @@ def free_port() -> int:
 
 
 def vehicle(port: int, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "wpcanode.cli", "vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--device", "cpu", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "wpcanode.cli",
+            "vehicle",
+            "--connect",
+            f"udpout:127.0.0.1:{port}",
+            "--device",
+            "cpu",
+            *args,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def finish(proc: subprocess.Popen, timeout: float = 30.0, interrupt: bool = True) -> str:
@@ -91,6 +105,7 @@ def warm_kernels():
 
 # -- frames and maps ------------------------------------------------------------------------------
 
+
 def random_quaternions(n: int, seed: int = 0) -> np.ndarray:
     q = np.random.default_rng(seed).normal(size=(n, 4))
     return q / np.linalg.norm(q, axis=1, keepdims=True)
@@ -137,10 +152,23 @@ def test_px4_mode_encoding():
 
 # -- handshake and refusals -------------------------------------------------------------------------
 
+
 def test_no_peer_is_a_clean_one_line_timeout(tmp_path, capsys):
     port = free_port()
     t0 = time.monotonic()
-    rc = main(["fly", "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1", "--device", "cpu", "--tlog", str(tmp_path / "f.tlog")])
+    rc = main(
+        [
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--timeout",
+            "1",
+            "--device",
+            "cpu",
+            "--tlog",
+            str(tmp_path / "f.tlog"),
+        ]
+    )
     assert rc == 2 and time.monotonic() - t0 < 10
     err = capsys.readouterr().err.strip()
     assert "no autopilot HEARTBEAT" in err and "within 1 s" in err and "\n" not in err
@@ -161,7 +189,13 @@ def test_wrong_peer_is_named(tmp_path):
     th.start()
     try:
         with pytest.raises(LinkError, match=r"peer 7/1 is not a PX4 multicopter \(autopilot 3"):
-            run_fly(load_scene(), f"udpin:127.0.0.1:{port}", "oracle", FlyOptions(heartbeat_timeout=5.0), tlog=str(tmp_path / "f.tlog"))
+            run_fly(
+                load_scene(),
+                f"udpin:127.0.0.1:{port}",
+                "oracle",
+                FlyOptions(heartbeat_timeout=5.0),
+                tlog=str(tmp_path / "f.tlog"),
+            )
     finally:
         stop.set()
         th.join()
@@ -176,8 +210,21 @@ def test_offboard_refused_without_setpoints_then_accepted_with_them():
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and px4_mode_name(hb.custom_mode) == "POSCTL"
 
         def set_offboard():
-            gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                                 PX4_MAIN["OFFBOARD"], 0, 0, 0, 0, 0))
+            gcs.send(
+                gcs.mav.command_long_encode(
+                    1,
+                    1,
+                    mavlink.MAV_CMD_DO_SET_MODE,
+                    0,
+                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                    PX4_MAIN["OFFBOARD"],
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            )
             deadline = time.monotonic() + 3.0
             while time.monotonic() < deadline:
                 msg = gcs.recv(0.5)
@@ -223,11 +270,27 @@ def test_message_interval_and_latency_fault(fault):
 
         if fault == "interval":
             default = count("ATTITUDE_QUATERNION", 1.0)
-            gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-                                                 100_000, 0, 0, 0, 0, 0))
+            gcs.send(
+                gcs.mav.command_long_encode(
+                    1,
+                    1,
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    0,
+                    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                    100_000,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            )
             time.sleep(0.3)
             slowed = count("ATTITUDE_QUATERNION", 1.0)
-            assert 35 <= default <= 65 and 5 <= slowed <= 0.4 * default, (default, slowed)  # 50 Hz -> 10 Hz, with scheduling jitter
+            assert 35 <= default <= 65 and 5 <= slowed <= 0.4 * default, (
+                default,
+                slowed,
+            )  # 50 Hz -> 10 Hz, with scheduling jitter
         else:
             sent = time.monotonic_ns()
             gcs.send(gcs.mav.timesync_encode(0, sent))
@@ -244,18 +307,26 @@ def test_message_interval_and_latency_fault(fault):
 
 # -- flights ---------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("drop, lockstep", [(0.0, False), (0.1, False), (0.1, True)])
 def test_hover_flight_reaches_and_holds_the_goal(tmp_path, drop, lockstep):
     """Oracle MPPI through the bridge; the vehicle drops ``drop`` of the packets each way; real time,
     or lock-step (faster than real time: one vehicle step per setpoint)."""
     port = free_port()
-    proc = vehicle(port, "--duration", "12", "--drop", str(drop), "--seed", "3", *(["--speed", "lockstep"] if lockstep else []))
+    proc = vehicle(
+        port, "--duration", "12", "--drop", str(drop), "--seed", "3", *(["--speed", "lockstep"] if lockstep else [])
+    )
     tlog = tmp_path / "flight.tlog"
     lines = []
     try:
-        summary = run_fly(load_scene(), f"udpin:127.0.0.1:{port}", "oracle",
-                          FlyOptions(goal=(0.2, -0.1, 1.0), duration=6.0, heartbeat_timeout=20.0, lockstep=lockstep), tlog=str(tlog),
-                          log=lines.append)
+        summary = run_fly(
+            load_scene(),
+            f"udpin:127.0.0.1:{port}",
+            "oracle",
+            FlyOptions(goal=(0.2, -0.1, 1.0), duration=6.0, heartbeat_timeout=20.0, lockstep=lockstep),
+            tlog=str(tlog),
+            log=lines.append,
+        )
     finally:
         out = finish(proc)
     assert summary["outcome"] == "completed", out
@@ -278,9 +349,13 @@ def test_learned_phase2_model_flies_over_mavlink(tmp_path):
     port = free_port()
     proc = vehicle(port, "--duration", "20", "--speed", "lockstep")
     try:
-        summary = run_fly(load_scene(overrides=["mppi.num_samples=64"]), f"udpin:127.0.0.1:{port}",
-                          str(scenes_dir("quadrotor") / "models" / "phase2"),
-                          FlyOptions(goal=(0.0, 0.0, 0.5), duration=4.0, heartbeat_timeout=20.0, lockstep=True), tlog=str(tmp_path / "f.tlog"))
+        summary = run_fly(
+            load_scene(overrides=["mppi.num_samples=64"]),
+            f"udpin:127.0.0.1:{port}",
+            str(scenes_dir("quadrotor") / "models" / "phase2"),
+            FlyOptions(goal=(0.0, 0.0, 0.5), duration=4.0, heartbeat_timeout=20.0, lockstep=True),
+            tlog=str(tmp_path / "f.tlog"),
+        )
     finally:
         out = finish(proc)
     assert summary["outcome"] == "completed", out
@@ -313,8 +388,14 @@ def test_stale_telemetry_holds_and_says_so(tmp_path):
     proc = vehicle(port, "--duration", "8", "--stop-telemetry-after", "3")
     lines = []
     try:
-        summary = run_fly(load_scene(), f"udpin:127.0.0.1:{port}", "oracle", FlyOptions(duration=3.0, heartbeat_timeout=20.0),
-                          tlog=str(tmp_path / "f.tlog"), log=lines.append)
+        summary = run_fly(
+            load_scene(),
+            f"udpin:127.0.0.1:{port}",
+            "oracle",
+            FlyOptions(duration=3.0, heartbeat_timeout=20.0),
+            tlog=str(tmp_path / "f.tlog"),
+            log=lines.append,
+        )
     finally:
         finish(proc)
     assert summary["outcome"] == "completed" and summary["stale_events"] == 1
@@ -326,12 +407,24 @@ def test_signed_link_flies_and_a_wrong_key_is_refused(tmp_path):
     port = free_port()
     proc = vehicle(port, "--duration", "6", "--signing-key", key)
     try:
-        summary = run_fly(load_scene(), f"udpin:127.0.0.1:{port}", "oracle", FlyOptions(duration=1.0, heartbeat_timeout=20.0),
-                          tlog=str(tmp_path / "f.tlog"), key=bytes.fromhex(key))
+        summary = run_fly(
+            load_scene(),
+            f"udpin:127.0.0.1:{port}",
+            "oracle",
+            FlyOptions(duration=1.0, heartbeat_timeout=20.0),
+            tlog=str(tmp_path / "f.tlog"),
+            key=bytes.fromhex(key),
+        )
         assert summary["outcome"] == "completed"
         with pytest.raises(LinkError, match="no autopilot HEARTBEAT"):
-            run_fly(load_scene(), f"udpin:127.0.0.1:{port}", "oracle", FlyOptions(duration=1.0, heartbeat_timeout=1.5),
-                    tlog=str(tmp_path / "g.tlog"), key=bytes.fromhex("cd" * 32))
+            run_fly(
+                load_scene(),
+                f"udpin:127.0.0.1:{port}",
+                "oracle",
+                FlyOptions(duration=1.0, heartbeat_timeout=1.5),
+                tlog=str(tmp_path / "g.tlog"),
+                key=bytes.fromhex("cd" * 32),
+            )
     finally:
         finish(proc)
 
@@ -340,9 +433,28 @@ def test_ctrl_c_lands(tmp_path):
     port = free_port()
     proc = vehicle(port, "--duration", "12")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    fly = subprocess.Popen([sys.executable, "-m", "wpcanode.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}", "--duration", "30",
-                            "--timeout", "20", "--device", "cpu", "--tlog", str(tmp_path / "f.tlog")],
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    fly = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "wpcanode.cli",
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--duration",
+            "30",
+            "--timeout",
+            "20",
+            "--device",
+            "cpu",
+            "--tlog",
+            str(tmp_path / "f.tlog"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     try:
         deadline = time.monotonic() + 40
         seen = []

@@ -51,7 +51,9 @@ def test_hover_is_an_equilibrium(vehicle, device):
     # Open-loop hover is only marginally stable: float32 rounding (which differs between the CPU
     # and CUDA builds) tilts it by micro-radians. A 0.1 % error in the hover thrust would be 0.12 m.
     np.testing.assert_allclose(x[:, :6], 0.0, atol=5e-4)
-    np.testing.assert_allclose(x[:, 6:10], [[0, 0, 0, 1]] * 2, atol=1e-5)  # CUDA's FMA rounding: 2.4e-6 measured on an H100
+    np.testing.assert_allclose(
+        x[:, 6:10], [[0, 0, 0, 1]] * 2, atol=1e-5
+    )  # CUDA's FMA rounding: 2.4e-6 measured on an H100
     np.testing.assert_allclose(env.motor_speed.numpy(), hover_speed, rtol=1e-5)
 
 
@@ -69,13 +71,24 @@ def test_constant_wind_accelerates_at_f_over_m(vehicle, device):
     np.testing.assert_allclose(x[:, 0], 0.5 * a * t * t, rtol=3e-5)
     np.testing.assert_allclose(x[:, 3], a * t, rtol=3e-5)
     np.testing.assert_allclose(x[:, [1, 2, 4, 5]], 0.0, atol=1e-4)
-    np.testing.assert_allclose(x[:, 6:10], [[0, 0, 0, 1]] * 2, atol=1e-5)  # CUDA's FMA rounding: 2.4e-6 measured on an H100
+    np.testing.assert_allclose(
+        x[:, 6:10], [[0, 0, 0, 1]] * 2, atol=1e-5
+    )  # CUDA's FMA rounding: 2.4e-6 measured on an H100
 
 
 def rigid_body(env, force_body, force_world, torque_body, dt, steps):
     n = env.num_worlds
-    arrays = [wp.array(np.tile(np.asarray(v, np.float32), (n, 1)), dtype=wp.vec3, device=env.device) for v in (force_body, force_world, torque_body)]
-    wp.launch(qk.rigid_body_step_kernel, dim=n, inputs=[env.params, env.vehicle, dt, steps, *arrays], outputs=[env.x], device=env.device)
+    arrays = [
+        wp.array(np.tile(np.asarray(v, np.float32), (n, 1)), dtype=wp.vec3, device=env.device)
+        for v in (force_body, force_world, torque_body)
+    ]
+    wp.launch(
+        qk.rigid_body_step_kernel,
+        dim=n,
+        inputs=[env.params, env.vehicle, dt, steps, *arrays],
+        outputs=[env.x],
+        device=env.device,
+    )
     x = env.x.numpy()
     return x[:, :10], x[:, 10:13]
 
@@ -98,9 +111,13 @@ def test_pure_yaw_torque(vehicle, device):
 
 def quat_to_matrix(q):
     x, y, z, w = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def test_torque_free_rotation_conserves_world_angular_momentum(device):

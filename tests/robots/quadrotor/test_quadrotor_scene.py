@@ -13,20 +13,26 @@ def test_default_scene_and_vehicles():
     assert load_scene(vehicle="crazyflie").vehicle.mass == pytest.approx(0.032)
 
 
-@pytest.mark.parametrize("override, match", [
-    (["vehicle.mass=-1.0"], r"generic-1kg.toml.mass = -1.0: expected a positive number"),
-    (["vehicle.mas=1.0"], r"generic-1kg.toml.mas: unknown key; expected one of name, mass"),
-    (["simulation.substeps=0"], r"quadrotor.toml.simulation.substeps = 0: expected a positive number"),
-    (["simulation.substeps=2.5"], r"simulation.substeps: expected an integer"),
-    (["task.centre=[0, 0]"], r"task.centre: expected a list of 3 values, got 2"),
-    (["simulation.sub_steps=3"], r"simulation.sub_steps: unknown key"),
-    (["task.duration=5.01"], r"task.duration = 5.01: expected a whole number of control steps"),
-    (["vehicle.motor_spin=['cw', 'cw', 'cw', 'up']"], r"motor_spin = 'up': expected 'cw' or 'ccw'"),
-    (["vehicle.action_high=[40.0, 10.0, 10.0, 3.0]"], r"action_high\[0\] = 40.0: expected at most the motors' total 25.000 N"),
-    (["collect.thrust_ratio=[0.5, 3.0]"], r"collect.thrust_ratio / rate_max give actions"),
-    (["pid.velocity_kp=nan"], r"pid.velocity_kp: expected a list"),
-    (["nonsense"], r"--set 'nonsense': expected key=value"),
-])
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        (["vehicle.mass=-1.0"], r"generic-1kg.toml.mass = -1.0: expected a positive number"),
+        (["vehicle.mas=1.0"], r"generic-1kg.toml.mas: unknown key; expected one of name, mass"),
+        (["simulation.substeps=0"], r"quadrotor.toml.simulation.substeps = 0: expected a positive number"),
+        (["simulation.substeps=2.5"], r"simulation.substeps: expected an integer"),
+        (["task.centre=[0, 0]"], r"task.centre: expected a list of 3 values, got 2"),
+        (["simulation.sub_steps=3"], r"simulation.sub_steps: unknown key"),
+        (["task.duration=5.01"], r"task.duration = 5.01: expected a whole number of control steps"),
+        (["vehicle.motor_spin=['cw', 'cw', 'cw', 'up']"], r"motor_spin = 'up': expected 'cw' or 'ccw'"),
+        (
+            ["vehicle.action_high=[40.0, 10.0, 10.0, 3.0]"],
+            r"action_high\[0\] = 40.0: expected at most the motors' total 25.000 N",
+        ),
+        (["collect.thrust_ratio=[0.5, 3.0]"], r"collect.thrust_ratio / rate_max give actions"),
+        (["pid.velocity_kp=nan"], r"pid.velocity_kp: expected a list"),
+        (["nonsense"], r"--set 'nonsense': expected key=value"),
+    ],
+)
 def test_bad_values_name_the_field(override, match):
     with pytest.raises(ConfigError, match=match) as err:
         load_scene(overrides=override)
@@ -36,7 +42,9 @@ def test_bad_values_name_the_field(override, match):
 def test_unknown_scene_or_vehicle():
     with pytest.raises(ConfigError, match="no such quadrotor scene; expected a .toml path or one of quadrotor"):
         load_scene("quadcopter")
-    with pytest.raises(ConfigError, match="no such quadrotor vehicle; expected a .toml path or one of crazyflie, generic-1kg"):
+    with pytest.raises(
+        ConfigError, match="no such quadrotor vehicle; expected a .toml path or one of crazyflie, generic-1kg"
+    ):
         load_scene(vehicle="hexa")
 
 
@@ -70,19 +78,28 @@ def test_mppi_table_is_one_planner_config_with_task_overrides():
     assert m.for_task("circle", learned=True).cost["w_velocity"] == 0.5
     assert m.for_task("circle", learned=False).cost["w_velocity"] == 0.0 and m.for_task("goal", learned=True) is m
     over = load_scene(overrides=["mppi.tasks.goal.horizon=30", "mppi.tasks.goal.oracle.w_attitude=0.2"]).mppi
-    assert over.for_task("goal", learned=True).horizon == 30 and over.for_task("goal", learned=True).cost["w_attitude"] == 0.05
+    assert (
+        over.for_task("goal", learned=True).horizon == 30
+        and over.for_task("goal", learned=True).cost["w_attitude"] == 0.05
+    )
     assert over.for_task("goal", learned=False).cost["w_attitude"] == 0.2
 
 
-@pytest.mark.parametrize("override, match", [
-    (["mppi.tasks.hover.w_velocity=1.0"], r"mppi.tasks.hover: unknown task; expected one of goal, circle"),
-    (["mppi.tasks.circle.learned.w_speed=1.0"], r"mppi.tasks.circle.w_speed: unknown key; expected an \[mppi\] setting or one of the cost weights"),
-    (["mppi.tasks.circle.learned.horizon=0"], r"mppi.tasks.circle.horizon = 0: expected a positive number"),
-    (["mppi.thrust_sigma_ratio=-1"], r"mppi.thrust_sigma_ratio = -1: expected a positive number"),
-    (["mppi.rate_sigma=[0.7]"], r"mppi.rate_sigma = \[0.7\]: expected a list of 3 numbers"),
-    (["mppi.noise_correlation=1.0"], r"noise_correlation = 1.0: expected below 1"),
-    (["mppi.rollouts=gpu"], r"rollouts = 'gpu': expected auto, warp or torch"),
-])
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        (["mppi.tasks.hover.w_velocity=1.0"], r"mppi.tasks.hover: unknown task; expected one of goal, circle"),
+        (
+            ["mppi.tasks.circle.learned.w_speed=1.0"],
+            r"mppi.tasks.circle.w_speed: unknown key; expected an \[mppi\] setting or one of the cost weights",
+        ),
+        (["mppi.tasks.circle.learned.horizon=0"], r"mppi.tasks.circle.horizon = 0: expected a positive number"),
+        (["mppi.thrust_sigma_ratio=-1"], r"mppi.thrust_sigma_ratio = -1: expected a positive number"),
+        (["mppi.rate_sigma=[0.7]"], r"mppi.rate_sigma = \[0.7\]: expected a list of 3 numbers"),
+        (["mppi.noise_correlation=1.0"], r"noise_correlation = 1.0: expected below 1"),
+        (["mppi.rollouts=gpu"], r"rollouts = 'gpu': expected auto, warp or torch"),
+    ],
+)
 def test_bad_mppi_values_name_the_field(override, match):
     with pytest.raises(ConfigError, match=match) as err:
         load_scene(overrides=override)

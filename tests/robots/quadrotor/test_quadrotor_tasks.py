@@ -27,7 +27,7 @@ def test_circle_reference_and_its_derivatives(scene, device):
     # central differences of p, v, a give v, a, jerk
     for lo, hi in ((0, 3), (3, 6), (6, 9)):
         fd = (r[2:, lo:hi] - r[:-2, lo:hi]) / (2 * dt)
-        np.testing.assert_allclose(fd, r[1:-1, lo + 3:hi + 3], atol=2e-3 * np.abs(r[:, lo + 3:hi + 3]).max())
+        np.testing.assert_allclose(fd, r[1:-1, lo + 3 : hi + 3], atol=2e-3 * np.abs(r[:, lo + 3 : hi + 3]).max())
     goal = Task(scene, "goal", 1, device)
     goal.write_reference(wp.array([37], dtype=wp.int32, device=device))
     np.testing.assert_allclose(goal.reference.numpy()[0], [*c, *np.zeros(9)])

@@ -14,8 +14,15 @@ from wpcanode.robots.quadrotor.env import QuadrotorEnv
 from wpcanode.robots.quadrotor.winds import parse_wind
 
 # DATT WindField defaults: mean F_x (N) at points on and around the fan axis.
-FAN_CHECKS = [((-0.2, 0, 0), 2.000), ((0, 0, 0), 1.774), ((0.5, 0, 0), 1.314), ((1, 0, 0), 0.974),
-              ((0, 0.3, 0), 1.473), ((0, 0.5, 0), 0.662), ((-0.3, 0, 0), 0.0)]
+FAN_CHECKS = [
+    ((-0.2, 0, 0), 2.000),
+    ((0, 0, 0), 1.774),
+    ((0.5, 0, 0), 1.314),
+    ((1, 0, 0), 0.974),
+    ((0, 0.3, 0), 1.473),
+    ((0, 0.5, 0), 0.662),
+    ((-0.3, 0, 0), 0.0),
+]
 
 
 def fan_samples(scene, device, points, samples=20000, seed=7):

@@ -7,4 +7,14 @@ from .robot import ROBOT, QuadrotorRobot
 from .scene import QuadrotorScene, VehicleConfig, load_scene, load_vehicle
 from .tasks import Task
 
-__all__ = ["ROBOT", "QuadrotorEnv", "QuadrotorRobot", "QuadrotorScene", "Task", "VehicleConfig", "load_scene", "load_vehicle", "rest_states"]
+__all__ = [
+    "ROBOT",
+    "QuadrotorEnv",
+    "QuadrotorRobot",
+    "QuadrotorScene",
+    "Task",
+    "VehicleConfig",
+    "load_scene",
+    "load_vehicle",
+    "rest_states",
+]

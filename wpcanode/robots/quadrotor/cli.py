@@ -11,19 +11,38 @@ from ...core.config import ConfigError
 
 def _link_args(p: argparse.ArgumentParser) -> None:
     """What both ends of the MAVLink link take (wpcanode fly, wpcanode vehicle)."""
-    p.add_argument("--max-thrust", type=float, default=None, help="N at normalised thrust 1 (default: the vehicle file's motors' total; "
-                   "a real vehicle: m g / MPC_THR_HOVER)")
-    p.add_argument("--tlog", default=None, help=".tlog of everything sent and received (fly's default: fly-<time>.tlog)")
+    p.add_argument(
+        "--max-thrust",
+        type=float,
+        default=None,
+        help="N at normalised thrust 1 (default: the vehicle file's motors' total; "
+        "a real vehicle: m g / MPC_THR_HOVER)",
+    )
+    p.add_argument(
+        "--tlog", default=None, help=".tlog of everything sent and received (fly's default: fly-<time>.tlog)"
+    )
     p.add_argument("--signing-key", default=None, help="64 hex digits: MAVLink 2 signing (unsigned packets refused)")
-    p.add_argument("--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out")
+    p.add_argument(
+        "--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out"
+    )
 
 
 def add_commands(subparsers, scene_args) -> dict:
     """Add fly and vehicle to the CLI's subparsers; ``scene_args(parser)`` adds the generic scene options."""
-    p = subparsers.add_parser("fly", help="fly the planner against a PX4-style autopilot in OFFBOARD over MAVLink 2 (docs/mavlink.md)")
+    p = subparsers.add_parser(
+        "fly", help="fly the planner against a PX4-style autopilot in OFFBOARD over MAVLink 2 (docs/mavlink.md)"
+    )
     scene_args(p)
-    p.add_argument("--connect", default="udpin:0.0.0.0:14540", help="pymavlink address (default udpin:0.0.0.0:14540, PX4's offboard port)")
-    p.add_argument("--model", default="oracle", help="a Phase 2 checkpoint directory, or 'oracle' (plans through the nominal simulator)")
+    p.add_argument(
+        "--connect",
+        default="udpin:0.0.0.0:14540",
+        help="pymavlink address (default udpin:0.0.0.0:14540, PX4's offboard port)",
+    )
+    p.add_argument(
+        "--model",
+        default="oracle",
+        help="a Phase 2 checkpoint directory, or 'oracle' (plans through the nominal simulator)",
+    )
     p.add_argument("--task", default="hover", help="hover | circle (about --goal)")
     p.add_argument("--goal", default="0,0,1", help="x,y,z in m, world ENU (default 0,0,1)")
     p.add_argument("--duration", type=float, default=10.0, help="s of planned flight before --on-exit")
@@ -32,20 +51,35 @@ def add_commands(subparsers, scene_args) -> dict:
     _link_args(p)
     p.add_argument("--stale-after", type=float, default=0.25, help="s without telemetry before holding")
     p.add_argument("--timeout", type=float, default=5.0, help="s to find the autopilot / longest heartbeat gap")
-    p.add_argument("--lockstep", action="store_true", help="for a lock-step vehicle: one setpoint per attitude message, no repeating stream")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="for a lock-step vehicle: one setpoint per attitude message, no repeating stream",
+    )
     p.add_argument("--json", default=None, help="flight summary JSON")
 
-    p = subparsers.add_parser("vehicle", help="a PX4-like simulated quadrotor on MAVLink 2 around the Warp world, for 'wpcanode fly'")
+    p = subparsers.add_parser(
+        "vehicle", help="a PX4-like simulated quadrotor on MAVLink 2 around the Warp world, for 'wpcanode fly'"
+    )
     scene_args(p)
-    p.add_argument("--connect", default="udpout:127.0.0.1:14540", help="pymavlink address (default udpout:127.0.0.1:14540)")
+    p.add_argument(
+        "--connect", default="udpout:127.0.0.1:14540", help="pymavlink address (default udpout:127.0.0.1:14540)"
+    )
     p.add_argument("--wind", default="none", help="none | constant:F | sinusoid | fan | ... (as eval)")
-    p.add_argument("--speed", default="1", help="sim seconds per wall second (1: real time), or lockstep (a step per setpoint)")
+    p.add_argument(
+        "--speed", default="1", help="sim seconds per wall second (1: real time), or lockstep (a step per setpoint)"
+    )
     p.add_argument("--start", default="0,0,0", help="x,y,z start in m, world ENU")
     p.add_argument("--duration", type=float, default=None, help="sim s before stopping (default: until Ctrl-C)")
     p.add_argument("--offboard-loss-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s")
     _link_args(p)
     p.add_argument("--latency", type=float, default=0.0, help="fault injection: s added to every outgoing packet")
-    p.add_argument("--stop-telemetry-after", type=float, default=None, help="fault injection: sim s after which only HEARTBEAT is sent")
+    p.add_argument(
+        "--stop-telemetry-after",
+        type=float,
+        default=None,
+        help="fault injection: sim s after which only HEARTBEAT is sent",
+    )
     p.add_argument("--seed", type=int, default=0, help="fault injection seed")
     return {"fly": cmd_fly, "vehicle": cmd_vehicle}
 
@@ -85,17 +119,38 @@ def cmd_fly(args) -> int:
     from .px4.bridge import FlyOptions, run_fly
     from .px4.mavlink import Faults, signing_key
 
-    options = FlyOptions(task=args.task, goal=_xyz(args.goal, "--goal"), duration=args.duration, rate=args.rate, stale_after=args.stale_after,
-                         heartbeat_timeout=args.timeout, on_exit=args.on_exit, max_thrust=args.max_thrust, lockstep=args.lockstep)
+    options = FlyOptions(
+        task=args.task,
+        goal=_xyz(args.goal, "--goal"),
+        duration=args.duration,
+        rate=args.rate,
+        stale_after=args.stale_after,
+        heartbeat_timeout=args.timeout,
+        on_exit=args.on_exit,
+        max_thrust=args.max_thrust,
+        lockstep=args.lockstep,
+    )
     tlog = args.tlog or time.strftime("fly-%Y%m%d-%H%M%S.tlog")
     _interrupt_on_signals()
-    summary = run_fly(_scene(args), args.connect, args.model, options, tlog=tlog, key=signing_key(args.signing_key),
-                      device=args.device or "cpu", faults=Faults(drop=args.drop))
+    summary = run_fly(
+        _scene(args),
+        args.connect,
+        args.model,
+        options,
+        tlog=tlog,
+        key=signing_key(args.signing_key),
+        device=args.device or "cpu",
+        faults=Faults(drop=args.drop),
+    )
     if args.json:
         write_json(args.json, summary)
     if summary["outcome"] == "completed":
-        print(f"fly: {options.task} at {list(options.goal)}: RMSE over the final {options.final_window:g} s = {summary['rmse_final_m']:.4f} m, "
-              f"planner {summary['plan_ms_mean']:.1f} ms/step, {summary['stale_events']} stale-telemetry events; tlog {tlog}")
+        print(
+            f"fly: {options.task} at {list(options.goal)}: RMSE over the final {options.final_window:g} s = "
+            f"{summary['rmse_final_m']:.4f} m, "
+            f"planner {summary['plan_ms_mean']:.1f} ms/step, {summary['stale_events']} stale-telemetry events; tlog "
+            f"{tlog}"
+        )
         return 0
     print(f"fly: {summary['outcome']}: {summary.get('reason', '')}; tlog {tlog}", file=sys.stderr)
     return 3
@@ -110,9 +165,24 @@ def cmd_vehicle(args) -> int:
         speed = 1.0 if lockstep else float(args.speed)
     except ValueError:
         raise ConfigError(f"--speed {args.speed!r}: expected a positive factor (1 = real time) or lockstep") from None
-    options = VehicleOptions(wind=args.wind, speed=speed, lockstep=lockstep, offboard_loss_timeout=args.offboard_loss_timeout, start=_xyz(args.start, "--start"),
-                             duration=args.duration, stop_telemetry_after=args.stop_telemetry_after, max_thrust=args.max_thrust)
+    options = VehicleOptions(
+        wind=args.wind,
+        speed=speed,
+        lockstep=lockstep,
+        offboard_loss_timeout=args.offboard_loss_timeout,
+        start=_xyz(args.start, "--start"),
+        duration=args.duration,
+        stop_telemetry_after=args.stop_telemetry_after,
+        max_thrust=args.max_thrust,
+    )
     _interrupt_on_signals()
-    run_vehicle(_scene(args), args.connect, options, Faults(drop=args.drop, latency=args.latency, seed=args.seed),
-                key=signing_key(args.signing_key), tlog=args.tlog, device=args.device or "cpu")
+    run_vehicle(
+        _scene(args),
+        args.connect,
+        options,
+        Faults(drop=args.drop, latency=args.latency, seed=args.seed),
+        key=signing_key(args.signing_key),
+        tlog=args.tlog,
+        device=args.device or "cpu",
+    )
     return 0

@@ -18,11 +18,23 @@ def run_demo(robot, args) -> int:
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
     out = Path(args.out)
     results = []
-    for label, controller, model in (("phase2", "mppi", models / "phase2"), ("phase1", "mppi", models / "phase1"), ("pid", "pid", None)):
+    for label, controller, model in (
+        ("phase2", "mppi", models / "phase2"),
+        ("phase1", "mppi", models / "phase1"),
+        ("pid", "pid", None),
+    ):
         for task in ("goal", "circle"):
             for wind in ("sinusoid", "fan"):
-                result, rollout = evaluate(scene, task, wind, controller, seeds=args.seeds, device=args.device, record=True,
-                                           model=str(model) if model else None)
+                result, rollout = evaluate(
+                    scene,
+                    task,
+                    wind,
+                    controller,
+                    seeds=args.seeds,
+                    device=args.device,
+                    record=True,
+                    model=str(model) if model else None,
+                )
                 result["label"] = label
                 results.append(result)
                 stem = f"{label}-{task}-{wind}"
@@ -30,11 +42,20 @@ def run_demo(robot, args) -> int:
                 plot_rollout(out / f"{stem}.png", rollout, result, robot, scene)
                 if label == "phase2" and task == "circle" and wind == "sinusoid":
                     robot.write_usd(out / f"{stem}.usda", rollout, scene)
-                    write_animation(out / f"{stem}.gif", rollout, robot, scene, wind, title=f"Phase 2, circle, wind {wind}")
-    print(f"wpcanode demo: context-aware NODE ({models}) in MPPI (K = {args.samples}, H = {scene.mppi.horizon}), Phase 2 (adaptive "
-          f"module) and Phase 1 (privileged wind), against the cascaded PID; vehicle {scene.vehicle.name}, {results[0]['episodes']} "
-          f"episodes per condition ({scene.task.duration:g} s), device {results[0]['device']}")
+                    write_animation(
+                        out / f"{stem}.gif", rollout, robot, scene, wind, title=f"Phase 2, circle, wind {wind}"
+                    )
+    print(
+        f"wpcanode demo: context-aware NODE ({models}) in MPPI (K = {args.samples}, H = {scene.mppi.horizon}), Phase "
+        "2 (adaptive "
+        f"module) and Phase 1 (privileged wind), against the cascaded PID; vehicle {scene.vehicle.name}, "
+        f"{results[0]['episodes']} "
+        f"episodes per condition ({scene.task.duration:g} s), device {results[0]['device']}"
+    )
     print_table(results, [("RMSE final 1 s (m)", "rmse"), ("RMSE episode (m)", "rmse_whole")], robot.context_flag)
     write_json(out / "summary.json", {"models": str(models), "num_samples": args.samples, "results": results})
-    print(f"wrote {out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, phase2-circle-sinusoid.usda and .gif")
+    print(
+        f"wrote {out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, phase2-circle-sinusoid.usda "
+        "and .gif"
+    )
     return 0

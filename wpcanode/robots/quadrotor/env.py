@@ -26,7 +26,12 @@ STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "rate
 ACTION_NAMES = ("thrust", "wx", "wy", "wz")
 PRIVILEGED_NAMES = ("wind_fx", "wind_fy", "wind_fz")
 ACTION_UNITS = ("N", "rad/s", "rad/s", "rad/s")
-LAYOUT = Layout(STATE_NAMES, ACTION_NAMES, PRIVILEGED_NAMES, (("position", 0, 3), ("velocity", 3, 6), ("quaternion", 6, 10), ("body_rate", 10, 13)))
+LAYOUT = Layout(
+    STATE_NAMES,
+    ACTION_NAMES,
+    PRIVILEGED_NAMES,
+    (("position", 0, 3), ("velocity", 3, 6), ("quaternion", 6, 10), ("body_rate", 10, 13)),
+)
 
 
 def vehicle_params(v: VehicleConfig) -> qk.QuadrotorParams:
@@ -164,10 +169,27 @@ class QuadrotorEnv:
         wp.launch(
             qk.quadrotor_reset,
             dim=self.num_worlds,
-            inputs=[self.params, self.vehicle, self.wind_kind, self.dt, self.initial_ranges, use_initial, self._mask, self._reset_seed, self._initial_state],
+            inputs=[
+                self.params,
+                self.vehicle,
+                self.wind_kind,
+                self.dt,
+                self.initial_ranges,
+                use_initial,
+                self._mask,
+                self._reset_seed,
+                self._initial_state,
+            ],
             outputs=[
-                self.wind_param, self.seed, self.x, self.motor_speed, self.rate_integral,
-                self.last_command, self.privileged, self.step_count, self.status,
+                self.wind_param,
+                self.seed,
+                self.x,
+                self.motor_speed,
+                self.rate_integral,
+                self.last_command,
+                self.privileged,
+                self.step_count,
+                self.status,
             ],
             device=self.device,
         )
@@ -192,8 +214,27 @@ class QuadrotorEnv:
         wp.launch(
             qk.quadrotor_step,
             dim=self.num_worlds,
-            inputs=[self.params, self.vehicle, self.wind_kind, self.wind_param, self.seed, self.dt, self.substeps, self.max_steps, self.scene.simulation.position_limit, command],
-            outputs=[self.x, self.motor_speed, self.rate_integral, self.last_command, self.privileged, self.step_count, self.status],
+            inputs=[
+                self.params,
+                self.vehicle,
+                self.wind_kind,
+                self.wind_param,
+                self.seed,
+                self.dt,
+                self.substeps,
+                self.max_steps,
+                self.scene.simulation.position_limit,
+                command,
+            ],
+            outputs=[
+                self.x,
+                self.motor_speed,
+                self.rate_integral,
+                self.last_command,
+                self.privileged,
+                self.step_count,
+                self.status,
+            ],
             device=self.device,
         )
 
@@ -227,7 +268,8 @@ class QuadrotorEnv:
         if len(bad):
             r, c = bad[0]
             raise ConfigError(
-                f"actions[{r}, {c}] = {a[r, c]:g}: expected {ACTION_NAMES[c]} in [{low[r, c]:g}, {high[r, c]:g}] {ACTION_UNITS[c]}"
+                f"actions[{r}, {c}] = {a[r, c]:g}: expected {ACTION_NAMES[c]} in [{low[r, c]:g}, {high[r, c]:g}] "
+                f"{ACTION_UNITS[c]}"
             )
         return a
 
@@ -243,7 +285,9 @@ class QuadrotorEnv:
     def hover_command(self) -> np.ndarray:
         """(E, 4) hover commands [m g, 0, 0, 0]."""
         thrust = np.array([v.hover_thrust for v in self.vehicles])[self._vehicle_index]
-        return np.stack([thrust, np.zeros_like(thrust), np.zeros_like(thrust), np.zeros_like(thrust)], axis=1).astype(np.float32)
+        return np.stack([thrust, np.zeros_like(thrust), np.zeros_like(thrust), np.zeros_like(thrust)], axis=1).astype(
+            np.float32
+        )
 
     def done(self) -> np.ndarray:
         """(E,) bool: terminated worlds (host copy; syncs)."""

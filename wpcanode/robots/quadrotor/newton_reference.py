@@ -21,7 +21,10 @@ from .env import QuadrotorEnv
 class NewtonQuadrotor:
     def __init__(self, env: QuadrotorEnv, substeps: int = 1):
         if env.substeps != 1:
-            raise ConfigError(f"simulation.substeps = {env.substeps}: the Newton lockstep expects 1 (one physics step per control step)")
+            raise ConfigError(
+                f"simulation.substeps = {env.substeps}: the Newton lockstep expects 1 (one physics step per control "
+                "step)"
+            )
         self.env = env
         self.substeps = substeps
         gravities = {v.gravity for v in env.vehicles}
@@ -31,15 +34,23 @@ class NewtonQuadrotor:
         index = env._vehicle_index
         for i in range(env.num_worlds):
             v = env.vehicles[index[i]]
-            builder.add_body(mass=v.mass, inertia=wp.mat33(np.diag(v.inertia)), label=f"quadrotor_{i}", lock_inertia=True)
+            builder.add_body(
+                mass=v.mass, inertia=wp.mat33(np.diag(v.inertia)), label=f"quadrotor_{i}", lock_inertia=True
+            )
         dev = env.device
         self.model = builder.finalize(device=dev)
         self.solver = newton.solvers.SolverSemiImplicit(self.model, angular_damping=0.0)
         self.state_in = self.model.state()
         self.state_out = self.model.state()
         self.control = self.model.control()
-        self.motor_position = wp.array(np.stack([v.motor_positions() for v in env.vehicles]).astype(np.float32), dtype=wp.vec3, device=dev)
-        self.motor_drag = wp.array(np.stack([v.yaw_signs() * v.torque_to_thrust for v in env.vehicles]).astype(np.float32), dtype=float, device=dev)
+        self.motor_position = wp.array(
+            np.stack([v.motor_positions() for v in env.vehicles]).astype(np.float32), dtype=wp.vec3, device=dev
+        )
+        self.motor_drag = wp.array(
+            np.stack([v.yaw_signs() * v.torque_to_thrust for v in env.vehicles]).astype(np.float32),
+            dtype=float,
+            device=dev,
+        )
         self.thrust_coefficient = wp.array([v.thrust_coefficient for v in env.vehicles], dtype=float, device=dev)
 
     def sync_from_env(self) -> None:
@@ -58,7 +69,15 @@ class NewtonQuadrotor:
             wp.launch(
                 nk.motor_body_wrench,
                 dim=self.env.num_worlds,
-                inputs=[self.motor_position, self.motor_drag, self.thrust_coefficient, self.env.vehicle, self.env.motor_speed, wind_force, self.state_in.body_q],
+                inputs=[
+                    self.motor_position,
+                    self.motor_drag,
+                    self.thrust_coefficient,
+                    self.env.vehicle,
+                    self.env.motor_speed,
+                    wind_force,
+                    self.state_in.body_q,
+                ],
                 outputs=[self.state_in.body_f],
                 device=self.env.device,
             )

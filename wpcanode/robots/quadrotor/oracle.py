@@ -19,7 +19,24 @@ class OracleDynamics:
 
     def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array) -> None:
         env, (e, k) = self.env, planner.cost.shape
-        wp.launch(oracle.oracle_rollout, dim=e * k, device=self.device,
-                  inputs=[env.params, env.vehicle, env.dt, env.substeps, *planner.planner_inputs(), env.x, env.motor_speed,
-                          env.rate_integral, env.privileged, planner.nominal, planner.last_action, planner.noise, reference],
-                  outputs=[planner.cost.reshape((e * k,))])
+        wp.launch(
+            oracle.oracle_rollout,
+            dim=e * k,
+            device=self.device,
+            inputs=[
+                env.params,
+                env.vehicle,
+                env.dt,
+                env.substeps,
+                *planner.planner_inputs(),
+                env.x,
+                env.motor_speed,
+                env.rate_integral,
+                env.privileged,
+                planner.nominal,
+                planner.last_action,
+                planner.noise,
+                reference,
+            ],
+            outputs=[planner.cost.reshape((e * k,))],
+        )

@@ -45,7 +45,9 @@ class QuadrotorRobot(Robot):
         return load_scene(name_or_path or self.default_scene, vehicle, list(overrides))
 
     def make_env(self, scene, num_worlds, context=None, device=None, max_steps=None, world_offset=0) -> QuadrotorEnv:
-        return QuadrotorEnv(scene, num_worlds, wind=context or "none", device=device, max_steps=max_steps, world_offset=world_offset)
+        return QuadrotorEnv(
+            scene, num_worlds, wind=context or "none", device=device, max_steps=max_steps, world_offset=world_offset
+        )
 
     def make_task(self, scene, name, num_worlds, device):
         from .tasks import Task
@@ -61,11 +63,14 @@ class QuadrotorRobot(Robot):
     def stage_cost(self, layout: Layout) -> StageCost:
         blocks = [layout.block(k) for k in ("position", "velocity", "quaternion")]
         if None in blocks:
-            raise ConfigError(f"state {list(layout.state)}: the quadrotor's MPPI cost needs the position, velocity and quaternion blocks")
+            raise ConfigError(
+                f"state {list(layout.state)}: the quadrotor's MPPI cost needs the position, velocity and quaternion "
+                "blocks"
+            )
         (p, _), (v, _), (q, _) = blocks
 
         def cost_torch(x, ref, config, obstacles=None):
-            return pose_cost_torch(x[:, p:p + 3], x[:, v:v + 3], x[:, q:q + 4], ref, config, obstacles)
+            return pose_cost_torch(x[:, p : p + 3], x[:, v : v + 3], x[:, q : q + 4], ref, config, obstacles)
 
         return StageCost(make_state_cost(p, v, q), cost_torch, COST_TERMS, REFERENCE_WIDTH)
 
@@ -106,8 +111,12 @@ class QuadrotorRobot(Robot):
         sim = TorchQuadrotor(v, scene.simulation.dt, scene.simulation.substeps, device=device)
         x = torch.zeros(num_worlds, 10, device=device)
         x[:, 9] = 1.0
-        state = [x, torch.zeros(num_worlds, 3, device=device), torch.full((num_worlds, 4), v.motor_speed(v.hover_thrust), device=device),
-                 torch.zeros(num_worlds, 3, device=device)]
+        state = [
+            x,
+            torch.zeros(num_worlds, 3, device=device),
+            torch.full((num_worlds, 4), v.motor_speed(v.hover_thrust), device=device),
+            torch.zeros(num_worlds, 3, device=device),
+        ]
         cmd = torch.zeros(num_worlds, 4, device=device)
         cmd[:, 0] = v.hover_thrust
         wind = torch.zeros(num_worlds, 3, device=device)

@@ -43,17 +43,23 @@ class VehicleConfig:
 
     def __post_init__(self):
         if self.motor_speed_min >= self.motor_speed_max:
-            raise ValueError(f"motor_speed_min = {self.motor_speed_min}: expected below motor_speed_max ({self.motor_speed_max})")
+            raise ValueError(
+                f"motor_speed_min = {self.motor_speed_min}: expected below motor_speed_max ({self.motor_speed_max})"
+            )
         for spin in self.motor_spin:
             if spin not in ("cw", "ccw"):
                 raise ValueError(f"motor_spin = {spin!r}: expected 'cw' or 'ccw'")
         for k in range(4):
             if self.action_low[k] >= self.action_high[k]:
-                raise ValueError(f"action_low[{k}] = {self.action_low[k]}: expected below action_high[{k}] ({self.action_high[k]})")
+                raise ValueError(
+                    f"action_low[{k}] = {self.action_low[k]}: expected below action_high[{k}] ({self.action_high[k]})"
+                )
         if self.action_low[0] < 0:
             raise ValueError(f"action_low[0] = {self.action_low[0]}: expected a thrust >= 0 N")
         if self.action_high[0] > self.max_thrust:
-            raise ValueError(f"action_high[0] = {self.action_high[0]}: expected at most the motors' total {self.max_thrust:.3f} N")
+            raise ValueError(
+                f"action_high[0] = {self.action_high[0]}: expected at most the motors' total {self.max_thrust:.3f} N"
+            )
         if np.linalg.matrix_rank(self.actuation_matrix()) < 4:
             raise ValueError("motor_angles_deg: the motor layout cannot produce independent thrust and torques")
 
@@ -205,7 +211,9 @@ def load_vehicle(name_or_path: str, overrides: list[str] | None = None) -> Vehic
     return from_dict(VehicleConfig, apply_overrides(load_toml(path), overrides or []), path.name)
 
 
-def load_scene(name_or_path: str = "quadrotor", vehicle: str | None = None, overrides: list[str] | None = None) -> QuadrotorScene:
+def load_scene(
+    name_or_path: str = "quadrotor", vehicle: str | None = None, overrides: list[str] | None = None
+) -> QuadrotorScene:
     """Load a scene file; ``vehicle`` replaces its vehicle (a name in scenes/quadrotor/vehicles or a
     path); ``overrides`` are ``section.key=value`` strings (``vehicle.mass=1.2`` reaches the vehicle file)."""
     path = resolve_file("quadrotor", name_or_path)
@@ -216,8 +224,12 @@ def load_scene(name_or_path: str = "quadrotor", vehicle: str | None = None, over
     if not isinstance(vehicle_ref, str):
         raise ConfigError(f"{path.name}.vehicle: expected the name of a file in scenes/quadrotor/vehicles")
     vehicle_cfg = load_vehicle(vehicle_ref, vehicle_overrides)
-    data = {**data, "vehicle": dataclasses.asdict(vehicle_cfg), "source": str(path),
-            "mppi": _mppi(data.get("mppi"), vehicle_cfg, f"{path.name}.mppi")}
+    data = {
+        **data,
+        "vehicle": dataclasses.asdict(vehicle_cfg),
+        "source": str(path),
+        "mppi": _mppi(data.get("mppi"), vehicle_cfg, f"{path.name}.mppi"),
+    }
     scene = from_dict(QuadrotorScene, data, path.name)
     _check_scene(scene, path.name)
     return scene
@@ -231,7 +243,10 @@ def _mppi(table, vehicle: VehicleConfig, where: str) -> MPPIConfig:
     table = dict(table)
     for key in ("thrust_sigma_ratio", "rate_sigma"):
         if key not in table:
-            raise ConfigError(f"{where}.{key}: missing; expected {'a positive number' if key == 'thrust_sigma_ratio' else 'a list of 3 numbers'}")
+            raise ConfigError(
+                f"{where}.{key}: missing; expected "
+                f"{'a positive number' if key == 'thrust_sigma_ratio' else 'a list of 3 numbers'}"
+            )
     ratio, rates = table.pop("thrust_sigma_ratio"), table.pop("rate_sigma")
     if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not ratio > 0:
         raise ConfigError(f"{where}.thrust_sigma_ratio = {ratio!r}: expected a positive number")
@@ -243,7 +258,10 @@ def _mppi(table, vehicle: VehicleConfig, where: str) -> MPPIConfig:
 def _check_scene(scene: QuadrotorScene, where: str) -> None:
     steps = scene.task.duration / scene.simulation.dt
     if abs(steps - round(steps)) > 1e-6:
-        raise ConfigError(f"{where}: task.duration = {scene.task.duration}: expected a whole number of control steps of {scene.simulation.dt} s")
+        raise ConfigError(
+            f"{where}: task.duration = {scene.task.duration}: expected a whole number of control steps of "
+            f"{scene.simulation.dt} s"
+        )
     lo, hi = scene.collect_action_bounds()
     v = scene.vehicle
     if not (np.all(lo >= np.array(v.action_low)) and np.all(hi <= np.array(v.action_high)) and np.all(lo < hi)):

@@ -54,7 +54,10 @@ class Task:
     def _param_rows(self, centre) -> np.ndarray:
         """(E, 6) task parameters [centre, circle radius, period, phase]; centre (3,) or (E, 3)."""
         t = self.scene.task
-        rows = np.tile(np.array([0.0, 0.0, 0.0, t.circle_radius, t.circle_period, t.circle_phase], np.float32), (self.num_worlds, 1))
+        rows = np.tile(
+            np.array([0.0, 0.0, 0.0, t.circle_radius, t.circle_period, t.circle_phase], np.float32),
+            (self.num_worlds, 1),
+        )
         rows[:, :3] = centre
         return rows
 
@@ -64,19 +67,33 @@ class Task:
 
     def write_reference(self, step_count: wp.array) -> None:
         """reference (E, 12) = [p, v, a, jerk] at each world's current time."""
-        wp.launch(tk.write_reference, dim=self.num_worlds, inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
-                  outputs=[self.reference], device=self.device)
+        wp.launch(
+            tk.write_reference,
+            dim=self.num_worlds,
+            inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
+            outputs=[self.reference],
+            device=self.device,
+        )
 
     def write_horizon_reference(self, step_count: wp.array, out: wp.array) -> None:
         """out (E, H, 10) = [p, v, q] of the reference at the next H steps (the planner's)."""
-        wp.launch(tk.write_horizon_reference, dim=out.shape[:2], inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
-                  outputs=[out], device=self.device)
+        wp.launch(
+            tk.write_horizon_reference,
+            dim=out.shape[:2],
+            inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
+            outputs=[out],
+            device=self.device,
+        )
 
     def accumulate(self, env) -> None:
         """After every control step: the squared position error of every live world."""
-        wp.launch(tk.accumulate_tracking_error, dim=self.num_worlds,
-                  inputs=[self.kind, self.param, self.scene.simulation.dt, self.final_window_start, env.x, env.step_count],
-                  outputs=[self.error_sums], device=self.device)
+        wp.launch(
+            tk.accumulate_tracking_error,
+            dim=self.num_worlds,
+            inputs=[self.kind, self.param, self.scene.simulation.dt, self.final_window_start, env.x, env.step_count],
+            outputs=[self.error_sums],
+            device=self.device,
+        )
 
     def rmse(self) -> tuple[np.ndarray, np.ndarray]:
         """(final-window RMSE, whole-episode RMSE) per world in m (host copy)."""
@@ -94,4 +111,8 @@ class Task:
 
     def describe(self) -> dict:
         t = self.scene.task
-        return {"duration_s": t.duration, "final_window_s": t.final_window, "starts_m": vertex_starts(self.scene).tolist()}
+        return {
+            "duration_s": t.duration,
+            "final_window_s": t.final_window,
+            "starts_m": vertex_starts(self.scene).tolist(),
+        }

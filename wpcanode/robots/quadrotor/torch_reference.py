@@ -18,13 +18,23 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     ax, ay, az, aw = a.unbind(-1)
     bx, by, bz, bw = b.unbind(-1)
     return torch.stack(
-        [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-         aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], dim=-1)
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        dim=-1,
+    )
 
 
 def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     u, s = q[..., :3], q[..., 3:]
-    return 2.0 * (u * v).sum(-1, keepdim=True) * u + (s * s - (u * u).sum(-1, keepdim=True)) * v + 2.0 * s * torch.cross(u, v, dim=-1)
+    return (
+        2.0 * (u * v).sum(-1, keepdim=True) * u
+        + (s * s - (u * u).sum(-1, keepdim=True)) * v
+        + 2.0 * s * torch.cross(u, v, dim=-1)
+    )
 
 
 class TorchQuadrotor:
@@ -60,7 +70,11 @@ class TorchQuadrotor:
         for _ in range(self.substeps):
             # PI body-rate controller with conditional integration and a clamp (anti-windup).
             err = cmd[:, 1:] - w
-            integral = torch.where(saturated, integral, torch.minimum(torch.maximum(integral + err * h, -self.integral_limit), self.integral_limit))
+            integral = torch.where(
+                saturated,
+                integral,
+                torch.minimum(torch.maximum(integral + err * h, -self.integral_limit), self.integral_limit),
+            )
             torque_cmd = J * (self.kp * err + self.ki * integral) + torch.cross(w, J * w, dim=-1)
             # Mixer and saturation.
             f = torch.cat([cmd[:, :1], torque_cmd], dim=1) @ self.mixer.T

@@ -32,7 +32,9 @@ def _floats(text: str, spec: str, n: tuple[int, ...]) -> list[float]:
     except ValueError:
         values = []
     if len(values) not in n or not all(math.isfinite(v) for v in values):
-        raise ConfigError(f"--wind {spec!r}: expected {' or '.join(f'{k} number(s)' for k in n)} after ':'; forms: {SPEC_FORMS}")
+        raise ConfigError(
+            f"--wind {spec!r}: expected {' or '.join(f'{k} number(s)' for k in n)} after ':'; forms: {SPEC_FORMS}"
+        )
     return values
 
 
@@ -56,10 +58,16 @@ def parse_wind(spec: str, winds: WindsConfig) -> WindSpec:
         return WindSpec(spec, int(wk.WIND_CONSTANT), _row([]))
     if name == "train" and not arg:
         t = winds.train
-        return WindSpec(spec, int(wk.WIND_UNIFORM_CONSTANT), _row([t.low, t.high, *_unit(t.direction, "winds.train.direction")]))
+        return WindSpec(
+            spec, int(wk.WIND_UNIFORM_CONSTANT), _row([t.low, t.high, *_unit(t.direction, "winds.train.direction")])
+        )
     if name == "constant" and arg:
         values = _floats(arg, spec, (1, 3))
-        force = values if len(values) == 3 else [values[0] * c for c in _unit(winds.train.direction, "winds.train.direction")]
+        force = (
+            values
+            if len(values) == 3
+            else [values[0] * c for c in _unit(winds.train.direction, "winds.train.direction")]
+        )
         return WindSpec(spec, int(wk.WIND_CONSTANT), _row(force))
     if name == "alpha" and arg:
         (alpha,) = _floats(arg, spec, (1,))
@@ -67,7 +75,11 @@ def parse_wind(spec: str, winds: WindsConfig) -> WindSpec:
     if name == "sinusoid" and not arg:
         s = winds.sinusoid
         return WindSpec(
-            spec, int(wk.WIND_SINUSOID), _row([s.mean, s.amplitude, s.period, s.hold_steps, s.phase, *_unit(s.direction, "winds.sinusoid.direction")])
+            spec,
+            int(wk.WIND_SINUSOID),
+            _row(
+                [s.mean, s.amplitude, s.period, s.hold_steps, s.phase, *_unit(s.direction, "winds.sinusoid.direction")]
+            ),
         )
     if name == "fan" and not arg:
         f = winds.fan

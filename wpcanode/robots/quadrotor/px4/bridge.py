@@ -94,7 +94,15 @@ class Telemetry:
 
 
 class Bridge:
-    def __init__(self, scene: QuadrotorScene, link: Link, model: str, options: FlyOptions | None = None, device: str = "cpu", log=print):
+    def __init__(
+        self,
+        scene: QuadrotorScene,
+        link: Link,
+        model: str,
+        options: FlyOptions | None = None,
+        device: str = "cpu",
+        log=print,
+    ):
         options = options or FlyOptions()
         self.scene, self.link, self.options, self.log = scene, link, options, log
         self.telemetry = Telemetry()
@@ -115,7 +123,9 @@ class Bridge:
         from ....planning.controllers import LearnedMPPI, OracleMPPI
 
         o = self.options
-        scene = dataclasses.replace(self.scene, task=dataclasses.replace(self.scene.task, centre=tuple(float(g) for g in o.goal)))
+        scene = dataclasses.replace(
+            self.scene, task=dataclasses.replace(self.scene.task, centre=tuple(float(g) for g in o.goal))
+        )
         self.env = QuadrotorEnv(scene, 1, wind="none", device=device, max_steps=2**30)
         self.env.reset(0, initial_state=rest_states(1))
         self.task = Task(scene, "goal" if o.task == "hover" else "circle", 1, self.env.device)
@@ -124,8 +134,10 @@ class Bridge:
         else:
             self.controller = LearnedMPPI(self.env, self.task, model)
             if self.controller.phase != 2:
-                raise ConfigError(f"--model {model}: a Phase 1 checkpoint plans with privileged wind information that a vehicle "
-                                  "does not report; expected a Phase 2 checkpoint or 'oracle'")
+                raise ConfigError(
+                    f"--model {model}: a Phase 1 checkpoint plans with privileged wind information that a vehicle "
+                    "does not report; expected a Phase 2 checkpoint or 'oracle'"
+                )
         self.controller.reset()
 
     def plan(self, step: int) -> np.ndarray:
@@ -135,7 +147,9 @@ class Bridge:
             x = np.concatenate([t.position, t.velocity, t.attitude, t.body_rate]).astype(np.float32)
         env = self.env
         env.x.assign(x[None])
-        env.motor_speed.assign(np.full((1, 4), self.scene.vehicle.motor_speed(self._setpoint[0]), np.float32))  # from the last command
+        env.motor_speed.assign(
+            np.full((1, 4), self.scene.vehicle.motor_speed(self._setpoint[0]), np.float32)
+        )  # from the last command
         env.step_count.assign(np.array([step], np.int32))
         return self.controller().numpy()[0].astype(np.float64)
 
@@ -153,16 +167,22 @@ class Bridge:
             left = deadline - time.monotonic()
             msg = self.link.recv(left) if left > 0 else None
             if msg is None:
-                raise LinkError(f"no autopilot HEARTBEAT on {self.link.url} within {self.options.heartbeat_timeout:g} s: "
-                                "is the vehicle sending to this address and port?")
+                raise LinkError(
+                    f"no autopilot HEARTBEAT on {self.link.url} within {self.options.heartbeat_timeout:g} s: "
+                    "is the vehicle sending to this address and port?"
+                )
             if msg.get_type() != "HEARTBEAT" or msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
                 continue
             src = (msg.get_srcSystem(), msg.get_srcComponent())
             if msg.autopilot != mavlink.MAV_AUTOPILOT_PX4 or msg.type not in MULTICOPTER_TYPES:
-                raise LinkError(f"peer {src[0]}/{src[1]} is not a PX4 multicopter (autopilot {msg.autopilot}, type {msg.type}): "
-                                "expected MAV_AUTOPILOT_PX4 (12) and a multirotor type")
+                raise LinkError(
+                    f"peer {src[0]}/{src[1]} is not a PX4 multicopter (autopilot {msg.autopilot}, type {msg.type}): "
+                    "expected MAV_AUTOPILOT_PX4 (12) and a multirotor type"
+                )
             if src[1] == ONBOARD_COMPONENT:
-                raise LinkError(f"the autopilot uses component {ONBOARD_COMPONENT}, the bridge's own: expected any other")
+                raise LinkError(
+                    f"the autopilot uses component {ONBOARD_COMPONENT}, the bridge's own: expected any other"
+                )
             break
         self.autopilot = src
         self.link.set_ids(self.options.system or src[0], ONBOARD_COMPONENT)
@@ -217,8 +237,15 @@ class Bridge:
         while not self._stop.is_set():
             now = time.monotonic()
             if now >= next_second:  # 1 Hz: our HEARTBEAT and a TIMESYNC request
-                self.link.send(mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                    mavlink.MAV_STATE_ACTIVE))
+                self.link.send(
+                    mav.heartbeat_encode(
+                        mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                        mavlink.MAV_AUTOPILOT_INVALID,
+                        0,
+                        0,
+                        mavlink.MAV_STATE_ACTIVE,
+                    )
+                )
                 self.link.send(mav.timesync_encode(0, time.monotonic_ns()))
                 next_second = now + 1.0
             if self._streaming.is_set() and not (self.options.lockstep and self._flying):
@@ -230,9 +257,16 @@ class Bridge:
         """SET_ATTITUDE_TARGET of the latest command: body rates FRD + normalised thrust (type_mask 128)."""
         sp = self._setpoint
         rates = frames.body_vector_flu_to_frd(sp[1:])
-        self.link.send(self.link.mav.set_attitude_target_encode(int((time.monotonic() - self.boot) * 1000) & 0xFFFFFFFF, *self.autopilot,
-                                                                mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, [1.0, 0.0, 0.0, 0.0],
-                                                                *rates, self.thrust_map.normalised(sp[0])))
+        self.link.send(
+            self.link.mav.set_attitude_target_encode(
+                int((time.monotonic() - self.boot) * 1000) & 0xFFFFFFFF,
+                *self.autopilot,
+                mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                [1.0, 0.0, 0.0, 0.0],
+                *rates,
+                self.thrust_map.normalised(sp[0]),
+            )
+        )
 
     # -- commands --------------------------------------------------------------------------------
     def command(self, command: int, *params: float, what: str) -> None:
@@ -262,17 +296,28 @@ class Bridge:
         self._setpoint = self.hover.copy()
         self._streaming.set()
         time.sleep(self.options.prestream)
-        self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], what="OFFBOARD mode")
+        self.command(
+            mavlink.MAV_CMD_DO_SET_MODE,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            PX4_MAIN["OFFBOARD"],
+            what="OFFBOARD mode",
+        )
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, what="arm")
         deadline = time.monotonic() + self.options.heartbeat_timeout
         while time.monotonic() < deadline:
             with self.telemetry.lock:
-                engaged = self.telemetry.armed and is_offboard(self.telemetry.custom_mode) and self.telemetry.attitude is not None
+                engaged = (
+                    self.telemetry.armed
+                    and is_offboard(self.telemetry.custom_mode)
+                    and self.telemetry.attitude is not None
+                )
             if engaged:
                 self.log("fly: OFFBOARD and armed")
                 return
             time.sleep(0.02)
-        raise LinkError(f"the vehicle's heartbeat did not confirm OFFBOARD + armed within {self.options.heartbeat_timeout:g} s")
+        raise LinkError(
+            f"the vehicle's heartbeat did not confirm OFFBOARD + armed within {self.options.heartbeat_timeout:g} s"
+        )
 
     def fly(self) -> dict:
         """Plan at the control rate for ``duration`` s; returns the flight's summary."""
@@ -295,8 +340,10 @@ class Bridge:
             if now - beat > o.heartbeat_timeout:
                 raise LinkError(f"autopilot heartbeat lost for {now - beat:.1f} s: stopping")
             if not (is_offboard(mode) and armed):
-                raise OffboardLost(f"the vehicle left OFFBOARD (now {px4_mode_name(mode)}{'' if armed else ', disarmed'}) "
-                                   f"{now - start:.1f} s into the flight; not re-engaging")
+                raise OffboardLost(
+                    f"the vehicle left OFFBOARD (now {px4_mode_name(mode)}{'' if armed else ', disarmed'}) "
+                    f"{now - start:.1f} s into the flight; not re-engaging"
+                )
             if t.fresh(now, o.stale_after):
                 if was_stale:
                     self.log("fly: telemetry back, planning again")
@@ -322,11 +369,19 @@ class Bridge:
         with t.lock:
             position = None if t.position is None else t.position.tolist()
             rtt = t.rtt_s
-        return {"task": o.task, "goal": list(o.goal), "duration_s": o.duration, "flight_wall_s": time.monotonic() - start,
-                "planned_steps": len(errors), "stale_events": stale_events,
-                "rmse_final_m": float(np.sqrt(np.mean(np.square(final)))) if final else None,
-                "max_error_final_m": float(np.max(final)) if final else None, "final_position": position,
-                "plan_ms_mean": 1e3 * float(np.mean(plan_s)) if plan_s else None, "timesync_rtt_ms": None if rtt is None else 1e3 * rtt}
+        return {
+            "task": o.task,
+            "goal": list(o.goal),
+            "duration_s": o.duration,
+            "flight_wall_s": time.monotonic() - start,
+            "planned_steps": len(errors),
+            "stale_events": stale_events,
+            "rmse_final_m": float(np.sqrt(np.mean(np.square(final)))) if final else None,
+            "max_error_final_m": float(np.max(final)) if final else None,
+            "final_position": position,
+            "plan_ms_mean": 1e3 * float(np.mean(plan_s)) if plan_s else None,
+            "timesync_rtt_ms": None if rtt is None else 1e3 * rtt,
+        }
 
     def _await_attitude(self, deadline: float) -> None:
         """Lock-step: wait for the attitude the vehicle sends after stepping on our last setpoint (or
@@ -357,8 +412,17 @@ class Bridge:
         self.link.close()
 
 
-def run_fly(scene: QuadrotorScene, url: str, model: str, options: FlyOptions, tlog: str | None = None, key: bytes | None = None,
-            device: str = "cpu", log=print, faults=None) -> dict:
+def run_fly(
+    scene: QuadrotorScene,
+    url: str,
+    model: str,
+    options: FlyOptions,
+    tlog: str | None = None,
+    key: bytes | None = None,
+    device: str = "cpu",
+    log=print,
+    faults=None,
+) -> dict:
     """connect -> engage -> fly -> land/disarm. Returns the summary with ``outcome``: completed,
     offboard_lost or interrupted. LinkError (no/wrong peer, refused command) propagates after closing."""
     from .mavlink import Faults

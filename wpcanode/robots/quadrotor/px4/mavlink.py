@@ -26,7 +26,12 @@ mavlink = mavutil.mavlink
 # PX4 custom_mode: main mode in bits 16..23, sub mode in bits 24..31 (px4_custom_mode.h).
 PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
 PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
-MULTICOPTER_TYPES = {mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_TYPE_TRICOPTER}
+MULTICOPTER_TYPES = {
+    mavlink.MAV_TYPE_QUADROTOR,
+    mavlink.MAV_TYPE_HEXAROTOR,
+    mavlink.MAV_TYPE_OCTOROTOR,
+    mavlink.MAV_TYPE_TRICOPTER,
+}
 ONBOARD_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 ATTITUDE_TARGET_BODY_RATES = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # 128: rates + thrust, attitude ignored
 
@@ -131,12 +136,23 @@ class Link:
     """One pymavlink connection (``url`` as mavutil takes it: udpin:HOST:PORT binds and answers the
     last peer, udpout:HOST:PORT sends first) with our system/component ids."""
 
-    def __init__(self, url: str, system: int, component: int, tlog: str | Path | None = None, key: bytes | None = None,
-                 faults: Faults | None = None):
-        if not (url.startswith("udpin:") or url.startswith("udpout:") or url.startswith("udp:") or url.startswith("tcp:")):
+    def __init__(
+        self,
+        url: str,
+        system: int,
+        component: int,
+        tlog: str | Path | None = None,
+        key: bytes | None = None,
+        faults: Faults | None = None,
+    ):
+        if not (
+            url.startswith("udpin:") or url.startswith("udpout:") or url.startswith("udp:") or url.startswith("tcp:")
+        ):
             raise LinkError(f"--connect {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
         try:
-            self.conn = mavutil.mavlink_connection(url, source_system=system, source_component=component, dialect="common")
+            self.conn = mavutil.mavlink_connection(
+                url, source_system=system, source_component=component, dialect="common"
+            )
         except OSError as err:
             raise LinkError(f"--connect {url!r}: {err.strerror or err}") from None
         self.url, self.faults = url, faults or Faults()
@@ -181,7 +197,9 @@ class Link:
         """The next valid message (None after ``timeout`` s, or at once for 0), subject to the fault model."""
         deadline = time.monotonic() + timeout
         while True:
-            msg = self.conn.recv_match(blocking=timeout > 0, timeout=max(deadline - time.monotonic(), 0.0) if timeout > 0 else None)
+            msg = self.conn.recv_match(
+                blocking=timeout > 0, timeout=max(deadline - time.monotonic(), 0.0) if timeout > 0 else None
+            )
             if msg is None:
                 return None
             if msg.get_type() != "BAD_DATA" and not (self.faults.drop and self.rng.random() < self.faults.drop):

@@ -29,8 +29,14 @@ from . import frames
 from .mavlink import PX4_MAIN, Faults, Link, LinkError, ThrustMap, is_offboard, mavlink, px4_mode, px4_mode_name
 
 # PX4's default stream rates on the offboard link (Hz).
-DEFAULT_RATES = {"HEARTBEAT": 1.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 30.0, "ODOMETRY": 30.0,
-                 "ATTITUDE_TARGET": 10.0, "TIMESYNC": 1.0}
+DEFAULT_RATES = {
+    "HEARTBEAT": 1.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "ODOMETRY": 30.0,
+    "ATTITUDE_TARGET": 10.0,
+    "TIMESYNC": 1.0,
+}
 FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in the air
 LAND_SPEED = 0.7  # m/s, PX4's MPC_LAND_SPEED default
 
@@ -68,7 +74,9 @@ class _HoldReference:
 
 
 class SimulatedVehicle:
-    def __init__(self, scene: QuadrotorScene, link: Link, options: VehicleOptions | None = None, device: str = "cpu", log=print):
+    def __init__(
+        self, scene: QuadrotorScene, link: Link, options: VehicleOptions | None = None, device: str = "cpu", log=print
+    ):
         options = options or VehicleOptions()
         self.scene, self.link, self.options, self.log = scene, link, options, log
         self.env = QuadrotorEnv(scene, 1, wind=options.wind, device=device, max_steps=2**30)
@@ -167,7 +175,10 @@ class SimulatedVehicle:
         if kind == "SET_ATTITUDE_TARGET":
             if msg.target_system not in (0, self.options.system):
                 return
-            if not msg.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE or msg.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+            if (
+                not msg.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+                or msg.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+            ):
                 return  # only body rates + thrust are followed (type_mask 128)
             rates = frames.body_vector_frd_to_flu([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
             if not np.all(np.isfinite(rates)) or not math.isfinite(msg.thrust):
@@ -182,7 +193,9 @@ class SimulatedVehicle:
             self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
 
     def _ack(self, msg, result: int) -> None:
-        self.link.send(self.link.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        self.link.send(
+            self.link.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        )
 
     def _command_long(self, msg) -> None:
         c, ok, rejected = msg.command, mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -249,20 +262,45 @@ class SimulatedVehicle:
         if name == "ODOMETRY":  # PX4: pose in LOCAL_NED, velocity in BODY_FRD
             v_body = frames.quat_wxyz_to_matrix(q).T @ v
             nan21 = [math.nan] * 21
-            return mav.odometry_encode(int(self.t * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *p, list(q), *v_body,
-                                       *rate, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_VIO, 100)
+            return mav.odometry_encode(
+                int(self.t * 1e6),
+                mavlink.MAV_FRAME_LOCAL_NED,
+                mavlink.MAV_FRAME_BODY_FRD,
+                *p,
+                list(q),
+                *v_body,
+                *rate,
+                nan21,
+                nan21,
+                0,
+                mavlink.MAV_ESTIMATOR_TYPE_VIO,
+                100,
+            )
         if name == "ATTITUDE_TARGET":
             sp = self.setpoint if self.setpoint is not None else np.zeros(4)
             r = frames.body_vector_flu_to_frd(sp[1:])
-            return mav.attitude_target_encode(ms, mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, [1.0, 0.0, 0.0, 0.0], *r,
-                                              self.thrust_map.normalised(sp[0]))
+            return mav.attitude_target_encode(
+                ms,
+                mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                [1.0, 0.0, 0.0, 0.0],
+                *r,
+                self.thrust_map.normalised(sp[0]),
+            )
         if name == "TIMESYNC":
             return mav.timesync_encode(0, time.monotonic_ns())
         raise KeyError(name)
 
 
-def run_vehicle(scene: QuadrotorScene, url: str, options: VehicleOptions, faults: Faults | None = None, key: bytes | None = None,
-                tlog: str | None = None, device: str = "cpu", log=print) -> SimulatedVehicle:
+def run_vehicle(
+    scene: QuadrotorScene,
+    url: str,
+    options: VehicleOptions,
+    faults: Faults | None = None,
+    key: bytes | None = None,
+    tlog: str | None = None,
+    device: str = "cpu",
+    log=print,
+) -> SimulatedVehicle:
     """Run the simulated vehicle until its duration ends or Ctrl-C; returns it (its final state)."""
     link = Link(url, options.system, options.component, tlog=tlog, key=key, faults=faults or Faults())
     vehicle = SimulatedVehicle(scene, link, options, device, log)

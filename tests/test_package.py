@@ -1,0 +1,109 @@
+"""The package's shape: the generic engine never names or imports a robot, ``import wpcanode`` is
+light (no robot, no mujoco_warp), the public surface resolves, and the tree passes the lint."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+# The generic engine: everything but the robots' own packages (and the robots' index, which lists them).
+GENERIC = [
+    p
+    for p in [*(ROOT / "wpcanode").rglob("*.py"), *(ROOT / "kernels").glob("*.py")]
+    if "robots" not in p.relative_to(ROOT).parts or p == ROOT / "wpcanode" / "robots" / "__init__.py"
+]
+
+
+def robot_names() -> list[str]:
+    from wpcanode.robot import robot_names
+
+    return robot_names()
+
+
+def test_generic_modules_import_no_robot():
+    """No import of wpcanode.robots.<name> or kernels/<name>, no string naming a robot, in the generic engine
+    (checked on the syntax tree; wpcanode/robots/__init__.py is the registry and names them by design)."""
+    names = set(robot_names())
+    bad = []
+    for path in GENERIC:
+        if path.name == "__init__.py" and path.parent.name == "robots":
+            continue
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                parts = node.module.split(".")
+                if (set(parts) & names) or any(
+                    a.name in names for a in node.names
+                ):  # the registry (wpcanode.robots) itself is fine
+                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports {node.module}")
+            elif isinstance(node, ast.Import):
+                bad += [
+                    f"{path.relative_to(ROOT)}:{node.lineno} imports {a.name}"
+                    for a in node.names
+                    if set(a.name.split(".")) & names
+                ]
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in names:
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno} names the robot {node.value!r}")
+    assert len(GENERIC) > 20 and not bad, "\n".join(bad)
+
+
+def test_generic_modules_load_no_robot_at_import():
+    code = (
+        "import sys, importlib\n"
+        "mods = ['wpcanode', 'wpcanode.robot', 'wpcanode.evaluate', 'wpcanode.bench', 'wpcanode.render', "
+        "'wpcanode.cli',\n"
+        "        'wpcanode.learning', 'wpcanode.planning', 'wpcanode.core.config']\n"
+        "for m in mods: importlib.import_module(m)\n"
+        "print(sorted(m for m in sys.modules if m.startswith('wpcanode.robots.') or m.startswith('mujoco_warp')))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "[]", r.stdout
+
+
+def test_import_wpcanode_is_light():
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys, wpcanode; print(sorted(m for m in ('warp', 'torch', 'mujoco_warp', 'newton') "
+            "if m in sys.modules))",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+@pytest.mark.parametrize(
+    "module",
+    [
+        "wpcanode",
+        "wpcanode.robot",
+        "wpcanode.learning",
+        "wpcanode.planning",
+        "wpcanode.evaluate",
+        "wpcanode.render",
+        "wpcanode.bench",
+        "wpcanode.planning.mppi",
+        "wpcanode.planning.warp_dynamics",
+        "wpcanode.robots.quadrotor",
+    ],
+)
+def test_public_surface_resolves(module):
+    import importlib
+
+    m = importlib.import_module(module)
+    assert m.__all__ and all(hasattr(m, name) for name in m.__all__), module
+
+
+def test_lint():
+    ruff = Path(sys.executable).with_name("ruff")
+    if not ruff.exists():
+        pytest.skip("ruff is not installed (pip install -e '.[test]')")
+    r = subprocess.run([str(ruff), "check", str(ROOT)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-3000:]
