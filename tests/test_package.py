@@ -107,3 +107,44 @@ def test_lint():
         pytest.skip("ruff is not installed (pip install -e '.[test]')")
     r = subprocess.run([str(ruff), "check", str(ROOT)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout[-3000:]
+
+
+def test_no_false_driver_alarm_on_a_cpu_machine():
+    """Warp's native library prints 'Could not find or load the NVIDIA CUDA driver' on every start of
+    a machine without one; the CLI (core.warp_init) starts Warp without that line and keeps the rest."""
+    notice = "Could not find or load the NVIDIA CUDA driver"
+    plain = subprocess.run(
+        [sys.executable, "-c", "import warp; warp.config.log_level = warp.LOG_WARNING; warp.init()"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    ours = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "wpcanode.cli",
+            "eval",
+            "--robot",
+            "sphero",
+            "--task",
+            "goal",
+            "--set",
+            "task.duration=0.2",
+            "--set",
+            "task.starts_per_seed=1",
+            "--set",
+            "mppi.num_samples=8",
+            "--device",
+            "cpu",
+            "--json",
+            "/dev/null",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert ours.returncode == 0, ours.stderr[-2000:]
+    assert notice not in ours.stderr and notice not in ours.stdout
+    if notice not in plain.stderr + plain.stdout:
+        pytest.skip("this machine has an NVIDIA driver: Warp prints no notice to drop")

@@ -377,7 +377,7 @@ def cmd_render(args) -> int:
         model=args.model,
     )
     if args.usd:
-        robot.write_usd(args.usd, rollout, scene)
+        robot.write_usd(args.usd, rollout, scene, args.context)
     if args.png:
         plot_rollout(args.png, rollout, result, robot, scene)
     if args.gif:

@@ -357,7 +357,8 @@ class Robot:
         """(..., 2) unit heading in the xy plane of states (..., nx), for the animation's arrows."""
         raise NotImplementedError
 
-    def write_usd(self, path, rollout, scene) -> Path:
+    def write_usd(self, path, rollout, scene, context: str) -> Path:
+        """The rollout as time-sampled USD (usdview, Omniverse)."""
         raise NotImplementedError
 
 

@@ -2,4 +2,4 @@
 kernels/<name>/ and its data in scenes/<name>/. ``wpcanode.robot.get_robot`` imports one on first use."""
 
 DEFAULT = "quadrotor"
-BUILTIN = {"quadrotor": "wpcanode.robots.quadrotor:ROBOT"}
+BUILTIN = {"quadrotor": "wpcanode.robots.quadrotor:ROBOT", "sphero": "wpcanode.robots.sphero:ROBOT"}

@@ -41,7 +41,7 @@ def run_demo(robot, args) -> int:
                 write_json(out / f"{stem}.json", result)
                 plot_rollout(out / f"{stem}.png", rollout, result, robot, scene)
                 if label == "phase2" and task == "circle" and wind == "sinusoid":
-                    robot.write_usd(out / f"{stem}.usda", rollout, scene)
+                    robot.write_usd(out / f"{stem}.usda", rollout, scene, wind)
                     write_animation(
                         out / f"{stem}.gif", rollout, robot, scene, wind, title=f"Phase 2, circle, wind {wind}"
                     )

@@ -135,7 +135,7 @@ class QuadrotorRobot(Robot):
         h = np.stack([1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz)], axis=-1)
         return h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-9)
 
-    def write_usd(self, path, rollout, scene):
+    def write_usd(self, path, rollout, scene, context: str):
         from .render import write_usd
 
         return write_usd(path, rollout, scene.vehicle)

@@ -1,0 +1,39 @@
+"""``wpcanode demo --robot sphero``: the paper's rolling-robot experiment with the shipped models
+(scenes/sphero/models) on 2 CPU cores: Ours (Phase 2) and the Fixed NODE on goal reaching, circle and
+triangle tracking over both friction layouts, 16 episodes per cell; the table with the paper's values,
+JSON, the trajectory pictures and an animation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def run_demo(robot, args) -> int:
+    from ...evaluate import evaluate
+    from ...render import write_animation
+    from .experiment import run_experiment, summary_lines
+
+    scene = robot.load_scene(overrides=[f"mppi.num_samples={args.samples}"])
+    models = Path(args.models) if args.models else robot.scenes_dir() / "models"
+    out = Path(args.out)
+    print(
+        f"wpcanode demo: the rolling robot's context-aware NODE ({models}) in MPPI (K = {args.samples}, H = "
+        f"{scene.mppi.horizon}), "
+        f"Ours (Phase 2, adaptive module) against the Fixed NODE (friction at the start), {16 * args.seeds} episodes "
+        "per cell"
+    )
+    results = run_experiment(robot, scene, models, out, seeds=args.seeds, device=args.device)
+    print((out / "experiment.md").read_text())
+    print("\n".join(summary_lines(results)))
+    _, rollout = evaluate(
+        scene, "triangle", "layout1", "mppi", device=args.device, record=True, model=str(models / "phase2")
+    )
+    write_animation(
+        out / "ours-triangle-layout1.gif", rollout, robot, scene, "layout1", title="Ours (Phase 2), triangle, layout 1"
+    )
+    print(
+        f"wrote {out}/: experiment.json and .md, <method>-<task>-<layout>.json, trajectories-layout1.png and "
+        "-layout2.png, "
+        "ours-triangle-layout1.gif"
+    )
+    return 0
