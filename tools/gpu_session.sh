@@ -3,7 +3,7 @@
 # carries warp-lang, newton, mujoco, usd-core, pymavlink to /tmp/site). Lays the package out as it
 # installs (wpcanode/, kernels/ -> wpcanode/kernels, scenes/ -> wpcanode/scenes) under /tmp/wpc, then
 # runs the named steps, writing everything under $OUT.   Usage: tools/gpu_session.sh STEP...
-#   bench-sim   wpcanode bench sim on cuda:0 (JSON + log)
+#   bench-sim   wpcanode bench sim on cuda:0 for every robot (JSON + log per robot; worlds in $SIM_WORLDS, default 1k..1M)
 #   bench-train tools/bench_train.py on cuda:0 (Phase 1 training throughput, JSON + log; options in $TRAIN_ARGS)
 #   bench-mppi  wpcanode bench mppi on cuda:0 with all baselines (pytorch_mppi from .whl/, carried), every tile
 #               layout of $MPPI_VARIANTS (default all), more options in $MPPI_ARGS
@@ -23,7 +23,10 @@ cd /tmp  # not the repo root, whose wpcanode/ lacks the kernels and scenes subpa
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv | tee "$OUT/gpu.txt"
 for step in "$@"; do
   case $step in
-    bench-sim) python3 -m wpcanode.cli bench sim --device cuda:0 --json "$OUT/bench_sim_gpu.json" 2>&1 ;;
+    bench-sim) for robot in ${SIM_ROBOTS:-quadrotor sphero}; do
+                 python3 -m wpcanode.cli bench sim --robot "$robot" --device cuda:0 ${SIM_WORLDS:+--worlds $SIM_WORLDS} \
+                   --json "$OUT/bench_sim_${robot}_gpu.json" 2>&1 | tee "$OUT/bench_sim_${robot}_gpu.log"
+               done ;;
     bench-train) python3 "$repo/tools/bench_train.py" --device cuda:0 --json "$OUT/bench_train_gpu.json" ${TRAIN_ARGS:-} 2>&1 | tee "$OUT/bench_train_gpu.log" ;;
     bench-mppi) python3 -m wpcanode.cli bench mppi --device cuda:0 --variants "${MPPI_VARIANTS:-all}" ${MPPI_ARGS:-} --json "$OUT/bench_mppi_gpu.json" 2>&1 | tee "$OUT/bench_mppi_gpu.log" ;;
     pred) python3 "$repo/tools/prediction_table.py" --out /tmp/pred --config quadrotor --device cuda:0 --test-trajectories 2000 \
