@@ -17,7 +17,7 @@ from pathlib import Path
 import warp as wp
 
 from wpcanode.robot import get_robot
-from wpcanode.robots.sphero.experiment import run_experiment, summary_lines
+from wpcanode.robots.sphero.experiment import EXTRA_ROWS, ROWS, run_experiment, summary_lines
 
 
 def main() -> None:
@@ -29,12 +29,14 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=1, help="16 episodes per seed and cell")
     p.add_argument("--device", default="cpu")
     p.add_argument("--set", action="append", default=[], help="scene override, e.g. mppi.num_samples=512")
+    p.add_argument("--all", action="store_true", help="also Ours (Phase 1, privileged friction) and the oracle MPPI")
     args = p.parse_args()
     wp.config.log_level = wp.LOG_WARNING
     robot = get_robot("sphero")
     scene = robot.load_scene(overrides=args.set)
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
-    results = run_experiment(robot, scene, models, Path(args.out), seeds=args.seeds, device=args.device)
+    rows = ROWS + EXTRA_ROWS if args.all else ROWS
+    results = run_experiment(robot, scene, models, Path(args.out), seeds=args.seeds, device=args.device, rows=rows)
     print((Path(args.out) / "experiment.md").read_text())
     print("\n".join(summary_lines(results)))
 

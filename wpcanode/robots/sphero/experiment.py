@@ -13,6 +13,9 @@ from pathlib import Path
 LAYOUTS = ("layout1", "layout2")
 TASKS = ("goal", "circle", "triangle")
 ROWS = (("Ours", "mppi", "phase2"), ("Fixed NODE", "mppi-fixed", "phase1"))
+# Reference rows beside the paper's two: the same model with the privileged friction under the robot
+# (what Phase 2 infers), and MPPI through the true dynamics with that friction held (tools/sphero_experiment.py --all).
+EXTRA_ROWS = (("Ours (Phase 1, privileged)", "mppi", "phase1"), ("Oracle MPPI", "mppi-oracle", None))
 # The paper's table (tab:real_world_navigation), cm: (layout 1, layout 2) per task.
 PAPER = {
     "Fixed NODE": {
@@ -41,9 +44,8 @@ def run_experiment(robot, scene, models: Path, out: Path, seeds: int = 1, device
         for task in TASKS:
             for name, controller, ckpt in rows:
                 t0 = time.perf_counter()
-                r, rollout = evaluate(
-                    scene, task, layout, controller, seeds=seeds, device=device, record=True, model=str(models / ckpt)
-                )
+                model = str(models / ckpt) if ckpt else None
+                r, rollout = evaluate(scene, task, layout, controller, seeds=seeds, device=device, record=True, model=model)
                 metric = r["metric"]
                 cell = {
                     "metric": metric,
@@ -110,7 +112,12 @@ def picture(path: Path, robot, scene, layout: str, rollouts: dict, names: list[s
 
     from ...core.fileio import atomic_write
 
-    colors = {"Ours": "tab:blue", "Fixed NODE": "tab:orange"}
+    colors = {
+        "Ours": "tab:blue",
+        "Fixed NODE": "tab:orange",
+        "Ours (Phase 1, privileged)": "tab:green",
+        "Oracle MPPI": "tab:gray",
+    }
     fig, axes = plt.subplots(1, len(TASKS), figsize=(6 * len(TASKS), 3.6))
     for ax, task in zip(axes, TASKS):
         robot.draw_scene(ax, scene, layout)
