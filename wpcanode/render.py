@@ -4,6 +4,7 @@ robot's own time-sampled USD (``Robot.write_usd``)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import numpy as np
 from .core.fileio import atomic_write
 from .evaluate import Rollout
 
-__all__ = ["write_animation", "write_png"]
+__all__ = ["usd_curve", "write_animation", "write_png", "write_usd_stage"]
 
 
 def _pyplot():
@@ -142,3 +143,36 @@ def write_animation(
         staging.replace(tmp)
 
     return atomic_write(path, write)
+
+
+def write_usd_stage(path: str | Path, rollout: Rollout, fill: Callable) -> Path:
+    """A time-sampled USD stage at ``path`` (Z up, metres, one time code per control step, the default
+    prim /World), written atomically; ``fill(stage)`` adds the robot's prims (usd-core)."""
+    from pxr import Usd, UsdGeom
+
+    def write(tmp: Path) -> None:
+        staging = tmp.with_suffix(".usda")  # usd-core picks the file format from the extension
+        stage = Usd.Stage.CreateNew(str(staging))
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        stage.SetStartTimeCode(0)
+        stage.SetEndTimeCode(rollout.states.shape[0] - 1)
+        stage.SetTimeCodesPerSecond(1.0 / rollout.dt)
+        stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+        fill(stage)
+        stage.GetRootLayer().Save()
+        staging.replace(tmp)
+
+    return atomic_write(path, write)
+
+
+def usd_curve(stage, prim_path: str, points: np.ndarray, color, width: float = 0.005) -> None:
+    """A linear BasisCurves prim through ``points`` (n, 3)."""
+    from pxr import Gf, UsdGeom, Vt
+
+    curve = UsdGeom.BasisCurves.Define(stage, prim_path)
+    curve.CreateTypeAttr("linear")
+    curve.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, p)) for p in points]))
+    curve.CreateCurveVertexCountsAttr([len(points)])
+    curve.CreateWidthsAttr([width])
+    curve.CreateDisplayColorAttr([Gf.Vec3f(*color)])

@@ -23,19 +23,33 @@ class Outer:
 
 
 def test_tables_nested_configs_and_free_values():
-    cfg = from_dict(Outer, {"inner": {"gain": 2}, "weights": {"a": 1, "b": 0.5}, "free": {"x": [1, 2]}, "pairs": [[0, 1], [2, 3]]}, "f.toml")
-    assert cfg.inner.gain == 2.0 and cfg.weights == {"a": 1.0, "b": 0.5} and cfg.free == {"x": [1, 2]} and cfg.pairs == ((0.0, 1.0), (2.0, 3.0))
-    assert from_dict(Outer, {"inner": Inner(3.0)}, "f.toml").inner == Inner(3.0)  # built by its own loader: taken as it is
+    cfg = from_dict(
+        Outer,
+        {"inner": {"gain": 2}, "weights": {"a": 1, "b": 0.5}, "free": {"x": [1, 2]}, "pairs": [[0, 1], [2, 3]]},
+        "f.toml",
+    )
+    assert (
+        cfg.inner.gain == 2.0
+        and cfg.weights == {"a": 1.0, "b": 0.5}
+        and cfg.free == {"x": [1, 2]}
+        and cfg.pairs == ((0.0, 1.0), (2.0, 3.0))
+    )
+    assert from_dict(Outer, {"inner": Inner(3.0)}, "f.toml").inner == Inner(
+        3.0
+    )  # built by its own loader: taken as it is
 
 
-@pytest.mark.parametrize("data, match", [
-    ({"inner": {"gain": -1}}, r"f.toml.inner.gain = -1: expected a positive number"),
-    ({"inner": {"gain": 1}, "weights": {"a": "x"}}, r"f.toml.weights.a: expected a number, got 'x'"),
-    ({"inner": {"gain": 1}, "weights": [1, 2]}, r"f.toml.weights: expected a table"),
-    ({"inner": {"gain": 1}, "pairs": [[0, 1, 2]]}, r"f.toml.pairs\[0\]: expected a list of 2 values, got 3"),
-    ({"inner": {"gain": 1}, "extra": 1}, r"f.toml.extra: unknown key; expected one of inner, weights, free, pairs"),
-    ({}, r"f.toml.inner: missing; expected a table"),
-])
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        ({"inner": {"gain": -1}}, r"f.toml.inner.gain = -1: expected a positive number"),
+        ({"inner": {"gain": 1}, "weights": {"a": "x"}}, r"f.toml.weights.a: expected a number, got 'x'"),
+        ({"inner": {"gain": 1}, "weights": [1, 2]}, r"f.toml.weights: expected a table"),
+        ({"inner": {"gain": 1}, "pairs": [[0, 1, 2]]}, r"f.toml.pairs\[0\]: expected a list of 2 values, got 3"),
+        ({"inner": {"gain": 1}, "extra": 1}, r"f.toml.extra: unknown key; expected one of inner, weights, free, pairs"),
+        ({}, r"f.toml.inner: missing; expected a table"),
+    ],
+)
 def test_bad_values_are_one_line(data, match):
     with pytest.raises(ConfigError, match=match) as err:
         from_dict(Outer, data, "f.toml")

@@ -184,7 +184,7 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
     from conftest import hover_rows
 
     from wpcanode.robots.quadrotor.env import QuadrotorEnv
-    from wpcanode.robots.quadrotor.oracle import OracleDynamics
+    from wpcanode.robots.quadrotor.oracle import oracle_dynamics
 
     e, k, h = 2, 3, 6
     env = QuadrotorEnv(scene, e, wind="constant:0.8", device=device)
@@ -195,7 +195,7 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
     v = scene.vehicle
     cfg = config(num_samples=k, horizon=h, w_velocity=0.5, w_action=0.2, w_action_rate=0.3, terminal_scale=2.0, seed=1)
     planner = MPPI(
-        OracleDynamics(env),
+        oracle_dynamics(env),
         cfg,
         ROBOT.stage_cost(ROBOT.layout),
         e,

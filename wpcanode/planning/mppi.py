@@ -25,7 +25,15 @@ from ..kernels import mppi as mk
 from ..learning.models import ContextDynamics
 from ..robot import StageCost
 
-__all__ = ["MPPI", "MPPIConfig", "TorchDynamics", "mppi_config", "mppi_step_torch", "rollout_costs_torch"]
+__all__ = [
+    "MPPI",
+    "KernelRollouts",
+    "MPPIConfig",
+    "TorchDynamics",
+    "mppi_config",
+    "mppi_step_torch",
+    "rollout_costs_torch",
+]
 
 PLANNER_KINDS = ("learned", "oracle")  # sub-tables of a task override: for that kind of planner only
 
@@ -156,6 +164,35 @@ class TorchDynamics:
                 t(planner.obstacles) if planner.obstacles.shape[0] else None,
             )
             t(planner.cost).copy_(cost)
+
+
+class KernelRollouts:
+    """MPPI's dynamics as a robot's own rollout kernel (its oracle: the true simulator), launched over
+    the E K samples as kernel(*model_inputs, *planner.planner_inputs(), *state_inputs, nominal,
+    last_action, noise, reference) -> cost (E K,). The arrays in the lists are read at every launch,
+    so they may be the env's live state."""
+
+    def __init__(self, kernel, device, nx: int, nu: int, model_inputs: list, state_inputs: list):
+        self.kernel, self.device, self.nx, self.nu = kernel, device, nx, nu
+        self.model_inputs, self.state_inputs = model_inputs, state_inputs
+
+    def rollout_costs(self, planner: MPPI, x: wp.array, z: wp.array, reference: wp.array) -> None:
+        e, k = planner.cost.shape
+        wp.launch(
+            self.kernel,
+            dim=e * k,
+            device=self.device,
+            inputs=[
+                *self.model_inputs,
+                *planner.planner_inputs(),
+                *self.state_inputs,
+                planner.nominal,
+                planner.last_action,
+                planner.noise,
+                reference,
+            ],
+            outputs=[planner.cost.reshape((e * k,))],
+        )
 
 
 class MPPI:

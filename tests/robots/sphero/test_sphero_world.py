@@ -211,7 +211,7 @@ def test_oracle_rollout_costs_match_stepping_the_world(quiet, device):
     clamped actions and computing the same cost in numpy (friction held at the start's: layout 1 boundary)."""
     from wpcanode.planning.mppi import MPPI
     from wpcanode.robot import get_robot
-    from wpcanode.robots.sphero.oracle import OracleDynamics
+    from wpcanode.robots.sphero.oracle import oracle_dynamics
 
     robot = get_robot("sphero")
     e, k, h = 2, 3, 6
@@ -223,7 +223,7 @@ def test_oracle_rollout_costs_match_stepping_the_world(quiet, device):
         quiet.mppi.for_task("circle", learned=False), num_samples=k, horizon=h, terminal_scale=1.5, w_action=0.1
     )
     cost = robot.stage_cost(robot.layout)
-    planner = MPPI(OracleDynamics(env), cfg, cost, e, *quiet.action_bounds(), [0.0, 0.0])
+    planner = MPPI(oracle_dynamics(env), cfg, cost, e, *quiet.action_bounds(), [0.0, 0.0])
     from wpcanode.robots.sphero.tasks import Task
 
     task = Task(quiet, "circle", e, device)

@@ -14,8 +14,7 @@ import numpy as np
 import warp as wp
 
 from ...core.config import ConfigError
-from ...core.seeds import world_seeds
-from ...kernels import status as sk
+from ...core.worlds import VectorEnv
 from ...kernels.quadrotor import winds as wk
 from ...kernels.quadrotor import world as qk
 from ...robot import Layout
@@ -55,7 +54,7 @@ def vehicle_params(v: VehicleConfig) -> qk.QuadrotorParams:
     return p
 
 
-class QuadrotorEnv:
+class QuadrotorEnv(VectorEnv):
     """E quadrotor worlds, each with its own vehicle row, wind field and RNG seed.
 
     Args:
@@ -69,6 +68,8 @@ class QuadrotorEnv:
         world_offset: global index of world 0 (for seeds when worlds are split across processes).
     """
 
+    action_names, action_units = ACTION_NAMES, ACTION_UNITS
+
     def __init__(
         self,
         scene: QuadrotorScene,
@@ -80,40 +81,28 @@ class QuadrotorEnv:
         vehicle_index: Sequence[int] | np.ndarray | None = None,
         world_offset: int = 0,
     ):
-        if isinstance(num_worlds, bool) or not isinstance(num_worlds, (int, np.integer)) or num_worlds < 1:
-            raise ConfigError(f"num_worlds = {num_worlds!r}: expected an integer >= 1")
-        self.scene = scene
-        self.num_worlds = int(num_worlds)
-        self.world_offset = int(world_offset)
-        self.device = wp.get_device(device)
-        self.dt = scene.simulation.dt
-        self.substeps = scene.simulation.substeps
-        self.max_steps = int(max_steps if max_steps is not None else scene.episode_steps)
-        if self.max_steps < 1:
-            raise ConfigError(f"max_steps = {max_steps!r}: expected an integer >= 1")
+        self._setup(scene, num_worlds, device, max_steps, world_offset, qk.STATE_WIDTH, qk.ACTION_WIDTH)
         self.vehicles = list(vehicles) if vehicles else [scene.vehicle]
         index = np.zeros(self.num_worlds, np.int32) if vehicle_index is None else np.asarray(vehicle_index, np.int32)
         if index.shape != (self.num_worlds,) or index.min() < 0 or index.max() >= len(self.vehicles):
             raise ConfigError(f"vehicle_index: expected {self.num_worlds} integers in [0, {len(self.vehicles) - 1}]")
         self._vehicle_index = index
+        self._set_action_bounds(
+            np.array([v.action_low for v in self.vehicles])[index],
+            np.array([v.action_high for v in self.vehicles])[index],
+        )
+        self.substeps = scene.simulation.substeps
         e, dev = self.num_worlds, self.device
         self.params = wp.array([vehicle_params(v) for v in self.vehicles], dtype=qk.QuadrotorParams, device=dev)
         self.vehicle = wp.array(index, dtype=wp.int32, device=dev)
         self.wind_kind = wp.zeros(e, dtype=wp.int32, device=dev)
         self.wind_param = wp.zeros((e, wk.WIND_PARAM_WIDTH), dtype=float, device=dev)
         self.set_wind(wind)
-        self.seed = wp.zeros(e, dtype=wp.int32, device=dev)
         self.x = wp.zeros((e, qk.STATE_WIDTH), dtype=float, device=dev)
         self.motor_speed = wp.zeros(e, dtype=wp.vec4, device=dev)
         self.rate_integral = wp.zeros(e, dtype=wp.vec3, device=dev)
         self.last_command = wp.zeros(e, dtype=wp.vec4, device=dev)
         self.privileged = wp.zeros((e, qk.PRIVILEGED_WIDTH), dtype=float, device=dev)
-        self.step_count = wp.zeros(e, dtype=wp.int32, device=dev)
-        self.status = wp.full(e, int(sk.STATUS_TERMINATED), dtype=wp.int32, device=dev)
-        self._action_host = wp.zeros((e, qk.ACTION_WIDTH), dtype=float, device=dev)
-        self._initial_state = wp.zeros((e, qk.STATE_WIDTH), dtype=float, device=dev)
-        self._mask = wp.ones(e, dtype=wp.int32, device=dev)
-        self._reset_seed = wp.zeros(e, dtype=wp.int32, device=dev)
         c = scene.collect
         self.initial_ranges = qk.InitialStateRanges()
         self.initial_ranges.position_low = wp.vec3(*c.position_low)
@@ -121,9 +110,6 @@ class QuadrotorEnv:
         self.initial_ranges.speed_max = c.speed_max
         self.initial_ranges.tilt_max = float(np.deg2rad(c.tilt_max_deg))
         self.initial_ranges.body_rate_max = c.body_rate_max
-        low = np.array([v.action_low for v in self.vehicles])[index]
-        high = np.array([v.action_high for v in self.vehicles])[index]
-        self._action_bounds = (low, high)
 
     # -- configuration -------------------------------------------------------------------------
     def set_wind(self, wind: str | WindSpec | Sequence[str | WindSpec]) -> None:
@@ -148,24 +134,7 @@ class QuadrotorEnv:
         initial_state: (E, 13) rows [p, v, q xyzw, body rates] (array, tensor or wp.array), or None
             for the scene's random initial-state ranges.
         """
-        if np.isscalar(seed):
-            seeds = world_seeds(int(seed), np.arange(self.num_worlds) + self.world_offset)
-        else:
-            seeds = np.asarray(seed, np.int32)
-            if seeds.shape != (self.num_worlds,):
-                raise ConfigError(f"seed: expected an int or {self.num_worlds} seeds, got shape {seeds.shape}")
-        self._reset_seed.assign(seeds)
-        if mask is None:
-            self._mask.fill_(1)
-        else:
-            m = np.asarray(mask).astype(np.int32)
-            if m.shape != (self.num_worlds,):
-                raise ConfigError(f"mask: expected {self.num_worlds} values, got shape {m.shape}")
-            self._mask.assign(m)
-        use_initial = 0
-        if initial_state is not None:
-            self._initial_state.assign(self._as_host_rows(initial_state, qk.STATE_WIDTH, "initial_state"))
-            use_initial = 1
+        use_initial = self._reset_inputs(seed, mask, initial_state)
         wp.launch(
             qk.quadrotor_reset,
             dim=self.num_worlds,
@@ -202,15 +171,7 @@ class QuadrotorEnv:
         clamped, both flagged in ``status``); a numpy array or list is checked on the host first
         and rejected with a one-line error.
         """
-        if isinstance(actions, wp.array):
-            command = actions
-        elif type(actions).__module__.startswith("torch"):
-            command = wp.from_torch(actions)
-        else:
-            self._action_host.assign(self._check_host_actions(actions))
-            command = self._action_host
-        if command.shape != (self.num_worlds, qk.ACTION_WIDTH):
-            raise ConfigError(f"actions: expected shape ({self.num_worlds}, 4), got {command.shape}")
+        command = self._command(actions)
         wp.launch(
             qk.quadrotor_step,
             dim=self.num_worlds,
@@ -238,60 +199,13 @@ class QuadrotorEnv:
             device=self.device,
         )
 
-    def capture_step(self, actions: wp.array):
-        """Capture ``step(actions)`` as a graph (replay with wp.capture_launch); the step is
-        launched once eagerly first so that the module is loaded."""
-        self.step(actions)
-        with wp.ScopedCapture(device=self.device) as capture:
-            self.step(actions)
-        return capture.graph
-
-    # -- host-side checks ----------------------------------------------------------------------
-    def _as_host_rows(self, values, width: int, name: str) -> np.ndarray:
-        if isinstance(values, wp.array):
-            values = values.numpy()
-        elif type(values).__module__.startswith("torch"):
-            values = values.detach().cpu().numpy()
-        a = np.asarray(values, dtype=np.float64)
-        if a.shape != (self.num_worlds, width):
-            raise ConfigError(f"{name}: expected shape ({self.num_worlds}, {width}), got {a.shape}")
-        bad = np.argwhere(~np.isfinite(a))
-        if len(bad):
-            r, c = bad[0]
-            raise ConfigError(f"{name}[{r}, {c}] = {a[r, c]}: expected a finite number")
-        return a.astype(np.float32)
-
-    def _check_host_actions(self, actions) -> np.ndarray:
-        a = self._as_host_rows(actions, qk.ACTION_WIDTH, "actions")
-        low, high = self._action_bounds
-        bad = np.argwhere((a < low) | (a > high))
-        if len(bad):
-            r, c = bad[0]
-            raise ConfigError(
-                f"actions[{r}, {c}] = {a[r, c]:g}: expected {ACTION_NAMES[c]} in [{low[r, c]:g}, {high[r, c]:g}] "
-                f"{ACTION_UNITS[c]}"
-            )
-        return a
-
     # -- views ---------------------------------------------------------------------------------
-    def torch_state(self):
-        """Zero-copy torch view of x (E, 13)."""
-        return wp.to_torch(self.x)
-
-    def torch_privileged(self):
-        """Zero-copy torch view of e (E, 3)."""
-        return wp.to_torch(self.privileged)
-
     def hover_command(self) -> np.ndarray:
         """(E, 4) hover commands [m g, 0, 0, 0]."""
         thrust = np.array([v.hover_thrust for v in self.vehicles])[self._vehicle_index]
         return np.stack([thrust, np.zeros_like(thrust), np.zeros_like(thrust), np.zeros_like(thrust)], axis=1).astype(
             np.float32
         )
-
-    def done(self) -> np.ndarray:
-        """(E,) bool: terminated worlds (host copy; syncs)."""
-        return (self.status.numpy() & int(sk.STATUS_TERMINATED)) != 0
 
 
 def rest_states(n: int, positions=None) -> np.ndarray:

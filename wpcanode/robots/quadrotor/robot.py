@@ -75,9 +75,9 @@ class QuadrotorRobot(Robot):
         return StageCost(make_state_cost(p, v, q), cost_torch, COST_TERMS, REFERENCE_WIDTH)
 
     def oracle_dynamics(self, env):
-        from .oracle import OracleDynamics
+        from .oracle import oracle_dynamics
 
-        return OracleDynamics(env)
+        return oracle_dynamics(env)
 
     def action_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
         return np.array(scene.vehicle.action_low), np.array(scene.vehicle.action_high)

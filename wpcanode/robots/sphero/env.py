@@ -15,8 +15,7 @@ import numpy as np
 import warp as wp
 
 from ...core.config import ConfigError
-from ...core.seeds import world_seeds
-from ...kernels import status as sk
+from ...core.worlds import VectorEnv
 from ...kernels.sphero import world as sw
 from ...robot import Layout
 from .floors import FloorSpec, floor_table, parse_floor
@@ -51,7 +50,7 @@ def params(scene: SpheroScene) -> sw.SpheroParams:
     return p
 
 
-class SpheroEnv:
+class SpheroEnv(VectorEnv):
     """E rolling robots, each with its own floor (from the context) and RNG seed.
 
     Args:
@@ -63,6 +62,8 @@ class SpheroEnv:
         world_offset: global index of world 0 (seeds follow it when worlds are split across processes).
     """
 
+    action_names, action_units = ACTION_NAMES, ACTION_UNITS
+
     def __init__(
         self,
         scene: SpheroScene,
@@ -72,14 +73,8 @@ class SpheroEnv:
         max_steps: int | None = None,
         world_offset: int = 0,
     ):
-        if isinstance(num_worlds, bool) or not isinstance(num_worlds, (int, np.integer)) or num_worlds < 1:
-            raise ConfigError(f"num_worlds = {num_worlds!r}: expected an integer >= 1")
-        self.scene, self.num_worlds, self.world_offset = scene, int(num_worlds), int(world_offset)
-        self.device = wp.get_device(device)
-        self.dt = scene.dt
-        self.max_steps = int(max_steps if max_steps is not None else scene.episode_steps)
-        if self.max_steps < 1:
-            raise ConfigError(f"max_steps = {max_steps!r}: expected an integer >= 1")
+        self._setup(scene, num_worlds, device, max_steps, world_offset, sw.STATE_WIDTH, sw.ACTION_WIDTH)
+        self._set_action_bounds(*scene.action_bounds())
         e, dev, frames = self.num_worlds, self.device, scene.simulation.frames
         self.params = params(scene)
         self.ranges = sw.InitialStateRanges()
@@ -91,15 +86,7 @@ class SpheroEnv:
         self.velocity = wp.zeros(e, dtype=wp.vec2, device=dev)
         self.camera_last = wp.zeros(e, dtype=wp.vec2, device=dev)
         self.last_command = wp.zeros(e, dtype=wp.vec2, device=dev)
-        self.seed = wp.zeros(e, dtype=wp.int32, device=dev)
-        self.step_count = wp.zeros(e, dtype=wp.int32, device=dev)
-        self.status = wp.full(e, int(sk.STATUS_TERMINATED), dtype=wp.int32, device=dev)
         self.world_floor = wp.zeros(e, dtype=wp.int32, device=dev)
-        self._action_host = wp.zeros((e, sw.ACTION_WIDTH), dtype=float, device=dev)
-        self._initial_state = wp.zeros((e, sw.STATE_WIDTH), dtype=float, device=dev)
-        self._mask = wp.ones(e, dtype=wp.int32, device=dev)
-        self._reset_seed = wp.zeros(e, dtype=wp.int32, device=dev)
-        self._action_bounds = scene.action_bounds()
         self.set_floor(floor)
 
     # -- configuration -------------------------------------------------------------------------
@@ -128,27 +115,7 @@ class SpheroEnv:
         """Reset the worlds selected by ``mask`` (E,) (all when None). seed: an int (per-world seeds from
         it and the global world index) or (E,) seeds. initial_state: (E, 6) rows [x, y, cos, sin, vx,
         vy], or None for random states on the table (collect's ranges)."""
-        if np.isscalar(seed):
-            seeds = world_seeds(int(seed), np.arange(self.num_worlds) + self.world_offset)
-        else:
-            seeds = np.asarray(seed, np.int32)
-            if seeds.shape != (self.num_worlds,):
-                raise ConfigError(f"seed: expected an int or {self.num_worlds} seeds, got shape {seeds.shape}")
-        self._reset_seed.assign(seeds)
-        if mask is None:
-            self._mask.fill_(1)
-        else:
-            m = np.asarray(mask).astype(np.int32)
-            if m.shape != (self.num_worlds,):
-                raise ConfigError(f"mask: expected {self.num_worlds} values, got shape {m.shape}")
-            self._mask.assign(m)
-        use_initial = 0
-        if initial_state is not None:
-            rows = self._as_host_rows(initial_state, sw.STATE_WIDTH, "initial_state")
-            if np.any(np.hypot(rows[:, 2], rows[:, 3]) < 1e-6):
-                raise ConfigError("initial_state: expected a heading (cos, sin) of non-zero length in every row")
-            self._initial_state.assign(rows)
-            use_initial = 1
+        use_initial = self._reset_inputs(seed, mask, initial_state, _check_headings)
         wp.launch(
             sw.sphero_reset,
             dim=self.num_worlds,
@@ -182,15 +149,7 @@ class SpheroEnv:
         """Advance every live world by one control step. actions: (E, 2) [u_forward m/s, u_turn rad];
         device arrays and torch tensors are used as they are (NaN rows hold the last command, values out
         of range are clamped, both flagged in ``status``), host arrays are checked first."""
-        if isinstance(actions, wp.array):
-            command = actions
-        elif type(actions).__module__.startswith("torch"):
-            command = wp.from_torch(actions)
-        else:
-            self._action_host.assign(self._check_host_actions(actions))
-            command = self._action_host
-        if command.shape != (self.num_worlds, sw.ACTION_WIDTH):
-            raise ConfigError(f"actions: expected shape ({self.num_worlds}, 2), got {command.shape}")
+        command = self._command(actions)
         wp.launch(
             sw.sphero_step,
             dim=self.num_worlds,
@@ -209,52 +168,10 @@ class SpheroEnv:
             ],
         )
 
-    def capture_step(self, actions: wp.array):
-        """Capture ``step(actions)`` as a graph (replay with wp.capture_launch), after one eager step."""
-        self.step(actions)
-        with wp.ScopedCapture(device=self.device) as capture:
-            self.step(actions)
-        return capture.graph
 
-    # -- host-side checks ----------------------------------------------------------------------
-    def _as_host_rows(self, values, width: int, name: str) -> np.ndarray:
-        if isinstance(values, wp.array):
-            values = values.numpy()
-        elif type(values).__module__.startswith("torch"):
-            values = values.detach().cpu().numpy()
-        a = np.asarray(values, dtype=np.float64)
-        if a.shape != (self.num_worlds, width):
-            raise ConfigError(f"{name}: expected shape ({self.num_worlds}, {width}), got {a.shape}")
-        bad = np.argwhere(~np.isfinite(a))
-        if len(bad):
-            r, c = bad[0]
-            raise ConfigError(f"{name}[{r}, {c}] = {a[r, c]}: expected a finite number")
-        return a.astype(np.float32)
-
-    def _check_host_actions(self, actions) -> np.ndarray:
-        a = self._as_host_rows(actions, sw.ACTION_WIDTH, "actions")
-        low, high = self._action_bounds
-        bad = np.argwhere((a < low) | (a > high))
-        if len(bad):
-            r, c = bad[0]
-            raise ConfigError(
-                f"actions[{r}, {c}] = {a[r, c]:g}: expected {ACTION_NAMES[c]} in [{low[c]:g}, {high[c]:g}] "
-                f"{ACTION_UNITS[c]}"
-            )
-        return a
-
-    # -- views ---------------------------------------------------------------------------------
-    def torch_state(self):
-        """Zero-copy torch view of x (E, 6)."""
-        return wp.to_torch(self.x)
-
-    def torch_privileged(self):
-        """Zero-copy torch view of e (E, 1)."""
-        return wp.to_torch(self.privileged)
-
-    def done(self) -> np.ndarray:
-        """(E,) bool: terminated worlds (host copy; syncs)."""
-        return (self.status.numpy() & int(sk.STATUS_TERMINATED)) != 0
+def _check_headings(rows: np.ndarray) -> None:
+    if np.any(np.hypot(rows[:, 2], rows[:, 3]) < 1e-6):
+        raise ConfigError("initial_state: expected a heading (cos, sin) of non-zero length in every row")
 
 
 def states(positions, headings, velocities=None) -> np.ndarray:

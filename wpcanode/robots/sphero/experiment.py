@@ -45,7 +45,9 @@ def run_experiment(robot, scene, models: Path, out: Path, seeds: int = 1, device
             for name, controller, ckpt in rows:
                 t0 = time.perf_counter()
                 model = str(models / ckpt) if ckpt else None
-                r, rollout = evaluate(scene, task, layout, controller, seeds=seeds, device=device, record=True, model=model)
+                r, rollout = evaluate(
+                    scene, task, layout, controller, seeds=seeds, device=device, record=True, model=model
+                )
                 metric = r["metric"]
                 cell = {
                     "metric": metric,

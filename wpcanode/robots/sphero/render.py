@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ...core.fileio import atomic_write
+from ...render import usd_curve, write_usd_stage
 from .floors import parse_floor
 
 if TYPE_CHECKING:
@@ -42,21 +42,12 @@ def draw_floor(ax, scene, context: str) -> None:
 
 
 def write_usd(path: str | Path, rollout: Rollout, scene, context: str = "cloth", max_robots: int = 64) -> Path:
-    """The table, its paper patches, one animated sphere per episode and its path; Z up, metres, one
-    time code per control step."""
-    from pxr import Gf, Usd, UsdGeom, Vt
+    """The table, its paper patches, one animated sphere per episode (a cube on the side it drives
+    towards) and its path, the reference."""
+    from pxr import Gf, UsdGeom
 
-    def write(tmp: Path) -> None:
-        staging = tmp.with_suffix(".usda")
-        stage = Usd.Stage.CreateNew(str(staging))
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    def fill(stage) -> None:
         frames = rollout.states.shape[0]
-        stage.SetStartTimeCode(0)
-        stage.SetEndTimeCode(frames - 1)
-        stage.SetTimeCodesPerSecond(1.0 / rollout.dt)
-        root = UsdGeom.Xform.Define(stage, "/World")
-        stage.SetDefaultPrim(root.GetPrim())
         f, radius = scene.floor, scene.sphero.radius
         table = UsdGeom.Cube.Define(stage, "/World/table")
         table.CreateSizeAttr(1.0)
@@ -76,30 +67,24 @@ def write_usd(path: str | Path, rollout: Rollout, scene, context: str = "cloth",
                 s = rollout.states[k, e]
                 translate.Set(Gf.Vec3d(float(s[0]), float(s[1]), radius), k)
                 rotate.Set(float(np.degrees(np.arctan2(s[3], s[2]))), k)
-            ball = UsdGeom.Sphere.Define(stage, f"/World/sphero_{e:03d}/shell")
-            ball.CreateRadiusAttr(radius)
-            nose = UsdGeom.Cube.Define(stage, f"/World/sphero_{e:03d}/heading")  # the LED side: which way it drives
+            UsdGeom.Sphere.Define(stage, f"/World/sphero_{e:03d}/shell").CreateRadiusAttr(radius)
+            nose = UsdGeom.Cube.Define(stage, f"/World/sphero_{e:03d}/heading")
             nose.CreateSizeAttr(1.0)
             nose.AddTranslateOp().Set(Gf.Vec3d(radius, 0.0, 0.0))
             nose.AddScaleOp().Set(Gf.Vec3f(0.3 * radius, 0.3 * radius, 0.3 * radius))
-            curve = UsdGeom.BasisCurves.Define(stage, f"/World/path_{e:03d}")
-            _curve(curve, np.c_[rollout.states[:, e, :2], np.full(frames, 0.002)], (0.2, 0.4, 0.9), Gf, Vt)
-        _curve(
-            UsdGeom.BasisCurves.Define(stage, "/World/reference"),
+            usd_curve(
+                stage,
+                f"/World/path_{e:03d}",
+                np.c_[rollout.states[:, e, :2], np.full(frames, 0.002)],
+                (0.2, 0.4, 0.9),
+                0.004,
+            )
+        usd_curve(
+            stage,
+            "/World/reference",
             np.c_[rollout.reference[:, 0, :2], np.full(frames, 0.003)],
             (0.9, 0.2, 0.2),
-            Gf,
-            Vt,
+            0.004,
         )
-        stage.GetRootLayer().Save()
-        staging.replace(tmp)
 
-    return atomic_write(path, write)
-
-
-def _curve(curve, points: np.ndarray, color, Gf, Vt) -> None:
-    curve.CreateTypeAttr("linear")
-    curve.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, p)) for p in points]))
-    curve.CreateCurveVertexCountsAttr([len(points)])
-    curve.CreateWidthsAttr([0.004])
-    curve.CreateDisplayColorAttr([Gf.Vec3f(*color)])
+    return write_usd_stage(path, rollout, fill)

@@ -74,9 +74,9 @@ class SpheroRobot(Robot):
         return StageCost(make_state_cost(p, h, v), cost_torch, COST_TERMS, REFERENCE_WIDTH)
 
     def oracle_dynamics(self, env):
-        from .oracle import OracleDynamics
+        from .oracle import oracle_dynamics
 
-        return OracleDynamics(env)
+        return oracle_dynamics(env)
 
     def action_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
         return scene.action_bounds()
