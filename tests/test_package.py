@@ -148,3 +148,52 @@ def test_no_false_driver_alarm_on_a_cpu_machine():
     assert notice not in ours.stderr and notice not in ours.stdout
     if notice not in plain.stderr + plain.stdout:
         pytest.skip("this machine has an NVIDIA driver: Warp prints no notice to drop")
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT)
+    parts = list(rel.with_suffix("").parts)
+    if parts[0] == "kernels":
+        parts = ["wpcanode", *parts]
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def test_no_import_cycles_at_module_level():
+    """The graph of module-level imports (imports inside functions are deliberate, lazy, and left out)
+    between the package's own modules has no cycle."""
+    files = [*(ROOT / "wpcanode").rglob("*.py"), *(ROOT / "kernels").rglob("*.py")]
+    names = {module_name(p): p for p in files}
+    graph = {}
+    for name, path in names.items():
+        package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+        edges = set()
+        for node in ast.parse(path.read_text()).body:  # module level only
+            targets = []
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    mod = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    mod = node.module or ""
+                targets = [mod] + [f"{mod}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            edges |= {t for t in targets if t in names and t != name}
+        graph[name] = edges
+    seen, stack, cycle = set(), [], []
+
+    def visit(n):
+        if n in stack:
+            cycle.extend(stack[stack.index(n) :] + [n])
+            return True
+        if n in seen:
+            return False
+        seen.add(n)
+        stack.append(n)
+        found = any(visit(m) for m in sorted(graph[n]))
+        stack.pop()
+        return found
+
+    assert len(graph) > 40 and not any(visit(n) for n in sorted(graph)), " -> ".join(cycle)

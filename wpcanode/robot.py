@@ -24,6 +24,7 @@ The pieces (docs/robots.md has a worked example):
 from __future__ import annotations
 
 import importlib
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import metadata
@@ -250,9 +251,9 @@ class Task(Protocol):
     def describe(self) -> dict: ...  # what the evaluation JSON records of the task
 
 
-class Robot:
-    """A robot behind the engine. Subclasses set the class attributes and implement the methods
-    that raise NotImplementedError; the rest have working defaults."""
+class Robot(ABC):
+    """A robot behind the engine. Subclasses set the class attributes and implement the abstract
+    methods; the rest have working defaults."""
 
     name: ClassVar[str]
     layout: ClassVar[Layout]  # the observed state (the env's x), actions, privileged information
@@ -279,11 +280,12 @@ class Robot:
         """A .toml path as given, or scenes/<robot>/<subdir>/<name>.toml."""
         return resolve_file(self.name, name_or_path, subdir, what)
 
+    @abstractmethod
     def load_scene(self, name_or_path: str | None = None, overrides: Sequence[str] = (), **options) -> Any:
         """The scene (scenes/<name>/<default_scene>.toml unless named); ``overrides`` are section.key=value."""
-        raise NotImplementedError
 
     # -- worlds and tasks ----------------------------------------------------------------------
+    @abstractmethod
     def make_env(
         self,
         scene,
@@ -293,35 +295,36 @@ class Robot:
         max_steps: int | None = None,
         world_offset: int = 0,
     ) -> Env:
-        raise NotImplementedError
+        """E worlds of this robot under ``context`` (None: its default, undisturbed) on ``device``."""
 
+    @abstractmethod
     def make_task(self, scene, name: str, num_worlds: int, device) -> Task:
-        raise NotImplementedError
+        """The task ``name`` (one of ``tasks``) for E worlds."""
 
     def reference_controllers(self) -> dict[str, type]:
         """Controllers of this robot beside the generic planners (name -> class(env, task, checkpoint))."""
         return {}
 
     # -- planning ------------------------------------------------------------------------------
+    @abstractmethod
     def stage_cost(self, layout: Layout) -> StageCost:
         """The state cost for a model of ``layout`` (the robot's own layout for the oracle)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def oracle_dynamics(self, env: Env) -> Any:
         """MPPI's dynamics through the true simulator: ``rollout_costs(planner, x, z, reference)``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def action_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) (nu,) of the env's actions."""
-        raise NotImplementedError
 
+    @abstractmethod
     def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) (nu,) of data collection's random actions (inside action_bounds)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def nominal_action(self, scene) -> np.ndarray:
         """(nu,) the action MPPI's sequences start from and its magnitude term pulls towards."""
-        raise NotImplementedError
 
     def describe(self, scene) -> dict:
         """What the evaluation JSON and the dataset manifest record of the scene (beyond its name)."""
@@ -333,33 +336,33 @@ class Robot:
         adds the generic --robot, --scene, --set and --device options to a subparser."""
         return {}
 
+    @abstractmethod
     def demo(self, args) -> int:
         """``wpcanode demo``: the robot's embedded default run with its shipped models."""
-        raise NotImplementedError
 
+    @abstractmethod
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:
         """(E, nx) initial states for ``bench sim`` (worlds that stay alive while timed)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def torch_step(self, scene, num_worlds: int, device) -> Callable[[], None]:
         """One control step of E worlds in plain torch on ``device`` (the bench sim baseline), as a
         closure over its own state."""
-        raise NotImplementedError
 
+    @abstractmethod
     def substeps(self, scene) -> int:
         """Physics substeps per control step (bench sim counts them)."""
-        raise NotImplementedError
 
     def draw_scene(self, ax, scene, context: str) -> None:
         """Draw what lies under the robot's top view (floors, obstacles) on a matplotlib axis; nothing by default."""
 
+    @abstractmethod
     def heading(self, x: np.ndarray) -> np.ndarray:
         """(..., 2) unit heading in the xy plane of states (..., nx), for the animation's arrows."""
-        raise NotImplementedError
 
+    @abstractmethod
     def write_usd(self, path, rollout, scene, context: str) -> Path:
         """The rollout as time-sampled USD (usdview, Omniverse)."""
-        raise NotImplementedError
 
 
 def scenes_dir(robot: str) -> Path:
