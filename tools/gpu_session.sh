@@ -3,7 +3,8 @@
 # carries warp-lang, newton, mujoco, usd-core, pymavlink to /tmp/site). Lays the package out as it
 # installs (wpcanode/, kernels/ -> wpcanode/kernels, scenes/ -> wpcanode/scenes) under /tmp/wpc, then
 # runs the named steps, writing everything under $OUT.   Usage: tools/gpu_session.sh STEP...
-#   bench-sim   wpcanode bench sim on cuda:0 for every robot (JSON + log per robot; worlds in $SIM_WORLDS, default 1k..1M)
+#   bench-sim   wpcanode bench sim on cuda:0 for every robot (JSON + log per robot; worlds in $SIM_WORLDS, default 1k..1M;
+#               push: $SIM_WORLDS_PUSH, default 1k..64k, MuJoCo C baseline to 16k)
 #   bench-train tools/bench_train.py on cuda:0 (Phase 1 training throughput, JSON + log; options in $TRAIN_ARGS)
 #   bench-mppi  wpcanode bench mppi on cuda:0 with all baselines (pytorch_mppi from .whl/, carried), every tile
 #               layout of $MPPI_VARIANTS (default all), more options in $MPPI_ARGS
@@ -23,8 +24,12 @@ cd /tmp  # not the repo root, whose wpcanode/ lacks the kernels and scenes subpa
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv | tee "$OUT/gpu.txt"
 for step in "$@"; do
   case $step in
-    bench-sim) for robot in ${SIM_ROBOTS:-quadrotor sphero}; do
-                 python3 -m wpcanode.cli bench sim --robot "$robot" --device cuda:0 ${SIM_WORLDS:+--worlds $SIM_WORLDS} \
+    bench-sim) for robot in ${SIM_ROBOTS:-sphero push quadrotor}; do
+                 worlds=${SIM_WORLDS:-}; extra=""
+                 if [ "$robot" = push ]; then  # a push is 260 physics steps; MuJoCo C (16 threads) up to 16k worlds
+                   worlds=${SIM_WORLDS_PUSH:-1024,4096,16384,65536}; extra="--baseline-max-worlds 16384"
+                 fi
+                 python3 -m wpcanode.cli bench sim --robot "$robot" --device cuda:0 ${worlds:+--worlds $worlds} $extra \
                    --json "$OUT/bench_sim_${robot}_gpu.json" 2>&1 | tee "$OUT/bench_sim_${robot}_gpu.log"
                done ;;
     bench-train) python3 "$repo/tools/bench_train.py" --device cuda:0 --json "$OUT/bench_train_gpu.json" ${TRAIN_ARGS:-} 2>&1 | tee "$OUT/bench_train_gpu.log" ;;

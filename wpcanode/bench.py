@@ -18,7 +18,7 @@ from .kernels import node as nk
 from .learning.models import ContextDynamics, ModelConfig
 from .planning.mppi import MPPI, MPPIConfig, mppi_step_torch
 from .planning.warp_dynamics import WarpStateNet
-from .robot import Robot
+from .robot import Robot, SimBaseline
 
 __all__ = ["bench_mppi", "bench_sim", "device_name"]
 
@@ -50,36 +50,38 @@ def _time_loop(step, sync, min_time: float, min_reps: int) -> tuple[float, int]:
 
 
 def bench_warp(robot: Robot, scene, worlds: int, device, min_time: float, graph: bool) -> dict:
+    t0 = time.perf_counter()
     env = robot.make_env(scene, worlds, device=device, max_steps=2**30)
     env.reset(0, initial_state=robot.bench_state(scene, worlds))
     command = wp.array(
-        np.tile(np.asarray(robot.nominal_action(scene), np.float32), (worlds, 1)), dtype=float, device=env.device
+        np.tile(np.asarray(robot.bench_action(scene), np.float32), (worlds, 1)), dtype=float, device=env.device
     )
     if graph:
         g = env.capture_step(command)
         step = lambda: wp.capture_launch(g)  # noqa: E731
     else:
         step = lambda: env.step(command)  # noqa: E731
+    step()
+    wp.synchronize_device(env.device)
+    first = time.perf_counter() - t0  # making the worlds and the first step: kernel compiles or cache loads
     seconds, reps = _time_loop(step, lambda: wp.synchronize_device(env.device), min_time, 10)
-    return {"seconds_per_control_step": seconds, "reps": reps}
+    return {"seconds_per_control_step": seconds, "reps": reps, "first_step_s": first}
 
 
-def bench_torch(robot: Robot, scene, worlds: int, device, min_time: float) -> dict:
-    dev = _torch_device(device)
-    step = robot.torch_step(scene, worlds, dev)
-    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+def bench_baseline(robot: Robot, scene, worlds: int, device, min_time: float) -> tuple[dict, SimBaseline]:
+    baseline = robot.sim_baseline(scene, worlds, wp.get_device(device))
     with torch.no_grad():
-        seconds, reps = _time_loop(step, sync, min_time, 3)
-    return {"seconds_per_control_step": seconds, "reps": reps}
+        seconds, reps = _time_loop(baseline.step, baseline.sync, min_time, 3)
+    return {"seconds_per_control_step": seconds, "reps": reps}, baseline
 
 
 def bench_sim(
-    robot: Robot, scene, device, worlds: list[int], torch_max_worlds: int, min_time: float = 1.0, log=print
+    robot: Robot, scene, device, worlds: list[int], baseline_max_worlds: int, min_time: float = 1.0, log=print
 ) -> dict:
-    """Time the Warp world (eager, and graph-captured on CUDA) and the torch baseline for each E."""
+    """Time the Warp world (eager, and graph-captured on CUDA) and the robot's baseline for each E."""
     d = wp.get_device(device)
     sub = robot.substeps(scene)
-    rows = []
+    rows, about = [], None
     for e in worlds:
         row = {"worlds": e}
         for mode, graph in (("warp_eager", False), ("warp_graph", True)) if d.is_cuda else (("warp_eager", False),):
@@ -87,13 +89,15 @@ def bench_sim(
             row[f"{mode}_control_steps_per_s"] = e / r["seconds_per_control_step"]
             row[f"{mode}_substeps_per_s"] = e * sub / r["seconds_per_control_step"]
             row[f"{mode}_ms_per_step"] = 1e3 * r["seconds_per_control_step"]
-        if e <= torch_max_worlds:
-            r = bench_torch(robot, scene, e, d, min_time)
-            row["torch_control_steps_per_s"] = e / r["seconds_per_control_step"]
-            row["torch_substeps_per_s"] = e * sub / r["seconds_per_control_step"]
-            row["torch_ms_per_step"] = 1e3 * r["seconds_per_control_step"]
+            row[f"{mode}_first_step_s"] = r["first_step_s"]
+        if e <= baseline_max_worlds:
+            r, baseline = bench_baseline(robot, scene, e, d, min_time)
+            name, about = baseline.name, baseline.about
+            row[f"{name}_control_steps_per_s"] = e / r["seconds_per_control_step"]
+            row[f"{name}_substeps_per_s"] = e * sub / r["seconds_per_control_step"]
+            row[f"{name}_ms_per_step"] = 1e3 * r["seconds_per_control_step"]
             best = max(v for k, v in row.items() if k.startswith("warp") and k.endswith("_control_steps_per_s"))
-            row["speedup_vs_torch"] = best / row["torch_control_steps_per_s"]
+            row[f"speedup_vs_{name}"] = best / row[f"{name}_control_steps_per_s"]
         rows.append(row)
         log(format_row(row))
     return {
@@ -106,7 +110,7 @@ def bench_sim(
         "substeps_per_control_step": sub,
         "dt_s": scene.dt,
         "context": "the robot's default (no disturbance): no world terminates while timed",
-        "baseline": f"the {robot.name}'s plain torch step (Robot.torch_step), eager, same device",
+        "baseline": about,
         "results": rows,
         "warp_version": wp.__version__,
         "torch_version": torch.__version__,

@@ -168,10 +168,12 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         "--worlds", default=None, help="comma-separated world counts (default: up to 1M on CUDA, 4096 on CPU)"
     )
     b.add_argument(
+        "--baseline-max-worlds",
         "--torch-max-worlds",
+        dest="baseline_max_worlds",
         type=int,
         default=None,
-        help="largest E for the torch baseline (default: all on CUDA, 4096 on CPU)",
+        help="largest E for the robot's baseline (torch; MuJoCo C for push) (default: all on CUDA, 4096 on CPU)",
     )
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
     b = bsub.add_parser(
@@ -467,8 +469,9 @@ def cmd_bench(args) -> int:
         worlds = _int_list(args.worlds, "--worlds")
     else:
         worlds = [2**k for k in range(10, 21, 2)] + [1_000_000] if d.is_cuda else [16, 256, 1024, 4096]
-    torch_max = args.torch_max_worlds if args.torch_max_worlds is not None else (max(worlds) if d.is_cuda else 4096)
-    report = bench_sim(robot, scene, d, worlds, torch_max, args.min_time)
+    limit = args.baseline_max_worlds
+    limit = limit if limit is not None else (max(worlds) if d.is_cuda else 4096)
+    report = bench_sim(robot, scene, d, worlds, limit, args.min_time)
     write_json(args.json, report)
     print(f"wrote {args.json} ({report['device_name']})")
     return 0

@@ -41,6 +41,7 @@ __all__ = [
     "Layout",
     "Robot",
     "Scene",
+    "SimBaseline",
     "StageCost",
     "Task",
     "get_robot",
@@ -183,6 +184,21 @@ class StageCost:
     reference_width: int
 
 
+@dataclass(frozen=True)
+class SimBaseline:
+    """``bench sim``'s baseline for E worlds, measured in the same run: ``step()`` advances them one
+    control step (a closure over its own state), ``sync()`` waits for it to finish.
+
+    name: the JSON keys' prefix (``<name>_control_steps_per_s``, ``speedup_vs_<name>``).
+    about: what it is, for the JSON.
+    """
+
+    name: str
+    about: str
+    step: Callable[[], None]
+    sync: Callable[[], None] = lambda: None
+
+
 class Scene(Protocol):
     """What the generic engine reads of a robot's scene (each robot's scene is its own frozen dataclass)."""
 
@@ -233,6 +249,7 @@ class Task(Protocol):
     num_worlds: int
     reference: Any  # (E, R0) the reference now; its first columns are the reference position
     starts_per_seed: int  # episodes per seed
+    obstacles: np.ndarray | None  # (O, 4) rows [centre xyz, radius] for the planners' barrier, or None
 
     def reset(self) -> None: ...
 
@@ -345,9 +362,13 @@ class Robot(ABC):
         """(E, nx) initial states for ``bench sim`` (worlds that stay alive while timed)."""
 
     @abstractmethod
-    def torch_step(self, scene, num_worlds: int, device) -> Callable[[], None]:
-        """One control step of E worlds in plain torch on ``device`` (the bench sim baseline), as a
-        closure over its own state."""
+    def sim_baseline(self, scene, num_worlds: int, device) -> SimBaseline:
+        """bench sim's baseline: the same control step of E worlds outside the engine (a plain torch
+        step on the Warp ``device``'s torch twin, or the simulator's own C stepping)."""
+
+    def bench_action(self, scene) -> np.ndarray:
+        """(nu,) the action bench sim applies every step (default: the nominal action)."""
+        return self.nominal_action(scene)
 
     @abstractmethod
     def substeps(self, scene) -> int:

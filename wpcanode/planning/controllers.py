@@ -68,6 +68,7 @@ class LearnedMPPI:
             low,
             high,
             robot.nominal_action(env.scene),
+            obstacles=task.obstacles,
             env_offset=env.world_offset,
         )
         self.columns = wp.array(self.model.layout.columns_in(robot.layout), dtype=wp.int32, device=env.device)
@@ -153,6 +154,7 @@ class OracleMPPI:
             low,
             high,
             robot.nominal_action(env.scene),
+            obstacles=task.obstacles,
             env_offset=env.world_offset,
         )
 

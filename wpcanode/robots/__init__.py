@@ -2,4 +2,8 @@
 kernels/<name>/ and its data in scenes/<name>/. ``wpcanode.robot.get_robot`` imports one on first use."""
 
 DEFAULT = "quadrotor"
-BUILTIN = {"quadrotor": "wpcanode.robots.quadrotor:ROBOT", "sphero": "wpcanode.robots.sphero:ROBOT"}
+BUILTIN = {
+    "quadrotor": "wpcanode.robots.quadrotor:ROBOT",
+    "sphero": "wpcanode.robots.sphero:ROBOT",
+    "push": "wpcanode.robots.push:ROBOT",
+}

@@ -6,10 +6,11 @@ import functools
 
 import numpy as np
 import torch
+import warp as wp
 
 from ...core.config import ConfigError
 from ...kernels.quadrotor.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
-from ...robot import Layout, Robot, StageCost
+from ...robot import Layout, Robot, SimBaseline, StageCost
 from .env import ACTION_UNITS, LAYOUT, QuadrotorEnv, rest_states
 from .scene import TASKS, QuadrotorScene, load_scene
 from .winds import SPEC_FORMS
@@ -104,7 +105,8 @@ class QuadrotorRobot(Robot):
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:
         return rest_states(num_worlds)
 
-    def torch_step(self, scene, num_worlds: int, device):
+    def sim_baseline(self, scene, num_worlds: int, device) -> SimBaseline:
+        device = torch.device(wp.device_to_torch(device))
         from .torch_reference import TorchQuadrotor
 
         v = scene.vehicle
@@ -124,7 +126,10 @@ class QuadrotorRobot(Robot):
         def step():
             state[:] = sim.step(*state, cmd, wind)
 
-        return step
+        sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+        return SimBaseline(
+            "torch", "the quadrotor's plain torch step (its torch_reference), eager, same device", step, sync
+        )
 
     def substeps(self, scene) -> int:
         return scene.simulation.substeps

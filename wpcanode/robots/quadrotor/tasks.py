@@ -35,6 +35,7 @@ class Task:
     RMSE of the position error over the final window ("rmse"; "rmse_whole": the whole episode)."""
 
     starts_per_seed = 8
+    obstacles = None  # no obstacle in the quadrotor's tasks
 
     def __init__(self, scene: QuadrotorScene, name: str, num_worlds: int, device):
         self.name = name

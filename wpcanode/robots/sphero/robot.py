@@ -7,10 +7,11 @@ import functools
 
 import numpy as np
 import torch
+import warp as wp
 
 from ...core.config import ConfigError
 from ...kernels.sphero.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
-from ...robot import Layout, Robot, StageCost
+from ...robot import Layout, Robot, SimBaseline, StageCost
 from .env import ACTION_UNITS, LAYOUT, SpheroEnv, states
 from .floors import SPEC_FORMS, parse_floor
 from .scene import TASKS, SpheroScene, load_scene
@@ -101,7 +102,8 @@ class SpheroRobot(Robot):
         x = np.linspace(-0.5, 0.5, num_worlds)
         return states(np.stack([x, np.zeros(num_worlds)], axis=1), np.zeros(num_worlds))
 
-    def torch_step(self, scene, num_worlds: int, device):
+    def sim_baseline(self, scene, num_worlds: int, device) -> SimBaseline:
+        device = torch.device(wp.device_to_torch(device))
         from .torch_reference import TorchSphero
 
         sim = TorchSphero(scene, parse_floor("cloth", scene).floors[0], device=device)
@@ -112,7 +114,10 @@ class SpheroRobot(Robot):
         def step():
             state[:] = sim.step(*state, cmd)
 
-        return step
+        sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+        return SimBaseline(
+            "torch", "the rolling robot's plain torch step (its torch_reference), eager, same device", step, sync
+        )
 
     def substeps(self, scene) -> int:
         return scene.simulation.frames * scene.simulation.substeps

@@ -23,6 +23,8 @@ METRICS = {"goal": "min_goal_distance", "circle": "mean_path_distance", "triangl
 class Task:
     """One task for E worlds (a wpcanode.robot.Task)."""
 
+    obstacles = None  # no obstacle in the rolling robot's tasks
+
     def __init__(self, scene: SpheroScene, name: str, num_worlds: int, device):
         if name not in TASKS:
             raise ConfigError(f"--task {name!r}: unknown task; expected one of {', '.join(TASKS)}")

@@ -1,0 +1,70 @@
+"""The pushing robot's context: where the box's internal weight is (the hidden centre of mass), per
+world, as a condition of the scene ([conditions.<name>]) or an inline form. ``--com`` (the CLI's name
+for it) takes:
+
+  training | moderate | extreme | time_varying | disturbance   the paper's test conditions
+  train                  the training placements (d_0 drawn per episode from 0, 1.8, 3.6 cm)
+  centred                the weight at the centre (what the Fixed NODE assumes)
+  com:X                  the weight X cm from the centre (+ towards the box's +x end)
+  com:A,B,...            d_0 drawn per episode from these (cm)
+  com:LO:HI              d_0 uniform in [LO, HI] cm
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...core.config import ConfigError
+from ...kernels.push.world import MAX_CHOICES, MAX_KICKS
+from .scene import ConditionConfig, PushScene
+
+SPEC_FORMS = (
+    "training | moderate | extreme | time_varying | disturbance (the paper's) | train | centred | com:X | "
+    "com:A,B,... | com:LO:HI (cm)"
+)
+
+
+@dataclass(frozen=True)
+class Condition:
+    """A parsed context spec."""
+
+    text: str
+    config: ConditionConfig
+
+    def row(self) -> tuple[np.ndarray, int, np.ndarray, int, np.ndarray]:
+        """The kernels' per-world inputs (m): choices (MAX_CHOICES,), how many (0: uniform in the first
+        two), after range (2,), switch step, kicks (MAX_KICKS,)."""
+        c = self.config
+        choices = np.zeros(MAX_CHOICES, np.float32)
+        values = c.com or c.com_range
+        choices[: len(values)] = np.asarray(values) / 100.0
+        after = np.asarray(c.after or (0.0, 0.0), np.float32) / 100.0
+        kicks = np.full(MAX_KICKS, -1, np.int32)
+        kicks[: len(c.kicks)] = c.kicks
+        return choices, len(c.com), after, c.switch_step, kicks
+
+
+def parse_condition(spec: str, scene: PushScene) -> Condition:
+    """A --com spec; ConfigError naming the forms."""
+    if not isinstance(spec, str) or not spec:
+        raise ConfigError(f"--com {spec!r}: expected one of {SPEC_FORMS}")
+    if spec in scene.conditions:
+        return Condition(spec, scene.conditions[spec])
+    if not spec.startswith("com:"):
+        raise ConfigError(f"--com {spec!r}: unknown condition; expected one of {SPEC_FORMS}")
+    body = spec[4:]
+    try:
+        if ":" in body:
+            lo, hi = (float(v) for v in body.split(":"))
+            config = ConditionConfig(com_range=(lo, hi))
+        else:
+            config = ConditionConfig(com=tuple(float(v) for v in body.split(",")))
+    except ValueError as err:
+        raise ConfigError(f"--com {spec!r}: {err}; expected one of {SPEC_FORMS}") from None
+    limit = scene.max_offset * 100.0
+    bad = [v for v in config.offsets_cm() if not abs(v) <= limit + 1e-9]
+    if bad:
+        raise ConfigError(f"--com {spec!r}: {bad[0]} cm: expected offsets within +-{limit:.2f} cm (inside the box)")
+    return Condition(spec, config)

@@ -1,0 +1,1 @@
+"""``wpcanode demo --robot push``: placeholder until the experiment lands."""
