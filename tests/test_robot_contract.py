@@ -134,9 +134,38 @@ def test_dataset_round_trip(robot, trained):
         np.testing.assert_allclose(np.linalg.norm(d.x[:, a:b], axis=1), 1.0, atol=1e-5)
 
 
+def test_on_policy_data_from_the_learned_model(robot, trained, tmp_path):
+    """collect --policy mppi --model: MPPI through a Phase 1 model (the paper's Phase 2 data for
+    pushing), the model recorded in the manifest, the actions inside the collect bounds."""
+    from wpcanode.learning.dataset import collect, load_dataset
+
+    root, _, _ = trained[robot.name]
+    scene = small_scene(robot)
+    m = collect(
+        scene,
+        tmp_path / "on",
+        worlds=2,
+        trajectories=2,
+        steps=3,
+        device="cpu",
+        progress=False,
+        policy="mppi",
+        epsilon=0.0,
+        model=str(root / "p1"),
+    )
+    assert m["policy"] == {"name": "mppi", "epsilon": 0.0, "model": str(root / "p1")} and m["transitions"] == 6
+    d = load_dataset(tmp_path / "on")
+    lo, hi = robot.collect_bounds(scene)
+    assert np.all(d.u >= lo - 1e-6) and np.all(d.u <= hi + 1e-6)
+    with pytest.raises(ConfigError, match="expected --model CKPT exactly with --policy mppi"):
+        collect(scene, tmp_path / "bad", worlds=2, trajectories=2, steps=3, device="cpu", policy="mppi")
+
+
 def test_tiny_training_gives_both_phases(robot, trained):
     _, s1, s2 = trained[robot.name]
     assert s1["phase"] == 1 and s2["phase"] == 2 and s1["robot"] == s2["robot"] == robot.name
+    # the same data in both phases: the transitions behind the model are counted once
+    assert s1["data_transitions"] == s1["training_transitions"] == s2["training_transitions"] == 24 * 30
     assert set(s2["open_loop_errors"]) == {"privileged", "fixed", "adaptive"}
     row = s2["open_loop_errors"]["adaptive"]["1"]
     assert np.isfinite(row["position_m"]) and np.isfinite(row["state_loss"])

@@ -110,11 +110,13 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument(
         "--policy",
         default="random",
-        help="random | mppi-oracle (on-policy: the oracle MPPI flying the robot's tasks, epsilon-random)",
+        help="random | mppi-oracle | mppi (on-policy: MPPI through the oracle, or through --model, flying the "
+        "robot's tasks, epsilon-random)",
     )
     p.add_argument(
-        "--epsilon", type=float, default=0.5, help="mppi-oracle: probability of a random action per hold block"
+        "--epsilon", type=float, default=0.5, help="mppi policies: probability of a random action per hold block"
     )
+    p.add_argument("--model", default=None, help="--policy mppi: the checkpoint MPPI plans with (e.g. Phase 1)")
     p.add_argument("--out", required=True, help="new dataset directory")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -284,6 +286,7 @@ def cmd_collect(args) -> int:
         progress=not args.quiet,
         policy=args.policy,
         epsilon=args.epsilon,
+        model=args.model,
         ranks=here,
     )
     if here.rank != 0:

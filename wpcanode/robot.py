@@ -343,6 +343,10 @@ class Robot(ABC):
     def nominal_action(self, scene) -> np.ndarray:
         """(nu,) the action MPPI's sequences start from and its magnitude term pulls towards."""
 
+    def fixed_node_context(self, scene) -> np.ndarray | None:
+        """(ne,) the context the Fixed NODE assumes all episode, or None for e_0, the episode's start."""
+        return None
+
     def describe(self, scene) -> dict:
         """What the evaluation JSON and the dataset manifest record of the scene (beyond its name)."""
         return {}

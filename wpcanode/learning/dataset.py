@@ -37,7 +37,7 @@ from ..robot import Layout, get_robot
 FORMAT = "wpcanode-dataset"
 FORMAT_VERSION = 2  # 2: any robot; x is the robot's whole observed state (the quadrotor's body rates included)
 MANIFEST = "manifest.json"
-POLICIES = ("random", "mppi-oracle")
+POLICIES = ("random", "mppi-oracle", "mppi")
 
 
 def fields(layout: Layout) -> dict[str, tuple[type, int | None]]:
@@ -95,16 +95,18 @@ def collect(
     progress: bool = True,
     policy: str = "random",
     epsilon: float = 0.5,
+    model: str | None = None,
     ranks: Ranks | None = None,
 ) -> dict:
     """Collect ``trajectories`` trajectories of ``steps`` transitions of the scene's robot, ``worlds``
     at a time, under ``context`` (default: the robot's training context); returns the manifest.
 
-    policy: "random" (uniform actions in the robot's collect bounds, held for collect.action_hold_steps)
-    or "mppi-oracle" (on-policy data: the oracle MPPI flying the robot's tasks in turn, one per round
-    of ``worlds`` trajectories, from the random initial states, its action replaced by a random one
-    with probability ``epsilon`` per hold block; every action inside the collect bounds, so a model
-    trained on it samples the same range).
+    policy: "random" (uniform actions in the robot's collect bounds, held for collect.action_hold_steps),
+    "mppi-oracle" or "mppi" (on-policy data: MPPI through the oracle, or through the checkpoint
+    ``model``, e.g. the paper's Phase 2 data from rollouts of the Phase 1 model, flying the robot's
+    tasks in turn, one per round of ``worlds`` trajectories, from the random initial states, its action
+    replaced by a random one with probability ``epsilon`` per hold block; every action inside the
+    collect bounds, so a model trained on it samples the same range).
 
     Trajectory i (global id trajectory_offset + i) is seeded from (seed, id) alone, so the data do
     not depend on ``worlds`` or on how ids are split across processes (random policy; the MPPI
@@ -119,6 +121,8 @@ def collect(
         raise ConfigError(f"--policy {policy!r}: expected one of {', '.join(POLICIES)}")
     if not 0.0 <= epsilon <= 1.0:
         raise ConfigError(f"--epsilon {epsilon}: expected a probability in [0, 1]")
+    if (policy == "mppi") != (model is not None):
+        raise ConfigError(f"--policy {policy} --model {model}: expected --model CKPT exactly with --policy mppi")
     for name, value, low in (("--worlds", worlds, 1), ("--trajectories", trajectories, 1), ("--steps", steps, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ConfigError(f"{name} {value!r}: expected an integer >= {low}")
@@ -137,6 +141,7 @@ def collect(
             progress,
             policy,
             epsilon,
+            model,
             ranks,
         )
     worlds = min(worlds, trajectories)
@@ -146,12 +151,12 @@ def collect(
     low_d = wp.array(np.asarray(low, np.float32), dtype=float, device=env.device)
     high_d = wp.array(np.asarray(high, np.float32), dtype=float, device=env.device)
     actions = wp.zeros((worlds, layout.nu), dtype=float, device=env.device)
-    planner = None
-    if policy == "mppi-oracle":
-        from ..planning.controllers import OracleMPPI
+    planners = []  # one per task (its obstacles are the planner's)
+    if policy != "random":
+        from ..planning.controllers import CONTROLLERS
 
         tasks = [robot.make_task(scene, name, worlds, env.device) for name in robot.tasks]
-        planner = OracleMPPI(env, tasks[0])
+        planners = [CONTROLLERS[policy](env, task, model) for task in tasks]
     xs = wp.zeros((steps + 1, worlds, layout.nx), dtype=float, device=env.device)
     us = wp.zeros((steps, worlds, layout.nu), dtype=float, device=env.device)
     es = wp.zeros((steps, worlds, layout.ne), dtype=float, device=env.device)
@@ -189,8 +194,9 @@ def collect(
         for r in range(rounds):
             ids = trajectory_offset + r * worlds + np.arange(worlds)
             env.reset(world_seeds(seed, ids))
+            planner = planners[r % len(planners)] if planners else None
             if planner:
-                planner.task = tasks[r % len(tasks)]
+                planner.task.reset()
                 planner.reset()
             for k in range(steps):
                 stream = k // hold
@@ -249,7 +255,7 @@ def collect(
             "dt_s": scene.dt,
             "layout": layout.to_dict(),
             "random_actions": {"low": np.asarray(low).tolist(), "high": np.asarray(high).tolist(), "hold_steps": hold},
-            "policy": {"name": policy, "epsilon": epsilon if planner else 1.0},
+            "policy": {"name": policy, "epsilon": epsilon if planners else 1.0, "model": model},
             "shards": shards,
             "device": str(env.device),
             "collect_wall_time_s": time.perf_counter() - t0,
@@ -273,6 +279,7 @@ def _collect_sharded(
     progress,
     policy,
     epsilon,
+    model,
     ranks: Ranks,
 ) -> dict:
     """collect() across processes: rank r writes its ids to a part directory beside ``out``; after
@@ -299,6 +306,7 @@ def _collect_sharded(
         progress and ranks.rank == 0,
         policy,
         epsilon,
+        model,
     )
     ranks.barrier()
     if ranks.rank != 0:

@@ -100,6 +100,11 @@ def run_training(
                 "(model.blocks of this config)"
             )
     manifest_hash = sha256_file(Path(data) / "manifest.json")
+    # transitions behind the model: this dataset's, plus Phase 1's where Phase 2 trains on other data
+    # (the paper's pushing model: 348K random pushes + ~7K transitions of MPPI rollouts)
+    seen = len(dataset)
+    if phase == 2 and init_meta.get("data_manifest_sha256") != manifest_hash:
+        seen += int(init_meta.get("summary", {}).get("training_transitions", 0))
     ranks = ranks or Ranks()
     writer = ranks.rank == 0
     with staged_directory(out) if writer else nullcontext() as stage:
@@ -135,6 +140,8 @@ def run_training(
             "device": str(device),
             "data": str(data),
             "data_manifest_sha256": manifest_hash,
+            "data_transitions": len(dataset),
+            "training_transitions": seen,
             "processes": ranks.world,
             "robot": robot.name,
         }

@@ -25,7 +25,7 @@ class LearnedMPPI:
     scene's per-task overrides for learned planners apply."""
 
     name = "mppi"
-    fixed = False  # Fixed NODE: z = g(e_0), the environment at the episode's start, for the whole episode
+    fixed = False  # Fixed NODE: z = g(e) held for the whole episode (the robot's assumed e, or e_0)
 
     def __init__(self, env, task, checkpoint: str | None):
         from ..learning.checkpoint import load_checkpoint
@@ -89,7 +89,12 @@ class LearnedMPPI:
             fill = torch.cat([self.model.x_mean, self.model.u_mean]).cpu().numpy()
             self.history.assign(np.tile(fill, (self.env.num_worlds, self.model.config.history, 1)))
         elif self.fixed:
-            wp.copy(self.fixed_z, self.encoder.encode(self.env.privileged))
+            assumed = get_robot(self.env.scene.robot).fixed_node_context(self.env.scene)
+            e = self.env.privileged
+            if assumed is not None:  # the robot's assumption (the pushing box's weight at the centre)
+                rows = np.tile(np.asarray(assumed, np.float32), (self.env.num_worlds, 1))
+                e = wp.array(rows, dtype=float, device=self.env.device)
+            wp.copy(self.fixed_z, self.encoder.encode(e))
 
     def observe(self) -> wp.array:
         """The env's observed state in the model's layout, into ``self.state``."""
@@ -127,7 +132,8 @@ class LearnedMPPI:
 
 
 class FixedNODEMPPI(LearnedMPPI):
-    """The paper's Fixed NODE ablation in the loop: a Phase 1 model with z = g(e_0) held all episode."""
+    """The paper's Fixed NODE ablation in the loop: a Phase 1 model with z = g(e) held all episode, e
+    the robot's assumed context (Robot.fixed_node_context) or, where it has none, e_0 of the episode."""
 
     name = "mppi-fixed"
     fixed = True

@@ -194,7 +194,7 @@ def test_collect_and_train_from_the_cli(tmp_path, capsys):
         ),
         (
             ["eval", "--robot", "submarine", "--json", "x.json"],
-            "--robot 'submarine': unknown robot; expected one of quadrotor, sphero",
+            "--robot 'submarine': unknown robot; expected one of quadrotor, push, sphero",
         ),
     ],
 )

@@ -1,1 +1,35 @@
-"""``wpcanode demo --robot push``: placeholder until the experiment lands."""
+"""``wpcanode demo --robot push``: the paper's pushing experiment with the shipped models
+(scenes/push/models) on 2 CPU cores, in a reduced setting (DEMO_TRIALS trials per cell instead of the
+experiment's 16, MPPI with the demo's K): Ours (Phase 2) and the Fixed NODE in the five centre-of-mass
+conditions and the obstacle case; the table with the paper's values, JSON per cell and the pictures.
+What runs where: every push is mujoco-warp on the Warp device (--device), MPPI's rollouts of the
+learned model are torch GEMMs on the CPU device and the fused Warp kernel on CUDA."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+DEMO_TRIALS = 4
+
+
+def run_demo(robot, args) -> int:
+    from .experiment import run_experiment, summary_lines
+
+    trials = DEMO_TRIALS * args.seeds
+    scene = robot.load_scene(overrides=[f"mppi.num_samples={args.samples}", f"task.starts_per_seed={DEMO_TRIALS}"])
+    models = Path(args.models) if args.models else robot.scenes_dir() / "models"
+    out = Path(args.out)
+    print(
+        f"wpcanode demo: the pushing robot's context-aware NODE ({models}) in MPPI (K = {args.samples}, H = "
+        f"{scene.mppi.horizon} pushes), Ours (Phase 2, adaptive module) against the Fixed NODE (weight assumed "
+        f"centred), {trials} trials per condition (the experiment: 16, tools/push_experiment.py)"
+    )
+    run_experiment(robot, scene, models, out, seeds=args.seeds, device=args.device)
+    results = json.loads((out / "experiment.json").read_text())["results"]
+    print((out / "experiment.md").read_text())
+    print("\n".join(summary_lines(results)))
+    print(
+        f"wrote {out}/: experiment.json and .md, <method>-<condition>.json, trajectories.png, trajectories-obstacle.png"
+    )
+    return 0

@@ -83,6 +83,10 @@ class PushRobot(Robot):
         """A push at the face's centre, straight, half the longest."""
         return np.array([0.5 * scene.primitive.u_len[1], 0.0, 0.0])
 
+    def fixed_node_context(self, scene) -> np.ndarray:
+        """The paper's Fixed NODE: "the learned dynamics assuming the CoM is at the center of the box"."""
+        return np.zeros(1)
+
     def describe(self, scene) -> dict:
         return {
             "physics_timestep_s": scene.model.timestep,
