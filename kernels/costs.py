@@ -41,6 +41,25 @@ def obstacle_barrier(distance: float, weights: wp.array(dtype=float)) -> float:
 
 
 @wp.func
+def obstacles_cost(p: wp.vec2, obstacles: wp.array2d(dtype=float), weights: wp.array(dtype=float)) -> float:
+    """The barrier of every obstacle row [x, y, z, radius] for a point on the plane (z unused)."""
+    c = float(0.0)
+    for o in range(obstacles.shape[0]):
+        c += obstacle_barrier(wp.length(p - wp.vec2(obstacles[o, 0], obstacles[o, 1])) - obstacles[o, 3], weights)
+    return c
+
+
+@wp.func
+def obstacles_cost(p: wp.vec3, obstacles: wp.array2d(dtype=float), weights: wp.array(dtype=float)) -> float:  # noqa: F811 (overload)
+    """The barrier of every obstacle row [x, y, z, radius] for a point in space."""
+    c = float(0.0)
+    for o in range(obstacles.shape[0]):
+        o_p = wp.vec3(obstacles[o, 0], obstacles[o, 1], obstacles[o, 2])
+        c += obstacle_barrier(wp.length(p - o_p) - obstacles[o, 3], weights)
+    return c
+
+
+@wp.func
 def terminal_scale(cost: float, h: int, horizon: int, weights: wp.array(dtype=float)) -> float:
     """The last step's cost scaled by 1 + terminal_scale."""
     if h == horizon - 1:

@@ -66,7 +66,7 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
         default=robot.default_controller,
         help=f"{' | '.join(controllers(robot))} (mppi: --model CKPT, Phase 1 privileged latent or Phase 2 adaptive "
         "module; "
-        "mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e_0); mppi-oracle: through the true simulator); the "
+        "mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e) held, e the robot's assumption (pushing: weight centred) or e_0; mppi-oracle: through the true simulator); the "
         "scene's [mppi]",
     )
     p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi / mppi-fixed")

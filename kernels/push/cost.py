@@ -8,7 +8,7 @@ from typing import Any
 
 import warp as wp
 
-from ..costs import COST_STATE, obstacle_barrier
+from ..costs import COST_STATE, obstacles_cost
 
 COST_TERMS = ("w_position",)
 COST_POSITION = COST_STATE
@@ -25,9 +25,7 @@ def goal_cost(
     obstacles: wp.array2d(dtype=float),
 ) -> float:
     c = weights[COST_POSITION] * wp.length(wp.vec2(ref[e, h, 0], ref[e, h, 1]) - p)
-    for o in range(obstacles.shape[0]):
-        c += obstacle_barrier(wp.length(p - wp.vec2(obstacles[o, 0], obstacles[o, 1])) - obstacles[o, 3], weights)
-    return c
+    return c + obstacles_cost(p, obstacles, weights)
 
 
 def make_state_cost(position: int):

@@ -6,7 +6,7 @@ from typing import Any
 
 import warp as wp
 
-from ..costs import COST_STATE, obstacle_barrier
+from ..costs import COST_STATE, obstacles_cost
 
 COST_TERMS = ("w_position", "w_attitude", "w_velocity")
 COST_POSITION, COST_ATTITUDE, COST_VELOCITY = COST_STATE, COST_STATE + 1, COST_STATE + 2
@@ -32,11 +32,7 @@ def pose_cost(
     dq = wp.dot(q, q_ref)
     c = weights[COST_POSITION] * wp.length_sq(p - p_ref) + weights[COST_ATTITUDE] * (1.0 - dq * dq)
     c += weights[COST_VELOCITY] * wp.length_sq(v - v_ref)
-    for o in range(obstacles.shape[0]):
-        c += obstacle_barrier(
-            wp.length(p - wp.vec3(obstacles[o, 0], obstacles[o, 1], obstacles[o, 2])) - obstacles[o, 3], weights
-        )
-    return c
+    return c + obstacles_cost(p, obstacles, weights)
 
 
 def make_state_cost(position: int, velocity: int, quaternion: int):

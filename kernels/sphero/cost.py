@@ -10,7 +10,7 @@ from typing import Any
 
 import warp as wp
 
-from ..costs import COST_STATE, obstacle_barrier
+from ..costs import COST_STATE, obstacles_cost
 
 COST_TERMS = ("w_position", "w_heading", "w_speed", "heading_radius")
 COST_POSITION, COST_HEADING, COST_SPEED, COST_HEADING_RADIUS = (
@@ -44,9 +44,7 @@ def rolling_cost(
     dh = heading - h_ref
     dv = wp.length(v) - ref[e, h, 2]
     c = weights[COST_POSITION] * dist2 + weights[COST_HEADING] * fade * wp.dot(dh, dh) + weights[COST_SPEED] * dv * dv
-    for o in range(obstacles.shape[0]):
-        c += obstacle_barrier(wp.length(p - wp.vec2(obstacles[o, 0], obstacles[o, 1])) - obstacles[o, 3], weights)
-    return c
+    return c + obstacles_cost(p, obstacles, weights)
 
 
 def make_state_cost(position: int, heading: int, velocity: int):

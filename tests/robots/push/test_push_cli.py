@@ -1,0 +1,55 @@
+"""The pushing robot from the command line: eval of the shipped models in the paper's five conditions
+(JSON per condition), the oracle and render on the obstacle task, bad input as one line."""
+
+import json
+
+import pytest
+
+from wpcanode.cli import main
+from wpcanode.robot import get_robot
+from wpcanode.robots.push.scene import CONDITIONS
+
+FAST = ["--set", "mppi.num_samples=16", "--set", "task.pushes=3", "--set", "task.starts_per_seed=2"]
+MODELS = get_robot("push").scenes_dir() / "models"
+
+
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_eval_the_shipped_model_in_every_condition(condition, tmp_path, capsys):
+    out = tmp_path / f"ours-{condition}.json"
+    argv = ["eval", "--robot", "push", "--com", condition, "--controller", "mppi", "--model", str(MODELS / "phase2")]
+    assert main([*argv, "--device", "cpu", *FAST, "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["robot"] == "push" and r["com"] == condition == r["context"] and r["controller"] == "mppi"
+    assert r["episodes"] == 2 and r["pushes"] == 3 and r["failed_episodes"] == 0
+    # three pushes of at most 4 cm each from 46 cm away: progress, and no more than the pushes allow
+    for d in r["min_goal_distance_episode_m"]:
+        assert 0.46 - 3 * 0.045 < d < 0.46
+    assert f"com={condition}" in capsys.readouterr().out
+
+
+def test_oracle_and_render_on_the_obstacle_task(tmp_path):
+    from pxr import Usd
+
+    files = {k: tmp_path / f"r.{k}" for k in ("usda", "png", "gif")}
+    argv = ["render", "--robot", "push", "--task", "obstacle", "--com", "moderate", "--device", "cpu", *FAST]
+    assert main([*argv, "--usd", str(files["usda"]), "--png", str(files["png"]), "--gif", str(files["gif"])]) == 0
+    stage = Usd.Stage.Open(str(files["usda"]))
+    assert stage.GetEndTimeCode() == 3
+    assert files["png"].stat().st_size > 10_000 and files["gif"].read_bytes()[:3] == b"GIF"
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--com", "heavy"], "--com 'heavy': unknown"),
+        (["--com", "com:9"], "--com 'com:9'"),
+        (["--task", "circle"], "--task 'circle': unknown task; expected one of goal, obstacle"),
+        (["--controller", "pid"], "--controller 'pid': unknown controller"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["eval", "--robot", "push", *argv, "--device", "cpu", "--json", "x.json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
+    assert not (tmp_path / "x.json").exists()
