@@ -10,6 +10,8 @@
 #               layout of $MPPI_VARIANTS (default all), more options in $MPPI_ARGS
 #   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then tools/quadrotor_experiment.py
 #               on its checkpoints (options in $EXP_ARGS)
+#   push-exp    tools/push_experiment.py on cuda:0 with the shipped models (the oracle row included;
+#               options in $PUSH_ARGS)
 #   tests       the device-parametrised tests on cuda:0
 set -uo pipefail
 repo=$PWD
@@ -40,6 +42,9 @@ for step in "$@"; do
           tar -C /tmp/pred -czf "$OUT/pred_checkpoints.tgz" --exclude='data-*' .
           python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/pred --out /tmp/exp --device cuda:0 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu.log"
           cp /tmp/exp/experiment.md "$OUT/experiment_gpu.md"; cp /tmp/exp/experiment.json "$OUT/experiment_gpu.json" ;;
+    push-exp) python3 "$repo/tools/push_experiment.py" --out /tmp/pexp --device cuda:0 --seeds 4 --with privileged --with oracle ${PUSH_ARGS:-} 2>&1 | tee "$OUT/push_experiment_gpu.log"
+              cp /tmp/pexp/experiment.md "$OUT/push_experiment_gpu.md"; cp /tmp/pexp/experiment.json "$OUT/push_experiment_gpu.json"
+              cp /tmp/pexp/*.png "$OUT/" ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there.
     tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "cuda" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;

@@ -6,7 +6,7 @@ obstacle case; prints the table (cm) with the paper's values beside it, writes J
 and the trajectory pictures (wpcanode.robots.push.experiment; ``wpcanode demo --robot push`` runs a
 reduced version on the shipped models).
 
-    python tools/push_experiment.py --models scenes/push/models --out runs/push-exp --device cpu
+    python tools/push_experiment.py --out runs/push-exp --seeds 4 --with privileged --device cpu
 """
 
 from __future__ import annotations
@@ -29,14 +29,19 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--set", action="append", default=[], help="scene override, e.g. mppi.num_samples=512")
     p.add_argument(
-        "--all", action="store_true", help="also Ours (Phase 1, privileged weight) and the oracle MPPI (GPU)"
+        "--with",
+        dest="extra",
+        action="append",
+        choices=("privileged", "oracle"),
+        default=[],
+        help="also Ours (Phase 1, privileged weight) / the oracle MPPI (E x K mujoco-warp worlds: a GPU's work)",
     )
     args = p.parse_args()
     wp.config.log_level = wp.LOG_WARNING
     robot = get_robot("push")
     scene = robot.load_scene(overrides=args.set)
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
-    rows = ROWS + EXTRA_ROWS if args.all else ROWS
+    rows = ROWS + tuple(row for key, row in zip(("privileged", "oracle"), EXTRA_ROWS) if key in args.extra)
     out = Path(args.out)
     run_experiment(robot, scene, models, out, seeds=args.seeds, device=args.device, rows=rows)
     print((out / "experiment.md").read_text())

@@ -66,7 +66,8 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
         default=robot.default_controller,
         help=f"{' | '.join(controllers(robot))} (mppi: --model CKPT, Phase 1 privileged latent or Phase 2 adaptive "
         "module; "
-        "mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e) held, e the robot's assumption (pushing: weight centred) or e_0; mppi-oracle: through the true simulator); the "
+        "mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e) held, e the robot's assumption (pushing: weight "
+        "centred) or e_0; mppi-oracle: through the true simulator); the "
         "scene's [mppi]",
     )
     p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi / mppi-fixed")
@@ -124,7 +125,12 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p = sub.add_parser("train", help="Phase 1 (f and g with privileged e) or Phase 2 (the adaptive module h) training")
     p.add_argument("--robot", default=None, help="the dataset's robot (checked when given)")
     p.add_argument("--phase", type=int, required=True, choices=(1, 2))
-    p.add_argument("--data", required=True, help="dataset directory from 'wpcanode collect' (it names its robot)")
+    p.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        help="dataset directories from 'wpcanode collect' (they name their robot), trained on together",
+    )
     p.add_argument("--out", required=True, help="new checkpoint directory")
     p.add_argument(
         "--config", default=None, help="training config in scenes/<robot>/train (default: the robot's) or a .toml path"
@@ -304,10 +310,10 @@ def cmd_train(args) -> int:
     from .learning.dataset import read_manifest
     from .learning.train_job import run_training
 
-    if args.robot is not None and read_manifest(args.data)["robot"] != args.robot:
-        raise ConfigError(
-            f"--robot {args.robot}: the dataset {args.data} is of the {read_manifest(args.data)['robot']!r} robot"
-        )
+    for data in args.data if args.robot is not None else ():
+        if read_manifest(data)["robot"] != args.robot:
+            other = read_manifest(data)["robot"]
+            raise ConfigError(f"--robot {args.robot}: the dataset {data} is of the {other!r} robot")
     device, here = placement(args.device)
     summary = run_training(
         args.phase, args.data, args.out, args.config, args.set, args.init, device, progress=not args.quiet, ranks=here

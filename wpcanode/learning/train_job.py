@@ -1,5 +1,5 @@
-"""``wpcanode train``: a training config (model + phase settings), a dataset, a checkpoint out. The
-dataset names its robot; the config is a path or a name in scenes/<robot>/train/.
+"""``wpcanode train``: a training config (model + phase settings), one dataset or several, a checkpoint
+out. The datasets name their robot; the config is a path or a name in scenes/<robot>/train/.
 
 Phase 1 builds the model, fits its normalisation on the training trajectories and trains g and f;
 Phase 2 starts from a Phase 1 checkpoint (``--init``) and trains h. Both write the checkpoint,
@@ -17,6 +17,7 @@ from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ..core.config import ConfigError, apply_overrides, from_dict, load_toml
@@ -28,6 +29,7 @@ from .dataset import load_dataset
 from .models import ContextDynamics, ModelConfig
 from .training import (
     PhaseConfig,
+    Trajectories,
     jsonl_logger,
     open_loop_errors,
     split_by_trajectory,
@@ -57,7 +59,7 @@ def model_layout(robot: Robot, config: ModelConfig) -> Layout:
 
 def run_training(
     phase: int,
-    data: str,
+    data: str | list[str],
     out: str,
     config: str | None = None,
     overrides: list[str] | None = None,
@@ -67,17 +69,35 @@ def run_training(
     progress: bool = False,
     ranks: Ranks | None = None,
 ) -> dict:
-    """Phase 1 or 2 on a dataset; ``config`` names a training config of the dataset's robot (default its own)."""
+    """Phase 1 or 2 on one dataset or several of one robot (trained on together: e.g. Phase 2 on the
+    Phase 1 data and on-policy rollouts); ``config`` names a training config of the datasets' robot
+    (default its own)."""
     if phase not in (1, 2):
         raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
     if phase == 2 and not init:
         raise ConfigError("--phase 2: expected --init DIR, the Phase 1 checkpoint whose f and g stay frozen")
-    dataset = load_dataset(data)
-    robot = get_robot(dataset.robot)
+    paths = [str(data)] if isinstance(data, (str, Path)) else [str(d) for d in data]
+    if not paths:
+        raise ConfigError("--data: expected at least one dataset directory")
+    datasets = [load_dataset(p) for p in paths]
+    robot = get_robot(datasets[0].robot)
     cfg = load_train_config(robot, config, overrides)
     layout = model_layout(robot, cfg.model)
-    dt = dataset.dt
-    traj = trajectories_from(dataset, layout.columns_in(robot.layout)).to(device)
+    dt = datasets[0].dt
+    parts = []
+    for p, d in zip(paths, datasets):
+        if d.robot != robot.name or d.dt != dt:
+            raise ConfigError(
+                f"--data {p}: {d.robot!r} at dt {d.dt} s; expected the {robot.name!r} robot at dt {dt} s "
+                f"(as {paths[0]})"
+            )
+        parts.append(trajectories_from(d, layout.columns_in(robot.layout)))
+        if parts[-1].steps != parts[0].steps:
+            raise ConfigError(
+                f"--data {p}: {parts[-1].steps} steps per trajectory; expected {parts[0].steps} (as {paths[0]}): "
+                "datasets train together with equal trajectory lengths"
+            )
+    traj = Trajectories(*(torch.cat(t) for t in zip(*((q.X, q.U, q.E) for q in parts)))).to(device)
     phase_cfg = cfg.phase1 if phase == 1 else cfg.phase2
     train, val = split_by_trajectory(traj, phase_cfg.val_fraction, phase_cfg.seed)
     if phase == 1:
@@ -99,12 +119,14 @@ def run_training(
                 f"--init {init}: its state is {list(model.layout.state)}; expected {list(layout.state)} "
                 "(model.blocks of this config)"
             )
-    manifest_hash = sha256_file(Path(data) / "manifest.json")
-    # transitions behind the model: this dataset's, plus Phase 1's where Phase 2 trains on other data
-    # (the paper's pushing model: 348K random pushes + ~7K transitions of MPPI rollouts)
-    seen = len(dataset)
-    if phase == 2 and init_meta.get("data_manifest_sha256") != manifest_hash:
-        seen += int(init_meta.get("summary", {}).get("training_transitions", 0))
+    hashes = [sha256_file(Path(p) / "manifest.json") for p in paths]
+    # transitions behind the model, each dataset counted once: Phase 1's and Phase 2's (the paper's
+    # pushing model: 348K random pushes + ~7K transitions of MPPI rollouts = 355K)
+    seen = sum(len(d) for d in datasets)
+    if phase == 2:
+        known = init_meta.get("data_manifests_sha256") or [init_meta.get("data_manifest_sha256")]  # older: one
+        seen = int(init_meta.get("summary", {}).get("training_transitions", 0))
+        seen += sum(len(d) for d, h in zip(datasets, hashes) if h not in known)
     ranks = ranks or Ranks()
     writer = ranks.rank == 0
     with staged_directory(out) if writer else nullcontext() as stage:
@@ -138,24 +160,27 @@ def run_training(
             "train_wall_time_s": wall,
             "open_loop_errors": errors,
             "device": str(device),
-            "data": str(data),
-            "data_manifest_sha256": manifest_hash,
-            "data_transitions": len(dataset),
+            "data": paths,
+            "data_manifests_sha256": hashes,
+            "data_transitions": sum(len(d) for d in datasets),
             "training_transitions": seen,
             "processes": ranks.world,
             "robot": robot.name,
         }
-        actions = dataset.manifest.get("random_actions", {})
+        # the range the planner samples: every dataset's collect bounds together
+        ranges = [d.manifest["random_actions"] for d in datasets if "random_actions" in d.manifest]
+        low = np.min([r["low"] for r in ranges], axis=0).tolist() if ranges else None
+        high = np.max([r["high"] for r in ranges], axis=0).tolist() if ranges else None
         save_checkpoint(
             stage,
             model,
             phase,
             robot.name,
             extra={
-                "data_manifest_sha256": manifest_hash,
+                "data_manifests_sha256": hashes,
                 "init": init,
-                "action_low": actions.get("low"),
-                "action_high": actions.get("high"),
+                "action_low": low,
+                "action_high": high,
                 "train_config": dataclasses.asdict(cfg),
                 "summary": {k: v for k, v in summary.items() if k != "open_loop_errors"},
             },

@@ -33,8 +33,8 @@ TINY = [
 
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
-    """Phase 1 on random pushes, Phase 2 on MPPI rollouts of the Phase 1 model (the paper's protocol),
-    then the experiment with two trials per cell and three pushes per trial."""
+    """Phase 1 on random pushes, Phase 2 on them and on MPPI rollouts of the Phase 1 model (the paper's
+    Phase 2 data), then the experiment with two trials per cell and three pushes per trial."""
     from wpcanode.learning.dataset import collect
     from wpcanode.learning.train_job import run_training
 
@@ -48,7 +48,7 @@ def experiment(tmp_path_factory):
         root / "d2",
         worlds=4,
         trajectories=4,
-        steps=6,
+        steps=8,
         device="cpu",
         progress=False,
         policy="mppi",
@@ -57,7 +57,7 @@ def experiment(tmp_path_factory):
     )
     s2 = run_training(
         2,
-        str(root / "d2"),
+        [str(root / "d1"), str(root / "d2")],  # the shipped recipe: Phase 2 on both
         str(root / "models" / "phase2"),
         "push",
         TINY,
@@ -89,7 +89,8 @@ def test_every_cell_is_measured_and_written(experiment):
 def test_the_sample_column_counts_both_phases(experiment):
     _, r, s1, s2, _ = experiment
     assert s1["training_transitions"] == 16 * 8
-    assert s2["data_transitions"] == 4 * 6 and s2["training_transitions"] == 16 * 8 + 4 * 6
+    # Phase 2 trained on both datasets; Phase 1's is counted once
+    assert s2["data_transitions"] == s2["training_transitions"] == 16 * 8 + 4 * 8
     assert r["extras"]["Ours"]["samples"] == s2["training_transitions"]
     assert r["extras"]["Fixed NODE"]["samples"] == s1["training_transitions"]
     for x in r["extras"].values():
@@ -117,3 +118,19 @@ def test_summary_names_the_conditions_against_the_claim():
     lines = summary_lines({"Ours": cells([1, 1, 1, 1, 1]), "Fixed NODE": cells([2, 0.5, 2, 0.5, 2])})
     assert lines[0].startswith("Ours better than Fixed NODE in 3 of 5 conditions (training, extreme, disturbance)")
     assert lines[1] == "not better where the paper is: moderate, time_varying"
+
+
+def test_datasets_train_together_only_when_they_match(experiment, tmp_path):
+    from wpcanode.core.config import ConfigError
+    from wpcanode.learning.dataset import collect
+    from wpcanode.learning.train_job import run_training
+
+    out = experiment[0]
+    root = out.parent
+    scene = get_robot("push").load_scene(overrides=["task.pushes=3"])
+    collect(scene, tmp_path / "short", worlds=2, trajectories=2, steps=5, device="cpu", progress=False)
+    with pytest.raises(ConfigError, match="5 steps per trajectory; expected 8"):
+        run_training(1, [str(root / "d1"), str(tmp_path / "short")], str(tmp_path / "p"), "push", TINY)
+    with pytest.raises(ConfigError, match="--data: expected at least one dataset directory"):
+        run_training(1, [], str(tmp_path / "p"), "push", TINY)
+    assert not (tmp_path / "p").exists()
