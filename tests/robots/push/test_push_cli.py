@@ -21,9 +21,9 @@ def test_eval_the_shipped_model_in_every_condition(condition, tmp_path, capsys):
     r = json.loads(out.read_text())
     assert r["robot"] == "push" and r["com"] == condition == r["context"] and r["controller"] == "mppi"
     assert r["episodes"] == 2 and r["pushes"] == 3 and r["failed_episodes"] == 0
-    # three pushes of at most 4 cm each from 46 cm away: progress, and no more than the pushes allow
+    # three pushes of at most 4 cm each from 81 cm away: progress, and no more than the pushes allow
     for d in r["min_goal_distance_episode_m"]:
-        assert 0.46 - 3 * 0.045 < d < 0.46
+        assert 0.81 - 3 * 0.045 < d < 0.81
     assert f"com={condition}" in capsys.readouterr().out
 
 
