@@ -53,3 +53,18 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, monkeypatch, 
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_demo_prints_the_five_conditions_with_the_shipped_models(tmp_path, capsys, monkeypatch):
+    import wpcanode.robots.push.demo as demo
+
+    monkeypatch.setattr(demo, "DEMO_TRIALS", 1)  # the demo's setting is 4 trials per cell
+    out = tmp_path / "demo"
+    assert main(["demo", "--robot", "push", "--device", "cpu", "--samples", "16", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| Ours | " in text and "| Fixed NODE, paper | 4.781" in text and "Ours better than Fixed NODE in" in text
+    saved = json.loads((out / "experiment.json").read_text())
+    assert saved["trials_per_cell"] == 1 and saved["mppi"]["num_samples"] == 16
+    assert set(saved["results"]["Ours"]) == set(CONDITIONS)
+    assert saved["compute_and_samples"]["Ours"]["samples"] == 355000
+    assert (out / "trajectories.png").exists() and (out / "trajectories-obstacle.png").exists()
