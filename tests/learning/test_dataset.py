@@ -174,7 +174,7 @@ def test_on_policy_data_fly_towards_the_goal_inside_the_collect_bounds(scene, tm
             device="cpu",
             progress=False,
         )
-        assert m["policy"] == {"name": "mppi-oracle", "epsilon": eps}
+        assert m["policy"] == {"name": "mppi-oracle", "epsilon": eps, "model": None}
         d = load_dataset(tmp_path / f"d{eps}")
         assert np.all(d.u >= low - 1e-5) and np.all(d.u <= high + 1e-5)
         p = d.x_next[:, :3].reshape(-1, 40, 3)
