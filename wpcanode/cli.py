@@ -66,8 +66,8 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
         default=robot.default_controller,
         help=f"{' | '.join(controllers(robot))} (mppi: --model CKPT, Phase 1 privileged latent or Phase 2 adaptive "
         "module; "
-        "mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e) held, e the robot's assumption (pushing: weight "
-        "centred) or e_0; mppi-oracle: through the true simulator); the "
+        "mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e) held, e the robot's assumption "
+        "(Robot.fixed_node_context) or e_0; mppi-oracle: through the true simulator); the "
         "scene's [mppi]",
     )
     p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi / mppi-fixed")
@@ -181,7 +181,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         dest="baseline_max_worlds",
         type=int,
         default=None,
-        help="largest E for the robot's baseline (torch; MuJoCo C for push) (default: all on CUDA, 4096 on CPU)",
+        help="largest E for the robot's baseline (Robot.sim_baseline) (default: all on CUDA, 4096 on CPU)",
     )
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
     b = bsub.add_parser(

@@ -12,10 +12,11 @@ import numpy as np
 from .core.fileio import atomic_write
 from .evaluate import Rollout
 
-__all__ = ["usd_curve", "write_animation", "write_png", "write_usd_stage"]
+__all__ = ["pyplot", "save_png", "usd_curve", "write_animation", "write_png", "write_usd_stage"]
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -24,13 +25,24 @@ def _pyplot():
     return plt
 
 
+def save_png(fig, path: str | Path, dpi: int = 100) -> Path:
+    """Write the figure as a PNG atomically and close it."""
+    import matplotlib.pyplot as plt
+
+    def write(tmp: Path) -> None:
+        fig.savefig(tmp, format="png", dpi=dpi)
+        plt.close(fig)
+
+    return atomic_write(path, write)
+
+
 def write_png(
     path: str | Path, rollout: Rollout, title: str, robot, scene, context: str, window_s: float | None = None
 ) -> Path:
     """Top view of every episode against the reference (over what the robot draws of its scene),
     position error over time (``window_s``: the metric's final window shaded), the position axes of
     episode 0 against its reference, and the first privileged component of every episode."""
-    plt = _pyplot()
+    plt = pyplot()
     t = rollout.time
     n = rollout.reference.shape[2]
     p, ref = rollout.states[:, :, :n], rollout.reference
@@ -65,12 +77,7 @@ def write_png(
     )
     fig.suptitle(title)
     fig.tight_layout()
-
-    def write(tmp: Path) -> None:
-        fig.savefig(tmp, format="png", dpi=110)
-        plt.close(fig)
-
-    return atomic_write(path, write)
+    return save_png(fig, path, dpi=110)
 
 
 def write_animation(
@@ -89,7 +96,7 @@ def write_animation(
     ``max_frames`` frames, played in ``seconds`` (default: real time)."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    plt = _pyplot()
+    plt = pyplot()
     frames_total, e = rollout.states.shape[0], min(episodes, rollout.states.shape[1])
     stride = max(1, int(np.ceil(frames_total / max_frames)))
     index = np.arange(0, frames_total, stride)

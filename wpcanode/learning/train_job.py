@@ -97,7 +97,7 @@ def run_training(
                 f"--data {p}: {parts[-1].steps} steps per trajectory; expected {parts[0].steps} (as {paths[0]}): "
                 "datasets train together with equal trajectory lengths"
             )
-    traj = Trajectories(*(torch.cat(t) for t in zip(*((q.X, q.U, q.E) for q in parts)))).to(device)
+    traj = Trajectories(*(torch.cat([getattr(q, k) for q in parts]) for k in ("X", "U", "E"))).to(device)
     phase_cfg = cfg.phase1 if phase == 1 else cfg.phase2
     train, val = split_by_trajectory(traj, phase_cfg.val_fraction, phase_cfg.seed)
     if phase == 1:
@@ -121,7 +121,7 @@ def run_training(
             )
     hashes = [sha256_file(Path(p) / "manifest.json") for p in paths]
     # transitions behind the model, each dataset counted once: Phase 1's and Phase 2's (the paper's
-    # pushing model: 348K random pushes + ~7K transitions of MPPI rollouts = 355K)
+    # sample column: Phase 1's data + Phase 2's on-policy rollouts)
     seen = sum(len(d) for d in datasets)
     if phase == 2:
         known = init_meta.get("data_manifests_sha256") or [init_meta.get("data_manifest_sha256")]  # older: one

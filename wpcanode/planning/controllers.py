@@ -81,6 +81,11 @@ class LearnedMPPI:
         else:
             self.encoder = WarpEncoder(self.model, e, env.device)
             self.fixed_z = wp.zeros((e, self.model.nz), dtype=float, device=env.device)
+            assumed = robot.fixed_node_context(env.scene)  # the robot's assumed e, or None: e_0 at reset
+            self.assumed_e = None
+            if assumed is not None:
+                rows = np.tile(np.asarray(assumed, np.float32), (e, 1))
+                self.assumed_e = wp.array(rows, dtype=float, device=env.device)
 
     def reset(self) -> None:
         """After the env's reset: a new history (Phase 2), or the episode's fixed latent (Fixed NODE)."""
@@ -89,11 +94,7 @@ class LearnedMPPI:
             fill = torch.cat([self.model.x_mean, self.model.u_mean]).cpu().numpy()
             self.history.assign(np.tile(fill, (self.env.num_worlds, self.model.config.history, 1)))
         elif self.fixed:
-            assumed = get_robot(self.env.scene.robot).fixed_node_context(self.env.scene)
-            e = self.env.privileged
-            if assumed is not None:  # the robot's assumption (the pushing box's weight at the centre)
-                rows = np.tile(np.asarray(assumed, np.float32), (self.env.num_worlds, 1))
-                e = wp.array(rows, dtype=float, device=self.env.device)
+            e = self.env.privileged if self.assumed_e is None else self.assumed_e
             wp.copy(self.fixed_z, self.encoder.encode(e))
 
     def observe(self) -> wp.array:

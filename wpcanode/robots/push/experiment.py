@@ -206,11 +206,10 @@ def markdown(results: dict, extras: dict, obstacle_case: dict | None) -> str:
 
 def picture(path: Path, scene, rollouts: dict, names: list[str], trials: int = 4) -> None:
     """The box (outline every third push) of the first trials of every row, one panel per condition."""
-    plt = _pyplot()
-    from ...core.fileio import atomic_write
+    from ...render import pyplot, save_png
     from .render import draw_boxes, draw_table
 
-    fig, axes = plt.subplots(1, len(CONDITIONS), figsize=(4.2 * len(CONDITIONS), 4.4))
+    fig, axes = pyplot().subplots(1, len(CONDITIONS), figsize=(4.2 * len(CONDITIONS), 4.4))
     for ax, condition in zip(axes, CONDITIONS):
         draw_table(ax, scene, obstacle=False)
         for name in names:
@@ -224,15 +223,14 @@ def picture(path: Path, scene, rollouts: dict, names: list[str], trials: int = 4
         ax.legend(loc="lower right", fontsize=7)
     fig.suptitle(f"pushing: {', '.join(names)}, {trials} trials each (outline every third push)")
     fig.tight_layout()
-    _save(fig, plt, path, atomic_write)
+    save_png(fig, path)
 
 
 def obstacle_picture(path: Path, scene, rollout, name: str, trials: int = 8) -> None:
-    plt = _pyplot()
-    from ...core.fileio import atomic_write
+    from ...render import pyplot, save_png
     from .render import draw_boxes, draw_table
 
-    fig, ax = plt.subplots(figsize=(5.5, 6))
+    fig, ax = pyplot().subplots(figsize=(5.5, 6))
     draw_table(ax, scene, obstacle=True)
     for e in range(min(trials, rollout.states.shape[1])):
         draw_boxes(ax, scene, rollout.states[:, e], COLORS.get(name), every=2)
@@ -243,24 +241,7 @@ def obstacle_picture(path: Path, scene, rollout, name: str, trials: int = 8) -> 
         ylabel="y (m)",
     )
     fig.tight_layout()
-    _save(fig, plt, path, atomic_write)
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, plt, path: Path, atomic_write) -> None:
-    def write(tmp: Path) -> None:
-        fig.savefig(tmp, format="png", dpi=100)
-        plt.close(fig)
-
-    atomic_write(path, write)
+    save_png(fig, path)
 
 
 def summary_lines(results: dict) -> list[str]:

@@ -107,12 +107,9 @@ def markdown(results: dict) -> str:
 
 def picture(path: Path, robot, scene, layout: str, rollouts: dict, names: list[str], episodes: int = 4) -> None:
     """Trajectories of the first episodes of every row over the layout's floor, one panel per task."""
-    import matplotlib
+    from ...render import pyplot, save_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ...core.fileio import atomic_write
+    plt = pyplot()
 
     colors = {
         "Ours": "tab:blue",
@@ -148,11 +145,7 @@ def picture(path: Path, robot, scene, layout: str, rollouts: dict, names: list[s
     fig.suptitle(f"rolling robot on {layout} (pale: paper patches): {', '.join(names)}, {episodes} episodes each")
     fig.tight_layout()
 
-    def write(tmp: Path) -> None:
-        fig.savefig(tmp, format="png", dpi=100)
-        plt.close(fig)
-
-    atomic_write(path, write)
+    save_png(fig, path)
 
 
 def summary_lines(results: dict) -> list[str]:
