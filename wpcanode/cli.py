@@ -486,6 +486,23 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _check_common(args) -> None:
+    """What every command takes, checked before any work: the output files and the device."""
+    import warp as wp
+
+    from .core.fileio import check_output_file
+
+    for flag in ("json", "png", "usd", "gif", "tlog"):
+        check_output_file(getattr(args, flag, None), f"--{flag}")
+    device = getattr(args, "device", None)
+    if device is not None:
+        try:
+            wp.get_device(device)
+        except (RuntimeError, ValueError):
+            known = ", ".join(str(d) for d in wp.get_devices())
+            raise UserError(f"--device {device!r}: not a Warp device here; expected one of {known}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     import warp as wp
 
@@ -504,6 +521,7 @@ def main(argv: list[str] | None = None) -> int:
     parser, handlers = build_parser(robot)
     args = parser.parse_args(argv)
     try:
+        _check_common(args)
         status = handlers[args.command](args)
     except (UserError, FileExistsError) as err:
         print(f"wpcanode {args.command}: error: {err}", file=sys.stderr)

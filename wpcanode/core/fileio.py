@@ -13,6 +13,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from .config import UserError
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -64,6 +66,21 @@ def _json_safe(value: Any) -> Any:
 def write_json(path: str | Path, data: Any) -> Path:
     text = json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n"
     return atomic_write(path, lambda p: p.write_text(text))
+
+
+def check_output_file(path: str | Path | None, flag: str) -> None:
+    """One line before the work, not after it: ``path`` (``flag``'s value; None: not asked for) must
+    name a file that can be written, not a directory and not under a file."""
+    if path is None:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{flag} {path}: is a directory; expected a file path")
+    parent = p.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UserError(f"{flag} {path}: {parent} is not a writable directory; expected a path that can be written")
 
 
 def require_new_directory(path: str | Path) -> None:

@@ -6,17 +6,15 @@ packet loss), the .tlog, signing, Ctrl-C."""
 from __future__ import annotations
 
 import os
-import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 import warnings
-from collections import Counter
 
 import numpy as np
 import pytest
+from mavlink_helpers import finish, free_port, read_tlog, vehicle, warm_kernels  # noqa: F401 (fixture)
 
 from wpcanode.cli import main
 from wpcanode.robots.quadrotor.px4 import frames
@@ -33,76 +31,6 @@ from wpcanode.robots.quadrotor.px4.mavlink import (
     px4_mode_name,
 )
 from wpcanode.robots.quadrotor.scene import load_scene
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def vehicle(port: int, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "wpcanode.cli",
-            "vehicle",
-            "--connect",
-            f"udpout:127.0.0.1:{port}",
-            "--device",
-            "cpu",
-            *args,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-
-
-def finish(proc: subprocess.Popen, timeout: float = 30.0, interrupt: bool = True) -> str:
-    """The process's output after it ends: interrupted (Ctrl-C) after a moment if ``interrupt``."""
-    if interrupt:
-        time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
-    try:
-        out, _ = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out
-
-
-def read_tlog(path) -> Counter:
-    log = mavutil.mavlink_connection(str(path))
-    counts = Counter()
-    while (msg := log.recv_match()) is not None:
-        counts[msg.get_type()] += 1
-        if msg.get_type() == "COMMAND_LONG":
-            counts[f"COMMAND_LONG:{msg.command}"] += 1
-    return counts
-
-
-@pytest.fixture(scope="module", autouse=True)
-def warm_kernels():
-    """Compile the vehicle's and the planner's kernels in this process first, so the subprocesses
-    load them from the cache instead of compiling while the other side waits."""
-    import warp as wp
-
-    from wpcanode.planning.controllers import OracleMPPI
-    from wpcanode.robots.quadrotor.env import QuadrotorEnv, rest_states
-    from wpcanode.robots.quadrotor.pid import CascadedPID
-    from wpcanode.robots.quadrotor.tasks import Task
-
-    scene = load_scene()
-    env = QuadrotorEnv(scene, 1, device="cpu")
-    env.reset(0, initial_state=rest_states(1))
-    task = Task(scene, "goal", 1, "cpu")
-    task.write_reference(env.step_count)
-    env.step(CascadedPID(env, task)())
-    env.step(OracleMPPI(env, task)())
-    wp.synchronize()
-
 
 # -- frames and maps ------------------------------------------------------------------------------
 
@@ -173,6 +101,7 @@ def test_no_peer_is_a_clean_one_line_timeout(tmp_path, capsys):
     assert rc == 2 and time.monotonic() - t0 < 10
     err = capsys.readouterr().err.strip()
     assert "no autopilot HEARTBEAT" in err and "within 1 s" in err and "\n" not in err
+    assert not list(tmp_path.iterdir())  # a log that recorded nothing is not left behind
 
 
 def test_wrong_peer_is_named(tmp_path):
@@ -309,19 +238,6 @@ def test_message_interval_and_latency_fault(fault):
 # -- flights ---------------------------------------------------------------------------------------
 
 
-def fly_with_one_retry(fly, good):
-    """A flight over real UDP between two processes; one more try when the first misses ``good``, the
-    miss reported as a warning. The flights are known to miss now and then on this 2-core machine
-    (before the pushing work too: 1 in 4 at commit 85490a6), an open bug of the bridge/vehicle pair
-    (notes), not of the planner; a miss twice in a row fails the test."""
-    summary, out = fly()
-    if summary.get("outcome") == "completed" and not good(summary):
-        keys = ("rmse_final_m", "max_error_final_m", "stale_events", "planned_steps", "plan_ms_mean", "flight_wall_s")
-        warnings.warn(f"flight missed, flying again: { ({k: summary.get(k) for k in keys}) }", stacklevel=2)
-        summary, out = fly()
-    return summary, out
-
-
 # Packet loss flies lock-step only: in real time the outcome depends on the wall clock (with 10 % loss
 # on a loaded 2-core CI machine one flight ended 0.22 m off), which is a benchmark's business, not a test's.
 @pytest.mark.parametrize("drop, lockstep", [(0.0, False), (0.1, True)])
@@ -347,7 +263,7 @@ def test_hover_flight_reaches_and_holds_the_goal(tmp_path, drop, lockstep):
             out = finish(proc)
         return summary, out
 
-    summary, out = fly_with_one_retry(fly, lambda r: r["rmse_final_m"] < 0.04 and r["max_error_final_m"] < 0.08)
+    summary, out = fly()
     assert summary["outcome"] == "completed", out
     if lockstep:
         assert summary["flight_wall_s"] < 0.8 * summary["duration_s"], summary
@@ -381,7 +297,7 @@ def test_learned_phase2_model_flies_over_mavlink(tmp_path):
             out = finish(proc)
         return summary, out
 
-    summary, out = fly_with_one_retry(fly, lambda r: r["rmse_final_m"] < 0.08)
+    summary, out = fly()
     assert summary["outcome"] == "completed", out
     assert summary["rmse_final_m"] < 0.08, summary  # measured 0.023 m (no wind)
 
@@ -409,14 +325,14 @@ def test_setpoint_loss_triggers_failsafe_and_no_reengage(tmp_path):
 
 def test_stale_telemetry_holds_and_says_so(tmp_path):
     port = free_port()
-    proc = vehicle(port, "--duration", "8", "--stop-telemetry-after", "3")
+    proc = vehicle(port, "--duration", "8", "--telemetry-fault", "stop@3")
     lines = []
     try:
         summary = run_fly(
             load_scene(),
             f"udpin:127.0.0.1:{port}",
             "oracle",
-            FlyOptions(duration=3.0, heartbeat_timeout=20.0),
+            FlyOptions(duration=3.0, heartbeat_timeout=20.0, abort_after=10.0),  # holds, does not abort
             tlog=str(tmp_path / "f.tlog"),
             log=lines.append,
         )

@@ -35,8 +35,9 @@ def add_commands(subparsers, scene_args) -> dict:
     scene_args(p)
     p.add_argument(
         "--connect",
-        default="udpin:0.0.0.0:14540",
-        help="pymavlink address (default udpin:0.0.0.0:14540, PX4's offboard port)",
+        default="udpin:127.0.0.1:14540",
+        help="pymavlink address (default udpin:127.0.0.1:14540: PX4's offboard port on loopback, where SITL and a "
+        "companion's MAVLink router send; udpin:0.0.0.0:14540 listens on every interface, docs/mavlink.md)",
     )
     p.add_argument(
         "--model",
@@ -49,7 +50,10 @@ def add_commands(subparsers, scene_args) -> dict:
     p.add_argument("--on-exit", default="land", help="land | disarm (also on Ctrl-C)")
     p.add_argument("--rate", type=float, default=50.0, help="setpoint stream rate, Hz")
     _link_args(p)
-    p.add_argument("--stale-after", type=float, default=0.25, help="s without telemetry before holding")
+    p.add_argument("--stale-after", type=float, default=0.25, help="s without valid telemetry before holding")
+    p.add_argument(
+        "--abort-after", type=float, default=1.0, help="s of holding on stale or invalid telemetry before LAND"
+    )
     p.add_argument("--timeout", type=float, default=5.0, help="s to find the autopilot / longest heartbeat gap")
     p.add_argument(
         "--lockstep",
@@ -75,10 +79,10 @@ def add_commands(subparsers, scene_args) -> dict:
     _link_args(p)
     p.add_argument("--latency", type=float, default=0.0, help="fault injection: s added to every outgoing packet")
     p.add_argument(
-        "--stop-telemetry-after",
-        type=float,
+        "--telemetry-fault",
         default=None,
-        help="fault injection: sim s after which only HEARTBEAT is sent",
+        help="fault injection KIND@S from sim second S: stop (only HEARTBEAT sent), nan (NaN attitude and "
+        "position), jump (position 110 m off), identity (HEARTBEAT of another autopilot and type)",
     )
     p.add_argument("--seed", type=int, default=0, help="fault injection seed")
     return {"fly": cmd_fly, "vehicle": cmd_vehicle}
@@ -115,7 +119,7 @@ def _scene(args):
 def cmd_fly(args) -> int:
     import time
 
-    from ...core.fileio import write_json
+    from ...core.fileio import check_output_file, write_json
     from .px4.bridge import FlyOptions, run_fly
     from .px4.mavlink import Faults, signing_key
 
@@ -125,12 +129,15 @@ def cmd_fly(args) -> int:
         duration=args.duration,
         rate=args.rate,
         stale_after=args.stale_after,
+        abort_after=args.abort_after,
         heartbeat_timeout=args.timeout,
         on_exit=args.on_exit,
         max_thrust=args.max_thrust,
         lockstep=args.lockstep,
     )
     tlog = args.tlog or time.strftime("fly-%Y%m%d-%H%M%S.tlog")
+    for flag, path in (("--json", args.json), ("--tlog", tlog)):
+        check_output_file(path, flag)
     _interrupt_on_signals()
     summary = run_fly(
         _scene(args),
@@ -153,12 +160,12 @@ def cmd_fly(args) -> int:
         )
         return 0
     print(f"fly: {summary['outcome']}: {summary.get('reason', '')}; tlog {tlog}", file=sys.stderr)
-    return 3
+    return 4 if summary["outcome"] == "aborted" else 3
 
 
 def cmd_vehicle(args) -> int:
     from .px4.mavlink import Faults, signing_key
-    from .px4.px4sim import VehicleOptions, run_vehicle
+    from .px4.px4sim import VehicleOptions, run_vehicle, telemetry_fault
 
     lockstep = args.speed == "lockstep"
     try:
@@ -172,7 +179,7 @@ def cmd_vehicle(args) -> int:
         offboard_loss_timeout=args.offboard_loss_timeout,
         start=_xyz(args.start, "--start"),
         duration=args.duration,
-        stop_telemetry_after=args.stop_telemetry_after,
+        telemetry_fault=telemetry_fault(args.telemetry_fault),
         max_thrust=args.max_thrust,
     )
     _interrupt_on_signals()

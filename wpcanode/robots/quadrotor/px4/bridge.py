@@ -17,6 +17,7 @@ import dataclasses
 import math
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,22 +44,38 @@ class OffboardLost(Exception):
     """The vehicle left OFFBOARD during the flight (the bridge never re-engages on its own)."""
 
 
+class FlightAborted(Exception):
+    """The bridge ended the flight itself (telemetry invalid or stale past ``abort_after``, the
+    autopilot's identity changed, an error after arming): it lands the vehicle and says why."""
+
+
+# Bounds of plausible telemetry: outside them a sample is rejected (and counted), never planned on.
+MAX_BODY_RATE = 50.0  # rad/s; gyros saturate near 35 (2000 deg/s)
+MAX_SPEED = 100.0  # m/s
+MAX_POSITION = 1e5  # m from the local origin
+UNIT_QUATERNION_TOLERANCE = 0.01  # | |q| - 1 |
+MAX_DURATION = 86400.0  # s: one flight at most a day, so every time is finite and fits the step counter
+
+
 @dataclass(frozen=True)
 class FlyOptions:
     task: str = "hover"  # hover | circle (about the goal)
     goal: tuple[float, float, float] = (0.0, 0.0, 1.0)  # ENU, m
     duration: float = 10.0  # s of planned flight before the exit action
     rate: float = 50.0  # Hz of the setpoint stream
-    stale_after: float = 0.25  # s without attitude or position telemetry before holding
+    stale_after: float = 0.25  # s without valid attitude or position telemetry before holding
+    abort_after: float = 1.0  # s of holding (telemetry stale or invalid) before the flight is aborted: LAND
+    max_jump_speed: float = 20.0  # m/s: a position sample further than this x the time since the last + 1 m is rejected
     heartbeat_timeout: float = 5.0  # s to find the autopilot, and the longest gap between its heartbeats
     ack_timeout: float = 1.0  # s per command attempt
     retries: int = 3
     prestream: float = 1.0  # s of setpoints before OFFBOARD is asked for (PX4 needs a live stream)
     on_exit: str = "land"  # land | disarm: after the flight, on Ctrl-C
+    land_timeout: float = 30.0  # s to wait for the vehicle to report disarmed after an aborted flight's LAND
     max_thrust: float | None = None  # N at normalised thrust 1 (default: the vehicle file's motors' total)
     system: int | None = None  # our system id (default: the autopilot's); our component is 191
     final_window: float = 2.0  # s at the end of the flight the RMSE is taken over
-    lockstep: bool = False  # one setpoint per new attitude message, no repeating stream (a lock-step vehicle)
+    lockstep: bool = False  # a lock-step vehicle: plan at the pace of its attitude messages, no repeating stream
     approach_speed: float = 0.5  # m/s: the goal (circle centre) moves from the engage position to --goal at this speed
 
     def __post_init__(self):
@@ -66,14 +83,37 @@ class FlyOptions:
             raise ConfigError(f"--task {self.task!r}: expected hover or circle")
         if self.on_exit not in ("land", "disarm"):
             raise ConfigError(f"--on-exit {self.on_exit!r}: expected land or disarm")
-        for name in ("duration", "rate", "stale_after", "heartbeat_timeout", "ack_timeout", "approach_speed"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} = {getattr(self, name)}: expected a positive number")
+        limits = {  # name: (largest value, unit); every one must be positive and finite
+            "duration": (MAX_DURATION, "s"),
+            "rate": (1000.0, "Hz"),
+            "stale_after": (60.0, "s"),
+            "abort_after": (600.0, "s"),
+            "max_jump_speed": (1000.0, "m/s"),
+            "heartbeat_timeout": (3600.0, "s"),
+            "ack_timeout": (60.0, "s"),
+            "prestream": (60.0, "s"),
+            "land_timeout": (3600.0, "s"),
+            "final_window": (MAX_DURATION, "s"),
+            "approach_speed": (100.0, "m/s"),
+        }
+        for name, (largest, unit) in limits.items():
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 < value <= largest):
+                raise ConfigError(f"{name} = {value}: expected a positive number of {unit} up to {largest:g}")
+        thrust = self.max_thrust
+        if thrust is not None and not (isinstance(thrust, (int, float)) and 0 < thrust < 1e6):
+            raise ConfigError(f"max_thrust = {self.max_thrust}: expected a positive thrust in N below 1e6")
+        if not (isinstance(self.retries, int) and 1 <= self.retries <= 100):
+            raise ConfigError(f"retries = {self.retries}: expected a whole number from 1 to 100")
+        if self.system is not None and not (isinstance(self.system, int) and 1 <= self.system <= 255):
+            raise ConfigError(f"system = {self.system}: expected a MAVLink system id from 1 to 255")
+        if len(self.goal) != 3 or not all(math.isfinite(g) and abs(g) < MAX_POSITION for g in self.goal):
+            raise ConfigError(f"goal = {self.goal}: expected x,y,z in m, finite and within {MAX_POSITION:g}")
 
 
 @dataclass
 class Telemetry:
-    """The latest telemetry in the engine's frames, with local receive times (time.monotonic)."""
+    """The latest valid telemetry in the engine's frames, with local receive times (time.monotonic)."""
 
     position: np.ndarray | None = None  # ENU
     velocity: np.ndarray | None = None  # ENU
@@ -87,10 +127,23 @@ class Telemetry:
     acks: dict = field(default_factory=dict)  # command id -> (result, receive time)
     status_texts: list = field(default_factory=list)
     rtt_s: float | None = None
+    rejected: Counter = field(default_factory=Counter)  # reason -> samples not used
+    last_rejected: str | None = None
+    foreign_messages: int = 0  # from other system/component ids on the autopilot's address
+    abort: str | None = None  # why the flight must end now (the autopilot's identity changed)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def fresh(self, now: float, stale_after: float) -> bool:
         return now - self.position_time <= stale_after and now - self.attitude_time <= stale_after
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason.split(":")[0]] += 1
+        self.last_rejected = reason
+
+
+def _finite(values, bound: float) -> bool:
+    v = np.asarray(values, np.float64)
+    return bool(np.all(np.isfinite(v)) and np.all(np.abs(v) <= bound))
 
 
 class Bridge:
@@ -114,8 +167,10 @@ class Bridge:
         self._threads: list[threading.Thread] = []
         self.autopilot: tuple[int, int] | None = None
         self.boot = time.monotonic()
-        self._sent_at = -math.inf
+        self._sent_at = -math.inf  # when the last setpoint left
+        self._planned_on = -math.inf  # the receive time of the attitude the last plan used
         self._flying = False
+        self.arm_sent = False
         self._planner(model, device)
 
     # -- planner ---------------------------------------------------------------------------------
@@ -145,6 +200,7 @@ class Bridge:
         t = self.telemetry
         with t.lock:
             x = np.concatenate([t.position, t.velocity, t.attitude, t.body_rate]).astype(np.float32)
+            self._planned_on = t.attitude_time
         env = self.env
         env.x.assign(x[None])
         env.motor_speed.assign(
@@ -185,6 +241,7 @@ class Bridge:
                 )
             break
         self.autopilot = src
+        self.link.lock_peer()  # from now on only the autopilot's address is heard and answered
         self.link.set_ids(self.options.system or src[0], ONBOARD_COMPONENT)
         self._on_message(msg)
         self.log(f"fly: autopilot {src[0]}/{src[1]} ({px4_mode_name(msg.custom_mode)}) on {self.link.url}")
@@ -196,32 +253,57 @@ class Bridge:
     def _receive(self) -> None:
         while not self._stop.is_set():
             msg = self.link.recv(0.05)
-            if msg is not None and (msg.get_srcSystem(), msg.get_srcComponent()) == self.autopilot:
+            if msg is None:
+                continue
+            if (msg.get_srcSystem(), msg.get_srcComponent()) == self.autopilot:
                 self._on_message(msg)
+            else:
+                with self.telemetry.lock:
+                    self.telemetry.foreign_messages += 1
+
+    def _position(self, t: Telemetry, now: float, p_ned, v_ned) -> None:
+        """A position/velocity sample (NED), kept if finite, in bounds and no jump from the last kept one."""
+        if not (_finite(p_ned, MAX_POSITION) and _finite(v_ned, MAX_SPEED)):
+            return t.reject(f"position: not finite or out of bounds ({list(p_ned)}, {list(v_ned)})")
+        p = frames.world_vector_ned_to_enu(p_ned)
+        if t.position is not None:
+            jump, gap = float(np.linalg.norm(p - t.position)), now - t.position_time
+            if jump > self.options.max_jump_speed * gap + 1.0:
+                return t.reject(f"position jump: {jump:.1f} m in {gap:.3f} s")
+        t.position, t.velocity, t.position_time = p, frames.world_vector_ned_to_enu(v_ned), now
 
     def _on_message(self, msg) -> None:
         t, now, kind = self.telemetry, time.monotonic(), msg.get_type()
         with t.lock:
             if kind == "HEARTBEAT":
+                if msg.autopilot != mavlink.MAV_AUTOPILOT_PX4 or msg.type not in MULTICOPTER_TYPES:
+                    t.abort = (
+                        f"the autopilot's HEARTBEAT changed to autopilot {msg.autopilot}, type {msg.type} "
+                        "(expected PX4 and a multirotor): not the vehicle this flight engaged"
+                    )
+                    return
                 t.heartbeat_time, t.custom_mode = now, msg.custom_mode
                 t.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif kind == "ATTITUDE_QUATERNION":
-                t.attitude = frames.attitude_ned_frd_to_enu_flu([msg.q1, msg.q2, msg.q3, msg.q4])
-                t.body_rate = frames.body_vector_frd_to_flu([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+                q, w = [msg.q1, msg.q2, msg.q3, msg.q4], [msg.rollspeed, msg.pitchspeed, msg.yawspeed]
+                if not _finite(q, 1.1) or abs(float(np.linalg.norm(q)) - 1.0) > UNIT_QUATERNION_TOLERANCE:
+                    return t.reject(f"attitude: not a unit quaternion ({q})")
+                if not _finite(w, MAX_BODY_RATE):
+                    return t.reject(f"body rate: not finite or above {MAX_BODY_RATE:g} rad/s ({w})")
+                t.attitude = frames.attitude_ned_frd_to_enu_flu(q)
+                t.body_rate = frames.body_vector_frd_to_flu(w)
                 t.attitude_time = now
             elif kind == "LOCAL_POSITION_NED":
-                t.position = frames.world_vector_ned_to_enu([msg.x, msg.y, msg.z])
-                t.velocity = frames.world_vector_ned_to_enu([msg.vx, msg.vy, msg.vz])
-                t.position_time = now
+                self._position(t, now, [msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz])
             elif kind == "ODOMETRY" and msg.frame_id == mavlink.MAV_FRAME_LOCAL_NED:
                 v = np.array([msg.vx, msg.vy, msg.vz])
                 if msg.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:  # PX4: velocity in the body frame
+                    if not _finite(msg.q, 1.1):
+                        return t.reject(f"odometry: attitude not finite ({list(msg.q)})")
                     v = frames.quat_wxyz_to_matrix(msg.q) @ v
                 elif msg.child_frame_id != mavlink.MAV_FRAME_LOCAL_NED:
                     return
-                t.position = frames.world_vector_ned_to_enu([msg.x, msg.y, msg.z])
-                t.velocity = frames.world_vector_ned_to_enu(v)
-                t.position_time = now
+                self._position(t, now, [msg.x, msg.y, msg.z], v)
             elif kind == "COMMAND_ACK":
                 t.acks[msg.command] = (msg.result, now)
             elif kind == "STATUSTEXT":
@@ -248,13 +330,16 @@ class Bridge:
                 )
                 self.link.send(mav.timesync_encode(0, time.monotonic_ns()))
                 next_second = now + 1.0
-            if self._streaming.is_set() and not (self.options.lockstep and self._flying):
-                self.send_setpoint()  # lock-step: only until the flight loop sends one per step
+            if self._streaming.is_set() and not self._flying:
+                self.send_setpoint()  # in flight the flight loop sends each setpoint the moment it is planned
+            elif self._flying and not self.options.lockstep and now - self._sent_at > 2.5 * period:
+                self.send_setpoint()  # a keep-alive if the flight loop falls behind (PX4's offboard loss timer)
             tick += period
             time.sleep(max(tick - time.monotonic(), 0.0))
 
     def send_setpoint(self) -> None:
         """SET_ATTITUDE_TARGET of the latest command: body rates FRD + normalised thrust (type_mask 128)."""
+        self._sent_at = time.monotonic()
         sp = self._setpoint
         rates = frames.body_vector_flu_to_frd(sp[1:])
         self.link.send(
@@ -270,17 +355,18 @@ class Bridge:
 
     # -- commands --------------------------------------------------------------------------------
     def command(self, command: int, *params: float, what: str) -> None:
-        """COMMAND_LONG with retries until ACCEPTED; a refusal or silence after the last try raises."""
+        """COMMAND_LONG with retries until ACCEPTED (IN_PROGRESS waits on within the attempt,
+        TEMPORARILY_REJECTED and silence try again); any other result, known or not, raises."""
         p = [*params, *[0.0] * (7 - len(params))]
         result = None
         for attempt in range(self.options.retries):
             sent = time.monotonic()
             self.link.send(self.link.mav.command_long_encode(*self.autopilot, command, attempt, *p))
-            deadline = sent + self.options.ack_timeout
+            deadline, result = sent + self.options.ack_timeout, None
             while time.monotonic() < deadline:
                 with self.telemetry.lock:
                     ack = self.telemetry.acks.get(command)
-                if ack and ack[1] >= sent:
+                if ack and ack[1] >= sent and ack[0] != mavlink.MAV_RESULT_IN_PROGRESS:
                     result = ack[0]
                     break
                 time.sleep(0.01)
@@ -288,7 +374,12 @@ class Bridge:
                 return
             if result is not None and result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
                 break
-        name = mavlink.enums["MAV_RESULT"][result].name if result is not None else "no COMMAND_ACK"
+        if result is None:
+            name = "no COMMAND_ACK"
+        elif result in mavlink.enums["MAV_RESULT"]:
+            name = mavlink.enums["MAV_RESULT"][result].name
+        else:
+            name = f"unknown MAV_RESULT {result}"
         raise LinkError(f"{what}: {name} after {attempt + 1} attempt(s)")
 
     def engage(self) -> None:
@@ -302,6 +393,7 @@ class Bridge:
             PX4_MAIN["OFFBOARD"],
             what="OFFBOARD mode",
         )
+        self.arm_sent = True  # from here on, whatever happens, the flight ends with the vehicle landed
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, what="arm")
         deadline = time.monotonic() + self.options.heartbeat_timeout
         while time.monotonic() < deadline:
@@ -320,9 +412,11 @@ class Bridge:
         )
 
     def fly(self) -> dict:
-        """Plan at the control rate for ``duration`` s; returns the flight's summary."""
+        """Plan at the control rate for ``duration`` s; returns the flight's summary. Raises
+        FlightAborted (telemetry invalid or stale for ``abort_after`` s, the autopilot's identity
+        changed) and OffboardLost."""
         o, t, dt = self.options, self.telemetry, self.env.dt
-        steps, errors, stale_events, was_stale = int(round(o.duration / dt)), [], 0, False
+        steps, errors, stale_events, stale_since = int(round(o.duration / dt)), [], 0, None
         plan_s = []
         with t.lock:
             p0 = t.position.copy()
@@ -331,23 +425,29 @@ class Bridge:
         start = time.monotonic()
         self._flying = True
         for k in range(steps):
-            if o.lockstep:
-                self._await_attitude(time.monotonic() + 0.1)
+            # Plan on the newest attitude: wait for one newer than the last plan used (lock-step: the
+            # vehicle's answer to our setpoint; real time: until this step's slot ends), then send
+            # the setpoint at once. Planning at a fixed phase of the wall clock and leaving the send
+            # to a repeating stream added up to two periods of delay, which the planner does not
+            # model: under CPU load that delay made real-time flights oscillate (issue 16).
+            self._await_attitude(time.monotonic() + 0.1 if o.lockstep else start + (k + 1) * dt)
             self.task.set_centre(p0 + (goal - p0) * min(1.0, k / ramp_steps if ramp_steps > 0 else 1.0))
             now = time.monotonic()
             with t.lock:
-                mode, armed, beat = t.custom_mode, t.armed, t.heartbeat_time
+                mode, armed, beat, abort = t.custom_mode, t.armed, t.heartbeat_time, t.abort
+            if abort:
+                raise FlightAborted(abort)
             if now - beat > o.heartbeat_timeout:
-                raise LinkError(f"autopilot heartbeat lost for {now - beat:.1f} s: stopping")
+                raise FlightAborted(f"autopilot heartbeat lost for {now - beat:.1f} s")
             if not (is_offboard(mode) and armed):
                 raise OffboardLost(
                     f"the vehicle left OFFBOARD (now {px4_mode_name(mode)}{'' if armed else ', disarmed'}) "
                     f"{now - start:.1f} s into the flight; not re-engaging"
                 )
             if t.fresh(now, o.stale_after):
-                if was_stale:
+                if stale_since is not None:
                     self.log("fly: telemetry back, planning again")
-                was_stale = False
+                stale_since = None
                 t0 = time.perf_counter()
                 self._setpoint = self.plan(k)
                 plan_s.append(time.perf_counter() - t0)
@@ -355,16 +455,17 @@ class Bridge:
                     p = t.position.copy()
                 errors.append((k * dt, float(np.linalg.norm(p - self.reference(k)))))
             else:
-                if not was_stale:
-                    stale_events += 1
-                    self.log(f"fly: telemetry stale (> {o.stale_after:g} s): holding level at hover thrust")
-                was_stale = True
+                if stale_since is None:
+                    stale_events, stale_since = stale_events + 1, now
+                    with t.lock:
+                        why = f" (last rejected: {t.last_rejected})" if t.last_rejected else ""
+                    self.log(f"fly: telemetry stale or invalid (> {o.stale_after:g} s){why}: holding level")
+                elif now - stale_since > o.abort_after:
+                    with t.lock:
+                        why = f"; last rejected: {t.last_rejected}" if t.last_rejected else ""
+                    raise FlightAborted(f"no valid telemetry for {now - stale_since + o.stale_after:.2f} s{why}")
                 self._setpoint = self.hover.copy()
-            if o.lockstep:
-                self._sent_at = time.monotonic()
-                self.send_setpoint()
-            else:
-                time.sleep(max(start + (k + 1) * dt - time.monotonic(), 0.0))
+            self.send_setpoint()
         final = [e for tt, e in errors if tt >= o.duration - o.final_window]
         with t.lock:
             position = None if t.position is None else t.position.tolist()
@@ -384,25 +485,48 @@ class Bridge:
         }
 
     def _await_attitude(self, deadline: float) -> None:
-        """Lock-step: wait for the attitude the vehicle sends after stepping on our last setpoint (or
-        until ``deadline``: then the last setpoint was lost, and is sent again by the caller)."""
+        """Wait for an attitude message newer than the last one planned on, or until ``deadline``
+        (then the caller plans on what it has, or holds if that is stale)."""
         while time.monotonic() < deadline:
             with self.telemetry.lock:
-                if self.telemetry.attitude_time > self._sent_at:
+                if self.telemetry.attitude_time > self._planned_on:
                     return
             time.sleep(0.0005)
 
     def finish(self) -> None:
-        """The exit action (land, or disarm by force), then stop the threads."""
+        """The exit action (land, or disarm by force)."""
+        if self.options.on_exit == "land":
+            self.command(mavlink.MAV_CMD_NAV_LAND, what="land")
+            self.log("fly: landing")
+        else:
+            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0, what="disarm")
+            self.log("fly: disarmed")
+
+    def land_and_wait(self, reason: str) -> str:
+        """The abort: say why (STATUSTEXT, in the .tlog too), stop the setpoints, LAND, and wait for
+        the vehicle to report itself disarmed on the ground. Never raises; returns what happened."""
+        self.log(f"fly: aborting: {reason}")
+        self._streaming.clear()
+        self._flying = False
         try:
-            if self.options.on_exit == "land":
-                self.command(mavlink.MAV_CMD_NAV_LAND, what="land")
-                self.log("fly: landing")
-            else:
-                self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0, what="disarm")
-                self.log("fly: disarmed")
-        finally:
-            self.close()
+            text = f"wpcanode abort: {reason}"[:50].encode()
+            self.link.send(self.link.mav.statustext_encode(mavlink.MAV_SEVERITY_CRITICAL, text))
+            self.command(mavlink.MAV_CMD_NAV_LAND, what="land")
+        except Exception as err:  # noqa: BLE001 - the abort goes on: report, then wait for the vehicle
+            self.log(f"fly: LAND not confirmed ({err})")
+        self.log("fly: landing")
+        with self.telemetry.lock:
+            if self.telemetry.abort:  # the heartbeats are no longer the engaged vehicle's: nothing to wait on
+                return "unconfirmed"
+        deadline = time.monotonic() + self.options.land_timeout
+        while time.monotonic() < deadline:
+            with self.telemetry.lock:
+                if not self.telemetry.armed:
+                    self.log("fly: landed and disarmed")
+                    return "landed"
+            time.sleep(0.05)
+        self.log(f"fly: still armed {self.options.land_timeout:g} s after LAND: the pilot must take over")
+        return "still_armed"
 
     def close(self) -> None:
         self._streaming.clear()
@@ -424,7 +548,9 @@ def run_fly(
     faults=None,
 ) -> dict:
     """connect -> engage -> fly -> land/disarm. Returns the summary with ``outcome``: completed,
-    offboard_lost or interrupted. LinkError (no/wrong peer, refused command) propagates after closing."""
+    interrupted, offboard_lost (the vehicle's failsafe has it) or aborted (the bridge landed it:
+    ``reason``, ``landing``). Once arming was asked for, any error ends in LAND before it propagates.
+    LinkError before that (no or wrong peer, a refused mode) propagates after closing."""
     from .mavlink import Faults
 
     link = Link(url, options.system or 1, ONBOARD_COMPONENT, tlog=tlog, key=key, faults=faults or Faults())
@@ -438,17 +564,27 @@ def run_fly(
         try:
             bridge.engage()
             summary = bridge.fly() | {"outcome": "completed"}
+            bridge.finish()
         except KeyboardInterrupt:
-            summary = {"outcome": "interrupted"}
             log("fly: interrupted")
-        bridge.finish()
-    except OffboardLost as err:
-        log(f"fly: {err}")
+            summary = {"outcome": "interrupted"}
+            bridge.finish()
+        except OffboardLost as err:
+            log(f"fly: {err}")
+            summary = {"outcome": "offboard_lost", "reason": str(err)}
+        except BaseException as err:
+            if not bridge.arm_sent:
+                raise
+            reason = str(err) if isinstance(err, FlightAborted) else f"{type(err).__name__}: {err}"
+            summary = {"outcome": "aborted", "reason": reason, "landing": bridge.land_and_wait(reason)}
+            if not isinstance(err, (FlightAborted, LinkError)):
+                raise
+    finally:
         bridge.close()
-        summary = {"outcome": "offboard_lost", "reason": str(err)}
-    except BaseException:
-        bridge.close()
-        raise
+    with bridge.telemetry.lock:
+        summary["rejected_telemetry"] = dict(bridge.telemetry.rejected)
+        summary["foreign_messages"] = bridge.telemetry.foreign_messages
+    summary["foreign_datagrams"] = link.foreign_datagrams
     summary["tlog"] = tlog
     summary["status_texts"] = list(bridge.telemetry.status_texts)
     return summary

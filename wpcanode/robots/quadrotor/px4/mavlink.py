@@ -7,6 +7,9 @@ pymavlink has no internal locking: each side receives on one thread and sends un
 
 from __future__ import annotations
 
+import errno
+import hashlib
+import hmac
 import os
 import random
 import struct
@@ -98,10 +101,14 @@ class Tlog:
             self.count += 1
 
     def close(self) -> None:
+        """Finish the log; a log that recorded nothing is removed, not left as an empty file."""
         with self.lock:
             if not self.fh.closed:
                 self.fh.close()
-                os.replace(self.partial, self.path)
+                if self.count:
+                    os.replace(self.partial, self.path)
+                else:
+                    self.partial.unlink(missing_ok=True)
 
 
 @dataclass(frozen=True)
@@ -132,9 +139,42 @@ def signing_key(text: str | None) -> bytes | None:
     return key
 
 
+def _verified_signature(mav, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """MAVLink 2 signature check in the specification's order: the signature first, then the
+    stream's timestamp (newer than the last verified one; a new stream at most one minute behind
+    our clock), recorded only for a packet that verified. pymavlink 2.4.50's ``check_signature``
+    records the timestamp before checking the signature, so one forged packet with a far-future
+    timestamp and the real peer's ids makes it reject every later genuine packet (docs/mavlink.md)."""
+    s = mav.signing
+    digest = hashlib.sha256(s.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+    if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+        return False
+    low, high = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+    timestamp, stream = low + (high << 32), (msgbuf[-13], src_system, src_component)
+    last = s.stream_timestamps.get(stream)
+    if (last is not None and timestamp <= last) or (last is None and timestamp + 6_000_000 < s.timestamp):
+        return False  # a replay, or a new stream more than a minute old (units of 10 us)
+    s.stream_timestamps[stream] = timestamp
+    s.timestamp = max(s.timestamp, timestamp)
+    return True
+
+
+def _address(url: str) -> tuple[str, int]:
+    host, _, port = url.partition(":")[2].rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not host or not 1 <= number <= 65535:
+        raise LinkError(f"--connect {url!r}: expected HOST:PORT with a port from 1 to 65535")
+    return host, number
+
+
 class Link:
-    """One pymavlink connection (``url`` as mavutil takes it: udpin:HOST:PORT binds and answers the
-    last peer, udpout:HOST:PORT sends first) with our system/component ids."""
+    """One pymavlink connection (``url`` as mavutil takes it: udpin:HOST:PORT binds, udpout:HOST:PORT
+    sends first, tcp:HOST:PORT connects) with our system/component ids. On UDP, ``lock_peer`` pins
+    the link to the address of the last datagram received: from then on only that address is heard
+    and answered (pymavlink alone sends to every address that ever sent a packet)."""
 
     def __init__(
         self,
@@ -149,13 +189,17 @@ class Link:
             url.startswith("udpin:") or url.startswith("udpout:") or url.startswith("udp:") or url.startswith("tcp:")
         ):
             raise LinkError(f"--connect {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
+        _address(url)
         try:
             self.conn = mavutil.mavlink_connection(
                 url, source_system=system, source_component=component, dialect="common"
             )
-        except OSError as err:
-            raise LinkError(f"--connect {url!r}: {err.strerror or err}") from None
+        except (OSError, OverflowError) as err:
+            raise LinkError(f"--connect {url!r}: {getattr(err, 'strerror', None) or err}") from None
         self.url, self.faults = url, faults or Faults()
+        self.peer_address, self.last_address, self.foreign_datagrams = None, None, 0
+        if isinstance(self.conn, mavutil.mavudp):
+            self.conn.recv = self._udp_recv
         self.lock = threading.Lock()
         self.rng = random.Random(self.faults.seed)
         self._delayed: deque = deque()  # (release time, message); one latency for all, so FIFO order is release order
@@ -166,6 +210,36 @@ class Link:
         if key:
             # Signed outgoing; unsigned incoming refused.
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda *_: False)
+            self.conn.mav.check_signature = lambda buf, system, component: _verified_signature(
+                self.conn.mav, buf, system, component
+            )
+
+    def _udp_recv(self, n=None):
+        """mavudp.recv with the peer lock: one datagram, or "" (none waiting, or not from the peer)."""
+        conn = self.conn
+        try:
+            data, address = conn.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+        except OSError as err:
+            if err.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return ""
+            raise
+        if self.peer_address is not None and address != self.peer_address:
+            self.foreign_datagrams += 1
+            return ""
+        self.last_address = address
+        if conn.udp_server and self.peer_address is None:
+            conn.clients.add(address)
+            conn.clients_last_alive[address] = time.time()
+        return data
+
+    def lock_peer(self) -> None:
+        """Hear and answer only the sender of the last datagram from now on (UDP; TCP is one peer already)."""
+        if isinstance(self.conn, mavutil.mavudp) and self.last_address is not None:
+            with self.lock:
+                self.peer_address = self.last_address
+                if self.conn.udp_server:
+                    self.conn.clients = {self.peer_address}
+                    self.conn.clients_last_alive = {self.peer_address: time.time()}
 
     @property
     def mav(self):

@@ -8,8 +8,9 @@ PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD (fai
 position, AUTO.LOITER) when they stop for COM_OF_LOSS_T. Outside OFFBOARD an armed vehicle holds
 its position with the cascaded PID (a PX4 position controller stand-in); a disarmed one is not
 stepped (on the ground, or frozen). Time is simulated: ``speed`` sim seconds per wall second, or
-lock-step (``lockstep``): one control step per setpoint received, as fast as the bridge plans,
-and real-time steps while none arrive (before engaging, after a loss).
+lock-step (``lockstep``): one control step per setpoint received, as fast as the bridge plans
+(in OFFBOARD it waits up to LOCKSTEP_WAIT s of wall time for each), and real-time steps while none
+arrive (before engaging, after a loss).
 """
 
 from __future__ import annotations
@@ -26,7 +27,18 @@ from ..env import QuadrotorEnv, rest_states
 from ..pid import CascadedPID
 from ..scene import QuadrotorScene
 from . import frames
-from .mavlink import PX4_MAIN, Faults, Link, LinkError, ThrustMap, is_offboard, mavlink, px4_mode, px4_mode_name
+from .mavlink import (
+    PX4_AUTO_SUB,
+    PX4_MAIN,
+    Faults,
+    Link,
+    LinkError,
+    ThrustMap,
+    is_offboard,
+    mavlink,
+    px4_mode,
+    px4_mode_name,
+)
 
 # PX4's default stream rates on the offboard link (Hz).
 DEFAULT_RATES = {
@@ -39,6 +51,25 @@ DEFAULT_RATES = {
 }
 FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in the air
 LAND_SPEED = 0.7  # m/s, PX4's MPC_LAND_SPEED default
+MAX_RATE = 1000.0  # Hz: the fastest stream SET_MESSAGE_INTERVAL may ask for
+LOCKSTEP_WAIT = 0.5  # s of wall time a lock-step vehicle in OFFBOARD waits for the next setpoint
+# Telemetry faults (--telemetry-fault KIND@T, from sim second T): stop (every stream but HEARTBEAT
+# stops), nan (attitude, position and odometry carry NaN), jump (position 110 m off), identity
+# (the HEARTBEAT claims an ArduPilot rover).
+TELEMETRY_FAULTS = ("stop", "nan", "jump", "identity")
+
+
+def telemetry_fault(text: str | None) -> tuple[str, float] | None:
+    if text is None:
+        return None
+    kind, _, at = text.partition("@")
+    try:
+        t = float(at)
+    except ValueError:
+        t = math.nan
+    if kind not in TELEMETRY_FAULTS or not 0 <= t < 1e6:
+        raise LinkError(f"--telemetry-fault {text!r}: expected KIND@SECONDS, KIND one of {', '.join(TELEMETRY_FAULTS)}")
+    return kind, t
 
 
 @dataclass(frozen=True)
@@ -49,16 +80,23 @@ class VehicleOptions:
     offboard_loss_timeout: float = 1.0  # COM_OF_LOSS_T, s
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ENU, m
     duration: float | None = None  # sim seconds before the vehicle stops (None: until stopped)
-    stop_telemetry_after: float | None = None  # fault: sim second after which every stream but HEARTBEAT stops
+    telemetry_fault: tuple[str, float] | None = None  # (kind, sim second): TELEMETRY_FAULTS
     max_thrust: float | None = None  # N at normalised thrust 1 (default: the vehicle's motors' total)
     system: int = 1
     component: int = 1
 
     def __post_init__(self):
-        if not self.speed > 0:
-            raise LinkError(f"--speed {self.speed}: expected a positive factor (1 = real time)")
-        if not self.offboard_loss_timeout > 0:
-            raise LinkError(f"--offboard-loss-timeout {self.offboard_loss_timeout}: expected seconds > 0")
+        if not 0 < self.speed <= 1000:
+            raise LinkError(f"--speed {self.speed}: expected a positive factor up to 1000 (1 = real time)")
+        if not 0 < self.offboard_loss_timeout <= 60:
+            raise LinkError(f"--offboard-loss-timeout {self.offboard_loss_timeout}: expected seconds in (0, 60]")
+        if self.duration is not None and not 0 < self.duration <= 86400:
+            raise LinkError(f"--duration {self.duration}: expected sim seconds in (0, 86400]")
+        if self.max_thrust is not None and not 0 < self.max_thrust < 1e6:
+            raise LinkError(f"--max-thrust {self.max_thrust}: expected a positive thrust in N below 1e6")
+        for name in ("system", "component"):
+            if not 1 <= getattr(self, name) <= 255:
+                raise LinkError(f"{name} = {getattr(self, name)}: expected a MAVLink id from 1 to 255")
 
 
 class _HoldReference:
@@ -94,6 +132,7 @@ class SimulatedVehicle:
         self.t = 0.0  # sim seconds
         self._state = self._read_state()
         self._new_setpoint = False
+        self.fault: str | None = None  # the telemetry fault in effect now
 
     # -- the loop --------------------------------------------------------------------------------
     def run(self) -> None:
@@ -101,7 +140,10 @@ class SimulatedVehicle:
         try:
             while self.options.duration is None or self.t < self.options.duration:
                 if self.options.lockstep:
-                    self._await_setpoint(time.monotonic() + dt)
+                    # In OFFBOARD a slow planner is waited for, not stepped past in real time
+                    # (which made lock-step flights depend on the machine's load).
+                    flying = self.armed and is_offboard(self.mode) and self._setpoints_live()
+                    self._await_setpoint(time.monotonic() + (LOCKSTEP_WAIT if flying else dt))
                 else:
                     while (msg := self.link.recv(0.0)) is not None:
                         self._handle(msg)
@@ -186,9 +228,12 @@ class SimulatedVehicle:
             self.setpoint = np.array([self.thrust_map.newtons(msg.thrust), *rates])
             self.setpoint_time = self.t
             self._new_setpoint = True
-        elif kind == "COMMAND_LONG":
-            if msg.target_system in (0, self.options.system):
-                self._command_long(msg)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.target_system in (0, self.options.system) and msg.target_component in (0, self.options.component):
+                if kind == "COMMAND_LONG":
+                    self._command_long(msg)
+                else:
+                    self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
 
@@ -196,6 +241,20 @@ class SimulatedVehicle:
         self.link.send(
             self.link.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         )
+
+    def _mode(self, msg) -> int | None:
+        """DO_SET_MODE's PX4 custom mode, or None for anything PX4 does not have (as PX4 checks:
+        custom mode flag set, a real main mode, AUTO with one of its sub-modes, others with none;
+        NaN marks an unused sub-mode, MAVLink's convention)."""
+        base, main, sub = msg.param1, msg.param2, 0.0 if math.isnan(msg.param3) else msg.param3
+        if not all(math.isfinite(v) and v == int(v) and 0 <= v <= 255 for v in (base, main, sub)):
+            return None
+        base, main, sub = int(base), int(main), int(sub)
+        if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main not in PX4_MAIN.values():
+            return None
+        if (main == PX4_MAIN["AUTO"]) != (sub != 0) or (sub and sub not in PX4_AUTO_SUB.values()):
+            return None
+        return (main << 16) | (sub << 24)
 
     def _command_long(self, msg) -> None:
         c, ok, rejected = msg.command, mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -207,31 +266,34 @@ class SimulatedVehicle:
                     self.pid.reset()
                     self._event("armed")
                 self._ack(msg, ok)
-            elif self._state[0][2] > 0.05 and int(msg.param2) != FORCE_DISARM and self.env.step_count.numpy()[0] > 0:
+            elif msg.param1 != 0.0:
+                self._ack(msg, mavlink.MAV_RESULT_DENIED)  # neither arm (1) nor disarm (0): NaN, inf, 0.5
+            elif self._state[0][2] > 0.05 and msg.param2 != FORCE_DISARM and self.env.step_count.numpy()[0] > 0:
                 self._ack(msg, mavlink.MAV_RESULT_DENIED)  # PX4 refuses to disarm in the air unless forced
             else:
                 self.armed = False
                 self._event("disarmed")
                 self._ack(msg, ok)
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
-            main, sub = int(msg.param2), int(msg.param3)
-            if not int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main not in PX4_MAIN.values():
+            mode = self._mode(msg)
+            if mode is None:
                 self._ack(msg, mavlink.MAV_RESULT_DENIED)
-            elif main == PX4_MAIN["OFFBOARD"] and not self._setpoints_live():
+            elif is_offboard(mode) and not self._setpoints_live():
                 self._ack(msg, rejected)  # PX4: no offboard without a live setpoint stream
                 self._event("Offboard refused: no setpoint stream", mavlink.MAV_SEVERITY_WARNING)
             else:
-                self._set_mode((main << 16) | (sub << 24))
+                self._set_mode(mode)
                 self._ack(msg, ok)
         elif c == mavlink.MAV_CMD_NAV_LAND:
             self._set_mode(px4_mode("AUTO", "LAND"))
             self._ack(msg, ok)
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = mavlink.mavlink_map[int(msg.param1)].msgname if int(msg.param1) in mavlink.mavlink_map else None
-            if name not in self.rates:
+            msg_id, us = msg.param1, msg.param2  # us: -1 stop, 0 default, > 0 the interval
+            known = math.isfinite(msg_id) and msg_id == int(msg_id) and int(msg_id) in mavlink.mavlink_map
+            name = mavlink.mavlink_map[int(msg_id)].msgname if known else None
+            if name not in self.rates or not (us in (-1.0, 0.0) or 1e6 / MAX_RATE <= us < 1e9):
                 self._ack(msg, mavlink.MAV_RESULT_DENIED)
             else:
-                us = msg.param2
                 self.rates[name] = DEFAULT_RATES[name] if us == 0 else (0.0 if us < 0 else 1e6 / us)
                 self._ack(msg, ok)
         else:
@@ -239,9 +301,10 @@ class SimulatedVehicle:
 
     # -- outgoing --------------------------------------------------------------------------------
     def _stream(self) -> None:
-        stopped = self.options.stop_telemetry_after is not None and self.t >= self.options.stop_telemetry_after
+        fault = self.options.telemetry_fault
+        self.fault = fault[0] if fault is not None and self.t >= fault[1] else None
         for name, rate in self.rates.items():
-            if rate <= 0 or self.t < self.next_due[name] or (stopped and name != "HEARTBEAT"):
+            if rate <= 0 or self.t < self.next_due[name] or (self.fault == "stop" and name != "HEARTBEAT"):
                 continue
             self.next_due[name] = max(self.next_due[name] + 1.0 / rate, self.t)
             self.link.send(self._message(name))
@@ -251,10 +314,18 @@ class SimulatedVehicle:
         p, v = frames.world_vector_enu_to_ned(x[:3]), frames.world_vector_enu_to_ned(x[3:6])
         q = frames.attitude_enu_flu_to_ned_frd(x[6:10])
         rate = frames.body_vector_flu_to_frd(w)
+        if self.fault == "nan":
+            p, q = np.full(3, math.nan), np.full(4, math.nan)
+        elif self.fault == "jump":
+            p = p + np.array([110.0, 0.0, 0.0])
         if name == "HEARTBEAT":
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
             status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-            return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, self.mode, status)
+            if self.fault == "identity":
+                kind, autopilot = mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+            else:
+                kind, autopilot = mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4
+            return mav.heartbeat_encode(kind, autopilot, base, self.mode, status)
         if name == "ATTITUDE_QUATERNION":
             return mav.attitude_quaternion_encode(ms, *q, *rate, [0.0] * 4)
         if name == "LOCAL_POSITION_NED":
