@@ -10,7 +10,6 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
 
 import numpy as np
 import pytest
@@ -312,6 +311,7 @@ def test_setpoint_loss_triggers_failsafe_and_no_reengage(tmp_path):
         bridge.connect()
         bridge.engage()
         bridge._streaming.clear()  # the setpoint stream stalls (a hung companion process)
+        bridge.send_setpoint = lambda: None
         t0 = time.monotonic()
         with pytest.raises(OffboardLost, match="left OFFBOARD .*AUTO.LOITER.*not re-engaging"):
             bridge.fly()

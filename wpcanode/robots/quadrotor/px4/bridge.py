@@ -55,6 +55,7 @@ MAX_SPEED = 100.0  # m/s
 MAX_POSITION = 1e5  # m from the local origin
 UNIT_QUATERNION_TOLERANCE = 0.01  # | |q| - 1 |
 MAX_DURATION = 86400.0  # s: one flight at most a day, so every time is finite and fits the step counter
+LOCKSTEP_STALE = 1.0  # s of wall time without an attitude from a lock-step vehicle before holding
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,8 @@ class Telemetry:
     body_rate: np.ndarray | None = None  # FLU
     position_time: float = -math.inf
     attitude_time: float = -math.inf
+    position_stamp: float = -math.inf  # the vehicle's own time of the sample (s since its boot)
+    attitude_stamp: float = -math.inf
     heartbeat_time: float = -math.inf
     custom_mode: int = 0
     armed: bool = False
@@ -133,7 +136,13 @@ class Telemetry:
     abort: str | None = None  # why the flight must end now (the autopilot's identity changed)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def fresh(self, now: float, stale_after: float) -> bool:
+    def fresh(self, now: float, stale_after: float, lockstep: bool) -> bool:
+        """Both streams younger than ``stale_after``: in wall time, or for a lock-step vehicle (whose
+        clock runs at the planner's pace, not the wall's) the position in the vehicle's own time
+        against the attitude the vehicle just answered with."""
+        if lockstep:
+            behind = self.attitude_stamp - self.position_stamp
+            return now - self.attitude_time <= LOCKSTEP_STALE and behind <= stale_after
         return now - self.position_time <= stale_after and now - self.attitude_time <= stale_after
 
     def reject(self, reason: str) -> None:
@@ -168,7 +177,8 @@ class Bridge:
         self.autopilot: tuple[int, int] | None = None
         self.boot = time.monotonic()
         self._sent_at = -math.inf  # when the last setpoint left
-        self._planned_on = -math.inf  # the receive time of the attitude the last plan used
+        self._planned_on = -math.inf  # the receive time of the attitude the last step used
+        self._lockstep_wait = 0.1  # s: how long a lock-step flight waits for the vehicle's answer (4x its mean)
         self._flying = False
         self.arm_sent = False
         self._planner(model, device)
@@ -200,7 +210,6 @@ class Bridge:
         t = self.telemetry
         with t.lock:
             x = np.concatenate([t.position, t.velocity, t.attitude, t.body_rate]).astype(np.float32)
-            self._planned_on = t.attitude_time
         env = self.env
         env.x.assign(x[None])
         env.motor_speed.assign(
@@ -261,7 +270,7 @@ class Bridge:
                 with self.telemetry.lock:
                     self.telemetry.foreign_messages += 1
 
-    def _position(self, t: Telemetry, now: float, p_ned, v_ned) -> None:
+    def _position(self, t: Telemetry, now: float, stamp: float, p_ned, v_ned) -> None:
         """A position/velocity sample (NED), kept if finite, in bounds and no jump from the last kept one."""
         if not (_finite(p_ned, MAX_POSITION) and _finite(v_ned, MAX_SPEED)):
             return t.reject(f"position: not finite or out of bounds ({list(p_ned)}, {list(v_ned)})")
@@ -271,6 +280,7 @@ class Bridge:
             if jump > self.options.max_jump_speed * gap + 1.0:
                 return t.reject(f"position jump: {jump:.1f} m in {gap:.3f} s")
         t.position, t.velocity, t.position_time = p, frames.world_vector_ned_to_enu(v_ned), now
+        t.position_stamp = stamp
 
     def _on_message(self, msg) -> None:
         t, now, kind = self.telemetry, time.monotonic(), msg.get_type()
@@ -292,9 +302,9 @@ class Bridge:
                     return t.reject(f"body rate: not finite or above {MAX_BODY_RATE:g} rad/s ({w})")
                 t.attitude = frames.attitude_ned_frd_to_enu_flu(q)
                 t.body_rate = frames.body_vector_frd_to_flu(w)
-                t.attitude_time = now
+                t.attitude_time, t.attitude_stamp = now, msg.time_boot_ms * 1e-3
             elif kind == "LOCAL_POSITION_NED":
-                self._position(t, now, [msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz])
+                self._position(t, now, msg.time_boot_ms * 1e-3, [msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz])
             elif kind == "ODOMETRY" and msg.frame_id == mavlink.MAV_FRAME_LOCAL_NED:
                 v = np.array([msg.vx, msg.vy, msg.vz])
                 if msg.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:  # PX4: velocity in the body frame
@@ -303,7 +313,7 @@ class Bridge:
                     v = frames.quat_wxyz_to_matrix(msg.q) @ v
                 elif msg.child_frame_id != mavlink.MAV_FRAME_LOCAL_NED:
                     return
-                self._position(t, now, [msg.x, msg.y, msg.z], v)
+                self._position(t, now, msg.time_usec * 1e-6, [msg.x, msg.y, msg.z], v)
             elif kind == "COMMAND_ACK":
                 t.acks[msg.command] = (msg.result, now)
             elif kind == "STATUSTEXT":
@@ -430,7 +440,16 @@ class Bridge:
             # the setpoint at once. Planning at a fixed phase of the wall clock and leaving the send
             # to a repeating stream added up to two periods of delay, which the planner does not
             # model: under CPU load that delay made real-time flights oscillate (issue 16).
-            self._await_attitude(time.monotonic() + 0.1 if o.lockstep else start + (k + 1) * dt)
+            if o.lockstep:
+                self._await_attitude(time.monotonic() + self._lockstep_wait)
+            else:  # never ahead of the wall clock by more than half a step, never waiting past the slot
+                time.sleep(max(start + (k - 0.5) * dt - time.monotonic(), 0.0))
+                self._await_attitude(start + (k + 1) * dt)
+            with t.lock:
+                if o.lockstep and t.attitude_time > self._planned_on:  # the vehicle's answer time, smoothed
+                    answer = min(t.attitude_time - self._sent_at, 0.1)
+                    self._lockstep_wait = min(max(0.9 * self._lockstep_wait + 0.1 * 4 * answer, 0.01), 0.1)
+                self._planned_on = t.attitude_time
             self.task.set_centre(p0 + (goal - p0) * min(1.0, k / ramp_steps if ramp_steps > 0 else 1.0))
             now = time.monotonic()
             with t.lock:
@@ -444,7 +463,7 @@ class Bridge:
                     f"the vehicle left OFFBOARD (now {px4_mode_name(mode)}{'' if armed else ', disarmed'}) "
                     f"{now - start:.1f} s into the flight; not re-engaging"
                 )
-            if t.fresh(now, o.stale_after):
+            if t.fresh(now, o.stale_after, o.lockstep):
                 if stale_since is not None:
                     self.log("fly: telemetry back, planning again")
                 stale_since = None
