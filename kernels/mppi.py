@@ -119,6 +119,18 @@ def weighted_update(
 
 
 @wp.kernel
+def count_flagged(
+    # Data in:
+    flags: wp.array(dtype=wp.int32),  # (E,) of this call
+    # Data out:
+    flagged_steps: wp.array(dtype=wp.int32),  # (E,): calls since the reset in which the environment was flagged
+):
+    e = wp.tid()
+    if flags[e] != 0:
+        flagged_steps[e] = flagged_steps[e] + 1
+
+
+@wp.kernel
 def apply_and_shift(
     # Data in:
     updated: wp.array3d(dtype=float),  # (E, H, nu)

@@ -166,11 +166,14 @@ def evaluate(
     metrics = task.metrics()
     wall = time.perf_counter() - t0
     local_status = env.status.numpy()
-    parts = ranks.gather((metrics, local_status, wall))  # in rank order = global episode order
+    planner = getattr(ctrl, "planner", None)  # MPPI: environments whose inputs or costs were not finite held
+    local_flagged = planner.flagged_steps.numpy() if planner is not None else np.zeros(len(local_status), np.int32)
+    parts = ranks.gather((metrics, local_status, wall, local_flagged))  # in rank order = global episode order
     metrics = {name: np.concatenate([p[0][name] for p in parts]) for name in metrics}
     status = np.concatenate([p[1] for p in parts])
     wall = max(p[2] for p in parts)
-    failed = (status & sk.FAILED) != 0
+    flagged = np.concatenate([p[3] for p in parts])
+    failed = ((status & sk.FAILED) != 0) | (flagged > 0)  # a planner that held on non-finite values failed too
     result = {
         "robot": robot.name,
         "scene": scene.name,
@@ -199,6 +202,8 @@ def evaluate(
     result.update(
         {
             "failed_episodes": int(failed.sum()),
+            "planner_flagged_episodes": int((flagged > 0).sum()),
+            "planner_flagged_steps_episode": [int(v) for v in flagged],
             "wall_time_s": wall,
             "graph_captured": capture,
             "online": learner.summary() if learner else None,

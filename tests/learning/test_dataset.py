@@ -143,6 +143,57 @@ def test_manifest_layout_mismatch_is_rejected(dataset_dir, tmp_path):
         load_dataset(d)
 
 
+def _edit_manifest(d, edit) -> None:
+    manifest = json.loads((d / MANIFEST).read_text())
+    edit(manifest)
+    (d / MANIFEST).write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda m: m["shards"][0].__setitem__("file", "../../etc/passwd"), r"shards\[0\].file = '../../etc/passwd'"),
+        (lambda m: m["shards"][0].__setitem__("file", "/etc/passwd"), r"shards\[0\].file = '/etc/passwd'"),
+        (lambda m: m["shards"][0].__setitem__("file", ".."), r"shards\[0\].file = '..'"),
+        (lambda m: m["shards"][0].__setitem__("file", 7), r"shards\[0\].file = 7; expected a file name"),
+        (lambda m: m["shards"][0].__setitem__("sha256", None), r"shards\[0\].sha256 = None; expected 64"),
+        (lambda m: m["shards"][0].__setitem__("transitions", "10"), r"shards\[0\].transitions = '10'"),
+        (lambda m: m["shards"].__setitem__(0, "shard"), r"shards\[0\] = 'shard'; expected a table"),
+        (lambda m: m.pop("dt_s"), "dt_s = None; expected a positive control step"),
+        (lambda m: m.__setitem__("dt_s", 0), "dt_s = 0; expected a positive control step"),
+        (lambda m: m.__setitem__("dt_s", float("nan")), "dt_s = nan; expected a positive control step"),
+        (lambda m: m.__setitem__("dt_s", True), "dt_s = True; expected a positive control step"),
+        (lambda m: m.__setitem__("steps_per_trajectory", "50"), "steps_per_trajectory = '50'; expected a positive"),
+        (lambda m: m.pop("steps_per_trajectory"), "steps_per_trajectory = None; expected a positive integer"),
+        (lambda m: m.__setitem__("shards", {}), "shards = {}; expected a non-empty list"),
+        (lambda m: m.__setitem__("transitions", 1.5), "transitions = 1.5; expected an integer >= 0"),
+        (lambda m: m.__setitem__("random_actions", {"low": [0]}), "random_actions = .*expected {low"),
+    ],
+)
+def test_a_manifest_cannot_reach_outside_or_mistype(dataset_dir, tmp_path, edit, message):
+    """Shard paths stay inside the dataset directory; every field the readers use is type-checked
+    with one line (before: KeyError, TypeError, ZeroDivisionError, or /etc/passwd read and hashed)."""
+    d = copy(dataset_dir, tmp_path)
+    _edit_manifest(d, edit)
+    with pytest.raises(DatasetError, match=message) as err:
+        load_dataset(d)
+    assert "\n" not in str(err.value)
+
+
+def test_a_shard_that_is_not_a_regular_file_is_refused(dataset_dir, tmp_path):
+    """A shard replaced by a link to /dev/zero (which hung training) or by a directory."""
+    d = copy(dataset_dir, tmp_path)
+    shard = d / "shard-00000.safetensors"
+    shard.unlink()
+    shard.symlink_to("/dev/zero")
+    with pytest.raises(DatasetError, match="not a regular file"):
+        load_dataset(d)
+    shard.unlink()
+    shard.mkdir()
+    with pytest.raises(DatasetError, match="not a regular file"):
+        load_dataset(d)
+
+
 def test_no_partial_output_on_failure(scene, tmp_path):
     out = tmp_path / "partial"
     with pytest.raises(Exception, match="--wind"):

@@ -35,6 +35,14 @@ def unit_interval(v: Any) -> str | None:
     return None if all(0 <= x <= 1 for x in _flat(v)) else "a number in [0, 1]"
 
 
+def below_one(v: Any) -> str | None:
+    return None if all(0 <= x < 1 for x in _flat(v)) else "a number in [0, 1), 1 excluded"
+
+
+def open_unit_interval(v: Any) -> str | None:
+    return None if all(0 < x < 1 for x in _flat(v)) else "a number in (0, 1), both ends excluded"
+
+
 def _flat(v: Any) -> tuple:
     return tuple(v) if isinstance(v, tuple) else (v,)
 

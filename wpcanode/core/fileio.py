@@ -52,19 +52,19 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """NaN/inf are not JSON: write them as null."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
 def write_json(path: str | Path, data: Any) -> Path:
-    text = json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n"
+    text = json.dumps(json_safe(data), indent=2, sort_keys=False) + "\n"
     return atomic_write(path, lambda p: p.write_text(text))
 
 

@@ -5,6 +5,7 @@ loading rejects a corrupt, mismatched or foreign file with one line."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import torch
@@ -76,6 +77,15 @@ def load_checkpoint(
             layout.columns_in(robot.layout)
         except ConfigError as err:
             raise CheckpointError(f"{meta_path}: {err}") from None
+    step = meta.get("dt_s")
+    if isinstance(step, bool) or not isinstance(step, (int, float)) or not 0 < step < 1e3:
+        raise CheckpointError(f"{meta_path}: dt_s = {step!r}; expected a positive, finite control step in s")
+    for key in ("action_low", "action_high"):
+        bound = meta.get(key)
+        if bound is not None and not (
+            isinstance(bound, list) and all(isinstance(b, (int, float)) and math.isfinite(b) for b in bound)
+        ):
+            raise CheckpointError(f"{meta_path}: {key} = {bound!r}; expected a list of finite numbers")
     if dt is not None and abs(float(meta["dt_s"]) - dt) > 1e-12:
         raise CheckpointError(
             f"{meta_path}: dt_s = {meta['dt_s']}; expected {dt} (the model was trained at another control step)"
@@ -86,4 +96,11 @@ def load_checkpoint(
     except (SafetensorError, RuntimeError, OSError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CheckpointError(f"{weights_path}: weights do not fit the architecture in {META} ({first})") from None
+    for name, tensor in model.state_dict().items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise CheckpointError(
+                f"{weights_path}: {name} holds NaN or inf (a diverged training run?); expected finite weights"
+            )
+        if name.endswith("_std") and not bool((tensor > 0).all()):
+            raise CheckpointError(f"{weights_path}: {name} has a value <= 0; expected positive normaliser scales")
     return model.to(device), meta

@@ -354,7 +354,51 @@ def read_manifest(path: str | Path) -> dict:
         raise DatasetError(
             f"{mpath}: layout state {list(layout.state)}; expected the {robot.name} robot's {list(robot.layout.state)}"
         )
+    _check_fields(mpath, manifest)
     return manifest
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_fields(mpath: Path, manifest: dict) -> None:
+    """Every manifest field the readers use, type- and range-checked, and every shard confined to
+    the dataset directory: a plain file name (no directory part, no '..', not absolute) of a
+    regular file, so a manifest cannot make training read /etc/passwd or hang on /dev/zero."""
+    checks = {
+        "dt_s": (lambda v: _is_number(v) and 0 < v < 1e3, "a positive control step in s"),
+        "steps_per_trajectory": (lambda v: _is_int(v) and v >= 1, "a positive integer"),
+        "transitions": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+        "shards": (lambda v: isinstance(v, list) and len(v) >= 1, "a non-empty list of shards"),
+    }
+    for key, (ok, what) in checks.items():
+        if not ok(manifest.get(key)):
+            raise DatasetError(f"{mpath}: {key} = {manifest.get(key)!r}; expected {what}")
+    actions = manifest.get("random_actions")
+    if actions is not None and not (
+        isinstance(actions, dict)
+        and all(isinstance(actions.get(k), list) and all(map(_is_number, actions[k])) for k in ("low", "high"))
+    ):
+        raise DatasetError(f"{mpath}: random_actions = {actions!r}; expected {{low: [...], high: [...]}} of numbers")
+    for i, shard in enumerate(manifest["shards"]):
+        where = f"{mpath}: shards[{i}]"
+        if not isinstance(shard, dict):
+            raise DatasetError(f"{where} = {shard!r}; expected a table with file, sha256 and transitions")
+        name, digest, count = shard.get("file"), shard.get("sha256"), shard.get("transitions")
+        if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+            raise DatasetError(f"{where}.file = {name!r}; expected a file name inside the dataset directory")
+        if not (isinstance(digest, str) and len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)):
+            raise DatasetError(f"{where}.sha256 = {digest!r}; expected 64 lowercase hex digits")
+        if not (_is_int(count) and count >= 0):
+            raise DatasetError(f"{where}.transitions = {count!r}; expected an integer >= 0")
+        spath = mpath.parent / name
+        if spath.is_symlink() or (spath.exists() and not spath.is_file()):
+            raise DatasetError(f"{spath}: not a regular file; expected a shard written by 'wpcanode collect'")
 
 
 def load_dataset(path: str | Path, verify: bool = True) -> Dataset:

@@ -76,6 +76,11 @@ def run_training(
         raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
     if phase == 2 and not init:
         raise ConfigError("--phase 2: expected --init DIR, the Phase 1 checkpoint whose f and g stay frozen")
+    model_keys = [o for o in overrides or [] if o.split("=", 1)[0].strip().startswith("model.")]
+    if phase == 2 and model_keys:
+        raise ConfigError(
+            f"--set {model_keys[0]}: Phase 2 keeps the architecture of its --init checkpoint; expected phase2.* keys"
+        )
     paths = [str(data)] if isinstance(data, (str, Path)) else [str(d) for d in data]
     if not paths:
         raise ConfigError("--data: expected at least one dataset directory")

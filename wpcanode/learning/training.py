@@ -26,8 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..core.config import ConfigError, check, positive, unit_interval
+from ..core.config import ConfigError, UserError, check, non_negative, open_unit_interval, positive
 from ..core.distributed import Ranks
+from ..core.fileio import json_safe
 from ..core.progress import Progress
 from .dataset import Dataset
 from .models import ContextDynamics, state_error
@@ -39,10 +40,10 @@ class PhaseConfig:
     batch_size: int = field(default=4096, metadata=check(positive))
     lr: float = field(default=1e-3, metadata=check(positive))
     lr_min: float = field(default=1e-5, metadata=check(positive))
-    weight_decay: float = 0.0
+    weight_decay: float = field(default=0.0, metadata=check(non_negative))
     grad_clip: float = field(default=1.0, metadata=check(positive))
     batches_per_epoch: int = field(default=100, metadata=check(positive))
-    val_fraction: float = field(default=0.1, metadata=check(unit_interval))
+    val_fraction: float = field(default=0.1, metadata=check(open_unit_interval))
     patience: int = field(default=8, metadata=check(positive, "epochs without improvement at the final horizon"))
     seed: int = 0
     # Phase 1: (first epoch, horizon) pairs, epochs ascending from 0, horizons ascending from 1.
@@ -217,6 +218,10 @@ class _BatchLoss(torch.nn.Module):
         return self.loss(self.model, horizon)
 
 
+class TrainingDiverged(UserError):
+    """A loss became NaN or inf: the run stops and writes no checkpoint."""
+
+
 def _loop(
     model,
     params,
@@ -286,6 +291,11 @@ def _epochs(
             "val_loss": v,
             "epoch_time_s": time.perf_counter() - t0,
         }
+        if not (math.isfinite(row["train_loss"]) and math.isfinite(v)):
+            raise TrainingDiverged(
+                f"phase {phase} epoch {epoch}: training loss {row['train_loss']}, validation loss {v} (diverged); "
+                f"nothing was written; expected finite losses: try a lower lr (now {cfg.lr:g}) or check the data"
+            )
         history.append(row)
         log(row)
         final_stage = phase == 2 or horizon == cfg.final_horizon
@@ -395,7 +405,7 @@ def jsonl_logger(path, echo: Callable | None = None) -> Callable:
     fh = open(path, "a")
 
     def log(row: dict) -> None:
-        fh.write(json.dumps(row) + "\n")
+        fh.write(json.dumps(json_safe(row), allow_nan=False) + "\n")  # always valid JSON
         fh.flush()
         if echo:
             echo(row)

@@ -45,8 +45,13 @@ class LearnedMPPI:
                 "episode's start)"
             )
         robot_low, robot_high = robot.action_bounds(env.scene)
-        low = meta.get("action_low") or list(robot_low)
-        high = meta.get("action_high") or list(robot_high)
+        low = np.maximum(meta.get("action_low") or robot_low, robot_low)  # the data's range, inside the robot's
+        high = np.minimum(meta.get("action_high") or robot_high, robot_high)
+        if low.shape != robot_low.shape or not np.all(low < high):
+            raise ConfigError(
+                f"--model {checkpoint}: action range {meta.get('action_low')} .. {meta.get('action_high')} does not "
+                f"overlap the robot's {list(robot_low)} .. {list(robot_high)} in every action"
+            )
         e = env.num_worlds
         config = env.scene.mppi.for_task(task.name, learned=True)
         use_torch = config.rollouts == "torch" or (config.rollouts == "auto" and env.device.is_cpu)

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from ..core.config import ConfigError, check, from_dict, non_negative, positive, unit_interval
+from ..core.config import ConfigError, below_one, check, from_dict, non_negative, positive
 from ..kernels import costs as ck
 from ..kernels import mppi as mk
 from ..learning.models import ContextDynamics
@@ -49,7 +49,7 @@ class MPPIConfig:
     # Correlated noise along the horizon: a robot whose low-level loop is slower than a control step
     # barely feels white per-step perturbations, so their weighted mean is mostly noise (docs/mppi.md).
     noise_correlation: float = field(
-        default=0.8, metadata=check(unit_interval, "AR(1) coefficient along the horizon, < 1")
+        default=0.8, metadata=check(below_one, "AR(1) coefficient along the horizon, < 1")
     )
     cost: dict[str, float] = field(default_factory=dict)  # the robot's state-cost weights (StageCost.terms)
     w_action: float = field(default=0.0, metadata=check(non_negative))
@@ -252,6 +252,7 @@ class MPPI:
         self.weight = wp.zeros((e, k), dtype=float, device=dev)
         self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
         self.flags = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment, this call: kernels/mppi.py PLANNER_*
+        self.flagged_steps = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment: flagged calls since reset
         self.reference = wp.zeros((e, h, cost.reference_width), dtype=float, device=dev)  # a buffer for callers to fill
 
     def reset(self) -> None:
@@ -260,6 +261,7 @@ class MPPI:
         u_ref = self.u_ref.numpy()
         self.nominal.assign(np.tile(u_ref, (e, h, 1)))
         self.last_action.assign(np.tile(u_ref, (e, 1)))
+        self.flagged_steps.zero_()
 
     def planner_inputs(self) -> list:
         """The planner's arguments of every rollout kernel: bounds, action reference, cost weights, obstacles, K."""
@@ -306,6 +308,7 @@ class MPPI:
             outputs=[self.last_action, self.nominal],
             device=self.device,
         )
+        wp.launch(mk.count_flagged, dim=e, inputs=[self.flags], outputs=[self.flagged_steps], device=self.device)
         return self.last_action
 
     def flagged(self) -> np.ndarray:
