@@ -272,7 +272,10 @@ def print_table(results: list[dict], columns: list[tuple[str, str]], context_tit
 
 
 def cmd_demo(args) -> int:
-    return _robot(args).demo(args)
+    from .core.fileio import staged_directory
+
+    with staged_directory(args.out) as stage:  # the output appears only when the whole demo succeeded
+        return _robot(args).demo(args, stage)
 
 
 def cmd_collect(args) -> int:
@@ -486,6 +489,21 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _terminate_as_interrupt() -> None:
+    """SIGTERM (a scheduler, torchrun's agent, kill) and Ctrl-C end a command the same way, even in
+    a process started with SIGINT ignored (a background job: Python then installs no handler):
+    staged output is removed on the way out, a flight lands."""
+    import signal
+    import threading
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, interrupt)
+        signal.signal(signal.SIGTERM, interrupt)
+
+
 def _check_common(args) -> None:
     """What every command takes, checked before any work: the output files and the device."""
     import warp as wp
@@ -520,12 +538,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     parser, handlers = build_parser(robot)
     args = parser.parse_args(argv)
+    _terminate_as_interrupt()
     try:
         _check_common(args)
         status = handlers[args.command](args)
     except (UserError, FileExistsError) as err:
         print(f"wpcanode {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: staged output already removed on the way out
+        print(f"wpcanode {args.command}: interrupted; nothing was written", file=sys.stderr)
+        return 130
     shutdown()
     return status
 

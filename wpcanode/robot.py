@@ -358,8 +358,9 @@ class Robot(ABC):
         return {}
 
     @abstractmethod
-    def demo(self, args) -> int:
-        """``wpcanode demo``: the robot's embedded default run with its shipped models."""
+    def demo(self, args, out: Path) -> int:
+        """``wpcanode demo``: the robot's embedded default run with its shipped models, written into
+        ``out`` (a staging directory that becomes ``args.out`` only when the demo succeeds)."""
 
     @abstractmethod
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import hashlib
 import json
 import math
 import os
 import shutil
+import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -36,7 +39,8 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     ``path``; on any error the temporary file is removed and ``path`` is untouched."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+    remove_leftovers(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -90,24 +94,65 @@ def require_new_directory(path: str | Path) -> None:
         raise FileExistsError(f"{path}: exists and is not an empty directory; expected a new output directory")
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_leftovers(path: Path, log=None) -> list[Path]:
+    """Remove what a killed run (kill -9, a lost machine) left beside ``path``: the hidden staging
+    directories and temporary files ``.NAME.PID.*.partial`` of processes that no longer exist.
+    Each removal is reported on stderr; stages of live processes are left alone."""
+    removed = []
+    for p in path.parent.glob(f".{glob.escape(path.name)}.*.partial"):
+        pid = p.name[len(path.name) + 2 :].split(".", 1)[0]
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        if p.is_dir():
+            size = sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            size = p.stat().st_size
+            p.unlink(missing_ok=True)
+        (log or (lambda text: print(text, file=sys.stderr)))(
+            f"wpcanode: removed {p} ({size / 1e6:.1f} MB), left by process {pid} that ended before finishing"
+        )
+        removed.append(p)
+    return removed
+
+
 @contextlib.contextmanager
 def staged_directory(path: str | Path) -> Iterator[Path]:
-    """Build a directory under a temporary name beside ``path`` and rename it into place only when
-    the block succeeds. ``path`` must not exist or be empty."""
+    """Build a directory under a temporary name beside ``path`` (``.NAME.PID.*.partial``) and rename
+    it into place only when the block succeeds. ``path`` must not exist or be empty. On any error or
+    interruption (Ctrl-C, SIGTERM) the stage is removed; one left by a killed process is removed by
+    the next run (remove_leftovers). If ``path`` appeared while the block ran, the finished result is
+    kept beside it and the error names where."""
     path = Path(path)
     require_new_directory(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    remove_leftovers(path)
+    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent))
     try:
         os.chmod(stage, 0o777 & ~_umask())
         yield stage
-        if path.exists():
-            path.rmdir()
-        os.replace(stage, path)
-        _fsync_dir(path.parent)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
+    try:
+        if path.exists():
+            path.rmdir()  # an empty directory made meanwhile is replaced; anything else is not touched
+        os.replace(stage, path)
+    except OSError:
+        kept = path.with_name(f"{path.name}.{time.strftime('%Y%m%d-%H%M%S')}.{os.getpid()}")
+        os.replace(stage, kept)
+        raise UserError(f"{path}: appeared while this run wrote it; nothing was overwritten, the result is in {kept}")
+    _fsync_dir(path.parent)
 
 
 def sha256_file(path: str | Path) -> str:

@@ -48,9 +48,7 @@ class MPPIConfig:
     noise_sigma: tuple[float, ...] = field(default=(), metadata=check(positive, "per action component, its units"))
     # Correlated noise along the horizon: a robot whose low-level loop is slower than a control step
     # barely feels white per-step perturbations, so their weighted mean is mostly noise (docs/mppi.md).
-    noise_correlation: float = field(
-        default=0.8, metadata=check(below_one, "AR(1) coefficient along the horizon, < 1")
-    )
+    noise_correlation: float = field(default=0.8, metadata=check(below_one, "AR(1) coefficient along the horizon, < 1"))
     cost: dict[str, float] = field(default_factory=dict)  # the robot's state-cost weights (StageCost.terms)
     w_action: float = field(default=0.0, metadata=check(non_negative))
     w_action_rate: float = field(default=0.0, metadata=check(non_negative))

@@ -13,13 +13,12 @@ from pathlib import Path
 DEMO_TRIALS = 4
 
 
-def run_demo(robot, args) -> int:
+def run_demo(robot, args, out: Path) -> int:
     from .experiment import run_experiment, summary_lines
 
     trials = DEMO_TRIALS * args.seeds
     scene = robot.load_scene(overrides=[f"mppi.num_samples={args.samples}", f"task.starts_per_seed={DEMO_TRIALS}"])
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
-    out = Path(args.out)
     print(
         f"wpcanode demo: the pushing robot's context-aware NODE ({models}) in MPPI (K = {args.samples}, H = "
         f"{scene.mppi.horizon} pushes), Ours (Phase 2, adaptive module) against the Fixed NODE (weight assumed "
@@ -30,6 +29,7 @@ def run_demo(robot, args) -> int:
     print((out / "experiment.md").read_text())
     print("\n".join(summary_lines(results)))
     print(
-        f"wrote {out}/: experiment.json and .md, <method>-<condition>.json, trajectories.png, trajectories-obstacle.png"
+        f"wrote {args.out}/: experiment.json and .md, <method>-<condition>.json, trajectories.png, "
+        "trajectories-obstacle.png"
     )
     return 0

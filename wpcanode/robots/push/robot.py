@@ -95,10 +95,10 @@ class PushRobot(Robot):
             "settle_time_s": scene.primitive.settle_time,
         }
 
-    def demo(self, args) -> int:
+    def demo(self, args, out) -> int:
         from .demo import run_demo
 
-        return run_demo(self, args)
+        return run_demo(self, args, out)
 
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:
         """Boxes at the table's centre, each in its own world: the nominal push moves them 2 cm a push."""

@@ -98,18 +98,6 @@ def _xyz(text: str, name: str) -> tuple[float, float, float]:
     return v
 
 
-def _interrupt_on_signals() -> None:
-    """Ctrl-C and SIGTERM end a flight cleanly (land / close the log) even when the process was
-    started with SIGINT ignored (a background job, a supervisor): Python then installs no handler."""
-    import signal
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, interrupt)
-    signal.signal(signal.SIGTERM, interrupt)
-
-
 def _scene(args):
     from .scene import load_scene
 
@@ -138,7 +126,6 @@ def cmd_fly(args) -> int:
     tlog = args.tlog or time.strftime("fly-%Y%m%d-%H%M%S.tlog")
     for flag, path in (("--json", args.json), ("--tlog", tlog)):
         check_output_file(path, flag)
-    _interrupt_on_signals()
     summary = run_fly(
         _scene(args),
         args.connect,
@@ -182,7 +169,6 @@ def cmd_vehicle(args) -> int:
         telemetry_fault=telemetry_fault(args.telemetry_fault),
         max_thrust=args.max_thrust,
     )
-    _interrupt_on_signals()
     run_vehicle(
         _scene(args),
         args.connect,

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def run_demo(robot, args) -> int:
+def run_demo(robot, args, out: Path) -> int:
     from ...cli import plot_rollout, print_table
     from ...core.fileio import write_json
     from ...evaluate import evaluate
@@ -16,7 +16,6 @@ def run_demo(robot, args) -> int:
 
     scene = robot.load_scene(overrides=[f"mppi.num_samples={args.samples}"])
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
-    out = Path(args.out)
     results = []
     for label, controller, model in (
         ("phase2", "mppi", models / "phase2"),
@@ -55,7 +54,7 @@ def run_demo(robot, args) -> int:
     print_table(results, [("RMSE final 1 s (m)", "rmse"), ("RMSE episode (m)", "rmse_whole")], robot.context_flag)
     write_json(out / "summary.json", {"models": str(models), "num_samples": args.samples, "results": results})
     print(
-        f"wrote {out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, phase2-circle-sinusoid.usda "
-        "and .gif"
+        f"wrote {args.out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, "
+        "phase2-circle-sinusoid.usda and .gif"
     )
     return 0

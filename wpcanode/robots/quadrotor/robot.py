@@ -97,10 +97,10 @@ class QuadrotorRobot(Robot):
 
         return add_commands(subparsers, scene_args)
 
-    def demo(self, args) -> int:
+    def demo(self, args, out) -> int:
         from .demo import run_demo
 
-        return run_demo(self, args)
+        return run_demo(self, args, out)
 
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:
         return rest_states(num_worlds)

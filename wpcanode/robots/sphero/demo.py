@@ -8,14 +8,13 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def run_demo(robot, args) -> int:
+def run_demo(robot, args, out: Path) -> int:
     from ...evaluate import evaluate
     from ...render import write_animation
     from .experiment import run_experiment, summary_lines
 
     scene = robot.load_scene(overrides=[f"mppi.num_samples={args.samples}"])
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
-    out = Path(args.out)
     print(
         f"wpcanode demo: the rolling robot's context-aware NODE ({models}) in MPPI (K = {args.samples}, H = "
         f"{scene.mppi.horizon}), "
@@ -32,7 +31,7 @@ def run_demo(robot, args) -> int:
         out / "ours-triangle-layout1.gif", rollout, robot, scene, "layout1", title="Ours (Phase 2), triangle, layout 1"
     )
     print(
-        f"wrote {out}/: experiment.json and .md, <method>-<task>-<layout>.json, trajectories-layout1.png and "
+        f"wrote {args.out}/: experiment.json and .md, <method>-<task>-<layout>.json, trajectories-layout1.png and "
         "-layout2.png, "
         "ours-triangle-layout1.gif"
     )

@@ -92,10 +92,10 @@ class SpheroRobot(Robot):
         s = scene.simulation
         return {"camera_hz": 1.0 / s.frame_dt, "control_hz": 1.0 / scene.dt, "substeps": s.frames * s.substeps}
 
-    def demo(self, args) -> int:
+    def demo(self, args, out) -> int:
         from .demo import run_demo
 
-        return run_demo(self, args)
+        return run_demo(self, args, out)
 
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:
         """Spread along the table, heading along it: at bench sim's nominal action (rest) they stay put."""
