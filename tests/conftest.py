@@ -36,3 +36,11 @@ def hover_rows(n: int, positions=None):
     from wpcanode.robots.quadrotor.env import rest_states
 
     return rest_states(n, positions)
+
+
+FUZZ_COUNTS: dict[str, int] = {}  # tests/test_fuzz.py: cases tried per target
+
+
+def pytest_terminal_summary(terminalreporter):
+    if FUZZ_COUNTS:
+        terminalreporter.write_line("fuzz cases per target: " + ", ".join(f"{k} {v}" for k, v in FUZZ_COUNTS.items()))

@@ -23,6 +23,14 @@ class ConfigError(UserError):
     """A configuration value is missing, unknown, mistyped or out of range."""
 
 
+FLOAT32_MAX, FLOAT32_TINY = 3.4028234e38, 1.1754944e-38
+
+
+def float32_safe(v: float) -> bool:
+    """Finite and unchanged in kind on the device: no overflow to inf, no underflow to 0 (float32)."""
+    return math.isfinite(v) and abs(v) <= FLOAT32_MAX and (v == 0 or abs(v) >= FLOAT32_TINY)
+
+
 def positive(v: Any) -> str | None:
     return None if all(x > 0 for x in _flat(v)) else "a positive number"
 
@@ -79,12 +87,16 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+        if not float32_safe(value):
+            raise ConfigError(
+                f"{where}: expected a finite number that float32 holds (0 or 1.2e-38 to 3.4e38 in size), got {value!r}"
+            )
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if not -(2**31) <= value < 2**31:
+            raise ConfigError(f"{where}: expected an integer that int32 holds, got {value!r}")
         return value
     if tp is bool:
         if not isinstance(value, bool):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...core.config import ConfigError
+from ...core.config import ConfigError, float32_safe
 from ...kernels.quadrotor import winds as wk
 from .scene import WindsConfig
 
@@ -31,7 +31,7 @@ def _floats(text: str, spec: str, n: tuple[int, ...]) -> list[float]:
         values = [float(t) for t in text.split(",")]
     except ValueError:
         values = []
-    if len(values) not in n or not all(math.isfinite(v) for v in values):
+    if len(values) not in n or not all(float32_safe(v) for v in values):
         raise ConfigError(
             f"--wind {spec!r}: expected {' or '.join(f'{k} number(s)' for k in n)} after ':'; forms: {SPEC_FORMS}"
         )

@@ -58,6 +58,11 @@ MAX_DURATION = 86400.0  # s: one flight at most a day, so every time is finite a
 LOCKSTEP_STALE = 1.0  # s of wall time without an attitude from a lock-step vehicle before holding
 
 
+def _number(v) -> bool:
+    """A real number, not a bool or a string (what the CLI's float and int arguments give)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and not (isinstance(v, float) and math.isnan(v))
+
+
 @dataclass(frozen=True)
 class FlyOptions:
     task: str = "hover"  # hover | circle (about the goal)
@@ -99,16 +104,18 @@ class FlyOptions:
         }
         for name, (largest, unit) in limits.items():
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0 < value <= largest):
+            if not (_number(value) and 0 < value <= largest):
                 raise ConfigError(f"{name} = {value}: expected a positive number of {unit} up to {largest:g}")
         thrust = self.max_thrust
-        if thrust is not None and not (isinstance(thrust, (int, float)) and 0 < thrust < 1e6):
+        if thrust is not None and not (_number(thrust) and 0 < thrust < 1e6):
             raise ConfigError(f"max_thrust = {self.max_thrust}: expected a positive thrust in N below 1e6")
-        if not (isinstance(self.retries, int) and 1 <= self.retries <= 100):
+        if not (_number(self.retries) and isinstance(self.retries, int) and 1 <= self.retries <= 100):
             raise ConfigError(f"retries = {self.retries}: expected a whole number from 1 to 100")
-        if self.system is not None and not (isinstance(self.system, int) and 1 <= self.system <= 255):
+        if self.system is not None and not (
+            _number(self.system) and isinstance(self.system, int) and 1 <= self.system <= 255
+        ):
             raise ConfigError(f"system = {self.system}: expected a MAVLink system id from 1 to 255")
-        if len(self.goal) != 3 or not all(math.isfinite(g) and abs(g) < MAX_POSITION for g in self.goal):
+        if len(self.goal) != 3 or not all(_number(g) and abs(g) < MAX_POSITION for g in self.goal):
             raise ConfigError(f"goal = {self.goal}: expected x,y,z in m, finite and within {MAX_POSITION:g}")
 
 
@@ -148,6 +155,10 @@ class Telemetry:
     def reject(self, reason: str) -> None:
         self.rejected[reason.split(":")[0]] += 1
         self.last_rejected = reason
+
+
+def _unit_quaternion(q) -> bool:
+    return _finite(q, 1.1) and abs(float(np.linalg.norm(q)) - 1.0) <= UNIT_QUATERNION_TOLERANCE
 
 
 def _finite(values, bound: float) -> bool:
@@ -296,7 +307,7 @@ class Bridge:
                 t.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif kind == "ATTITUDE_QUATERNION":
                 q, w = [msg.q1, msg.q2, msg.q3, msg.q4], [msg.rollspeed, msg.pitchspeed, msg.yawspeed]
-                if not _finite(q, 1.1) or abs(float(np.linalg.norm(q)) - 1.0) > UNIT_QUATERNION_TOLERANCE:
+                if not _unit_quaternion(q):
                     return t.reject(f"attitude: not a unit quaternion ({q})")
                 if not _finite(w, MAX_BODY_RATE):
                     return t.reject(f"body rate: not finite or above {MAX_BODY_RATE:g} rad/s ({w})")
@@ -308,8 +319,8 @@ class Bridge:
             elif kind == "ODOMETRY" and msg.frame_id == mavlink.MAV_FRAME_LOCAL_NED:
                 v = np.array([msg.vx, msg.vy, msg.vz])
                 if msg.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:  # PX4: velocity in the body frame
-                    if not _finite(msg.q, 1.1):
-                        return t.reject(f"odometry: attitude not finite ({list(msg.q)})")
+                    if not _unit_quaternion(msg.q):
+                        return t.reject(f"odometry: attitude not a unit quaternion ({list(msg.q)})")
                     v = frames.quat_wxyz_to_matrix(msg.q) @ v
                 elif msg.child_frame_id != mavlink.MAV_FRAME_LOCAL_NED:
                     return

@@ -86,6 +86,14 @@ class VehicleOptions:
     component: int = 1
 
     def __post_init__(self):
+        for name in ("speed", "offboard_loss_timeout", "duration", "max_thrust", "system", "component"):
+            v = getattr(self, name)
+            optional = name in ("duration", "max_thrust")
+            if (v is not None or not optional) and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise LinkError(f"{name} = {v!r}: expected a number")
+        for name in ("system", "component"):
+            if not isinstance(getattr(self, name), int):
+                raise LinkError(f"{name} = {getattr(self, name)!r}: expected a MAVLink id from 1 to 255")
         if not 0 < self.speed <= 1000:
             raise LinkError(f"--speed {self.speed}: expected a positive factor up to 1000 (1 = real time)")
         if not 0 < self.offboard_loss_timeout <= 60:
