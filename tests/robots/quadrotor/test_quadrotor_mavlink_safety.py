@@ -356,3 +356,72 @@ def test_bad_vehicle_flags_are_one_line(capsys, args, message):
     assert main(["vehicle", "--device", "cpu", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err, err
+
+
+# -- a real second client: MAVSDK --------------------------------------------------------------
+
+
+def test_mavsdk_flies_the_vehicle_then_wpcanode_fly_does(tmp_path):
+    """MAVSDK (the PX4 SDK, its own MAVLink core in C++) as a client of `wpcanode vehicle`: connect,
+    telemetry, offboard body rates + thrust, arm, climb, offboard stop (PX4: HOLD), a plain disarm in
+    the air refused, land (disarmed on the ground), climb again and kill in the air; MAVSDK's 'unused'
+    NaN parameters handled. Then `wpcanode fly` on the same vehicle."""
+    import mavsdk
+    from mavsdk.plugins.action.action import Action, ActionError
+    from mavsdk.plugins.offboard.offboard import AttitudeRate, Offboard
+    from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry
+
+    port = free_port()
+    proc = vehicle(port, "--duration", "60")
+    mode, heights = [], []
+    try:
+        m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(20.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+        time.sleep(1.0)
+        assert not telemetry.armed() and telemetry.flight_mode() == FlightMode.POSCTL
+
+        def climb(seconds: float) -> None:  # offboard body rates + thrust, as a MAVSDK user flies
+            offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.5))
+            offboard.start()
+            action.arm()
+            for _ in range(int(seconds * 10)):
+                offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.5))
+                time.sleep(0.1)
+            heights.append(-telemetry.position_velocity_ned().position.down_m)
+
+        def wait(condition, seconds: float = 20.0) -> bool:
+            deadline = time.monotonic() + seconds
+            while not condition() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            return condition()
+
+        climb(1.5)
+        mode.append(telemetry.flight_mode())
+        offboard.stop()  # PX4 (and MAVSDK): offboard stop switches to HOLD
+        assert wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0), telemetry.flight_mode()
+        with pytest.raises(ActionError, match="COMMAND_DENIED"):  # PX4 refuses a plain disarm in the air
+            action.disarm()
+        action.land()
+        landed = wait(lambda: not telemetry.armed())
+        heights.append(-telemetry.position_velocity_ned().position.down_m)
+        climb(1.0)  # again from the ground, then kill in the air (MAVSDK: param2 = 21196, the rest NaN)
+        action.kill()
+        killed = wait(lambda: not telemetry.armed(), 3.0)
+        m.destroy()
+        summary = run_fly(
+            load_scene(),
+            f"udpin:127.0.0.1:{port}",
+            "oracle",
+            FlyOptions(goal=(0.0, 0.0, 0.5), duration=2.0, heartbeat_timeout=20.0),
+            tlog=str(tmp_path / "f.tlog"),
+        )
+    finally:
+        out = finish(proc)
+    assert mode == [FlightMode.OFFBOARD], (mode, out)
+    assert heights[0] > 0.2 and heights[1] < 0.05 and heights[2] > 0.1 and landed and killed, (heights, out)
+    assert "Landing detected, disarmed" in out and out.count("disarmed") >= 2
+    assert summary["outcome"] == "completed" and summary["planned_steps"] > 50, summary
+    assert "Traceback" not in out
