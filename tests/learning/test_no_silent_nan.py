@@ -123,7 +123,7 @@ def test_metrics_lines_are_always_json(tmp_path):
         (["phase1.weight_decay=-0.1"], 1, "weight_decay = -0.1: expected a number >= 0"),
         (["phase1.val_fraction=0"], 1, "val_fraction = 0: expected a number in (0, 1)"),
         (["phase1.val_fraction=1.0"], 1, "val_fraction = 1.0: expected a number in (0, 1)"),
-        (["model.hidden=[8, 8]"], 2, "--set model.hidden=[8, 8]: Phase 2 keeps the architecture"),
+        (["model.hidden=[8, 8]"], 2, "--set model.hidden=[8, 8]: Phase 2 keeps the architecture of its --init"),
     ],
 )
 def test_training_settings_are_checked_before_the_work(tiny, tmp_path, overrides, phase, message):
@@ -131,10 +131,3 @@ def test_training_settings_are_checked_before_the_work(tiny, tmp_path, overrides
         run_training(phase, str(tiny / "d"), str(tmp_path / "o"), "quadrotor-small", [*TINY, *overrides],
                      init=str(tiny / "p1"), echo=lambda *_: None)  # fmt: skip
     assert list(tmp_path.iterdir()) == []
-
-
-def test_noise_correlation_one_is_refused():
-    from wpcanode.robots.quadrotor.scene import load_scene
-
-    with pytest.raises(ConfigError, match=r"noise_correlation = 1.0: expected a number in \[0, 1\), 1 excluded"):
-        load_scene(overrides=["mppi.noise_correlation=1.0"])

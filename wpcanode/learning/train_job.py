@@ -76,11 +76,6 @@ def run_training(
         raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
     if phase == 2 and not init:
         raise ConfigError("--phase 2: expected --init DIR, the Phase 1 checkpoint whose f and g stay frozen")
-    model_keys = [o for o in overrides or [] if o.split("=", 1)[0].strip().startswith("model.")]
-    if phase == 2 and model_keys:
-        raise ConfigError(
-            f"--set {model_keys[0]}: Phase 2 keeps the architecture of its --init checkpoint; expected phase2.* keys"
-        )
     paths = [str(data)] if isinstance(data, (str, Path)) else [str(d) for d in data]
     if not paths:
         raise ConfigError("--data: expected at least one dataset directory")
@@ -119,6 +114,14 @@ def run_training(
         model, init_meta = load_checkpoint(init, robot=robot, dt=dt, device=device)
         if init_meta["phase"] != 1:
             raise ConfigError(f"--init {init}: phase {init_meta['phase']} checkpoint; expected a Phase 1 checkpoint")
+        for o in overrides or []:  # Phase 2 keeps the Phase 1 architecture: a --set that contradicts it is an error
+            key = o.split("=", 1)[0].strip()
+            name = key.removeprefix("model.")
+            if key.startswith("model.") and getattr(cfg.model, name, None) != getattr(model.config, name, None):
+                raise ConfigError(
+                    f"--set {o}: Phase 2 keeps the architecture of its --init checkpoint ({name} = "
+                    f"{getattr(model.config, name, None)!r}); expected phase2.* keys"
+                )
         if model.layout != layout:
             raise ConfigError(
                 f"--init {init}: its state is {list(model.layout.state)}; expected {list(layout.state)} "

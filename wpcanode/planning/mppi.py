@@ -65,8 +65,6 @@ class MPPIConfig:
     tasks: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.noise_correlation >= 1.0:
-            raise ValueError(f"noise_correlation = {self.noise_correlation}: expected below 1")
         if self.rollouts not in ("auto", "warp", "torch"):
             raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
         for name, table in self.tasks.items():

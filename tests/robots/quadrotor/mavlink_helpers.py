@@ -3,10 +3,12 @@ output after Ctrl-C, a .tlog's message counts, and the kernels compiled once per
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 
@@ -83,3 +85,27 @@ def warm_kernels():
     env.step(CascadedPID(env, task)())
     env.step(OracleMPPI(env, task)())
     wp.synchronize()
+
+
+@contextlib.contextmanager
+def fake_autopilot(port: int, system: int, autopilot: int, ack_result: int | None = None):
+    """A real pymavlink peer in a thread, sending a quadrotor HEARTBEAT of ``autopilot`` from
+    ``system``/1 to ``port`` every 0.1 s and answering every COMMAND_LONG with ``ack_result`` (if given)."""
+    stop = threading.Event()
+
+    def run():
+        peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=system, source_component=1)
+        while not stop.is_set():
+            peer.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, autopilot, 0, 0, 0)
+            msg = peer.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.1)
+            if msg is not None and ack_result is not None:
+                peer.mav.command_ack_send(msg.command, ack_result)
+        peer.close()
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        th.join()

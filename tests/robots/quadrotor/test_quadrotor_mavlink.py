@@ -8,12 +8,11 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
-from mavlink_helpers import finish, free_port, read_tlog, vehicle, warm_kernels  # noqa: F401 (fixture)
+from mavlink_helpers import fake_autopilot, finish, free_port, read_tlog, vehicle, warm_kernels  # noqa: F401 (fixture)
 
 from wpcanode.cli import main
 from wpcanode.robots.quadrotor.px4 import frames
@@ -25,7 +24,6 @@ from wpcanode.robots.quadrotor.px4.mavlink import (
     LinkError,
     ThrustMap,
     mavlink,
-    mavutil,
     px4_mode,
     px4_mode_name,
 )
@@ -105,18 +103,7 @@ def test_no_peer_is_a_clean_one_line_timeout(tmp_path, capsys):
 
 def test_wrong_peer_is_named(tmp_path):
     port = free_port()
-    stop = threading.Event()
-
-    def ardupilot():  # a real MAVLink peer that is not PX4
-        peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7, source_component=1)
-        while not stop.is_set():
-            peer.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0)
-            time.sleep(0.1)
-        peer.close()
-
-    th = threading.Thread(target=ardupilot, daemon=True)
-    th.start()
-    try:
+    with fake_autopilot(port, 7, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA):  # a real MAVLink peer that is not PX4
         with pytest.raises(LinkError, match=r"peer 7/1 is not a PX4 multicopter \(autopilot 3"):
             run_fly(
                 load_scene(),
@@ -125,9 +112,6 @@ def test_wrong_peer_is_named(tmp_path):
                 FlyOptions(heartbeat_timeout=5.0),
                 tlog=str(tmp_path / "f.tlog"),
             )
-    finally:
-        stop.set()
-        th.join()
 
 
 def test_offboard_refused_without_setpoints_then_accepted_with_them():

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import math
 import socket
-import threading
 import time
 
 import pytest
-from mavlink_helpers import finish, free_port, read_tlog, vehicle, warm_kernels  # noqa: F401 (fixture)
+from mavlink_helpers import fake_autopilot, finish, free_port, read_tlog, vehicle, warm_kernels  # noqa: F401 (fixture)
 
 from wpcanode.cli import main
 from wpcanode.robots.quadrotor.px4.bridge import Bridge, FlyOptions, run_fly
@@ -223,20 +222,7 @@ def test_an_unknown_ack_result_is_one_line(tmp_path):
     """An autopilot that answers with a MAV_RESULT this MAVLink does not define (99): a one-line
     refusal during engage, before arming, not a KeyError."""
     port = free_port()
-    stop = threading.Event()
-
-    def autopilot():
-        peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
-        while not stop.is_set():
-            peer.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
-            msg = peer.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.1)
-            if msg is not None:
-                peer.mav.command_ack_send(msg.command, 99)
-        peer.close()
-
-    th = threading.Thread(target=autopilot, daemon=True)
-    th.start()
-    try:
+    with fake_autopilot(port, 1, mavlink.MAV_AUTOPILOT_PX4, ack_result=99):
         with pytest.raises(LinkError, match=r"OFFBOARD mode: unknown MAV_RESULT 99 after 1 attempt"):
             run_fly(
                 load_scene(),
@@ -245,9 +231,6 @@ def test_an_unknown_ack_result_is_one_line(tmp_path):
                 FlyOptions(heartbeat_timeout=5.0, prestream=0.1),
                 tlog=str(tmp_path / "f.tlog"),
             )
-    finally:
-        stop.set()
-        th.join()
 
 
 # -- signing --------------------------------------------------------------------------------------

@@ -23,6 +23,9 @@ def test_default_scene_and_vehicles():
         (["task.centre=[0, 0]"], r"task.centre: expected a list of 3 values, got 2"),
         (["simulation.sub_steps=3"], r"simulation.sub_steps: unknown key"),
         (["task.duration=5.01"], r"task.duration = 5.01: expected a whole number of control steps"),
+        (["simulation.dt=1.5"], r"task.final_window = 1.0 s, task.duration = 5.0 s: expected both at least one"),
+        (["vehicle.mass=1e-300"], r"mass: expected a finite number that float32 holds"),
+        (["vehicle.inertia=[1e39, 1e-3, 1e-3]"], r"inertia\[0\]: expected a finite number that float32 holds"),
         (["vehicle.motor_spin=['cw', 'cw', 'cw', 'up']"], r"motor_spin = 'up': expected 'cw' or 'ccw'"),
         (
             ["vehicle.action_high=[40.0, 10.0, 10.0, 3.0]"],
@@ -96,7 +99,7 @@ def test_mppi_table_is_one_planner_config_with_task_overrides():
         (["mppi.tasks.circle.learned.horizon=0"], r"mppi.tasks.circle.horizon = 0: expected a positive number"),
         (["mppi.thrust_sigma_ratio=-1"], r"mppi.thrust_sigma_ratio = -1: expected a positive number"),
         (["mppi.rate_sigma=[0.7]"], r"mppi.rate_sigma = \[0.7\]: expected a list of 3 numbers"),
-        (["mppi.noise_correlation=1.0"], r"noise_correlation = 1.0: expected below 1"),
+        (["mppi.noise_correlation=1.0"], r"noise_correlation = 1.0: expected a number in \[0, 1\), 1 excluded"),
         (["mppi.rollouts=gpu"], r"rollouts = 'gpu': expected auto, warp or torch"),
     ],
 )

@@ -191,6 +191,14 @@ class QuadrotorScene:
     collect: CollectConfig
     source: str = ""  # the file it came from
 
+    def __post_init__(self):
+        dt = self.simulation.dt
+        if self.task.final_window < dt or self.task.duration < dt:
+            raise ValueError(  # from_dict prefixes the file: "quadrotor.toml.task.final_window = ..."
+                f"task.final_window = {self.task.final_window} s, task.duration = {self.task.duration} s: expected "
+                f"both at least one control step (simulation.dt = {dt} s)"
+            )
+
     @property
     def dt(self) -> float:
         return self.simulation.dt
