@@ -45,8 +45,9 @@ for step in "$@"; do
     push-exp) python3 "$repo/tools/push_experiment.py" --out /tmp/pexp --device cuda:0 --seeds 4 --with privileged --with oracle ${PUSH_ARGS:-} 2>&1 | tee "$OUT/push_experiment_gpu.log"
               cp /tmp/pexp/experiment.md "$OUT/push_experiment_gpu.md"; cp /tmp/pexp/experiment.json "$OUT/push_experiment_gpu.json"
               cp /tmp/pexp/*.png "$OUT/" ;;
-    # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there.
-    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "cuda" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
+    # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
+    # suite needs hypothesis, which is not carried, and has no device cases).
+    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "cuda" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;
   esac
 done
