@@ -175,7 +175,10 @@ def test_captured_step_matches_the_env_step(quiet, device):
     graph = b.capture_step(u)  # one push eagerly, the capture records
     wp.capture_launch(graph)
     wp.capture_launch(graph)
-    np.testing.assert_array_equal(a.pose.numpy(), b.pose.numpy())
+    if device == "cpu":
+        np.testing.assert_array_equal(a.pose.numpy(), b.pose.numpy())
+    else:  # mujoco-warp's CUDA kernels sum with atomics: float32 rounding differs run to run (<= 4.2e-7 on an H100)
+        np.testing.assert_allclose(a.pose.numpy(), b.pose.numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(a.step_count.numpy(), b.step_count.numpy())
 
 

@@ -313,6 +313,7 @@ def test_a_replayed_signed_packet_is_refused():
         (["--json", "."], "--json .: is a directory; expected a file path"),
         (["--device", "cuda:7"], "--device 'cuda:7': not a Warp device here"),
     ],
+    ids=lambda v: None if isinstance(v, list) else v.split(" ")[0],  # no "cuda" in an id: not a device test
 )
 def test_bad_flight_flags_are_refused_before_arming(tmp_path, capsys, args, message):
     """No vehicle listens: each of these must be refused before the bridge even looks for one."""

@@ -2,7 +2,7 @@
 model per centre of mass, compiled by MuJoCo from the MJCF with the weight geom moved, so MuJoCo, not
 our kernels, computes the composite inertia) and bench sim's baseline (mujoco.rollout's thread pool
 over E worlds). The pusher follows the path the env's kernels drive (kernels/push/world.py
-pusher_paths, run on Warp's CPU device)."""
+pusher_paths, run on Warp's default device)."""
 
 from __future__ import annotations
 
@@ -32,24 +32,25 @@ def mujoco_model(scene, offset: float, tolerance: float | None = 1e-10):
     return m
 
 
-def pusher_paths(scene, poses: np.ndarray, actions: np.ndarray) -> np.ndarray:
+def pusher_paths(scene, poses: np.ndarray, actions: np.ndarray, device=None) -> np.ndarray:
     """(n, push_steps + 1, 3) the pusher's centre at every physics step of pushes ``actions`` (n, 3)
-    from box poses (n, 3) [x, y, yaw]."""
+    from box poses (n, 3) [x, y, yaw], by the env's own kernel on ``device`` (default: Warp's; a GPU
+    machine's Warp may have no CPU compiler)."""
     from .env import params
 
-    n = len(poses)
-    path = wp.zeros((n, scene.push_steps + 1, 3), dtype=float, device="cpu")
+    n, device = len(poses), wp.get_device(device)
+    path = wp.zeros((n, scene.push_steps + 1, 3), dtype=float, device=device)
     wp.launch(
         pw.pusher_paths,
         dim=n,
         inputs=[
             params(scene),
-            wp.array(np.asarray(poses, np.float32), dtype=wp.vec3, device="cpu"),
-            wp.array(np.asarray(actions, np.float32), dtype=float, device="cpu"),
-            wp.zeros((n, pw.PLAN_WIDTH), dtype=float, device="cpu"),
+            wp.array(np.asarray(poses, np.float32), dtype=wp.vec3, device=device),
+            wp.array(np.asarray(actions, np.float32), dtype=float, device=device),
+            wp.zeros((n, pw.PLAN_WIDTH), dtype=float, device=device),
         ],
         outputs=[path],
-        device="cpu",
+        device=device,
     )
     return path.numpy().astype(np.float64)
 
