@@ -4,6 +4,7 @@ global index, never the rank); collection merged bit-identical; data-parallel tr
 process within fp32 reduction tolerance."""
 
 import json
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -32,30 +33,36 @@ def test_shards_cover_every_index_once():
             assert max(b - a for a, b in parts) - min(b - a for a, b in parts) <= 1
 
 
-def torchrun(*args: str, timeout: float = 300) -> None:
-    """``wpcanode ARGS`` as 2 gloo processes under torchrun."""
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "torch.distributed.run",
-            "--standalone",
-            "--nproc_per_node",
-            "2",
-            "-m",
-            "wpcanode.cli",
-            *args,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    return r.stdout
+def torchrun(*args: str, nodes: int = 1, timeout: float = 300) -> str:
+    """``wpcanode ARGS`` as 2 gloo processes under torchrun: on one node (``--standalone``), or as
+    ``nodes`` torchrun agents of 2 / nodes processes each, separate "nodes" that meet over loopback
+    through torch's c10d rendezvous, as they would across machines."""
+    if nodes == 1:
+        launch = [["--standalone", "--nproc_per_node", "2"]]
+    else:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        rdzv = ["--rdzv-backend", "c10d", "--rdzv-endpoint", f"127.0.0.1:{port}", "--rdzv-id", f"test{port}"]
+        launch = [["--nnodes", str(nodes), "--nproc_per_node", str(2 // nodes), *rdzv] for _ in range(nodes)]
+    agents = [
+        subprocess.Popen(
+            [sys.executable, "-m", "torch.distributed.run", *a, "-m", "wpcanode.cli", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for a in launch
+    ]
+    outs = [p.communicate(timeout=timeout)[0] for p in agents]
+    for p, out in zip(agents, outs):
+        assert p.returncode == 0, out[-3000:]
+    return outs[0]
 
 
-@pytest.mark.parametrize("controller, wind", [("mppi-oracle", "fan"), ("pid", "train")])
-def test_two_process_eval_equals_one_process(controller, wind, tmp_path):
+@pytest.mark.parametrize("controller, wind, nodes", [("mppi-oracle", "fan", 1), ("pid", "train", 2)])
+def test_two_process_eval_equals_one_process(controller, wind, nodes, tmp_path):
+    """One node of two processes, or two torchrun agents ("nodes") of one process each."""
     out = tmp_path / "eval.json"
     args = [
         "eval",
@@ -74,7 +81,7 @@ def test_two_process_eval_equals_one_process(controller, wind, tmp_path):
     ]
     for o in SMALL:
         args += ["--set", o]
-    torchrun(*args)
+    torchrun(*args, nodes=nodes)
     two = json.loads(out.read_text())
     one, _ = evaluate(load_scene(overrides=SMALL), "circle", wind, controller, seeds=2, device="cpu")
     assert two["processes"] == 2 and two["episodes"] == one["episodes"] == 16
@@ -88,8 +95,9 @@ def test_more_processes_than_episodes_is_refused():
         evaluate(load_scene(overrides=SMALL), "goal", "none", "pid", device="cpu", ranks=Ranks(8, 9))
 
 
-def test_two_process_collect_equals_one_process(tmp_path):
-    """Each process collects its share of the trajectory ids; rank 0 merges: the same arrays, bit for bit."""
+def test_two_node_collect_equals_one_process(tmp_path):
+    """Two torchrun agents ("nodes", one process each, over loopback): each process collects its share
+    of the trajectory ids; global rank 0 merges: the same arrays, bit for bit."""
     torchrun(
         "collect",
         "--out",
@@ -107,6 +115,7 @@ def test_two_process_collect_equals_one_process(tmp_path):
         "--device",
         "cpu",
         "--quiet",
+        nodes=2,
     )
     collect(
         load_scene(),
@@ -126,9 +135,10 @@ def test_two_process_collect_equals_one_process(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one", "two"]  # the part directories are gone
 
 
-def test_two_process_training_equals_one_process(tmp_path):
-    """Data-parallel Phase 1 and Phase 2 (DDP over gloo, each process half of every batch): the same
-    losses and weights as one process up to fp32 reduction order; rank 0 alone writes the checkpoint."""
+def test_two_node_training_equals_one_process(tmp_path):
+    """Data-parallel Phase 1 and Phase 2 across two torchrun agents ("nodes", one process each; DDP
+    over gloo, each process half of every batch): the same losses and weights as one process up to
+    fp32 reduction order; global rank 0 alone writes the checkpoint."""
     collect(
         load_scene(),
         tmp_path / "d",
@@ -166,6 +176,7 @@ def test_two_process_training_equals_one_process(tmp_path):
             "--quiet",
             *sets,
             *init,
+            nodes=2,
         )
         run_training(
             phase,
