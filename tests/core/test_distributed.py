@@ -244,3 +244,62 @@ def test_scaling_benchmark_runs_one_and_two_processes(tmp_path):
         for k in ("sim", "mppi", "train"):
             assert len(row[k]["per_process_per_s"]) == row["processes"] and row[k]["aggregate_per_s"] > 0
     assert all(report["results"][0][k]["speedup"] == 1.0 for k in ("sim", "mppi", "train"))
+
+
+def test_a_rank_killed_mid_collect_restarts_and_keeps_the_finished_share(tmp_path):
+    """torchrun --max-restarts 1, on-policy data (oracle MPPI, slow enough to catch a rank at work):
+    rank 0 (two rounds of worlds) is killed with SIGKILL after rank 1 (one round) finished its share.
+    The restarted job keeps rank 1's part and collects rank 0's again; the dataset equals an
+    uninterrupted run's bit for bit, and nothing is left beside it."""
+    import os
+    import signal
+    import time
+
+    def job(out: str, restarts: int) -> subprocess.Popen:
+        args = [
+            "collect",
+            "--out",
+            str(tmp_path / out),
+            "--worlds",
+            "2",
+            "--trajectories",
+            "5",
+            "--steps",
+            "30",
+            "--policy",
+            "mppi-oracle",
+            "--set",
+            "mppi.num_samples=32",
+            "--seed",
+            "5",
+            "--device",
+            "cpu",
+            "--quiet",
+        ]
+        return subprocess.Popen(
+            [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+             "--max-restarts", str(restarts), "-m", "wpcanode.cli", *args],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+
+    interrupted = job("two", 1)
+    killed, deadline = None, time.monotonic() + 120
+    while killed is None and time.monotonic() < deadline and interrupted.poll() is None:
+        done = (tmp_path / ".two.rank1-of-2" / "manifest.json").exists()
+        stages = [p.name for p in tmp_path.glob("..two.rank0-of-2.*.partial")]
+        if done and stages:
+            killed = int(stages[0].split(".")[4])  # ..two.rank0-of-2.PID.xxx.partial
+            os.kill(killed, signal.SIGKILL)
+        time.sleep(0.01)
+    out, _ = interrupted.communicate(timeout=300)
+    assert killed is not None, "rank 0 was never caught mid-collect after rank 1 finished: " + out[-3000:]
+    assert interrupted.returncode == 0 and "rank 1: reusing its finished part" in out, out[-3000:]
+    uninterrupted = job("ref", 0)
+    ref_out, _ = uninterrupted.communicate(timeout=300)
+    assert uninterrupted.returncode == 0, ref_out[-3000:]
+    two, ref = load_dataset(tmp_path / "two"), load_dataset(tmp_path / "ref")
+    assert two.manifest["reused_parts"] == [1] and ref.manifest["reused_parts"] == []
+    assert two.manifest["trajectories"] + two.manifest["dropped_trajectories"] == 5
+    for field in ("x", "u", "x_next", "e", "trajectory_id", "step"):
+        np.testing.assert_array_equal(getattr(two, field), getattr(ref, field), err_msg=field)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ref", "two"]  # parts and stages gone

@@ -41,14 +41,33 @@ def ranks(device: str | None = None) -> Ranks:
     if world == 1:
         return Ranks()
     if not dist.is_initialized():
+        backend = "gloo"
         if device and device.startswith("cuda"):
             import torch
 
             torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))  # NCCL collectives run on the current device
-            dist.init_process_group("nccl")
-        else:
-            dist.init_process_group("gloo")
+            backend = "nccl"
+        dist.init_process_group(backend, **_attempt_store(world))
     return Ranks(dist.get_rank(), dist.get_world_size())
+
+
+def _attempt_store(world: int) -> dict:
+    """After torchrun restarted the workers (--max-restarts), the process group's keys under a prefix
+    of the attempt: the agent's store outlives the workers, and the killed attempt's addresses in it
+    made the new group connect to dead ranks (gloo: "connectFullMesh failed ... Connection refused")."""
+    from datetime import timedelta
+
+    attempt = int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0"))
+    if attempt == 0 or os.environ.get("TORCHELASTIC_USE_AGENT_STORE") != "True":
+        return {}
+    store = dist.TCPStore(
+        os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), world, is_master=False, timeout=timedelta(minutes=10)
+    )
+    return {
+        "store": dist.PrefixStore(f"wpcanode/attempt{attempt}", store),
+        "rank": int(os.environ["RANK"]),
+        "world_size": world,
+    }
 
 
 def shutdown() -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -293,22 +294,30 @@ def _collect_sharded(
     require_new_directory(out)  # every rank fails alike, before collecting
     t0 = time.perf_counter()
     parts = [out.parent / f".{out.name}.rank{r}-of-{ranks.world}" for r in range(ranks.world)]
-    mine = collect(
-        scene,
-        parts[ranks.rank],
-        worlds,
-        stop - start,
-        steps,
-        context,
-        seed,
-        device,
-        trajectory_offset + start,
-        progress and ranks.rank == 0,
-        policy,
-        epsilon,
-        model,
-    )
-    ranks.barrier()
+    request = {"scene": scene.name, "context": context, "seed": seed, "steps_per_trajectory": steps}
+    request |= {"trajectory_offset": trajectory_offset + start, "policy": policy, "ids": stop - start}
+    mine = _finished_part(parts[ranks.rank], request)
+    reused = mine is not None
+    if reused:  # an earlier attempt of this job (torchrun --max-restarts) finished this share: keep it
+        print(f"collect: rank {ranks.rank}: reusing its finished part {parts[ranks.rank]}", file=sys.stderr)
+    else:
+        shutil.rmtree(parts[ranks.rank], ignore_errors=True)  # another job's part under the same name
+        mine = collect(
+            scene,
+            parts[ranks.rank],
+            worlds,
+            stop - start,
+            steps,
+            context,
+            seed,
+            device,
+            trajectory_offset + start,
+            progress and ranks.rank == 0,
+            policy,
+            epsilon,
+            model,
+        )
+    reused_ranks = [r for r, flag in enumerate(ranks.gather(reused)) if flag]  # also the barrier
     if ranks.rank != 0:
         return mine
     with staged_directory(out) as stage:
@@ -324,6 +333,7 @@ def _collect_sharded(
             "trajectory_offset": trajectory_offset,
             "shards": shards,
             "processes": ranks.world,
+            "reused_parts": reused_ranks,  # ranks whose share an earlier, interrupted attempt had finished
             **{k: sum(m[k] for m in manifests) for k in ("trajectories", "dropped_trajectories", "transitions")},
             "collect_wall_time_s": time.perf_counter() - t0,
         }
@@ -331,6 +341,27 @@ def _collect_sharded(
     for part in parts:
         shutil.rmtree(part)
     return manifest
+
+
+def _finished_part(part: Path, request: dict) -> dict | None:
+    """The manifest of ``part`` if it is a complete part of this very request (same scene, context,
+    seed, steps, ids and policy; every shard present with its hash), else None."""
+    if not (part / MANIFEST).exists():
+        return None
+    try:
+        m = read_manifest(part)
+    except DatasetError:
+        return None
+    found = {k: m.get(k) for k in request if k != "ids"} | {
+        "ids": m["trajectories"] + m.get("dropped_trajectories", 0),
+        "policy": m.get("policy", {}).get("name"),
+    }
+    if found != request:
+        return None
+    for shard in m["shards"]:
+        if not (part / shard["file"]).is_file() or sha256_file(part / shard["file"]) != shard["sha256"]:
+            return None
+    return m
 
 
 def read_manifest(path: str | Path) -> dict:
