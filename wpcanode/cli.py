@@ -139,6 +139,11 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value, e.g. phase1.epochs=5"
     )
     p.add_argument("--init", default=None, help="Phase 2: the Phase 1 checkpoint directory")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue a run of the same --out that was killed, from its last finished epoch (.OUT.resume/)",
+    )
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:N)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -319,7 +324,16 @@ def cmd_train(args) -> int:
             raise ConfigError(f"--robot {args.robot}: the dataset {data} is of the {other!r} robot")
     device, here = placement(args.device)
     summary = run_training(
-        args.phase, args.data, args.out, args.config, args.set, args.init, device, progress=not args.quiet, ranks=here
+        args.phase,
+        args.data,
+        args.out,
+        args.config,
+        args.set,
+        args.init,
+        device,
+        progress=not args.quiet,
+        ranks=here,
+        resume=args.resume,
     )
     if here.rank != 0:
         return 0

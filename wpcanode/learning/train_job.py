@@ -12,6 +12,7 @@ appears only when complete. Under torchrun (``ranks``) the phases run data paral
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from ..robot import Layout, Robot, get_robot
 from .checkpoint import load_checkpoint, save_checkpoint
 from .dataset import load_dataset
 from .models import ContextDynamics, ModelConfig
+from .resume import ResumeState
 from .training import (
     PhaseConfig,
     Trajectories,
@@ -68,10 +70,12 @@ def run_training(
     echo=print,
     progress: bool = False,
     ranks: Ranks | None = None,
+    resume: bool = False,
 ) -> dict:
     """Phase 1 or 2 on one dataset or several of one robot (trained on together: e.g. Phase 2 on the
     Phase 1 data and on-policy rollouts); ``config`` names a training config of the datasets' robot
-    (default its own)."""
+    (default its own). The run's state is saved after every epoch (wpcanode.learning.resume): with
+    ``resume`` (or in a worker torchrun restarted) a run that was killed continues from it."""
     if phase not in (1, 2):
         raise ConfigError(f"--phase {phase!r}: expected 1 or 2")
     if phase == 2 and not init:
@@ -137,12 +141,21 @@ def run_training(
         seen += sum(len(d) for d, h in zip(datasets, hashes) if h not in known)
     ranks = ranks or Ranks()
     writer = ranks.rank == 0
+    state = ResumeState(
+        out, {"phase": phase, "data_manifests_sha256": hashes, "train_config": dataclasses.asdict(cfg), "init": init}
+    )
+    restarted = int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
+    if state.exists() and not (resume or restarted):
+        raise ConfigError(
+            f"--out {out}: an interrupted run left its state in {state.path} ({state.epochs_done()} epochs done); "
+            "expected --resume to continue it (or that directory removed)"
+        )
     with staged_directory(out) if writer else nullcontext() as stage:
         log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r))) if writer else (lambda row: None)
         t0 = time.perf_counter()
         try:
             result = (train_phase1 if phase == 1 else train_phase2)(
-                model, train, val, phase_cfg, log=log, progress=progress and writer, ranks=ranks
+                model, train, val, phase_cfg, log=log, progress=progress and writer, ranks=ranks, resume=state
             )
         finally:
             if writer:
@@ -195,6 +208,7 @@ def run_training(
         )
         write_json(stage / "summary.json", summary)
         plot_training(stage / "losses.png", result["history"], errors, f"Phase {phase} ({cfg.model.kind})")
+    state.remove()  # the output is complete: nothing to resume
     echo(error_table(errors))
     return summary
 

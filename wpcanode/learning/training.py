@@ -232,10 +232,15 @@ def _loop(
     phase: int,
     progress: bool,
     ranks: Ranks,
+    rng: torch.Generator,
+    resume=None,
 ) -> dict:
     """The shared epoch loop: cosine LR, gradient clipping, early stopping at the final horizon,
     the best weights restored at the end; a progress bar over all batches on stderr. With several
-    ranks the batch loss runs through DistributedDataParallel (only ``params`` require gradients)."""
+    ranks the batch loss runs through DistributedDataParallel (only ``params`` require gradients).
+    ``resume`` (wpcanode.learning.resume.ResumeState): the loop's whole state is saved after every
+    epoch and, when it holds one, restored first (weights, optimizer, the batch sampler ``rng``, the
+    early-stopping bookkeeping), so a resumed run continues exactly as the uninterrupted one."""
     trained = {id(p) for p in params}
     frozen = [p for p in model.parameters() if p.requires_grad and id(p) not in trained]
     for p in frozen:  # DDP reduces every parameter that requires a gradient
@@ -244,7 +249,7 @@ def _loop(
     if ranks.world > 1:
         step_loss = torch.nn.parallel.DistributedDataParallel(step_loss, broadcast_buffers=False)
     try:
-        return _epochs(model, params, cfg, step_loss, val_loss, log, phase, progress, ranks)
+        return _epochs(model, params, cfg, step_loss, val_loss, log, phase, progress, ranks, rng, resume)
     finally:
         for p in frozen:
             p.requires_grad_(True)
@@ -260,11 +265,24 @@ def _epochs(
     phase: int,
     progress: bool,
     ranks: Ranks,
+    rng: torch.Generator,
+    resume,
 ) -> dict:
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    bar = Progress(cfg.epochs * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
-    best, best_state, since_best, history = math.inf, None, 0, []
-    for epoch in range(cfg.epochs):
+    best, best_state, since_best, history, first = math.inf, None, 0, [], 0
+    saved = resume.load() if resume is not None else None
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        rng.set_state(saved["rng"])
+        best, best_state, since_best = saved["best"], saved["best_state"], saved["since_best"]
+        history = saved["history"]
+        first = history[-1]["epoch"] + 1
+        for row in history:
+            log(row)  # the new metrics file holds every epoch
+    bar = Progress((cfg.epochs - first) * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
+    stopped = saved is not None and saved["stopped"]
+    for epoch in range(first, cfg.epochs if not stopped else first):
         horizon = cfg.horizon(epoch) if phase == 1 else 0
         model.train()
         t0, total = time.perf_counter(), torch.zeros(())
@@ -304,8 +322,14 @@ def _epochs(
             best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
         elif final_stage:
             since_best += 1
-            if since_best >= cfg.patience:
-                break
+        stopped = final_stage and since_best >= cfg.patience
+        if resume is not None and ranks.rank == 0:
+            resume.save(
+                {"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": rng.get_state(), "best": best,
+                 "best_state": best_state, "since_best": since_best, "history": history, "stopped": stopped}
+            )  # fmt: skip
+        if stopped:
+            break
     if best_state is not None:
         model.load_state_dict(best_state)
     return {"best_val_loss": best, "epochs_run": len(history), "history": history}
@@ -328,6 +352,7 @@ def train_phase1(
     log=print,
     progress: bool = False,
     ranks: Ranks | None = None,
+    resume=None,
 ) -> dict:
     """Phase 1: g and f end to end with the horizon curriculum."""
     ranks = ranks or Ranks()
@@ -355,7 +380,7 @@ def train_phase1(
         x0, u, e, target = val_batches[horizon]
         return float(state_error(model, model.rollout(x0, u, model.encode(e)), target).mean())
 
-    return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress, ranks)
+    return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress, ranks, g, resume)
 
 
 def latent_batch(
@@ -376,6 +401,7 @@ def train_phase2(
     log=print,
     progress: bool = False,
     ranks: Ranks | None = None,
+    resume=None,
 ) -> dict:
     """Phase 2: f and g frozen; h regresses z~ onto z = g(e)."""
     ranks = ranks or Ranks()
@@ -397,7 +423,7 @@ def train_phase2(
         model.eval()
         return float(torch.nn.functional.mse_loss(model.adapt(val_hist), val_z))
 
-    return _loop(model, params, cfg, batch_loss, val_loss, log, 2, progress, ranks)
+    return _loop(model, params, cfg, batch_loss, val_loss, log, 2, progress, ranks, g, resume)
 
 
 def jsonl_logger(path, echo: Callable | None = None) -> Callable:
