@@ -20,7 +20,7 @@ from wpcanode.learning.checkpoint import load_checkpoint
 from wpcanode.learning.dataset import collect
 from wpcanode.learning.train_job import run_training
 
-OVER = ["phase1.epochs=4", "phase1.batches_per_epoch=40", "phase1.batch_size=256", "phase1.curriculum=[[0, 1], [2, 3]]",
+OVER = ["phase1.epochs=4", "phase1.batches_per_epoch=12", "phase1.batch_size=256", "phase1.curriculum=[[0, 1], [2, 3]]",
         "phase1.patience=10"]  # fmt: skip
 
 
@@ -68,3 +68,35 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(data, tmp_path, capsys
     for (name, a), b in zip(resumed.state_dict().items(), reference.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p1"]  # the state and the dead stage are gone
+
+
+def test_a_rank_killed_mid_training_restarts_from_the_last_epoch(data, tmp_path):
+    """torchrun --max-restarts 1 with two data-parallel processes: rank 0 (the writer) killed with
+    SIGKILL after two epochs; the restarted workers resume by themselves and end where an
+    uninterrupted two-process run ends (the same DDP reduction order: equal to float rounding)."""
+
+    def job(out, restarts):
+        cmd = train_cmd(data, out)
+        return subprocess.Popen(
+            [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+             "--max-restarts", str(restarts), *cmd[1:]],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+
+    out, state = tmp_path / "two", tmp_path / ".two.resume" / "state.json"
+    interrupted = job(out, 1)
+    killed, deadline = None, time.monotonic() + 180
+    while killed is None and time.monotonic() < deadline and interrupted.poll() is None:
+        stages = [p.name for p in tmp_path.glob(".two.*.partial")]  # rank 0's stage: .two.PID.xxx.partial
+        if stages and state.exists() and len(json.loads(state.read_text())["history"]) >= 2:
+            killed = int(stages[0].split(".")[2])
+            os.kill(killed, signal.SIGKILL)
+        time.sleep(0.02)
+    log, _ = interrupted.communicate(timeout=300)
+    assert killed is not None and interrupted.returncode == 0, log[-3000:]
+    reference = job(tmp_path / "ref", 0)
+    ref_log, _ = reference.communicate(timeout=300)
+    assert reference.returncode == 0, ref_log[-3000:]
+    for (e1, t1, v1), (e2, t2, v2) in zip(losses(out), losses(tmp_path / "ref"), strict=True):
+        assert e1 == e2 and t1 == pytest.approx(t2, rel=1e-6) and v1 == pytest.approx(v2, rel=1e-6)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ref", "two"]
