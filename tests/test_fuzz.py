@@ -173,24 +173,30 @@ CHECKPOINT_PATHS = [["dt_s"], ["phase"], ["robot"], ["architecture"], ["architec
                     ["action_high"], ["weights_sha256"], ["format"]]  # fmt: skip
 
 
+def _mutated_copy(src, meta: str, path: list, value, tmp_path_factory):
+    """A copy of the directory ``src`` whose JSON file ``meta`` has ``path`` set to ``value``."""
+    d = tmp_path_factory.mktemp("fuzz") / src.name
+    shutil.copytree(src, d)
+    doc = json.loads((d / meta).read_text())
+    _mutate(doc, path, value)
+    (d / meta).write_text(json.dumps(doc))
+    return d, doc
+
+
 @FUZZ
 @given(path=st.sampled_from(MANIFEST_PATHS), value=JSON_VALUES)
 def test_fuzz_manifest_reader(readers, tmp_path_factory, path, value):
     from wpcanode.learning.dataset import MANIFEST, DatasetError, load_dataset
 
     count("dataset manifest")
-    d = tmp_path_factory.mktemp("m") / "d"
-    shutil.copytree(readers / "d", d)
-    doc = json.loads((d / MANIFEST).read_text())
-    _mutate(doc, path, value)
-    (d / MANIFEST).write_text(json.dumps(doc))
+    d, doc = _mutated_copy(readers / "d", MANIFEST, path, value, tmp_path_factory)
     try:
         data = load_dataset(d)
+        assert len(data) == doc["transitions"] and data.dt > 0
     except DatasetError as err:
         assert "\n" not in str(err)
-        return
-    assert len(data) == doc["transitions"] and data.dt > 0
-    shutil.rmtree(d.parent)
+    finally:
+        shutil.rmtree(d.parent)
 
 
 @FUZZ
@@ -200,19 +206,14 @@ def test_fuzz_checkpoint_reader(readers, tmp_path_factory, path, value):
     from wpcanode.robot import get_robot
 
     count("checkpoint")
-    c = tmp_path_factory.mktemp("c") / "p1"
-    shutil.copytree(readers / "p1", c)
-    doc = json.loads((c / META).read_text())
-    _mutate(doc, path, value)
-    (c / META).write_text(json.dumps(doc))
+    c, _ = _mutated_copy(readers / "p1", META, path, value, tmp_path_factory)
     try:
-        model, meta = load_checkpoint(c, robot=get_robot("quadrotor"))
+        model, _ = load_checkpoint(c, robot=get_robot("quadrotor"))
+        assert model.dt > 0
     except CheckpointError as err:
         assert "\n" not in str(err)
-        return
     finally:
         shutil.rmtree(c.parent)
-    assert model.dt > 0
 
 
 # -- the MAVLink handlers ------------------------------------------------------------------------
