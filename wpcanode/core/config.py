@@ -26,6 +26,12 @@ class ConfigError(UserError):
 FLOAT32_MAX, FLOAT32_TINY = 3.4028234e38, 1.1754944e-38
 
 
+def real_number(v: Any, finite: bool = True) -> bool:
+    """A real number as JSON, TOML or argparse gives one: int or float, not a bool (with ``finite``:
+    not NaN or inf either)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and (not finite or math.isfinite(v))
+
+
 def float32_safe(v: float) -> bool:
     """Finite and unchanged in kind on the device: no overflow to inf, no underflow to 0 (float32)."""
     return math.isfinite(v) and abs(v) <= FLOAT32_MAX and (v == 0 or abs(v) >= FLOAT32_TINY)

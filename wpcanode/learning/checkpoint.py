@@ -5,7 +5,6 @@ loading rejects a corrupt, mismatched or foreign file with one line."""
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 
 import torch
@@ -13,7 +12,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from .. import __version__
-from ..core.config import ConfigError, UserError, from_dict
+from ..core.config import ConfigError, UserError, from_dict, real_number
 from ..core.fileio import atomic_write, read_format_json, sha256_file, write_json
 from ..robot import Layout
 from .models import ContextDynamics, ModelConfig
@@ -78,13 +77,11 @@ def load_checkpoint(
         except ConfigError as err:
             raise CheckpointError(f"{meta_path}: {err}") from None
     step = meta.get("dt_s")
-    if isinstance(step, bool) or not isinstance(step, (int, float)) or not 0 < step < 1e3:
+    if not (real_number(step) and 0 < step < 1e3):
         raise CheckpointError(f"{meta_path}: dt_s = {step!r}; expected a positive, finite control step in s")
     for key in ("action_low", "action_high"):
         bound = meta.get(key)
-        if bound is not None and not (
-            isinstance(bound, list) and all(isinstance(b, (int, float)) and math.isfinite(b) for b in bound)
-        ):
+        if bound is not None and not (isinstance(bound, list) and all(map(real_number, bound))):
             raise CheckpointError(f"{meta_path}: {key} = {bound!r}; expected a list of finite numbers")
     if dt is not None and abs(float(meta["dt_s"]) - dt) > 1e-12:
         raise CheckpointError(

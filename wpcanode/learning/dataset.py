@@ -26,7 +26,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
 from .. import __version__
-from ..core.config import ConfigError, UserError
+from ..core.config import ConfigError, UserError, real_number
 from ..core.distributed import Ranks
 from ..core.fileio import read_format_json, require_new_directory, sha256_file, staged_directory, write_json
 from ..core.progress import Progress
@@ -393,16 +393,12 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _check_fields(mpath: Path, manifest: dict) -> None:
     """Every manifest field the readers use, type- and range-checked, and every shard confined to
     the dataset directory: a plain file name (no directory part, no '..', not absolute) of a
     regular file, so a manifest cannot make training read /etc/passwd or hang on /dev/zero."""
     checks = {
-        "dt_s": (lambda v: _is_number(v) and 0 < v < 1e3, "a positive control step in s"),
+        "dt_s": (lambda v: real_number(v) and 0 < v < 1e3, "a positive control step in s"),
         "steps_per_trajectory": (lambda v: _is_int(v) and v >= 1, "a positive integer"),
         "transitions": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
         "shards": (lambda v: isinstance(v, list) and len(v) >= 1, "a non-empty list of shards"),
@@ -413,7 +409,7 @@ def _check_fields(mpath: Path, manifest: dict) -> None:
     actions = manifest.get("random_actions")
     if actions is not None and not (
         isinstance(actions, dict)
-        and all(isinstance(actions.get(k), list) and all(map(_is_number, actions[k])) for k in ("low", "high"))
+        and all(isinstance(actions.get(k), list) and all(map(real_number, actions[k])) for k in ("low", "high"))
     ):
         raise DatasetError(f"{mpath}: random_actions = {actions!r}; expected {{low: [...], high: [...]}} of numbers")
     for i, shard in enumerate(manifest["shards"]):

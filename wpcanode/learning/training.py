@@ -281,8 +281,8 @@ def _epochs(
         for row in history:
             log(row)  # the new metrics file holds every epoch
     bar = Progress((cfg.epochs - first) * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
-    stopped = saved is not None and saved["stopped"]
-    for epoch in range(first, cfg.epochs if not stopped else first):
+    last = first if saved is not None and saved["stopped"] else cfg.epochs  # a run that had stopped early ends here
+    for epoch in range(first, last):
         horizon = cfg.horizon(epoch) if phase == 1 else 0
         model.train()
         t0, total = time.perf_counter(), torch.zeros(())

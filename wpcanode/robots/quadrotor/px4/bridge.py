@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ....core.config import ConfigError
+from ....core.config import ConfigError, real_number
 from ..env import QuadrotorEnv, rest_states
 from ..scene import QuadrotorScene
 from ..tasks import Task
@@ -56,11 +56,6 @@ MAX_POSITION = 1e5  # m from the local origin
 UNIT_QUATERNION_TOLERANCE = 0.01  # | |q| - 1 |
 MAX_DURATION = 86400.0  # s: one flight at most a day, so every time is finite and fits the step counter
 LOCKSTEP_STALE = 1.0  # s of wall time without an attitude from a lock-step vehicle before holding
-
-
-def _number(v) -> bool:
-    """A real number, not a bool or a string (what the CLI's float and int arguments give)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and not (isinstance(v, float) and math.isnan(v))
 
 
 @dataclass(frozen=True)
@@ -104,18 +99,18 @@ class FlyOptions:
         }
         for name, (largest, unit) in limits.items():
             value = getattr(self, name)
-            if not (_number(value) and 0 < value <= largest):
+            if not (real_number(value) and 0 < value <= largest):
                 raise ConfigError(f"{name} = {value}: expected a positive number of {unit} up to {largest:g}")
         thrust = self.max_thrust
-        if thrust is not None and not (_number(thrust) and 0 < thrust < 1e6):
+        if thrust is not None and not (real_number(thrust) and 0 < thrust < 1e6):
             raise ConfigError(f"max_thrust = {self.max_thrust}: expected a positive thrust in N below 1e6")
-        if not (_number(self.retries) and isinstance(self.retries, int) and 1 <= self.retries <= 100):
+        if not (real_number(self.retries) and isinstance(self.retries, int) and 1 <= self.retries <= 100):
             raise ConfigError(f"retries = {self.retries}: expected a whole number from 1 to 100")
         if self.system is not None and not (
-            _number(self.system) and isinstance(self.system, int) and 1 <= self.system <= 255
+            real_number(self.system) and isinstance(self.system, int) and 1 <= self.system <= 255
         ):
             raise ConfigError(f"system = {self.system}: expected a MAVLink system id from 1 to 255")
-        if len(self.goal) != 3 or not all(_number(g) and abs(g) < MAX_POSITION for g in self.goal):
+        if len(self.goal) != 3 or not all(real_number(g) and abs(g) < MAX_POSITION for g in self.goal):
             raise ConfigError(f"goal = {self.goal}: expected x,y,z in m, finite and within {MAX_POSITION:g}")
 
 

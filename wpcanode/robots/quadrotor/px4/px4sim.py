@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from ....core.config import real_number
 from ....kernels.quadrotor import tasks as tk
 from ..env import QuadrotorEnv, rest_states
 from ..pid import CascadedPID
@@ -89,7 +90,7 @@ class VehicleOptions:
         for name in ("speed", "offboard_loss_timeout", "duration", "max_thrust", "system", "component"):
             v = getattr(self, name)
             optional = name in ("duration", "max_thrust")
-            if (v is not None or not optional) and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            if (v is not None or not optional) and not real_number(v, finite=False):  # the range checks follow
                 raise LinkError(f"{name} = {v!r}: expected a number")
         for name in ("system", "component"):
             if not isinstance(getattr(self, name), int):
