@@ -119,18 +119,6 @@ def weighted_update(
 
 
 @wp.kernel
-def count_flagged(
-    # Data in:
-    flags: wp.array(dtype=wp.int32),  # (E,) of this call
-    # Data out:
-    flagged_steps: wp.array(dtype=wp.int32),  # (E,): calls since the reset in which the environment was flagged
-):
-    e = wp.tid()
-    if flags[e] != 0:
-        flagged_steps[e] = flagged_steps[e] + 1
-
-
-@wp.kernel
 def apply_and_shift(
     # Data in:
     updated: wp.array3d(dtype=float),  # (E, H, nu)
@@ -138,9 +126,12 @@ def apply_and_shift(
     # Data out:
     action: wp.array2d(dtype=float),  # (E, nu): the first action, to apply now
     nominal: wp.array3d(dtype=float),  # (E, H, nu): the warm start of the next call
+    flagged_steps: wp.array(dtype=wp.int32),  # (E,): calls since the reset in which the environment was flagged
 ):
     e, h, j = wp.tid()
     if flags[e] != 0:
+        if h == 0 and j == 0:
+            flagged_steps[e] = flagged_steps[e] + 1
         return
     horizon = updated.shape[1]
     if h == 0:

@@ -301,10 +301,9 @@ class MPPI:
             mk.apply_and_shift,
             dim=(e, h, nu),
             inputs=[self.updated, self.flags],
-            outputs=[self.last_action, self.nominal],
+            outputs=[self.last_action, self.nominal, self.flagged_steps],
             device=self.device,
         )
-        wp.launch(mk.count_flagged, dim=e, inputs=[self.flags], outputs=[self.flagged_steps], device=self.device)
         return self.last_action
 
     def flagged(self) -> np.ndarray:
