@@ -9,6 +9,7 @@ import argparse
 import sys
 
 from .core.config import ConfigError, UserError
+from .core.fileio import resume_path
 
 
 def _robot_name(argv: list[str]) -> str | None:
@@ -121,6 +122,11 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--out", required=True, help="new dataset directory")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue a collect of the same command line that was killed, from its written shards (.OUT.resume/)",
+    )
 
     p = sub.add_parser("train", help="Phase 1 (f and g with privileged e) or Phase 2 (the adaptive module h) training")
     p.add_argument("--robot", default=None, help="the dataset's robot (checked when given)")
@@ -164,6 +170,11 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     )
     p.add_argument("--online-every", type=int, default=10, help="--online: control steps between fine-tuning updates")
     p.add_argument("--online-lr", type=float, default=1e-4, help="--online: learning rate")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="under torchrun: reuse the shares that the ranks of a killed run of the same --json finished",
+    )
 
     p = sub.add_parser("render", help="run a condition and export it: time-sampled USD, a PNG plot, an animated GIF")
     _eval_args(p, robot)
@@ -302,6 +313,7 @@ def cmd_collect(args) -> int:
         epsilon=args.epsilon,
         model=args.model,
         ranks=here,
+        resume=args.resume,
     )
     if here.rank != 0:
         return 0
@@ -347,7 +359,7 @@ def cmd_train(args) -> int:
 def cmd_eval(args) -> int:
     from .core.distributed import placement
     from .core.fileio import write_json
-    from .evaluate import evaluate
+    from .evaluate import evaluate, remove_parts
 
     scene = _load_scene(args)
     online = None
@@ -372,10 +384,13 @@ def cmd_eval(args) -> int:
         capture=args.graph,
         online=online,
         ranks=here,
+        parts=args.json,
+        resume=args.resume,
     )
     if here.rank != 0:  # rank 0 writes the gathered result
         return 0
     write_json(args.json, result)
+    remove_parts(args.json, here.world)
     if args.png:
         plot_rollout(args.png, rollout, result, _robot(args), scene)
     print(
@@ -560,7 +575,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wpcanode {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: staged output already removed on the way out
-        print(f"wpcanode {args.command}: interrupted; nothing was written", file=sys.stderr)
+        kept = resume_path(args.out) if getattr(args, "out", None) else None
+        if kept is not None and kept.exists():  # a resumable job (collect, train) keeps its finished work
+            print(
+                f"wpcanode {args.command}: interrupted; its finished work is kept in {kept}: "
+                "the same command with --resume continues it",
+                file=sys.stderr,
+            )
+        else:
+            print(f"wpcanode {args.command}: interrupted; nothing was written", file=sys.stderr)
         return 130
     shutdown()
     return status

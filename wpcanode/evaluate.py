@@ -3,16 +3,22 @@ parallel, one world each, with the task's metrics accumulated on the device."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import warp as wp
 
 from . import __version__
 from .core.config import ConfigError
-from .core.distributed import Ranks
+from .core.distributed import Ranks, restarted
+from .core.fileio import as_json, sha256_file, write_json
 from .kernels import status as sk
+from .learning.checkpoint import WEIGHTS
 from .planning.controllers import CONTROLLERS, LearnedMPPI
 from .robot import Robot, get_robot
 
@@ -70,6 +76,8 @@ def evaluate(
     capture: bool = False,
     online=None,
     ranks: Ranks | None = None,
+    parts: str | Path | None = None,
+    resume: bool = False,
 ) -> tuple[dict, Rollout | None]:
     """Run every episode of ``task_name`` (its starts_per_seed x seeds) of the scene's robot under
     ``context``; returns (metrics dict, rollout).
@@ -81,7 +89,11 @@ def evaluate(
     (--controller mppi / mppi-fixed; eager).
     ranks: under torchrun (wpcanode.core.distributed), this process runs its contiguous share of the
     episodes as worlds [start, stop) of the whole set (world seeds and planner noise follow the
-    global index) and the metrics of every rank are gathered: the same result for any process count."""
+    global index) and the metrics of every rank are gathered: the same result for any process count.
+    parts: under torchrun, each rank saves its finished share to ``.NAME.rankR-of-W`` beside this path
+    (the output); in a worker torchrun restarted, or with ``resume``, a rank whose share an earlier
+    attempt of the same request finished reuses it instead of running it again (remove_parts clears
+    them once the output is written)."""
     robot = get_robot(scene.robot)
     controller = controller or robot.default_controller
     if task_name not in robot.tasks:
@@ -100,6 +112,77 @@ def evaluate(
         raise ConfigError("evaluate: recording (--png, render) runs in one process, not under torchrun")
     if capture and record:
         raise ConfigError("evaluate: capture and record are exclusive (the recording copies differ per step)")
+    part = None
+    if parts is not None and ranks.world > 1:
+        request = {
+            "scene": dataclasses.asdict(scene),
+            **{"task": task_name, "context": context, "controller": controller, "seeds": seeds, "seed": seed},
+            "model_weights_sha256": _weights_sha256(model),
+            **{"device": str(device), "graph": capture, "online": dataclasses.asdict(online) if online else None},
+            **{"rank": ranks.rank, "processes": ranks.world, "wpcanode_version": __version__},
+        }
+        part = _Part(_part_path(parts, ranks.rank, ranks.world), request)
+    share = part.load() if part is not None and (resume or restarted()) else None
+    reused = share is not None
+    rollout = None
+    if share is None:
+        share, rollout = _run_share(robot, scene, task_name, context, controller, seeds, seed, device, record, model,
+                                    capture, online, start, stop)  # fmt: skip
+        if part is not None:
+            part.save(share)
+    else:
+        print(f"eval: rank {ranks.rank}: reusing its finished share {part.path}", file=sys.stderr)
+    shares = ranks.gather((share, reused))  # in rank order = global episode order
+    metrics = {name: np.concatenate([p["metrics"][name] for p, _ in shares]) for name in share["metrics"]}
+    status = np.concatenate([p["status"] for p, _ in shares])
+    wall = max(p["wall_time_s"] for p, _ in shares)
+    flagged = np.concatenate([p["flagged_steps"] for p, _ in shares])
+    failed = ((status & sk.FAILED) != 0) | (flagged > 0)  # a planner that held on non-finite values failed too
+    result = {
+        "robot": robot.name,
+        "scene": scene.name,
+        **robot.describe(scene),
+        "task": task_name,
+        "context": context,
+        robot.context_flag: context,  # the robot's own name for it (the quadrotor's wind)
+        "controller": controller,
+        "model": model,
+        "device": share["device"],
+        "episodes": total,
+        "processes": ranks.world,
+        "seeds": seeds,
+        "seed": seed,
+        "dt_s": scene.dt,
+        **probe.describe(),
+        "metric": next(iter(metrics)),
+    }
+    for (
+        name,
+        values,
+    ) in metrics.items():  # over the episodes that finished (a failed one's value is null; failed_episodes counts them)
+        result[f"{name}_mean_m"] = _finite_mean(values)
+        result[f"{name}_std_m"] = _finite_std(values)
+        result[f"{name}_episode_m"] = [float(v) for v in values]
+    result.update(
+        {
+            "failed_episodes": int(failed.sum()),
+            "planner_flagged_episodes": int((flagged > 0).sum()),
+            "planner_flagged_steps_episode": [int(v) for v in flagged],
+            "wall_time_s": wall,
+            "graph_captured": capture,
+            "online": share["online"],
+            "reused_parts": [r for r, (_, flag) in enumerate(shares) if flag],  # finished by an interrupted attempt
+            "wpcanode_version": __version__,
+            "warp_version": wp.__version__,
+        }
+    )
+    return result, rollout
+
+
+def _run_share(
+    robot, scene, task_name, context, controller, seeds, seed, device, record, model, capture, online, start, stop
+) -> tuple[dict, Rollout | None]:
+    """Episodes [start, stop) of the whole set: their metrics, final status, planner flags, wall time."""
     num = stop - start
     env = robot.make_env(scene, num, context=context, device=device, world_offset=start)
     task = robot.make_task(scene, task_name, num, env.device)
@@ -165,53 +248,56 @@ def evaluate(
     snapshot(steps)
     metrics = task.metrics()
     wall = time.perf_counter() - t0
-    local_status = env.status.numpy()
+    status = env.status.numpy()
     planner = getattr(ctrl, "planner", None)  # MPPI: environments whose inputs or costs were not finite held
-    local_flagged = planner.flagged_steps.numpy() if planner is not None else np.zeros(len(local_status), np.int32)
-    parts = ranks.gather((metrics, local_status, wall, local_flagged))  # in rank order = global episode order
-    metrics = {name: np.concatenate([p[0][name] for p in parts]) for name in metrics}
-    status = np.concatenate([p[1] for p in parts])
-    wall = max(p[2] for p in parts)
-    flagged = np.concatenate([p[3] for p in parts])
-    failed = ((status & sk.FAILED) != 0) | (flagged > 0)  # a planner that held on non-finite values failed too
-    result = {
-        "robot": robot.name,
-        "scene": scene.name,
-        **robot.describe(scene),
-        "task": task_name,
-        "context": context,
-        robot.context_flag: context,  # the robot's own name for it (the quadrotor's wind)
-        "controller": controller,
-        "model": model,
-        "device": str(env.device),
-        "episodes": total,
-        "processes": ranks.world,
-        "seeds": seeds,
-        "seed": seed,
-        "dt_s": scene.dt,
-        **probe.describe(),
-        "metric": next(iter(metrics)),
-    }
-    for (
-        name,
-        values,
-    ) in metrics.items():  # over the episodes that finished (a failed one's value is null; failed_episodes counts them)
-        result[f"{name}_mean_m"] = _finite_mean(values)
-        result[f"{name}_std_m"] = _finite_std(values)
-        result[f"{name}_episode_m"] = [float(v) for v in values]
-    result.update(
-        {
-            "failed_episodes": int(failed.sum()),
-            "planner_flagged_episodes": int((flagged > 0).sum()),
-            "planner_flagged_steps_episode": [int(v) for v in flagged],
-            "wall_time_s": wall,
-            "graph_captured": capture,
-            "online": learner.summary() if learner else None,
-            "wpcanode_version": __version__,
-            "warp_version": wp.__version__,
-        }
-    )
+    flagged = planner.flagged_steps.numpy() if planner is not None else np.zeros(len(status), np.int32)
     rollout = None
     if record:
-        rollout = Rollout(states.numpy(), refs.numpy()[:, :, :npos], contexts.numpy(), scene.dt, local_status)
-    return result, rollout
+        rollout = Rollout(states.numpy(), refs.numpy()[:, :, :npos], contexts.numpy(), scene.dt, status)
+    share = {"metrics": metrics, "status": status, "flagged_steps": flagged, "wall_time_s": wall}
+    share |= {"device": str(env.device), "online": learner.summary() if learner else None}
+    return share, rollout
+
+
+def _weights_sha256(model: str | None) -> str | None:
+    weights = Path(model) / WEIGHTS if model else None
+    return sha256_file(weights) if weights is not None and weights.is_file() else None
+
+
+def _part_path(out: str | Path, rank: int, world: int) -> Path:
+    out = Path(out)
+    return out.parent / f".{out.name}.rank{rank}-of-{world}"
+
+
+def remove_parts(out: str | Path, world: int) -> None:
+    """Once the gathered result is written: every rank's saved share of it."""
+    for rank in range(world):
+        _part_path(out, rank, world).unlink(missing_ok=True)
+
+
+class _Part:
+    """One rank's finished share of an evaluation, saved as JSON with the request it answers."""
+
+    def __init__(self, path: Path, request: dict):
+        self.path, self.request = path, as_json(request)
+
+    def load(self) -> dict | None:
+        try:
+            saved = json.loads(self.path.read_text())
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+            return None
+        if not isinstance(saved, dict) or saved.get("request") != self.request:
+            return None  # another evaluation's share under the same name: run this one
+        share = saved["share"]
+        share["metrics"] = {k: np.asarray(v, dtype=float) for k, v in share["metrics"].items()}  # null: NaN
+        share["status"] = np.asarray(share["status"], dtype=np.int32)
+        share["flagged_steps"] = np.asarray(share["flagged_steps"], dtype=np.int32)
+        return share
+
+    def save(self, share: dict) -> None:
+        plain = {**share, "metrics": {k: [float(v) for v in a] for k, a in share["metrics"].items()}}
+        plain |= {
+            "status": [int(v) for v in share["status"]],
+            "flagged_steps": [int(v) for v in share["flagged_steps"]],
+        }
+        write_json(self.path, {"request": self.request, "share": plain})

@@ -15,6 +15,7 @@ import torch
 
 from wpcanode.core.config import ConfigError
 from wpcanode.core.distributed import Ranks
+from wpcanode.core.fileio import json_safe
 from wpcanode.evaluate import evaluate
 from wpcanode.learning.checkpoint import load_checkpoint
 from wpcanode.learning.dataset import collect, load_dataset
@@ -88,6 +89,62 @@ def test_two_process_eval_equals_one_process(controller, wind, nodes, tmp_path):
     assert two["rmse_episode_m"] == one["rmse_episode_m"]  # bit-identical, episode by episode
     assert two["rmse_whole_episode_m"] == one["rmse_whole_episode_m"]
     assert two["failed_episodes"] == one["failed_episodes"]
+
+
+def worker_pid(agent: int, rank: int) -> int | None:
+    """The pid of the worker of global ``rank`` that the torchrun agent ``agent`` started, if running."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) != agent:  # the parent pid
+                continue
+            env = (stat.parent / "environ").read_bytes().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        if f"RANK={rank}".encode() in env:
+            return int(stat.parent.name)
+    return None
+
+
+def test_a_rank_killed_mid_eval_restarts_and_runs_only_its_share(tmp_path):
+    """torchrun --max-restarts 1: rank 0 is slowed down (stopped, with short runs between) until rank 1
+    saved its finished share, then killed with SIGKILL. The restarted job reuses rank 1's share, runs
+    rank 0's again, and writes the one-process result; the shares are removed with it."""
+    import os
+    import signal
+    import time
+
+    over = ["mppi.num_samples=16", "mppi.horizon=6", "task.duration=4.0", "task.final_window=1.0"]
+    out = tmp_path / "eval.json"
+    args = ["eval", "--task", "goal", "--wind", "fan", "--controller", "mppi-oracle", "--device", "cpu",
+            "--json", str(out), *[a for o in over for a in ("--set", o)]]  # fmt: skip
+    job = subprocess.Popen(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "--max-restarts", "1",
+         "-m", "wpcanode.cli", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    shares = [tmp_path / f".eval.json.rank{r}-of-2" for r in (0, 1)]
+    killed, deadline = None, time.monotonic() + 240
+    while killed is None and time.monotonic() < deadline and job.poll() is None:
+        rank0 = worker_pid(job.pid, 0)
+        if rank0 is None:
+            time.sleep(0.05)
+            continue
+        if shares[1].exists() and not shares[0].exists():
+            os.kill(rank0, signal.SIGKILL)  # rank 1 finished, rank 0 had not
+            killed = rank0
+            break
+        os.kill(rank0, signal.SIGSTOP)  # rank 0 at about a tenth of its speed
+        time.sleep(0.45)
+        os.kill(rank0, signal.SIGCONT)
+        time.sleep(0.05)
+    log, _ = job.communicate(timeout=300)
+    assert killed is not None, "rank 0 was never caught before it finished: " + log[-3000:]
+    assert job.returncode == 0 and "eval: rank 1: reusing its finished share" in log, log[-3000:]
+    two = json.loads(out.read_text())
+    one, _ = evaluate(load_scene(overrides=over), "goal", "fan", "mppi-oracle", device="cpu")
+    assert two["reused_parts"] == [1] and two["processes"] == 2
+    assert two["rmse_episode_m"] == json_safe(one["rmse_episode_m"])  # bit for bit (a failed episode's: null)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["eval.json"]
 
 
 def test_more_processes_than_episodes_is_refused():
@@ -248,9 +305,9 @@ def test_scaling_benchmark_runs_one_and_two_processes(tmp_path):
 
 def test_a_rank_killed_mid_collect_restarts_and_keeps_the_finished_share(tmp_path):
     """torchrun --max-restarts 1, on-policy data (oracle MPPI, slow enough to catch a rank at work):
-    rank 0 (two rounds of worlds) is killed with SIGKILL after rank 1 (one round) finished its share.
-    The restarted job keeps rank 1's part and collects rank 0's again; the dataset equals an
-    uninterrupted run's bit for bit, and nothing is left beside it."""
+    rank 0 (two rounds of worlds, a shard each) is killed with SIGKILL after its first shard and after
+    rank 1 (one round) finished its share. The restarted job keeps rank 1's part and continues rank 0's
+    from its shard; the dataset equals an uninterrupted run's bit for bit, and nothing is left beside it."""
     import os
     import signal
     import time
@@ -270,6 +327,8 @@ def test_a_rank_killed_mid_collect_restarts_and_keeps_the_finished_share(tmp_pat
             "mppi-oracle",
             "--set",
             "mppi.num_samples=32",
+            "--set",
+            "collect.shard_transitions=60",  # a shard per round of 2 trajectories x 30 steps
             "--seed",
             "5",
             "--device",
@@ -283,23 +342,25 @@ def test_a_rank_killed_mid_collect_restarts_and_keeps_the_finished_share(tmp_pat
         )  # fmt: skip
 
     interrupted = job("two", 1)
+    progress = tmp_path / "..two.rank0-of-2.resume" / "progress.json"  # rank 0's part: 3 trajectories, 2 rounds
     killed, deadline = None, time.monotonic() + 120
     while killed is None and time.monotonic() < deadline and interrupted.poll() is None:
         done = (tmp_path / ".two.rank1-of-2" / "manifest.json").exists()
-        stages = [p.name for p in tmp_path.glob("..two.rank0-of-2.*.partial")]
-        if done and stages:
-            killed = int(stages[0].split(".")[4])  # ..two.rank0-of-2.PID.xxx.partial
+        if done and progress.exists() and (state := json.loads(progress.read_text()))["next_round"] == 1:
+            killed = state["pid"]
             os.kill(killed, signal.SIGKILL)
         time.sleep(0.01)
     out, _ = interrupted.communicate(timeout=300)
     assert killed is not None, "rank 0 was never caught mid-collect after rank 1 finished: " + out[-3000:]
     assert interrupted.returncode == 0 and "rank 1: reusing its finished part" in out, out[-3000:]
+    assert "collect: resuming" in out and "after 2 trajectories" in out, out[-3000:]  # rank 0 went on from its shard
     uninterrupted = job("ref", 0)
     ref_out, _ = uninterrupted.communicate(timeout=300)
     assert uninterrupted.returncode == 0, ref_out[-3000:]
     two, ref = load_dataset(tmp_path / "two"), load_dataset(tmp_path / "ref")
     assert two.manifest["reused_parts"] == [1] and ref.manifest["reused_parts"] == []
     assert two.manifest["trajectories"] + two.manifest["dropped_trajectories"] == 5
+    assert [s["sha256"] for s in two.manifest["shards"]] == [s["sha256"] for s in ref.manifest["shards"]]  # bytes
     for field in ("x", "u", "x_next", "e", "trajectory_id", "step"):
         np.testing.assert_array_equal(getattr(two, field), getattr(ref, field), err_msg=field)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ref", "two"]  # parts and stages gone

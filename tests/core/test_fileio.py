@@ -1,5 +1,5 @@
 """Nothing written, nothing left (issue 16): staged output appears whole or not at all, including for
-``demo``; SIGTERM cleans up like Ctrl-C; what a killed process left is removed by the next run; an
+``demo``; SIGTERM ends a command like Ctrl-C; what a killed process left is removed by the next run; an
 output directory that appears during a run does not cost the run's result."""
 
 from __future__ import annotations
@@ -70,7 +70,9 @@ def test_an_out_that_appears_during_the_run_keeps_the_result(tmp_path):
     assert [p.name for p in out.iterdir()] == ["theirs.txt"] and hidden(tmp_path) == []
 
 
-def test_sigterm_during_collect_removes_its_stage(tmp_path):
+def test_sigterm_during_collect_keeps_only_its_resumable_work(tmp_path, capsys):
+    """SIGTERM ends collect like Ctrl-C: exit 130, no dataset, nothing half-written; the shards it had
+    finished stay in .d.resume/ (the message says so), and a new run refuses to start over them silently."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         [sys.executable, "-m", "wpcanode.cli", "collect", "--worlds", "64", "--trajectories", "100000",
@@ -84,5 +86,8 @@ def test_sigterm_during_collect_removes_its_stage(tmp_path):
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "interrupted; nothing was written" in out, out
-    assert list(tmp_path.iterdir()) == []
+    assert proc.returncode == 130 and "interrupted; its finished work is kept in" in out, out
+    assert hidden(tmp_path) == [".d.resume"] and not (tmp_path / "d").exists()
+    assert sorted(p.name for p in (tmp_path / ".d.resume").iterdir()) == ["progress.json"]  # no shard finished yet
+    assert main(["collect", "--worlds", "4", "--trajectories", "8", "--out", str(tmp_path / "d")]) == 2
+    assert "expected --resume to continue it" in capsys.readouterr().err

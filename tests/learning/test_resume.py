@@ -1,7 +1,7 @@
-"""Resumable training (issue 17): after every epoch the run's whole state is saved beside its output;
-a run killed with SIGKILL continues with --resume (or by itself in a worker torchrun restarted) and
-ends with the same losses and weights as the uninterrupted run; a leftover state is never silently
-ignored or reused for another run."""
+"""Resumable training and collection (issue 17): after every epoch (train) or shard (collect) the
+run's state is saved beside its output; a run killed with SIGKILL continues with --resume (or by
+itself in a worker torchrun restarted) and ends with the same losses and weights, or the same shard
+bytes, as the uninterrupted run; a leftover state is never silently ignored or reused for another run."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import torch
 
 from wpcanode.cli import main
 from wpcanode.learning.checkpoint import load_checkpoint
-from wpcanode.learning.dataset import collect
+from wpcanode.learning.dataset import collect, read_manifest
 from wpcanode.learning.train_job import run_training
 
 OVER = ["phase1.epochs=4", "phase1.batches_per_epoch=12", "phase1.batch_size=256", "phase1.curriculum=[[0, 1], [2, 3]]",
@@ -100,3 +100,34 @@ def test_a_rank_killed_mid_training_restarts_from_the_last_epoch(data, tmp_path)
     for (e1, t1, v1), (e2, t2, v2) in zip(losses(out), losses(tmp_path / "ref"), strict=True):
         assert e1 == e2 and t1 == pytest.approx(t2, rel=1e-6) and v1 == pytest.approx(v2, rel=1e-6)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ref", "two"]
+
+
+def test_a_killed_collect_resumes_to_the_same_bytes(tmp_path, capsys):
+    """kill -9 of a one-process on-policy collect after two of its twelve shards; --resume continues
+    from them (the planner's noise stream where it stopped) and writes the uninterrupted run's shards."""
+    args = ["collect", "--worlds", "2", "--trajectories", "24", "--steps", "20", "--policy", "mppi-oracle",
+            "--set", "mppi.num_samples=32", "--set", "collect.shard_transitions=40", "--seed", "3",
+            "--device", "cpu", "--quiet"]  # fmt: skip
+    out, progress = tmp_path / "d", tmp_path / ".d.resume" / "progress.json"
+    proc = subprocess.Popen([sys.executable, "-m", "wpcanode.cli", *args, "--out", str(out)], stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if progress.exists() and json.loads(progress.read_text())["next_round"] >= 2:
+            os.kill(proc.pid, signal.SIGKILL)
+            break
+        time.sleep(0.01)
+    proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL and not out.exists(), "the collect was not caught mid-run"
+    done = json.loads(progress.read_text())["next_round"] * 2  # trajectories in its finished shards
+    assert main([*args, "--out", str(out)]) == 2
+    assert "expected --resume to continue it" in capsys.readouterr().err
+    assert main([*args, "--out", str(out), "--resume", "--seed", "4"]) == 2
+    assert "had another request" in capsys.readouterr().err
+    assert main([*args, "--out", str(out), "--resume"]) == 0
+    assert f"resuming {out} after {done} trajectories" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "ref")]) == 0
+    resumed, reference = read_manifest(out), read_manifest(tmp_path / "ref")
+    assert resumed["resumed_after_trajectories"] == [done] and reference["resumed_after_trajectories"] == []
+    assert [s["sha256"] for s in resumed["shards"]] == [s["sha256"] for s in reference["shards"]]
+    assert len(resumed["shards"]) == 12 and resumed["trajectories"] == 24
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d", "ref"]  # its state is gone

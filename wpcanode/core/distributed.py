@@ -70,6 +70,11 @@ def _attempt_store(world: int) -> dict:
     }
 
 
+def restarted() -> bool:
+    """Whether torchrun restarted this worker after a failure (--max-restarts): resumable work continues."""
+    return int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
+
+
 def shutdown() -> None:
     """Under torchrun, once a command is done: wait for every rank, then leave the process group (a
     rank that exits while another still works, without this, can abort in gloo's teardown)."""

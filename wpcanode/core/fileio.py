@@ -56,6 +56,12 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
+def as_json(value: Any) -> Any:
+    """``value`` as it reads back from a JSON file (tuples as lists, NaN as null): what a saved
+    fingerprint is compared with."""
+    return json.loads(json.dumps(json_safe(value)))
+
+
 def json_safe(value: Any) -> Any:
     """NaN/inf are not JSON: write them as null."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -94,7 +100,8 @@ def require_new_directory(path: str | Path) -> None:
         raise FileExistsError(f"{path}: exists and is not an empty directory; expected a new output directory")
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (on this host)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -111,7 +118,7 @@ def remove_leftovers(path: Path, log=None) -> list[Path]:
     removed = []
     for p in path.parent.glob(f".{glob.escape(path.name)}.*.partial"):
         pid = p.name[len(path.name) + 2 :].split(".", 1)[0]
-        if not pid.isdigit() or _alive(int(pid)):
+        if not pid.isdigit() or alive(int(pid)):
             continue
         if p.is_dir():
             size = sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
@@ -126,23 +133,37 @@ def remove_leftovers(path: Path, log=None) -> list[Path]:
     return removed
 
 
+def resume_path(path: str | Path) -> Path:
+    """Where a resumable job keeps its state beside ``path`` until ``path`` is complete: ``.NAME.resume``."""
+    path = Path(path)
+    return path.parent / f".{path.name}.resume"
+
+
 @contextlib.contextmanager
-def staged_directory(path: str | Path) -> Iterator[Path]:
+def staged_directory(path: str | Path, resumable: bool = False) -> Iterator[Path]:
     """Build a directory under a temporary name beside ``path`` (``.NAME.PID.*.partial``) and rename
     it into place only when the block succeeds. ``path`` must not exist or be empty. On any error or
     interruption (Ctrl-C, SIGTERM) the stage is removed; one left by a killed process is removed by
     the next run (remove_leftovers). If ``path`` appeared while the block ran, the finished result is
-    kept beside it and the error names where."""
+    kept beside it and the error names where.
+
+    resumable: the stage is ``resume_path(path)`` instead, which may hold an interrupted run's work
+    for the block to continue, and is kept on any error or interruption."""
     path = Path(path)
     require_new_directory(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_leftovers(path)
-    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent))
+    if resumable:
+        stage = resume_path(path)
+        stage.mkdir(exist_ok=True)
+    else:
+        stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent))
     try:
         os.chmod(stage, 0o777 & ~_umask())
         yield stage
     except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
+        if not resumable:
+            shutil.rmtree(stage, ignore_errors=True)
         raise
     try:
         if path.exists():

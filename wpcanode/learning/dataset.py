@@ -12,6 +12,8 @@ a part directory and rank 0 merges the parts, in id order, into the dataset.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import os
 import shutil
@@ -27,8 +29,18 @@ from safetensors.numpy import load_file, save_file
 
 from .. import __version__
 from ..core.config import ConfigError, UserError, real_number
-from ..core.distributed import Ranks
-from ..core.fileio import read_format_json, require_new_directory, sha256_file, staged_directory, write_json
+from ..core.distributed import Ranks, restarted
+from ..core.fileio import (
+    alive,
+    as_json,
+    atomic_write,
+    read_format_json,
+    require_new_directory,
+    resume_path,
+    sha256_file,
+    staged_directory,
+    write_json,
+)
 from ..core.progress import Progress
 from ..core.seeds import world_seeds
 from ..kernels import actions as ak
@@ -38,6 +50,7 @@ from ..robot import Layout, get_robot
 FORMAT = "wpcanode-dataset"
 FORMAT_VERSION = 2  # 2: any robot; x is the robot's whole observed state (the quadrotor's body rates included)
 MANIFEST = "manifest.json"
+PROGRESS = "progress.json"  # an interrupted collect's state in its .OUT.resume/ stage
 POLICIES = ("random", "mppi-oracle", "mppi")
 
 
@@ -98,6 +111,7 @@ def collect(
     epsilon: float = 0.5,
     model: str | None = None,
     ranks: Ranks | None = None,
+    resume: bool = False,
 ) -> dict:
     """Collect ``trajectories`` trajectories of ``steps`` transitions of the scene's robot, ``worlds``
     at a time, under ``context`` (default: the robot's training context); returns the manifest.
@@ -115,6 +129,11 @@ def collect(
 
     ranks: under torchrun, this process collects its share of the ids; rank 0 returns the merged
     manifest, the others their part's.
+
+    resume: continue a collect of the same request and ``out`` that was killed, from the shards it
+    had written: its work stays in ``.OUT.resume/`` (shards, and progress.json after every shard)
+    until the dataset is complete. A worker torchrun restarted resumes without being asked. The
+    resumed dataset's shards equal an uninterrupted run's byte for byte.
     """
     robot = get_robot(scene.robot)
     context = context or robot.train_context
@@ -144,6 +163,13 @@ def collect(
             epsilon,
             model,
             ranks,
+            resume,
+        )
+    out = Path(out)
+    if resume_path(out).exists() and not (resume or restarted()):
+        raise ConfigError(
+            f"--out {out}: an interrupted collect left its work in {resume_path(out)}; "
+            "expected --resume to continue it (or that directory removed)"
         )
     worlds = min(worlds, trajectories)
     env = robot.make_env(scene, worlds, context=context, device=device, max_steps=steps)
@@ -171,14 +197,54 @@ def collect(
     pending: dict[str, list[np.ndarray]] = {k: [] for k in spec}
     pending_count = 0
     dropped = 0
+    request = {
+        "scene": dataclasses.asdict(scene),
+        "context": context,
+        "seed": seed,
+        "worlds": worlds,
+        "trajectories": trajectories,
+        "steps": steps,
+        "trajectory_offset": trajectory_offset,
+        "policy": policy,
+        "epsilon": epsilon,
+        "model_weights_sha256": sha256_file(Path(model) / "model.safetensors") if model else None,
+        "device": str(env.device),
+    }
 
-    with staged_directory(out) as stage:
+    with staged_directory(out, resumable=True) as stage:
+        progress_file = stage / PROGRESS
+        saved = _saved_progress(stage, as_json(request))
+        first_round = saved["next_round"] if saved else 0
+        if saved:
+            shards, dropped = saved["shards"], saved["dropped"]
+            for ctrl, count in zip(planners, saved["noise_counters"]):
+                ctrl.planner.counter.assign(np.array([count], np.int32))  # the planners' noise streams go on
+            bar.update(min(first_round * worlds, trajectories))
+            print(f"collect: resuming {out} after {first_round * worlds} trajectories ({stage})", file=sys.stderr)
+        resumes = saved["resumed_after_trajectories"] + [first_round * worlds] if saved else []
+        wall_before = saved["collect_wall_time_s"] if saved else 0.0
 
-        def flush() -> None:
+        def save_progress(next_round: int) -> None:
+            state = {
+                "fingerprint": request,
+                "pid": os.getpid(),
+                "next_round": next_round,
+                "shards": shards,
+                "dropped": dropped,
+                "noise_counters": [int(ctrl.planner.counter.numpy()[0]) for ctrl in planners],
+                "resumed_after_trajectories": resumes,
+                "collect_wall_time_s": wall_before + time.perf_counter() - t0,
+            }
+            write_json(progress_file, state)
+
+        save_progress(first_round)  # from now on this process owns the stage
+
+        def flush(next_round: int) -> None:
             nonlocal pending, pending_count
             arrays = {k: np.concatenate(v) for k, v in pending.items()}
             name = f"shard-{len(shards):05d}.safetensors"
-            save_file(arrays, str(stage / name), metadata={"format": FORMAT, "dt_s": repr(scene.dt)})
+            metadata = {"format": FORMAT}  # one key: safetensors writes a map's keys in a random order (dt: manifest)
+            atomic_write(stage / name, lambda path: save_file(arrays, str(path), metadata=metadata))
             ids = arrays["trajectory_id"]
             shards.append(
                 {
@@ -191,8 +257,9 @@ def collect(
             )
             pending = {k: [] for k in spec}
             pending_count = 0
+            save_progress(next_round)
 
-        for r in range(rounds):
+        for r in range(first_round, rounds):
             ids = trajectory_offset + r * worlds + np.arange(worlds)
             env.reset(world_seeds(seed, ids))
             planner = planners[r % len(planners)] if planners else None
@@ -236,10 +303,11 @@ def collect(
             pending["step"].append(np.tile(np.arange(steps, dtype=np.int32), m))
             pending_count += m * steps
             if pending_count >= shard_size:
-                flush()
+                flush(r + 1)
             bar.update(n)
         if pending_count:
-            flush()
+            flush(rounds)
+        progress_file.unlink()
         manifest = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -259,7 +327,8 @@ def collect(
             "policy": {"name": policy, "epsilon": epsilon if planners else 1.0, "model": model},
             "shards": shards,
             "device": str(env.device),
-            "collect_wall_time_s": time.perf_counter() - t0,
+            "collect_wall_time_s": wall_before + time.perf_counter() - t0,
+            "resumed_after_trajectories": resumes,  # where a killed run of this collect was continued (--resume)
             "wpcanode_version": __version__,
             "warp_version": wp.__version__,
         }
@@ -282,6 +351,7 @@ def _collect_sharded(
     epsilon,
     model,
     ranks: Ranks,
+    resume: bool,
 ) -> dict:
     """collect() across processes: rank r writes its ids to a part directory beside ``out``; after
     a barrier rank 0 moves every part's shards, in rank (= id) order, into the dataset and writes
@@ -316,6 +386,7 @@ def _collect_sharded(
             policy,
             epsilon,
             model,
+            resume=resume,
         )
     reused_ranks = [r for r, flag in enumerate(ranks.gather(reused)) if flag]  # also the barrier
     if ranks.rank != 0:
@@ -341,6 +412,33 @@ def _collect_sharded(
     for part in parts:
         shutil.rmtree(part)
     return manifest
+
+
+def _saved_progress(stage: Path, fingerprint: dict) -> dict | None:
+    """The progress of an interrupted collect in ``stage`` (None: nothing to continue), its shards
+    checked; files it had not finished (a shard being written when it was killed) are removed."""
+    path = stage / PROGRESS
+    saved = None
+    if path.exists():
+        try:
+            saved = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise DatasetError(f"{path}: not valid JSON ({err}); expected the progress of an interrupted collect")
+        if saved.get("fingerprint") != fingerprint:
+            raise ConfigError(
+                f"{stage}: the interrupted collect there had another request (scene, context, seed, sizes, policy, "
+                "model or device); expected the same command line to resume it (or that directory removed)"
+            )
+        if saved["pid"] != os.getpid() and alive(saved["pid"]):
+            raise UserError(f"{stage}: process {saved['pid']} is still collecting into it; expected it to finish")
+        for shard in saved["shards"]:
+            if not (stage / shard["file"]).is_file() or sha256_file(stage / shard["file"]) != shard["sha256"]:
+                raise DatasetError(f"{stage / shard['file']}: missing or changed since it was written; cannot resume")
+    keep = {PROGRESS} | {shard["file"] for shard in (saved["shards"] if saved else [])}
+    for leftover in stage.iterdir():
+        if leftover.name not in keep:
+            leftover.unlink()
+    return saved
 
 
 def _finished_part(part: Path, request: dict) -> dict | None:

@@ -15,16 +15,15 @@ from pathlib import Path
 from safetensors.torch import load_file, save_file
 
 from ..core.config import ConfigError
-from ..core.fileio import atomic_write, json_safe, write_json
+from ..core.fileio import as_json, atomic_write, resume_path, write_json
 
 META = "state.json"  # names the tensor file of the same epoch: the pair is replaced as one
 
 
 class ResumeState:
     def __init__(self, out: str | Path, fingerprint: dict):
-        out = Path(out)
-        self.path = out.parent / f".{out.name}.resume"
-        self.fingerprint = json.loads(json.dumps(json_safe(fingerprint)))  # as it reads back from JSON
+        self.path = resume_path(out)
+        self.fingerprint = as_json(fingerprint)
 
     def exists(self) -> bool:
         return (self.path / META).exists()

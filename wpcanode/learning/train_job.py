@@ -12,7 +12,6 @@ appears only when complete. Under torchrun (``ranks``) the phases run data paral
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -22,7 +21,7 @@ import numpy as np
 import torch
 
 from ..core.config import ConfigError, apply_overrides, from_dict, load_toml
-from ..core.distributed import Ranks
+from ..core.distributed import Ranks, restarted
 from ..core.fileio import sha256_file, staged_directory, write_json
 from ..robot import Layout, Robot, get_robot
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -144,8 +143,7 @@ def run_training(
     state = ResumeState(
         out, {"phase": phase, "data_manifests_sha256": hashes, "train_config": dataclasses.asdict(cfg), "init": init}
     )
-    restarted = int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
-    if state.exists() and not (resume or restarted):
+    if state.exists() and not (resume or restarted()):
         raise ConfigError(
             f"--out {out}: an interrupted run left its state in {state.path} ({state.epochs_done()} epochs done); "
             "expected --resume to continue it (or that directory removed)"
