@@ -3,7 +3,8 @@
 tracking in wind (i) (sinusoid) and wind (ii) (fan) for Ours (Phase 1), Ours (Phase 2), Fixed NODE,
 MLP (Phase 1), MLP (Phase 2), the oracle MPPI and the PID reference; every episode of a condition
 (8 vertex starts x seeds) runs in parallel. Prints the table in the paper's format (RMSE over the
-final window, mean +- std over episodes, m; failed episodes counted), writes JSON and markdown.
+final window, mean +- std over episodes, m; failed episodes counted as the paper does: final RMSE
+above 0.2 m, or out of the arena; the means include them), writes JSON and markdown.
 
 Checkpoints come from a run directory with node-phase1/, node-phase2/, mlp-phase1/, mlp-phase2/
 (what tools/prediction_table.py writes); rows whose checkpoint is missing are left out.
@@ -74,7 +75,7 @@ def main() -> None:
             t0 = time.perf_counter()
             r, _ = evaluate(scene, task, wind, controller, seeds=args.seeds, device=args.device, model=model)
             results[name][f"{wind}/{task}"] = {
-                k: r[k] for k in ("rmse_mean_m", "rmse_std_m", "failed_episodes", "episodes")
+                k: r[k] for k in ("rmse_mean_m", "rmse_std_m", "failed_episodes", "failed_by", "episodes")
             }
             print(
                 f"{name:16s} {wind:9s} {task:7s} {r['rmse_mean_m']:.4f} ± {r['rmse_std_m']:.4f} m, "
@@ -113,6 +114,10 @@ def markdown(results: dict) -> str:
             fail = f" ({c['failed_episodes']}/{c['episodes']} failed)" if c["failed_episodes"] else ""
             cells.append(f"{c['rmse_mean_m']:.3f} ± {c['rmse_std_m']:.3f}{fail}")
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {' / '.join(PAPER.get(name, ['-']))} |")
+    lines.append(
+        "\nFailed: final-1-s RMSE above 0.2 m (the paper's line), out of the arena or non-finite; "
+        "means and stds include the failed episodes."
+    )
     return "\n".join(lines)
 
 

@@ -137,7 +137,14 @@ def evaluate(
     status = np.concatenate([p["status"] for p, _ in shares])
     wall = max(p["wall_time_s"] for p, _ in shares)
     flagged = np.concatenate([p["flagged_steps"] for p, _ in shares])
-    failed = ((status & sk.FAILED) != 0) | (flagged > 0)  # a planner that held on non-finite values failed too
+    # failed: out of bounds or non-finite, a planner that held on non-finite values, or a metric above
+    # the task's failure limit (the quadrotor's 0.2 m, the paper's line)
+    limit = getattr(probe, "failure_limit", None)
+    reasons = {"status": (status & sk.FAILED) != 0, "planner_flagged": flagged > 0}
+    if limit is not None:
+        with np.errstate(invalid="ignore"):
+            reasons["metric_above_limit"] = metrics[limit[0]] > limit[1]
+    failed = np.logical_or.reduce(list(reasons.values()))
     result = {
         "robot": robot.name,
         "scene": scene.name,
@@ -156,16 +163,16 @@ def evaluate(
         **probe.describe(),
         "metric": next(iter(metrics)),
     }
-    for (
-        name,
-        values,
-    ) in metrics.items():  # over the episodes that finished (a failed one's value is null; failed_episodes counts them)
+    for name, values in metrics.items():  # over every episode with a finite value, failed ones included
         result[f"{name}_mean_m"] = _finite_mean(values)
         result[f"{name}_std_m"] = _finite_std(values)
         result[f"{name}_episode_m"] = [float(v) for v in values]
     result.update(
         {
             "failed_episodes": int(failed.sum()),
+            "failed_by": {reason: int(hit.sum()) for reason, hit in reasons.items()},  # an episode may count twice
+            "failure_limit": {"metric": limit[0], "above_m": limit[1]} if limit else None,
+            "mean_includes_failed": True,  # means and stds: every episode with a finite value (null: none)
             "planner_flagged_episodes": int((flagged > 0).sum()),
             "planner_flagged_steps_episode": [int(v) for v in flagged],
             "wall_time_s": wall,

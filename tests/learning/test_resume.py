@@ -131,3 +131,11 @@ def test_a_killed_collect_resumes_to_the_same_bytes(tmp_path, capsys):
     assert [s["sha256"] for s in resumed["shards"]] == [s["sha256"] for s in reference["shards"]]
     assert len(resumed["shards"]) == 12 and resumed["trajectories"] == 24
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d", "ref"]  # its state is gone
+
+
+def test_the_time_estimate_before_training_changes_nothing(data, tmp_path, capsys):
+    """With the progress bar on, two timed batches at the final horizon come first (the estimate on
+    stderr); the run's losses are still the quiet run's, epoch for epoch."""
+    run_training(1, str(data / "d"), str(tmp_path / "p"), "quadrotor-small", OVER, echo=lambda *_: None, progress=True)
+    assert "phase 1: 4 epochs x 12 batches of 256, at most about" in capsys.readouterr().err
+    assert losses(tmp_path / "p") == losses(data / "ref")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -280,6 +281,8 @@ def _epochs(
         first = history[-1]["epoch"] + 1
         for row in history:
             log(row)  # the new metrics file holds every epoch
+    if progress and first < cfg.epochs and ranks.world == 1:
+        _print_estimate(step_loss, params, cfg, phase, first, rng)
     bar = Progress((cfg.epochs - first) * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
     last = first if saved is not None and saved["stopped"] else cfg.epochs  # a run that had stopped early ends here
     for epoch in range(first, last):
@@ -333,6 +336,35 @@ def _epochs(
     if best_state is not None:
         model.load_state_dict(best_state)
     return {"best_val_loss": best, "epochs_run": len(history), "history": history}
+
+
+def _print_estimate(step_loss, params, cfg: PhaseConfig, phase: int, first: int, rng: torch.Generator) -> None:
+    """Before the work, on stderr: the run's size and an upper bound of its time from two timed
+    batches at the final horizon (forward and backward; the weights, gradients and the sampler's
+    state are left as they were, so the run is the same with or without it)."""
+    horizon = cfg.final_horizon if phase == 1 else 0
+    state = rng.get_state()
+    times = []
+    for _ in range(3):  # the first one includes warm-up
+        t0 = time.perf_counter()
+        step_loss(horizon).backward()
+        for p in params:
+            if p.grad is not None:
+                float(p.grad.flatten()[0])  # the device's work done
+                break
+        times.append(time.perf_counter() - t0)
+    for p in params:
+        p.grad = None
+    rng.set_state(state)
+    batches = (cfg.epochs - first) * cfg.batches_per_epoch
+    bound = min(times[1:]) * batches
+    text = f"{bound / 3600:.1f} h" if bound >= 3600 else f"{bound / 60:.1f} min" if bound >= 60 else f"{bound:.0f} s"
+    print(
+        f"phase {phase}: {cfg.epochs - first} epochs x {cfg.batches_per_epoch} batches of {cfg.batch_size}, "
+        f"at most about {text} here (a batch at the final horizon {horizon} takes {min(times[1:]):.3f} s)",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def _share(ranks: Ranks, batch: int) -> tuple[tuple[int, int], float]:

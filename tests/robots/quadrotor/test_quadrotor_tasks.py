@@ -31,3 +31,21 @@ def test_circle_reference_and_its_derivatives(scene, device):
     goal = Task(scene, "goal", 1, device)
     goal.write_reference(wp.array([37], dtype=wp.int32, device=device))
     np.testing.assert_allclose(goal.reference.numpy()[0], [*c, *np.zeros(9)])
+
+
+def test_an_episode_above_the_failure_line_counts_as_failed(scene):
+    """The paper's failure line (final RMSE above 0.2 m): with the line at 2 cm, the PID's goal
+    episodes in wind (i) (about 2.2 cm, all inside the arena) fail by it alone, and the mean still
+    covers them (said in the JSON)."""
+    from dataclasses import replace
+
+    from wpcanode.evaluate import evaluate
+
+    strict = replace(scene, task=replace(scene.task, failure_rmse=0.02))
+    r, _ = evaluate(strict, "goal", "sinusoid", "pid", device="cpu")
+    above = [v > 0.02 for v in r["rmse_episode_m"]]
+    assert 0 < sum(above) and r["failed_episodes"] == sum(above) == r["failed_by"]["metric_above_limit"]
+    assert r["failed_by"]["status"] == 0 and r["failure_limit"] == {"metric": "rmse", "above_m": 0.02}
+    assert r["mean_includes_failed"] and abs(r["rmse_mean_m"] - np.mean(r["rmse_episode_m"])) < 1e-12
+    default, _ = evaluate(scene, "goal", "sinusoid", "pid", device="cpu")
+    assert default["failed_episodes"] == 0 and default["failure_limit"]["above_m"] == 0.2

@@ -106,6 +106,7 @@ class TaskConfig:
     circle_radius: float = field(metadata=check(positive, "m"))
     circle_period: float = field(metadata=check(positive, "s"))
     circle_phase: float
+    failure_rmse: float = field(metadata=check(positive, "m: an episode whose final-window RMSE is above it failed"))
 
     def __post_init__(self):
         if self.final_window > self.duration:

@@ -32,7 +32,8 @@ def vertex_starts(scene: QuadrotorScene) -> np.ndarray:
 class Task:
     """Reference and tracking-error accumulator of one task for E worlds (a wpcanode.robot.Task):
     episodes start at rest at the 8 vertices of the box (per seed), and the headline metric is the
-    RMSE of the position error over the final window ("rmse"; "rmse_whole": the whole episode)."""
+    RMSE of the position error over the final window ("rmse"; "rmse_whole": the whole episode); an
+    episode whose final-window RMSE is above task.failure_rmse (the paper's 0.2 m) failed."""
 
     starts_per_seed = 8
     obstacles = None  # no obstacle in the quadrotor's tasks
@@ -48,6 +49,7 @@ class Task:
         self.reference = wp.zeros((num_worlds, tk.REFERENCE_WIDTH), dtype=float, device=self.device)
         self.error_sums = wp.zeros((num_worlds, 4), dtype=float, device=self.device)
         self.final_window_start = scene.episode_steps - int(round(t.final_window / scene.simulation.dt))
+        self.failure_limit = ("rmse", t.failure_rmse)
 
     def reset(self) -> None:
         self.error_sums.zero_()
