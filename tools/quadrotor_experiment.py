@@ -51,6 +51,12 @@ def main() -> None:
     )
     p.add_argument("--out", required=True, help="output directory (experiment.json, experiment.md)")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start vertex")
+    p.add_argument(
+        "--pre-roll",
+        type=int,
+        default=0,
+        help="steps of PID hover at the start before every episode, every row alike (wpcanode eval --pre-roll)",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--set", action="append", default=[], help="scene override, e.g. mppi.num_samples=512")
     p.add_argument("--rows", default=None, help="comma-separated row names to run (default: all that have checkpoints)")
@@ -73,7 +79,9 @@ def main() -> None:
         results[name] = {}
         for wind, task in CONDITIONS:
             t0 = time.perf_counter()
-            r, _ = evaluate(scene, task, wind, controller, seeds=args.seeds, device=args.device, model=model)
+            r, _ = evaluate(
+                scene, task, wind, controller, seeds=args.seeds, device=args.device, model=model, pre_roll=args.pre_roll
+            )
             results[name][f"{wind}/{task}"] = {
                 k: r[k] for k in ("rmse_mean_m", "rmse_std_m", "failed_episodes", "failed_by", "episodes")
             }
@@ -90,6 +98,7 @@ def main() -> None:
             {
                 "runs": args.runs,
                 "seeds": args.seeds,
+                "pre_roll_steps": args.pre_roll,
                 "device": args.device,
                 "overrides": args.set,
                 "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon},

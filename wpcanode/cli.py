@@ -74,6 +74,13 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
     p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi / mppi-fixed")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start (default 1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--pre-roll",
+        type=int,
+        default=0,
+        help="control steps before each episode with the robot holding its start (the quadrotor hovering "
+        "under its PID, as after take-off) while the controller watches; the episode begins after them",
+    )
 
 
 def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
@@ -386,6 +393,7 @@ def cmd_eval(args) -> int:
         ranks=here,
         parts=args.json,
         resume=args.resume,
+        pre_roll=args.pre_roll,
     )
     if here.rank != 0:  # rank 0 writes the gathered result
         return 0
@@ -418,6 +426,7 @@ def cmd_render(args) -> int:
         device=args.device,
         record=True,
         model=args.model,
+        pre_roll=args.pre_roll,
     )
     if args.usd:
         robot.write_usd(args.usd, rollout, scene, args.context)

@@ -78,6 +78,7 @@ def evaluate(
     ranks: Ranks | None = None,
     parts: str | Path | None = None,
     resume: bool = False,
+    pre_roll: int = 0,
 ) -> tuple[dict, Rollout | None]:
     """Run every episode of ``task_name`` (its starts_per_seed x seeds) of the scene's robot under
     ``context``; returns (metrics dict, rollout).
@@ -85,6 +86,10 @@ def evaluate(
     controller: a name of ``controllers(robot)`` (default the robot's).
     capture: replay the whole control step (reference, controller, world step, metrics) as one
     captured graph (not with record: the recording copies differ per step).
+    pre_roll: control steps before each episode in which the robot's hold controller
+    (Robot.hold_controller: the quadrotor hovering at its start) holds the start while the
+    controller watches (a Phase 2 planner's history fills with them); the episode, its clock and its
+    metrics begin after them, from where each world then is.
     online: a wpcanode.learning.online.OnlineConfig to fine-tune a learned model during the episodes
     (--controller mppi / mppi-fixed; eager).
     ranks: under torchrun (wpcanode.core.distributed), this process runs its contiguous share of the
@@ -100,6 +105,8 @@ def evaluate(
         raise ConfigError(f"--task {task_name!r}: unknown task; expected one of {', '.join(robot.tasks)}")
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ConfigError(f"--seeds {seeds!r}: expected an integer >= 1")
+    if isinstance(pre_roll, bool) or not isinstance(pre_roll, int) or pre_roll < 0:
+        raise ConfigError(f"--pre-roll {pre_roll!r}: expected an integer >= 0 (control steps)")
     ranks = ranks or Ranks()
     probe = robot.make_task(scene, task_name, 1, device)
     total = probe.starts_per_seed * seeds
@@ -119,6 +126,7 @@ def evaluate(
             **{"task": task_name, "context": context, "controller": controller, "seeds": seeds, "seed": seed},
             "model_weights_sha256": _weights_sha256(model),
             **{"device": str(device), "graph": capture, "online": dataclasses.asdict(online) if online else None},
+            "pre_roll": pre_roll,
             **{"rank": ranks.rank, "processes": ranks.world, "wpcanode_version": __version__},
         }
         part = _Part(_part_path(parts, ranks.rank, ranks.world), request)
@@ -127,7 +135,7 @@ def evaluate(
     rollout = None
     if share is None:
         share, rollout = _run_share(robot, scene, task_name, context, controller, seeds, seed, device, record, model,
-                                    capture, online, start, stop)  # fmt: skip
+                                    capture, online, start, stop, pre_roll)  # fmt: skip
         if part is not None:
             part.save(share)
     else:
@@ -177,6 +185,7 @@ def evaluate(
             "planner_flagged_steps_episode": [int(v) for v in flagged],
             "wall_time_s": wall,
             "graph_captured": capture,
+            "pre_roll_steps": pre_roll,
             "online": share["online"],
             "reused_parts": [r for r, (_, flag) in enumerate(shares) if flag],  # finished by an interrupted attempt
             "wpcanode_version": __version__,
@@ -187,7 +196,21 @@ def evaluate(
 
 
 def _run_share(
-    robot, scene, task_name, context, controller, seeds, seed, device, record, model, capture, online, start, stop
+    robot,
+    scene,
+    task_name,
+    context,
+    controller,
+    seeds,
+    seed,
+    device,
+    record,
+    model,
+    capture,
+    online,
+    start,
+    stop,
+    pre_roll,
 ) -> tuple[dict, Rollout | None]:
     """Episodes [start, stop) of the whole set: their metrics, final status, planner flags, wall time."""
     num = stop - start
@@ -196,8 +219,19 @@ def _run_share(
     ctrl = make_controller(controller, env, task, model)
     starts = task.episode_starts(seeds, seed)  # every episode's initial state, of all ranks
     env.reset(seed, initial_state=starts[start:stop])
-    task.reset()
     ctrl.reset()
+    if pre_roll:
+        hold = robot.hold_controller(env, starts[start:stop])
+        if hold is None:
+            raise ConfigError(f"--pre-roll {pre_roll}: the {robot.name} robot has no hold controller; expected 0")
+        witness = getattr(ctrl, "witness", None)
+        for _ in range(pre_roll):
+            u = hold()
+            if witness is not None:
+                witness(u)
+            env.step(u)
+        env.step_count.zero_()  # the episode's clock starts here
+    task.reset()
     learner = None
     if online is not None:
         from .learning.online import OnlineLearning

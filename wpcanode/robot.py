@@ -323,6 +323,13 @@ class Robot(ABC):
         """Controllers of this robot beside the generic planners (name -> class(env, task, checkpoint))."""
         return {}
 
+    def hold_controller(self, env, starts: np.ndarray):
+        """A controller (called once per control step for the action (E, nu)) that holds every world at
+        its start state ``starts`` (E, nx): what the robot does before an episode begins (the
+        quadrotor: its flight stack hovering after take-off), for ``evaluate``'s pre-roll; None: the
+        robot has none."""
+        return None
+
     # -- planning ------------------------------------------------------------------------------
     @abstractmethod
     def stage_cost(self, layout: Layout) -> StageCost:

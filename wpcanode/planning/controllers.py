@@ -113,6 +113,18 @@ class LearnedMPPI:
         )
         return self.state
 
+    def witness(self, action: wp.array) -> None:
+        """Before the episode (evaluate's pre-roll): another controller acted; a Phase 2 planner takes
+        the observed (x, action) into its history as if it had acted itself."""
+        if self.phase == 2:
+            wp.launch(
+                mk.push_history,
+                dim=self.env.num_worlds,
+                inputs=[self.observe(), action],
+                outputs=[self.history],
+                device=self.env.device,
+            )
+
     def __call__(self) -> wp.array:
         """Warp launches only (capturable): state, latent, horizon reference, MPPI, history."""
         env = self.env

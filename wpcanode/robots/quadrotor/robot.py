@@ -60,6 +60,21 @@ class QuadrotorRobot(Robot):
 
         return {"pid": CascadedPID}
 
+    def hold_controller(self, env, starts: np.ndarray):
+        """The cascaded PID hovering at each start position (a real vehicle after take-off)."""
+        from .pid import CascadedPID
+        from .tasks import Task
+
+        hold = Task(env.scene, "goal", env.num_worlds, env.device)
+        hold.set_centre(np.asarray(starts)[:, :3])
+        pid = CascadedPID(env, hold)
+
+        def command() -> wp.array:
+            hold.write_reference(env.step_count)
+            return pid()
+
+        return command
+
     @functools.cache
     def stage_cost(self, layout: Layout) -> StageCost:
         blocks = [layout.block(k) for k in ("position", "velocity", "quaternion")]
