@@ -335,6 +335,7 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
             capture=True,
         )
     # online fine-tuning in the loop: every live transition recorded, updates made, the rollouts refreshed
+    from wpcanode.learning.checkpoint import load_checkpoint
     from wpcanode.learning.online import OnlineConfig
 
     for rollouts in ("warp", "torch"):
@@ -351,6 +352,20 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
         on = r_on["online"]
         assert on["updates"] == 3 and on["gradient_steps"] == 6 and 8 * 14 <= on["transitions"] <= 8 * 15, on
         assert np.isfinite(on["last_loss"])
+    # the fine-tuned model and its buffer saved; a later run continues from both
+    saved = root / f"online-p{phase}"
+    first, _ = evaluate(sc, "goal", "sinusoid", "mppi", device="cpu", model=str(root / f"p{phase}"),
+                        online=OnlineConfig(every=5, updates=2, save=str(saved)))  # fmt: skip
+    _, meta = load_checkpoint(saved)
+    _, base = load_checkpoint(root / f"p{phase}")
+    assert meta["phase"] == phase and meta["online"]["base_model"] == str(root / f"p{phase}")
+    assert meta["action_low"] == base["action_low"] and meta["weights_sha256"] != base["weights_sha256"]
+    again, _ = evaluate(sc, "goal", "sinusoid", "mppi", device="cpu", model=str(saved), online=OnlineConfig(every=5))
+    n = first["online"]["transitions"]
+    assert again["online"]["continued_buffer"] and n < again["online"]["transitions"] <= 2 * n
+    assert again["online"]["online_flight_s"] == pytest.approx(again["online"]["transitions"] * sc.dt)
+    with pytest.raises(FileExistsError, match="not an empty directory"):
+        evaluate(sc, "goal", "sinusoid", "mppi", device="cpu", model=str(saved), online=OnlineConfig(save=str(saved)))
     with pytest.raises(ConfigError, match="--online: expected a learned controller"):
         evaluate(small, "goal", "sinusoid", "pid", device="cpu", online=OnlineConfig())
     assert (

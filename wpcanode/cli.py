@@ -178,6 +178,12 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--online-every", type=int, default=10, help="--online: control steps between fine-tuning updates")
     p.add_argument("--online-lr", type=float, default=1e-4, help="--online: learning rate")
     p.add_argument(
+        "--online-save",
+        default=None,
+        help="--online: a new directory for the fine-tuned checkpoint and its replay buffer (a later "
+        "--model DIR --online continues from both)",
+    )
+    p.add_argument(
         "--resume",
         action="store_true",
         help="under torchrun: reuse the shares that the ranks of a killed run of the same --json finished",
@@ -369,14 +375,21 @@ def cmd_eval(args) -> int:
     from .evaluate import evaluate, remove_parts
 
     scene = _load_scene(args)
+    if args.online_save and not args.online:
+        raise ConfigError(f"--online-save {args.online_save}: expected --online (nothing is fine-tuned without it)")
     online = None
     if args.online:
+        import dataclasses
+
         from .core.config import from_dict
         from .learning.online import OnlineConfig
 
         online = from_dict(
-            OnlineConfig, {"epsilon": args.online_epsilon, "every": args.online_every, "lr": args.online_lr}, "--online"
+            OnlineConfig,
+            {"epsilon": args.online_epsilon, "every": args.online_every, "lr": args.online_lr},
+            "--online",
         )
+        online = dataclasses.replace(online, save=args.online_save)  # a path, not a config value
     device, here = placement(args.device)
     result, rollout = evaluate(
         scene,

@@ -16,7 +16,7 @@ import warp as wp
 from . import __version__
 from .core.config import ConfigError
 from .core.distributed import Ranks, restarted
-from .core.fileio import as_json, sha256_file, write_json
+from .core.fileio import as_json, require_new_directory, sha256_file, write_json
 from .kernels import status as sk
 from .learning.checkpoint import WEIGHTS
 from .planning.controllers import CONTROLLERS, LearnedMPPI
@@ -107,6 +107,10 @@ def evaluate(
         raise ConfigError(f"--seeds {seeds!r}: expected an integer >= 1")
     if isinstance(pre_roll, bool) or not isinstance(pre_roll, int) or pre_roll < 0:
         raise ConfigError(f"--pre-roll {pre_roll!r}: expected an integer >= 0 (control steps)")
+    if online is not None and online.save is not None:
+        if ranks is not None and ranks.world > 1:
+            raise ConfigError("--online-save: one process fine-tunes one model; expected no torchrun")
+        require_new_directory(online.save)
     ranks = ranks or Ranks()
     probe = robot.make_task(scene, task_name, 1, device)
     total = probe.starts_per_seed * seeds
@@ -287,6 +291,8 @@ def _run_share(
             graph = cap.graph
     task.write_reference(env.step_count)
     snapshot(steps)
+    if learner is not None and online.save is not None:
+        learner.save(online.save)
     metrics = task.metrics()
     wall = time.perf_counter() - t0
     status = env.status.numpy()

@@ -53,3 +53,22 @@ def test_fine_tuning_reduces_the_error_on_new_dynamics():
     with torch.no_grad():
         after = float(state_error(model, model.step(x[2048:], u[2048:], z), x[2048:] + 0.1 * (-x[2048:] + 3.0)).mean())
     assert after < 0.05 * before
+
+
+def test_a_saved_replay_buffer_continues_oldest_first(tmp_path):
+    """save/load keeps the rows in the order they came (a wrapped ring included) and the count ever
+    added; a smaller buffer keeps the newest rows; another width is refused with one line."""
+    from wpcanode.learning.checkpoint import CheckpointError
+
+    buf = ReplayBuffer(5, nx=1, nu=1, nz=1)
+    rows = torch.arange(7, dtype=torch.float32)[:, None]  # 7 rows into 5 slots: the ring wrapped
+    buf.add(rows, rows, rows, rows)
+    buf.save(tmp_path / "r.safetensors")
+    back = ReplayBuffer(5, 1, 1, 1)
+    back.load(tmp_path / "r.safetensors")
+    assert back.rows()[:, 0].tolist() == [2, 3, 4, 5, 6] == buf.rows()[:, 0].tolist() and back.total == 7
+    small = ReplayBuffer(3, 1, 1, 1)
+    small.load(tmp_path / "r.safetensors")
+    assert small.rows()[:, 0].tolist() == [4, 5, 6]
+    with pytest.raises(CheckpointError, match="expected 5"):
+        ReplayBuffer(5, nx=2, nu=1, nz=0).load(tmp_path / "r.safetensors")

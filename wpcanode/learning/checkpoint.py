@@ -26,6 +26,17 @@ class CheckpointError(UserError):
     """A checkpoint is missing, corrupt, of another format, robot or architecture."""
 
 
+OWN_KEYS = ("format", "format_version", "robot", "phase", "architecture", "layout", "dt_s", "integrator",
+            "weights_sha256", "wpcanode_version", "torch_version")  # fmt: skip
+
+
+def inherited(meta: dict) -> dict:
+    """What a checkpoint made from another (online fine-tuning) keeps of that one's ``model.json``:
+    everything save_checkpoint does not write anew (the action range, the data hashes, the training
+    config and summary)."""
+    return {k: v for k, v in meta.items() if k not in OWN_KEYS}
+
+
 def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, robot: str, extra: dict | None = None) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -7,15 +7,22 @@ loop (``wpcanode eval --online``) with the epsilon choice between a random actio
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 import warp as wp
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
 
 from ..core.config import check, positive, unit_interval
+from ..core.fileio import atomic_write, staged_directory
 from ..kernels import actions as ak
+from .checkpoint import CheckpointError, inherited, save_checkpoint
 from .models import ContextDynamics, state_error
 from .training import Trajectories, sample_windows
+
+REPLAY = "replay.safetensors"  # beside a checkpoint that online fine-tuning saved
 
 
 class ReplayBuffer:
@@ -45,6 +52,30 @@ class ReplayBuffer:
         self.data[idx] = rows.to(self.data.dtype)
         self.next = int((self.next + n) % self.capacity)
         self.count = min(self.capacity, self.count + n)
+
+    def rows(self) -> torch.Tensor:
+        """The valid rows, oldest first."""
+        if self.count < self.capacity:
+            return self.data[: self.count]
+        return torch.roll(self.data, -self.next, dims=0)
+
+    def save(self, path: Path) -> None:
+        tensors = {"rows": self.rows().cpu().contiguous(), "total": torch.tensor([self.total])}
+        atomic_write(path, lambda p: save_file(tensors, str(p)))
+
+    def load(self, path: Path) -> None:
+        """Continue from a saved buffer (its newest ``capacity`` rows)."""
+        try:
+            saved = load_file(str(path))
+            rows, total = saved["rows"], int(saved["total"][0])
+        except (SafetensorError, KeyError, OSError) as err:
+            raise CheckpointError(f"{path}: not a replay buffer of 'wpcanode eval --online-save' ({err})") from None
+        if rows.ndim != 2 or rows.shape[1] != self.data.shape[1] or total < len(rows):
+            raise CheckpointError(
+                f"{path}: rows of width {tuple(rows.shape)[1:]}; expected {self.data.shape[1]} (x, u, z, x_next)"
+            )
+        self.add(*torch.split(rows.to(self.data.device), self.widths, dim=-1))
+        self.total = total
 
     def sample(self, batch: int, generator: torch.Generator | None = None):
         if self.count == 0:
@@ -100,6 +131,7 @@ class OnlineConfig:
     batch: int = field(default=512, metadata=check(positive))
     capacity: int = field(default=100_000, metadata=check(positive, "replay buffer transitions"))
     seed: int = 0
+    save: str | None = None  # a new directory: the fine-tuned checkpoint and its replay buffer, after the episodes
 
 
 class OnlineLearning:
@@ -120,6 +152,11 @@ class OnlineLearning:
         self.low, self.high = ctrl.planner.u_low, ctrl.planner.u_high
         self.actions = wp.zeros((env.num_worlds, model.nu), dtype=float, device=env.device)
         self.step, self.updates, self.losses = 0, 0, []
+        self.continued = (Path(ctrl.checkpoint) / REPLAY).is_file()  # a checkpoint this saved: its buffer goes on
+        if self.continued:
+            self.buffer.load(Path(ctrl.checkpoint) / REPLAY)
+        self._total_at_start = self.buffer.total
+        self.online_before = ctrl.meta.get("online", {}).get("online_flight_s", 0.0)
         ctrl.explore = self.explore
 
     def explore(self, planned: wp.array) -> wp.array:
@@ -151,7 +188,27 @@ class OnlineLearning:
             "epsilon": self.config.epsilon,
             "updates": self.updates,
             "gradient_steps": len(self.losses),
-            "transitions": self.buffer.total,
+            "transitions": self.buffer.total,  # ever recorded, the saved buffer's included
+            "online_flight_s": self.online_before + self.flight_s,  # world-seconds flown with learning on
+            "continued_buffer": self.continued,
             "first_loss": self.losses[0] if self.losses else None,
             "last_loss": self.losses[-1] if self.losses else None,
         }
+
+    @property
+    def flight_s(self) -> float:
+        """World-seconds of flight recorded in this run (its transitions x the control step)."""
+        return (self.buffer.total - self._total_at_start) * self.ctrl.env.dt
+
+    def save(self, out: str | Path) -> Path:
+        """The fine-tuned model as a checkpoint of the same phase (what it inherited from its base,
+        and the online summary) with the replay buffer beside it: ``eval --model OUT --online``
+        continues from both."""
+        from ..robot import get_robot
+
+        ctrl = self.ctrl
+        with staged_directory(out) as stage:
+            extra = {**inherited(ctrl.meta), "online": {**self.summary(), "base_model": str(ctrl.checkpoint)}}
+            save_checkpoint(stage, ctrl.model, ctrl.phase, get_robot(ctrl.env.scene.robot).name, extra=extra)
+            self.buffer.save(stage / REPLAY)
+        return Path(out)

@@ -38,6 +38,7 @@ class LearnedMPPI:
         device = "cpu" if env.device.is_cpu else f"cuda:{env.device.ordinal}"
         self.model, meta = load_checkpoint(checkpoint, robot=robot, dt=env.dt, device=device)
         self.env, self.task, self.phase = env, task, meta["phase"]
+        self.checkpoint, self.meta = checkpoint, meta
         self.explore = None  # set by OnlineLearning: planned action -> applied action
         if self.fixed and self.phase != 1:
             raise ConfigError(
