@@ -19,7 +19,7 @@ import numpy as np
 import warp as wp
 
 from wpcanode.core.fileio import write_json
-from wpcanode.evaluate import evaluate
+from wpcanode.evaluate import evaluate, protocol
 from wpcanode.render import pyplot, save_png
 from wpcanode.robots.quadrotor.scene import load_scene
 
@@ -81,11 +81,7 @@ def main() -> None:
             {
                 "alpha_unit_N": list(scene.winds.alpha_unit),
                 "failure_line_m": FAILURE_M,
-                "seeds": args.seeds,
-                "pre_roll_steps": args.pre_roll,
-                "device": args.device,
-                "overrides": args.set,
-                "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon},
+                **protocol(scene, args.seeds, args.pre_roll, args.device, args.set),
                 "results": results,
             },
         )

@@ -21,7 +21,7 @@ from pathlib import Path
 import warp as wp
 
 from wpcanode.core.fileio import write_json
-from wpcanode.evaluate import evaluate
+from wpcanode.evaluate import evaluate, protocol
 from wpcanode.robots.quadrotor.scene import load_scene
 
 ROWS = [
@@ -97,11 +97,7 @@ def main() -> None:
             out / "experiment.json",
             {
                 "runs": args.runs,
-                "seeds": args.seeds,
-                "pre_roll_steps": args.pre_roll,
-                "device": args.device,
-                "overrides": args.set,
-                "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon},
+                **protocol(scene, args.seeds, args.pre_roll, args.device, args.set),
                 "results": results,
             },
         )

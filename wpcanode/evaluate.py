@@ -306,6 +306,17 @@ def _run_share(
     return share, rollout
 
 
+def protocol(scene, seeds: int, pre_roll: int, device: str, overrides: list[str]) -> dict:
+    """What an experiment's JSON records of how its evaluations ran (beside its results)."""
+    return {
+        "seeds": seeds,
+        "pre_roll_steps": pre_roll,
+        "device": device,
+        "overrides": overrides,
+        "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon},
+    }
+
+
 def _weights_sha256(model: str | None) -> str | None:
     weights = Path(model) / WEIGHTS if model else None
     return sha256_file(weights) if weights is not None and weights.is_file() else None
