@@ -96,13 +96,16 @@ def plot(path: Path, results: dict, args) -> None:
         for label, row in results.items():
             cells = row["tasks"][task]
             a = np.array([c["alpha"] for c in cells])
-            # a cell whose mean is above the axis (a lost episode) is drawn at the top
-            m = np.array([min(c["rmse_mean_m"], 1.0) for c in cells])
+            m = np.array([min(c["rmse_mean_m"], 1.0) for c in cells])  # a lost episode's mean: drawn at the top
             s = np.array([c["rmse_std_m"] for c in cells])
-            ax.errorbar(a, m, yerr=np.minimum(s, 1.0), marker="o", capsize=3, label=label)
+            line = ax.errorbar(a, m, yerr=[np.minimum(s, 0.9 * m), np.minimum(s, 1.0)], marker="o", capsize=3,
+                               label=label)  # fmt: skip
+            failed = np.array([c["failed_episodes"] > 0 for c in cells])
+            ax.plot(a[failed], m[failed], "x", color=line[0].get_color(), markersize=10, mew=2)
         ax.axhline(FAILURE_M, color="red", linestyle="--", linewidth=1, label="failure (0.2 m)")
         ax.axvspan(0, 1, color="0.9", zorder=0, label="training range")
-        ax.set(title=title, xlabel="alpha (constant wind, N)", yscale="log", ylim=(3e-3, 1.0))
+        ax.set(title=title, xlabel="alpha (constant wind, N); x: a cell with failed episodes", yscale="log",
+               ylim=(1e-3, 1.0))  # fmt: skip
     axes[0].set_ylabel("RMSE over the final 1 s (m)")
     axes[1].legend(loc="upper left", fontsize=8)
     pre = f", {args.pre_roll}-step pre-roll" if args.pre_roll else ""
