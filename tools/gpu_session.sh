@@ -17,6 +17,8 @@
 #   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
 #               $EXP_RUNS (default /tmp/recipe; more options in $EXP_ARGS), without and with a pre-roll of
 #               $EXP_PRE_ROLL steps (default 100)
+#   graph       wpcanode eval on cuda:0, eager and --graph, for the learned Phase 2 planner at K = 4096, H = 40
+#               with 1 and 1024 episodes (seeds in $GRAPH_SEEDS, default "1 128"): JSON per run, wall times
 #   tests       the device-parametrised tests on cuda:0
 set -uo pipefail
 repo=$PWD
@@ -60,6 +62,12 @@ for step in "$@"; do
              --seeds 4 --pre-roll "$pre" --set mppi.num_samples=4096 --set mppi.horizon=40 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu_pre$pre.log"
            cp "/tmp/exp-pre$pre/experiment.md" "$OUT/experiment_gpu_pre$pre.md"; cp "/tmp/exp-pre$pre/experiment.json" "$OUT/experiment_gpu_pre$pre.json"
          done ;;
+    graph) for seeds in ${GRAPH_SEEDS:-1 128}; do for mode in eager graph; do
+             flag=""; [ "$mode" = graph ] && flag="--graph"
+             python3 -m wpcanode.cli eval --task goal --wind sinusoid --controller mppi --model /tmp/wpc/wpcanode/scenes/quadrotor/models/phase2 \
+               --set mppi.num_samples=4096 --set mppi.horizon=40 --set mppi.rollouts=warp --seeds "$seeds" --device cuda:0 $flag \
+               --json "$OUT/graph_${mode}_seeds${seeds}.json" 2>&1 | tail -2 | tee -a "$OUT/graph.log"
+           done; done ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
     # suite needs hypothesis, which is not carried, and has no device cases).
     tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "cuda" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
