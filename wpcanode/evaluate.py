@@ -149,13 +149,12 @@ def evaluate(
     status = np.concatenate([p["status"] for p, _ in shares])
     wall = max(p["wall_time_s"] for p, _ in shares)
     flagged = np.concatenate([p["flagged_steps"] for p, _ in shares])
-    # failed: out of bounds or non-finite, a planner that held on non-finite values, or a metric above
-    # the task's failure limit (the quadrotor's 0.2 m, the paper's line)
-    limit = getattr(probe, "failure_limit", None)
+    # failed: out of bounds or non-finite, a planner that held on non-finite values, or a metric beyond
+    # one of the task's failure limits (the quadrotor's RMSE above 0.2 m, the paper's line; a collision)
     reasons = {"status": (status & sk.FAILED) != 0, "planner_flagged": flagged > 0}
-    if limit is not None:
-        with np.errstate(invalid="ignore"):
-            reasons["metric_above_limit"] = metrics[limit[0]] > limit[1]
+    with np.errstate(invalid="ignore"):
+        for name, side, value in probe.failure_limits:
+            reasons[f"{name} {side} {value:g}"] = metrics[name] > value if side == ">" else metrics[name] < value
     failed = np.logical_or.reduce(list(reasons.values()))
     result = {
         "robot": robot.name,
@@ -183,7 +182,7 @@ def evaluate(
         {
             "failed_episodes": int(failed.sum()),
             "failed_by": {reason: int(hit.sum()) for reason, hit in reasons.items()},  # an episode may count twice
-            "failure_limit": {"metric": limit[0], "above_m": limit[1]} if limit else None,
+            "failure_limits": [{"metric": n, "side": side, "value_m": v} for n, side, v in probe.failure_limits],
             "mean_includes_failed": True,  # means and stds: every episode with a finite value (null: none)
             "planner_flagged_episodes": int((flagged > 0).sum()),
             "planner_flagged_steps_episode": [int(v) for v in flagged],

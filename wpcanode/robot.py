@@ -250,7 +250,7 @@ class Task(Protocol):
     reference: Any  # (E, R0) the reference now; its first columns are the reference position
     starts_per_seed: int  # episodes per seed
     obstacles: np.ndarray | None  # (O, 4) rows [centre xyz, radius] for the planners' barrier, or None
-    failure_limit: tuple[str, float] | None  # (metric, m): an episode whose metric is above it failed, or None
+    failure_limits: list[tuple[str, str, float]]  # (metric, ">" or "<", m): an episode beyond one failed
 
     def reset(self) -> None: ...
 

@@ -84,6 +84,27 @@ def accumulate_tracking_error(
 
 
 @wp.kernel
+def accumulate_clearance(
+    # Model:
+    obstacles: wp.array2d(dtype=float),  # (O, 4) spheres [x, y, z, radius]
+    vehicle_radius: float,
+    # Data in:
+    x: wp.array2d(dtype=float),
+    # Data in/out:
+    clearance: wp.array(dtype=float),  # (E,) the smallest so far; reset to a large value
+):
+    """clearance = min(clearance, min over obstacles of |p - c| - radius - vehicle_radius): below 0
+    the vehicle touched a sphere."""
+    i = wp.tid()
+    p = wp.vec3(x[i, 0], x[i, 1], x[i, 2])
+    c = clearance[i]
+    for o in range(obstacles.shape[0]):
+        d = wp.length(p - wp.vec3(obstacles[o, 0], obstacles[o, 1], obstacles[o, 2]))
+        c = wp.min(c, d - obstacles[o, 3] - vehicle_radius)
+    clearance[i] = c
+
+
+@wp.kernel
 def write_horizon_reference(
     # Model:
     kind: int,

@@ -62,3 +62,19 @@ def test_overrides_reach_nested_tables():
     assert cfg.inner.gain == 4.0 and cfg.weights == {"c": 2.5} and cfg.free == {"mode": "fast"}
     with pytest.raises(ConfigError, match="expected key=value"):
         apply_overrides({}, ["inner.gain"])
+
+
+def test_a_toml_file_extends_another(tmp_path):
+    """extends = "base.toml": the base's tree with this file's tables laid over it, key by key; a
+    cycle is one line."""
+    from wpcanode.core.config import load_toml
+
+    (tmp_path / "base.toml").write_text("a = 1\n[t]\nx = 1\ny = 2\n[u]\nz = 3\n")
+    (tmp_path / "child.toml").write_text('extends = "base.toml"\n[t]\ny = 20\nw = 4\n')
+    assert load_toml(tmp_path / "child.toml") == {"a": 1, "t": {"x": 1, "y": 20, "w": 4}, "u": {"z": 3}}
+    (tmp_path / "loop.toml").write_text('extends = "loop.toml"\n')
+    with pytest.raises(ConfigError, match="extends itself"):
+        load_toml(tmp_path / "loop.toml")
+    (tmp_path / "bad.toml").write_text("extends = 3\n")
+    with pytest.raises(ConfigError, match="expected the name of a .toml file beside it"):
+        load_toml(tmp_path / "bad.toml")

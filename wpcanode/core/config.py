@@ -151,14 +151,32 @@ def _describe(tp: Any) -> str:
     return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(tp, str(tp))
 
 
-def load_toml(path: Path) -> dict:
+def load_toml(path: Path, _seen: tuple = ()) -> dict:
+    """A TOML file's tree. ``extends = "OTHER.toml"`` (a path beside it) takes that file's tree and
+    lays this one's tables over it, key by key (a scene that differs from another in a few values)."""
+    path = Path(path)
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            data = tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML ({err})") from None
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base.endswith(".toml"):
+        raise ConfigError(f"{path}: extends = {base!r}; expected the name of a .toml file beside it")
+    if path.resolve() in _seen:
+        raise ConfigError(f"{path}: extends itself through {', '.join(p.name for p in _seen)}; expected no cycle")
+    return _merged(load_toml(path.parent / base, (*_seen, path.resolve())), data)
+
+
+def _merged(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:

@@ -44,8 +44,8 @@ def test_an_episode_above_the_failure_line_counts_as_failed(scene):
     strict = replace(scene, task=replace(scene.task, failure_rmse=0.02))
     r, _ = evaluate(strict, "goal", "sinusoid", "pid", device="cpu")
     above = [v > 0.02 for v in r["rmse_episode_m"]]
-    assert 0 < sum(above) and r["failed_episodes"] == sum(above) == r["failed_by"]["metric_above_limit"]
-    assert r["failed_by"]["status"] == 0 and r["failure_limit"] == {"metric": "rmse", "above_m": 0.02}
+    assert 0 < sum(above) and r["failed_episodes"] == sum(above) == r["failed_by"]["rmse > 0.02"]
+    assert r["failed_by"]["status"] == 0 and r["failure_limits"] == [{"metric": "rmse", "side": ">", "value_m": 0.02}]
     assert r["mean_includes_failed"] and abs(r["rmse_mean_m"] - np.mean(r["rmse_episode_m"])) < 1e-12
     default, _ = evaluate(scene, "goal", "sinusoid", "pid", device="cpu")
-    assert default["failed_episodes"] == 0 and default["failure_limit"]["above_m"] == 0.2
+    assert default["failed_episodes"] == 0 and default["failure_limits"][0]["value_m"] == 0.2

@@ -23,7 +23,7 @@ METRICS = ("min_goal_distance", "final_goal_distance", "obstacle_clearance")
 class Task:
     """One task for E worlds (a wpcanode.robot.Task)."""
 
-    failure_limit = None  # failed: the box left the table or went non-finite
+    failure_limits = ()  # failed: the box left the table or went non-finite
 
     def __init__(self, scene: PushScene, name: str, num_worlds: int, device):
         if name not in TASKS:

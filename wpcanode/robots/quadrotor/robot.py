@@ -149,6 +149,15 @@ class QuadrotorRobot(Robot):
     def substeps(self, scene) -> int:
         return scene.simulation.substeps
 
+    def draw_scene(self, ax, scene, context: str) -> None:
+        """The scene's obstacles from above: each sphere (solid) and what the planners keep the
+        vehicle's centre out of (dashed: the sphere grown by the vehicle's radius)."""
+        from matplotlib.patches import Circle
+
+        for x, y, _z, r in scene.task.obstacles:
+            ax.add_patch(Circle((x, y), r, color="0.3", alpha=0.6, zorder=4))
+            ax.add_patch(Circle((x, y), r + scene.task.vehicle_radius, fill=False, ls="--", ec="0.5", lw=0.8, zorder=4))
+
     def heading(self, x: np.ndarray) -> np.ndarray:
         """The body x axis projected on the xy plane (from the quaternion)."""
         qx, qy, qz, qw = (x[..., 6 + i] for i in range(4))

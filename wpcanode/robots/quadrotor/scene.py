@@ -107,8 +107,13 @@ class TaskConfig:
     circle_period: float = field(metadata=check(positive, "s"))
     circle_phase: float
     failure_rmse: float = field(metadata=check(positive, "m: an episode whose final-window RMSE is above it failed"))
+    vehicle_radius: float = field(metadata=check(positive, "m: the vehicle's extent, for obstacle clearance"))
+    obstacles: tuple[tuple[float, float, float, float], ...] = ()  # spheres [x, y, z, radius] m, at test time
 
     def __post_init__(self):
+        for i, o in enumerate(self.obstacles):
+            if not o[3] > 0:
+                raise ValueError(f"obstacles[{i}] = {list(o)}: expected [x, y, z, radius] with a radius > 0 m")
         if self.final_window > self.duration:
             raise ValueError(f"final_window = {self.final_window}: expected at most duration ({self.duration})")
 

@@ -33,10 +33,12 @@ class Task:
     """Reference and tracking-error accumulator of one task for E worlds (a wpcanode.robot.Task):
     episodes start at rest at the 8 vertices of the box (per seed), and the headline metric is the
     RMSE of the position error over the final window ("rmse"; "rmse_whole": the whole episode); an
-    episode whose final-window RMSE is above task.failure_rmse (the paper's 0.2 m) failed."""
+    episode whose final-window RMSE is above task.failure_rmse (the paper's 0.2 m) failed. With the
+    scene's obstacles (spheres, test time only) the planners' barrier sees them inflated by the
+    vehicle's radius, and "obstacle_clearance" (m, the smallest over the episode) below 0 is a
+    collision, which fails the episode too."""
 
     starts_per_seed = 8
-    obstacles = None  # no obstacle in the quadrotor's tasks
 
     def __init__(self, scene: QuadrotorScene, name: str, num_worlds: int, device):
         self.name = name
@@ -49,10 +51,19 @@ class Task:
         self.reference = wp.zeros((num_worlds, tk.REFERENCE_WIDTH), dtype=float, device=self.device)
         self.error_sums = wp.zeros((num_worlds, 4), dtype=float, device=self.device)
         self.final_window_start = scene.episode_steps - int(round(t.final_window / scene.simulation.dt))
-        self.failure_limit = ("rmse", t.failure_rmse)
+        self.failure_limits = [("rmse", ">", t.failure_rmse)]
+        self.obstacles = None  # the planners' barrier: (O, 4) spheres inflated by the vehicle's radius
+        if t.obstacles:
+            spheres = np.array(t.obstacles, np.float32)
+            self.obstacles = spheres + np.array([0, 0, 0, t.vehicle_radius], np.float32)
+            self._spheres = wp.array(spheres, dtype=float, device=self.device)
+            self.clearance = wp.zeros(num_worlds, dtype=float, device=self.device)
+            self.failure_limits.append(("obstacle_clearance", "<", 0.0))
 
     def reset(self) -> None:
         self.error_sums.zero_()
+        if self.obstacles is not None:
+            self.clearance.fill_(1e9)
 
     def _param_rows(self, centre) -> np.ndarray:
         """(E, 6) task parameters [centre, circle radius, period, phase]; centre (3,) or (E, 3)."""
@@ -97,6 +108,14 @@ class Task:
             outputs=[self.error_sums],
             device=self.device,
         )
+        if self.obstacles is not None:
+            wp.launch(
+                tk.accumulate_clearance,
+                dim=self.num_worlds,
+                inputs=[self._spheres, self.scene.task.vehicle_radius, env.x],
+                outputs=[self.clearance],
+                device=self.device,
+            )
 
     def rmse(self) -> tuple[np.ndarray, np.ndarray]:
         """(final-window RMSE, whole-episode RMSE) per world in m (host copy)."""
@@ -106,7 +125,10 @@ class Task:
 
     def metrics(self) -> dict[str, np.ndarray]:
         final, whole = self.rmse()
-        return {"rmse": final, "rmse_whole": whole}
+        out = {"rmse": final, "rmse_whole": whole}
+        if self.obstacles is not None:
+            out["obstacle_clearance"] = self.clearance.numpy().astype(np.float64)
+        return out
 
     def episode_starts(self, seeds: int, seed: int = 0) -> np.ndarray:
         """(8 * seeds, 13) initial states: at rest at every vertex, repeated for each seed."""
@@ -118,4 +140,5 @@ class Task:
             "duration_s": t.duration,
             "final_window_s": t.final_window,
             "starts_m": vertex_starts(self.scene).tolist(),
+            "obstacles_m": [list(o) for o in t.obstacles],
         }

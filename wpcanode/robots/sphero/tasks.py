@@ -24,7 +24,7 @@ class Task:
     """One task for E worlds (a wpcanode.robot.Task)."""
 
     obstacles = None  # no obstacle in the rolling robot's tasks
-    failure_limit = None  # failed: left the table or went non-finite
+    failure_limits = ()  # failed: left the table or went non-finite
 
     def __init__(self, scene: SpheroScene, name: str, num_worlds: int, device):
         if name not in TASKS:
