@@ -53,7 +53,8 @@ DEFAULT_RATES = {
 FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in the air
 LAND_SPEED = 0.7  # m/s, PX4's MPC_LAND_SPEED default
 MAX_RATE = 1000.0  # Hz: the fastest stream SET_MESSAGE_INTERVAL may ask for
-LOCKSTEP_WAIT = 0.5  # s of wall time a lock-step vehicle in OFFBOARD waits for the next setpoint
+LOCKSTEP_WAIT = 2.0  # s of wall time a lock-step vehicle in OFFBOARD waits for the next setpoint (a planner
+# slowed down by a loaded machine: 0.5 s was stepped past under four busy processes on two cores)
 # Telemetry faults (--telemetry-fault KIND@T, from sim second T): stop (every stream but HEARTBEAT
 # stops), nan (attitude, position and odometry carry NaN), jump (position 110 m off), identity
 # (the HEARTBEAT claims an ArduPilot rover).
