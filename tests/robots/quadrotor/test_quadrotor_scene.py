@@ -43,7 +43,9 @@ def test_bad_values_name_the_field(override, match):
 
 
 def test_unknown_scene_or_vehicle():
-    with pytest.raises(ConfigError, match="no such quadrotor scene; expected a .toml path or one of obstacles, quadrotor"):
+    with pytest.raises(
+        ConfigError, match="no such quadrotor scene; expected a .toml path or one of obstacles, quadrotor"
+    ):
         load_scene("quadcopter")
     with pytest.raises(
         ConfigError, match="no such quadrotor vehicle; expected a .toml path or one of crazyflie, generic-1kg"
