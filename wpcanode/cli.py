@@ -78,8 +78,8 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
         "--pre-roll",
         type=int,
         default=0,
-        help="control steps before each episode with the robot holding its start (the quadrotor hovering "
-        "under its PID, as after take-off) while the controller watches; the episode begins after them",
+        help="control steps before each episode with the robot's hold controller keeping it at its start "
+        "(as a real robot waits before the run) while the controller watches; the episode begins after them",
     )
 
 

@@ -16,9 +16,9 @@ import warp as wp
 from . import __version__
 from .core.config import ConfigError
 from .core.distributed import Ranks, restarted
-from .core.fileio import as_json, require_new_directory, sha256_file, write_json
+from .core.fileio import as_json, require_new_directory, write_json
 from .kernels import status as sk
-from .learning.checkpoint import WEIGHTS
+from .learning.checkpoint import weights_sha256
 from .planning.controllers import CONTROLLERS, LearnedMPPI
 from .robot import Robot, get_robot
 
@@ -87,7 +87,7 @@ def evaluate(
     capture: replay the whole control step (reference, controller, world step, metrics) as one
     captured graph (not with record: the recording copies differ per step).
     pre_roll: control steps before each episode in which the robot's hold controller
-    (Robot.hold_controller: the quadrotor hovering at its start) holds the start while the
+    (Robot.hold_controller) holds the start while the
     controller watches (a Phase 2 planner's history fills with them); the episode, its clock and its
     metrics begin after them, from where each world then is.
     online: a wpcanode.learning.online.OnlineConfig to fine-tune a learned model during the episodes
@@ -128,7 +128,7 @@ def evaluate(
         request = {
             "scene": dataclasses.asdict(scene),
             **{"task": task_name, "context": context, "controller": controller, "seeds": seeds, "seed": seed},
-            "model_weights_sha256": _weights_sha256(model),
+            "model_weights_sha256": weights_sha256(model),
             **{"device": str(device), "graph": capture, "online": dataclasses.asdict(online) if online else None},
             "pre_roll": pre_roll,
             **{"rank": ranks.rank, "processes": ranks.world, "wpcanode_version": __version__},
@@ -150,7 +150,7 @@ def evaluate(
     wall = max(p["wall_time_s"] for p, _ in shares)
     flagged = np.concatenate([p["flagged_steps"] for p, _ in shares])
     # failed: out of bounds or non-finite, a planner that held on non-finite values, or a metric beyond
-    # one of the task's failure limits (the quadrotor's RMSE above 0.2 m, the paper's line; a collision)
+    # one of the task's failure limits (Task.failure_limits: e.g. the paper's 0.2 m RMSE line, a collision)
     reasons = {"status": (status & sk.FAILED) != 0, "planner_flagged": flagged > 0}
     with np.errstate(invalid="ignore"):
         for name, side, value in probe.failure_limits:
@@ -184,7 +184,7 @@ def evaluate(
             "failed_by": {reason: int(hit.sum()) for reason, hit in reasons.items()},  # an episode may count twice
             "failure_limits": [{"metric": n, "side": side, "value_m": v} for n, side, v in probe.failure_limits],
             "mean_includes_failed": True,  # means and stds: every episode with a finite value (null: none)
-            "planner_flagged_episodes": int((flagged > 0).sum()),
+            "planner_flagged_episodes": int(reasons["planner_flagged"].sum()),
             "planner_flagged_steps_episode": [int(v) for v in flagged],
             "wall_time_s": wall,
             "graph_captured": capture,
@@ -314,11 +314,6 @@ def protocol(scene, seeds: int, pre_roll: int, device: str, overrides: list[str]
         "overrides": overrides,
         "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon},
     }
-
-
-def _weights_sha256(model: str | None) -> str | None:
-    weights = Path(model) / WEIGHTS if model else None
-    return sha256_file(weights) if weights is not None and weights.is_file() else None
 
 
 def _part_path(out: str | Path, rank: int, world: int) -> Path:

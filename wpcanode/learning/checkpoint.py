@@ -37,6 +37,17 @@ def inherited(meta: dict) -> dict:
     return {k: v for k, v in meta.items() if k not in OWN_KEYS}
 
 
+def weights_sha256(path: str | Path | None) -> str | None:
+    """The weights' hash a checkpoint directory records (what names a model in a resumable job's
+    fingerprint; load_checkpoint checks it against the file), or None: no checkpoint there."""
+    if path is None:
+        return None
+    try:
+        return read_format_json(Path(path) / META, FORMAT, FORMAT_VERSION, CheckpointError).get("weights_sha256")
+    except (OSError, CheckpointError):
+        return None
+
+
 def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, robot: str, extra: dict | None = None) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -46,6 +46,7 @@ from ..core.seeds import world_seeds
 from ..kernels import actions as ak
 from ..kernels.status import FAILED
 from ..robot import Layout, get_robot
+from .checkpoint import weights_sha256
 
 FORMAT = "wpcanode-dataset"
 FORMAT_VERSION = 2  # 2: any robot; x is the robot's whole observed state (the quadrotor's body rates included)
@@ -207,7 +208,7 @@ def collect(
         "trajectory_offset": trajectory_offset,
         "policy": policy,
         "epsilon": epsilon,
-        "model_weights_sha256": sha256_file(Path(model) / "model.safetensors") if model else None,
+        "model_weights_sha256": weights_sha256(model),
         "device": str(env.device),
     }
 
