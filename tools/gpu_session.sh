@@ -15,11 +15,11 @@
 #   recipe      tools/quadrotor_recipe.py on cuda:0 into /tmp/recipe (options in $RECIPE_ARGS; time limit
 #               $RECIPE_LIMIT s, default 560); its recipe.json and checkpoints to $OUT/recipe/
 #   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
-#               $EXP_RUNS (default /tmp/recipe; more options in $EXP_ARGS), without and with a pre-roll of
-#               $EXP_PRE_ROLL steps (default 100)
+#               $EXP_RUNS (default /tmp/recipe; more options in $EXP_ARGS), once per pre-roll in $EXP_PRE_ROLLS
+#               (default "0 100" steps)
 #   graph       wpcanode eval on cuda:0, eager and --graph, for the learned Phase 2 planner at K = 4096, H = 40
 #               with 1 and 1024 episodes (seeds in $GRAPH_SEEDS, default "1 128"): JSON per run, wall times
-#   tests       the device-parametrised tests on cuda:0
+#   tests       the device-parametrised tests on cuda:0 (a pytest -k expression in $TESTS_K narrows them)
 set -uo pipefail
 repo=$PWD
 if ls .whl/*.whl >/dev/null 2>&1; then  # pure-Python benchmark baselines (pytorch_mppi and its needs)
@@ -57,7 +57,7 @@ for step in "$@"; do
             mkdir -p "$OUT/recipe" && cp /tmp/recipe/recipe.json "$OUT/recipe/"
             for d in node-phase1 node-phase2; do [ -f "/tmp/recipe/$d/model.json" ] && cp -r "/tmp/recipe/$d" "$OUT/recipe/"; done
             for d in /tmp/recipe/data-*; do cp "$d/manifest.json" "$OUT/recipe/$(basename "$d").manifest.json"; done ;;
-    exp) for pre in 0 ${EXP_PRE_ROLL:-100}; do
+    exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do
            python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "/tmp/exp-pre$pre" --device cuda:0 \
              --seeds 4 --pre-roll "$pre" --set mppi.num_samples=4096 --set mppi.horizon=40 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu_pre$pre.log"
            cp "/tmp/exp-pre$pre/experiment.md" "$OUT/experiment_gpu_pre$pre.md"; cp "/tmp/exp-pre$pre/experiment.json" "$OUT/experiment_gpu_pre$pre.json"
@@ -70,7 +70,7 @@ for step in "$@"; do
            done; done ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
     # suite needs hypothesis, which is not carried, and has no device cases).
-    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "cuda" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
+    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;
   esac
 done

@@ -140,9 +140,10 @@ def run_training(
         seen += sum(len(d) for d, h in zip(datasets, hashes) if h not in known)
     ranks = ranks or Ranks()
     writer = ranks.rank == 0
-    state = ResumeState(
-        out, {"phase": phase, "data_manifests_sha256": hashes, "train_config": dataclasses.asdict(cfg), "init": init}
-    )
+    identity = dataclasses.asdict(cfg)
+    for part in ("phase1", "phase2"):  # how a step runs (eager or a CUDA graph) does not change the run
+        identity[part].pop("step")
+    state = ResumeState(out, {"phase": phase, "data_manifests_sha256": hashes, "train_config": identity, "init": init})
     if state.exists() and not (resume or restarted()):
         raise ConfigError(
             f"--out {out}: an interrupted run left its state in {state.path} ({state.epochs_done()} epochs done); "

@@ -49,8 +49,13 @@ class PhaseConfig:
     seed: int = 0
     # Phase 1: (first epoch, horizon) pairs, epochs ascending from 0, horizons ascending from 1.
     curriculum: tuple[tuple[int, int], ...] = ((0, 1), (3, 5), (6, 10), (10, 25))
+    # How an optimiser step runs: "graph" (each horizon's step captured once in a CUDA graph and
+    # replayed: one launch instead of hundreds; CUDA, one process), "eager", or "auto" (graph where it can).
+    step: str = "auto"
 
     def __post_init__(self):
+        if self.step not in ("auto", "eager", "graph"):
+            raise ValueError(f"step = {self.step!r}: expected auto, eager or graph")
         c = self.curriculum
         if not c or c[0][0] != 0 or any(len(s) != 2 for s in c):
             raise ValueError(f"curriculum = {c!r}: expected [[0, H0], [epoch, H], ...] starting at epoch 0")
@@ -136,14 +141,24 @@ def _draw(traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, i
     return t.to(traj.X.device), s.to(traj.X.device)
 
 
+def windows(traj: Trajectories, horizon: int, t: torch.Tensor, s: torch.Tensor):
+    """The windows of ``horizon`` steps of trajectories ``t`` from steps ``s``: x0 (B, nx),
+    u (B, H, nu), e (B, H, ne), target (B, H, nx)."""
+    k = s[:, None] + torch.arange(horizon, device=traj.X.device)[None]
+    return traj.X[t, s], traj.U[t[:, None], k], traj.E[t[:, None], k], traj.X[t[:, None], k + 1]
+
+
+def draw_windows(traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part=None):
+    """A batch's (t, s) of random windows of ``horizon`` steps (``part``: as in _draw)."""
+    return _draw(traj, batch, g, part, 0, traj.steps - horizon + 1)
+
+
 def sample_windows(
     traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part: tuple[int, int] | None = None
 ):
-    """Random windows of ``horizon`` steps: x0 (B, nx), u (B, H, nu), e (B, H, ne), target (B, H, nx);
-    ``part`` = [start, stop): only those windows of the batch (the same draws from ``g`` either way)."""
-    t, s = _draw(traj, batch, g, part, 0, traj.steps - horizon + 1)
-    k = s[:, None] + torch.arange(horizon, device=traj.X.device)[None]
-    return traj.X[t, s], traj.U[t[:, None], k], traj.E[t[:, None], k], traj.X[t[:, None], k + 1]
+    """Random windows of ``horizon`` steps (see ``windows``); ``part`` = [start, stop): only those
+    windows of the batch (the same draws from ``g`` either way)."""
+    return windows(traj, horizon, *draw_windows(traj, horizon, batch, g, part))
 
 
 def history_windows(model: ContextDynamics, traj: Trajectories, t: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
@@ -209,14 +224,102 @@ def open_loop_errors(
 
 
 class _BatchLoss(torch.nn.Module):
-    """One batch's loss as a module's forward (what DistributedDataParallel wraps): ``loss(model, h)``."""
+    """One batch's loss as a module's forward (what DistributedDataParallel wraps):
+    ``loss(model, h, *index)`` of the batch's device index tensors."""
 
     def __init__(self, model: ContextDynamics, loss: Callable):
         super().__init__()
         self.model, self.loss = model, loss
 
-    def forward(self, horizon: int) -> torch.Tensor:
-        return self.loss(self.model, horizon)
+    def forward(self, horizon: int, *index: torch.Tensor) -> torch.Tensor:
+        return self.loss(self.model, horizon, *index)
+
+
+def graph_step(cfg: PhaseConfig, device: torch.device, world: int) -> bool:
+    """Whether ``cfg.step`` captures the optimiser step in a CUDA graph on this device and world."""
+    can = device.type == "cuda" and world == 1
+    if cfg.step == "graph" and not can:
+        raise ConfigError(
+            f"step = graph: needs a CUDA device and one process (here {device.type}, {world} processes); "
+            "expected auto or eager"
+        )
+    return cfg.step == "graph" or (cfg.step == "auto" and can)
+
+
+class OptimiserStep:
+    """AdamW on ``params`` with gradient clipping, one batch per call: ``step(horizon, index, lr)``
+    returns the batch loss (a device tensor). Eager, or with ``graph`` the step of each horizon
+    (forward, backward, clipping, AdamW) is captured in a CUDA graph after ``WARM`` eager batches and
+    replayed; the batch's index tensors (drawn on the host, as eagerly) are copied into the graph's
+    inputs and the learning rate is a device tensor, so the schedule and the batches are those of
+    the eager run."""
+
+    WARM = 3
+
+    def __init__(self, loss, params, cfg: PhaseConfig, graph: bool):
+        self.loss, self.params, self.clip, self.graph = loss, params, cfg.grad_clip, graph
+        dev = params[0].device
+        lr = torch.tensor(cfg.lr, dtype=torch.float32, device=dev) if graph else cfg.lr
+        self.opt = torch.optim.AdamW(params, lr=lr, weight_decay=cfg.weight_decay, capturable=graph)
+        self.captured = None  # (horizon, graph, input index tensors, output loss)
+        self.warm = (None, 0)  # (horizon, eager batches run at it)
+        self.stream = torch.cuda.Stream(dev) if graph else None
+
+    def _eager(self, horizon: int, index) -> torch.Tensor:
+        loss = self.loss(horizon, *index)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.params, self.clip)
+        self.opt.step()
+        return loss
+
+    def __call__(self, horizon: int, index, lr: float) -> torch.Tensor:
+        for group in self.opt.param_groups:
+            if self.graph:
+                group["lr"].fill_(lr)
+            else:
+                group["lr"] = lr
+        if not self.graph:
+            return self._eager(horizon, index)
+        if self.captured is None or self.captured[0] != horizon:
+            self.captured = None  # the curriculum moved on: the old graph is never replayed again
+            seen = self.warm[1] if self.warm[0] == horizon else 0
+            if seen < self.WARM:  # warm-up on a side stream, as capture needs
+                self.warm = (horizon, seen + 1)
+                self.stream.wait_stream(torch.cuda.current_stream())
+                with torch.cuda.stream(self.stream):
+                    loss = self._eager(horizon, index)
+                torch.cuda.current_stream().wait_stream(self.stream)
+                return loss
+            inputs = tuple(i.clone() for i in index)
+            self.opt.zero_grad(set_to_none=True)  # the graph's backward allocates the gradients
+            g = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(g):
+                out = self._eager(horizon, inputs)
+            self.captured = (horizon, g, inputs, out)
+        _, g, inputs, out = self.captured
+        for dst, src in zip(inputs, index):
+            dst.copy_(src)
+        g.replay()
+        return out
+
+    def state_dict(self) -> dict:
+        """The optimiser's state with plain-number hyperparameters (what the resume files hold)."""
+        sd = self.opt.state_dict()
+        groups = [{k: float(v) if torch.is_tensor(v) else v for k, v in g.items()} for g in sd["param_groups"]]
+        return {"state": sd["state"], "param_groups": groups}
+
+    def load_state_dict(self, sd: dict) -> None:
+        """Restores a state saved by either kind of step into this one's kind."""
+        self.opt.load_state_dict(sd)
+        for group in self.opt.param_groups:
+            group["capturable"] = self.graph
+            if self.graph:
+                group["lr"] = torch.tensor(float(group["lr"]), dtype=torch.float32, device=self.params[0].device)
+                for p in group["params"]:
+                    st = self.opt.state.get(p, {})
+                    if "step" in st:
+                        st["step"] = st["step"].to(dtype=torch.float32, device=p.device)
 
 
 class TrainingDiverged(UserError):
@@ -227,6 +330,7 @@ def _loop(
     model,
     params,
     cfg: PhaseConfig,
+    draw: Callable,
     batch_loss: Callable,
     val_loss: Callable,
     log: Callable,
@@ -237,8 +341,10 @@ def _loop(
     resume=None,
 ) -> dict:
     """The shared epoch loop: cosine LR, gradient clipping, early stopping at the final horizon,
-    the best weights restored at the end; a progress bar over all batches on stderr. With several
-    ranks the batch loss runs through DistributedDataParallel (only ``params`` require gradients).
+    the best weights restored at the end; a progress bar over all batches on stderr. A batch is
+    ``batch_loss(model, horizon, *draw(horizon))``: the draw (indices, on the host) apart from the
+    loss, so the step can be a CUDA graph (``cfg.step``). With several ranks the batch loss runs
+    through DistributedDataParallel (only ``params`` require gradients).
     ``resume`` (wpcanode.learning.resume.ResumeState): the loop's whole state is saved after every
     epoch and, when it holds one, restored first (weights, optimizer, the batch sampler ``rng``, the
     early-stopping bookkeeping), so a resumed run continues exactly as the uninterrupted one."""
@@ -250,7 +356,7 @@ def _loop(
     if ranks.world > 1:
         step_loss = torch.nn.parallel.DistributedDataParallel(step_loss, broadcast_buffers=False)
     try:
-        return _epochs(model, params, cfg, step_loss, val_loss, log, phase, progress, ranks, rng, resume)
+        return _epochs(model, params, cfg, draw, step_loss, val_loss, log, phase, progress, ranks, rng, resume)
     finally:
         for p in frozen:
             p.requires_grad_(True)
@@ -260,6 +366,7 @@ def _epochs(
     model,
     params,
     cfg: PhaseConfig,
+    draw: Callable,
     step_loss,
     val_loss: Callable,
     log: Callable,
@@ -269,12 +376,12 @@ def _epochs(
     rng: torch.Generator,
     resume,
 ) -> dict:
-    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step = OptimiserStep(step_loss, params, cfg, graph_step(cfg, params[0].device, ranks.world))
     best, best_state, since_best, history, first = math.inf, None, 0, [], 0
     saved = resume.load() if resume is not None else None
     if saved is not None:
         model.load_state_dict(saved["model"])
-        opt.load_state_dict(saved["optimizer"])
+        step.load_state_dict(saved["optimizer"])
         rng.set_state(saved["rng"])
         best, best_state, since_best = saved["best"], saved["best_state"], saved["since_best"]
         history = saved["history"]
@@ -282,7 +389,7 @@ def _epochs(
         for row in history:
             log(row)  # the new metrics file holds every epoch
     if progress and first < cfg.epochs and ranks.world == 1:
-        _print_estimate(step_loss, params, cfg, phase, first, rng)
+        _print_estimate(draw, step_loss, params, cfg, phase, first, rng)
     bar = Progress((cfg.epochs - first) * cfg.batches_per_epoch, f"phase {phase}", "batches", enabled=progress)
     last = first if saved is not None and saved["stopped"] else cfg.epochs  # a run that had stopped early ends here
     for epoch in range(first, last):
@@ -290,13 +397,7 @@ def _epochs(
         model.train()
         t0, total = time.perf_counter(), torch.zeros(())
         for b in range(cfg.batches_per_epoch):
-            for group in opt.param_groups:
-                group["lr"] = cfg.lr_at(epoch, b)
-            loss = step_loss(horizon)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            opt.step()
+            loss = step(horizon, draw(horizon), cfg.lr_at(epoch, b))
             total = total + loss.detach()  # on the device: no host sync per batch
             bar.update()
         v = val_loss(horizon)
@@ -328,7 +429,7 @@ def _epochs(
         stopped = final_stage and since_best >= cfg.patience
         if resume is not None and ranks.rank == 0:
             resume.save(
-                {"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": rng.get_state(), "best": best,
+                {"model": model.state_dict(), "optimizer": step.state_dict(), "rng": rng.get_state(), "best": best,
                  "best_state": best_state, "since_best": since_best, "history": history, "stopped": stopped}
             )  # fmt: skip
         if stopped:
@@ -338,7 +439,7 @@ def _epochs(
     return {"best_val_loss": best, "epochs_run": len(history), "history": history}
 
 
-def _print_estimate(step_loss, params, cfg: PhaseConfig, phase: int, first: int, rng: torch.Generator) -> None:
+def _print_estimate(draw, step_loss, params, cfg: PhaseConfig, phase: int, first: int, rng: torch.Generator) -> None:
     """Before the work, on stderr: the run's size and an upper bound of its time from two timed
     batches at the final horizon (forward and backward; the weights, gradients and the sampler's
     state are left as they were, so the run is the same with or without it)."""
@@ -347,7 +448,7 @@ def _print_estimate(step_loss, params, cfg: PhaseConfig, phase: int, first: int,
     times = []
     for _ in range(3):  # the first one includes warm-up
         t0 = time.perf_counter()
-        step_loss(horizon).backward()
+        step_loss(horizon, *draw(horizon)).backward()
         for p in params:
             if p.grad is not None:
                 float(p.grad.flatten()[0])  # the device's work done
@@ -397,8 +498,11 @@ def train_phase1(
     params = list(model.state_net.parameters()) + list(model.encoder.parameters())
     part, scale = _share(ranks, cfg.batch_size)
 
-    def batch_loss(m, horizon):
-        x0, u, e, target = sample_windows(train, horizon, cfg.batch_size, g, part)
+    def draw(horizon):
+        return draw_windows(train, horizon, cfg.batch_size, g, part)
+
+    def batch_loss(m, horizon, t, s):
+        x0, u, e, target = windows(train, horizon, t, s)
         return scale * state_error(m, m.rollout(x0, u, m.encode(e)), target).mean()
 
     vg = torch.Generator().manual_seed(cfg.seed + 1)
@@ -412,17 +516,21 @@ def train_phase1(
         x0, u, e, target = val_batches[horizon]
         return float(state_error(model, model.rollout(x0, u, model.encode(e)), target).mean())
 
-    return _loop(model, params, cfg, batch_loss, val_loss, log, 1, progress, ranks, g, resume)
+    return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 1, progress, ranks, g, resume)
+
+
+def latent_pairs(model: ContextDynamics, traj: Trajectories, t: torch.Tensor, k: torch.Tensor):
+    """(history, z = g(e_k)) pairs of trajectories ``t`` at steps ``k``."""
+    with torch.no_grad():
+        z = model.encode(traj.E[t, k])
+    return history_windows(model, traj, t, k), z
 
 
 def latent_batch(
     model: ContextDynamics, traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, int] | None = None
 ):
     """Random (history, z = g(e_k)) pairs, k in [1, S - 1] (``part``: as in sample_windows)."""
-    t, k = _draw(traj, batch, g, part, 1, traj.steps)
-    with torch.no_grad():
-        z = model.encode(traj.E[t, k])
-    return history_windows(model, traj, t, k), z
+    return latent_pairs(model, traj, *_draw(traj, batch, g, part, 1, traj.steps))
 
 
 def train_phase2(
@@ -444,8 +552,11 @@ def train_phase2(
     params = list(model.adaptive.parameters())
     part, scale = _share(ranks, cfg.batch_size)
 
-    def batch_loss(m, _h):
-        hist, z = latent_batch(m, train, cfg.batch_size, g, part)
+    def draw(_h):
+        return _draw(train, cfg.batch_size, g, part, 1, train.steps)
+
+    def batch_loss(m, _h, t, k):
+        hist, z = latent_pairs(m, train, t, k)
         return scale * torch.nn.functional.mse_loss(m.adapt(hist), z)
 
     val_hist, val_z = latent_batch(model, val, min(cfg.batch_size, 8192), torch.Generator().manual_seed(cfg.seed + 1))
@@ -455,7 +566,7 @@ def train_phase2(
         model.eval()
         return float(torch.nn.functional.mse_loss(model.adapt(val_hist), val_z))
 
-    return _loop(model, params, cfg, batch_loss, val_loss, log, 2, progress, ranks, g, resume)
+    return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 2, progress, ranks, g, resume)
 
 
 def jsonl_logger(path, echo: Callable | None = None) -> Callable:
