@@ -1,5 +1,6 @@
-"""Warp inference of the adaptive module h (1-D CNN over the (x, u) history, then an MLP) and of
-the environment encoder g (an MLP): one thread per output element, generic over widths (runtime
+"""Warp inference of the adaptive module h (1-D CNN over the (x, u) history, then an MLP), of the
+baselines' transition encoder (an MLP over (x_{i+1} - x_i, u_i) rows) and of the environment
+encoder g (an MLP): one thread per output element, generic over widths (runtime
 shapes), so a checkpoint of any size runs without a new compile. Layouts follow torch: activations
 (E, C, L), conv weights (C_out, C_in, K), dense weights (out, in)."""
 
@@ -88,3 +89,32 @@ def dense(
     elif activation == ACT_ELU:
         acc = wp.where(acc > 0.0, acc, wp.exp(acc) - 1.0)
     out[e, o] = acc
+
+
+@wp.kernel
+def transition_rows(
+    # Model:
+    delta_mean: wp.array(dtype=float),
+    delta_std: wp.array(dtype=float),
+    u_mean: wp.array(dtype=float),
+    u_std: wp.array(dtype=float),
+    # Data in:
+    history: wp.array3d(dtype=float),  # (E, M, nx + nu) rows (x_i, u_i) oldest first
+    x: wp.array2d(dtype=float),  # (E, nx): x_k, the state after the last row
+    # Data out:
+    out: wp.array2d(dtype=float),  # (E, M * (nx + nu)): the normalised (x_{i+1} - x_i, u_i) rows, flattened
+):
+    """The transition encoder's input (CaDM, meta): row i's state difference to the next row (to
+    x_k for the last one) and its action, normalised as in training."""
+    e, i, c = wp.tid()
+    nx = x.shape[1]
+    width = history.shape[2]
+    v = float(0.0)
+    if c < nx:
+        nxt = x[e, c]
+        if i + 1 < history.shape[1]:
+            nxt = history[e, i + 1, c]
+        v = (nxt - history[e, i, c] - delta_mean[c]) / delta_std[c]
+    else:
+        v = (history[e, i, c] - u_mean[c - nx]) / u_std[c - nx]
+    out[e, i * width + c] = v

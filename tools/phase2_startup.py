@@ -35,8 +35,8 @@ def episode_set(scene, model: str, wind: str, task_name: str, privileged_steps: 
     adapt, step = ctrl.adaptive.adapt, [0]
     latent_sq: list[np.ndarray] = []
 
-    def latent(history):  # z~, or g(e_k) while step < privileged_steps; the error of z~ either way
-        z = adapt(history)
+    def latent(history, x):  # z~, or g(e_k) while step < privileged_steps; the error of z~ either way
+        z = adapt(history, x)
         with torch.no_grad():
             z_true = ctrl.model.encode(wp.to_torch(env.privileged))
             latent_sq.append(((wp.to_torch(z) - z_true) ** 2).mean(1).cpu().numpy())

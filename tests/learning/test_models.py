@@ -206,7 +206,7 @@ def test_train_cli_phases_and_bad_input(data_dir, tmp_path):
     assert "adaptive" in s2["open_loop_errors"]
     with pytest.raises(ConfigError, match="expected --init"):
         run_training(2, str(data_dir), str(tmp_path / "p3"), "quadrotor-small", over)
-    with pytest.raises(ConfigError, match="phase 2 checkpoint; expected a Phase 1"):
+    with pytest.raises(ConfigError, match="a phase 2 two-phase checkpoint; expected a Phase 1 two-phase checkpoint"):
         run_training(2, str(data_dir), str(tmp_path / "p3"), "quadrotor-small", over, init=str(tmp_path / "p2"))
     with pytest.raises(ConfigError, match="phase1.epoch: unknown key"):
         run_training(1, str(data_dir), str(tmp_path / "p3"), "quadrotor-small", ["phase1.epoch=3"])

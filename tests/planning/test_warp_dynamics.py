@@ -185,9 +185,39 @@ def test_warp_adaptive_module_matches_torch(history, channels, kernels, stride, 
             getattr(model, f"{name}_std").uniform_(0.5, 2.0)
     e = 5
     hist = torch.randn(e, history, 14, generator=torch.Generator().manual_seed(4))
-    ref = model.adapt(hist).detach().numpy()
-    out = WarpAdaptiveModule(model, e, device).adapt(wp.array(hist.numpy(), dtype=float, device=device)).numpy()
+    x = torch.randn(e, 10)
+    ref = model.adapt(hist, x).detach().numpy()
+    out = WarpAdaptiveModule(model, e, device).adapt(wp.array(hist.numpy(), dtype=float, device=device), None).numpy()
     np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("context", ["cadm", "meta"])
+def test_warp_transition_encoder_matches_torch(context, device):
+    """The baselines' transition encoder in Warp against the torch model, and the torch model's input
+    rows against the definition: (x_{i+1} - x_i, u_i), x_M the current state, normalised."""
+    from wpcanode.planning.warp_dynamics import WarpTransitionEncoder
+
+    torch.manual_seed(3)
+    model = ContextDynamics(
+        ModelConfig(kind="mlp", latent_dim=5, history=7, context=context, context_hidden=(24, 16)), QUAD, 0.02
+    )
+    with torch.no_grad():
+        for name in ("delta", "u"):
+            getattr(model, f"{name}_mean").normal_(0, 0.3)
+            getattr(model, f"{name}_std").uniform_(0.5, 2.0)
+    e = 6
+    g = torch.Generator().manual_seed(5)
+    hist, x = torch.randn(e, 7, 14, generator=g), torch.randn(e, 10, generator=g)
+    xs = torch.cat([hist[:, :, :10], x[:, None]], dim=1)
+    rows = torch.cat(
+        [(xs[:, 1:] - xs[:, :-1] - model.delta_mean) / model.delta_std, (hist[:, :, 10:] - model.u_mean) / model.u_std],
+        dim=-1,
+    )
+    ref = model.adaptive(rows.flatten(1))[:, :5].detach()  # meta: the posterior mean, the first nz outputs
+    np.testing.assert_allclose(model.adapt(hist, x).detach().numpy(), ref.numpy(), rtol=1e-6, atol=1e-6)
+    warp_hist = wp.array(hist.numpy(), dtype=float, device=device)
+    out = WarpTransitionEncoder(model, e, device).adapt(warp_hist, wp.array(x.numpy(), dtype=float, device=device))
+    np.testing.assert_allclose(out.numpy(), ref.numpy(), rtol=1e-5, atol=1e-5 * ref.abs().max().item())
 
 
 @pytest.mark.parametrize("activation", ["tanh", "silu", "elu", "relu"])
@@ -219,3 +249,17 @@ def test_history_too_short_for_the_convolutions_is_one_line():
             history=10, adaptive_kernels=(3, 3, 3), adaptive_stride=2
         )  # (11 - 3) // 2 + 1 - 2 - 2 = 1 step left
     ModelConfig(history=11, adaptive_kernels=(3, 3, 3), adaptive_stride=2)
+
+
+def test_a_net_too_big_for_the_cpu_tile_arena_runs_per_layer():
+    """CaDM's 4 x 200 State Net does not fit Warp's 256 KiB CPU tile arena preloaded (an abort, not an
+    error, if launched so): the CPU layout loads it layer by layer and matches torch."""
+    from wpcanode.kernels.node import TileLayout
+
+    model = random_model("mlp", "euler", "silu", (200, 200, 200, 200), False)
+    net = WarpStateNet(model, "cpu")
+    assert net.layout == TileLayout(1, 1, False)
+    x, u, z = inputs(3)
+    ref = model.step(x, u, z).detach().numpy()
+    out = net.step(*(wp.array(a.numpy(), dtype=float, device="cpu") for a in (x, u, z))).numpy()
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())

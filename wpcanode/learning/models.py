@@ -6,6 +6,11 @@
 - Environment encoder g(e) -> z (Phase 1, privileged information).
 - Adaptive module h({(x_i, u_i)}_{i=k-M}^{k-1}) -> z~, a 1-D CNN with every state and action
   component its own channel (the RMA/DATT template), trained in Phase 2 to regress g(e).
+- The baselines that learn z from history end to end, in one phase and without e (``context``):
+  CaDM (Lee et al. 2020) and the variational meta-learning model: a transition encoder, an MLP over
+  the last M transitions (x_{i+1} - x_i, u_i), i = k-M .. k-1 (x_k the current state), giving z
+  (CaDM) or a Gaussian posterior's mean and log-variance (meta); CaDM also trains a backward model
+  b(x_{i+1}, u_i, z) -> x_i (its backward loss). They plan exactly as a Phase 2 model: z from the history.
 
 Inputs and outputs are normalised with statistics fitted on the training set and stored with the
 model (buffers, so they travel in the checkpoint). The state's unit blocks (quaternion, heading) are
@@ -19,11 +24,12 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from ..core.config import check, positive
+from ..core.config import check, non_negative, positive
 from ..robot import Layout
 from .integrators import INTEGRATORS
 
 ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU, "relu": nn.ReLU, "elu": nn.ELU}
+CONTEXTS = ("two-phase", "cadm", "meta")
 
 
 @dataclass(frozen=True)
@@ -44,10 +50,22 @@ class ModelConfig:
     # The adaptive module's three 1-D convolutions: kernel sizes, and the first one's stride (RMA/DATT: 8, 5, 5 and 2).
     adaptive_kernels: tuple[int, int, int] = field(default=(8, 5, 5), metadata=check(positive))
     adaptive_stride: int = field(default=2, metadata=check(positive))
+    # How z is learned: "two-phase" (the paper: g(e) in Phase 1, the adaptive module in Phase 2), or
+    # end to end from the last ``history`` transitions by a transition encoder in one phase: "cadm"
+    # (forward + backward_weight x backward prediction loss) or "meta" (a Gaussian posterior over z:
+    # forward loss of a sampled z + kl_weight x KL to N(0, I); the mean plans).
+    context: str = "two-phase"
+    context_hidden: tuple[int, ...] = field(default=(256, 128, 64), metadata=check(positive))
+    backward_weight: float = field(default=0.5, metadata=check(non_negative))
+    kl_weight: float = field(default=0.01, metadata=check(non_negative))
 
     def __post_init__(self):
         if self.kind not in ("node", "mlp"):
             raise ValueError(f"kind = {self.kind!r}: expected 'node' or 'mlp'")
+        if self.context not in CONTEXTS:
+            raise ValueError(f"context = {self.context!r}: expected one of {', '.join(CONTEXTS)}")
+        if self.context != "two-phase":
+            return  # the transition encoder takes any history length
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator = {self.integrator!r}: expected one of {', '.join(INTEGRATORS)}")
         if self.activation not in ACTIVATIONS:
@@ -118,17 +136,25 @@ class ContextDynamics(nn.Module):
         if position and not config.use_position:
             keep[position[0] : position[1]] = False
         self.register_buffer("state_input_mask", keep)
-        self.state_net = mlp(int(keep.sum()) + nu + self.nz, config.hidden, nx, config.activation)
-        self.encoder = mlp(ne, config.encoder_hidden, self.nz, config.activation)
-        self.adaptive = AdaptiveModule(
-            nx + nu,
-            config.history,
-            self.nz,
-            config.adaptive_channels,
-            config.adaptive_hidden,
-            config.adaptive_kernels,
-            config.adaptive_stride,
-        )
+        n_in = int(keep.sum()) + nu + self.nz
+        self.state_net = mlp(n_in, config.hidden, nx, config.activation)
+        if config.context == "two-phase":
+            self.encoder = mlp(ne, config.encoder_hidden, self.nz, config.activation)
+            self.adaptive = AdaptiveModule(
+                nx + nu,
+                config.history,
+                self.nz,
+                config.adaptive_channels,
+                config.adaptive_hidden,
+                config.adaptive_kernels,
+                config.adaptive_stride,
+            )
+        else:  # the transition encoder: z (cadm) or the posterior's mean and log-variance (meta)
+            self.encoder = None
+            out = self.nz * (2 if config.context == "meta" else 1)
+            self.adaptive = mlp(config.history * (nx + nu), config.context_hidden, out, "relu")
+            if config.context == "cadm":
+                self.backward_net = mlp(n_in, config.hidden, nx, config.activation)
         for name, n in (("x", nx), ("u", nu), ("e", ne), ("out", nx), ("delta", nx)):
             self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))
@@ -154,11 +180,37 @@ class ContextDynamics(nn.Module):
         """g: privileged e (..., ne) -> z (..., nz)."""
         return self.encoder((e - self.e_mean) / self.e_std)
 
-    def adapt(self, history: torch.Tensor) -> torch.Tensor:
-        """h: history (B, M, nx + nu) of (x, u) rows, oldest first -> z~ (B, nz)."""
-        mean = torch.cat([self.x_mean, self.u_mean])
-        std = torch.cat([self.x_std, self.u_std])
-        return self.adaptive((history - mean) / std)
+    @property
+    def end_to_end(self) -> bool:
+        """z comes from a transition encoder trained with the dynamics (cadm, meta), not g(e)."""
+        return self.config.context != "two-phase"
+
+    def adapt(self, history: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """h: history (B, M, nx + nu) of (x, u) rows, oldest first, and the current state x (B, nx)
+        -> z~ (B, nz) (the meta model's posterior mean)."""
+        if not self.end_to_end:  # the paper's adaptive module sees the (x, u) rows only
+            mean = torch.cat([self.x_mean, self.u_mean])
+            std = torch.cat([self.x_std, self.u_std])
+            return self.adaptive((history - mean) / std)
+        return self.posterior(history, x)[0]
+
+    def posterior(self, history: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The transition encoder on (x_{i+1} - x_i, u_i) rows, normalised: (z, None) for cadm, the
+        Gaussian posterior's (mean, log-variance) for meta."""
+        xs = history[..., : self.nx]
+        delta = torch.cat([xs[:, 1:], x[:, None]], dim=1) - xs
+        rows = torch.cat(
+            [(delta - self.delta_mean) / self.delta_std, (history[..., self.nx :] - self.u_mean) / self.u_std], dim=-1
+        )
+        out = self.adaptive(rows.flatten(1))
+        return (out[:, : self.nz], out[:, self.nz :]) if self.config.context == "meta" else (out, None)
+
+    def backward_step(self, x_next: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """CaDM's backward model: x_k from x_{k+1}, u_k and z (a change in one-step units)."""
+        xn = ((x_next - self.x_mean) / self.x_std).index_select(-1, self.state_input_index())
+        un = (u - self.u_mean) / self.u_std
+        change = self.delta_mean + self.delta_std * self.backward_net(torch.cat([xn, un, z], dim=-1))
+        return self.renormalise(x_next - change)
 
     def state_input_index(self) -> torch.Tensor:
         """The state components the State Net sees, as indices (index_select needs no host sync, so

@@ -15,7 +15,7 @@ import warp as wp
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from ..core.config import check, positive, unit_interval
+from ..core.config import ConfigError, check, positive, unit_interval
 from ..core.fileio import atomic_write, staged_directory
 from ..kernels import actions as ak
 from .checkpoint import CheckpointError, inherited, save_checkpoint
@@ -144,6 +144,11 @@ class OnlineLearning:
     def __init__(self, ctrl, config: OnlineConfig, offline: Trajectories | None = None):
         self.ctrl, self.config = ctrl, config
         model, env = ctrl.model, ctrl.env
+        if offline is not None and model.end_to_end:
+            raise ConfigError(
+                f"online fine-tuning of a {model.config.context} model: the offline batches need z = g(e), which it "
+                "does not have; expected no offline data (replay only)"
+            )
         dev = model.x_mean.device
         self.buffer = ReplayBuffer(config.capacity, model.nx, model.nu, model.nz, dev)
         self.tuner = OnlineFineTuner(

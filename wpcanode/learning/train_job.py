@@ -2,7 +2,8 @@
 out. The datasets name their robot; the config is a path or a name in scenes/<robot>/train/.
 
 Phase 1 builds the model, fits its normalisation on the training trajectories and trains g and f;
-Phase 2 starts from a Phase 1 checkpoint (``--init``) and trains h. Both write the checkpoint,
+Phase 2 starts from a Phase 1 checkpoint (``--init``) and trains h. The end-to-end baselines
+(model.context = cadm | meta) train in Phase 1 alone (training.train_context). Every run writes the checkpoint,
 ``metrics.jsonl`` (one line per epoch), ``summary.json`` (open-loop errors on the validation
 trajectories for every latent mode the phase allows) and ``losses.png``, into a new directory that
 appears only when complete. Under torchrun (``ranks``) the phases run data parallel
@@ -34,6 +35,7 @@ from .training import (
     jsonl_logger,
     open_loop_errors,
     split_by_trajectory,
+    train_context,
     train_phase1,
     train_phase2,
     trajectories_from,
@@ -85,6 +87,11 @@ def run_training(
     datasets = [load_dataset(p) for p in paths]
     robot = get_robot(datasets[0].robot)
     cfg = load_train_config(robot, config, overrides)
+    if phase == 2 and cfg.model.context != "two-phase":
+        raise ConfigError(
+            f"--phase 2 with model.context = {cfg.model.context}: that model learns z end to end in one phase; "
+            "expected --phase 1"
+        )
     layout = model_layout(robot, cfg.model)
     dt = datasets[0].dt
     parts = []
@@ -115,8 +122,11 @@ def run_training(
         )
     else:
         model, init_meta = load_checkpoint(init, robot=robot, dt=dt, device=device)
-        if init_meta["phase"] != 1:
-            raise ConfigError(f"--init {init}: phase {init_meta['phase']} checkpoint; expected a Phase 1 checkpoint")
+        if init_meta["phase"] != 1 or model.end_to_end:
+            raise ConfigError(
+                f"--init {init}: a phase {init_meta['phase']} {model.config.context} checkpoint; expected a Phase 1 "
+                "two-phase checkpoint"
+            )
         for o in overrides or []:  # Phase 2 keeps the Phase 1 architecture: a --set that contradicts it is an error
             key = o.split("=", 1)[0].strip()
             name = key.removeprefix("model.")
@@ -153,7 +163,8 @@ def run_training(
         log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r))) if writer else (lambda row: None)
         t0 = time.perf_counter()
         try:
-            result = (train_phase1 if phase == 1 else train_phase2)(
+            trainer = train_phase2 if phase == 2 else train_context if model.end_to_end else train_phase1
+            result = trainer(
                 model, train, val, phase_cfg, log=log, progress=progress and writer, ranks=ranks, resume=state
             )
         finally:
@@ -168,7 +179,10 @@ def run_training(
                 "train_wall_time_s": wall,
                 "rank": ranks.rank,
             }
-        latents = ("privileged", "fixed") if phase == 1 else ("privileged", "fixed", "adaptive")
+        if model.end_to_end:
+            latents = ("adaptive",)
+        else:
+            latents = ("privileged", "fixed") if phase == 1 else ("privileged", "fixed", "adaptive")
         errors = {mode: open_loop_errors(model, val, latent=mode) for mode in latents}
         summary = {
             "phase": phase,

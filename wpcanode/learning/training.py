@@ -163,14 +163,16 @@ def sample_windows(
 
 def history_windows(model: ContextDynamics, traj: Trajectories, t: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """(B, M, nx + nu) histories {(x_i, u_i)}_{i=k-M}^{k-1}; rows before the trajectory's start are
-    filled with the training means (zeros after normalisation)."""
+    filled with the training means (zeros after normalisation), or for a transition encoder
+    (model.end_to_end) with the first state and the mean action (padding transitions without motion)."""
     m = model.config.history
     i = k[:, None] - m + torch.arange(m, device=k.device)[None]
     valid = (i >= 0)[..., None]
     ic = i.clamp_min(0)
-    rows = torch.cat([traj.X[t[:, None], ic], traj.U[t[:, None], ic]], dim=-1)
-    fill = torch.cat([model.x_mean, model.u_mean])
-    return torch.where(valid, rows, fill)
+    x, u = traj.X[t[:, None], ic], traj.U[t[:, None], ic]
+    if not model.end_to_end:
+        x = torch.where(valid, x, model.x_mean)
+    return torch.cat([x, torch.where(valid, u, model.u_mean)], dim=-1)
 
 
 @torch.no_grad()
@@ -195,7 +197,7 @@ def open_loop_errors(
     elif latent == "adaptive":
         t = torch.arange(n, device=traj.X.device).repeat_interleave(s)
         k = torch.arange(s, device=traj.X.device).repeat(n)
-        z = model.adapt(history_windows(model, traj, t, k)).reshape(n, s, -1)
+        z = model.adapt(history_windows(model, traj, t, k), traj.X[t, k]).reshape(n, s, -1)
     else:
         raise ConfigError(f"latent = {latent!r}: expected privileged, fixed or adaptive")
     pred = model.rollout(traj.X[:, start], traj.U[:, start:], z[:, start:])
@@ -557,16 +559,87 @@ def train_phase2(
 
     def batch_loss(m, _h, t, k):
         hist, z = latent_pairs(m, train, t, k)
-        return scale * torch.nn.functional.mse_loss(m.adapt(hist), z)
+        return scale * torch.nn.functional.mse_loss(m.adapt(hist, train.X[t, k]), z)
 
-    val_hist, val_z = latent_batch(model, val, min(cfg.batch_size, 8192), torch.Generator().manual_seed(cfg.seed + 1))
+    vt, vk = _draw(val, min(cfg.batch_size, 8192), torch.Generator().manual_seed(cfg.seed + 1), None, 1, val.steps)
+    val_hist, val_z = latent_pairs(model, val, vt, vk)
 
     @torch.no_grad()
     def val_loss(_h):
         model.eval()
-        return float(torch.nn.functional.mse_loss(model.adapt(val_hist), val_z))
+        return float(torch.nn.functional.mse_loss(model.adapt(val_hist, val.X[vt, vk]), val_z))
 
     return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 2, progress, ranks, g, resume)
+
+
+def context_loss(model: ContextDynamics, history, x0, u, target, training: bool) -> torch.Tensor:
+    """The end-to-end baselines' loss of a batch (model.end_to_end): the H-step forward prediction
+    error from x0 with z from the transition encoder; in training, CaDM adds backward_weight x the
+    backward model's H-step prediction from the window's last state back to x0, and the meta model
+    samples z from its posterior and adds kl_weight x KL(posterior || N(0, I)). Out of training: the
+    forward error with the mean z (what planning uses)."""
+    cfg = model.config
+    z, logvar = model.posterior(history, x0)
+    extra = torch.zeros((), device=x0.device)
+    if training and logvar is not None:
+        kl = 0.5 * (z * z + logvar.exp() - 1.0 - logvar).sum(-1).mean()
+        z = z + torch.randn_like(z) * (0.5 * logvar).exp()
+        extra = cfg.kl_weight * kl
+    loss = state_error(model, model.rollout(x0, u, z), target).mean()
+    if training and cfg.context == "cadm":
+        states = torch.cat([x0[:, None], target], dim=1)  # x_k .. x_{k+H}
+        x, back = states[:, -1], []
+        for j in reversed(range(u.shape[1])):
+            x = model.backward_step(x, u[:, j], z)
+            back.append(x)
+        extra = cfg.backward_weight * state_error(model, torch.stack(back, 1), states[:, :-1].flip(1)).mean()
+    return loss + extra
+
+
+def train_context(
+    model: ContextDynamics,
+    train: Trajectories,
+    val: Trajectories,
+    cfg: PhaseConfig,
+    log=print,
+    progress: bool = False,
+    ranks: Ranks | None = None,
+    resume=None,
+) -> dict:
+    """CaDM or the meta-learning model (model.end_to_end): the State Net, the transition encoder (and
+    CaDM's backward model) end to end on context_loss over the config's horizon curriculum, no
+    privileged e; validation: the forward error with the encoder's z."""
+    ranks = ranks or Ranks()
+    if cfg.final_horizon > train.steps:
+        raise ConfigError(
+            f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps"
+        )
+    g = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    trained = ("state_net", "adaptive", "backward_net")
+    params = [p for name, p in model.named_parameters() if name.split(".")[0] in trained]
+    part, scale = _share(ranks, cfg.batch_size)
+
+    def draw(horizon):
+        return draw_windows(train, horizon, cfg.batch_size, g, part)
+
+    def batch_loss(m, horizon, t, k):
+        x0, u, _, target = windows(train, horizon, t, k)
+        return scale * context_loss(m, history_windows(m, train, t, k), x0, u, target, training=True)
+
+    vg = torch.Generator().manual_seed(cfg.seed + 1)
+    val_batches = {}
+    for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}:
+        t, k = draw_windows(val, h, min(cfg.batch_size, 8192), vg)
+        x0, u, _, target = windows(val, h, t, k)
+        val_batches[h] = (history_windows(model, val, t, k), x0, u, target)
+
+    @torch.no_grad()
+    def val_loss(horizon):
+        model.eval()
+        return float(context_loss(model, *val_batches[horizon], training=False))
+
+    return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 1, progress, ranks, g, resume)
 
 
 def jsonl_logger(path, echo: Callable | None = None) -> Callable:

@@ -6,14 +6,13 @@ step for the action (E, nu), a device array; the call is Warp launches only, so 
 from __future__ import annotations
 
 import numpy as np
-import torch
 import warp as wp
 
 from ..core.config import ConfigError
 from ..kernels import mppi as mk
 from ..robot import get_robot
 
-__all__ = ["CONTROLLERS", "FixedNODEMPPI", "LearnedMPPI", "OracleMPPI"]
+__all__ = ["CONTROLLERS", "CaDMMPPI", "FixedNODEMPPI", "LearnedMPPI", "MetaMPPI", "OracleMPPI"]
 
 
 class LearnedMPPI:
@@ -26,11 +25,12 @@ class LearnedMPPI:
 
     name = "mppi"
     fixed = False  # Fixed NODE: z = g(e) held for the whole episode (the robot's assumed e, or e_0)
+    context = None  # the model.context a checkpoint must have (None: any)
 
     def __init__(self, env, task, checkpoint: str | None):
         from ..learning.checkpoint import load_checkpoint
         from .mppi import MPPI, TorchDynamics
-        from .warp_dynamics import WarpAdaptiveModule, WarpEncoder, WarpStateNet
+        from .warp_dynamics import WarpAdaptiveModule, WarpEncoder, WarpStateNet, WarpTransitionEncoder
 
         if not checkpoint:
             raise ConfigError(f"--controller {self.name}: expected --model CKPT, a checkpoint from 'wpcanode train'")
@@ -40,11 +40,19 @@ class LearnedMPPI:
         self.env, self.task, self.phase = env, task, meta["phase"]
         self.checkpoint, self.meta = checkpoint, meta
         self.explore = None  # set by OnlineLearning: planned action -> applied action
-        if self.fixed and self.phase != 1:
+        context = self.model.config.context
+        if self.fixed and (self.phase != 1 or self.model.end_to_end):
             raise ConfigError(
-                f"--controller {self.name}: expected a Phase 1 checkpoint (Fixed NODE plans with g(e) of the "
-                "episode's start)"
+                f"--controller {self.name}: expected a Phase 1 two-phase checkpoint (Fixed NODE plans with g(e) of "
+                f"the episode's start); --model {checkpoint} is phase {self.phase}, {context}"
             )
+        if self.context is not None and context != self.context:
+            raise ConfigError(
+                f"--controller {self.name}: expected a {self.context} checkpoint (model.context = {self.context}); "
+                f"--model {checkpoint} is {context}"
+            )
+        # z from the (x, u) history: Phase 2, or the end-to-end baselines' transition encoder
+        self.from_history = self.phase == 2 or self.model.end_to_end
         robot_low, robot_high = robot.action_bounds(env.scene)
         low = np.maximum(meta.get("action_low") or robot_low, robot_low)  # the data's range, inside the robot's
         high = np.minimum(meta.get("action_high") or robot_high, robot_high)
@@ -79,8 +87,10 @@ class LearnedMPPI:
         )
         self.columns = wp.array(self.model.layout.columns_in(robot.layout), dtype=wp.int32, device=env.device)
         self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
-        if self.phase == 2:
-            self.adaptive = WarpAdaptiveModule(self.model, e, env.device)
+        if self.from_history:
+            self.adaptive = (WarpTransitionEncoder if self.model.end_to_end else WarpAdaptiveModule)(
+                self.model, e, env.device
+            )
             self.history = wp.zeros(
                 (e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device
             )
@@ -96,9 +106,13 @@ class LearnedMPPI:
     def reset(self) -> None:
         """After the env's reset: a new history (Phase 2), or the episode's fixed latent (Fixed NODE)."""
         self.planner.reset()
-        if self.phase == 2:  # the training means: zeros after normalisation, as in Phase 2 training
-            fill = torch.cat([self.model.x_mean, self.model.u_mean]).cpu().numpy()
-            self.history.assign(np.tile(fill, (self.env.num_worlds, self.model.config.history, 1)))
+        if self.from_history:  # as in training (training.history_windows): the training means (zeros after
+            # normalisation), or for a transition encoder the first state with the mean action (no motion)
+            m, u_mean = self.model.config.history, self.model.u_mean.cpu().numpy()
+            x = self.observe().numpy() if self.model.end_to_end else self.model.x_mean.cpu().numpy()[None]
+            rows = np.concatenate([np.broadcast_to(x, (self.env.num_worlds, x.shape[-1])),
+                                   np.tile(u_mean, (self.env.num_worlds, 1))], axis=1)  # fmt: skip
+            self.history.assign(np.ascontiguousarray(np.repeat(rows[:, None], m, axis=1)))
         elif self.fixed:
             e = self.env.privileged if self.assumed_e is None else self.assumed_e
             wp.copy(self.fixed_z, self.encoder.encode(e))
@@ -117,7 +131,7 @@ class LearnedMPPI:
     def witness(self, action: wp.array) -> None:
         """Before the episode (evaluate's pre-roll): another controller acted; a Phase 2 planner takes
         the observed (x, action) into its history as if it had acted itself."""
-        if self.phase == 2:
+        if self.from_history:
             wp.launch(
                 mk.push_history,
                 dim=self.env.num_worlds,
@@ -130,8 +144,8 @@ class LearnedMPPI:
         """Warp launches only (capturable): state, latent, horizon reference, MPPI, history."""
         env = self.env
         self.observe()
-        if self.phase == 2:
-            z = self.adaptive.adapt(self.history)
+        if self.from_history:
+            z = self.adaptive.adapt(self.history, self.state)
         else:
             z = self.fixed_z if self.fixed else self.encoder.encode(env.privileged)
         self.task.write_horizon_reference(env.step_count, self.planner.reference)
@@ -139,7 +153,7 @@ class LearnedMPPI:
         action = self.planner.command(self.state, z, self.planner.reference)
         if self.explore is not None:  # online learning: epsilon-random actions, also into the history
             action = self.explore(action)
-        if self.phase == 2:
+        if self.from_history:
             wp.launch(
                 mk.push_history,
                 dim=env.num_worlds,
@@ -156,6 +170,22 @@ class FixedNODEMPPI(LearnedMPPI):
 
     name = "mppi-fixed"
     fixed = True
+
+
+class CaDMMPPI(LearnedMPPI):
+    """The CaDM baseline (Lee et al. 2020) in the loop: a checkpoint of model.context = cadm, z from
+    its transition encoder over the last transitions, planned by the same MPPI as Ours."""
+
+    name = "cadm"
+    context = "cadm"
+
+
+class MetaMPPI(LearnedMPPI):
+    """The meta-learning (variational context) baseline in the loop: a checkpoint of model.context =
+    meta, z the posterior mean from its transition encoder, planned by the same MPPI as Ours."""
+
+    name = "meta"
+    context = "meta"
 
 
 class OracleMPPI:
@@ -191,4 +221,10 @@ class OracleMPPI:
         return self.planner.command(self.env.x, self.env.privileged, self.planner.reference)
 
 
-CONTROLLERS = {"mppi-oracle": OracleMPPI, "mppi": LearnedMPPI, "mppi-fixed": FixedNODEMPPI}
+CONTROLLERS = {
+    "mppi-oracle": OracleMPPI,
+    "mppi": LearnedMPPI,
+    "mppi-fixed": FixedNODEMPPI,
+    "cadm": CaDMMPPI,
+    "meta": MetaMPPI,
+}

@@ -1,6 +1,7 @@
 """The same trained weights inside Warp kernels, from device arrays on any Warp device:
 ``WarpStateNet`` evaluates a ContextDynamics' State Net fused with its integrator (kernels/node.py),
-``WarpAdaptiveModule`` its adaptive module h (kernels/adaptive.py)."""
+``WarpAdaptiveModule`` its adaptive module h and ``WarpTransitionEncoder`` the end-to-end baselines'
+transition encoder (kernels/adaptive.py)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,15 @@ from ..kernels import costs as ck
 from ..kernels import node as nk
 from ..learning.models import ContextDynamics
 
-__all__ = ["CUDA_LAYOUTS", "WarpAdaptiveModule", "WarpEncoder", "WarpStateNet", "choose_layout", "kernel_shared_bytes"]
+__all__ = [
+    "CUDA_LAYOUTS",
+    "WarpAdaptiveModule",
+    "WarpEncoder",
+    "WarpStateNet",
+    "WarpTransitionEncoder",
+    "choose_layout",
+    "kernel_shared_bytes",
+]
 
 
 # Tile layouts tried on CUDA, fastest first (H100 measurements: docs/benchmarks.md); the first whose
@@ -28,6 +37,9 @@ CUDA_LAYOUTS = (
     nk.TileLayout(8, 64, False),
     nk.TileLayout(4, 32, False),
 )
+
+CPU_LAYOUTS = (nk.CPU_LAYOUT, nk.TileLayout(1, 1, False))  # one lane per block; preloaded weights, or per layer
+CPU_TILE_ARENA = int(256 * 1024 * 0.97)
 
 
 def kernel_shared_bytes(kernel, arch: int = 90) -> int:
@@ -81,8 +93,8 @@ class WarpStateNet:
         self._kernels: dict[
             tuple, object
         ] = {}  # (layout, cost func) -> kernel: the one built to measure a layout is reused
-        if self.device.is_cpu:
-            self.layout = nk.CPU_LAYOUT
+        if self.device.is_cpu:  # Warp's CPU tiles live in a 256 KiB arena: weights preloaded where they fit
+            self.layout = choose_layout(lambda lay: self._kernel(lay, None), CPU_TILE_ARENA, 90, CPU_LAYOUTS)
         else:  # the cost is scalar code: it adds no shared memory, so the bare step measures the layout
             limit, arch = shared_memory_limit(self.device)
             self.layout = choose_layout(
@@ -280,8 +292,9 @@ class WarpAdaptiveModule:
                 )
         self.head = WarpMLP(a.head, "relu", num_envs, dev)
 
-    def adapt(self, history: wp.array) -> wp.array:
-        """history (E, M, nx + nu) -> z~ (E, nz), a view of an internal buffer (no allocation)."""
+    def adapt(self, history: wp.array, x: wp.array) -> wp.array:
+        """history (E, M, nx + nu) -> z~ (E, nz), a view of an internal buffer (no allocation); the
+        current state ``x`` is not an input of the paper's module."""
         e = self.num_envs
         wp.launch(
             nk_adaptive.normalise_history,
@@ -301,3 +314,34 @@ class WarpAdaptiveModule:
             )
             h = out
         return self.head(h.reshape((e, h.shape[1] * h.shape[2])))  # torch's flatten(1) of (E, C, L)
+
+
+class WarpTransitionEncoder:
+    """z = the transition encoder of an end-to-end ``model`` (CaDM, or the meta model's posterior
+    mean) in Warp kernels for E environments: history (E, M, nx + nu) and the current x (E, nx)
+    -> z (E, nz). Buffers are sized for ``num_envs``."""
+
+    def __init__(self, model: ContextDynamics, num_envs: int, device=None):
+        self.device = dev = wp.get_device(device)
+        self.norm = [
+            wp.array(getattr(model, name).detach().cpu().numpy(), dtype=float, device=dev)
+            for name in ("delta_mean", "delta_std", "u_mean", "u_std")
+        ]
+        self.inp = wp.zeros((num_envs, model.config.history * (model.nx + model.nu)), dtype=float, device=dev)
+        layers = list(model.adaptive)
+        last = layers[-1]
+        if last.out_features != model.nz:  # the meta model: the posterior's mean, the first nz outputs
+            mean = torch.nn.Linear(last.in_features, model.nz)
+            mean.weight.data, mean.bias.data = last.weight.data[: model.nz], last.bias.data[: model.nz]
+            layers[-1] = mean
+        self.mlp = WarpMLP(torch.nn.Sequential(*layers), "relu", num_envs, dev)
+
+    def adapt(self, history: wp.array, x: wp.array) -> wp.array:
+        wp.launch(
+            nk_adaptive.transition_rows,
+            dim=history.shape,
+            inputs=[*self.norm, history, x],
+            outputs=[self.inp],
+            device=self.device,
+        )
+        return self.mlp(self.inp)

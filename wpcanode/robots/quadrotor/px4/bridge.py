@@ -204,10 +204,10 @@ class Bridge:
             self.controller = OracleMPPI(self.env, self.task)
         else:
             self.controller = LearnedMPPI(self.env, self.task, model)
-            if self.controller.phase != 2:
+            if not self.controller.from_history:
                 raise ConfigError(
                     f"--model {model}: a Phase 1 checkpoint plans with privileged wind information that a vehicle "
-                    "does not report; expected a Phase 2 checkpoint or 'oracle'"
+                    "does not report; expected a Phase 2 (or CaDM / meta) checkpoint or 'oracle'"
                 )
         self.controller.reset()
 
