@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """The paper's quadrotor experiment (its MPC table), one command: goal reaching and path (circle)
 tracking in wind (i) (sinusoid) and wind (ii) (fan) for Ours (Phase 1), Ours (Phase 2), Fixed NODE,
-MLP (Phase 1), MLP (Phase 2), the oracle MPPI and the PID reference; every episode of a condition
-(8 vertex starts x seeds) runs in parallel. Prints the table in the paper's format (RMSE over the
-final window, mean +- std over episodes, m; failed episodes counted as the paper does: final RMSE
-above 0.2 m, or out of the arena; the means include them), writes JSON and markdown.
+MLP (Phase 1), MLP (Phase 2), CaDM, the meta-learning model, the oracle MPPI and the PID reference;
+every episode of a condition (8 vertex starts x seeds) runs in parallel. Prints the table in the
+paper's format (RMSE over the final window, mean +- std over episodes, m; failed episodes counted
+as the paper does: final RMSE above 0.2 m, or out of the arena; the means include them), writes
+JSON and markdown.
 
 Checkpoints come from a run directory with node-phase1/, node-phase2/, mlp-phase1/, mlp-phase2/
-(what tools/prediction_table.py writes); rows whose checkpoint is missing are left out.
+(what tools/prediction_table.py writes), cadm/, meta/ (tools/quadrotor_recipe.py --baselines); rows
+whose checkpoint is missing are left out.
 
     python tools/quadrotor_experiment.py --runs runs/pred --out runs/experiment --device cpu
 """
@@ -30,6 +32,8 @@ ROWS = [
     ("Fixed NODE", "mppi-fixed", "node-phase1"),
     ("MLP (Phase 1)", "mppi", "mlp-phase1"),
     ("MLP (Phase 2)", "mppi", "mlp-phase2"),
+    ("CaDM", "cadm", "cadm"),
+    ("Meta-learning", "meta", "meta"),
     ("Oracle MPPI", "mppi-oracle", None),
     ("PID", "pid", None),
 ]
@@ -41,6 +45,8 @@ PAPER = {
     "Fixed NODE": ["0.066±0.011", "0.055±0.019", "0.065±0.008", "0.049±0.013"],
     "MLP (Phase 1)": ["> 0.2"] * 4,
     "MLP (Phase 2)": ["> 0.2"] * 4,
+    "CaDM": ["> 0.2"] * 4,
+    "Meta-learning": ["0.092±0.023", "0.143±0.074", "0.099±0.021", "0.119±0.066"],
 }
 
 

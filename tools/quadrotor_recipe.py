@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The quadrotor training recipe end to end at one device's scale (issue 13; docs/models.md, "The
 recipe"): on-policy data from the oracle MPPI (epsilon-random), Phase 1, Phase 2 data from rollouts
-of the Phase 1 model under MPPI (the paper's protocol for pushing), Phase 2 on both datasets. Every
+of the Phase 1 model under MPPI (the paper's protocol for pushing), Phase 2 on both datasets; with
+--baselines, CaDM and the meta-learning model on the Phase 1 data with Phase 1's schedule. Every
 step is one `wpcanode` command; each command line, its wall time and the machine go to
 RUN/recipe.json after the step (an interrupted run keeps what it finished) and to
 provenance.json beside each checkpoint. Then `tools/quadrotor_experiment.py --runs RUN` evaluates it.
@@ -43,6 +44,8 @@ def main() -> None:
     p.add_argument("--p2-trajectories", type=int, default=4096, help="Phase 2 data: Phase 1 MPPI trajectories")
     p.add_argument("--p2-epsilon", type=float, default=0.2)
     p.add_argument("--p2-samples", type=int, default=512, help="K of the Phase 1 model's MPPI that collects")
+    p.add_argument("--baselines", default="", help="also train these end-to-end baselines on the Phase 1 data "
+                   "with Phase 1's schedule (comma-separated: cadm, meta; their configs quadrotor-NAME)")  # fmt: skip
     p.add_argument("--phase1", action="append", default=[], help="Phase 1 --set override (after the recipe's)")
     p.add_argument("--phase2", action="append", default=[], help="Phase 2 --set override (after the recipe's)")
     args = p.parse_args()
@@ -71,6 +74,11 @@ def main() -> None:
         ("node-phase2", ["train", "--phase", "2", "--data", str(out / "data-p1"), str(out / "data-p2"), "--init",
                          str(out / "node-phase1"), *common, *[a for o in phase2 for a in ("--set", o)]]),
     ]  # fmt: skip
+    for name in filter(None, args.baselines.split(",")):  # Phase 1's data, state blocks, batches and epochs;
+        schedule = [o for o in phase1 if not o.startswith(("phase1.curriculum", "phase1.lr="))]  # their horizon, lr
+        steps.append((name, ["train", "--phase", "1", "--data", str(out / "data-p1"), "--config", f"quadrotor-{name}",
+                             "--set", BLOCKS, "--device", args.device, "--quiet",
+                             *[a for o in schedule for a in ("--set", o)]]))  # fmt: skip
     record = {"machine": machine(args.device), "device": args.device, "torch_version": torch.__version__, "steps": []}
     for name, argv in steps:
         argv = [*argv, "--out", str(out / name)]
@@ -82,7 +90,7 @@ def main() -> None:
         write_json(out / "recipe.json", record)
         if status != 0:
             raise SystemExit(f"recipe: step {name} exited {status}")
-        if name.startswith("node-"):
+        if not name.startswith("data-"):
             write_json(out / name / "provenance.json", {**row, "machine": record["machine"]})
         print(f"recipe: {name} in {wall:.0f} s", flush=True)
 
