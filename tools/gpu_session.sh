@@ -55,7 +55,7 @@ for step in "$@"; do
     recipe) timeout "${RECIPE_LIMIT:-560}" python3 "$repo/tools/quadrotor_recipe.py" --out /tmp/recipe --device cuda:0 \
               ${RECIPE_ARGS:-} 2>&1 | tee "$OUT/recipe_gpu.log"
             mkdir -p "$OUT/recipe" && cp /tmp/recipe/recipe.json "$OUT/recipe/"
-            for d in node-phase1 node-phase2; do [ -f "/tmp/recipe/$d/model.json" ] && cp -r "/tmp/recipe/$d" "$OUT/recipe/"; done
+            for d in node-phase1 node-phase2 cadm meta; do [ -f "/tmp/recipe/$d/model.json" ] && cp -r "/tmp/recipe/$d" "$OUT/recipe/"; done
             for d in /tmp/recipe/data-*; do cp "$d/manifest.json" "$OUT/recipe/$(basename "$d").manifest.json"; done ;;
     exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do
            python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "/tmp/exp-pre$pre" --device cuda:0 \
