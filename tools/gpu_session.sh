@@ -15,8 +15,8 @@
 #   recipe      tools/quadrotor_recipe.py on cuda:0 into /tmp/recipe (options in $RECIPE_ARGS; time limit
 #               $RECIPE_LIMIT s, default 560); its recipe.json and checkpoints to $OUT/recipe/
 #   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
-#               $EXP_RUNS (default /tmp/recipe; more options in $EXP_ARGS), once per pre-roll in $EXP_PRE_ROLLS
-#               (default "0 100" steps)
+#               $EXP_RUNS (default /tmp/recipe; "shipped": the shipped models; more options in $EXP_ARGS), once per
+#               pre-roll in $EXP_PRE_ROLLS (default "0 100" steps), into $OUT/experiment_gpu_preN/
 #   graph       wpcanode eval on cuda:0, eager and --graph, for the learned Phase 2 planner at K = 4096, H = 40
 #               with 1 and 1024 episodes (seeds in $GRAPH_SEEDS, default "1 128"): JSON per run, wall times
 #   tests       the device-parametrised tests on cuda:0 (a pytest -k expression in $TESTS_K narrows them)
@@ -31,6 +31,10 @@ export PYTHONPATH=/tmp/wpc:/tmp/site PYTHONUNBUFFERED=1
 set -f  # no globbing: --set values such as [[0,1]] pass as they are
 cd /tmp  # not the repo root, whose wpcanode/ lacks the kernels and scenes subpackages
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv | tee "$OUT/gpu.txt"
+if [ "${EXP_RUNS:-}" = shipped ]; then  # the shipped models as a run directory
+  rm -rf /tmp/shipped && mkdir -p /tmp/shipped && EXP_RUNS=/tmp/shipped
+  for p in 1 2; do ln -s "$repo/scenes/quadrotor/models/phase$p" "/tmp/shipped/node-phase$p"; done
+fi
 for step in "$@"; do
   case $step in
     bench-sim) for robot in ${SIM_ROBOTS:-sphero push quadrotor}; do
@@ -57,10 +61,9 @@ for step in "$@"; do
             mkdir -p "$OUT/recipe" && cp /tmp/recipe/recipe.json "$OUT/recipe/"
             for d in node-phase1 node-phase2 cadm meta; do [ -f "/tmp/recipe/$d/model.json" ] && cp -r "/tmp/recipe/$d" "$OUT/recipe/"; done
             for d in /tmp/recipe/data-*; do cp "$d/manifest.json" "$OUT/recipe/$(basename "$d").manifest.json"; done ;;
-    exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do
-           python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "/tmp/exp-pre$pre" --device cuda:0 \
+    exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do  # the table is rewritten after every row: a cut-off run keeps its rows
+           python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "$OUT/experiment_gpu_pre$pre" --device cuda:0 \
              --seeds 4 --pre-roll "$pre" --set mppi.num_samples=4096 --set mppi.horizon=40 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu_pre$pre.log"
-           cp "/tmp/exp-pre$pre/experiment.md" "$OUT/experiment_gpu_pre$pre.md"; cp "/tmp/exp-pre$pre/experiment.json" "$OUT/experiment_gpu_pre$pre.json"
          done ;;
     graph) for seeds in ${GRAPH_SEEDS:-1 128}; do for mode in eager graph; do
              flag=""; [ "$mode" = graph ] && flag="--graph"

@@ -15,10 +15,11 @@ import torch
 
 from wpcanode.cli import main
 from wpcanode.core.config import ConfigError
+from wpcanode.learning.baselines import context_loss
 from wpcanode.learning.dataset import collect, load_dataset
 from wpcanode.learning.models import state_error
 from wpcanode.learning.train_job import load_train_config, model_layout, run_training
-from wpcanode.learning.training import context_loss, history_windows, trajectories_from, windows
+from wpcanode.learning.training import history_windows, trajectories_from, windows
 from wpcanode.robot import get_robot
 
 SMALL = ["model.hidden=[32, 32]", "model.context_hidden=[32, 16]", "model.latent_dim=4", "phase1.epochs=4",

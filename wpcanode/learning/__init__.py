@@ -1,6 +1,7 @@
 """Learning the context-aware dynamics (paper section IV) for any robot: the models (State Net,
 environment encoder, adaptive module), integrators, datasets, two-phase training with the horizon
-curriculum, checkpoints and online fine-tuning."""
+curriculum, the model-based baselines' end-to-end training (CaDM, meta-learning: baselines),
+checkpoints and online fine-tuning."""
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .dataset import Dataset, DatasetError, collect, load_dataset

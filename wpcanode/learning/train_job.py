@@ -3,8 +3,8 @@ out. The datasets name their robot; the config is a path or a name in scenes/<ro
 
 Phase 1 builds the model, fits its normalisation on the training trajectories and trains g and f;
 Phase 2 starts from a Phase 1 checkpoint (``--init``) and trains h. The end-to-end baselines
-(model.context = cadm | meta) train in Phase 1 alone (training.train_context). Every run writes the checkpoint,
-``metrics.jsonl`` (one line per epoch), ``summary.json`` (open-loop errors on the validation
+(model.context = cadm | meta) train in Phase 1 alone (wpcanode.learning.baselines). Every run
+writes the checkpoint, ``metrics.jsonl`` (one line per epoch), ``summary.json`` (open-loop errors on the validation
 trajectories for every latent mode the phase allows) and ``losses.png``, into a new directory that
 appears only when complete. Under torchrun (``ranks``) the phases run data parallel
 (wpcanode.training) and rank 0 alone writes the directory.
@@ -25,6 +25,7 @@ from ..core.config import ConfigError, apply_overrides, from_dict, load_toml
 from ..core.distributed import Ranks, restarted
 from ..core.fileio import sha256_file, staged_directory, write_json
 from ..robot import Layout, Robot, get_robot
+from .baselines import train_context
 from .checkpoint import load_checkpoint, save_checkpoint
 from .dataset import load_dataset
 from .models import ContextDynamics, ModelConfig
@@ -35,7 +36,6 @@ from .training import (
     jsonl_logger,
     open_loop_errors,
     split_by_trajectory,
-    train_context,
     train_phase1,
     train_phase2,
     trajectories_from,
