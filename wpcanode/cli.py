@@ -160,6 +160,19 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:N)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    p = sub.add_parser(
+        "train-policy", help="a model-free baseline (DATT) trained with rsl-rl's PPO on the robot's Warp worlds"
+    )
+    scene_args(p, robot)
+    _context_arg(p, robot, robot.train_context)
+    p.add_argument("--method", required=True, help="datt (the quadrotor)")
+    p.add_argument("--out", required=True, help="new policy directory (policy.safetensors + policy.json, curve.png)")
+    p.add_argument("--worlds", type=int, default=1024, help="parallel worlds")
+    p.add_argument("--env-steps", type=float, default=1e6, help="environment steps to train for, all worlds together")
+    p.add_argument("--steps-per-env", type=int, default=24, help="PPO rollout length per world and iteration")
+    p.add_argument("--hidden", default="128,128", help="actor and critic MLP widths")
+    p.add_argument("--seed", type=int, default=0)
+
     p = sub.add_parser("eval", help="closed-loop evaluation of every episode of a condition in parallel")
     _eval_args(p, robot)
     p.add_argument("--json", required=True, help="metrics JSON to write")
@@ -238,6 +251,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         "demo": cmd_demo,
         "collect": cmd_collect,
         "train": cmd_train,
+        "train-policy": cmd_train_policy,
         "eval": cmd_eval,
         "render": cmd_render,
         "bench": cmd_bench,
@@ -366,6 +380,21 @@ def cmd_train(args) -> int:
         f"wrote {args.out}: Phase {args.phase} checkpoint, metrics.jsonl, summary.json, losses.png "
         f"({summary['epochs_run']} epochs, {summary['train_wall_time_s']:.1f} s)"
     )
+    return 0
+
+
+def cmd_train_policy(args) -> int:
+    from .rl.train import train_policy
+
+    if not float(args.env_steps).is_integer() or args.env_steps < 1:
+        raise ConfigError(f"--env-steps {args.env_steps}: expected a whole number of steps >= 1")
+    hidden = _int_list(args.hidden, "--hidden")
+    meta = train_policy(
+        args.method, args.out, _robot(args), _load_scene(args), args.context, args.worlds, int(args.env_steps),
+        args.steps_per_env, hidden, args.device, args.seed,
+    )  # fmt: skip
+    print(f"wrote {args.out}: {args.method} policy, {meta['env_steps']} environment steps, "
+          f"{meta['train_wall_time_s']:.0f} s")  # fmt: skip
     return 0
 
 

@@ -56,9 +56,10 @@ class QuadrotorRobot(Robot):
         return Task(scene, name, num_worlds, device)
 
     def reference_controllers(self) -> dict[str, type]:
+        from ...rl.datt import DATTController
         from .pid import CascadedPID
 
-        return {"pid": CascadedPID}
+        return {"pid": CascadedPID, "datt": DATTController}
 
     def hold_controller(self, env, starts: np.ndarray):
         """The cascaded PID hovering at each start position (a real vehicle after take-off)."""

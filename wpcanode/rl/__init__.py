@@ -1,0 +1,4 @@
+"""The model-free baselines (paper Table "baselines"; issue 14) on rsl-rl's PPO: the VecEnv adapter
+over any robot's Warp worlds (vec_env), DATT for the quadrotor (datt), the exported policies users
+keep (policy: safetensors + JSON) and ``wpcanode train-policy`` (train). Training needs rsl-rl-lib
+(the ``rl`` extra, loaded only there); flying an exported policy does not."""

@@ -1,0 +1,147 @@
+"""DATT (Huang et al. 2023; the paper's model-free baseline, shared/REFERENCE.md sec. 3) for the
+quadrotor: a PPO policy (rsl-rl) on thrust and body rates that observes, in the body frame, the
+position error to the reference now and at 10 future points 0.06 s apart, the velocity, the
+attitude quaternion and the L1 adaptive wind estimate (kernels/quadrotor/l1.py); reward
+-(|p - p_ref| + 0.5 |yaw error| + 0.1 min(|v|, 1)) per step. The critic also sees the true wind
+(the privileged group). Training tasks: goal reaching and circle tracking, one per world drawn at
+every reset, from the scene's random initial states; at test time the task evaluated.
+
+``DATTController`` flies an exported policy (wpcanode.rl.policy) in ``wpcanode eval --controller
+datt``, with the same observation code as training."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import warp as wp
+
+from ..robots.quadrotor.l1 import L1WindEstimator
+from .policy import load_policy
+
+__all__ = ["DATTController", "DATTMethod"]
+
+FUTURE, SPACING = 10, 3  # future reference points, control steps apart (0.06 s at 50 Hz)
+
+
+def rotate_to_body(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """v (E, ..., 3) world-frame vectors in the body frame of unit quaternions q (E, 4) xyzw."""
+    u = -q[:, :3]  # the conjugate rotates world -> body
+    w = q[:, 3:4]
+    while u.dim() < v.dim():
+        u, w = u[:, None], w[:, None]
+    return v + 2.0 * torch.cross(u, torch.cross(u, v, dim=-1) + w * v, dim=-1)
+
+
+def yaw(q: torch.Tensor) -> torch.Tensor:
+    x, y, z, w = q.unbind(-1)
+    return torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class DATTMethod:
+    """DATT's observation and reward over a quadrotor env and its tasks (a wpcanode.rl.PolicyMethod):
+    ``tasks`` a list of Task objects over all E worlds, each world following the one ``choice`` (E,)
+    says, redrawn at every reset when ``redraw``."""
+
+    policy_width = 3 + 3 + 4 + 3 + 3 * FUTURE
+
+    def __init__(self, env, tasks: list, redraw: bool = True, seed: int = 0):
+        self.env, self.tasks, self.redraw = env, tasks, redraw
+        self.l1 = L1WindEstimator(env)
+        dev = wp.device_to_torch(env.device)
+        e = env.num_worlds
+        self.choice = torch.zeros(e, dtype=torch.long, device=dev)
+        self.horizon = [wp.zeros((e, FUTURE * SPACING, 10), dtype=float, device=env.device) for _ in tasks]
+        self.rng = np.random.default_rng(seed)
+        self.mass = torch.tensor(
+            np.array([v.mass for v in env.vehicles])[env._vehicle_index], dtype=torch.float32, device=dev
+        )
+
+    def reset(self, mask: np.ndarray) -> None:
+        self.l1.reset(wp.array(mask.astype(np.int32), dtype=wp.int32, device=self.env.device))
+        if self.redraw and len(self.tasks) > 1:
+            m = torch.as_tensor(mask, device=self.choice.device)
+            draw = torch.as_tensor(self.rng.integers(0, len(self.tasks), mask.size), device=self.choice.device)
+            self.choice = torch.where(m, draw, self.choice)
+
+    def after_step(self) -> None:
+        self.l1.update()
+
+    def _references(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The chosen task's reference position now (E, 3) and at the future points (E, FUTURE, 3)."""
+        now, future = [], []
+        for task, horizon in zip(self.tasks, self.horizon):
+            task.write_reference(self.env.step_count)
+            task.write_horizon_reference(self.env.step_count, horizon)
+            now.append(wp.to_torch(task.reference)[:, :3])
+            future.append(wp.to_torch(horizon)[:, SPACING - 1 :: SPACING, :3])
+        index = self.choice[:, None]
+        now_t = torch.stack(now, 1).gather(1, index[:, :, None].expand(-1, 1, 3))[:, 0]
+        future_t = torch.stack(future, 1).gather(1, index[:, :, None, None].expand(-1, 1, FUTURE, 3))[:, 0]
+        return now_t, future_t
+
+    def observations(self) -> dict[str, torch.Tensor]:
+        x = wp.to_torch(self.env.x)
+        p, v, q = x[:, :3], x[:, 3:6], x[:, 6:10]
+        ref, future = self._references()
+        wind = wp.to_torch(self.l1.d_hat).view(-1, 3)
+        policy = torch.cat(
+            [
+                rotate_to_body(q, p - ref),
+                rotate_to_body(q, v),
+                q,
+                rotate_to_body(q, wind),
+                rotate_to_body(q, p[:, None] - future).flatten(1),
+            ],
+            dim=1,
+        )
+        true_wind = wp.to_torch(self.env.privileged) / self.mass[:, None]  # the wind force as an acceleration
+        return {"policy": policy, "privileged": rotate_to_body(q, true_wind)}
+
+    def reward(self) -> torch.Tensor:
+        x = wp.to_torch(self.env.x)
+        ref, _ = self._references()
+        err = (x[:, :3] - ref).norm(dim=1)
+        yaw_err = yaw(x[:, 6:10]).abs()  # the references fly level, heading 0
+        return -(err + 0.5 * yaw_err + 0.1 * x[:, 3:6].norm(dim=1).clamp(max=1.0))
+
+    def termination_penalty(self, remaining_steps: torch.Tensor) -> torch.Tensor:
+        """Leaving the arena costs the worst per-step reward of a 2 m error for the rest of the episode."""
+        return -2.6 * remaining_steps.float()
+
+
+class DATTController:
+    """An exported DATT policy in the loop (``--controller datt --model DIR``): the DATT observation
+    of the evaluated task, the policy's mean action mapped onto the action bounds it was trained
+    with. Eager (torch ops on zero-copy views), not part of a captured graph."""
+
+    name = "datt"
+    capturable = False
+
+    def __init__(self, env, task, checkpoint: str | None):
+        self.policy, self.meta = load_policy(checkpoint, method="datt", device=wp.device_to_torch(env.device))
+        self.env, self.task = env, task
+        self.method = DATTMethod(env, [task], redraw=False)
+        self.low = torch.tensor(self.meta["action_low"], device=self.policy.device_)
+        self.high = torch.tensor(self.meta["action_high"], device=self.policy.device_)
+        self.action = wp.zeros((env.num_worlds, len(self.meta["action_low"])), dtype=float, device=env.device)
+        self.started = False
+
+    def reset(self) -> None:
+        self.method.reset(np.ones(self.env.num_worlds, dtype=bool))
+        self.started = False
+
+    def witness(self, action: wp.array) -> None:
+        """A pre-roll step another controller flew: the L1 estimate follows it."""
+        if self.started:
+            self.method.after_step()
+        self.started = True
+
+    def __call__(self) -> wp.array:
+        if self.started:  # the step just flown
+            self.method.after_step()
+        self.started = True
+        with torch.no_grad():
+            a = self.policy(self.method.observations()["policy"])
+            mid, half = (self.high + self.low) / 2, (self.high - self.low) / 2
+            wp.to_torch(self.action).copy_(mid + half * a.clamp(-1.0, 1.0))
+        return self.action

@@ -1,0 +1,87 @@
+"""A trained model-free policy as users keep it: ``policy.safetensors`` (the observation normaliser's
+mean and std, the actor MLP's layers) + ``policy.json`` (method, architecture, action bounds,
+environment steps, training record), no pickle (rsl-rl's own checkpoints are torch.save files).
+``PolicyNet`` is the deterministic actor: MLP((obs - mean) / (std + eps)), the Gaussian's mean."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from ..core.config import ConfigError
+from ..core.fileio import atomic_write, write_json
+
+__all__ = ["PolicyNet", "export_policy", "load_policy"]
+
+ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
+FORMAT = 1
+
+
+class PolicyNet(nn.Module):
+    def __init__(self, n_obs: int, hidden: list[int], n_out: int, activation: str, eps: float):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = n_obs
+        for h in hidden:
+            layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
+            width = h
+        layers.append(nn.Linear(width, n_out))
+        self.mlp = nn.Sequential(*layers)
+        self.eps = eps
+        self.register_buffer("obs_mean", torch.zeros(n_obs))
+        self.register_buffer("obs_std", torch.ones(n_obs))
+
+    @property
+    def device_(self) -> torch.device:
+        return self.obs_mean.device
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mlp((obs - self.obs_mean) / (self.obs_std + self.eps))
+
+
+def export_policy(actor, out: Path, meta: dict) -> None:
+    """rsl-rl's MLPModel actor (an MLP with EmpiricalNormalization or none) as safetensors + JSON in
+    the directory ``out`` (which must exist); ``meta`` joins the architecture in policy.json."""
+    linears = [m for m in actor.mlp if isinstance(m, nn.Linear)]
+    acts = {type(m).__name__.lower() for m in actor.mlp if not isinstance(m, nn.Linear)}
+    activation = next(name for name, cls in ACTIVATIONS.items() if cls.__name__.lower() in acts)
+    tensors = {f"mlp.{2 * i}.{k}": getattr(m, k).detach().cpu().contiguous() for i, m in enumerate(linears)
+               for k in ("weight", "bias")}  # fmt: skip
+    n_obs = linears[0].in_features
+    norm = actor.obs_normalizer
+    eps = float(getattr(norm, "eps", 0.0))
+    tensors["obs_mean"] = norm.mean.detach().cpu() if actor.obs_normalization else torch.zeros(n_obs)
+    tensors["obs_std"] = norm.std.detach().cpu() if actor.obs_normalization else torch.ones(n_obs) - eps
+    arch = {"n_obs": n_obs, "hidden": [m.out_features for m in linears[:-1]], "n_out": linears[-1].out_features,
+            "activation": activation, "eps": eps}  # fmt: skip
+    atomic_write(out / "policy.safetensors", lambda p: save_file(tensors, str(p)))
+    write_json(out / "policy.json", {"format": FORMAT, "architecture": arch, **meta})
+
+
+def load_policy(path: str | None, method: str, device) -> tuple[PolicyNet, dict]:
+    """The policy in directory ``path`` (from ``wpcanode train-policy``), checked to be ``method``'s."""
+    if not path:
+        raise ConfigError(f"--controller {method}: expected --model DIR, a policy from 'wpcanode train-policy'")
+    d = Path(path)
+    if not (d / "policy.json").is_file() or not (d / "policy.safetensors").is_file():
+        raise ConfigError(f"--model {path}: expected a policy directory with policy.json and policy.safetensors")
+    meta = json.loads((d / "policy.json").read_text())
+    if meta.get("format") != FORMAT or meta.get("method") != method:
+        raise ConfigError(
+            f"--model {path}: a {meta.get('method')!r} policy (format {meta.get('format')}); expected a {method!r} "
+            f"policy of format {FORMAT}"
+        )
+    a = meta["architecture"]
+    net = PolicyNet(a["n_obs"], a["hidden"], a["n_out"], a["activation"], a["eps"])
+    try:
+        net.load_state_dict(load_file(str(d / "policy.safetensors")))
+    except (RuntimeError, OSError) as exc:
+        first = str(exc).splitlines()[0]
+        raise ConfigError(f"--model {path}: policy.safetensors does not fit policy.json ({first})") from None
+    if not all(torch.isfinite(t).all() for t in net.state_dict().values()):
+        raise ConfigError(f"--model {path}: the policy has non-finite weights")
+    return net.to(device).eval(), meta

@@ -1,0 +1,128 @@
+"""``wpcanode train-policy``: a model-free baseline trained with rsl-rl's PPO (OnPolicyRunner) on a
+robot's Warp worlds (wpcanode.rl.vec_env), exported as safetensors + JSON (wpcanode.rl.policy) with
+its training curve (``curve.jsonl``, ``curve.png``: mean return and episode length per iteration)
+and the environment steps it saw. The output directory appears only when complete."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..core.config import ConfigError
+from ..core.fileio import staged_directory, write_json
+from .policy import export_policy
+
+__all__ = ["METHODS", "ppo_config", "train_policy"]
+
+METHODS = ("datt",)
+
+
+def ppo_config(num_steps_per_env: int, hidden: list[int], seed: int) -> dict:
+    """rsl-rl 5.x's runner configuration: PPO with its usual settings, an MLP actor with a Gaussian
+    and observation normalisation on the policy group, a critic also on the privileged group."""
+    mlp = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
+    return {
+        "seed": seed,
+        "num_steps_per_env": num_steps_per_env,
+        "save_interval": 10**9,
+        "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
+        "algorithm": {"class_name": "PPO", "learning_rate": 1e-3, "num_learning_epochs": 5, "num_mini_batches": 4,
+                      "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.005, "desired_kl": 0.01,
+                      "schedule": "adaptive", "max_grad_norm": 1.0},  # fmt: skip
+        "actor": {**mlp, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
+        "critic": mlp,
+        "multi_gpu": None,
+    }
+
+
+def make_method(method: str, robot, scene, env, seed: int):
+    if method == "datt":
+        if robot.name != "quadrotor":
+            raise ConfigError(f"--method datt: DATT flies the quadrotor; expected --robot quadrotor, not {robot.name}")
+        from .datt import DATTMethod
+
+        tasks = [robot.make_task(scene, name, env.num_worlds, env.device) for name in robot.tasks]
+        return DATTMethod(env, tasks, seed=seed)
+    raise AssertionError(method)
+
+
+def train_policy(
+    method: str,
+    out: str,
+    robot,
+    scene,
+    context: str | None = None,
+    worlds: int = 1024,
+    env_steps: int = 1_000_000,
+    num_steps_per_env: int = 24,
+    hidden: tuple[int, ...] = (128, 128),
+    device: str = "cpu",
+    seed: int = 0,
+    echo=print,
+) -> dict:
+    """Train ``method`` on ``robot``'s worlds of ``scene`` for at least ``env_steps`` environment
+    steps (all worlds together) in ``context`` (default: the robot's training context)."""
+    import torch
+    from rsl_rl.runners import OnPolicyRunner
+
+    from .vec_env import PolicyEnv
+
+    if method not in METHODS:
+        raise ConfigError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    if worlds < 1 or env_steps < worlds * num_steps_per_env:
+        raise ConfigError(
+            f"--worlds {worlds} --env-steps {env_steps}: expected at least one iteration "
+            f"({worlds} x {num_steps_per_env} steps)"
+        )
+    context = context or robot.train_context
+    torch.manual_seed(seed)
+    with staged_directory(out) as stage:
+        env = robot.make_env(scene, worlds, context=context, device=device)
+        venv = PolicyEnv(env, make_method(method, robot, scene, env, seed), *robot.action_bounds(scene), seed=seed)
+        runner = OnPolicyRunner(venv, ppo_config(num_steps_per_env, list(hidden), seed), log_dir=None,
+                                device=str(venv.device))  # fmt: skip
+        iterations = -(-env_steps // (worlds * num_steps_per_env))
+        curve, t0 = [], time.perf_counter()
+        with open(stage / "curve.jsonl", "w") as log:
+            for it in range(iterations):
+                runner.learn(1)
+                done, venv.finished = venv.finished, []
+                row = {"iteration": it, "env_steps": venv.steps_taken, "wall_s": time.perf_counter() - t0,
+                       "mean_return": float(np.mean([r for r, _ in done])) if done else None,
+                       "mean_length": float(np.mean([n for _, n in done])) if done else None}  # fmt: skip
+                curve.append(row)
+                log.write(json.dumps(row) + "\n")
+                log.flush()
+                if it % max(1, iterations // 20) == 0 or it == iterations - 1:
+                    echo(f"{method} iteration {it + 1}/{iterations}: {venv.steps_taken} env steps, mean return "
+                         f"{row['mean_return']}, mean length {row['mean_length']} ({row['wall_s']:.0f} s)")  # fmt: skip
+        low, high = robot.action_bounds(scene)
+        meta = {"method": method, "robot": robot.name, "context": context,
+                "action_low": np.asarray(low).tolist(), "action_high": np.asarray(high).tolist(),
+                "env_steps": venv.steps_taken, "worlds": worlds, "iterations": iterations,
+                "episode_steps": int(env.max_steps), "dt_s": env.dt, "train_wall_time_s": time.perf_counter() - t0,
+                "device": device, "ppo": ppo_config(num_steps_per_env, list(hidden), seed)}  # fmt: skip
+        export_policy(runner.alg.actor, stage, meta)
+        plot_curve(stage / "curve.png", curve, method)
+        write_json(stage / "summary.json", {k: v for k, v in meta.items() if k != "ppo"} | {"curve_last": curve[-1]})
+    return meta
+
+
+def plot_curve(path: Path, curve: list[dict], method: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in curve if r["mean_return"] is not None]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].plot([r["env_steps"] for r in rows], [r["mean_return"] for r in rows])
+    ax[0].set(xlabel="environment steps", ylabel="mean episode return", title=f"{method}: PPO (rsl-rl)")
+    ax[1].plot([r["env_steps"] for r in rows], [r["mean_length"] for r in rows])
+    ax[1].set(xlabel="environment steps", ylabel="mean episode length (steps)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
