@@ -1,15 +1,15 @@
 #!/usr/bin/env python3
 """The paper's quadrotor experiment (its MPC table), one command: goal reaching and path (circle)
 tracking in wind (i) (sinusoid) and wind (ii) (fan) for Ours (Phase 1), Ours (Phase 2), Fixed NODE,
-MLP (Phase 1), MLP (Phase 2), CaDM, the meta-learning model, the oracle MPPI and the PID reference;
+MLP (Phase 1), MLP (Phase 2), CaDM, the meta-learning model, DATT, the oracle MPPI and the PID reference;
 every episode of a condition (8 vertex starts x seeds) runs in parallel. Prints the table in the
 paper's format (RMSE over the final window, mean +- std over episodes, m; failed episodes counted
 as the paper does: final RMSE above 0.2 m, or out of the arena; the means include them), writes
 JSON and markdown.
 
 Checkpoints come from a run directory with node-phase1/, node-phase2/, mlp-phase1/, mlp-phase2/
-(what tools/prediction_table.py writes), cadm/, meta/ (tools/quadrotor_recipe.py --baselines); rows
-whose checkpoint is missing are left out.
+(what tools/prediction_table.py writes), cadm/, meta/ (tools/quadrotor_recipe.py --baselines), datt/
+(a `wpcanode train-policy --method datt` policy); rows whose checkpoint is missing are left out.
 
     python tools/quadrotor_experiment.py --runs runs/pred --out runs/experiment --device cpu
 """
@@ -34,6 +34,7 @@ ROWS = [
     ("MLP (Phase 2)", "mppi", "mlp-phase2"),
     ("CaDM", "cadm", "cadm"),
     ("Meta-learning", "meta", "meta"),
+    ("DATT", "datt", "datt"),
     ("Oracle MPPI", "mppi-oracle", None),
     ("PID", "pid", None),
 ]
@@ -47,6 +48,7 @@ PAPER = {
     "MLP (Phase 2)": ["> 0.2"] * 4,
     "CaDM": ["> 0.2"] * 4,
     "Meta-learning": ["0.092±0.023", "0.143±0.074", "0.099±0.021", "0.119±0.066"],
+    "DATT": ["0.083±0.016", "0.070±0.013", "0.051±0.008", "0.048±0.009"],
 }
 
 
@@ -78,7 +80,7 @@ def main() -> None:
         model = None
         if ckpt:
             path = Path(args.runs or "") / ckpt
-            if not args.runs or not (path / "model.json").exists():
+            if not args.runs or not any((path / f).exists() for f in ("model.json", "policy.json")):
                 print(f"skip {name}: no checkpoint {path}")
                 continue
             model = str(path)

@@ -323,6 +323,12 @@ class Robot(ABC):
         """Controllers of this robot beside the generic planners (name -> class(env, task, checkpoint))."""
         return {}
 
+    def policy_methods(self) -> dict[str, Callable]:
+        """The model-free methods ``wpcanode train-policy`` trains for this robot (name -> factory(scene,
+        env, seed) of a wpcanode.rl.vec_env.PolicyMethod); their controllers are among
+        reference_controllers."""
+        return {}
+
     def hold_controller(self, env, starts: np.ndarray):
         """A controller (called once per control step for the action (E, nu)) that holds every world at
         its start state ``starts`` (E, nx): what the robot does before an episode begins (the

@@ -68,9 +68,10 @@ def test_cadm_loss_is_forward_plus_half_backward(runs):
         for j in reversed(range(u.shape[1])):  # from x_{k+H} back to x_k with CaDM's backward model
             x = model.backward_step(x, u[:, j], z)
             back.append(x)
-        ref = state_error(model, torch.stack(fwd, 1), target).mean() + 0.5 * state_error(
-            model, torch.stack(back, 1), torch.stack(states[:-1][::-1], 1)
-        ).mean()
+        ref = (
+            state_error(model, torch.stack(fwd, 1), target).mean()
+            + 0.5 * state_error(model, torch.stack(back, 1), torch.stack(states[:-1][::-1], 1)).mean()
+        )
         got = context_loss(model, hist, x0, u, target, training=True)
         plain = context_loss(model, hist, x0, u, target, training=False)
     torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-7)
@@ -82,9 +83,13 @@ def test_meta_loss_adds_the_gaussian_kl(runs):
     _, _, _, hist, x0, u, target = batch(runs, model)
     with torch.no_grad():
         mean, logvar = model.posterior(hist, x0)
-        kl = torch.distributions.kl_divergence(
-            torch.distributions.Normal(mean, (0.5 * logvar).exp()), torch.distributions.Normal(0.0, 1.0)
-        ).sum(-1).mean()
+        kl = (
+            torch.distributions.kl_divergence(
+                torch.distributions.Normal(mean, (0.5 * logvar).exp()), torch.distributions.Normal(0.0, 1.0)
+            )
+            .sum(-1)
+            .mean()
+        )
         torch.manual_seed(7)
         with_kl = context_loss(model, hist, x0, u, target, training=True)
         torch.manual_seed(7)  # the same sampled z
@@ -145,8 +150,22 @@ def test_wrong_checkpoints_are_one_line_errors(runs, capsys):
     cases = [
         (["eval", "--controller", "meta", "--model", str(runs / "cadm")], "expected a meta checkpoint"),
         (["eval", "--controller", "mppi-fixed", "--model", str(runs / "cadm")], "expected a Phase 1 two-phase"),
-        (["train", "--phase", "2", "--config", "quadrotor-cadm", "--init", str(runs / "cadm"), "--data",
-          str(runs / "d"), "--out", str(runs / "p2")], "learns z end to end in one phase"),  # fmt: skip
+        (
+            [
+                "train",
+                "--phase",
+                "2",
+                "--config",
+                "quadrotor-cadm",
+                "--init",
+                str(runs / "cadm"),
+                "--data",
+                str(runs / "d"),
+                "--out",
+                str(runs / "p2"),
+            ],
+            "learns z end to end in one phase",
+        ),  # fmt: skip
     ]
     for argv, message in cases:
         extra = ["--json", str(runs / "x.json"), "--device", "cpu"] if argv[0] == "eval" else ["--device", "cpu"]

@@ -12,17 +12,14 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from tensordict import TensorDict
 
-pytest.importorskip("rsl_rl")
-
-from tensordict import TensorDict  # noqa: E402
-
-from wpcanode.cli import main  # noqa: E402
-from wpcanode.core.config import ConfigError  # noqa: E402
-from wpcanode.rl.datt import FUTURE, SPACING, DATTMethod  # noqa: E402
-from wpcanode.rl.policy import load_policy  # noqa: E402
-from wpcanode.rl.vec_env import PolicyEnv  # noqa: E402
-from wpcanode.robot import get_robot  # noqa: E402
+from wpcanode.cli import main
+from wpcanode.core.config import ConfigError
+from wpcanode.rl.policy import load_policy
+from wpcanode.rl.vec_env import PolicyEnv
+from wpcanode.robot import get_robot
+from wpcanode.robots.quadrotor.datt import FUTURE, SPACING, DATTMethod
 
 
 def body(q, v):
@@ -140,8 +137,8 @@ def test_policy_and_method_errors_are_one_line(tmp_path, capsys):
     with pytest.raises(ConfigError, match="a 'rma' policy .*expected a 'datt' policy"):
         load_policy(str(tmp_path), "datt", "cpu")
     assert main(["train-policy", "--method", "ppo", "--out", str(tmp_path / "x"), "--device", "cpu"]) == 2
-    assert "expected one of datt" in capsys.readouterr().err
+    assert "the quadrotor robot's model-free methods are datt" in capsys.readouterr().err
     assert main(["train-policy", "--robot", "sphero", "--method", "datt", "--out", str(tmp_path / "y"),
                  "--worlds", "4", "--env-steps", "96", "--device", "cpu"]) == 2  # fmt: skip
-    assert "DATT flies the quadrotor" in capsys.readouterr().err
+    assert "the sphero robot's model-free methods are none" in capsys.readouterr().err
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

@@ -15,9 +15,7 @@ from ..core.config import ConfigError
 from ..core.fileio import staged_directory, write_json
 from .policy import export_policy
 
-__all__ = ["METHODS", "ppo_config", "train_policy"]
-
-METHODS = ("datt",)
+__all__ = ["ppo_config", "train_policy"]
 
 
 def ppo_config(num_steps_per_env: int, hidden: list[int], seed: int) -> dict:
@@ -29,24 +27,23 @@ def ppo_config(num_steps_per_env: int, hidden: list[int], seed: int) -> dict:
         "num_steps_per_env": num_steps_per_env,
         "save_interval": 10**9,
         "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
-        "algorithm": {"class_name": "PPO", "learning_rate": 1e-3, "num_learning_epochs": 5, "num_mini_batches": 4,
-                      "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.005, "desired_kl": 0.01,
-                      "schedule": "adaptive", "max_grad_norm": 1.0},  # fmt: skip
+        "algorithm": {
+            "class_name": "PPO",
+            "learning_rate": 1e-3,
+            "num_learning_epochs": 5,
+            "num_mini_batches": 4,
+            "clip_param": 0.2,
+            "gamma": 0.99,
+            "lam": 0.95,
+            "entropy_coef": 0.005,
+            "desired_kl": 0.01,
+            "schedule": "adaptive",
+            "max_grad_norm": 1.0,
+        },  # fmt: skip
         "actor": {**mlp, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
         "critic": mlp,
         "multi_gpu": None,
     }
-
-
-def make_method(method: str, robot, scene, env, seed: int):
-    if method == "datt":
-        if robot.name != "quadrotor":
-            raise ConfigError(f"--method datt: DATT flies the quadrotor; expected --robot quadrotor, not {robot.name}")
-        from .datt import DATTMethod
-
-        tasks = [robot.make_task(scene, name, env.num_worlds, env.device) for name in robot.tasks]
-        return DATTMethod(env, tasks, seed=seed)
-    raise AssertionError(method)
 
 
 def train_policy(
@@ -70,8 +67,12 @@ def train_policy(
 
     from .vec_env import PolicyEnv
 
-    if method not in METHODS:
-        raise ConfigError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    methods = robot.policy_methods()
+    if method not in methods:
+        raise ConfigError(
+            f"--method {method!r}: the {robot.name} robot's model-free methods are {', '.join(methods) or 'none'}; "
+            "expected one of them"
+        )
     if worlds < 1 or env_steps < worlds * num_steps_per_env:
         raise ConfigError(
             f"--worlds {worlds} --env-steps {env_steps}: expected at least one iteration "
@@ -81,7 +82,7 @@ def train_policy(
     torch.manual_seed(seed)
     with staged_directory(out) as stage:
         env = robot.make_env(scene, worlds, context=context, device=device)
-        venv = PolicyEnv(env, make_method(method, robot, scene, env, seed), *robot.action_bounds(scene), seed=seed)
+        venv = PolicyEnv(env, methods[method](scene, env, seed), *robot.action_bounds(scene), seed=seed)
         runner = OnPolicyRunner(venv, ppo_config(num_steps_per_env, list(hidden), seed), log_dir=None,
                                 device=str(venv.device))  # fmt: skip
         iterations = -(-env_steps // (worlds * num_steps_per_env))

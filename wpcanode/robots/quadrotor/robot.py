@@ -56,10 +56,19 @@ class QuadrotorRobot(Robot):
         return Task(scene, name, num_worlds, device)
 
     def reference_controllers(self) -> dict[str, type]:
-        from ...rl.datt import DATTController
+        from .datt import DATTController
         from .pid import CascadedPID
 
         return {"pid": CascadedPID, "datt": DATTController}
+
+    def policy_methods(self) -> dict:
+        def datt(scene, env, seed):
+            from .datt import DATTMethod
+
+            tasks = [self.make_task(scene, name, env.num_worlds, env.device) for name in self.tasks]
+            return DATTMethod(env, tasks, seed=seed)
+
+        return {"datt": datt}
 
     def hold_controller(self, env, starts: np.ndarray):
         """The cascaded PID hovering at each start position (a real vehicle after take-off)."""

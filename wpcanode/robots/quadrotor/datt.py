@@ -6,8 +6,9 @@ attitude quaternion and the L1 adaptive wind estimate (kernels/quadrotor/l1.py);
 (the privileged group). Training tasks: goal reaching and circle tracking, one per world drawn at
 every reset, from the scene's random initial states; at test time the task evaluated.
 
-``DATTController`` flies an exported policy (wpcanode.rl.policy) in ``wpcanode eval --controller
-datt``, with the same observation code as training."""
+``DATTMethod`` is what ``wpcanode train-policy --method datt`` trains with (the generic VecEnv,
+wpcanode.rl.vec_env); ``DATTController`` flies an exported policy (wpcanode.rl.policy) in
+``wpcanode eval --controller datt``, with the same observation code as training."""
 
 from __future__ import annotations
 
@@ -15,8 +16,8 @@ import numpy as np
 import torch
 import warp as wp
 
-from ..robots.quadrotor.l1 import L1WindEstimator
-from .policy import load_policy
+from ...rl.policy import load_policy
+from .l1 import L1WindEstimator
 
 __all__ = ["DATTController", "DATTMethod"]
 
