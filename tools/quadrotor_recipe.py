@@ -53,7 +53,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=False)
     n = max(int(args.trajectories * args.scale), 64)
     n2 = max(int(args.p2_trajectories * args.scale), 32)
-    batches = max(int(300 * args.scale**0.5), 20)
+    batches = max(int(300 * args.scale**0.5), 150)  # below 150 per epoch small runs undertrain (docs/models.md)
     batch = 16384 if args.device.startswith("cuda") else 1024
     common = ["--config", "quadrotor", "--set", BLOCKS, "--device", args.device, "--quiet"]
     phase1 = [f"phase1.batch_size={batch}", f"phase1.batches_per_epoch={batches}", "phase1.epochs=20",
