@@ -395,7 +395,7 @@ def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
             )
             assert (fixed["rmse_whole_episode_m"] == live["rmse_whole_episode_m"]) == same, wind
     else:
-        with pytest.raises(ConfigError, match="mppi-fixed: expected a Phase 1 checkpoint"):
+        with pytest.raises(ConfigError, match="mppi-fixed: expected a Phase 1 two-phase checkpoint"):
             evaluate(small, "goal", "sinusoid", "mppi-fixed", device="cpu", model=str(root / "p2"))
 
 

@@ -24,15 +24,16 @@ import warp as wp
 
 from wpcanode.core.fileio import write_json
 from wpcanode.learning.dataset import collect, load_dataset
-from wpcanode.learning.models import ContextDynamics, state_error
+from wpcanode.learning.models import state_error
 from wpcanode.learning.train_job import load_train_config, model_layout
 from wpcanode.learning.training import (
     OptimiserStep,
     draw_windows,
+    fitted_model,
+    phase1_loss,
     sample_windows,
     split_by_trajectory,
     trajectories_from,
-    windows,
 )
 from wpcanode.robot import get_robot
 
@@ -69,14 +70,7 @@ def main() -> None:
     cfg = load_train_config(robot, args.config)
     layout = model_layout(robot, cfg.model)
     traj = trajectories_from(data, layout.columns_in(robot.layout)).to(dev)
-    model = ContextDynamics(cfg.model, layout, data.dt).to(dev)
-    s = traj.steps
-    model.fit_normalisation(
-        traj.X[:, :s].reshape(-1, model.nx),
-        traj.U.reshape(-1, model.nu),
-        traj.E.reshape(-1, model.ne),
-        traj.X[:, 1:].reshape(-1, model.nx),
-    )
+    model = fitted_model(cfg.model, layout, data.dt, traj)
     params = list(model.state_net.parameters()) + list(model.encoder.parameters())
     kinds = ["eager", "graph"] if dev.type == "cuda" else ["eager"]
     g = torch.Generator().manual_seed(0)
@@ -129,8 +123,7 @@ def optimiser_step(model, traj, params, phase_cfg, kind: str) -> OptimiserStep:
     """The trainer's step (wpcanode.learning.training) of the Phase 1 loss on ``traj``."""
 
     def loss(horizon, t, s):
-        x0, u, e, target = windows(traj, horizon, t, s)
-        return state_error(model, model.rollout(x0, u, model.encode(e)), target).mean()
+        return phase1_loss(model, traj, horizon, t, s, True)
 
     return OptimiserStep(loss, params, dataclasses.replace(phase_cfg, step=kind), kind == "graph")
 
@@ -140,18 +133,12 @@ def time_to_accuracy(args, cfg, layout, data, traj, dev, sync, kinds) -> dict:
     ``--tta-s`` seconds, validating every ``--tta-every`` steps; then the seconds each kind needs to
     reach the validation loss the eager run ends at, and each one's (seconds, loss) curve."""
     train, val = split_by_trajectory(traj, cfg.phase1.val_fraction, cfg.phase1.seed)
-    s, h = train.steps, args.tta_horizon
+    h = args.tta_horizon
     vx0, vu, ve, vt = sample_windows(val, h, 8192, torch.Generator().manual_seed(1))
     runs = {}
     for kind in kinds:
         torch.manual_seed(cfg.phase1.seed)
-        model = ContextDynamics(cfg.model, layout, data.dt).to(dev)
-        model.fit_normalisation(
-            train.X[:, :s].reshape(-1, model.nx),
-            train.U.reshape(-1, model.nu),
-            train.E.reshape(-1, model.ne),
-            train.X[:, 1:].reshape(-1, model.nx),
-        )
+        model = fitted_model(cfg.model, layout, data.dt, train)
         params = list(model.state_net.parameters()) + list(model.encoder.parameters())
         step = optimiser_step(model, train, params, cfg.phase1, kind)
         g = torch.Generator().manual_seed(0)

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import torch
 
-from ..core.config import ConfigError
 from ..core.distributed import Ranks
 from .models import ContextDynamics, state_error
-from .training import PhaseConfig, Trajectories, _loop, _share, draw_windows, history_windows, windows
+from .training import PhaseConfig, Trajectories, history_windows, train_windows, windows
 
 __all__ = ["context_loss", "train_context"]
 
@@ -41,6 +40,12 @@ def context_loss(model: ContextDynamics, history, x0, u, target, training: bool)
     return loss + extra
 
 
+def window_loss(m: ContextDynamics, traj: Trajectories, horizon: int, t, k, training: bool) -> torch.Tensor:
+    """context_loss of the windows (t, k) of ``traj`` with their histories."""
+    x0, u, _, target = windows(traj, horizon, t, k)
+    return context_loss(m, history_windows(m, traj, t, k), x0, u, target, training)
+
+
 def train_context(
     model: ContextDynamics,
     train: Trajectories,
@@ -54,34 +59,6 @@ def train_context(
     """CaDM or the meta-learning model (model.end_to_end): the State Net, the transition encoder (and
     CaDM's backward model) end to end on context_loss over the config's horizon curriculum, no
     privileged e; validation: the forward error with the encoder's z."""
-    ranks = ranks or Ranks()
-    if cfg.final_horizon > train.steps:
-        raise ConfigError(
-            f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps"
-        )
-    g = torch.Generator().manual_seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
     trained = ("state_net", "adaptive", "backward_net")
     params = [p for name, p in model.named_parameters() if name.split(".")[0] in trained]
-    part, scale = _share(ranks, cfg.batch_size)
-
-    def draw(horizon):
-        return draw_windows(train, horizon, cfg.batch_size, g, part)
-
-    def batch_loss(m, horizon, t, k):
-        x0, u, _, target = windows(train, horizon, t, k)
-        return scale * context_loss(m, history_windows(m, train, t, k), x0, u, target, training=True)
-
-    vg = torch.Generator().manual_seed(cfg.seed + 1)
-    val_batches = {}
-    for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}:
-        t, k = draw_windows(val, h, min(cfg.batch_size, 8192), vg)
-        x0, u, _, target = windows(val, h, t, k)
-        val_batches[h] = (history_windows(model, val, t, k), x0, u, target)
-
-    @torch.no_grad()
-    def val_loss(horizon):
-        model.eval()
-        return float(context_loss(model, *val_batches[horizon], training=False))
-
-    return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 1, progress, ranks, g, resume)
+    return train_windows(model, train, val, cfg, params, window_loss, log, progress, ranks, resume)

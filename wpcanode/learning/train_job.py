@@ -28,11 +28,12 @@ from ..robot import Layout, Robot, get_robot
 from .baselines import train_context
 from .checkpoint import load_checkpoint, save_checkpoint
 from .dataset import load_dataset
-from .models import ContextDynamics, ModelConfig
+from .models import ModelConfig
 from .resume import ResumeState
 from .training import (
     PhaseConfig,
     Trajectories,
+    fitted_model,
     jsonl_logger,
     open_loop_errors,
     split_by_trajectory,
@@ -112,14 +113,7 @@ def run_training(
     train, val = split_by_trajectory(traj, phase_cfg.val_fraction, phase_cfg.seed)
     if phase == 1:
         torch.manual_seed(phase_cfg.seed)
-        model = ContextDynamics(cfg.model, layout, dt).to(device)
-        s = train.steps
-        model.fit_normalisation(
-            train.X[:, :s].reshape(-1, model.nx),
-            train.U.reshape(-1, model.nu),
-            train.E.reshape(-1, model.ne),
-            train.X[:, 1:].reshape(-1, model.nx),
-        )
+        model = fitted_model(cfg.model, layout, dt, train)
     else:
         model, init_meta = load_checkpoint(init, robot=robot, dt=dt, device=device)
         if init_meta["phase"] != 1 or model.end_to_end:

@@ -122,6 +122,19 @@ def trajectories_from(data: Dataset, columns: np.ndarray | None = None) -> Traje
     )
 
 
+def fitted_model(config, layout, dt: float, train: Trajectories) -> ContextDynamics:
+    """A new ContextDynamics on ``train``'s device with its normalisation fitted on ``train``."""
+    model = ContextDynamics(config, layout, dt).to(train.X.device)
+    s = train.steps
+    model.fit_normalisation(
+        train.X[:, :s].reshape(-1, model.nx),
+        train.U.reshape(-1, model.nu),
+        train.E.reshape(-1, model.ne),
+        train.X[:, 1:].reshape(-1, model.nx),
+    )
+    return model
+
+
 def split_by_trajectory(traj: Trajectories, val_fraction: float, seed: int) -> tuple[Trajectories, Trajectories]:
     g = torch.Generator().manual_seed(seed)
     perm = torch.randperm(len(traj), generator=g)
@@ -479,6 +492,55 @@ def _share(ranks: Ranks, batch: int) -> tuple[tuple[int, int], float]:
     return (start, stop), ranks.world * (stop - start) / batch
 
 
+def train_windows(
+    model: ContextDynamics,
+    train: Trajectories,
+    val: Trajectories,
+    cfg: PhaseConfig,
+    params: list,
+    loss: Callable,
+    log=print,
+    progress: bool = False,
+    ranks: Ranks | None = None,
+    resume=None,
+) -> dict:
+    """The horizon-curriculum loop over random windows that Phase 1 and the end-to-end baselines
+    share: ``loss(model, traj, horizon, t, s, training)`` is the mean loss of the windows (t, s) of
+    ``traj``; validation uses fixed windows of ``val`` per horizon with training=False."""
+    ranks = ranks or Ranks()
+    if cfg.final_horizon > train.steps:
+        raise ConfigError(
+            f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps"
+        )
+    g = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    part, scale = _share(ranks, cfg.batch_size)
+
+    def draw(horizon):
+        return draw_windows(train, horizon, cfg.batch_size, g, part)
+
+    def batch_loss(m, horizon, t, s):
+        return scale * loss(m, train, horizon, t, s, True)
+
+    vg = torch.Generator().manual_seed(cfg.seed + 1)
+    val_windows = {
+        h: draw_windows(val, h, min(cfg.batch_size, 8192), vg) for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}
+    }
+
+    @torch.no_grad()
+    def val_loss(horizon):
+        model.eval()
+        return float(loss(model, val, horizon, *val_windows[horizon], False))
+
+    return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 1, progress, ranks, g, resume)
+
+
+def phase1_loss(m: ContextDynamics, traj: Trajectories, horizon: int, t, s, training: bool) -> torch.Tensor:
+    """Phase 1's loss: the autoregressive H-step error from x0 with z = g(e_k)."""
+    x0, u, e, target = windows(traj, horizon, t, s)
+    return state_error(m, m.rollout(x0, u, m.encode(e)), target).mean()
+
+
 def train_phase1(
     model: ContextDynamics,
     train: Trajectories,
@@ -490,35 +552,8 @@ def train_phase1(
     resume=None,
 ) -> dict:
     """Phase 1: g and f end to end with the horizon curriculum."""
-    ranks = ranks or Ranks()
-    if cfg.final_horizon > train.steps:
-        raise ConfigError(
-            f"phase1.curriculum: final horizon {cfg.final_horizon} exceeds the trajectories' {train.steps} steps"
-        )
-    g = torch.Generator().manual_seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
     params = list(model.state_net.parameters()) + list(model.encoder.parameters())
-    part, scale = _share(ranks, cfg.batch_size)
-
-    def draw(horizon):
-        return draw_windows(train, horizon, cfg.batch_size, g, part)
-
-    def batch_loss(m, horizon, t, s):
-        x0, u, e, target = windows(train, horizon, t, s)
-        return scale * state_error(m, m.rollout(x0, u, m.encode(e)), target).mean()
-
-    vg = torch.Generator().manual_seed(cfg.seed + 1)
-    val_batches = {
-        h: sample_windows(val, h, min(cfg.batch_size, 8192), vg) for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}
-    }
-
-    @torch.no_grad()
-    def val_loss(horizon):
-        model.eval()
-        x0, u, e, target = val_batches[horizon]
-        return float(state_error(model, model.rollout(x0, u, model.encode(e)), target).mean())
-
-    return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 1, progress, ranks, g, resume)
+    return train_windows(model, train, val, cfg, params, phase1_loss, log, progress, ranks, resume)
 
 
 def latent_pairs(model: ContextDynamics, traj: Trajectories, t: torch.Tensor, k: torch.Tensor):
