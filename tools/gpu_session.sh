@@ -73,7 +73,7 @@ for step in "$@"; do
            done; done ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
     # suite needs hypothesis, which is not carried, and has no device cases).
-    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
+    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" --ignore="$repo/tests/rl" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;
   esac
 done

@@ -220,6 +220,16 @@ class ContextDynamics(nn.Module):
             idx = self._state_index = torch.nonzero(self.state_input_mask).flatten()
         return idx
 
+    def error_index(self) -> torch.Tensor:
+        """The state components state_error measures as squared differences (all but a quaternion's),
+        as indices (cached: no host sync after the first call, so the loss is capturable)."""
+        idx = getattr(self, "_error_index", None)
+        if idx is None or idx.device != self.delta_std.device:
+            q = self.layout.block("quaternion")
+            keep = [i for i in range(self.nx) if not (q and q[0] <= i < q[1])]
+            idx = self._error_index = torch.tensor(keep, dtype=torch.long, device=self.delta_std.device)
+        return idx
+
     def network(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """The State Net in physical units: x_dot (node) or x_next - x (mlp)."""
         xn = ((x - self.x_mean) / self.x_std).index_select(-1, self.state_input_index())
@@ -257,12 +267,11 @@ def state_error(model: ContextDynamics, pred: torch.Tensor, target: torch.Tensor
     one-step change (so a one-step prediction that only knows the mean change scores about 1), with
     the attitude term 1 - (q . q_hat)^2 (~ |q - q_hat|^2, and it respects q ~ -q) in place of the
     quaternion components; averaged over the state's components."""
-    mask = torch.ones(model.nx, dtype=torch.bool, device=pred.device)
     total = torch.zeros(pred.shape[:-1], device=pred.device, dtype=pred.dtype)
     if model.layout.block("quaternion"):
         a, b = model.layout.block("quaternion")
-        mask[a:b] = False
         attitude = 1.0 - (pred[..., a:b] * target[..., a:b]).sum(-1) ** 2
         total = total + attitude / (model.delta_std[a:b] ** 2).mean()
-    d = (pred - target)[..., mask] / model.delta_std[mask]
+    idx = model.error_index()
+    d = (pred - target).index_select(-1, idx) / model.delta_std.index_select(0, idx)
     return (total + (d * d).sum(-1)) / model.nx
