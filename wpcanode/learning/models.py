@@ -136,6 +136,11 @@ class ContextDynamics(nn.Module):
         if position and not config.use_position:
             keep[position[0] : position[1]] = False
         self.register_buffer("state_input_mask", keep)
+        # derived index buffers (not saved): they follow the model's device, index_select needs no host sync
+        self.register_buffer("_state_index", torch.nonzero(keep).flatten(), persistent=False)
+        q = layout.block("quaternion")
+        error = [i for i in range(nx) if not (q and q[0] <= i < q[1])]
+        self.register_buffer("_error_index", torch.tensor(error, dtype=torch.long), persistent=False)
         n_in = int(keep.sum()) + nu + self.nz
         self.state_net = mlp(n_in, config.hidden, nx, config.activation)
         if config.context == "two-phase":
@@ -215,20 +220,12 @@ class ContextDynamics(nn.Module):
     def state_input_index(self) -> torch.Tensor:
         """The state components the State Net sees, as indices (index_select needs no host sync, so
         the model stays capturable in a CUDA graph; boolean-mask indexing does not)."""
-        idx = getattr(self, "_state_index", None)
-        if idx is None or idx.device != self.state_input_mask.device:
-            idx = self._state_index = torch.nonzero(self.state_input_mask).flatten()
-        return idx
+        return self._state_index
 
     def error_index(self) -> torch.Tensor:
         """The state components state_error measures as squared differences (all but a quaternion's),
-        as indices (cached: no host sync after the first call, so the loss is capturable)."""
-        idx = getattr(self, "_error_index", None)
-        if idx is None or idx.device != self.delta_std.device:
-            q = self.layout.block("quaternion")
-            keep = [i for i in range(self.nx) if not (q and q[0] <= i < q[1])]
-            idx = self._error_index = torch.tensor(keep, dtype=torch.long, device=self.delta_std.device)
-        return idx
+        as indices (capturable, as state_input_index)."""
+        return self._error_index
 
     def network(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """The State Net in physical units: x_dot (node) or x_next - x (mlp)."""

@@ -15,10 +15,15 @@ from torch import nn
 from ..core.config import ConfigError
 from ..core.fileio import atomic_write, write_json
 
-__all__ = ["PolicyNet", "export_policy", "load_policy"]
+__all__ = ["PolicyNet", "export_policy", "load_policy", "to_commands"]
 
 ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
 FORMAT = 1
+
+
+def to_commands(actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """A policy's actions in [-1, 1] (clipped) mapped linearly onto the action bounds [low, high]."""
+    return (high + low) / 2 + (high - low) / 2 * actions.clamp(-1.0, 1.0)
 
 
 class PolicyNet(nn.Module):

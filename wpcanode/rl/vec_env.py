@@ -23,6 +23,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from ..kernels import status as sk
+from .policy import to_commands
 
 __all__ = ["PolicyEnv", "PolicyMethod"]
 
@@ -52,8 +53,8 @@ class PolicyEnv(VecEnv):
         self.max_episode_length = int(env.max_steps)
         self.device = wp.device_to_torch(env.device)
         self.cfg = {"num_envs": self.num_envs, "max_episode_length": self.max_episode_length}
-        self.mid = torch.tensor((np.asarray(high) + np.asarray(low)) / 2, dtype=torch.float32, device=self.device)
-        self.half = torch.tensor((np.asarray(high) - np.asarray(low)) / 2, dtype=torch.float32, device=self.device)
+        self.low = torch.tensor(np.asarray(low), dtype=torch.float32, device=self.device)
+        self.high = torch.tensor(np.asarray(high), dtype=torch.float32, device=self.device)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.returns = torch.zeros(self.num_envs, device=self.device)
         self.finished: list[tuple[float, int]] = []  # (return, length) of every finished episode
@@ -73,12 +74,8 @@ class PolicyEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return TensorDict(self.method.observations(), batch_size=[self.num_envs], device=self.device)
 
-    def actions_to_commands(self, actions: torch.Tensor) -> torch.Tensor:
-        """The policy's actions (E, nu) in [-1, 1] (clipped) as the robot's commands."""
-        return self.mid + self.half * actions.clamp(-1.0, 1.0)
-
     def step(self, actions: torch.Tensor):
-        wp.to_torch(self._action).copy_(self.actions_to_commands(actions))
+        wp.to_torch(self._action).copy_(to_commands(actions, self.low, self.high))
         self.env.step(self._action)
         self.method.after_step()
         self.steps_taken += self.num_envs

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from ...rl.policy import load_policy
+from ...rl.policy import load_policy, to_commands
 from .l1 import L1WindEstimator
 
 __all__ = ["DATTController", "DATTMethod"]
@@ -53,9 +53,7 @@ class DATTMethod:
         self.choice = torch.zeros(e, dtype=torch.long, device=dev)
         self.horizon = [wp.zeros((e, FUTURE * SPACING, 10), dtype=float, device=env.device) for _ in tasks]
         self.rng = np.random.default_rng(seed)
-        self.mass = torch.tensor(
-            np.array([v.mass for v in env.vehicles])[env._vehicle_index], dtype=torch.float32, device=dev
-        )
+        self.mass = torch.tensor(self.l1.mass, dtype=torch.float32, device=dev)
 
     def reset(self, mask: np.ndarray) -> None:
         self.l1.reset(wp.array(mask.astype(np.int32), dtype=wp.int32, device=self.env.device))
@@ -67,18 +65,22 @@ class DATTMethod:
     def after_step(self) -> None:
         self.l1.update()
 
-    def _references(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """The chosen task's reference position now (E, 3) and at the future points (E, FUTURE, 3)."""
-        now, future = [], []
+    def _references(self, future: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The chosen task's reference position now (E, 3) and, with ``future``, at the future points
+        (E, FUTURE, 3)."""
+        now, ahead = [], []
         for task, horizon in zip(self.tasks, self.horizon):
             task.write_reference(self.env.step_count)
-            task.write_horizon_reference(self.env.step_count, horizon)
             now.append(wp.to_torch(task.reference)[:, :3])
-            future.append(wp.to_torch(horizon)[:, SPACING - 1 :: SPACING, :3])
+            if future:
+                task.write_horizon_reference(self.env.step_count, horizon)
+                ahead.append(wp.to_torch(horizon)[:, SPACING - 1 :: SPACING, :3])
         index = self.choice[:, None]
         now_t = torch.stack(now, 1).gather(1, index[:, :, None].expand(-1, 1, 3))[:, 0]
-        future_t = torch.stack(future, 1).gather(1, index[:, :, None, None].expand(-1, 1, FUTURE, 3))[:, 0]
-        return now_t, future_t
+        if not future:
+            return now_t, None
+        ahead_t = torch.stack(ahead, 1).gather(1, index[:, :, None, None].expand(-1, 1, FUTURE, 3))[:, 0]
+        return now_t, ahead_t
 
     def observations(self) -> dict[str, torch.Tensor]:
         x = wp.to_torch(self.env.x)
@@ -100,7 +102,7 @@ class DATTMethod:
 
     def reward(self) -> torch.Tensor:
         x = wp.to_torch(self.env.x)
-        ref, _ = self._references()
+        ref, _ = self._references(future=False)
         err = (x[:, :3] - ref).norm(dim=1)
         yaw_err = yaw(x[:, 6:10]).abs()  # the references fly level, heading 0
         return -(err + 0.5 * yaw_err + 0.1 * x[:, 3:6].norm(dim=1).clamp(max=1.0))
@@ -143,6 +145,5 @@ class DATTController:
         self.started = True
         with torch.no_grad():
             a = self.policy(self.method.observations()["policy"])
-            mid, half = (self.high + self.low) / 2, (self.high - self.low) / 2
-            wp.to_torch(self.action).copy_(mid + half * a.clamp(-1.0, 1.0))
+            wp.to_torch(self.action).copy_(to_commands(a, self.low, self.high))
         return self.action

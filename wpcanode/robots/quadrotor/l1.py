@@ -27,6 +27,7 @@ class L1WindEstimator:
         self.d_t = wp.zeros(e, dtype=wp.vec3, device=dev)
         self.d_hat = wp.zeros(e, dtype=wp.vec3, device=dev)
         self._all = wp.ones(e, dtype=wp.int32, device=dev)
+        self.mass = np.array([v.mass for v in env.vehicles], np.float32)[env._vehicle_index]  # (E,) kg
 
     def reset(self, mask: wp.array | None = None) -> None:
         wp.launch(
@@ -49,5 +50,4 @@ class L1WindEstimator:
 
     def force(self) -> np.ndarray:
         """(E, 3) the estimated wind force, N: the disturbance acceleration times each world's mass."""
-        mass = np.array([v.mass for v in self.env.vehicles])[self.env._vehicle_index]
-        return self.d_hat.numpy() * mass[:, None]
+        return self.d_hat.numpy() * self.mass[:, None]
