@@ -18,6 +18,14 @@ expression a loop iteration runs); otherwise each layer's weights are loaded whe
 (L2-resident, less shared memory). Explicit Runge-Kutta schemes whose stage s only uses stage s - 1
 (Euler, midpoint, RK4): x_s = x + c_s dt k_{s-1}, x_next = x + dt sum_s b_s k_s.
 
+``precision`` (PRECISIONS): the matmuls' operands. "fp32": fp32 tiles through Warp's own tile GEMM
+(fast to compile). "tf32", "fp16", "bf16": cuBLASDx (MathDx) GEMMs on the tensor cores with fp32
+accumulation: tf32 keeps fp32 tiles and rounds the operands to TF32 inside the GEMM; fp16/bf16 keep
+the weights and the layer inputs in half precision (half the shared memory) and everything else in
+fp32 (layer outputs, bias, activation, state, integrator, cost). On the CPU device there is no MathDx:
+tf32 computes in fp32, fp16/bf16 with half-precision operands and fp32 accumulation (the same
+rounding of weights and inputs as on CUDA).
+
 Sample n = e K + k of environment e starts from x0[e] and applies, at step h,
 u = clamp(nominal[e, h] + noise[e, k, h], u_low, u_high) with the latent z[e]. A single model step
 is the case K = H = 1 with zero noise.
@@ -65,6 +73,9 @@ class TileLayout(NamedTuple):
 
 CPU_LAYOUT = TileLayout(1, 1, True)  # Warp runs one lane per block on the CPU device
 
+PRECISIONS = ("fp32", "tf32", "fp16", "bf16")
+HALF_TYPES = {"fp16": wp.float16, "bf16": wp.bfloat16}  # the weights' and layer inputs' dtype
+
 
 def node_rollout_kernel(
     dims: tuple[int, ...],
@@ -77,11 +88,15 @@ def node_rollout_kernel(
     unit_blocks: tuple[tuple[int, int], ...],
     layout: TileLayout,
     state_cost=None,
+    precision: str = "fp32",
 ):
     """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net;
     unit_blocks: up to two [start, stop) ranges of the state renormalised after every step (quaternion,
     heading); state_cost: a robot's wp.func state_cost(x, reference, e, h, weights, obstacles) (adds
-    the MPPI cost with the generic action and terminal terms), or None for the bare model step."""
+    the MPPI cost with the generic action and terminal terms), or None for the bare model step;
+    precision: one of PRECISIONS (the module docstring)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
     rows, threads, preload = layout
     if not 1 <= rows <= threads:
         raise ValueError(f"tile layout {layout}: expected 1 <= rows <= threads")
@@ -104,15 +119,18 @@ def node_rollout_kernel(
     last = n_layers - 1
     vec_x = wp.types.vector(length=nx, dtype=float)
     vec_u = wp.types.vector(length=nu, dtype=float)
+    half = precision in HALF_TYPES
+    tf32 = precision == "tf32"
+    wtype = HALF_TYPES.get(precision, float)
 
-    # Warp's own tile GEMM, not MathDx: MathDx compiles for minutes per shape on the GPU (measured
-    # elsewhere: ~246 s for seven shapes); which is faster at run time is for the MPPI benchmark.
-    @wp.kernel(
-        enable_backward=False, module="unique", module_options={"block_dim": threads, "enable_mathdx_gemm": False}
-    )
+    # fp32: Warp's own tile GEMM, not MathDx, which compiles for tens of seconds per GEMM shape on the
+    # GPU (tools/bench_mppi's first-call rows); the tensor-core precisions need MathDx.
+    options = {"block_dim": threads, "enable_mathdx_gemm": precision != "fp32", "enable_backward": False}
+
+    @wp.kernel(enable_backward=False, module="unique", module_options=options)
     def node_rollout(
         # Model:
-        weights: wp.array2d(dtype=float),  # layers stacked by rows: (sum of widths, max input width)
+        weights: wp.array2d(dtype=wtype),  # layers stacked by rows: (sum of widths, max input width)
         biases: wp.array2d(dtype=float),  # (sum of widths, 1)
         state_index: wp.array(dtype=int),  # the state components the State Net sees
         norm: wp.array2d(dtype=float),  # rows: x mean, x std, u mean, u std, out mean, out std (padded)
@@ -155,9 +173,9 @@ def node_rollout_kernel(
                 )
             else:  # one padded tile of every layer
                 w_all = wp.tile_load(weights, shape=(wp.static(sum(dims[1:])), wp.static(max(dims[:-1]))))
-        inp_t = wp.tile_zeros(shape=(wp.static(n_in), wp.static(rows)), dtype=float, storage="shared")
+        inp_t = wp.tile_zeros(shape=(wp.static(n_in), wp.static(rows)), dtype=wtype, storage="shared")
         for j in range(wp.static(nz)):  # the latent is the same at every step
-            wp.tile_scatter_masked(inp_t, wp.static(n_state_in + nu) + j, col, z[e, j], owner)
+            wp.tile_scatter_masked(inp_t, wp.static(n_state_in + nu) + j, col, wtype(z[e, j]), owner)
         x = vec_x()
         for j in range(nx):
             x[j] = x0[e, j]
@@ -173,14 +191,16 @@ def node_rollout_kernel(
             u = vec_u()
             for j in range(wp.static(nu)):
                 u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])
-                wp.tile_scatter_masked(inp_t, wp.static(n_state_in) + j, col, (u[j] - norm[2, j]) / norm[3, j], owner)
+                wp.tile_scatter_masked(
+                    inp_t, wp.static(n_state_in) + j, col, wtype((u[j] - norm[2, j]) / norm[3, j]), owner
+                )
             k_prev = vec_x()
             acc = vec_x()
             for s in range(n_stages):
                 xs = x + (rk[0, s] * dt) * k_prev
                 for j in range(wp.static(n_state_in)):
                     m = state_index[j]
-                    wp.tile_scatter_masked(inp_t, j, col, (xs[m] - norm[0, m]) / norm[1, m], owner)
+                    wp.tile_scatter_masked(inp_t, j, col, wtype((xs[m] - norm[0, m]) / norm[1, m]), owner)
                 for layer in range(wp.static(n_layers)):  # unrolled; the width -> width layers in a runtime loop
                     if wp.static(layer in unrolled):
                         if wp.static(preload and looped and layer == 0):
@@ -207,15 +227,21 @@ def node_rollout_kernel(
                                 biases, shape=(wp.static(dims[layer + 1]), 1), offset=(wp.static(offsets[layer]), 0)
                             )
                         if wp.static(layer == 0):
-                            a = wp.tile_matmul(w, inp_t) + wp.tile_broadcast(
-                                bias, shape=(wp.static(dims[1]), wp.static(rows))
-                            )
+                            a = inp_t
+                        if wp.static(half):  # half operands, an fp32 result
+                            o = wp.tile_zeros(shape=(wp.static(dims[layer + 1]), wp.static(rows)), dtype=float)
+                            wp.tile_matmul(w, a, o, beta=0.0)
+                        elif wp.static(tf32):
+                            o = wp.tile_matmul(w, a, precision="tf32")
                         else:
-                            a = wp.tile_matmul(w, a) + wp.tile_broadcast(
-                                bias, shape=(wp.static(dims[layer + 1]), wp.static(rows))
-                            )
-                        if wp.static(layer < n_layers - 1):
-                            a = wp.tile_map(act, a)
+                            o = wp.tile_matmul(w, a)
+                        y = o + wp.tile_broadcast(bias, shape=(wp.static(dims[layer + 1]), wp.static(rows)))
+                        if wp.static(layer < n_layers - 1):  # the next layer's input: a (wtype)
+                            y = wp.tile_map(act, y)
+                            if wp.static(half):
+                                a = wp.tile_astype(y, wtype)
+                            else:
+                                a = y
                     elif wp.static(layer == 1):
                         for hid in range(n_mid):
                             row = wp.static(offsets[1]) + hid * wp.static(width)
@@ -229,13 +255,22 @@ def node_rollout_kernel(
                             else:
                                 w_h = wp.tile_load(weights, shape=(wp.static(width), wp.static(width)), offset=(row, 0))
                                 b_h = wp.tile_load(biases, shape=(wp.static(width), 1), offset=(row, 0))
-                            a = wp.tile_map(
-                                act,
-                                wp.tile_matmul(w_h, a)
-                                + wp.tile_broadcast(b_h, shape=(wp.static(width), wp.static(rows))),
+                            if wp.static(half):
+                                o_h = wp.tile_zeros(shape=(wp.static(width), wp.static(rows)), dtype=float)
+                                wp.tile_matmul(w_h, a, o_h, beta=0.0)
+                            elif wp.static(tf32):
+                                o_h = wp.tile_matmul(w_h, a, precision="tf32")
+                            else:
+                                o_h = wp.tile_matmul(w_h, a)
+                            a_h = wp.tile_map(
+                                act, o_h + wp.tile_broadcast(b_h, shape=(wp.static(width), wp.static(rows)))
                             )
+                            if wp.static(half):
+                                a = wp.tile_astype(a_h, wtype)
+                            else:
+                                a = a_h
                 for j in range(nx):
-                    k_prev[j] = norm[4, j] + norm[5, j] * wp.tile_extract(a, j, col)
+                    k_prev[j] = norm[4, j] + norm[5, j] * wp.tile_extract(y, j, col)
                 acc = acc + rk[1, s] * k_prev
             x = x + dt * acc
             if wp.static(ub > ua):

@@ -198,6 +198,8 @@ def test_bench_mppi_cpu(tmp_path):
                 "16,16",
                 "--min-time",
                 "0.01",
+                "--precisions",
+                "fp32,fp16",
                 "--json",
                 str(out),
             ]
@@ -208,7 +210,11 @@ def test_bench_mppi_cpu(tmp_path):
     assert [(row["envs"], row["samples"], row["horizon"]) for row in r["results"]] == [(1, 16, 4), (2, 8, 3)]
     for row in r["results"]:
         assert row["node_evals_per_step"] == row["envs"] * row["samples"] * row["horizon"]
-        for name in ("warp_eager", "torch_eager", "pytorch_mppi"):  # every baseline ran
+        # fp16 against fp32 with the same noise: costs near, not equal (half-precision weights and inputs)
+        acc = row["accuracy_fp16"]
+        assert 0 < acc["cost_rel_error_median"] <= acc["cost_rel_error_max"] < 0.05
+        assert row["first_call_s_fp32"] > 0 and row["first_call_s_fp16"] > 0
+        for name in ("warp_eager_fp32_auto", "warp_eager_fp16_auto", "torch_eager_fp32", "pytorch_mppi"):
             assert row[f"{name}_ms_per_step"] > 0
             assert row[f"{name}_node_evals_per_s"] == pytest.approx(
                 row["node_evals_per_step"] / (row[f"{name}_ms_per_step"] * 1e-3)

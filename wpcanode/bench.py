@@ -5,6 +5,7 @@ robot's layout and cost: Warp planner against plain torch, torch with CUDA graph
 
 from __future__ import annotations
 
+import contextlib
 import platform
 import time
 from dataclasses import replace
@@ -161,26 +162,90 @@ def _problem(robot: Robot, scene, model: ContextDynamics, e: int, horizon: int, 
 
 
 def bench_mppi_warp(
-    robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool, layout=None
-) -> float:
+    robot: Robot,
+    scene,
+    model,
+    config: MPPIConfig,
+    e: int,
+    device,
+    min_time: float,
+    graph: bool,
+    layout=None,
+    precision: str = "fp32",
+) -> tuple[float, float]:
+    """(seconds per MPPI iteration of the Warp planner, seconds of its first call: building the
+    planner and the first command, kernel compilation or cache load included)."""
     x0, z0, ref, low, high, nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
-    planner = MPPI(WarpStateNet(model, device, layout), config, cost, e, low, high, nominal)
+    t0 = time.perf_counter()
+    planner = MPPI(WarpStateNet(model, device, layout, precision), config, cost, e, low, high, nominal)
     planner.reference.assign(ref)
     x, z = wp.array(x0, dtype=float, device=device), wp.array(z0, dtype=float, device=device)
+    planner.command(x, z, planner.reference)  # compiles outside a capture
+    wp.synchronize_device(device)
+    first = time.perf_counter() - t0
     if graph:
-        planner.command(x, z, planner.reference)  # compile outside the capture
         with wp.ScopedCapture(device=device) as cap:
             planner.command(x, z, planner.reference)
         step = lambda: wp.capture_launch(cap.graph)  # noqa: E731
     else:
         step = lambda: planner.command(x, z, planner.reference)  # noqa: E731
-    return _time_loop(step, lambda: wp.synchronize_device(device), min_time, 3)[0]
+    return _time_loop(step, lambda: wp.synchronize_device(device), min_time, 3)[0], first
+
+
+def precision_accuracy(robot: Robot, scene, model, config: MPPIConfig, e: int, device, precision: str) -> dict:
+    """The accuracy check of a rollout precision against fp32 on one MPPI iteration with the same
+    state, noise (same seed) and nominal: the samples' costs (relative error: median, 99th
+    percentile, max) and the chosen action (largest difference in units of the noise's sigma)."""
+    x0, z0, ref, low, high, nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
+    costs, actions = [], []
+    for p in ("fp32", precision):
+        planner = MPPI(WarpStateNet(model, device, precision=p), config, cost, e, low, high, nominal)
+        planner.reference.assign(ref)
+        x, z = wp.array(x0, dtype=float, device=device), wp.array(z0, dtype=float, device=device)
+        actions.append(planner.command(x, z, planner.reference).numpy().astype(np.float64))
+        costs.append(planner.cost.numpy().astype(np.float64))
+    rel = np.abs(costs[1] - costs[0]) / np.maximum(np.abs(costs[0]), 1e-12)
+    sigma = np.asarray(config.noise_sigma, np.float64)
+    return {
+        "cost_rel_error_median": float(np.median(rel)),
+        "cost_rel_error_p99": float(np.percentile(rel, 99)),
+        "cost_rel_error_max": float(rel.max()),
+        "action_error_in_sigma_max": float((np.abs(actions[1] - actions[0]) / sigma).max()),
+    }
+
+
+@contextlib.contextmanager
+def torch_precision(precision: str, dev: torch.device):
+    """torch's matmuls at a rollout precision: fp32 as is, TF32 (allow_tf32), or fp16/bf16 autocast."""
+    if precision == "tf32":
+        before = torch.backends.cuda.matmul.allow_tf32
+        torch.backends.cuda.matmul.allow_tf32 = True
+        try:
+            yield
+        finally:
+            torch.backends.cuda.matmul.allow_tf32 = before
+    elif precision in ("fp16", "bf16"):
+        half = torch.float16 if precision == "fp16" else torch.bfloat16
+        with torch.autocast(dev.type, dtype=half, cache_enabled=False):  # no weight cache across a graph
+            yield
+    else:
+        yield
 
 
 def bench_mppi_torch(
-    robot: Robot, scene, model, config: MPPIConfig, e: int, device, min_time: float, graph: bool
+    robot: Robot,
+    scene,
+    model,
+    config: MPPIConfig,
+    e: int,
+    device,
+    min_time: float,
+    graph: bool,
+    precision: str = "fp32",
+    compiled: bool = False,
 ) -> float:
-    """The same MPPI step (wpcanode.planning.mppi.mppi_step_torch) with torch's RNG, eager or in a CUDA graph."""
+    """The same MPPI step (wpcanode.planning.mppi.mppi_step_torch) with torch's RNG, eager or in a
+    CUDA graph, at a precision (torch_precision), optionally torch.compile'd (then captured too)."""
     dev = _torch_device(device)
     x0, z0, ref0, low, high, u_nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
     k, h, nu = config.num_samples, config.horizon, model.nu
@@ -188,11 +253,17 @@ def bench_mppi_torch(
     x, z, u_low, u_high, u_ref, sigma, ref = t(x0), t(z0), t(low), t(high), t(u_nominal), t(config.noise_sigma), t(ref0)
     nominal, last = u_ref.repeat(e, h, 1), u_ref.repeat(e, 1)
 
+    def plan(noise):
+        with torch_precision(precision, dev):
+            action, next_nominal, _ = mppi_step_torch(
+                model, config, cost.torch, x, z, nominal, last, noise, ref, u_low, u_high, u_ref
+            )
+        return action.float(), next_nominal.float()
+
+    plan = torch.compile(plan) if compiled else plan
+
     def step():
-        noise = torch.randn(e, k, h, nu, device=dev) * sigma
-        action, next_nominal, _ = mppi_step_torch(
-            model, config, cost.torch, x, z, nominal, last, noise, ref, u_low, u_high, u_ref
-        )
+        action, next_nominal = plan(torch.randn(e, k, h, nu, device=dev) * sigma)
         nominal.copy_(next_nominal)
         last.copy_(action)
 
@@ -260,11 +331,15 @@ def bench_mppi(
     min_time: float = 1.0,
     variants: list | None = None,
     baselines: bool = True,
+    precisions: tuple[str, ...] = ("fp32",),
+    torch_compile: tuple[str, ...] = (),
     log=print,
 ) -> dict:
     """Per-step latency and NODE evaluations per second of one MPPI iteration for each (E, K, H):
-    the Warp planner (eager, and graph-captured on CUDA; ``variants``: kernels/node.py TileLayouts
-    on CUDA), the same step in plain torch (eager, CUDA graph) and pytorch_mppi."""
+    the Warp planner at each of ``precisions`` (eager, and graph-captured on CUDA; ``variants``:
+    kernels/node.py TileLayouts on CUDA) with its first-call time and, for the reduced precisions,
+    its accuracy against fp32 (precision_accuracy); the same step in plain torch (eager fp32; on CUDA
+    a CUDA graph at each precision; torch.compile + graph at each of ``torch_compile``) and pytorch_mppi."""
     d = wp.get_device(device)
     model = _bench_model(robot, tuple(hidden), integrator, d, scene.dt)
     stages = len(nk.RK_STAGES[integrator][0])
@@ -275,27 +350,40 @@ def bench_mppi(
         evals = e * k * h * stages
         row: dict = {"envs": e, "samples": k, "horizon": h, "node_evals_per_step": evals}
         timings: dict[str, float] = {}
-        if d.is_cuda:
-            row["auto_layout"] = list(WarpStateNet(model, d).layout)
+        for prec in precisions:
+            modes = (("eager", False), ("graph", True)) if d.is_cuda else (("eager", False),)
+            if d.is_cuda:
+                row[f"auto_layout_{prec}"] = list(WarpStateNet(model, d, precision=prec).layout)
             for lay in variants:
                 tag = (
                     "auto"
                     if lay is None
                     else f"rows{lay.rows}_threads{lay.threads}_{'preload' if lay.preload else 'per_layer'}"
                 )
-                for mode, graph in (("eager", False), ("graph", True)):
+                for mode, graph in modes:
+                    name = f"warp_{mode}_{prec}_{tag}"
                     try:
-                        timings[f"warp_{mode}_{tag}"] = bench_mppi_warp(
-                            robot, scene, model, config, e, d, min_time, graph, lay
+                        timings[name], first = bench_mppi_warp(
+                            robot, scene, model, config, e, d, min_time, graph, lay, prec
                         )
+                        row.setdefault(f"first_call_s_{prec}", first)  # the first build of this precision
                     except Exception as err:  # a tile layout the GPU cannot hold: recorded, not fatal
-                        row[f"warp_{mode}_{tag}_error"] = f"{type(err).__name__}: {err}"[:300]
-        else:
-            timings["warp_eager"] = bench_mppi_warp(robot, scene, model, config, e, d, min_time, False)
+                        row[f"{name}_error"] = f"{type(err).__name__}: {err}"[:300]
+            if prec != "fp32":
+                row[f"accuracy_{prec}"] = precision_accuracy(robot, scene, model, config, e, d, prec)
         if baselines:
-            timings["torch_eager"] = bench_mppi_torch(robot, scene, model, config, e, d, min_time, False)
-            if d.is_cuda:
-                timings["torch_graph"] = bench_mppi_torch(robot, scene, model, config, e, d, min_time, True)
+            timings["torch_eager_fp32"] = bench_mppi_torch(robot, scene, model, config, e, d, min_time, False)
+            for prec in precisions if d.is_cuda else ():
+                timings[f"torch_graph_{prec}"] = bench_mppi_torch(
+                    robot, scene, model, config, e, d, min_time, True, prec
+                )
+            for prec in torch_compile if d.is_cuda else ():
+                try:
+                    timings[f"torch_compile_graph_{prec}"] = bench_mppi_torch(
+                        robot, scene, model, config, e, d, min_time, True, prec, compiled=True
+                    )
+                except Exception as err:  # recorded, not fatal
+                    row[f"torch_compile_graph_{prec}_error"] = f"{type(err).__name__}: {err}"[:300]
             try:
                 timings["pytorch_mppi"] = bench_pytorch_mppi(robot, scene, model, config, e, d, min_time)
             except ImportError:
@@ -303,15 +391,21 @@ def bench_mppi(
         for name, seconds in timings.items():
             row[f"{name}_ms_per_step"] = 1e3 * seconds
             row[f"{name}_node_evals_per_s"] = evals / seconds
-        warp = {n: s for n, s in timings.items() if n.startswith("warp")}
-        if warp:
+        for prec in ("", *precisions):  # the best Warp variant overall, then per precision
+            warp = {n: s for n, s in timings.items() if n.startswith("warp") and (not prec or f"_{prec}_" in n)}
+            if not warp:
+                continue
             best = min(warp, key=warp.get)
-            row["warp_best"], row["warp_best_ms_per_step"] = best, 1e3 * warp[best]
-            for name in ("torch_eager", "torch_graph", "pytorch_mppi"):
+            suffix = f"_{prec}" if prec else ""
+            row[f"warp_best{suffix}"], row[f"warp_best{suffix}_ms_per_step"] = best, 1e3 * warp[best]
+            against = (
+                (f"torch_graph_{prec}", f"torch_compile_graph_{prec}") if prec else ("torch_eager_fp32", "pytorch_mppi")
+            )
+            for name in against:
                 if name in timings:
                     row[f"speedup_vs_{name}"] = timings[name] / warp[best]
         rows_out.append(row)
-        log(format_row(row))
+        log(format_row({k: v for k, v in row.items() if not isinstance(v, dict)}))
     return {
         "benchmark": "mppi",
         "robot": robot.name,
@@ -327,9 +421,17 @@ def bench_mppi(
             "nz": model.nz,
         },
         "step": "one MPPI iteration: noise, E K rollouts over H with costs, softmax weights, update, apply + shift",
+        "precisions": {
+            "fp32": "Warp's own tile GEMM, fp32 (no MathDx)",
+            "tf32": "cuBLASDx GEMMs, fp32 tiles, TF32 operands, fp32 accumulation",
+            "fp16": "cuBLASDx GEMMs, fp16 weights and layer inputs; fp32 accumulation, bias, activation, state, cost",
+            "bf16": "as fp16 with bf16",
+        },
         "baselines": {
-            "torch_eager": "wpcanode.planning.mppi.mppi_step_torch, same model and costs, torch.randn noise",
-            "torch_graph": "the same step captured in torch.cuda.CUDAGraph",
+            "torch_eager_fp32": "wpcanode.planning.mppi.mppi_step_torch, same model and costs, torch.randn noise",
+            "torch_graph_P": "the same step captured in torch.cuda.CUDAGraph at precision P: fp32; tf32 "
+            "(torch.backends.cuda.matmul.allow_tf32); fp16 / bf16 (torch.autocast)",
+            "torch_compile_graph_P": "the same step through torch.compile (default mode), then captured",
             "pytorch_mppi": "pytorch_mppi.MPPI (E = 1) / MPPI_Batched, same model as dynamics, the robot's state cost",
         },
         "results": rows_out,

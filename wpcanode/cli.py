@@ -244,6 +244,17 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         help="CUDA tile layouts ROWS:THREADS:preload|per_layer, comma-separated, or 'all' (every layout of "
         "warp_dynamics.CUDA_LAYOUTS; default: the first of them that fits the device's shared memory)",
     )
+    b.add_argument(
+        "--precisions",
+        default="fp32",
+        help="rollout matmul precisions, comma-separated of fp32, tf32, fp16, bf16, or 'all' (each with its "
+        "accuracy against fp32 and, on CUDA, the torch CUDA graph at the same precision; default fp32)",
+    )
+    b.add_argument(
+        "--torch-compile",
+        default="",
+        help="CUDA: precisions at which torch.compile + CUDA graph is timed too (comma-separated; default none)",
+    )
     b.add_argument("--no-baselines", action="store_true", help="time the Warp planner only")
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
 
@@ -533,6 +544,16 @@ def _variants(text: str) -> list:
     return out
 
 
+def _precisions(text: str, flag: str) -> tuple[str, ...]:
+    from .kernels.node import PRECISIONS
+
+    out = PRECISIONS if text == "all" else tuple(text.split(","))
+    bad = [p for p in out if p not in PRECISIONS]
+    if bad:
+        raise ConfigError(f"{flag} {text!r}: unknown precision {bad[0]!r}; expected {', '.join(PRECISIONS)} or all")
+    return out
+
+
 def cmd_bench(args) -> int:
     import warp as wp
 
@@ -553,6 +574,8 @@ def cmd_bench(args) -> int:
             args.min_time,
             _variants(args.variants) if args.variants else None,
             not args.no_baselines,
+            _precisions(args.precisions, "--precisions"),
+            _precisions(args.torch_compile, "--torch-compile") if args.torch_compile else (),
         )
         write_json(args.json, report)
         print(f"wrote {args.json} ({report['device_name']})")

@@ -2,6 +2,8 @@
 same weights and inputs (fp32, ~1e-5 relative), for every integrator, both model kinds, several
 widths and activations, state layouts with one or two unit blocks, and batches from 1 upwards."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -263,3 +265,78 @@ def test_a_net_too_big_for_the_cpu_tile_arena_runs_per_layer():
     ref = model.step(x, u, z).detach().numpy()
     out = net.step(*(wp.array(a.numpy(), dtype=float, device="cpu") for a in (x, u, z))).numpy()
     np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+
+
+class RoundedStateNet(torch.nn.Module):
+    """The State Net with the fused kernel's reduced-precision math in plain torch: the weights and
+    every layer's input rounded to ``dtype`` (fp16/bf16; "tf32": the operands rounded to TF32's
+    10-bit mantissa), products, sums, bias and activation in fp32."""
+
+    def __init__(self, seq: torch.nn.Sequential, precision: str):
+        super().__init__()
+        self.seq, self.precision = seq, precision
+
+    def round(self, t: torch.Tensor) -> torch.Tensor:
+        if self.precision == "tf32":  # round to nearest on the 13 dropped mantissa bits
+            bits = t.contiguous().view(torch.int32)
+            return ((bits + 0x1000) & ~0x1FFF).view(torch.float32)
+        return t.to(torch.float16 if self.precision == "fp16" else torch.bfloat16).float()
+
+    def forward(self, a: torch.Tensor) -> torch.Tensor:
+        for m in self.seq:
+            a = self.round(a) @ self.round(m.weight).T + m.bias if isinstance(m, torch.nn.Linear) else m(a)
+        return a
+
+
+def rounded_model(model, precision):
+    out = copy.deepcopy(model)
+    out.state_net = RoundedStateNet(out.state_net, precision)
+    return out
+
+
+@pytest.mark.parametrize("precision", ["tf32", "fp16", "bf16"])
+def test_reduced_precision_state_net_matches_its_rounded_torch_math(precision, device):
+    """The fp16/bf16 kernels (and tf32 on CUDA; on the CPU device tf32 computes in fp32) against the
+    same rounding in plain torch: agreement far inside the rounding's own effect on the step (on the
+    CPU 99.5 % of the outputs are bit-equal), which is the error the accuracy check (bench mppi's
+    accuracy rows) then measures in the loop."""
+    model = random_model("node", "euler", "tanh", (128, 128, 128), False)
+    net = WarpStateNet(model, device, precision=precision)
+    exact = precision == "tf32" and device == "cpu"
+    ref_model = model if exact else rounded_model(model, precision)
+    for n in (1, 300) if device == "cpu" else (1, 1000, 100_000):
+        x, u, z = inputs(n)
+        with torch.no_grad():
+            fp32 = model.step(x, u, z).numpy()
+            ref = ref_model.step(x, u, z).numpy()
+        out = net.step(*(wp.array(a.numpy(), dtype=float, device=device) for a in (x, u, z))).numpy()
+        delta = np.abs(fp32 - x.numpy()).max()  # the step's own size
+        if exact:
+            np.testing.assert_allclose(out, fp32, rtol=1e-5, atol=1e-5 * np.abs(fp32).max())
+            continue
+        rms = lambda a: np.sqrt(np.mean(np.square(a)))  # noqa: E731
+        rounding = rms(ref - fp32)
+        assert rounding > 1e-6 * delta  # the rounding is real: the reference is not fp32
+        # the same math up to the summation order: a rare layer input rounds the other way (<1 % of outputs)
+        assert rms(out - ref) <= 0.1 * rounding, (rms(out - ref), rounding)
+        assert np.abs(out - ref).max() <= np.abs(ref - fp32).max()
+        np.testing.assert_allclose(np.linalg.norm(out[:, 6:], axis=1), 1.0, atol=1e-6)
+
+
+def test_half_precision_halves_the_weights_shared_memory():
+    """fp16 weights preloaded take half the bytes of fp32 ones: more samples fit one block."""
+    from wpcanode.kernels.node import TileLayout
+
+    from wpcanode.planning.warp_dynamics import kernel_shared_bytes
+
+    model = random_model("node", "euler", "tanh", (128,) * 3, False)
+    lay = TileLayout(32, 128, True)
+    full = kernel_shared_bytes(WarpStateNet(model, "cpu")._kernel(lay, None), mathdx=False)
+    half = kernel_shared_bytes(WarpStateNet(model, "cpu", precision="fp16")._kernel(lay, None), mathdx=False)
+    weights = 4 * (128 * 17 + 128 * 128 + 10 * 128)  # fp32 bytes of the three preloaded weight tiles
+    assert full - half >= 0.4 * weights, (full, half)
+
+
+def test_unknown_precision_is_a_config_error():
+    with pytest.raises(ConfigError, match="mppi.precision = 'int8': expected auto or one of fp32, tf32, fp16, bf16"):
+        WarpStateNet(random_model("node", "euler", "tanh", (16,), False), "cpu", precision="int8")

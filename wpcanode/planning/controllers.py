@@ -67,7 +67,7 @@ class LearnedMPPI:
         dynamics = None
         if not use_torch:
             try:
-                dynamics = WarpStateNet(self.model, env.device)
+                dynamics = WarpStateNet(self.model, env.device, precision=config.precision)
             except ConfigError:  # no tile layout fits the device's shared memory
                 if config.rollouts == "warp":
                     raise

@@ -22,6 +22,7 @@ import warp as wp
 from ..core.config import ConfigError, below_one, check, from_dict, non_negative, positive
 from ..kernels import costs as ck
 from ..kernels import mppi as mk
+from ..kernels import node as nk
 from ..learning.models import ContextDynamics
 from ..robot import StageCost
 
@@ -60,6 +61,9 @@ class MPPIConfig:
     # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
     # "auto" (torch on the CPU device, warp on CUDA).
     rollouts: str = "auto"
+    # The fused kernel's matmul precision (kernels/node.py PRECISIONS: fp32, tf32, fp16, bf16; "auto":
+    # warp_dynamics.CUDA_PRECISION on CUDA, fp32 on the CPU device).
+    precision: str = "auto"
     # Per-task overrides: {task: {key: value, "learned": {...}, "oracle": {...}}}; the keys of this
     # table or cost weights, the kind sub-tables for that kind of planner only.
     tasks: dict[str, Any] = field(default_factory=dict)
@@ -67,6 +71,8 @@ class MPPIConfig:
     def __post_init__(self):
         if self.rollouts not in ("auto", "warp", "torch"):
             raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
+        if self.precision not in ("auto", *nk.PRECISIONS):
+            raise ValueError(f"precision = {self.precision!r}: expected auto, {', '.join(nk.PRECISIONS)}")
         for name, table in self.tasks.items():
             if not isinstance(table, dict) or any(
                 k in PLANNER_KINDS and not isinstance(v, dict) for k, v in table.items()

@@ -23,6 +23,7 @@ __all__ = [
     "WarpTransitionEncoder",
     "choose_layout",
     "kernel_shared_bytes",
+    "resolve_precision",
 ]
 
 
@@ -42,14 +43,16 @@ CPU_LAYOUTS = (nk.CPU_LAYOUT, nk.TileLayout(1, 1, False))  # one lane per block;
 CPU_TILE_ARENA = int(256 * 1024 * 0.97)
 
 
-def kernel_shared_bytes(kernel, arch: int = 90) -> int:
+def kernel_shared_bytes(kernel, arch: int = 90, mathdx: bool = True) -> int:
     """The static shared memory per block that Warp reserves for ``kernel`` when it compiles it for
     CUDA compute capability ``arch`` (its code generator's own count of the tile variables; no GPU
-    or compiler needed). Matched Warp 1.19's launch requests on an H100 to the byte."""
+    or compiler needed). Matched Warp 1.19's launch requests on an H100 to the byte. ``mathdx=False``
+    counts the kernel with Warp's own GEMM (the CPU device's: no cuBLASDx build)."""
     from warp._src.context import ModuleBuilder
 
     options = dict(kernel.module.options)
     options["output_arch"] = arch
+    options["enable_mathdx_gemm"] = options.get("enable_mathdx_gemm", True) and mathdx
     ModuleBuilder(kernel.module, options, target="cuda")
     return kernel.adj.get_total_required_shared()
 
@@ -62,11 +65,11 @@ def shared_memory_limit(device) -> tuple[int, int]:
     return int(limit * 0.97), props.major * 10 + props.minor
 
 
-def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS) -> nk.TileLayout:
+def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS, mathdx: bool = True) -> nk.TileLayout:
     """The first of ``layouts`` whose kernel (``build(layout)``) fits ``limit`` bytes of shared memory
     per block on compute capability ``arch``; ConfigError naming the last one tried if none does."""
     for layout in layouts:
-        need = kernel_shared_bytes(build(layout), arch)
+        need = kernel_shared_bytes(build(layout), arch, mathdx)
         if need <= limit:
             return layout
     raise ConfigError(
@@ -75,16 +78,34 @@ def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS) -> nk.Tile
     )
 
 
+# The precision "auto" picks on CUDA: the fastest that passes the accuracy check on an H100
+# (tools/bench_mppi.py --precisions; docs/benchmarks.md); fp32 on the CPU device.
+CUDA_PRECISION = "fp32"
+
+
+def resolve_precision(precision: str, device) -> str:
+    """The rollout kernels' matmul precision for ``precision`` (kernels/node.py PRECISIONS or "auto")."""
+    if precision == "auto":
+        return CUDA_PRECISION if wp.get_device(device).is_cuda else "fp32"
+    if precision not in nk.PRECISIONS:
+        raise ConfigError(f"mppi.precision = {precision!r}: expected auto or one of {', '.join(nk.PRECISIONS)}")
+    return precision
+
+
 class WarpStateNet:
     """x_{k+1} = step(x_k, u_k, z_k) of ``model`` for batches of any size (N, .) float32 wp.arrays,
     and the fused MPPI rollout with a robot's stage cost (``rollout_costs``) over the same packed weights.
 
     layout: the kernels' tile layout (kernels/node.py TileLayout); on the CPU device one lane per
     block with preloaded weights. On CUDA the default is the first of CUDA_LAYOUTS whose shared memory
-    fits the device; a given layout that does not fit raises ConfigError."""
+    fits the device; a given layout that does not fit raises ConfigError. precision: the matmuls'
+    (kernels/node.py PRECISIONS; "auto": resolve_precision)."""
 
-    def __init__(self, model: ContextDynamics, device=None, layout: nk.TileLayout | None = None):
+    def __init__(
+        self, model: ContextDynamics, device=None, layout: nk.TileLayout | None = None, precision: str = "auto"
+    ):
         self.device = wp.get_device(device)
+        self.precision = resolve_precision(precision, self.device)
         cfg = model.config
         linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
         self.dims = (linears[0].in_features, *[m.out_features for m in linears])
@@ -94,7 +115,7 @@ class WarpStateNet:
             tuple, object
         ] = {}  # (layout, cost func) -> kernel: the one built to measure a layout is reused
         if self.device.is_cpu:  # Warp's CPU tiles live in a 256 KiB arena: weights preloaded where they fit
-            self.layout = choose_layout(lambda lay: self._kernel(lay, None), CPU_TILE_ARENA, 90, CPU_LAYOUTS)
+            self.layout = choose_layout(lambda lay: self._kernel(lay, None), CPU_TILE_ARENA, 90, CPU_LAYOUTS, False)
         else:  # the cost is scalar code: it adds no shared memory, so the bare step measures the layout
             limit, arch = shared_memory_limit(self.device)
             self.layout = choose_layout(
@@ -111,7 +132,8 @@ class WarpStateNet:
             norm[r, : len(v)] = v
         c, bs = nk.RK_STAGES[cfg.integrator] if cfg.kind == "node" else ((0.0,), (1.0,))
         dev = self.device
-        self.weights = wp.array(w, dtype=float, device=dev)
+        self.weights = wp.empty(w.shape, dtype=nk.HALF_TYPES.get(self.precision, float), device=dev)
+        self._assign_weights(w)
         self.biases = wp.array(b, dtype=float, device=dev)
         self.state_index = wp.array(
             np.flatnonzero(model.state_input_mask.cpu().numpy()).astype(np.int32), dtype=int, device=dev
@@ -147,12 +169,20 @@ class WarpStateNet:
         """Copy the torch model's current State Net weights into the device arrays (after online
         fine-tuning steps); the kernels and a captured graph read them from there."""
         w, b = self._packed(self.model)
-        self.weights.assign(w)
+        self._assign_weights(w)
         self.biases.assign(b)
+
+    def _assign_weights(self, w: np.ndarray) -> None:
+        """The packed fp32 weights into the device array, rounded to its dtype (torch rounds to nearest even)."""
+        if self.precision in nk.HALF_TYPES:
+            half = torch.float16 if self.precision == "fp16" else torch.bfloat16
+            wp.to_torch(self.weights).copy_(torch.from_numpy(w).to(half))
+        else:
+            self.weights.assign(w)
 
     def _kernel(self, layout: nk.TileLayout, state_cost):
         """The rollout kernel of this net for a tile layout, with a robot's state cost (a wp.func) or none."""
-        key = (tuple(layout), state_cost)
+        key = (tuple(layout), state_cost)  # (this net's precision is fixed)
         if key not in self._kernels:
             cfg = self.model.config
             self._kernels[key] = nk.node_rollout_kernel(
@@ -166,6 +196,7 @@ class WarpStateNet:
                 self.model.layout.unit_blocks(),
                 layout,
                 state_cost,
+                self.precision,
             )
         return self._kernels[key]
 
