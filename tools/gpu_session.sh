@@ -7,7 +7,9 @@
 #               push: $SIM_WORLDS_PUSH, default 1k..64k, MuJoCo C baseline to 16k)
 #   bench-train tools/bench_train.py on cuda:0 (Phase 1 training throughput, JSON + log; options in $TRAIN_ARGS)
 #   bench-mppi  wpcanode bench mppi on cuda:0 with all baselines (pytorch_mppi from .whl/, carried), every tile
-#               layout of $MPPI_VARIANTS (default all), more options in $MPPI_ARGS
+#               layout of $MPPI_VARIANTS (default all), one process and JSON per precision of $MPPI_PRECISIONS
+#               (default fp32; the torch.compile baseline too for those in $MPPI_COMPILE), more options in $MPPI_ARGS
+#   first-call  the planner's first call at every precision again, after bench-mppi compiled them (warm caches)
 #   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then tools/quadrotor_experiment.py
 #               on its checkpoints (options in $EXP_ARGS)
 #   push-exp    tools/push_experiment.py on cuda:0 with the shipped models (the oracle row included;
@@ -46,7 +48,13 @@ for step in "$@"; do
                    --json "$OUT/bench_sim_${robot}_gpu.json" 2>&1 | tee "$OUT/bench_sim_${robot}_gpu.log"
                done ;;
     bench-train) python3 "$repo/tools/bench_train.py" --device cuda:0 --json "$OUT/bench_train_gpu.json" ${TRAIN_ARGS:-} 2>&1 | tee "$OUT/bench_train_gpu.log" ;;
-    bench-mppi) python3 -m wpcanode.cli bench mppi --device cuda:0 --variants "${MPPI_VARIANTS:-all}" ${MPPI_ARGS:-} --json "$OUT/bench_mppi_gpu.json" 2>&1 | tee "$OUT/bench_mppi_gpu.log" ;;
+    bench-mppi) for prec in ${MPPI_PRECISIONS:-fp32}; do  # one process and JSON per precision: its first call is cold
+                  compile=""; case " ${MPPI_COMPILE:-} " in *" $prec "*) compile="--torch-compile $prec" ;; esac
+                  python3 -m wpcanode.cli bench mppi --device cuda:0 --variants "${MPPI_VARIANTS:-all}" --precisions "$prec" \
+                    $compile ${MPPI_ARGS:-} --json "$OUT/bench_mppi_gpu_$prec.json" 2>&1 | tee "$OUT/bench_mppi_gpu_$prec.log"
+                done ;;
+    first-call) python3 -m wpcanode.cli bench mppi --device cuda:0 --precisions all --no-baselines --cases 1x4096x40 \
+                  --min-time 0.05 --json "$OUT/bench_mppi_gpu_warm_first_call.json" 2>&1 | tee "$OUT/bench_mppi_gpu_warm.log" ;;
     pred) python3 "$repo/tools/prediction_table.py" --out /tmp/pred --config quadrotor --device cuda:0 --test-trajectories 2000 \
             ${PRED_ARGS:-} 2>&1 | tee "$OUT/pred_gpu.log"
           cp /tmp/pred/table.md "$OUT/pred_table_gpu.md"; cp /tmp/pred/prediction_table.json "$OUT/pred_table_gpu.json"
