@@ -424,3 +424,20 @@ def test_captured_control_step_matches_eager(controller, scene, device):
     graphed, _ = evaluate(small, "circle", "fan", controller, device=device, capture=True)
     assert graphed["rmse_episode_m"] == eager["rmse_episode_m"]
     assert graphed["rmse_whole_episode_m"] == eager["rmse_whole_episode_m"]
+
+
+def test_captured_learned_control_step_matches_eager(device):
+    """`eval --graph` with the shipped Phase 2 model (world substeps, history update, adaptive module,
+    MPPI with the fused rollouts, apply) replays the eager episodes exactly, on every device."""
+    from pathlib import Path
+
+    from wpcanode.evaluate import evaluate
+    from wpcanode.robots.quadrotor.scene import load_scene
+
+    small = load_scene(overrides=[*small_overrides(), "task.duration=0.4", "task.final_window=0.2"])
+    model = str(Path(__file__).parents[1] / "scenes" / "quadrotor" / "models" / "phase2")
+    eager, _ = evaluate(small, "goal", "sinusoid", "mppi", device=device, model=model, capture=False)
+    graphed, _ = evaluate(small, "goal", "sinusoid", "mppi", device=device, model=model, capture=True)
+    assert graphed["graph_captured"] and not eager["graph_captured"]
+    assert graphed["rmse_episode_m"] == eager["rmse_episode_m"]
+    assert graphed["rmse_whole_episode_m"] == eager["rmse_whole_episode_m"]
