@@ -21,6 +21,9 @@
 #               pre-roll in $EXP_PRE_ROLLS (default "0 100" steps), into $OUT/experiment_gpu_preN/
 #   graph       wpcanode eval on cuda:0, eager and --graph, for the learned Phase 2 planner at K = 4096, H = 40
 #               with 1 and 1024 episodes (seeds in $GRAPH_SEEDS, default "1 128"): JSON per run, wall times
+#   datt        wpcanode train-policy --method datt on cuda:0 ($DATT_WORLDS worlds, default 4096; $DATT_STEPS env steps,
+#               default the paper's 25 M; time limit $DATT_LIMIT s, default 420; rsl-rl from .whl/), then its
+#               experiment row (4 seeds) into $OUT/experiment_gpu_datt/
 #   tests       the device-parametrised tests on cuda:0 (a pytest -k expression in $TESTS_K narrows them)
 set -uo pipefail
 repo=$PWD
@@ -79,9 +82,14 @@ for step in "$@"; do
                --set mppi.num_samples=4096 --set mppi.horizon=40 --set mppi.rollouts=warp --seeds "$seeds" --device cuda:0 $flag \
                --json "$OUT/graph_${mode}_seeds${seeds}.json" 2>&1 | tail -2 | tee -a "$OUT/graph.log"
            done; done ;;
+    datt) timeout "${DATT_LIMIT:-420}" python3 -m wpcanode.cli train-policy --method datt --device cuda:0 --worlds "${DATT_WORLDS:-4096}" \
+            --env-steps "${DATT_STEPS:-25000000}" --out /tmp/dattrun/datt 2>&1 | tee "$OUT/datt_gpu.log"
+          mkdir -p "$OUT/datt" && cp /tmp/dattrun/datt/* "$OUT/datt/"
+          python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/dattrun --out "$OUT/experiment_gpu_datt" --device cuda:0 \
+            --seeds 4 --rows DATT 2>&1 | tee "$OUT/experiment_gpu_datt.log" ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
-    # suite needs hypothesis, which is not carried, and has no device cases).
-    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" --ignore="$repo/tests/rl" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
+    # suite needs hypothesis, which is not carried, and has no device cases; rsl-rl comes from .whl/).
+    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;
   esac
 done
