@@ -161,16 +161,22 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = sub.add_parser(
-        "train-policy", help="a model-free baseline (DATT) trained with rsl-rl's PPO on the robot's Warp worlds"
+        "train-policy", help="a model-free baseline (DATT, RMA) trained with rsl-rl's PPO on the robot's Warp worlds"
     )
     scene_args(p, robot)
     _context_arg(p, robot, robot.train_context)
-    p.add_argument("--method", required=True, help="datt (the quadrotor)")
+    p.add_argument("--method", required=True, help="datt, rma (the quadrotor)")
     p.add_argument("--out", required=True, help="new policy directory (policy.safetensors + policy.json, curve.png)")
     p.add_argument("--worlds", type=int, default=1024, help="parallel worlds")
     p.add_argument("--env-steps", type=float, default=1e6, help="environment steps to train for, all worlds together")
     p.add_argument("--steps-per-env", type=int, default=24, help="PPO rollout length per world and iteration")
     p.add_argument("--hidden", default="128,128", help="actor and critic MLP widths")
+    p.add_argument(
+        "--adaptation-iterations",
+        type=int,
+        default=30,
+        help="rma: phase 2 iterations (each flies 50 steps with the adaptation module in the loop, then fits it)",
+    )
     p.add_argument("--seed", type=int, default=0)
 
     p = sub.add_parser("eval", help="closed-loop evaluation of every episode of a condition in parallel")
@@ -399,10 +405,12 @@ def cmd_train_policy(args) -> int:
 
     if not float(args.env_steps).is_integer() or args.env_steps < 1:
         raise ConfigError(f"--env-steps {args.env_steps}: expected a whole number of steps >= 1")
+    if args.adaptation_iterations < 1:
+        raise ConfigError(f"--adaptation-iterations {args.adaptation_iterations}: expected an integer >= 1")
     hidden = _int_list(args.hidden, "--hidden")
     meta = train_policy(
         args.method, args.out, _robot(args), _load_scene(args), args.context, args.worlds, int(args.env_steps),
-        args.steps_per_env, hidden, args.device, args.seed,
+        args.steps_per_env, hidden, args.device, args.seed, args.adaptation_iterations,
     )  # fmt: skip
     print(f"wrote {args.out}: {args.method} policy, {meta['env_steps']} environment steps, "
           f"{meta['train_wall_time_s']:.0f} s")  # fmt: skip

@@ -15,7 +15,7 @@ from torch import nn
 from ..core.config import ConfigError
 from ..core.fileio import atomic_write, write_json
 
-__all__ = ["PolicyNet", "export_policy", "load_policy", "to_commands"]
+__all__ = ["PolicyNet", "export_policy", "load_policy", "load_tensors", "to_commands"]
 
 ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
 FORMAT = 1
@@ -48,9 +48,11 @@ class PolicyNet(nn.Module):
         return self.mlp((obs - self.obs_mean) / (self.obs_std + self.eps))
 
 
-def export_policy(actor, out: Path, meta: dict) -> None:
+def export_policy(actor, out: Path, meta: dict, extra: dict[str, torch.Tensor] | None = None) -> None:
     """rsl-rl's MLPModel actor (an MLP with EmpiricalNormalization or none) as safetensors + JSON in
-    the directory ``out`` (which must exist); ``meta`` joins the architecture in policy.json."""
+    the directory ``out`` (which must exist); ``meta`` joins the architecture in policy.json. An MLP
+    input wider than the normalised observation (RMA's [o, z]) passes the rest through unnormalised;
+    ``extra``: further tensors of the method (load_tensors reads them back)."""
     linears = [m for m in actor.mlp if isinstance(m, nn.Linear)]
     acts = {type(m).__name__.lower() for m in actor.mlp if not isinstance(m, nn.Linear)}
     activation = next(name for name, cls in ACTIVATIONS.items() if cls.__name__.lower() in acts)
@@ -59,8 +61,12 @@ def export_policy(actor, out: Path, meta: dict) -> None:
     n_obs = linears[0].in_features
     norm = actor.obs_normalizer
     eps = float(getattr(norm, "eps", 0.0))
-    tensors["obs_mean"] = norm.mean.detach().cpu() if actor.obs_normalization else torch.zeros(n_obs)
-    tensors["obs_std"] = norm.std.detach().cpu() if actor.obs_normalization else torch.ones(n_obs) - eps
+    mean = norm.mean.detach().cpu().flatten() if actor.obs_normalization else torch.zeros(0)
+    std = norm.std.detach().cpu().flatten() if actor.obs_normalization else torch.zeros(0)
+    rest = n_obs - len(mean)
+    tensors["obs_mean"] = torch.cat([mean, torch.zeros(rest)])
+    tensors["obs_std"] = torch.cat([std, torch.ones(rest) - eps])
+    tensors.update({k: v.detach().cpu().contiguous() for k, v in (extra or {}).items()})
     arch = {"n_obs": n_obs, "hidden": [m.out_features for m in linears[:-1]], "n_out": linears[-1].out_features,
             "activation": activation, "eps": eps}  # fmt: skip
     atomic_write(out / "policy.safetensors", lambda p: save_file(tensors, str(p)))
@@ -83,10 +89,17 @@ def load_policy(path: str | None, method: str, device) -> tuple[PolicyNet, dict]
     a = meta["architecture"]
     net = PolicyNet(a["n_obs"], a["hidden"], a["n_out"], a["activation"], a["eps"])
     try:
-        net.load_state_dict(load_file(str(d / "policy.safetensors")))
+        tensors = load_file(str(d / "policy.safetensors"))
+        net.load_state_dict({k: v for k, v in tensors.items() if k.startswith("mlp.") or k in ("obs_mean", "obs_std")})
     except (RuntimeError, OSError) as exc:
         first = str(exc).splitlines()[0]
         raise ConfigError(f"--model {path}: policy.safetensors does not fit policy.json ({first})") from None
     if not all(torch.isfinite(t).all() for t in net.state_dict().values()):
         raise ConfigError(f"--model {path}: the policy has non-finite weights")
     return net.to(device).eval(), meta
+
+
+def load_tensors(path: str, prefix: str, device) -> dict[str, torch.Tensor]:
+    """The tensors of a policy directory's safetensors whose names start with ``prefix`` (the prefix removed)."""
+    tensors = load_file(str(Path(path) / "policy.safetensors"))
+    return {k[len(prefix) :]: v.to(device) for k, v in tensors.items() if k.startswith(prefix)}

@@ -18,15 +18,18 @@ from .policy import export_policy
 __all__ = ["ppo_config", "train_policy"]
 
 
-def ppo_config(num_steps_per_env: int, hidden: list[int], seed: int) -> dict:
+def ppo_config(num_steps_per_env: int, hidden: list[int], seed: int, actor: dict | None = None) -> dict:
     """rsl-rl 5.x's runner configuration: PPO with its usual settings, an MLP actor with a Gaussian
-    and observation normalisation on the policy group, a critic also on the privileged group."""
+    and observation normalisation on the policy group, a critic also on the privileged group.
+    ``actor``: a method's actor model (``class_name`` and ``groups``, e.g. RMA's over both groups)."""
     mlp = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
+    actor = dict(actor or {})
+    groups = actor.pop("groups", ["policy"])
     return {
         "seed": seed,
         "num_steps_per_env": num_steps_per_env,
         "save_interval": 10**9,
-        "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
+        "obs_groups": {"actor": groups, "critic": ["policy", "privileged"]},
         "algorithm": {
             "class_name": "PPO",
             "learning_rate": 1e-3,
@@ -40,7 +43,7 @@ def ppo_config(num_steps_per_env: int, hidden: list[int], seed: int) -> dict:
             "schedule": "adaptive",
             "max_grad_norm": 1.0,
         },  # fmt: skip
-        "actor": {**mlp, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
+        "actor": {**mlp, **actor, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
         "critic": mlp,
         "multi_gpu": None,
     }
@@ -58,10 +61,12 @@ def train_policy(
     hidden: tuple[int, ...] = (128, 128),
     device: str = "cpu",
     seed: int = 0,
+    adaptation_iterations: int = 30,
     echo=print,
 ) -> dict:
     """Train ``method`` on ``robot``'s worlds of ``scene`` for at least ``env_steps`` environment
-    steps (all worlds together) in ``context`` (default: the robot's training context)."""
+    steps (all worlds together) in ``context`` (default: the robot's training context); a method
+    with a history (RMA) then trains its adaptation module for ``adaptation_iterations``."""
     import torch
     from rsl_rl.runners import OnPolicyRunner
 
@@ -82,9 +87,10 @@ def train_policy(
     torch.manual_seed(seed)
     with staged_directory(out) as stage:
         env = robot.make_env(scene, worlds, context=context, device=device)
-        venv = PolicyEnv(env, methods[method](scene, env, seed), *robot.action_bounds(scene), seed=seed)
-        runner = OnPolicyRunner(venv, ppo_config(num_steps_per_env, list(hidden), seed), log_dir=None,
-                                device=str(venv.device))  # fmt: skip
+        m = methods[method](scene, env, seed)
+        venv = PolicyEnv(env, m, *robot.action_bounds(scene), seed=seed)
+        ppo = ppo_config(num_steps_per_env, list(hidden), seed, getattr(m, "actor", None))
+        runner = OnPolicyRunner(venv, ppo, log_dir=None, device=str(venv.device))
         iterations = -(-env_steps // (worlds * num_steps_per_env))
         curve, t0 = [], time.perf_counter()
         with open(stage / "curve.jsonl", "w") as log:
@@ -100,30 +106,45 @@ def train_policy(
                 if it % max(1, iterations // 20) == 0 or it == iterations - 1:
                     echo(f"{method} iteration {it + 1}/{iterations}: {venv.steps_taken} env steps, mean return "
                          f"{row['mean_return']}, mean length {row['mean_length']} ({row['wall_s']:.0f} s)")  # fmt: skip
+        ppo_steps, extra, rma = venv.steps_taken, None, None
+        if hasattr(m, "history"):  # RMA phase 2: the adaptation module on the policy's own rollouts
+            from .rma import ADAPTATION, train_adaptation
+
+            phi, h_mean, h_std, adapt_curve = train_adaptation(venv, runner.alg.actor, adaptation_iterations,
+                                                               ADAPTATION["history"], echo=echo)  # fmt: skip
+            extra = {f"adaptation.{k}": v for k, v in phi.state_dict().items()}
+            extra |= {f"encoder.{k}": v for k, v in runner.alg.actor.encoder.state_dict().items()}
+            extra |= {"history_mean": h_mean, "history_std": h_std}
+            rma = {"adaptation": ADAPTATION, "channels_in": int(h_mean.numel()),
+                   "n_policy_obs": runner.alg.actor.obs_dim, "adaptation_env_steps": venv.steps_taken - ppo_steps,
+                   "adaptation_curve": adapt_curve}  # fmt: skip
         low, high = robot.action_bounds(scene)
         meta = {"method": method, "robot": robot.name, "context": context,
                 "action_low": np.asarray(low).tolist(), "action_high": np.asarray(high).tolist(),
-                "env_steps": venv.steps_taken, "worlds": worlds, "iterations": iterations,
+                "env_steps": venv.steps_taken, "ppo_env_steps": ppo_steps, "worlds": worlds, "iterations": iterations,
                 "episode_steps": int(env.max_steps), "dt_s": env.dt, "train_wall_time_s": time.perf_counter() - t0,
-                "device": device, "ppo": ppo_config(num_steps_per_env, list(hidden), seed)}  # fmt: skip
-        export_policy(runner.alg.actor, stage, meta)
-        plot_curve(stage / "curve.png", curve, method)
+                "device": device, "ppo": ppo, **({"rma": rma} if rma else {})}  # fmt: skip
+        export_policy(runner.alg.actor, stage, meta, extra)
+        plot_curve(stage / "curve.png", curve, method, rma["adaptation_curve"] if rma else None)
         write_json(stage / "summary.json", {k: v for k, v in meta.items() if k != "ppo"} | {"curve_last": curve[-1]})
     return meta
 
 
-def plot_curve(path: Path, curve: list[dict], method: str) -> None:
+def plot_curve(path: Path, curve: list[dict], method: str, adaptation: list[dict] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     rows = [r for r in curve if r["mean_return"] is not None]
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, ax = plt.subplots(1, 3 if adaptation else 2, figsize=(15 if adaptation else 10, 3.6))
     ax[0].plot([r["env_steps"] for r in rows], [r["mean_return"] for r in rows])
     ax[0].set(xlabel="environment steps", ylabel="mean episode return", title=f"{method}: PPO (rsl-rl)")
     ax[1].plot([r["env_steps"] for r in rows], [r["mean_length"] for r in rows])
     ax[1].set(xlabel="environment steps", ylabel="mean episode length (steps)")
+    if adaptation:
+        ax[2].semilogy([r["env_steps"] for r in adaptation], [r["adaptation_mse"] for r in adaptation])
+        ax[2].set(xlabel="environment steps", ylabel="MSE(phi(history), mu(e))", title="adaptation module")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

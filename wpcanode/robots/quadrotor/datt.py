@@ -8,7 +8,12 @@ every reset, from the scene's random initial states; at test time the task evalu
 
 ``DATTMethod`` is what ``wpcanode train-policy --method datt`` trains with (the generic VecEnv,
 wpcanode.rl.vec_env); ``DATTController`` flies an exported policy (wpcanode.rl.policy) in
-``wpcanode eval --controller datt``, with the same observation code as training."""
+``wpcanode eval --controller datt``, with the same observation code as training.
+
+RMA (wpcanode.rl.rma) on the same tasks: ``RMAMethod`` observes what DATT does without the wind
+estimate (its extrinsics z take that place: mu(wind) in phase 1, phi(history) after), with the
+privileged wind as e and a history of (velocity, quaternion, body rates, command) rows for phi;
+``RMAController`` (``--controller rma``) flies on z~ = phi(history)."""
 
 from __future__ import annotations
 
@@ -16,10 +21,10 @@ import numpy as np
 import torch
 import warp as wp
 
-from ...rl.policy import load_policy, to_commands
+from ...rl.policy import load_policy, load_tensors, to_commands
 from .l1 import L1WindEstimator
 
-__all__ = ["DATTController", "DATTMethod"]
+__all__ = ["DATTController", "DATTMethod", "RMAController", "RMAMethod"]
 
 FUTURE, SPACING = 10, 3  # future reference points, control steps apart (0.06 s at 50 Hz)
 
@@ -44,10 +49,11 @@ class DATTMethod:
     says, redrawn at every reset when ``redraw``."""
 
     policy_width = 3 + 3 + 4 + 3 + 3 * FUTURE
+    wind_estimate = True  # the L1 estimate in the observation
 
     def __init__(self, env, tasks: list, redraw: bool = True, seed: int = 0):
         self.env, self.tasks, self.redraw = env, tasks, redraw
-        self.l1 = L1WindEstimator(env)
+        self.l1 = L1WindEstimator(env)  # (RMA: its mass only)
         dev = wp.device_to_torch(env.device)
         e = env.num_worlds
         self.choice = torch.zeros(e, dtype=torch.long, device=dev)
@@ -56,14 +62,16 @@ class DATTMethod:
         self.mass = torch.tensor(self.l1.mass, dtype=torch.float32, device=dev)
 
     def reset(self, mask: np.ndarray) -> None:
-        self.l1.reset(wp.array(mask.astype(np.int32), dtype=wp.int32, device=self.env.device))
+        if self.wind_estimate:
+            self.l1.reset(wp.array(mask.astype(np.int32), dtype=wp.int32, device=self.env.device))
         if self.redraw and len(self.tasks) > 1:
             m = torch.as_tensor(mask, device=self.choice.device)
             draw = torch.as_tensor(self.rng.integers(0, len(self.tasks), mask.size), device=self.choice.device)
             self.choice = torch.where(m, draw, self.choice)
 
     def after_step(self) -> None:
-        self.l1.update()
+        if self.wind_estimate:
+            self.l1.update()
 
     def _references(self, future: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The chosen task's reference position now (E, 3) and, with ``future``, at the future points
@@ -86,13 +94,13 @@ class DATTMethod:
         x = wp.to_torch(self.env.x)
         p, v, q = x[:, :3], x[:, 3:6], x[:, 6:10]
         ref, future = self._references()
-        wind = wp.to_torch(self.l1.d_hat).view(-1, 3)
+        wind = [rotate_to_body(q, wp.to_torch(self.l1.d_hat).view(-1, 3))] if self.wind_estimate else []
         policy = torch.cat(
             [
                 rotate_to_body(q, p - ref),
                 rotate_to_body(q, v),
                 q,
-                rotate_to_body(q, wind),
+                *wind,
                 rotate_to_body(q, p[:, None] - future).flatten(1),
             ],
             dim=1,
@@ -112,18 +120,46 @@ class DATTMethod:
         return -2.6 * remaining_steps.float()
 
 
+class RMAMethod(DATTMethod):
+    """RMA's observation, privileged e and history over a quadrotor env and its tasks (as DATTMethod)."""
+
+    policy_width = DATTMethod.policy_width - 3
+    wind_estimate = False
+    actor = {"class_name": "wpcanode.rl.rma:RMAActor", "groups": ["policy", "privileged"]}
+
+    def __init__(self, env, tasks: list, redraw: bool = True, seed: int = 0):
+        from ...rl.rma import ADAPTATION
+
+        super().__init__(env, tasks, redraw, seed)
+        self.rows = torch.zeros(env.num_worlds, ADAPTATION["history"], 14, device=self.choice.device)
+
+    def reset(self, mask: np.ndarray) -> None:
+        super().reset(mask)
+        self.rows[torch.as_tensor(mask, device=self.rows.device)] = 0.0
+
+    def after_step(self) -> None:
+        x = wp.to_torch(self.env.x)
+        row = torch.cat([x[:, 3:13], wp.to_torch(self.env.last_command).view(-1, 4)], dim=1)
+        self.rows = torch.cat([self.rows[:, 1:], row[:, None]], dim=1)
+
+    def history(self) -> torch.Tensor:
+        """(E, M, 14) rows [v, q, body rates, command] of the last M steps, oldest first (zeros before the first)."""
+        return self.rows
+
+
 class DATTController:
     """An exported DATT policy in the loop (``--controller datt --model DIR``): the DATT observation
     of the evaluated task, the policy's mean action mapped onto the action bounds it was trained
     with. Eager (torch ops on zero-copy views), not part of a captured graph."""
 
     name = "datt"
+    method_class = DATTMethod
     capturable = False
 
     def __init__(self, env, task, checkpoint: str | None):
-        self.policy, self.meta = load_policy(checkpoint, method="datt", device=wp.device_to_torch(env.device))
+        self.policy, self.meta = load_policy(checkpoint, method=self.name, device=wp.device_to_torch(env.device))
         self.env, self.task = env, task
-        self.method = DATTMethod(env, [task], redraw=False)
+        self.method = self.method_class(env, [task], redraw=False)
         self.low = torch.tensor(self.meta["action_low"], device=self.policy.device_)
         self.high = torch.tensor(self.meta["action_high"], device=self.policy.device_)
         self.action = wp.zeros((env.num_worlds, len(self.meta["action_low"])), dtype=float, device=env.device)
@@ -144,6 +180,32 @@ class DATTController:
             self.method.after_step()
         self.started = True
         with torch.no_grad():
-            a = self.policy(self.method.observations()["policy"])
+            a = self.policy(self.inputs())
             wp.to_torch(self.action).copy_(to_commands(a, self.low, self.high))
         return self.action
+
+    def inputs(self) -> torch.Tensor:
+        return self.method.observations()["policy"]
+
+
+class RMAController(DATTController):
+    """An exported RMA policy in the loop (``--controller rma --model DIR``): the policy on
+    [observation, z~ = phi(history)] (wpcanode.rl.rma)."""
+
+    name = "rma"
+    method_class = RMAMethod
+
+    def __init__(self, env, task, checkpoint: str | None):
+        from ...rl.rma import adaptation_module
+
+        super().__init__(env, task, checkpoint)
+        dev = self.policy.device_
+        rma = self.meta["rma"]
+        self.phi = adaptation_module(rma["channels_in"], rma["adaptation"]).to(dev).eval()
+        self.phi.load_state_dict(load_tensors(checkpoint, "adaptation.", dev))
+        norm = load_tensors(checkpoint, "history_", dev)
+        self.h_mean, self.h_std = norm["mean"], norm["std"]
+
+    def inputs(self) -> torch.Tensor:
+        z = self.phi((self.method.history() - self.h_mean) / self.h_std)
+        return torch.cat([self.method.observations()["policy"], z], dim=1)

@@ -56,19 +56,22 @@ class QuadrotorRobot(Robot):
         return Task(scene, name, num_worlds, device)
 
     def reference_controllers(self) -> dict[str, type]:
-        from .datt import DATTController
+        from .datt import DATTController, RMAController
         from .pid import CascadedPID
 
-        return {"pid": CascadedPID, "datt": DATTController}
+        return {"pid": CascadedPID, "datt": DATTController, "rma": RMAController}
 
     def policy_methods(self) -> dict:
-        def datt(scene, env, seed):
-            from .datt import DATTMethod
+        def method(name):
+            def make(scene, env, seed):
+                from . import datt
 
-            tasks = [self.make_task(scene, name, env.num_worlds, env.device) for name in self.tasks]
-            return DATTMethod(env, tasks, seed=seed)
+                tasks = [self.make_task(scene, task, env.num_worlds, env.device) for task in self.tasks]
+                return getattr(datt, name)(env, tasks, seed=seed)
 
-        return {"datt": datt}
+            return make
+
+        return {"datt": method("DATTMethod"), "rma": method("RMAMethod")}
 
     def hold_controller(self, env, starts: np.ndarray):
         """The cascaded PID hovering at each start position (a real vehicle after take-off)."""
