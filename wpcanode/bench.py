@@ -1,7 +1,9 @@
 """Benchmarks of any robot with a baseline measured in the same run on the same device: ``bench_sim``
 (physics substeps and control steps per second against the number of worlds, the robot's plain
 torch step as the baseline) and ``bench_mppi`` (one MPPI iteration with a NODE State Net on the
-robot's layout and cost: Warp planner against plain torch, torch with CUDA graphs and pytorch_mppi)."""
+robot's layout and cost: Warp planner against plain torch, torch with CUDA graphs and pytorch_mppi);
+``bench_controller``: the compute time per control step of controllers in the loop (the paper's
+compute-time column)."""
 
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from .planning.mppi import MPPI, MPPIConfig, mppi_step_torch
 from .planning.warp_dynamics import WarpStateNet
 from .robot import Robot, SimBaseline
 
-__all__ = ["bench_mppi", "bench_sim", "device_name"]
+__all__ = ["bench_controller", "bench_mppi", "bench_sim", "device_name"]
 
 
 def device_name(device) -> str:
@@ -438,5 +440,56 @@ def bench_mppi(
         "warp_version": wp.__version__,
         "torch_version": torch.__version__,
         "torch_threads": torch.get_num_threads(),
+        "wpcanode_version": __version__,
+    }
+
+
+# -- controllers -------------------------------------------------------------------------------------
+
+
+def bench_controller(robot: Robot, scene, controllers: list[tuple[str, str | None]], device, envs: int = 1,
+                     steps: int = 100, log=print) -> dict:  # fmt: skip
+    """Per control step, the time of each controller's call (observation, inference or planning, the
+    action on the device; not the world step) in a closed loop of ``envs`` episodes of the robot's
+    first task in its default context: median and 90th percentile over ``steps`` steps after 5
+    warm-up steps (kernel and module loads)."""
+    from .evaluate import make_controller
+
+    d = wp.get_device(device)
+    sync = lambda: wp.synchronize_device(d)  # noqa: E731
+    rows = []
+    for name, model in controllers:
+        env = robot.make_env(scene, envs, context=robot.default_context, device=d, max_steps=steps + 10)
+        task = robot.make_task(scene, robot.tasks[0], envs, d)
+        ctrl = make_controller(name, env, task, model)
+        env.reset(0, initial_state=task.episode_starts(-(-envs // task.starts_per_seed))[:envs])
+        ctrl.reset()
+        times = []
+        for k in range(steps + 5):
+            task.write_reference(env.step_count)
+            sync()
+            t0 = time.perf_counter()
+            u = ctrl()
+            sync()
+            times.append(time.perf_counter() - t0)
+            env.step(u)
+        t = np.array(times[5:]) * 1e3
+        row = {"controller": name, "model": model, "envs": envs, "steps": steps,
+               "ms_per_step_median": float(np.median(t)), "ms_per_step_p90": float(np.percentile(t, 90))}  # fmt: skip
+        rows.append(row)
+        log(format_row(row))
+    return {
+        "benchmark": "controller",
+        "robot": robot.name,
+        "device": str(d),
+        "device_name": device_name(d),
+        "scene": scene.name,
+        "task": robot.tasks[0],
+        "context": robot.default_context,
+        "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon, "rollouts": scene.mppi.rollouts},
+        "results": rows,
+        "torch_threads": torch.get_num_threads(),
+        "warp_version": wp.__version__,
+        "torch_version": torch.__version__,
         "wpcanode_version": __version__,
     }

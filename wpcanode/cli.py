@@ -263,6 +263,16 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     )
     b.add_argument("--no-baselines", action="store_true", help="time the Warp planner only")
     b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
+    b = bsub.add_parser("controller", help="compute time per control step of controllers in the loop")
+    scene_args(b, robot)
+    b.add_argument("--json", required=True)
+    b.add_argument(
+        "--controllers",
+        required=True,
+        help="comma-separated NAME or NAME:MODEL_DIR, e.g. pid,mppi:RUN/node-phase2,datt:RUN/datt",
+    )
+    b.add_argument("--envs", type=int, default=1, help="episodes flown at once (default 1: one vehicle)")
+    b.add_argument("--steps", type=int, default=100, help="control steps timed")
 
     handlers = {
         "demo": cmd_demo,
@@ -570,6 +580,16 @@ def cmd_bench(args) -> int:
 
     robot, scene = _robot(args), _load_scene(args)
     d = wp.get_device(args.device)
+    if args.bench == "controller":
+        from .bench import bench_controller
+
+        if args.envs < 1 or args.steps < 1:
+            raise ConfigError(f"--envs {args.envs} --steps {args.steps}: expected integers >= 1")
+        pairs = [tuple(c.split(":", 1)) if ":" in c else (c, None) for c in args.controllers.split(",")]
+        report = bench_controller(robot, scene, pairs, d, args.envs, args.steps)
+        write_json(args.json, report)
+        print(f"wrote {args.json} ({report['device_name']})")
+        return 0
     if args.bench == "mppi":
         cases = _cases(args.cases or ("1x4096x40,1024x1024x40" if d.is_cuda else "1x256x20,1x1024x40"))
         report = bench_mppi(
