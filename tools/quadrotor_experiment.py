@@ -9,7 +9,7 @@ JSON and markdown.
 
 Checkpoints come from a run directory with node-phase1/, node-phase2/, mlp-phase1/, mlp-phase2/
 (what tools/prediction_table.py writes), cadm/, meta/ (tools/quadrotor_recipe.py --baselines), datt/
-(a `wpcanode train-policy --method datt` policy); rows whose checkpoint is missing are left out.
+and rma/ (`wpcanode train-policy --method datt|rma` policies); rows whose checkpoint is missing are left out.
 
     python tools/quadrotor_experiment.py --runs runs/pred --out runs/experiment --device cpu
 """
@@ -35,6 +35,7 @@ ROWS = [
     ("CaDM", "cadm", "cadm"),
     ("Meta-learning", "meta", "meta"),
     ("DATT", "datt", "datt"),
+    ("RMA", "rma", "rma"),
     ("Oracle MPPI", "mppi-oracle", None),
     ("PID", "pid", None),
 ]
@@ -49,6 +50,7 @@ PAPER = {
     "CaDM": ["> 0.2"] * 4,
     "Meta-learning": ["0.092±0.023", "0.143±0.074", "0.099±0.021", "0.119±0.066"],
     "DATT": ["0.083±0.016", "0.070±0.013", "0.051±0.008", "0.048±0.009"],
+    "RMA": ["0.107±0.012", "0.099±0.014", "0.065±0.015", "0.062±0.012"],
 }
 
 
