@@ -69,7 +69,9 @@ def worker(args) -> None:
     model = _bench_model(robot, (128, 128, 128), "euler", d, scene.dt)
     config = replace(scene.mppi, num_samples=args.samples, horizon=args.horizon)
     timed(
-        "mppi", lambda: bench_mppi_warp(robot, scene, model, config, args.envs, d, args.min_time, d.is_cuda), args.envs
+        "mppi",
+        lambda: bench_mppi_warp(robot, scene, model, config, args.envs, d, args.min_time, d.is_cuda)[0],
+        args.envs,
     )
 
     g = torch.Generator().manual_seed(0)
