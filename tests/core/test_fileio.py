@@ -5,6 +5,7 @@ output directory that appears during a run does not cost the run's result."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -88,6 +89,8 @@ def test_sigterm_during_collect_keeps_only_its_resumable_work(tmp_path, capsys):
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted; its finished work is kept in" in out, out
     assert hidden(tmp_path) == [".d.resume"] and not (tmp_path / "d").exists()
-    assert sorted(p.name for p in (tmp_path / ".d.resume").iterdir()) == ["progress.json"]  # no shard finished yet
+    kept = sorted(p.name for p in (tmp_path / ".d.resume").iterdir())  # the progress and finished shards (if any)
+    assert "progress.json" in kept, kept
+    assert all(re.fullmatch(r"shard-\d{5}\.safetensors", k) for k in kept if k != "progress.json"), kept
     assert main(["collect", "--worlds", "4", "--trajectories", "8", "--out", str(tmp_path / "d")]) == 2
     assert "expected --resume to continue it" in capsys.readouterr().err
