@@ -228,6 +228,8 @@ def node_rollout_kernel(
                             )
                         if wp.static(layer == 0):
                             a = inp_t
+                        # (inline at both GEMM sites: a wp.func cannot return an owning shared tile, and
+                        # tile_matmul's precision must be a literal)
                         if wp.static(half):  # half operands, an fp32 result
                             o = wp.tile_zeros(shape=(wp.static(dims[layer + 1]), wp.static(rows)), dtype=float)
                             wp.tile_matmul(w, a, o, beta=0.0)

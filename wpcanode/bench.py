@@ -163,6 +163,14 @@ def _problem(robot: Robot, scene, model: ContextDynamics, e: int, horizon: int, 
     )
 
 
+def _warp_planner(model, config: MPPIConfig, e: int, device, problem, layout=None, precision: str = "fp32"):
+    """The Warp planner of ``model`` on a _problem (its reference filled) and the problem's x, z arrays."""
+    x0, z0, ref, low, high, nominal, cost = problem
+    planner = MPPI(WarpStateNet(model, device, layout, precision), config, cost, e, low, high, nominal)
+    planner.reference.assign(ref)
+    return planner, wp.array(x0, dtype=float, device=device), wp.array(z0, dtype=float, device=device)
+
+
 def bench_mppi_warp(
     robot: Robot,
     scene,
@@ -177,11 +185,9 @@ def bench_mppi_warp(
 ) -> tuple[float, float]:
     """(seconds per MPPI iteration of the Warp planner, seconds of its first call: building the
     planner and the first command, kernel compilation or cache load included)."""
-    x0, z0, ref, low, high, nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
+    problem = _problem(robot, scene, model, e, config.horizon, device)
     t0 = time.perf_counter()
-    planner = MPPI(WarpStateNet(model, device, layout, precision), config, cost, e, low, high, nominal)
-    planner.reference.assign(ref)
-    x, z = wp.array(x0, dtype=float, device=device), wp.array(z0, dtype=float, device=device)
+    planner, x, z = _warp_planner(model, config, e, device, problem, layout, precision)
     planner.command(x, z, planner.reference)  # compiles outside a capture
     wp.synchronize_device(device)
     first = time.perf_counter() - t0
@@ -198,12 +204,10 @@ def precision_accuracy(robot: Robot, scene, model, config: MPPIConfig, e: int, d
     """The accuracy check of a rollout precision against fp32 on one MPPI iteration with the same
     state, noise (same seed) and nominal: the samples' costs (relative error: median, 99th
     percentile, max) and the chosen action (largest difference in units of the noise's sigma)."""
-    x0, z0, ref, low, high, nominal, cost = _problem(robot, scene, model, e, config.horizon, device)
+    problem = _problem(robot, scene, model, e, config.horizon, device)
     costs, actions = [], []
     for p in ("fp32", precision):
-        planner = MPPI(WarpStateNet(model, device, precision=p), config, cost, e, low, high, nominal)
-        planner.reference.assign(ref)
-        x, z = wp.array(x0, dtype=float, device=device), wp.array(z0, dtype=float, device=device)
+        planner, x, z = _warp_planner(model, config, e, device, problem, precision=p)
         actions.append(planner.command(x, z, planner.reference).numpy().astype(np.float64))
         costs.append(planner.cost.numpy().astype(np.float64))
     rel = np.abs(costs[1] - costs[0]) / np.maximum(np.abs(costs[0]), 1e-12)
