@@ -8,7 +8,8 @@
 #   bench-train tools/bench_train.py on cuda:0 (Phase 1 training throughput, JSON + log; options in $TRAIN_ARGS)
 #   bench-mppi  wpcanode bench mppi on cuda:0 with all baselines (pytorch_mppi from .whl/, carried), every tile
 #               layout of $MPPI_VARIANTS (default all), one process and JSON per precision of $MPPI_PRECISIONS
-#               (default fp32; the torch.compile baseline too for those in $MPPI_COMPILE), more options in $MPPI_ARGS
+#               (default fp32) and case of $MPPI_CASES (default "1x4096x40 1024x1024x40"; the torch.compile
+#               baseline too for the precisions in $MPPI_COMPILE), more options in $MPPI_ARGS
 #   first-call  the planner's first call at every precision again, after bench-mppi compiled them (warm caches)
 #   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then tools/quadrotor_experiment.py
 #               on its checkpoints (options in $EXP_ARGS)
@@ -17,10 +18,12 @@
 #   recipe      tools/quadrotor_recipe.py on cuda:0 into /tmp/recipe (options in $RECIPE_ARGS; time limit
 #               $RECIPE_LIMIT s, default 560); its recipe.json and checkpoints to $OUT/recipe/
 #   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
-#               $EXP_RUNS (default /tmp/recipe; "shipped": the shipped models; more options in $EXP_ARGS), once per
-#               pre-roll in $EXP_PRE_ROLLS (default "0 100" steps), into $OUT/experiment_gpu_preN/
+#               $EXP_RUNS (default /tmp/recipe; "shipped": the shipped models; the rows of $EXP_ROWS, comma-separated,
+#               default all; more options in $EXP_ARGS), once per pre-roll in $EXP_PRE_ROLLS (default "0 100"
+#               steps), into $OUT/experiment_gpu${EXP_TAG}_preN/
 #   graph       wpcanode eval on cuda:0, eager and --graph, for the learned Phase 2 planner at K = 4096, H = 40
-#               with 1 and 1024 episodes (seeds in $GRAPH_SEEDS, default "1 128"): JSON per run, wall times
+#               with 1 and 1024 episodes (seeds in $GRAPH_SEEDS, default "1 128"; options in $GRAPH_ARGS): JSON per
+#               run (graph${GRAPH_TAG}_MODE_seedsN.json), wall times
 #   datt        wpcanode train-policy --method datt on cuda:0 ($DATT_WORLDS worlds, default 4096; $DATT_STEPS env steps,
 #               default the paper's 25 M; time limit $DATT_LIMIT s, default 420; rsl-rl from .whl/), then its
 #               experiment row (4 seeds) into $OUT/experiment_gpu_datt/
@@ -51,10 +54,13 @@ for step in "$@"; do
                    --json "$OUT/bench_sim_${robot}_gpu.json" 2>&1 | tee "$OUT/bench_sim_${robot}_gpu.log"
                done ;;
     bench-train) python3 "$repo/tools/bench_train.py" --device cuda:0 --json "$OUT/bench_train_gpu.json" ${TRAIN_ARGS:-} 2>&1 | tee "$OUT/bench_train_gpu.log" ;;
-    bench-mppi) for prec in ${MPPI_PRECISIONS:-fp32}; do  # one process and JSON per precision: its first call is cold
+    bench-mppi) for prec in ${MPPI_PRECISIONS:-fp32}; do  # one process and JSON per precision and case: the first is cold
                   compile=""; case " ${MPPI_COMPILE:-} " in *" $prec "*) compile="--torch-compile $prec" ;; esac
-                  python3 -m wpcanode.cli bench mppi --device cuda:0 --variants "${MPPI_VARIANTS:-all}" --precisions "$prec" \
-                    $compile ${MPPI_ARGS:-} --json "$OUT/bench_mppi_gpu_$prec.json" 2>&1 | tee "$OUT/bench_mppi_gpu_$prec.log"
+                  for case in ${MPPI_CASES:-1x4096x40 1024x1024x40}; do
+                    python3 -m wpcanode.cli bench mppi --device cuda:0 --variants "${MPPI_VARIANTS:-all}" --precisions "$prec" \
+                      --cases "$case" $compile ${MPPI_ARGS:-} --json "$OUT/bench_mppi_gpu_${prec}_$case.json" 2>&1 \
+                      | tee -a "$OUT/bench_mppi_gpu.log"
+                  done
                 done ;;
     first-call) python3 -m wpcanode.cli bench mppi --device cuda:0 --precisions all --no-baselines --cases 1x4096x40 \
                   --min-time 0.05 --json "$OUT/bench_mppi_gpu_warm_first_call.json" 2>&1 | tee "$OUT/bench_mppi_gpu_warm.log" ;;
@@ -73,14 +79,16 @@ for step in "$@"; do
             for d in node-phase1 node-phase2 cadm meta; do [ -f "/tmp/recipe/$d/model.json" ] && cp -r "/tmp/recipe/$d" "$OUT/recipe/"; done
             for d in /tmp/recipe/data-*; do cp "$d/manifest.json" "$OUT/recipe/$(basename "$d").manifest.json"; done ;;
     exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do  # the table is rewritten after every row: a cut-off run keeps its rows
-           python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "$OUT/experiment_gpu_pre$pre" --device cuda:0 \
-             --seeds 4 --pre-roll "$pre" --set mppi.num_samples=4096 --set mppi.horizon=40 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu_pre$pre.log"
+           dir="$OUT/experiment_gpu${EXP_TAG:-}_pre$pre"
+           python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "$dir" --device cuda:0 \
+             --seeds 4 --pre-roll "$pre" --set mppi.num_samples=4096 --set mppi.horizon=40 ${EXP_ROWS:+--rows "$EXP_ROWS"} \
+             ${EXP_ARGS:-} 2>&1 | tee "$dir.log"
          done ;;
     graph) for seeds in ${GRAPH_SEEDS:-1 128}; do for mode in eager graph; do
              flag=""; [ "$mode" = graph ] && flag="--graph"
              python3 -m wpcanode.cli eval --task goal --wind sinusoid --controller mppi --model /tmp/wpc/wpcanode/scenes/quadrotor/models/phase2 \
-               --set mppi.num_samples=4096 --set mppi.horizon=40 --set mppi.rollouts=warp --seeds "$seeds" --device cuda:0 $flag \
-               --json "$OUT/graph_${mode}_seeds${seeds}.json" 2>&1 | tail -2 | tee -a "$OUT/graph.log"
+               --set mppi.num_samples=4096 --set mppi.horizon=40 --set mppi.rollouts=warp --seeds "$seeds" --device cuda:0 $flag ${GRAPH_ARGS:-} \
+               --json "$OUT/graph${GRAPH_TAG:-}_${mode}_seeds${seeds}.json" 2>&1 | tail -2 | tee -a "$OUT/graph.log"
            done; done ;;
     datt) timeout "${DATT_LIMIT:-420}" python3 -m wpcanode.cli train-policy --method datt --device cuda:0 --worlds "${DATT_WORLDS:-4096}" \
             --env-steps "${DATT_STEPS:-25000000}" --out /tmp/dattrun/datt 2>&1 | tee "$OUT/datt_gpu.log"

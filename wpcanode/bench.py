@@ -200,6 +200,30 @@ def bench_mppi_warp(
     return _time_loop(step, lambda: wp.synchronize_device(device), min_time, 3)[0], first
 
 
+def kernel_times(robot: Robot, scene, model, config: MPPIConfig, e: int, device, layout, precision: str,
+                 reps: int = 5) -> dict:  # fmt: skip
+    """Where one Warp MPPI iteration's GPU time goes (CUDA): each kernel's mean milliseconds per
+    iteration over ``reps`` eager iterations, from Warp's CUDA activity timing (wp.ScopedTimer with
+    cuda_filter=TIMING_KERNEL); kernels by name, launches of one name summed."""
+    problem = _problem(robot, scene, model, e, config.horizon, device)
+    planner, x, z = _warp_planner(model, config, e, device, problem, layout, precision)
+    planner.command(x, z, planner.reference)  # compiled and warm before the timing
+    wp.synchronize_device(device)
+    with wp.ScopedTimer("mppi", print=False, cuda_filter=wp.TIMING_KERNEL, synchronize=True) as timer:
+        for _ in range(reps):
+            planner.command(x, z, planner.reference)
+    out: dict[str, float] = {}
+    for r in timer.timing_results:
+        out[r.name] = out.get(r.name, 0.0) + r.elapsed / reps
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def matmul_flops(model) -> int:
+    """Multiply-add FLOPs (2 per multiply-add) of one State Net evaluation: the GEMMs alone."""
+    linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
+    return sum(2 * m.in_features * m.out_features for m in linears)
+
+
 def precision_accuracy(robot: Robot, scene, model, config: MPPIConfig, e: int, device, precision: str) -> dict:
     """The accuracy check of a rollout precision against fp32 on one MPPI iteration with the same
     state, noise (same seed) and nominal: the samples' costs (relative error: median, 99th
@@ -327,6 +351,13 @@ def bench_pytorch_mppi(robot: Robot, scene, model, config: MPPIConfig, e: int, d
         return _time_loop(lambda: ctrl.command(state), sync, min_time, 3)[0]
 
 
+def tag_of(layout) -> str:
+    """A tile layout's name in the benchmark's keys ("auto": the one WarpStateNet picks)."""
+    if layout is None:
+        return "auto"
+    return f"rows{layout.rows}_threads{layout.threads}_{'preload' if layout.preload else 'per_layer'}"
+
+
 def bench_mppi(
     robot: Robot,
     scene,
@@ -350,22 +381,20 @@ def bench_mppi(
     model = _bench_model(robot, tuple(hidden), integrator, d, scene.dt)
     stages = len(nk.RK_STAGES[integrator][0])
     variants = variants or [None]  # the layout WarpStateNet picks for the device
+    flops = matmul_flops(model)
     rows_out = []
     for e, k, h in cases:
         config = replace(scene.mppi, num_samples=k, horizon=h)
         evals = e * k * h * stages
         row: dict = {"envs": e, "samples": k, "horizon": h, "node_evals_per_step": evals}
+        row["matmul_flops_per_eval"] = flops
         timings: dict[str, float] = {}
         for prec in precisions:
             modes = (("eager", False), ("graph", True)) if d.is_cuda else (("eager", False),)
             if d.is_cuda:
                 row[f"auto_layout_{prec}"] = list(WarpStateNet(model, d, precision=prec).layout)
             for lay in variants:
-                tag = (
-                    "auto"
-                    if lay is None
-                    else f"rows{lay.rows}_threads{lay.threads}_{'preload' if lay.preload else 'per_layer'}"
-                )
+                tag = tag_of(lay)
                 for mode, graph in modes:
                     name = f"warp_{mode}_{prec}_{tag}"
                     try:
@@ -404,6 +433,13 @@ def bench_mppi(
             best = min(warp, key=warp.get)
             suffix = f"_{prec}" if prec else ""
             row[f"warp_best{suffix}"], row[f"warp_best{suffix}_ms_per_step"] = best, 1e3 * warp[best]
+            row[f"warp_best{suffix}_matmul_tflops"] = evals * flops / warp[best] / 1e12
+            if prec and d.is_cuda:  # where the best layout's iteration goes, kernel by kernel
+                lay = variants[[tag_of(v) for v in variants].index(best.rsplit(f"_{prec}_", 1)[1])]
+                try:
+                    row[f"kernels_ms_{prec}"] = kernel_times(robot, scene, model, config, e, d, lay, prec)
+                except Exception as err:  # recorded, not fatal
+                    row[f"kernels_ms_{prec}_error"] = f"{type(err).__name__}: {err}"[:300]
             against = (
                 (f"torch_graph_{prec}", f"torch_compile_graph_{prec}") if prec else ("torch_eager_fp32", "pytorch_mppi")
             )
@@ -427,6 +463,9 @@ def bench_mppi(
             "nz": model.nz,
         },
         "step": "one MPPI iteration: noise, E K rollouts over H with costs, softmax weights, update, apply + shift",
+        "matmul_tflops": "State Net GEMM FLOPs per iteration (node_evals_per_step x matmul_flops_per_eval) / its "
+        "time: the rate the whole iteration reaches, to hold against the GPU's peak at that precision",
+        "kernels_ms_P": "CUDA: the best layout's eager iteration, each kernel's mean ms (Warp activity timing)",
         "precisions": {
             "fp32": "Warp's own tile GEMM, fp32 (no MathDx)",
             "tf32": "cuBLASDx GEMMs, fp32 tiles, TF32 operands, fp32 accumulation",
