@@ -224,14 +224,16 @@ def matmul_flops(model) -> int:
     return sum(2 * m.in_features * m.out_features for m in linears)
 
 
-def precision_accuracy(robot: Robot, scene, model, config: MPPIConfig, e: int, device, precision: str) -> dict:
+def precision_accuracy(
+    robot: Robot, scene, model, config: MPPIConfig, e: int, device, precision: str, layout=None
+) -> dict:
     """The accuracy check of a rollout precision against fp32 on one MPPI iteration with the same
-    state, noise (same seed) and nominal: the samples' costs (relative error: median, 99th
-    percentile, max) and the chosen action (largest difference in units of the noise's sigma)."""
+    state, noise (same seed), nominal and tile layout: the samples' costs (relative error: median,
+    99th percentile, max) and the chosen action (largest difference in units of the noise's sigma)."""
     problem = _problem(robot, scene, model, e, config.horizon, device)
     costs, actions = [], []
     for p in ("fp32", precision):
-        planner, x, z = _warp_planner(model, config, e, device, problem, precision=p)
+        planner, x, z = _warp_planner(model, config, e, device, problem, layout, p)
         actions.append(planner.command(x, z, planner.reference).numpy().astype(np.float64))
         costs.append(planner.cost.numpy().astype(np.float64))
     rel = np.abs(costs[1] - costs[0]) / np.maximum(np.abs(costs[0]), 1e-12)
@@ -405,7 +407,7 @@ def bench_mppi(
                     except Exception as err:  # a tile layout the GPU cannot hold: recorded, not fatal
                         row[f"{name}_error"] = f"{type(err).__name__}: {err}"[:300]
             if prec != "fp32":
-                row[f"accuracy_{prec}"] = precision_accuracy(robot, scene, model, config, e, d, prec)
+                row[f"accuracy_{prec}"] = precision_accuracy(robot, scene, model, config, e, d, prec, variants[0])
         if baselines:
             timings["torch_eager_fp32"] = bench_mppi_torch(robot, scene, model, config, e, d, min_time, False)
             for prec in precisions if d.is_cuda else ():
