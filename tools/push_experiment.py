@@ -7,6 +7,7 @@ and the trajectory pictures (wpcanode.robots.push.experiment; ``wpcanode demo --
 reduced version on the shipped models).
 
     python tools/push_experiment.py --out runs/push-exp --seeds 4 --with privileged --device cpu
+    python tools/push_experiment.py --out runs/push-exp --rma runs/push-rma/rma   # with RMA's row
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 import warp as wp
 
 from wpcanode.robot import get_robot
-from wpcanode.robots.push.experiment import EXTRA_ROWS, ROWS, run_experiment, summary_lines
+from wpcanode.robots.push.experiment import EXTRA_ROWS, RMA_ROW, ROWS, run_experiment, summary_lines
 
 
 def main() -> None:
@@ -36,12 +37,17 @@ def main() -> None:
         default=[],
         help="also Ours (Phase 1, privileged weight) / the oracle MPPI (E x K mujoco-warp worlds: a GPU's work)",
     )
+    p.add_argument(
+        "--rma", default=None, help="an RMA policy directory (wpcanode train-policy --robot push --method rma): its row"
+    )
     args = p.parse_args()
     wp.config.log_level = wp.LOG_WARNING
     robot = get_robot("push")
     scene = robot.load_scene(overrides=args.set)
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
     rows = ROWS + tuple(row for key, row in zip(("privileged", "oracle"), EXTRA_ROWS) if key in args.extra)
+    if args.rma:  # (an absolute path: models / path is the path)
+        rows += ((RMA_ROW[0], RMA_ROW[1], str(Path(args.rma).resolve())),)
     out = Path(args.out)
     run_experiment(robot, scene, models, out, seeds=args.seeds, device=args.device, rows=rows)
     print((out / "experiment.md").read_text())

@@ -17,12 +17,9 @@ from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP
 from tensordict import TensorDict
 
-from ..learning.models import AdaptiveModule
+from .controller import ADAPTATION, adaptation_module
 
-__all__ = ["ADAPTATION", "RMAActor", "adaptation_module", "train_adaptation"]
-
-# phi's shape: the template's channels and head (REFERENCE.md sec. 1), over M = 50 steps
-ADAPTATION = {"history": 50, "channels": 64, "hidden": [32, 32], "latent_dim": 8, "encoder_hidden": [64, 64]}
+__all__ = ["RMAActor", "train_adaptation"]
 
 
 class RMAActor(MLPModel):
@@ -69,13 +66,11 @@ class RMAActor(MLPModel):
         return self.distribution.deterministic_output(out) if self.distribution is not None else out
 
 
-def adaptation_module(channels_in: int, cfg: dict = ADAPTATION) -> AdaptiveModule:
-    return AdaptiveModule(channels_in, cfg["history"], cfg["latent_dim"], cfg["channels"], tuple(cfg["hidden"]))
-
-
-def train_adaptation(venv, actor: RMAActor, iterations: int, steps: int, lr: float = 1e-3, echo=print) -> tuple:
+def train_adaptation(venv, actor: RMAActor, iterations: int, cfg: dict = ADAPTATION, lr: float = 1e-3,
+                     echo=print) -> tuple:  # fmt: skip
     """RMA phase 2 on ``venv`` (a PolicyEnv whose method has ``history()``: (E, M, C) rows, oldest
-    first): each iteration flies ``steps`` steps with z~ = phi(history) in the loop, then fits phi to
+    first): phi of ``cfg`` (wpcanode.rl.controller.adaptation_cfg); each iteration flies cfg["steps"]
+    steps with z~ = phi(history) in the loop, then fits phi to
     mu(e) on them (MSE, Adam, 4 epochs of 8 minibatches). Returns (phi, history mean (C,), history
     std (C,), curve: per iteration the MSE before fitting, on that iteration's fresh rollouts)."""
     method = venv.method
@@ -84,7 +79,7 @@ def train_adaptation(venv, actor: RMAActor, iterations: int, steps: int, lr: flo
         rows = method.history()
         mean = torch.zeros(rows.shape[-1], device=rows.device)
         std = torch.ones(rows.shape[-1], device=rows.device)
-    phi = adaptation_module(rows.shape[-1]).to(rows.device)
+    phi = adaptation_module(rows.shape[-1], cfg).to(rows.device)
     opt = torch.optim.Adam(phi.parameters(), lr=lr)
     curve = []
     gen = torch.Generator(device=rows.device).manual_seed(0)
@@ -92,7 +87,7 @@ def train_adaptation(venv, actor: RMAActor, iterations: int, steps: int, lr: flo
         hist, target = [], []
         obs = venv.get_observations()
         with torch.no_grad():
-            for _ in range(steps):
+            for _ in range(cfg["steps"]):
                 h = method.history()
                 z_hat = phi((h - mean) / std)
                 hist.append(h.clone())

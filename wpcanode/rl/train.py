@@ -108,14 +108,16 @@ def train_policy(
                          f"{row['mean_return']}, mean length {row['mean_length']} ({row['wall_s']:.0f} s)")  # fmt: skip
         ppo_steps, extra, rma = venv.steps_taken, None, None
         if hasattr(m, "history"):  # RMA phase 2: the adaptation module on the policy's own rollouts
-            from .rma import ADAPTATION, train_adaptation
+            from .controller import adaptation_cfg
+            from .rma import train_adaptation
 
-            phi, h_mean, h_std, adapt_curve = train_adaptation(venv, runner.alg.actor, adaptation_iterations,
-                                                               ADAPTATION["history"], echo=echo)  # fmt: skip
+            cfg = adaptation_cfg(m)
+            phi, h_mean, h_std, adapt_curve = train_adaptation(venv, runner.alg.actor, adaptation_iterations, cfg,
+                                                               echo=echo)  # fmt: skip
             extra = {f"adaptation.{k}": v for k, v in phi.state_dict().items()}
             extra |= {f"encoder.{k}": v for k, v in runner.alg.actor.encoder.state_dict().items()}
             extra |= {"history_mean": h_mean, "history_std": h_std}
-            rma = {"adaptation": ADAPTATION, "channels_in": int(h_mean.numel()),
+            rma = {"adaptation": cfg, "channels_in": int(h_mean.numel()),
                    "n_policy_obs": runner.alg.actor.obs_dim, "adaptation_env_steps": venv.steps_taken - ppo_steps,
                    "adaptation_curve": adapt_curve}  # fmt: skip
         low, high = robot.action_bounds(scene)

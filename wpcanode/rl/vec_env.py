@@ -41,6 +41,8 @@ class PolicyMethod(Protocol):
 
     def termination_penalty(self, remaining_steps: torch.Tensor) -> torch.Tensor: ...  # (E,) <= 0
 
+    # optional: initial_states(mask) -> (E, nx) start rows for a reset (default: the robot's random starts)
+
 
 class PolicyEnv(VecEnv):
     """E worlds of ``env`` (a wpcanode.robot.Env with its ``max_steps`` the episode length) as an
@@ -65,7 +67,8 @@ class PolicyEnv(VecEnv):
 
     def _reset(self, mask: np.ndarray) -> None:
         self._round += 1
-        self.env.reset(self._round, mask=mask)
+        starts = getattr(self.method, "initial_states", None)  # the method's start rows, or the robot's random ones
+        self.env.reset(self._round, mask=mask, initial_state=starts(mask) if starts else None)
         self.method.reset(mask)
         m = torch.as_tensor(mask, device=self.device)
         self.episode_length_buf[m] = 0

@@ -17,13 +17,15 @@ from .scene import CONDITIONS
 
 ROWS = (("Ours", "mppi", "phase2"), ("Fixed NODE", "mppi-fixed", "phase1"))
 # Reference rows: the same model with the privileged weight position (what Phase 2 infers), and MPPI
-# through the true simulator with the weight held (a GPU's work: tools/push_experiment.py --all).
+# through the true simulator with the weight held (a GPU's work: tools/push_experiment.py --with oracle).
 EXTRA_ROWS = (("Ours (Phase 1, privileged)", "mppi", "phase1"), ("Oracle MPPI", "mppi-oracle", None))
+RMA_ROW = ("RMA", "rma", "rma")  # the model-free baseline: an exported policy (wpcanode train-policy --method rma)
 COLORS = {
     "Ours": "tab:blue",
     "Fixed NODE": "tab:orange",
     "Ours (Phase 1, privileged)": "tab:green",
     "Oracle MPPI": "tab:gray",
+    "RMA": "tab:red",
 }
 # The paper's table (tab:real_world_pushing), cm, and its extra columns.
 PAPER = {
@@ -46,14 +48,17 @@ PAPER = {
 
 
 def training_samples(checkpoint: Path) -> int | None:
-    """Transitions behind the checkpoint (its training summary's: Phase 1's data and Phase 2's own)."""
+    """Transitions behind the checkpoint: a model's training summary (Phase 1's data and Phase 2's
+    own) or a policy's environment steps (PPO and, for RMA, the adaptation module's rollouts)."""
     import json
 
-    try:
-        meta = json.loads((checkpoint / "model.json").read_text())
-    except (OSError, ValueError):
-        return None
-    return meta.get("summary", {}).get("training_transitions")
+    for name, read in (("model.json", lambda m: m.get("summary", {}).get("training_transitions")),
+                       ("policy.json", lambda m: m.get("env_steps"))):  # fmt: skip
+        try:
+            return read(json.loads((checkpoint / name).read_text()))
+        except (OSError, ValueError):
+            continue
+    return None
 
 
 def planning_time_ms(scene, controller: str, model: str | None, device, steps: int = 20) -> tuple[float, float]:
@@ -191,8 +196,9 @@ def markdown(results: dict, extras: dict, obstacle_case: dict | None) -> str:
             lines.append(
                 f"| {name}, paper | " + " | ".join(p["conditions"]) + f" | {p['compute_ms']} | {p['samples']} |"
             )
-    p = PAPER["RMA"]
-    lines.append("| RMA, paper | " + " | ".join(p["conditions"]) + f" | {p['compute_ms']} | {p['samples']} |")
+    if "RMA" not in results:  # the paper's RMA row stands alone
+        p = PAPER["RMA"]
+        lines.append("| RMA, paper | " + " | ".join(p["conditions"]) + f" | {p['compute_ms']} | {p['samples']} |")
     if obstacle_case:
         lines.append("")
         lines.append(

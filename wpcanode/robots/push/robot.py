@@ -68,6 +68,19 @@ class PushRobot(Robot):
 
         return StageCost(make_state_cost(p), cost_torch, COST_TERMS, REFERENCE_WIDTH)
 
+    def reference_controllers(self) -> dict[str, type]:
+        from .rma import PushRMAController
+
+        return {"rma": PushRMAController}
+
+    def policy_methods(self) -> dict:
+        def make(scene, env, seed):
+            from .rma import PushRMAMethod
+
+            return PushRMAMethod(env, scene, seed)
+
+        return {"rma": make}
+
     def oracle_dynamics(self, env):
         from .oracle import PushOracle
 

@@ -7,7 +7,7 @@ attitude quaternion and the L1 adaptive wind estimate (kernels/quadrotor/l1.py);
 every reset, from the scene's random initial states; at test time the task evaluated.
 
 ``DATTMethod`` is what ``wpcanode train-policy --method datt`` trains with (the generic VecEnv,
-wpcanode.rl.vec_env); ``DATTController`` flies an exported policy (wpcanode.rl.policy) in
+wpcanode.rl.vec_env); ``DATTController`` flies an exported policy (wpcanode.rl.controller) in
 ``wpcanode eval --controller datt``, with the same observation code as training.
 
 RMA (wpcanode.rl.rma) on the same tasks: ``RMAMethod`` observes what DATT does without the wind
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from ...rl.policy import load_policy, load_tensors, to_commands
+from ...rl.controller import ADAPTATION, PolicyController, RMAPolicyController
 from .l1 import L1WindEstimator
 
 __all__ = ["DATTController", "DATTMethod", "RMAController", "RMAMethod"]
@@ -128,8 +128,6 @@ class RMAMethod(DATTMethod):
     actor = {"class_name": "wpcanode.rl.rma:RMAActor", "groups": ["policy", "privileged"]}
 
     def __init__(self, env, tasks: list, redraw: bool = True, seed: int = 0):
-        from ...rl.rma import ADAPTATION
-
         super().__init__(env, tasks, redraw, seed)
         self.rows = torch.zeros(env.num_worlds, ADAPTATION["history"], 14, device=self.choice.device)
 
@@ -147,65 +145,19 @@ class RMAMethod(DATTMethod):
         return self.rows
 
 
-class DATTController:
+class DATTController(PolicyController):
     """An exported DATT policy in the loop (``--controller datt --model DIR``): the DATT observation
-    of the evaluated task, the policy's mean action mapped onto the action bounds it was trained
-    with. Eager (torch ops on zero-copy views), not part of a captured graph."""
+    of the evaluated task (wpcanode.rl.controller)."""
 
     name = "datt"
-    method_class = DATTMethod
-    capturable = False
 
-    def __init__(self, env, task, checkpoint: str | None):
-        self.policy, self.meta = load_policy(checkpoint, method=self.name, device=wp.device_to_torch(env.device))
-        self.env, self.task = env, task
-        self.method = self.method_class(env, [task], redraw=False)
-        self.low = torch.tensor(self.meta["action_low"], device=self.policy.device_)
-        self.high = torch.tensor(self.meta["action_high"], device=self.policy.device_)
-        self.action = wp.zeros((env.num_worlds, len(self.meta["action_low"])), dtype=float, device=env.device)
-        self.started = False
-
-    def reset(self) -> None:
-        self.method.reset(np.ones(self.env.num_worlds, dtype=bool))
-        self.started = False
-
-    def witness(self, action: wp.array) -> None:
-        """A pre-roll step another controller flew: the L1 estimate follows it."""
-        if self.started:
-            self.method.after_step()
-        self.started = True
-
-    def __call__(self) -> wp.array:
-        if self.started:  # the step just flown
-            self.method.after_step()
-        self.started = True
-        with torch.no_grad():
-            a = self.policy(self.inputs())
-            wp.to_torch(self.action).copy_(to_commands(a, self.low, self.high))
-        return self.action
-
-    def inputs(self) -> torch.Tensor:
-        return self.method.observations()["policy"]
+    def make_method(self, env, task):
+        return DATTMethod(env, [task], redraw=False)
 
 
-class RMAController(DATTController):
+class RMAController(RMAPolicyController):
     """An exported RMA policy in the loop (``--controller rma --model DIR``): the policy on
-    [observation, z~ = phi(history)] (wpcanode.rl.rma)."""
+    [observation, z~ = phi(history)] (wpcanode.rl.controller)."""
 
-    name = "rma"
-    method_class = RMAMethod
-
-    def __init__(self, env, task, checkpoint: str | None):
-        from ...rl.rma import adaptation_module
-
-        super().__init__(env, task, checkpoint)
-        dev = self.policy.device_
-        rma = self.meta["rma"]
-        self.phi = adaptation_module(rma["channels_in"], rma["adaptation"]).to(dev).eval()
-        self.phi.load_state_dict(load_tensors(checkpoint, "adaptation.", dev))
-        norm = load_tensors(checkpoint, "history_", dev)
-        self.h_mean, self.h_std = norm["mean"], norm["std"]
-
-    def inputs(self) -> torch.Tensor:
-        z = self.phi((self.method.history() - self.h_mean) / self.h_std)
-        return torch.cat([self.method.observations()["policy"], z], dim=1)
+    def make_method(self, env, task):
+        return RMAMethod(env, [task], redraw=False)
