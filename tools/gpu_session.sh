@@ -10,7 +10,8 @@
 #               layout of $MPPI_VARIANTS (default all), one process and JSON per precision of $MPPI_PRECISIONS
 #               (default fp32) and case of $MPPI_CASES (default "1x4096x40 1024x1024x40"; the torch.compile
 #               baseline too for the precisions in $MPPI_COMPILE), more options in $MPPI_ARGS
-#   first-call  the planner's first call at every precision again, after bench-mppi compiled them (warm caches)
+#   first-call  the planner's first call (auto layout) at every precision of $FIRST_PRECISIONS (comma-separated,
+#               default all) again, after bench-mppi compiled them (warm caches)
 #   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then tools/quadrotor_experiment.py
 #               on its checkpoints (options in $EXP_ARGS)
 #   push-exp    tools/push_experiment.py on cuda:0 with the shipped models (the oracle row included;
@@ -62,7 +63,7 @@ for step in "$@"; do
                       | tee -a "$OUT/bench_mppi_gpu.log"
                   done
                 done ;;
-    first-call) python3 -m wpcanode.cli bench mppi --device cuda:0 --precisions all --no-baselines --cases 1x4096x40 \
+    first-call) python3 -m wpcanode.cli bench mppi --device cuda:0 --precisions "${FIRST_PRECISIONS:-all}" --no-baselines --cases 1x4096x40 \
                   --min-time 0.05 --json "$OUT/bench_mppi_gpu_warm_first_call.json" 2>&1 | tee "$OUT/bench_mppi_gpu_warm.log" ;;
     pred) python3 "$repo/tools/prediction_table.py" --out /tmp/pred --config quadrotor --device cuda:0 --test-trajectories 2000 \
             ${PRED_ARGS:-} 2>&1 | tee "$OUT/pred_gpu.log"
