@@ -96,3 +96,15 @@ def test_push_rma_trains_exports_and_eval_pushes_with_it(tmp_path, monkeypatch, 
     r = json.loads(report.read_text())
     assert r["controller"] == "rma" and r["episodes"] == scene.task.starts_per_seed
     assert all(np.isfinite(r["min_goal_distance_episode_m"]))
+
+
+def test_shipped_push_rma_policy_reaches_the_goal(push, tmp_path):
+    """scenes/push/models/rma (603K pushes, the README's row: 0.27 cm in the training condition)
+    through `eval`: every trial within 1 cm of the goal at its closest."""
+    robot, _ = push
+    report = tmp_path / "eval.json"
+    model = str(robot.scenes_dir() / "models" / "rma")
+    assert main(["eval", "--robot", "push", "--task", "goal", "--com", "training", "--controller", "rma",
+                 "--model", model, "--device", "cpu", "--json", str(report)]) == 0  # fmt: skip
+    r = json.loads(report.read_text())
+    assert r["failed_episodes"] == 0 and max(r["min_goal_distance_episode_m"]) < 0.01

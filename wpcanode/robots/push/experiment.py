@@ -25,7 +25,7 @@ COLORS = {
     "Fixed NODE": "tab:orange",
     "Ours (Phase 1, privileged)": "tab:green",
     "Oracle MPPI": "tab:gray",
-    "RMA": "tab:red",
+    "RMA": "tab:purple",
 }
 # The paper's table (tab:real_world_pushing), cm, and its extra columns.
 PAPER = {
