@@ -47,7 +47,7 @@ def main() -> None:
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
     rows = ROWS + tuple(row for key, row in zip(("privileged", "oracle"), EXTRA_ROWS) if key in args.extra)
     if args.rma:  # (an absolute path: models / path is the path)
-        rows += ((RMA_ROW[0], RMA_ROW[1], str(Path(args.rma).resolve())),)
+        rows += ((*RMA_ROW[:2], str(Path(args.rma).resolve())),)
     out = Path(args.out)
     run_experiment(robot, scene, models, out, seeds=args.seeds, device=args.device, rows=rows)
     print((out / "experiment.md").read_text())

@@ -391,6 +391,7 @@ def bench_mppi(
         row: dict = {"envs": e, "samples": k, "horizon": h, "node_evals_per_step": evals}
         row["matmul_flops_per_eval"] = flops
         timings: dict[str, float] = {}
+        layout_of: dict[str, object] = {}  # timing name -> its tile layout
         for prec in precisions:
             modes = (("eager", False), ("graph", True)) if d.is_cuda else (("eager", False),)
             if d.is_cuda:
@@ -399,6 +400,7 @@ def bench_mppi(
                 tag = tag_of(lay)
                 for mode, graph in modes:
                     name = f"warp_{mode}_{prec}_{tag}"
+                    layout_of[name] = lay
                     try:
                         timings[name], first = bench_mppi_warp(
                             robot, scene, model, config, e, d, min_time, graph, lay, prec
@@ -437,9 +439,8 @@ def bench_mppi(
             row[f"warp_best{suffix}"], row[f"warp_best{suffix}_ms_per_step"] = best, 1e3 * warp[best]
             row[f"warp_best{suffix}_matmul_tflops"] = evals * flops / warp[best] / 1e12
             if prec and d.is_cuda:  # where the best layout's iteration goes, kernel by kernel
-                lay = variants[[tag_of(v) for v in variants].index(best.rsplit(f"_{prec}_", 1)[1])]
                 try:
-                    row[f"kernels_ms_{prec}"] = kernel_times(robot, scene, model, config, e, d, lay, prec)
+                    row[f"kernels_ms_{prec}"] = kernel_times(robot, scene, model, config, e, d, layout_of[best], prec)
                 except Exception as err:  # recorded, not fatal
                     row[f"kernels_ms_{prec}_error"] = f"{type(err).__name__}: {err}"[:300]
             against = (

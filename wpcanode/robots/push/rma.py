@@ -46,7 +46,6 @@ class PushRMAMethod:
     """RMA's observation, privileged e, history and the paper's reward over a pushing env (a
     wpcanode.rl.PolicyMethod) for the goal of ``scene.task``."""
 
-    policy_width = 5
     actor = {"class_name": "wpcanode.rl.rma:RMAActor", "groups": ["policy", "privileged"]}
     adaptation = {"history": 8, "channels": 32, "kernels": [3, 3, 2], "stride": 1, "hidden": [32], "steps": 40}
 
@@ -85,7 +84,7 @@ class PushRMAMethod:
         dp = to_box_frame(self.x_prev[:, 2:4], x[:, :2] - self.x_prev[:, :2])
         row = torch.cat([dp, heading_change(self.x_prev[:, 2:4], x[:, 2:4])[:, None], u], dim=1)
         self.rows = torch.cat([self.rows[:, 1:], row[:, None]], dim=1)
-        self.x_prev = x.clone()
+        self.x_prev.copy_(x)
 
     def history(self) -> torch.Tensor:
         """(E, M, 6) rows [displacement in the box frame (2), heading change, u (3)], oldest first."""

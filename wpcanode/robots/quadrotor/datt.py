@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from ...rl.controller import ADAPTATION, PolicyController, RMAPolicyController
+from ...rl.controller import PolicyController, RMAPolicyController, adaptation_cfg
 from .l1 import L1WindEstimator
 
 __all__ = ["DATTController", "DATTMethod", "RMAController", "RMAMethod"]
@@ -129,7 +129,7 @@ class RMAMethod(DATTMethod):
 
     def __init__(self, env, tasks: list, redraw: bool = True, seed: int = 0):
         super().__init__(env, tasks, redraw, seed)
-        self.rows = torch.zeros(env.num_worlds, ADAPTATION["history"], 14, device=self.choice.device)
+        self.rows = torch.zeros(env.num_worlds, adaptation_cfg(self)["history"], 14, device=self.choice.device)
 
     def reset(self, mask: np.ndarray) -> None:
         super().reset(mask)
