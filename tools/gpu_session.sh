@@ -25,9 +25,9 @@
 #   graph       wpcanode eval on cuda:0, eager and --graph, for the learned Phase 2 planner at K = 4096, H = 40
 #               with 1 and 1024 episodes (seeds in $GRAPH_SEEDS, default "1 128"; options in $GRAPH_ARGS): JSON per
 #               run (graph${GRAPH_TAG}_MODE_seedsN.json), wall times
-#   datt        wpcanode train-policy --method datt on cuda:0 ($DATT_WORLDS worlds, default 4096; $DATT_STEPS env steps,
-#               default the paper's 25 M; time limit $DATT_LIMIT s, default 420; rsl-rl from .whl/), then its
-#               experiment row (4 seeds) into $OUT/experiment_gpu_datt/
+#   datt        wpcanode train-policy --method $DATT_METHOD (default datt; rma) on cuda:0 ($DATT_WORLDS worlds, default 4096;
+#               $DATT_STEPS env steps, default the paper's 25 M; more options in $DATT_ARGS; time limit $DATT_LIMIT s,
+#               default 420; rsl-rl from .whl/), then its experiment row (4 seeds) into $OUT/experiment_gpu_METHOD/
 #   tests       the device-parametrised tests on cuda:0 (a pytest -k expression in $TESTS_K narrows them)
 set -uo pipefail
 repo=$PWD
@@ -91,11 +91,12 @@ for step in "$@"; do
                --set mppi.num_samples=4096 --set mppi.horizon=40 --set mppi.rollouts=warp --seeds "$seeds" --device cuda:0 $flag ${GRAPH_ARGS:-} \
                --json "$OUT/graph${GRAPH_TAG:-}_${mode}_seeds${seeds}.json" 2>&1 | tail -2 | tee -a "$OUT/graph.log"
            done; done ;;
-    datt) timeout "${DATT_LIMIT:-420}" python3 -m wpcanode.cli train-policy --method datt --device cuda:0 --worlds "${DATT_WORLDS:-4096}" \
-            --env-steps "${DATT_STEPS:-25000000}" --out /tmp/dattrun/datt 2>&1 | tee "$OUT/datt_gpu.log"
-          mkdir -p "$OUT/datt" && cp /tmp/dattrun/datt/* "$OUT/datt/"
-          python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/dattrun --out "$OUT/experiment_gpu_datt" --device cuda:0 \
-            --seeds 4 --rows DATT 2>&1 | tee "$OUT/experiment_gpu_datt.log" ;;
+    datt) m=${DATT_METHOD:-datt}; row=$(echo "$m" | tr a-z A-Z)
+          timeout "${DATT_LIMIT:-420}" python3 -m wpcanode.cli train-policy --method "$m" --device cuda:0 --worlds "${DATT_WORLDS:-4096}" \
+            --env-steps "${DATT_STEPS:-25000000}" ${DATT_ARGS:-} --out "/tmp/dattrun/$m" 2>&1 | tee "$OUT/${m}_gpu.log"
+          mkdir -p "$OUT/$m" && cp /tmp/dattrun/$m/* "$OUT/$m/"
+          python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/dattrun --out "$OUT/experiment_gpu_$m" --device cuda:0 \
+            --seeds 4 --rows "$row" 2>&1 | tee "$OUT/experiment_gpu_$m.log" ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
     # suite needs hypothesis, which is not carried, and has no device cases; rsl-rl comes from .whl/).
     tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;

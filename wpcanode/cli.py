@@ -171,6 +171,8 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--env-steps", type=float, default=1e6, help="environment steps to train for, all worlds together")
     p.add_argument("--steps-per-env", type=int, default=24, help="PPO rollout length per world and iteration")
     p.add_argument("--hidden", default="128,128", help="actor and critic MLP widths")
+    p.add_argument("--mini-batches", type=int, default=4, help="PPO mini-batches per learning epoch")
+    p.add_argument("--learning-epochs", type=int, default=5, help="PPO epochs over each iteration's rollouts")
     p.add_argument(
         "--adaptation-iterations",
         type=int,
@@ -420,7 +422,8 @@ def cmd_train_policy(args) -> int:
     hidden = _int_list(args.hidden, "--hidden")
     meta = train_policy(
         args.method, args.out, _robot(args), _load_scene(args), args.context, args.worlds, int(args.env_steps),
-        args.steps_per_env, hidden, args.device, args.seed, args.adaptation_iterations,
+        args.steps_per_env, hidden, args.device, args.seed, args.adaptation_iterations, args.mini_batches,
+        args.learning_epochs,
     )  # fmt: skip
     print(f"wrote {args.out}: {args.method} policy, {meta['env_steps']} environment steps, "
           f"{meta['train_wall_time_s']:.0f} s")  # fmt: skip

@@ -18,10 +18,18 @@ from .policy import export_policy
 __all__ = ["ppo_config", "train_policy"]
 
 
-def ppo_config(num_steps_per_env: int, hidden: list[int], seed: int, actor: dict | None = None) -> dict:
+def ppo_config(
+    num_steps_per_env: int,
+    hidden: list[int],
+    seed: int,
+    actor: dict | None = None,
+    mini_batches: int = 4,
+    learning_epochs: int = 5,
+) -> dict:
     """rsl-rl 5.x's runner configuration: PPO with its usual settings, an MLP actor with a Gaussian
     and observation normalisation on the policy group, a critic also on the privileged group.
-    ``actor``: a method's actor model (``class_name`` and ``groups``, e.g. RMA's over both groups)."""
+    ``actor``: a method's actor model (``class_name`` and ``groups``, e.g. RMA's over both groups);
+    ``mini_batches`` x ``learning_epochs`` gradient steps per iteration."""
     mlp = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
     actor = dict(actor or {})
     groups = actor.pop("groups", ["policy"])
@@ -33,8 +41,8 @@ def ppo_config(num_steps_per_env: int, hidden: list[int], seed: int, actor: dict
         "algorithm": {
             "class_name": "PPO",
             "learning_rate": 1e-3,
-            "num_learning_epochs": 5,
-            "num_mini_batches": 4,
+            "num_learning_epochs": learning_epochs,
+            "num_mini_batches": mini_batches,
             "clip_param": 0.2,
             "gamma": 0.99,
             "lam": 0.95,
@@ -62,11 +70,14 @@ def train_policy(
     device: str = "cpu",
     seed: int = 0,
     adaptation_iterations: int = 30,
+    mini_batches: int = 4,
+    learning_epochs: int = 5,
     echo=print,
 ) -> dict:
     """Train ``method`` on ``robot``'s worlds of ``scene`` for at least ``env_steps`` environment
     steps (all worlds together) in ``context`` (default: the robot's training context); a method
-    with a history (RMA) then trains its adaptation module for ``adaptation_iterations``."""
+    with a history (RMA) then trains its adaptation module for ``adaptation_iterations``. Each PPO
+    iteration takes ``mini_batches`` x ``learning_epochs`` gradient steps on its rollouts."""
     import torch
     from rsl_rl.runners import OnPolicyRunner
 
@@ -77,6 +88,11 @@ def train_policy(
         raise ConfigError(
             f"--method {method!r}: the {robot.name} robot's model-free methods are {', '.join(methods) or 'none'}; "
             "expected one of them"
+        )
+    if mini_batches < 1 or learning_epochs < 1 or mini_batches > worlds * num_steps_per_env:
+        raise ConfigError(
+            f"--mini-batches {mini_batches} --learning-epochs {learning_epochs}: expected integers >= 1, "
+            f"at most {worlds * num_steps_per_env} mini-batches (the samples of one iteration)"
         )
     if worlds < 1 or env_steps < worlds * num_steps_per_env:
         raise ConfigError(
@@ -89,7 +105,8 @@ def train_policy(
         env = robot.make_env(scene, worlds, context=context, device=device)
         m = methods[method](scene, env, seed)
         venv = PolicyEnv(env, m, *robot.action_bounds(scene), seed=seed)
-        ppo = ppo_config(num_steps_per_env, list(hidden), seed, getattr(m, "actor", None))
+        actor = getattr(m, "actor", None)
+        ppo = ppo_config(num_steps_per_env, list(hidden), seed, actor, mini_batches, learning_epochs)
         runner = OnPolicyRunner(venv, ppo, log_dir=None, device=str(venv.device))
         iterations = -(-env_steps // (worlds * num_steps_per_env))
         curve, t0 = [], time.perf_counter()
