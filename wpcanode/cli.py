@@ -174,6 +174,9 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--mini-batches", type=int, default=4, help="PPO mini-batches per learning epoch")
     p.add_argument("--learning-epochs", type=int, default=5, help="PPO epochs over each iteration's rollouts")
     p.add_argument(
+        "--init-std", type=float, default=0.5, help="the policy's initial action noise (std, [-1, 1] action units)"
+    )
+    p.add_argument(
         "--adaptation-iterations",
         type=int,
         default=30,
@@ -423,7 +426,7 @@ def cmd_train_policy(args) -> int:
     meta = train_policy(
         args.method, args.out, _robot(args), _load_scene(args), args.context, args.worlds, int(args.env_steps),
         args.steps_per_env, hidden, args.device, args.seed, args.adaptation_iterations, args.mini_batches,
-        args.learning_epochs,
+        args.learning_epochs, args.init_std,
     )  # fmt: skip
     print(f"wrote {args.out}: {args.method} policy, {meta['env_steps']} environment steps, "
           f"{meta['train_wall_time_s']:.0f} s")  # fmt: skip

@@ -25,11 +25,13 @@ def ppo_config(
     actor: dict | None = None,
     mini_batches: int = 4,
     learning_epochs: int = 5,
+    init_std: float = 0.5,
 ) -> dict:
     """rsl-rl 5.x's runner configuration: PPO with its usual settings, an MLP actor with a Gaussian
     and observation normalisation on the policy group, a critic also on the privileged group.
     ``actor``: a method's actor model (``class_name`` and ``groups``, e.g. RMA's over both groups);
-    ``mini_batches`` x ``learning_epochs`` gradient steps per iteration."""
+    ``mini_batches`` x ``learning_epochs`` gradient steps per iteration; ``init_std`` the Gaussian's
+    initial standard deviation in the policy's [-1, 1] action units."""
     mlp = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
     actor = dict(actor or {})
     groups = actor.pop("groups", ["policy"])
@@ -51,7 +53,7 @@ def ppo_config(
             "schedule": "adaptive",
             "max_grad_norm": 1.0,
         },  # fmt: skip
-        "actor": {**mlp, **actor, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
+        "actor": {**mlp, **actor, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": init_std}},
         "critic": mlp,
         "multi_gpu": None,
     }
@@ -72,12 +74,14 @@ def train_policy(
     adaptation_iterations: int = 30,
     mini_batches: int = 4,
     learning_epochs: int = 5,
+    init_std: float = 0.5,
     echo=print,
 ) -> dict:
     """Train ``method`` on ``robot``'s worlds of ``scene`` for at least ``env_steps`` environment
     steps (all worlds together) in ``context`` (default: the robot's training context); a method
     with a history (RMA) then trains its adaptation module for ``adaptation_iterations``. Each PPO
-    iteration takes ``mini_batches`` x ``learning_epochs`` gradient steps on its rollouts."""
+    iteration takes ``mini_batches`` x ``learning_epochs`` gradient steps on its rollouts; the policy's
+    exploration starts at ``init_std`` (in [-1, 1] action units)."""
     import torch
     from rsl_rl.runners import OnPolicyRunner
 
@@ -94,6 +98,8 @@ def train_policy(
             f"--mini-batches {mini_batches} --learning-epochs {learning_epochs}: expected integers >= 1, "
             f"at most {worlds * num_steps_per_env} mini-batches (the samples of one iteration)"
         )
+    if not 0.0 < init_std <= 1.0:
+        raise ConfigError(f"--init-std {init_std}: expected a standard deviation in (0, 1] ([-1, 1] action units)")
     if worlds < 1 or env_steps < worlds * num_steps_per_env:
         raise ConfigError(
             f"--worlds {worlds} --env-steps {env_steps}: expected at least one iteration "
@@ -104,9 +110,11 @@ def train_policy(
     with staged_directory(out) as stage:
         env = robot.make_env(scene, worlds, context=context, device=device)
         m = methods[method](scene, env, seed)
-        venv = PolicyEnv(env, m, *robot.action_bounds(scene), seed=seed)
+        low, high = robot.action_bounds(scene)
+        centre = robot.nominal_action(scene) if getattr(m, "action_centre", None) == "nominal" else None
+        venv = PolicyEnv(env, m, low, high, seed=seed, centre=centre)
         actor = getattr(m, "actor", None)
-        ppo = ppo_config(num_steps_per_env, list(hidden), seed, actor, mini_batches, learning_epochs)
+        ppo = ppo_config(num_steps_per_env, list(hidden), seed, actor, mini_batches, learning_epochs, init_std)
         runner = OnPolicyRunner(venv, ppo, log_dir=None, device=str(venv.device))
         iterations = -(-env_steps // (worlds * num_steps_per_env))
         curve, t0 = [], time.perf_counter()
@@ -137,9 +145,9 @@ def train_policy(
             rma = {"adaptation": cfg, "channels_in": int(h_mean.numel()),
                    "n_policy_obs": runner.alg.actor.obs_dim, "adaptation_env_steps": venv.steps_taken - ppo_steps,
                    "adaptation_curve": adapt_curve}  # fmt: skip
-        low, high = robot.action_bounds(scene)
         meta = {"method": method, "robot": robot.name, "context": context,
                 "action_low": np.asarray(low).tolist(), "action_high": np.asarray(high).tolist(),
+                **({"action_centre": np.asarray(centre).tolist()} if centre is not None else {}),
                 "env_steps": venv.steps_taken, "ppo_env_steps": ppo_steps, "worlds": worlds, "iterations": iterations,
                 "episode_steps": int(env.max_steps), "dt_s": env.dt, "train_wall_time_s": time.perf_counter() - t0,
                 "device": device, "ppo": ppo, **({"rma": rma} if rma else {})}  # fmt: skip
