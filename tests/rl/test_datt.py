@@ -16,7 +16,7 @@ from tensordict import TensorDict
 
 from wpcanode.cli import main
 from wpcanode.core.config import ConfigError
-from wpcanode.rl.policy import load_policy, to_commands
+from wpcanode.rl.policy import load_policy
 from wpcanode.rl.vec_env import PolicyEnv
 from wpcanode.robot import get_robot
 from wpcanode.robots.quadrotor.datt import FUTURE, SPACING, DATTMethod
@@ -40,16 +40,6 @@ def datt_env(scene):
     tasks = [robot.make_task(scene, name, 6, env.device) for name in robot.tasks]
     method = DATTMethod(env, tasks, seed=3)
     return PolicyEnv(env, method, *robot.action_bounds(scene), seed=1), tasks
-
-
-def test_actions_map_onto_the_bounds_linearly_or_about_a_centre():
-    low, high = torch.tensor([0.0, -10.0]), torch.tensor([24.0, 10.0])
-    a = torch.tensor([[-1.0, -1.0], [0.0, 0.0], [1.0, 1.0], [-0.5, 0.5], [3.0, -2.0]])
-    expected = np.array([[0, -10], [12, 0], [24, 10], [6, 5], [24, -10]])  # midpoint; clipped to [-1, 1]
-    np.testing.assert_allclose(to_commands(a, low, high).numpy(), expected)
-    hover = torch.tensor([9.81, 0.0])  # 0 -> hover, [-1, 0] onto [low, hover], [0, 1] onto [hover, high]
-    expected = np.array([[0, -10], [9.81, 0], [24, 10], [4.905, 5], [24, -10]])
-    np.testing.assert_allclose(to_commands(a, low, high, hover).numpy(), expected, rtol=1e-6)
 
 
 def test_the_adapter_keeps_rsl_rls_contract(datt_env):
@@ -108,7 +98,7 @@ def test_datt_observation_and_reward_follow_their_definitions(datt_env):
     np.testing.assert_allclose(method.reward().numpy(), r, rtol=1e-5, atol=1e-6)
 
 
-def test_train_policy_exports_rsl_rls_actor_and_eval_flies_it(tmp_path, monkeypatch, scene):
+def test_train_policy_exports_rsl_rls_actor_and_eval_flies_it(tmp_path, monkeypatch):
     import rsl_rl.runners.on_policy_runner as opr
 
     runners = []
@@ -121,13 +111,13 @@ def test_train_policy_exports_rsl_rls_actor_and_eval_flies_it(tmp_path, monkeypa
     monkeypatch.setattr(opr.OnPolicyRunner, "__init__", keep)
     out = tmp_path / "datt"
     argv = ["train-policy", "--method", "datt", "--worlds", "32", "--env-steps", "2304", "--steps-per-env", "24",
-            "--hidden", "32,32", "--mini-batches", "3", "--learning-epochs", "2", "--out", str(out),
-            "--device", "cpu"]  # fmt: skip
+            "--hidden", "32,32", "--mini-batches", "3", "--learning-epochs", "2", "--init-std", "0.3",
+            "--out", str(out), "--device", "cpu"]  # fmt: skip
     assert main(argv) == 0
     meta = json.loads((out / "policy.json").read_text())
     assert meta["method"] == "datt" and meta["env_steps"] == 2304 and meta["iterations"] == 3
     assert meta["ppo"]["algorithm"]["num_mini_batches"] == 3 and meta["ppo"]["algorithm"]["num_learning_epochs"] == 2
-    assert meta["action_centre"] == pytest.approx([scene.vehicle.hover_thrust, 0.0, 0.0, 0.0])  # DATT's 0 is hover
+    assert meta["ppo"]["actor"]["distribution_cfg"]["init_std"] == 0.3
     assert len((out / "curve.jsonl").read_text().splitlines()) == 3 and (out / "curve.png").stat().st_size > 0
     net, _ = load_policy(str(out), "datt", "cpu")
     obs = torch.randn(50, DATTMethod.policy_width) * 3
@@ -157,4 +147,7 @@ def test_policy_and_method_errors_are_one_line(tmp_path, capsys):
     assert main(["train-policy", "--method", "datt", "--out", str(tmp_path / "z"), "--worlds", "4", "--env-steps", "96",
                  "--mini-batches", "0", "--device", "cpu"]) == 2  # fmt: skip
     assert "--mini-batches 0 --learning-epochs 5: expected integers >= 1" in capsys.readouterr().err
+    assert main(["train-policy", "--method", "datt", "--out", str(tmp_path / "z"), "--worlds", "4", "--env-steps", "96",
+                 "--init-std", "0", "--device", "cpu"]) == 2  # fmt: skip
+    assert "--init-std 0.0: expected a standard deviation in (0, 1]" in capsys.readouterr().err
     assert not any((tmp_path / d).exists() for d in "xyz")

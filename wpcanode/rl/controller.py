@@ -64,8 +64,6 @@ class PolicyController:
         self.method = self.make_method(env, task)
         self.low = torch.tensor(self.meta["action_low"], device=self.policy.device_)
         self.high = torch.tensor(self.meta["action_high"], device=self.policy.device_)
-        centre = self.meta.get("action_centre")  # policies without one map linearly
-        self.centre = None if centre is None else torch.tensor(centre, device=self.policy.device_)
         self.action = wp.zeros((env.num_worlds, len(self.meta["action_low"])), dtype=float, device=env.device)
         self.started = False
 
@@ -88,7 +86,7 @@ class PolicyController:
         self.started = True
         with torch.no_grad():
             a = self.policy(self.inputs())
-            wp.to_torch(self.action).copy_(to_commands(a, self.low, self.high, self.centre))
+            wp.to_torch(self.action).copy_(to_commands(a, self.low, self.high))
         return self.action
 
     def inputs(self) -> torch.Tensor:

@@ -21,16 +21,9 @@ ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
 FORMAT = 1
 
 
-def to_commands(
-    actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor, centre: torch.Tensor | None = None
-) -> torch.Tensor:
-    """A policy's actions in [-1, 1] (clipped) mapped onto the action bounds [low, high]: linearly,
-    or, with ``centre`` (e.g. the robot's nominal action: a quadrotor's hover thrust), 0 onto the
-    centre and [-1, 0] / [0, 1] linearly onto [low, centre] / [centre, high]."""
-    a = actions.clamp(-1.0, 1.0)
-    if centre is None:
-        return (high + low) / 2 + (high - low) / 2 * a
-    return centre + torch.where(a < 0, centre - low, high - centre) * a
+def to_commands(actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """A policy's actions in [-1, 1] (clipped) mapped linearly onto the action bounds [low, high]."""
+    return (high + low) / 2 + (high - low) / 2 * actions.clamp(-1.0, 1.0)
 
 
 class PolicyNet(nn.Module):

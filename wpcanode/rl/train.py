@@ -111,8 +111,7 @@ def train_policy(
         env = robot.make_env(scene, worlds, context=context, device=device)
         m = methods[method](scene, env, seed)
         low, high = robot.action_bounds(scene)
-        centre = robot.nominal_action(scene) if getattr(m, "action_centre", None) == "nominal" else None
-        venv = PolicyEnv(env, m, low, high, seed=seed, centre=centre)
+        venv = PolicyEnv(env, m, low, high, seed=seed)
         actor = getattr(m, "actor", None)
         ppo = ppo_config(num_steps_per_env, list(hidden), seed, actor, mini_batches, learning_epochs, init_std)
         runner = OnPolicyRunner(venv, ppo, log_dir=None, device=str(venv.device))
@@ -147,7 +146,6 @@ def train_policy(
                    "adaptation_curve": adapt_curve}  # fmt: skip
         meta = {"method": method, "robot": robot.name, "context": context,
                 "action_low": np.asarray(low).tolist(), "action_high": np.asarray(high).tolist(),
-                **({"action_centre": np.asarray(centre).tolist()} if centre is not None else {}),
                 "env_steps": venv.steps_taken, "ppo_env_steps": ppo_steps, "worlds": worlds, "iterations": iterations,
                 "episode_steps": int(env.max_steps), "dt_s": env.dt, "train_wall_time_s": time.perf_counter() - t0,
                 "device": device, "ppo": ppo, **({"rma": rma} if rma else {})}  # fmt: skip

@@ -8,9 +8,8 @@ dones (E,), extras) with ``extras["time_outs"]`` for the episodes the time limit
 by PPO) and ``extras["log"]`` for scalars; the runner never calls reset: finished worlds restart
 inside ``step``, and the observations returned are their new episodes' first.
 
-Actions are in [-1, 1] per component (the policy's Gaussian, clipped here) and map onto the robot's
-action bounds (linearly, or with 0 at a ``centre`` such as the robot's nominal action: rl.policy.to_commands).
-A world that leaves the arena ends with the method's ``termination_penalty``
+Actions are in [-1, 1] per component (the policy's Gaussian, clipped here) and map linearly onto the
+robot's action bounds. A world that leaves the arena ends with the method's ``termination_penalty``
 (so that a policy cannot escape its negative per-step rewards by crashing)."""
 
 from __future__ import annotations
@@ -43,15 +42,13 @@ class PolicyMethod(Protocol):
     def termination_penalty(self, remaining_steps: torch.Tensor) -> torch.Tensor: ...  # (E,) <= 0
 
     # optional: initial_states(mask) -> (E, nx) start rows for a reset (default: the robot's random starts)
-    # optional: action_centre = "nominal": the policy's 0 is the robot's nominal action (default: the bounds' midpoint)
 
 
 class PolicyEnv(VecEnv):
     """E worlds of ``env`` (a wpcanode.robot.Env with its ``max_steps`` the episode length) as an
-    rsl-rl VecEnv for ``method``; ``low``/``high`` the action bounds the policy's [-1, 1] maps onto,
-    ``centre`` (optional) the command its 0 maps onto."""
+    rsl-rl VecEnv for ``method``; ``low``/``high`` the action bounds the policy's [-1, 1] maps onto."""
 
-    def __init__(self, env, method: PolicyMethod, low: np.ndarray, high: np.ndarray, seed: int = 0, centre=None):
+    def __init__(self, env, method: PolicyMethod, low: np.ndarray, high: np.ndarray, seed: int = 0):
         self.env, self.method = env, method
         self.num_envs = env.num_worlds
         self.num_actions = len(low)
@@ -60,7 +57,6 @@ class PolicyEnv(VecEnv):
         self.cfg = {"num_envs": self.num_envs, "max_episode_length": self.max_episode_length}
         self.low = torch.tensor(np.asarray(low), dtype=torch.float32, device=self.device)
         self.high = torch.tensor(np.asarray(high), dtype=torch.float32, device=self.device)
-        self.centre = None if centre is None else torch.tensor(np.asarray(centre), dtype=torch.float32).to(self.device)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.returns = torch.zeros(self.num_envs, device=self.device)
         self.finished: list[tuple[float, int]] = []  # (return, length) of every finished episode
@@ -82,7 +78,7 @@ class PolicyEnv(VecEnv):
         return TensorDict(self.method.observations(), batch_size=[self.num_envs], device=self.device)
 
     def step(self, actions: torch.Tensor):
-        wp.to_torch(self._action).copy_(to_commands(actions, self.low, self.high, self.centre))
+        wp.to_torch(self._action).copy_(to_commands(actions, self.low, self.high))
         self.env.step(self._action)
         self.method.after_step()
         self.steps_taken += self.num_envs

@@ -50,7 +50,6 @@ class DATTMethod:
 
     policy_width = 3 + 3 + 4 + 3 + 3 * FUTURE
     wind_estimate = True  # the L1 estimate in the observation
-    action_centre = "nominal"  # the policy's 0 is hover (DATT's action: thrust - g and body rates)
 
     def __init__(self, env, tasks: list, redraw: bool = True, seed: int = 0):
         self.env, self.tasks, self.redraw = env, tasks, redraw
