@@ -22,7 +22,7 @@ for m in cadm meta; do  # the demo's Phase 1 schedule (tools/train_demo_model.sh
     --set "model.blocks=['position','velocity','quaternion','body_rate']" --set phase1.epochs=14 \
     --set phase1.batch_size=1024 --set phase1.batches_per_epoch=120 --set phase1.patience=30 --out "$run/$m"
 done
-policy=(--worlds 4096 --env-steps 25e6 --mini-batches 32 --device cpu)  # PPO: 160 gradient steps per iteration
+policy=(--worlds 4096 --env-steps 25e6 --device cpu)  # the 25 M-step runs of docs/baselines.md
 step "$run/datt" wpcanode train-policy --method datt "${policy[@]}" --out "$run/datt"
 step "$run/rma" wpcanode train-policy --method rma "${policy[@]}" --adaptation-iterations 10 --out "$run/rma"
 mkdir -p "$run/table-runs"  # the experiment's layout: node-phase2 is the demo's longer Phase 2
