@@ -43,7 +43,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv |
 if [ "${EXP_RUNS:-}" = shipped ]; then  # the shipped models as a run directory
   rm -rf /tmp/shipped && mkdir -p /tmp/shipped && EXP_RUNS=/tmp/shipped
   for p in 1 2; do ln -s "$repo/scenes/quadrotor/models/phase$p" "/tmp/shipped/node-phase$p"; done
-  for m in cadm meta datt; do ln -s "$repo/scenes/quadrotor/models/$m" "/tmp/shipped/$m"; done
+  for m in cadm meta datt rma; do [ -d "$repo/scenes/quadrotor/models/$m" ] && ln -s "$repo/scenes/quadrotor/models/$m" "/tmp/shipped/$m"; done
 fi
 for step in "$@"; do
   case $step in
