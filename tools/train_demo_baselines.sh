@@ -17,10 +17,15 @@ step() {  # step OUTPUT COMMAND...: run it unless OUTPUT exists, logging the com
   "$@"
   echo "$(( SECONDS - t0 )) s: $*" >> "$log"
 }
-for m in cadm meta; do  # the demo's Phase 1 schedule (tools/train_demo_model.sh) without its curriculum and lr
-  step "$run/$m" wpcanode train --phase 1 --data "$run/data-train" --config "quadrotor-$m" --quiet \
-    --set "model.blocks=['position','velocity','quaternion','body_rate']" --set phase1.epochs=14 \
-    --set phase1.batch_size=1024 --set phase1.batches_per_epoch=120 --set phase1.patience=30 --out "$run/$m"
+# Ours (Phase 1)'s state blocks and schedule, read from its checkpoint (without its curriculum and lr)
+mapfile -t same < <(python3 -c '
+import json, sys
+c = json.load(open(sys.argv[1]))["train_config"]
+print("--set"); print("model.blocks=" + json.dumps(c["model"]["blocks"]))
+for k in ("epochs", "batch_size", "batches_per_epoch", "patience"):
+    print("--set"); print("phase1." + k + "=" + str(c["phase1"][k]))' "$run/node-phase1/model.json")
+for m in cadm meta; do
+  step "$run/$m" wpcanode train --phase 1 --data "$run/data-train" --config "quadrotor-$m" --quiet "${same[@]}" --out "$run/$m"
 done
 policy=(--worlds 4096 --env-steps 25e6 --device cpu)  # the 25 M-step runs of docs/baselines.md
 step "$run/datt" wpcanode train-policy --method datt "${policy[@]}" --out "$run/datt"

@@ -93,17 +93,17 @@ def train_policy(
             f"--method {method!r}: the {robot.name} robot's model-free methods are {', '.join(methods) or 'none'}; "
             "expected one of them"
         )
-    if mini_batches < 1 or learning_epochs < 1 or mini_batches > worlds * num_steps_per_env:
-        raise ConfigError(
-            f"--mini-batches {mini_batches} --learning-epochs {learning_epochs}: expected integers >= 1, "
-            f"at most {worlds * num_steps_per_env} mini-batches (the samples of one iteration)"
-        )
     if not 0.0 < init_std <= 1.0:
         raise ConfigError(f"--init-std {init_std}: expected a standard deviation in (0, 1] ([-1, 1] action units)")
     if worlds < 1 or env_steps < worlds * num_steps_per_env:
         raise ConfigError(
             f"--worlds {worlds} --env-steps {env_steps}: expected at least one iteration "
             f"({worlds} x {num_steps_per_env} steps)"
+        )
+    if mini_batches < 1 or learning_epochs < 1 or mini_batches > worlds * num_steps_per_env:
+        raise ConfigError(
+            f"--mini-batches {mini_batches} --learning-epochs {learning_epochs}: expected integers >= 1, "
+            f"at most {worlds * num_steps_per_env} mini-batches (the samples of one iteration)"
         )
     context = context or robot.train_context
     torch.manual_seed(seed)
