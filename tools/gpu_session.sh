@@ -19,7 +19,7 @@
 #   recipe      tools/quadrotor_recipe.py on cuda:0 into /tmp/recipe (options in $RECIPE_ARGS; time limit
 #               $RECIPE_LIMIT s, default 560); its recipe.json and checkpoints to $OUT/recipe/
 #   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
-#               $EXP_RUNS (default /tmp/recipe; "shipped": the shipped models; the rows of $EXP_ROWS, comma-separated,
+#               $EXP_RUNS (default /tmp/recipe; "shipped": the models in scenes/quadrotor/models; the rows of $EXP_ROWS, comma-separated,
 #               default all; more options in $EXP_ARGS), once per pre-roll in $EXP_PRE_ROLLS (default "0 100"
 #               steps), into $OUT/experiment_gpu${EXP_TAG}_preN/
 #   graph       wpcanode eval on cuda:0, eager and --graph, for the learned Phase 2 planner at K = 4096, H = 40
@@ -40,11 +40,6 @@ export PYTHONPATH=/tmp/wpc:/tmp/site PYTHONUNBUFFERED=1
 set -f  # no globbing: --set values such as [[0,1]] pass as they are
 cd /tmp  # not the repo root, whose wpcanode/ lacks the kernels and scenes subpackages
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv | tee "$OUT/gpu.txt"
-if [ "${EXP_RUNS:-}" = shipped ]; then  # the shipped models as a run directory
-  rm -rf /tmp/shipped && mkdir -p /tmp/shipped && EXP_RUNS=/tmp/shipped
-  for p in 1 2; do ln -s "$repo/scenes/quadrotor/models/phase$p" "/tmp/shipped/node-phase$p"; done
-  for m in cadm meta datt rma; do [ -d "$repo/scenes/quadrotor/models/$m" ] && ln -s "$repo/scenes/quadrotor/models/$m" "/tmp/shipped/$m"; done
-fi
 for step in "$@"; do
   case $step in
     bench-sim) for robot in ${SIM_ROBOTS:-sphero push quadrotor}; do

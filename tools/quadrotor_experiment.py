@@ -10,13 +10,16 @@ JSON and markdown.
 Checkpoints come from a run directory with node-phase1/, node-phase2/, mlp-phase1/, mlp-phase2/
 (what tools/prediction_table.py writes), cadm/, meta/ (tools/quadrotor_recipe.py --baselines), datt/
 and rma/ (`wpcanode train-policy --method datt|rma` policies); rows whose checkpoint is missing are left out.
+``--runs shipped`` takes the models shipped in scenes/quadrotor/models (phase1/ and phase2/ as node-phase1/2).
 
     python tools/quadrotor_experiment.py --runs runs/pred --out runs/experiment --device cpu
+    python tools/quadrotor_experiment.py --runs shipped --out runs/experiment --device cpu --seeds 4
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -24,7 +27,11 @@ import warp as wp
 
 from wpcanode.core.fileio import write_json
 from wpcanode.evaluate import evaluate, protocol
+from wpcanode.robot import scenes_dir
 from wpcanode.robots.quadrotor.scene import load_scene
+
+SHIPPED = scenes_dir("quadrotor") / "models"
+SHIPPED_NAMES = {"node-phase1": "phase1", "node-phase2": "phase2"}  # the demo's Ours; the others keep their names
 
 ROWS = [
     ("Ours (Phase 1)", "mppi", "node-phase1"),
@@ -57,7 +64,9 @@ PAPER = {
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
-        "--runs", default=None, help="directory with node-phase1/ node-phase2/ mlp-phase1/ mlp-phase2/ checkpoints"
+        "--runs",
+        default=None,
+        help="directory with node-phase1/ node-phase2/ mlp-phase1/ ... checkpoints, or 'shipped' (the scene's models)",
     )
     p.add_argument("--out", required=True, help="output directory (experiment.json, experiment.md)")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start vertex")
@@ -70,18 +79,30 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--set", action="append", default=[], help="scene override, e.g. mppi.num_samples=512")
     p.add_argument("--rows", default=None, help="comma-separated row names to run (default: all that have checkpoints)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the rows of OUT/experiment.json (it must have the same --runs and protocol) and run the others",
+    )
     args = p.parse_args()
     wp.config.log_level = wp.LOG_WARNING
     scene = load_scene(overrides=args.set)
     out = Path(args.out)
     wanted = set(args.rows.split(",")) if args.rows else None
+    record = {"runs": args.runs, **protocol(scene, args.seeds, args.pre_roll, args.device, args.set)}
     results: dict[str, dict] = {}
+    if args.resume and (out / "experiment.json").exists():
+        old = json.loads((out / "experiment.json").read_text())
+        ran = {k: old.get(k) for k in record}
+        if ran != record:
+            raise SystemExit(f"--resume: {out / 'experiment.json'} ran with {ran}; expected {record}")
+        results = old["results"]
     for name, controller, ckpt in ROWS:
-        if wanted and name not in wanted:
+        if (wanted and name not in wanted) or name in results:
             continue
         model = None
         if ckpt:
-            path = Path(args.runs or "") / ckpt
+            path = SHIPPED / SHIPPED_NAMES.get(ckpt, ckpt) if args.runs == "shipped" else Path(args.runs or "") / ckpt
             if not args.runs or not any((path / f).exists() for f in ("model.json", "policy.json")):
                 print(f"skip {name}: no checkpoint {path}")
                 continue
@@ -103,14 +124,7 @@ def main() -> None:
         table = markdown(results)
         out.mkdir(parents=True, exist_ok=True)
         (out / "experiment.md").write_text(table + "\n")
-        write_json(
-            out / "experiment.json",
-            {
-                "runs": args.runs,
-                **protocol(scene, args.seeds, args.pre_roll, args.device, args.set),
-                "results": results,
-            },
-        )
+        write_json(out / "experiment.json", {**record, "results": results})
     print(markdown(results))
 
 
@@ -119,8 +133,8 @@ def markdown(results: dict) -> str:
         "| method | wind (i) goal | wind (i) path | wind (ii) goal | wind (ii) path | paper (same order) |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
-    for name, conds in results.items():
-        cells = []
+    for name in [row[0] for row in ROWS if row[0] in results]:
+        conds, cells = results[name], []
         for wind, task in CONDITIONS:
             c = conds.get(f"{wind}/{task}")
             if c is None:
