@@ -61,6 +61,19 @@ PAPER = {
 }
 
 
+def training_samples(path: Path) -> str:
+    """What a checkpoint learned from: a policy's environment steps (RMA's PPO and adaptation steps),
+    a model's training / validation trajectories and, where its summary records them, transitions."""
+    if (path / "policy.json").exists():
+        meta = json.loads((path / "policy.json").read_text())
+        if "rma" in meta:
+            return f"{meta['ppo_env_steps'] / 1e6:.2f} M + {meta['rma']['adaptation_env_steps'] / 1e6:.2f} M env steps"
+        return f"{meta['env_steps'] / 1e6:.2f} M env steps"
+    s = json.loads((path / "model.json").read_text())["summary"]
+    text = f"{s['train_trajectories']} / {s['val_trajectories']} trajectories"
+    return text + (f", {s['data_transitions'] / 1e3:.1f} k transitions" if "data_transitions" in s else "")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
@@ -91,12 +104,13 @@ def main() -> None:
     wanted = set(args.rows.split(",")) if args.rows else None
     record = {"runs": args.runs, **protocol(scene, args.seeds, args.pre_roll, args.device, args.set)}
     results: dict[str, dict] = {}
+    samples: dict[str, str] = {}
     if args.resume and (out / "experiment.json").exists():
         old = json.loads((out / "experiment.json").read_text())
         ran = {k: old.get(k) for k in record}
         if ran != record:
             raise SystemExit(f"--resume: {out / 'experiment.json'} ran with {ran}; expected {record}")
-        results = old["results"]
+        results, samples = old["results"], old.get("samples", {})
     for name, controller, ckpt in ROWS:
         if (wanted and name not in wanted) or name in results:
             continue
@@ -107,6 +121,7 @@ def main() -> None:
                 print(f"skip {name}: no checkpoint {path}")
                 continue
             model = str(path)
+            samples[name] = training_samples(path)
         results[name] = {}
         for wind, task in CONDITIONS:
             t0 = time.perf_counter()
@@ -121,17 +136,18 @@ def main() -> None:
                 f"{r['failed_episodes']}/{r['episodes']} failed ({time.perf_counter() - t0:.0f} s)",
                 flush=True,
             )
-        table = markdown(results)
+        table = markdown(results, samples)
         out.mkdir(parents=True, exist_ok=True)
         (out / "experiment.md").write_text(table + "\n")
-        write_json(out / "experiment.json", {**record, "results": results})
-    print(markdown(results))
+        write_json(out / "experiment.json", {**record, "results": results, "samples": samples})
+    print(markdown(results, samples))
 
 
-def markdown(results: dict) -> str:
+def markdown(results: dict, samples: dict) -> str:
     lines = [
-        "| method | wind (i) goal | wind (i) path | wind (ii) goal | wind (ii) path | paper (same order) |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| method | wind (i) goal | wind (i) path | wind (ii) goal | wind (ii) path "
+        "| paper (same order) | trained on |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name in [row[0] for row in ROWS if row[0] in results]:
         conds, cells = results[name], []
@@ -142,7 +158,8 @@ def markdown(results: dict) -> str:
                 continue
             fail = f" ({c['failed_episodes']}/{c['episodes']} failed)" if c["failed_episodes"] else ""
             cells.append(f"{c['rmse_mean_m']:.3f} ± {c['rmse_std_m']:.3f}{fail}")
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {' / '.join(PAPER.get(name, ['-']))} |")
+        paper = " / ".join(PAPER.get(name, ["-"]))
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {paper} | {samples.get(name, '-')} |")
     lines.append(
         "\nFailed: final-1-s RMSE above 0.2 m (the paper's line), out of the arena or non-finite; "
         "means and stds include the failed episodes."

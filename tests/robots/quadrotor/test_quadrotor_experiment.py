@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from wpcanode.cli import main
+from wpcanode.robot import get_robot
 
 TOOL = Path(__file__).resolve().parents[3] / "tools" / "quadrotor_experiment.py"
 
@@ -35,8 +36,11 @@ def test_experiment_rows_match_eval_and_resume_keeps_them(tmp_path):
     assert "PID " not in second.stdout.split("| method")[0]  # PID was not run again
     record = json.loads((out / "experiment.json").read_text())
     assert record["results"]["PID"] == pid and set(record["results"]["DATT"]) == set(pid)
-    rows = [line.split(" |")[0] for line in (out / "experiment.md").read_text().splitlines() if line.startswith("| ")]
-    assert rows[2:] == ["| DATT", "| PID"]  # the paper's row order, whatever order they ran in
+    datt = json.loads((get_robot("quadrotor").scenes_dir() / "models" / "datt" / "policy.json").read_text())
+    assert record["samples"] == {"DATT": f"{datt['env_steps'] / 1e6:.2f} M env steps"}  # the PID learns nothing
+    rows = [line.split(" | ") for line in (out / "experiment.md").read_text().splitlines() if line.startswith("| ")]
+    assert [r[0] for r in rows[2:]] == ["| DATT", "| PID"]  # the paper's row order, whatever order they ran in
+    assert rows[0][-1] == "trained on |" and rows[2][-1] == record["samples"]["DATT"] + " |"
 
     other = run_tool("--out", str(out), "--rows", "PID", "--resume", "--seeds", "2")
     assert other.returncode != 0
