@@ -5,7 +5,8 @@
 # cells (tools/quadrotor_experiment.py, K = 128, H = 20, 8 starts x 4 seeds). Training settings are
 # the shipped ones: CaDM as scenes/quadrotor/models/cadm (its config, 20 x 51 batches of 1024), the
 # MLP and the NODE as tools/train_demo_model.sh (14 x 120 batches of 1024; the MLP over a fixed
-# horizon of 20, the NODE with the curriculum). About 2 h on 2 CPU cores.
+# horizon of 20, the NODE with the curriculum). About 1.5 h on 2 CPU cores (the pvq arm and the pvqw
+# CaDM took 73 min in docs/results/state_block_ablation_cpu.md).
 #   Usage: tools/state_block_ablation.sh DATA RUN_DIR [ARM...]
 #   DATA: a Phase 1 dataset (wpcanode collect), e.g. a tools/train_demo_model.sh RUN/data-train;
 #   ARM: pvq, pvqw (default both). Tables: RUN_DIR/exp-ARM/experiment.{md,json}.

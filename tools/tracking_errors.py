@@ -24,7 +24,7 @@ WINDS = ("sinusoid", "fan")
 
 def goal_offsets(scene, states: np.ndarray, reference: np.ndarray) -> dict:
     """The scene's final window (1 s): the mean position error (x, y, z) over it and episodes, and its std over time."""
-    last = int(round(scene.task.final_window / scene.dt))
+    last = scene.final_window_steps
     d = states[-last:, :, :3] - reference[-last:, :, :3]
     return {"mean_offset_xyz_m": d.mean((0, 1)).tolist(), "std_over_time_xyz_m": d.std(0).mean(0).tolist()}
 
@@ -33,7 +33,7 @@ def circle_shape(scene, states: np.ndarray, reference: np.ndarray) -> dict:
     """The final window, about the circle's centre (the reference's mean over its last two periods): the
     flown and reference radii, the phase by which the vehicle trails the reference (rad and s; negative:
     ahead) and the mean height error."""
-    last = int(round(scene.task.final_window / scene.dt))
+    last = scene.final_window_steps
     periods = int(round(2 * scene.task.circle_period / scene.dt))
     centre = reference[-periods:, :, :3].mean(0, keepdims=True)
     p, q = states[-last:, :, :3] - centre, reference[-last:, :, :3] - centre

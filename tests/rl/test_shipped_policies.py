@@ -1,6 +1,6 @@
 """The shipped quadrotor policies (scenes/quadrotor/models/datt and rma, trained at the paper's 25 M
 environment steps; docs/baselines.md) through `wpcanode eval`: every goal-reaching episode in both
-test winds ends within the paper's 0.2 m failure line (measured: DATT 0.14 / 0.11 m, RMA 0.14 m)."""
+test winds ends within the paper's 0.2 m failure line (measured: DATT 0.14 / 0.11 m, RMA 0.08 / 0.10 m)."""
 
 from __future__ import annotations
 

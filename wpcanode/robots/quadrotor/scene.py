@@ -213,6 +213,11 @@ class QuadrotorScene:
     def episode_steps(self) -> int:
         return int(round(self.task.duration / self.simulation.dt))
 
+    @property
+    def final_window_steps(self) -> int:
+        """Control steps at the end of an episode that the RMSE is taken over (task.final_window)."""
+        return int(round(self.task.final_window / self.simulation.dt))
+
     def collect_action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) of the random actions of data collection, [T, wx, wy, wz]."""
         c, h = self.collect, self.vehicle.hover_thrust

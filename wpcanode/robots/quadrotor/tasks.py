@@ -50,7 +50,7 @@ class Task:
         self.param = wp.array(self._param_rows(t.centre), dtype=float, device=self.device)
         self.reference = wp.zeros((num_worlds, tk.REFERENCE_WIDTH), dtype=float, device=self.device)
         self.error_sums = wp.zeros((num_worlds, 4), dtype=float, device=self.device)
-        self.final_window_start = scene.episode_steps - int(round(t.final_window / scene.simulation.dt))
+        self.final_window_start = scene.episode_steps - scene.final_window_steps
         self.failure_limits = [("rmse", ">", t.failure_rmse)]
         self.obstacles = None  # the planners' barrier: (O, 4) spheres inflated by the vehicle's radius
         if t.obstacles:
