@@ -17,7 +17,8 @@
 #   push-exp    tools/push_experiment.py on cuda:0 with the shipped models (the oracle row included;
 #               options in $PUSH_ARGS)
 #   recipe      tools/quadrotor_recipe.py on cuda:0 into /tmp/recipe (options in $RECIPE_ARGS; time limit
-#               $RECIPE_LIMIT s, default 560); its recipe.json and checkpoints to $OUT/recipe/
+#               $RECIPE_LIMIT s, default 560); its recipe.json, and it with the data manifests and checkpoints
+#               in $OUT/recipe.tgz
 #   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
 #               $EXP_RUNS (default /tmp/recipe; "shipped": the models in scenes/quadrotor/models; the rows of $EXP_ROWS, comma-separated,
 #               default all; more options in $EXP_ARGS), once per pre-roll in $EXP_PRE_ROLLS (default "0 100"
@@ -72,9 +73,9 @@ for step in "$@"; do
               cp /tmp/pexp/*.png "$OUT/" ;;
     recipe) timeout "${RECIPE_LIMIT:-560}" python3 "$repo/tools/quadrotor_recipe.py" --out /tmp/recipe --device cuda:0 \
               ${RECIPE_ARGS:-} 2>&1 | tee "$OUT/recipe_gpu.log"
-            mkdir -p "$OUT/recipe" && cp /tmp/recipe/recipe.json "$OUT/recipe/"
-            for d in node-phase1 node-phase2 cadm meta; do [ -f "/tmp/recipe/$d/model.json" ] && cp -r "/tmp/recipe/$d" "$OUT/recipe/"; done
-            for d in /tmp/recipe/data-*; do cp "$d/manifest.json" "$OUT/recipe/$(basename "$d").manifest.json"; done ;;
+            cp /tmp/recipe/recipe.json "$OUT/recipe.json"  # one archive: at most 8 files come back from a call
+            (cd /tmp/recipe && tar -czf "$OUT/recipe.tgz" recipe.json data-*/manifest.json \
+               $(for d in node-phase1 node-phase2 cadm meta; do [ -f "$d/model.json" ] && echo "$d"; done)) ;;
     exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do  # the table is rewritten after every row: a cut-off run keeps its rows
            dir="$OUT/experiment_gpu${EXP_TAG:-}_pre$pre"
            python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "$dir" --device cuda:0 \
