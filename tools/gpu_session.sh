@@ -70,11 +70,11 @@ for step in "$@"; do
           cp /tmp/exp/experiment.md "$OUT/experiment_gpu.md"; cp /tmp/exp/experiment.json "$OUT/experiment_gpu.json" ;;
     push-exp) python3 "$repo/tools/push_experiment.py" --out /tmp/pexp --device cuda:0 --seeds 4 --with privileged --with oracle ${PUSH_ARGS:-} 2>&1 | tee "$OUT/push_experiment_gpu.log"
               cp /tmp/pexp/experiment.md "$OUT/push_experiment_gpu.md"; cp /tmp/pexp/experiment.json "$OUT/push_experiment_gpu.json"
-              cp /tmp/pexp/*.png "$OUT/" ;;
+              (set +f; cp /tmp/pexp/*.png "$OUT/") ;;  # globbing back on for the paths alone
     recipe) timeout "${RECIPE_LIMIT:-560}" python3 "$repo/tools/quadrotor_recipe.py" --out /tmp/recipe --device cuda:0 \
               ${RECIPE_ARGS:-} 2>&1 | tee "$OUT/recipe_gpu.log"
             cp /tmp/recipe/recipe.json "$OUT/recipe.json"  # one archive: at most 8 files come back from a call
-            (cd /tmp/recipe && tar -czf "$OUT/recipe.tgz" recipe.json data-*/manifest.json \
+            (set +f; cd /tmp/recipe && tar -czf "$OUT/recipe.tgz" recipe.json data-*/manifest.json \
                $(for d in node-phase1 node-phase2 cadm meta; do [ -f "$d/model.json" ] && echo "$d"; done)) ;;
     exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do  # the table is rewritten after every row: a cut-off run keeps its rows
            dir="$OUT/experiment_gpu${EXP_TAG:-}_pre$pre"
@@ -91,7 +91,7 @@ for step in "$@"; do
     datt) m=${DATT_METHOD:-datt}; row=$(echo "$m" | tr a-z A-Z)
           timeout "${DATT_LIMIT:-420}" python3 -m wpcanode.cli train-policy --method "$m" --device cuda:0 --worlds "${DATT_WORLDS:-4096}" \
             --env-steps "${DATT_STEPS:-25000000}" ${DATT_ARGS:-} --out "/tmp/dattrun/$m" 2>&1 | tee "$OUT/${m}_gpu.log"
-          mkdir -p "$OUT/$m" && cp /tmp/dattrun/$m/* "$OUT/$m/"
+          mkdir -p "$OUT/$m" && (set +f; cp /tmp/dattrun/$m/* "$OUT/$m/")
           python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/dattrun --out "$OUT/experiment_gpu_$m" --device cuda:0 \
             --seeds 4 --rows "$row" 2>&1 | tee "$OUT/experiment_gpu_$m.log" ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
