@@ -103,8 +103,10 @@ def test_demo_writes_the_table_plots_and_usd(tmp_path, capsys):
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     rows = {(r["label"], r["task"], r["wind"]): r for r in summary["results"]}
     assert all(r["rmse_mean_m"] < 0.05 for (label, _, _), r in rows.items() if label == "pid")
-    # the shipped learned model: Phase 1 flies every condition (no episode leaves the arena) and holds the goal
-    assert all(r["failed_episodes"] == 0 for (label, _, _), r in rows.items() if label == "phase1")
+    # the shipped learned model at the demo's K = 128, H = 30: Phase 1 and Phase 2 fly every condition (no
+    # episode above the paper's 0.2 m or out of the arena) and Phase 1 holds the goal
+    assert summary["num_samples"] == 128 and summary["horizon"] == 30
+    assert all(r["failed_episodes"] == 0 for (label, _, _), r in rows.items() if label != "pid")
     assert (
         rows[("phase1", "goal", "sinusoid")]["rmse_mean_m"] < 0.1
         and rows[("phase1", "circle", "fan")]["rmse_mean_m"] < 0.15
@@ -230,6 +232,7 @@ def test_bench_mppi_cpu(tmp_path):
         (["eval", "--seeds", "0", "--json", "x.json"], "--seeds 0: expected an integer >= 1"),
         (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
         (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
+        (["demo", "--horizon", "0"], "mppi.horizon = 0: expected a positive number"),
         (["render", "--task", "goal"], "render: expected --usd OUT.usda, --png OUT.png and/or --gif OUT.gif"),
         (
             ["bench", "mppi", "--cases", "1x0x40", "--json", "x.json"],

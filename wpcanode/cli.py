@@ -107,6 +107,12 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         help=f"directory with phase1/ and phase2/ checkpoints (default: the shipped scenes/{robot.name}/models)",
     )
     p.add_argument("--samples", type=int, default=128, help="MPPI samples K (default 128: minutes on 2 CPU cores)")
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=None,
+        help="MPPI horizon H (default: the robot's demo setting; the quadrotor's 30 steps, the others' scene value)",
+    )
 
     p = sub.add_parser(
         "collect", help="collect a transition dataset with random initial states and random (or on-policy) actions"

@@ -371,6 +371,13 @@ class Robot(ABC):
         adds the generic --robot, --scene, --set and --device options to a subparser."""
         return {}
 
+    demo_horizon: int | None = None  # the demo's MPPI horizon H where --horizon is not given (None: the scene's)
+
+    def demo_overrides(self, args) -> list[str]:
+        """The demo's planner settings as scene overrides: K = --samples, H = --horizon, else demo_horizon."""
+        horizon = self.demo_horizon if args.horizon is None else args.horizon
+        return [f"mppi.num_samples={args.samples}", *([] if horizon is None else [f"mppi.horizon={horizon}"])]
+
     @abstractmethod
     def demo(self, args, out: Path) -> int:
         """``wpcanode demo``: the robot's embedded default run with its shipped models, written into

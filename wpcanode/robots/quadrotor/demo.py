@@ -14,7 +14,7 @@ def run_demo(robot, args, out: Path) -> int:
     from ...evaluate import evaluate
     from ...render import write_animation
 
-    scene = robot.load_scene(overrides=[f"mppi.num_samples={args.samples}"])
+    scene = robot.load_scene(overrides=robot.demo_overrides(args))
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
     results = []
     for label, controller, model in (
@@ -52,7 +52,10 @@ def run_demo(robot, args, out: Path) -> int:
         f"episodes per condition ({scene.task.duration:g} s), device {results[0]['device']}"
     )
     print_table(results, [("RMSE final 1 s (m)", "rmse"), ("RMSE episode (m)", "rmse_whole")], robot.context_flag)
-    write_json(out / "summary.json", {"models": str(models), "num_samples": args.samples, "results": results})
+    write_json(
+        out / "summary.json",
+        {"models": str(models), "num_samples": args.samples, "horizon": scene.mppi.horizon, "results": results},
+    )
     print(
         f"wrote {args.out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, "
         "phase2-circle-sinusoid.usda and .gif"

@@ -37,6 +37,9 @@ class QuadrotorRobot(Robot):
     train_context = "train"
     default_controller = "pid"
     default_scene = "quadrotor"
+    # the demo's K = 128 on 2 CPU cores: at H = 20 the shipped Phase 2 loses one start per goal cell (an
+    # oscillation that grows), at H = 30 none of 32 per cell (docs/mppi.md, "The planning horizon")
+    demo_horizon = 30
     default_train_config = "quadrotor"
     action_units = ACTION_UNITS
     scene_options = (("vehicle", "vehicle name in scenes/quadrotor/vehicles or a .toml path (default: the scene's)"),)
