@@ -288,6 +288,7 @@ class Robot(ABC):
     scene_options: ClassVar[
         tuple[tuple[str, str], ...]
     ] = ()  # extra load_scene keyword arguments as CLI options: (name, help)
+    demo_horizon: ClassVar[int | None] = None  # the demo's MPPI horizon H without --horizon (None: the scene's)
 
     # -- files ---------------------------------------------------------------------------------
     def scenes_dir(self) -> Path:
@@ -370,8 +371,6 @@ class Robot(ABC):
         """Extra CLI commands of this robot (name -> handler(args) -> exit code); ``scene_args(parser)``
         adds the generic --robot, --scene, --set and --device options to a subparser."""
         return {}
-
-    demo_horizon: int | None = None  # the demo's MPPI horizon H where --horizon is not given (None: the scene's)
 
     def demo_overrides(self, args) -> list[str]:
         """The demo's planner settings as scene overrides: K = --samples, H = --horizon, else demo_horizon."""

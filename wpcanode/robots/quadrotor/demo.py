@@ -54,7 +54,12 @@ def run_demo(robot, args, out: Path) -> int:
     print_table(results, [("RMSE final 1 s (m)", "rmse"), ("RMSE episode (m)", "rmse_whole")], robot.context_flag)
     write_json(
         out / "summary.json",
-        {"models": str(models), "num_samples": args.samples, "horizon": scene.mppi.horizon, "results": results},
+        {
+            "models": str(models),
+            "num_samples": scene.mppi.num_samples,
+            "horizon": scene.mppi.horizon,
+            "results": results,
+        },
     )
     print(
         f"wrote {args.out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, "
