@@ -2,10 +2,11 @@
 """The quadrotor training recipe end to end at one device's scale (issue 13; docs/models.md, "The
 recipe"): on-policy data from the oracle MPPI (epsilon-random), Phase 1, Phase 2 data from rollouts
 of the Phase 1 model under MPPI (the paper's protocol for pushing), Phase 2 on both datasets; with
---baselines, CaDM and the meta-learning model on the Phase 1 data with Phase 1's schedule. Every
-step is one `wpcanode` command; each command line, its wall time and the machine go to
-RUN/recipe.json after the step (an interrupted run keeps what it finished) and to
-provenance.json beside each checkpoint. Then `tools/quadrotor_experiment.py --runs RUN` evaluates it.
+--baselines, the MLP ablation (both phases), CaDM and the meta-learning model on the same data with
+the same schedule. Every step is one `wpcanode` command; each command line, its wall time and the
+machine go to RUN/recipe.json after the step (an interrupted run keeps what it finished; --resume
+goes on with it) and to provenance.json beside each checkpoint. Then
+`tools/quadrotor_experiment.py --runs RUN` evaluates it.
 
     python tools/quadrotor_recipe.py --out runs/gpu --device cuda:0            # GPU-sized defaults
     python tools/quadrotor_recipe.py --out runs/cpu --device cpu --scale 0.02  # minutes on a CPU
@@ -14,6 +15,7 @@ provenance.json beside each checkpoint. Then `tools/quadrotor_experiment.py --ru
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import time
 from pathlib import Path
@@ -21,7 +23,7 @@ from pathlib import Path
 import torch
 
 from wpcanode.cli import main as wpcanode
-from wpcanode.core.fileio import write_json
+from wpcanode.core.fileio import resume_path, write_json
 
 BLOCKS = "model.blocks=['position','velocity','quaternion','body_rate']"
 
@@ -44,13 +46,22 @@ def main() -> None:
     p.add_argument("--p2-trajectories", type=int, default=4096, help="Phase 2 data: Phase 1 MPPI trajectories")
     p.add_argument("--p2-epsilon", type=float, default=0.2)
     p.add_argument("--p2-samples", type=int, default=512, help="K of the Phase 1 model's MPPI that collects")
-    p.add_argument("--baselines", default="", help="also train these end-to-end baselines on the Phase 1 data "
-                   "with Phase 1's schedule (comma-separated: cadm, meta; their configs quadrotor-NAME)")  # fmt: skip
+    p.add_argument("--baselines", default="", help="also train these baselines on the Phase 1 data with Phase 1's "
+                   "schedule (comma-separated: mlp (both phases, Phase 2 as Ours's), cadm, meta; configs "
+                   "quadrotor-NAME)")  # fmt: skip
     p.add_argument("--phase1", action="append", default=[], help="Phase 1 --set override (after the recipe's)")
     p.add_argument("--phase2", action="append", default=[], help="Phase 2 --set override (after the recipe's)")
+    p.add_argument("--resume", action="store_true", help="go on with an interrupted run in --out (same "
+                   "arguments): steps recipe.json records as finished are kept, a cut-off collect or train "
+                   "resumes")  # fmt: skip
     args = p.parse_args()
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=False)
+    earlier = []  # an interrupted run's rows (a cut-off step's too: its wall time is part of the run's)
+    if args.resume and (out / "recipe.json").is_file():
+        earlier = json.loads((out / "recipe.json").read_text())["steps"]
+    elif (out / "recipe.json").is_file() or (out.exists() and any(out.iterdir())):
+        raise SystemExit(f"recipe: --out {out} already holds a run: expected a new directory (or --resume)")
+    out.mkdir(parents=True, exist_ok=True)
     n = max(int(args.trajectories * args.scale), 64)
     n2 = max(int(args.p2_trajectories * args.scale), 32)
     batches = max(int(300 * args.scale**0.5), 150)  # below 150 per epoch small runs undertrain (docs/models.md)
@@ -76,12 +87,24 @@ def main() -> None:
     ]  # fmt: skip
     for name in filter(None, args.baselines.split(",")):  # Phase 1's data, state blocks, batches and epochs;
         schedule = [o for o in phase1 if not o.startswith(("phase1.curriculum", "phase1.lr="))]  # their horizon, lr
-        steps.append((name, ["train", "--phase", "1", "--data", str(out / "data-p1"), "--config", f"quadrotor-{name}",
-                             "--set", BLOCKS, "--device", args.device, "--quiet",
-                             *[a for o in schedule for a in ("--set", o)]]))  # fmt: skip
-    record = {"machine": machine(args.device), "device": args.device, "torch_version": torch.__version__, "steps": []}
+        first = "mlp-phase1" if name == "mlp" else name
+        base = ["--config", f"quadrotor-{name}", "--set", BLOCKS, "--device", args.device, "--quiet"]
+        steps.append((first, ["train", "--phase", "1", "--data", str(out / "data-p1"), *base,
+                              *[a for o in schedule for a in ("--set", o)]]))  # fmt: skip
+        if name == "mlp":  # the MLP ablation has both phases, Phase 2 as Ours's (both datasets)
+            steps.append(("mlp-phase2", ["train", "--phase", "2", "--data", str(out / "data-p1"), str(out / "data-p2"),
+                                         "--init", str(out / first), *base,
+                                         *[a for o in phase2 for a in ("--set", o)]]))  # fmt: skip
+    record = {"machine": machine(args.device), "device": args.device, "torch_version": torch.__version__,
+              "steps": earlier}  # fmt: skip
+    done = {r["output"] for r in earlier if r["exit"] == 0}
     for name, argv in steps:
+        if name in done and (out / name).exists():
+            print(f"recipe: {name} kept from the interrupted run", flush=True)
+            continue
         argv = [*argv, "--out", str(out / name)]
+        if args.resume and resume_path(out / name).exists():  # a collect or train cut off: on from its last shard/epoch
+            argv.append("--resume")
         t0 = time.perf_counter()
         status = wpcanode(argv)
         wall = time.perf_counter() - t0
