@@ -14,6 +14,7 @@
 #               default all) again, after bench-mppi compiled them (warm caches)
 #   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then tools/quadrotor_experiment.py
 #               on its checkpoints (options in $EXP_ARGS)
+#   pred-recipe tools/prediction_table.py on the checkpoints of /tmp/recipe (the recipe step's; options in $PRED_ARGS)
 #   push-exp    tools/push_experiment.py on cuda:0 with the shipped models (the oracle row included;
 #               options in $PUSH_ARGS)
 #   recipe      tools/quadrotor_recipe.py on cuda:0 into /tmp/recipe (options in $RECIPE_ARGS; time limit
@@ -68,6 +69,10 @@ for step in "$@"; do
           tar -C /tmp/pred -czf "$OUT/pred_checkpoints.tgz" --exclude='data-*' .
           python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/pred --out /tmp/exp --device cuda:0 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu.log"
           cp /tmp/exp/experiment.md "$OUT/experiment_gpu.md"; cp /tmp/exp/experiment.json "$OUT/experiment_gpu.json" ;;
+    pred-recipe) python3 "$repo/tools/prediction_table.py" --out /tmp/pred-recipe --runs /tmp/recipe --device cuda:0 \
+                   --test-trajectories 2000 ${PRED_ARGS:-} 2>&1 | tee "$OUT/pred_recipe_gpu.log"
+                 cp /tmp/pred-recipe/table.md "$OUT/pred_table_recipe_gpu.md"
+                 cp /tmp/pred-recipe/prediction_table.json "$OUT/pred_table_recipe_gpu.json" ;;
     push-exp) python3 "$repo/tools/push_experiment.py" --out /tmp/pexp --device cuda:0 --seeds 4 --with privileged --with oracle ${PUSH_ARGS:-} 2>&1 | tee "$OUT/push_experiment_gpu.log"
               cp /tmp/pexp/experiment.md "$OUT/push_experiment_gpu.md"; cp /tmp/pexp/experiment.json "$OUT/push_experiment_gpu.json"
               (set +f; cp /tmp/pexp/*.png "$OUT/") ;;  # globbing back on for the paths alone
@@ -75,7 +80,7 @@ for step in "$@"; do
               ${RECIPE_ARGS:-} 2>&1 | tee "$OUT/recipe_gpu.log"
             cp /tmp/recipe/recipe.json "$OUT/recipe.json"  # one archive: at most 8 files come back from a call
             (set +f; cd /tmp/recipe && tar -czf "$OUT/recipe.tgz" recipe.json data-*/manifest.json \
-               $(for d in node-phase1 node-phase2 cadm meta; do [ -f "$d/model.json" ] && echo "$d"; done)) ;;
+               $(for d in node-phase1 node-phase2 mlp-phase1 mlp-phase2 cadm meta; do [ -f "$d/model.json" ] && echo "$d"; done)) ;;
     exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do  # the table is rewritten after every row: a cut-off run keeps its rows
            dir="$OUT/experiment_gpu${EXP_TAG:-}_pre$pre"
            python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "$dir" --device cuda:0 \

@@ -6,9 +6,12 @@ position / attitude error at 1, 10, 25 and 50 steps for Ours (Phase 1), Ours (Ph
 Fixed NODE, MLP (Phase 1) and MLP (Phase 2). Predictions start at step M (the adaptive module's
 history length) of each held-out trajectory, so Phase 2 sees a full history and Fixed NODE's
 environment (that of the episode's first step) has had M steps to change. Prints a markdown table,
-writes JSON (after every wind, so an interrupted run keeps what it measured).
+writes JSON (after every wind, so an interrupted run keeps what it measured). With --runs, the
+checkpoints of a training run (node-phase1/2, mlp-phase1/2 of tools/quadrotor_recipe.py) are
+measured instead of training new ones.
 
     python tools/prediction_table.py --out runs/pred --config quadrotor-small --device cpu
+    python tools/prediction_table.py --out runs/pred-recipe --runs runs/recipe --device cuda:0
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import warp as wp
 from wpcanode.core.fileio import write_json
 from wpcanode.learning.checkpoint import load_checkpoint
 from wpcanode.learning.dataset import collect, load_dataset
-from wpcanode.learning.train_job import load_train_config, model_layout, run_training
+from wpcanode.learning.train_job import load_train_config, run_training
 from wpcanode.learning.training import open_loop_errors, trajectories_from
 from wpcanode.robot import get_robot
 
@@ -57,31 +60,42 @@ def main() -> None:
     )
     p.add_argument("--device", default="cpu", help="torch and Warp device")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--runs", default=None, help="measure this run's node-/mlp-phase1/2 checkpoints (no training data, no training)"
+    )
     args = p.parse_args()
     wp.config.log_level = wp.LOG_WARNING
     out = Path(args.out)
+    runs = Path(args.runs) if args.runs else None
+    missing = [
+        f"{k}-phase{i}" for k in ("node", "mlp") for i in (1, 2) if runs and not (runs / f"{k}-phase{i}").is_dir()
+    ]
+    if missing:
+        raise SystemExit(f"--runs {runs}: no {', '.join(missing)}; expected a run with node-/mlp-phase1/2 checkpoints")
     out.mkdir(parents=True, exist_ok=False)
     warp_dev = "cpu" if args.device == "cpu" else args.device
     robot = get_robot("quadrotor")
     scene = robot.load_scene()
     cfg = load_train_config(robot, args.config, args.set)
-    columns = model_layout(robot, cfg.model).columns_in(robot.layout)
     start, final = cfg.model.history, cfg.phase1.final_horizon
-    # On-policy data alternate goal and circle rounds of ``worlds`` trajectories: at least two rounds.
-    worlds = min(args.train_trajectories if args.policy == "random" else max(args.train_trajectories // 2, 1), 65536)
-    collect(
-        scene,
-        out / "data-train",
-        worlds=worlds,
-        trajectories=args.train_trajectories,
-        steps=args.train_steps,
-        context="train",
-        seed=args.seed,
-        device=warp_dev,
-        progress=False,
-        policy=args.policy,
-        epsilon=args.epsilon,
-    )
+    if runs is not None:  # predictions start where the run's adaptive module has a full history
+        start = load_checkpoint(runs / "node-phase2", robot=robot)[0].config.history
+    if runs is None:  # on-policy data alternate goal and circle rounds of ``worlds`` trajectories: two at least
+        rounds = args.train_trajectories if args.policy == "random" else max(args.train_trajectories // 2, 1)
+        worlds = min(rounds, 65536)
+        collect(
+            scene,
+            out / "data-train",
+            worlds=worlds,
+            trajectories=args.train_trajectories,
+            steps=args.train_steps,
+            context="train",
+            seed=args.seed,
+            device=warp_dev,
+            progress=False,
+            policy=args.policy,
+            epsilon=args.epsilon,
+        )
     tests = {}
     for i, wind in enumerate(TEST_WINDS):
         d = out / f"data-test-{wind.replace(':', '_')}"
@@ -96,37 +110,40 @@ def main() -> None:
             device=warp_dev,
             progress=False,
         )
-        tests[wind] = trajectories_from(load_dataset(d), columns).to(args.device)
+        tests[wind] = load_dataset(d)
     results, seconds = {wind: {} for wind in TEST_WINDS}, {}
     for kind in ("node", "mlp"):  # each kind's rows are written as soon as it is trained
         # The paper's MLP ablation: discrete-time, trained over a fixed horizon (no curriculum).
         over = [*args.set, f"model.kind={kind}"] + ([f"phase1.curriculum=[[0, {final}]]"] if kind == "mlp" else [])
         models = {}
         for phase in (1, 2):
-            path = out / f"{kind}-phase{phase}"
-            t0 = time.perf_counter()
-            run_training(
-                phase,
-                str(out / "data-train"),
-                str(path),
-                args.config,
-                over,
-                init=str(out / f"{kind}-phase1") if phase == 2 else None,
-                device=args.device,
-                echo=lambda *_: None,
-            )
-            seconds[f"{kind}-phase{phase}"] = time.perf_counter() - t0
-            models[phase] = load_checkpoint(path, device=args.device)[0]
-            print(f"trained {kind} phase {phase} in {seconds[f'{kind}-phase{phase}']:.0f} s", flush=True)
-        for wind, traj in tests.items():
+            path = (runs or out) / f"{kind}-phase{phase}"
+            if runs is None:
+                t0 = time.perf_counter()
+                run_training(
+                    phase,
+                    str(out / "data-train"),
+                    str(path),
+                    args.config,
+                    over,
+                    init=str(out / f"{kind}-phase1") if phase == 2 else None,
+                    device=args.device,
+                    echo=lambda *_: None,
+                )
+                seconds[f"{kind}-phase{phase}"] = time.perf_counter() - t0
+                print(f"trained {kind} phase {phase} in {seconds[f'{kind}-phase{phase}']:.0f} s", flush=True)
+            models[phase] = load_checkpoint(path, robot=robot, device=args.device)[0]
+        for wind, data in tests.items():
             for name, k, phase, latent in ROWS:
-                if k == kind:
+                if k == kind:  # each model sees the state blocks it was trained on
+                    traj = trajectories_from(data, models[phase].layout.columns_in(robot.layout)).to(args.device)
                     results[wind][name] = open_loop_errors(models[phase], traj, latent=latent, start=start)
         table = markdown(results)
         (out / "table.md").write_text(table + "\n")
         write_json(
             out / "prediction_table.json",
             {
+                "runs": args.runs,
                 "config": args.config,
                 "overrides": args.set,
                 "train_trajectories": args.train_trajectories,
