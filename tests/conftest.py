@@ -4,6 +4,12 @@ whose Warp has no CPU compiler."""
 
 import os
 
+if os.environ.get("PYTEST_XDIST_WORKER"):  # `pytest -n N`: one core per worker, its subprocesses (torchrun) too
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+
 import pytest
 import warp as wp
 
@@ -39,6 +45,17 @@ def hover_rows(n: int, positions=None):
 
 
 FUZZ_COUNTS: dict[str, int] = {}  # tests/test_fuzz.py: cases tried per target
+
+
+def pytest_sessionfinish(session):
+    if hasattr(session.config, "workeroutput"):  # an xdist worker: its counts go to the controller
+        session.config.workeroutput["fuzz_counts"] = dict(FUZZ_COUNTS)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):  # the xdist controller: a worker is done
+    for k, v in getattr(node, "workeroutput", {}).get("fuzz_counts", {}).items():
+        FUZZ_COUNTS[k] = FUZZ_COUNTS.get(k, 0) + v
 
 
 def pytest_terminal_summary(terminalreporter):

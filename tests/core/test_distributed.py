@@ -322,13 +322,13 @@ def test_a_rank_killed_mid_collect_restarts_and_keeps_the_finished_share(tmp_pat
             "--trajectories",
             "5",
             "--steps",
-            "30",
+            "100",
             "--policy",
             "mppi-oracle",
             "--set",
-            "mppi.num_samples=32",
+            "mppi.num_samples=128",  # a round of about a second: longer than the ranks' start-up skew under load
             "--set",
-            "collect.shard_transitions=60",  # a shard per round of 2 trajectories x 30 steps
+            "collect.shard_transitions=200",  # a shard per round of 2 trajectories x 100 steps
             "--seed",
             "5",
             "--device",
