@@ -72,13 +72,14 @@ def main() -> None:
               *args.phase1]  # fmt: skip
     phase2 = [f"phase2.batch_size={batch}", f"phase2.batches_per_epoch={batches}", "phase2.epochs=12",
               "phase2.patience=30", "phase2.lr=2e-3", *args.phase2]  # fmt: skip
+    # two rounds of worlds (a task each: goal, circle); half rounded up, or an odd n costs a third round
     steps = [
-        ("data-p1", ["collect", "--worlds", str(min(n // 2, 32768)), "--trajectories", str(n), "--steps",
+        ("data-p1", ["collect", "--worlds", str(min((n + 1) // 2, 32768)), "--trajectories", str(n), "--steps",
                      str(args.steps), "--policy", "mppi-oracle", "--epsilon", str(args.epsilon), "--set",
                      f"mppi.num_samples={args.collect_samples}", "--device", args.device, "--quiet"]),
         ("node-phase1", ["train", "--phase", "1", "--data", str(out / "data-p1"), *common,
                          *[a for o in phase1 for a in ("--set", o)]]),
-        ("data-p2", ["collect", "--worlds", str(min(n2 // 2, 4096)), "--trajectories", str(n2), "--steps",
+        ("data-p2", ["collect", "--worlds", str(min((n2 + 1) // 2, 4096)), "--trajectories", str(n2), "--steps",
                      str(args.steps), "--policy", "mppi", "--model", str(out / "node-phase1"), "--epsilon",
                      str(args.p2_epsilon), "--set", f"mppi.num_samples={args.p2_samples}", "--device",
                      args.device, "--quiet"]),

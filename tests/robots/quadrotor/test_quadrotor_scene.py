@@ -81,13 +81,15 @@ def test_mppi_table_is_one_planner_config_with_task_overrides():
     assert m.num_samples == 64 and m.cost == {"w_position": 3.0, "w_attitude": 0.05, "w_velocity": 0.0}
     assert m.noise_sigma[0] == pytest.approx(0.25 * s.vehicle.hover_thrust) and m.noise_sigma[1:] == (0.7, 0.7, 0.7)
     assert m.for_task("circle", learned=True).cost["w_velocity"] == 0.5
-    assert m.for_task("circle", learned=False).cost["w_velocity"] == 0.0 and m.for_task("goal", learned=True) is m
+    assert m.for_task("circle", learned=False).cost["w_velocity"] == 0.0 and m.for_task("goal", learned=False) is m
+    goal = m.for_task("goal", learned=True)  # the learned planners' own temperature and attitude weight
+    assert (goal.lambda_, goal.cost["w_attitude"], goal.cost["w_position"]) == (0.2, 0.5, 3.0)
     over = load_scene(overrides=["mppi.tasks.goal.horizon=30", "mppi.tasks.goal.oracle.w_attitude=0.2"]).mppi
     assert (
         over.for_task("goal", learned=True).horizon == 30
-        and over.for_task("goal", learned=True).cost["w_attitude"] == 0.05
+        and over.for_task("goal", learned=True).cost["w_attitude"] == 0.5
     )
-    assert over.for_task("goal", learned=False).cost["w_attitude"] == 0.2
+    assert over.for_task("goal", learned=False).cost["w_attitude"] == 0.2 and over.for_task("goal", False).horizon == 30
 
 
 @pytest.mark.parametrize(
