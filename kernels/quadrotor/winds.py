@@ -16,9 +16,12 @@ WIND_CONSTANT = wp.constant(0)
 WIND_SINUSOID = wp.constant(1)
 WIND_FAN = wp.constant(2)
 WIND_UNIFORM_CONSTANT = wp.constant(3)
+WIND_UNIFORM_STEPS = wp.constant(4)
 
-# Offset of the per-step noise stream in the counter-based RNG (the reset draws use other offsets).
+# Offsets of the per-step noise stream and of the re-drawn training wind in the counter-based RNG
+# (the reset draws use other offsets).
 WIND_RNG_STREAM = wp.constant(1 << 24)
+WIND_HOLD_STREAM = wp.constant(1 << 25)
 
 
 @wp.func
@@ -32,6 +35,17 @@ def uniform_constant_wind_force(wind_param: wp.array2d(dtype=float), world: int)
     """Layout: [low, high, dir_x, dir_y, dir_z, -, drawn]; ``drawn`` is set at every reset."""
     direction = wp.vec3(wind_param[world, 2], wind_param[world, 3], wind_param[world, 4])
     return direction * wind_param[world, 6]
+
+
+@wp.func
+def uniform_steps_wind_force(wind_param: wp.array2d(dtype=float), world: int, step: int, seed: int) -> wp.vec3:
+    """Layout: [low, high, dir_x, dir_y, dir_z, hold steps]: the training range's uniform draw, re-drawn
+    every ``hold`` control steps from the world's episode seed (piecewise constant in time)."""
+    hold = wp.max(int(wind_param[world, 5]), 1)
+    rng = wp.rand_init(seed, WIND_HOLD_STREAM + step / hold)
+    magnitude = wind_param[world, 0] + (wind_param[world, 1] - wind_param[world, 0]) * wp.randf(rng)
+    direction = wp.vec3(wind_param[world, 2], wind_param[world, 3], wind_param[world, 4])
+    return direction * magnitude
 
 
 @wp.func
@@ -88,6 +102,8 @@ def wind_force(
         return fan_wind_force(wind_param, world, p, wp.rand_init(seed, WIND_RNG_STREAM + step))
     if kind == WIND_UNIFORM_CONSTANT:
         return uniform_constant_wind_force(wind_param, world)
+    if kind == WIND_UNIFORM_STEPS:
+        return uniform_steps_wind_force(wind_param, world, step, seed)
     return constant_wind_force(wind_param, world)
 
 

@@ -88,13 +88,34 @@ def test_training_wind_is_drawn_per_world_and_episode(scene, device):
     np.testing.assert_array_equal(env.privileged.numpy(), first)  # reproducible from the seed
 
 
+def test_redrawn_training_wind_is_piecewise_constant_in_the_range(scene, device):
+    n, hold = 500, 7
+    env = QuadrotorEnv(scene, n, wind=f"train:{hold}", device=device, max_steps=40)
+    env.reset(3, initial_state=hover_rows(n))
+    values = [env.privileged.numpy()[:, 0].copy()]
+    for _ in range(3 * hold):
+        env.step(env.hover_command())
+        values.append(env.privileged.numpy()[:, 0].copy())
+    v = np.array(values)  # (steps + 1, n): e at the start of each control step
+    assert v.min() >= -1.0 and v.max() <= 1.0 and v.std() == pytest.approx(1 / math.sqrt(3), rel=0.1)
+    for k in range(1, len(v)):  # held within a block of `hold` steps, a new draw at every block's start
+        if k % hold:
+            np.testing.assert_array_equal(v[k], v[k - 1])
+        else:
+            assert np.mean(v[k] != v[k - 1]) > 0.99
+    assert np.corrcoef(v[0], v[hold])[0, 1] == pytest.approx(0.0, abs=0.15)  # independent draws
+    np.testing.assert_array_equal(env.privileged.numpy()[:, 1:], 0.0)
+    env.reset(3, initial_state=hover_rows(n))
+    np.testing.assert_array_equal(env.privileged.numpy()[:, 0], v[0])  # reproducible from the seed
+
+
 def test_alpha_and_constant_specs(scene):
     assert parse_wind("alpha:2.5", scene.winds).param[:3] == (2.5, 0.0, 0.0)
     assert parse_wind("constant:-0.7", scene.winds).param[:3] == pytest.approx((-0.7, 0.0, 0.0))
     assert parse_wind("constant:0,1,2", scene.winds).param[:3] == (0.0, 1.0, 2.0)
 
 
-@pytest.mark.parametrize("spec", ["gust", "constant", "constant:x", "constant:1,2", "alpha:", "fan:3", "sinusoid:1"])
+@pytest.mark.parametrize("spec", ["gust", "constant", "constant:x", "constant:1,2", "alpha:", "fan:3", "sinusoid:1", "train:0", "train:2.5", "train:1,2"])
 def test_bad_wind_specs(scene, spec):
     with pytest.raises(ConfigError, match="--wind"):
         parse_wind(spec, scene.winds)

@@ -1,6 +1,7 @@
 """Wind specifications: the CLI string -> the device rows (kind, params) of kernels/winds.py.
 
-Specs: ``none``, ``train`` (constant per episode, uniform in the scene's range), ``constant:F``
+Specs: ``none``, ``train`` (constant per episode, uniform in the scene's range), ``train:N`` (the same
+range re-drawn every N control steps: in-range winds that change within an episode), ``constant:F``
 (F N along the scene's training direction, or ``constant:Fx,Fy,Fz``), ``sinusoid`` (test wind i),
 ``fan`` (test wind ii), ``alpha:A`` (the constant A * alpha_unit of the generalisation sweep).
 """
@@ -16,7 +17,7 @@ from ...core.config import ConfigError, float32_safe
 from ...kernels.quadrotor import winds as wk
 from .scene import WindsConfig
 
-SPEC_FORMS = "none, train, constant:F, constant:Fx,Fy,Fz, sinusoid, fan, alpha:A"
+SPEC_FORMS = "none, train, train:N, constant:F, constant:Fx,Fy,Fz, sinusoid, fan, alpha:A"
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,16 @@ def parse_wind(spec: str, winds: WindsConfig) -> WindSpec:
         t = winds.train
         return WindSpec(
             spec, int(wk.WIND_UNIFORM_CONSTANT), _row([t.low, t.high, *_unit(t.direction, "winds.train.direction")])
+        )
+    if name == "train" and arg:
+        hold = _floats(arg, spec, (1,))[0]
+        if hold < 1 or hold != int(hold):
+            raise ConfigError(f"--wind {spec!r}: expected a whole number of control steps >= 1 after 'train:'")
+        t = winds.train
+        return WindSpec(
+            spec,
+            int(wk.WIND_UNIFORM_STEPS),
+            _row([t.low, t.high, *_unit(t.direction, "winds.train.direction"), hold]),
         )
     if name == "constant" and arg:
         values = _floats(arg, spec, (1, 3))
