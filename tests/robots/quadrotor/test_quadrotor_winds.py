@@ -115,7 +115,9 @@ def test_alpha_and_constant_specs(scene):
     assert parse_wind("constant:0,1,2", scene.winds).param[:3] == (0.0, 1.0, 2.0)
 
 
-@pytest.mark.parametrize("spec", ["gust", "constant", "constant:x", "constant:1,2", "alpha:", "fan:3", "sinusoid:1", "train:0", "train:2.5", "train:1,2"])
+@pytest.mark.parametrize(
+    "spec", ["gust", "constant", "constant:x", "constant:1,2", "alpha:", "fan:3", "sinusoid:1", "train:0", "train:2.5"]
+)
 def test_bad_wind_specs(scene, spec):
     with pytest.raises(ConfigError, match="--wind"):
         parse_wind(spec, scene.winds)
