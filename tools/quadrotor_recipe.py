@@ -45,6 +45,8 @@ def main() -> None:
     p.add_argument("--collect-samples", type=int, default=256, help="K of the oracle MPPI that collects")
     p.add_argument("--p2-trajectories", type=int, default=4096, help="Phase 2 data: Phase 1 MPPI trajectories")
     p.add_argument("--p2-epsilon", type=float, default=0.2)
+    p.add_argument("--p2-wind", default="train", help="Phase 2 data's wind (train:N: the training range re-drawn "
+                   "every N steps)")  # fmt: skip
     p.add_argument("--p2-samples", type=int, default=512, help="K of the Phase 1 model's MPPI that collects")
     p.add_argument("--baselines", default="", help="also train these baselines on the Phase 1 data with Phase 1's "
                    "schedule (comma-separated: mlp (both phases, Phase 2 as Ours's), cadm, meta; configs "
@@ -81,8 +83,8 @@ def main() -> None:
                          *[a for o in phase1 for a in ("--set", o)]]),
         ("data-p2", ["collect", "--worlds", str(min((n2 + 1) // 2, 4096)), "--trajectories", str(n2), "--steps",
                      str(args.steps), "--policy", "mppi", "--model", str(out / "node-phase1"), "--epsilon",
-                     str(args.p2_epsilon), "--set", f"mppi.num_samples={args.p2_samples}", "--device",
-                     args.device, "--quiet"]),
+                     str(args.p2_epsilon), "--wind", args.p2_wind, "--set", f"mppi.num_samples={args.p2_samples}",
+                     "--device", args.device, "--quiet"]),
         ("node-phase2", ["train", "--phase", "2", "--data", str(out / "data-p1"), str(out / "data-p2"), "--init",
                          str(out / "node-phase1"), *common, *[a for o in phase2 for a in ("--set", o)]]),
     ]  # fmt: skip
