@@ -57,21 +57,15 @@ def parse_wind(spec: str, winds: WindsConfig) -> WindSpec:
     name, _, arg = spec.partition(":")
     if name == "none" and not arg:
         return WindSpec(spec, int(wk.WIND_CONSTANT), _row([]))
-    if name == "train" and not arg:
+    if name == "train":  # the training range: drawn per episode, or re-drawn every N steps (train:N)
         t = winds.train
-        return WindSpec(
-            spec, int(wk.WIND_UNIFORM_CONSTANT), _row([t.low, t.high, *_unit(t.direction, "winds.train.direction")])
-        )
-    if name == "train" and arg:
+        row = [t.low, t.high, *_unit(t.direction, "winds.train.direction")]
+        if not arg:
+            return WindSpec(spec, int(wk.WIND_UNIFORM_CONSTANT), _row(row))
         hold = _floats(arg, spec, (1,))[0]
         if hold < 1 or hold != int(hold):
             raise ConfigError(f"--wind {spec!r}: expected a whole number of control steps >= 1 after 'train:'")
-        t = winds.train
-        return WindSpec(
-            spec,
-            int(wk.WIND_UNIFORM_STEPS),
-            _row([t.low, t.high, *_unit(t.direction, "winds.train.direction"), hold]),
-        )
+        return WindSpec(spec, int(wk.WIND_UNIFORM_STEPS), _row([*row, hold]))
     if name == "constant" and arg:
         values = _floats(arg, spec, (1, 3))
         force = (
