@@ -171,3 +171,35 @@ def gather_columns(
 ):
     e, c = wp.tid()
     out[e, c] = x[e, columns[c]]
+
+
+@wp.kernel
+def offset_free_reference(
+    # Model:
+    state_columns: wp.array(dtype=wp.int32),  # (d,) the tracked columns of x
+    reference_columns: wp.array(dtype=wp.int32),  # (d,) the reference's columns they track
+    gain: float,  # share of the error added to the offset per call
+    radius: float,  # m: integrate only while the error's norm is below it
+    limit: float,  # m: bound of each offset column
+    # Data in:
+    x: wp.array2d(dtype=float),  # (E, nx)
+    # Data in/out:
+    offset: wp.array2d(dtype=float),  # (E, d) the integral of the error
+    reference: wp.array3d(dtype=float),  # (E, H, R) the task's reference; out: its tracked columns + offset
+):
+    """Integral action (MPPIConfig.integral_gain): the tracked error against the reference's first
+    step, integrated while it is small and finite (no wind-up on the approach, no NaN kept), and the
+    whole horizon's reference shifted by the integral."""
+    e = wp.tid()
+    d = state_columns.shape[0]
+    squared = float(0.0)
+    for i in range(d):
+        error = reference[e, 0, reference_columns[i]] - x[e, state_columns[i]]
+        squared += error * error
+    if wp.isfinite(squared) and squared < radius * radius:
+        for i in range(d):
+            error = reference[e, 0, reference_columns[i]] - x[e, state_columns[i]]
+            offset[e, i] = wp.clamp(offset[e, i] + gain * error, -limit, limit)
+    for h in range(reference.shape[1]):
+        for i in range(d):
+            reference[e, h, reference_columns[i]] += offset[e, i]

@@ -176,12 +176,16 @@ class StageCost:
     torch: the same cost in torch, ``(x (B, nx), reference (B, R), config, obstacles (O, 4) | None) -> (B,)``
         with the weights read from ``config.cost`` and ``config.obstacle_*``.
     terms: the cost's weight names (keys of the [mppi] table).
+    tracked_state, tracked_reference: the state columns that the reference columns track, for the
+        planner's integral action (MPPIConfig.integral_gain); empty: the cost has none.
     """
 
     func: Any
     torch: Callable
     terms: tuple[str, ...]
     reference_width: int
+    tracked_state: tuple[int, ...] = ()
+    tracked_reference: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)

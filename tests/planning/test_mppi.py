@@ -1,5 +1,7 @@
 """MPPI with fused NODE rollouts against the same step in plain torch, given the same noise."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -134,6 +136,43 @@ def test_nan_observation_flags_and_holds_only_that_environment(device):
     np.testing.assert_array_equal(actions[1][1], np.float32(HOVER))  # held: its last action (the initial u_ref)
     np.testing.assert_array_equal(nominal[1], np.tile(np.float32(HOVER), (cfg.horizon, 1)))  # nominal untouched
     assert np.all(np.isfinite(actions[1]))
+
+
+def test_integral_action_shifts_the_reference_by_the_integrated_error(device):
+    """MPPIConfig.integral_gain against the same integral in numpy: the error of the tracked columns
+    (position) against the reference's first step is integrated only while it is small and finite,
+    each column bounded, and the whole horizon's reference is shifted by it; reset forgets it."""
+    gain, radius, limit = 0.2, 0.15, 0.03
+    cfg = config(num_samples=16, horizon=5, seed=2, integral_gain=gain, integral_radius=radius, integral_limit=limit)
+    e = 4
+    planner = MPPI(WarpStateNet(small_model(), device), cfg, COST, e, U_LOW, U_HIGH, HOVER)
+    x = np.zeros((e, 10), np.float32)
+    x[:, 9] = 1.0
+    x[:, :3] = [[0.05, -0.02, 0.01], [0.3, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.1, -0.1]]
+    x[2, 0] = np.nan  # not integrated, and no NaN kept
+    z = np.zeros((e, 4), np.float32)
+    ref = np.zeros((e, cfg.horizon, 10), np.float32)
+    ref[..., 9] = 1.0
+    ref[..., :3] = np.linspace(0.0, 0.04, cfg.horizon)[None, :, None]  # a moving reference: its first step counts
+    wpa = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
+    expected = np.zeros((e, 3))
+    for _ in range(4):  # the task writes a fresh reference before every call
+        shifted = wpa(ref)
+        planner.command(wpa(x), wpa(z), shifted)
+        error = ref[:, 0, :3] - x[:, :3]
+        norm = np.linalg.norm(error, axis=1)
+        inside = (np.isfinite(norm) & (norm < radius))[:, None]
+        expected = np.where(inside, np.clip(expected + gain * np.nan_to_num(error), -limit, limit), expected)
+        np.testing.assert_allclose(planner.offset.numpy(), expected, atol=1e-6)
+        out = shifted.numpy()
+        np.testing.assert_allclose(out[..., :3], ref[..., :3] + expected[:, None, :], atol=1e-6)
+        np.testing.assert_array_equal(out[..., 3:], ref[..., 3:])  # velocity and attitude untouched
+    assert np.all(np.abs(expected[0]) > 0) and np.all(expected[1:3] == 0) and np.abs(expected[3]).max() == limit
+    planner.reset()
+    assert not planner.offset.numpy().any()
+    untracked = dataclasses.replace(COST, tracked_state=(), tracked_reference=())
+    with pytest.raises(ConfigError, match="mppi.integral_gain = 0.2: this robot's cost tracks no state"):
+        MPPI(WarpStateNet(small_model(), device), cfg, untracked, e, U_LOW, U_HIGH, HOVER)
 
 
 def test_noise_is_fresh_on_every_call_and_reproducible(device):

@@ -56,6 +56,13 @@ class MPPIConfig:
     obstacle_lambda: float = field(default=0.0, metadata=check(non_negative))
     obstacle_kappa: float = field(default=10.0, metadata=check(non_negative))
     terminal_scale: float = field(default=0.0, metadata=check(non_negative))
+    # Integral action (offset-free tracking, docs/mppi.md): each call adds integral_gain x the tracked
+    # error (the robot's StageCost.tracked_state against the reference's first step) to a per-environment
+    # offset while the error's norm is below integral_radius, each column within +-integral_limit, and
+    # plans against the reference shifted by that offset. 0: off.
+    integral_gain: float = field(default=0.0, metadata=check(non_negative, "share of the error per control step"))
+    integral_radius: float = field(default=0.15, metadata=check(positive, "m"))
+    integral_limit: float = field(default=0.2, metadata=check(positive, "m"))
     seed: int = 0
     # Where a learned model's rollouts run: "warp" (the fused tile kernel, kernels/node.py; capturable),
     # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
@@ -256,14 +263,26 @@ class MPPI:
         self.flags = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment, this call: kernels/mppi.py PLANNER_*
         self.flagged_steps = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment: flagged calls since reset
         self.reference = wp.zeros((e, h, cost.reference_width), dtype=float, device=dev)  # a buffer for callers to fill
+        self.offset = None  # integral action: (E, d) the tracked error's integral
+        if config.integral_gain > 0:
+            if not cost.tracked_state:
+                raise ConfigError(
+                    f"mppi.integral_gain = {config.integral_gain:g}: this robot's cost tracks no state; expected 0"
+                )
+            self.tracked = [wp.array(np.asarray(c, np.int32), dtype=wp.int32, device=dev)
+                            for c in (cost.tracked_state, cost.tracked_reference)]  # fmt: skip
+            self.offset = wp.zeros((e, len(cost.tracked_state)), dtype=float, device=dev)
 
     def reset(self) -> None:
-        """Forget the warm start: nominal sequences and last actions back to u_ref (e.g. new episodes)."""
+        """Forget the warm start: nominal sequences and last actions back to u_ref, the integral to 0
+        (e.g. new episodes)."""
         e, h, _ = self.nominal.shape
         u_ref = self.u_ref.numpy()
         self.nominal.assign(np.tile(u_ref, (e, h, 1)))
         self.last_action.assign(np.tile(u_ref, (e, 1)))
         self.flagged_steps.zero_()
+        if self.offset is not None:
+            self.offset.zero_()
 
     def planner_inputs(self) -> list:
         """The planner's arguments of every rollout kernel: bounds, action reference, cost weights, obstacles, K."""
@@ -317,7 +336,17 @@ class MPPI:
         return self.flags.numpy() != 0
 
     def command(self, x: wp.array, z: wp.array, reference: wp.array) -> wp.array:
-        """One MPPI iteration; returns the action (E, nu) to apply (a device array the planner owns)."""
+        """One MPPI iteration; returns the action (E, nu) to apply (a device array the planner owns).
+        With integral action, ``reference``'s tracked columns are shifted in place first."""
+        if self.offset is not None:
+            c = self.config
+            wp.launch(
+                mk.offset_free_reference,
+                dim=self.num_envs,
+                inputs=[*self.tracked, c.integral_gain, c.integral_radius, c.integral_limit, x],
+                outputs=[self.offset, reference],
+                device=self.device,
+            )
         self.sample()
         self.evaluate(x, z, reference)
         return self.update()

@@ -104,7 +104,9 @@ class QuadrotorRobot(Robot):
         def cost_torch(x, ref, config, obstacles=None):
             return pose_cost_torch(x[:, p : p + 3], x[:, v : v + 3], x[:, q : q + 4], ref, config, obstacles)
 
-        return StageCost(make_state_cost(p, v, q), cost_torch, COST_TERMS, REFERENCE_WIDTH)
+        return StageCost(
+            make_state_cost(p, v, q), cost_torch, COST_TERMS, REFERENCE_WIDTH, (p, p + 1, p + 2), (0, 1, 2)
+        )
 
     def oracle_dynamics(self, env):
         from .oracle import oracle_dynamics
