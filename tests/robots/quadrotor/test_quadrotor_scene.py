@@ -84,6 +84,8 @@ def test_mppi_table_is_one_planner_config_with_task_overrides():
     assert m.for_task("circle", learned=False).cost["w_velocity"] == 0.0 and m.for_task("goal", learned=False) is m
     goal = m.for_task("goal", learned=True)  # the learned planners' own temperature and attitude weight
     assert (goal.lambda_, goal.cost["w_attitude"], goal.cost["w_position"]) == (0.2, 0.5, 3.0)
+    integral = [m.for_task(t, learned).integral_gain for t in ("goal", "circle") for learned in (True, False)]
+    assert integral == [0.005, 0.0, 0.01, 0.0]  # integral action for the learned planners alone
     over = load_scene(overrides=["mppi.tasks.goal.horizon=30", "mppi.tasks.goal.oracle.w_attitude=0.2"]).mppi
     assert (
         over.for_task("goal", learned=True).horizon == 30
