@@ -20,6 +20,8 @@
 #   recipe      tools/quadrotor_recipe.py on cuda:0 into /tmp/recipe (options in $RECIPE_ARGS; time limit
 #               $RECIPE_LIMIT s, default 560); its recipe.json, and it with the data manifests and checkpoints
 #               in $OUT/recipe.tgz
+#   tta         tools/time_to_accuracy.py on /tmp/recipe (the recipe step's Phase 1, captured, against the same
+#               command with the eager step): $OUT/tta_gpu.json
 #   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
 #               $EXP_RUNS (default /tmp/recipe; "shipped": the models in scenes/quadrotor/models; the rows of $EXP_ROWS, comma-separated,
 #               default all; more options in $EXP_ARGS), once per pre-roll in $EXP_PRE_ROLLS (default "0 100"
@@ -81,6 +83,7 @@ for step in "$@"; do
             cp /tmp/recipe/recipe.json "$OUT/recipe.json"  # one archive: at most 8 files come back from a call
             (set +f; cd /tmp/recipe && tar -czf "$OUT/recipe.tgz" recipe.json data-*/manifest.json \
                $(for d in node-phase1 node-phase2 mlp-phase1 mlp-phase2 cadm meta; do [ -f "$d/model.json" ] && echo "$d"; done)) ;;
+    tta) python3 "$repo/tools/time_to_accuracy.py" --run /tmp/recipe --json "$OUT/tta_gpu.json" 2>&1 | tail -4 | tee "$OUT/tta_gpu.log" ;;
     exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do  # the table is rewritten after every row: a cut-off run keeps its rows
            dir="$OUT/experiment_gpu${EXP_TAG:-}_pre$pre"
            python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "$dir" --device cuda:0 \

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import shlex
 import time
 from pathlib import Path
 
@@ -111,7 +112,7 @@ def main() -> None:
         t0 = time.perf_counter()
         status = wpcanode(argv)
         wall = time.perf_counter() - t0
-        row = {"output": name, "command": "wpcanode " + " ".join(argv), "wall_time_s": wall, "exit": status}
+        row = {"output": name, "command": "wpcanode " + shlex.join(argv), "wall_time_s": wall, "exit": status}
         record["steps"].append(row)
         write_json(out / "recipe.json", record)
         if status != 0:
