@@ -40,7 +40,7 @@ def curve(ckpt: Path) -> list[dict]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", required=True, help="a recipe run directory (recipe.json, data-p1/, node-phase1/)")
-    p.add_argument("--target", type=float, default=None, help="validation loss to reach (default: the eager run's best)")
+    p.add_argument("--target", type=float, default=None, help="validation loss to reach (default: eager's best)")
     p.add_argument("--json", required=True)
     args = p.parse_args()
     run = Path(args.run)
@@ -60,7 +60,8 @@ def main() -> None:
             raise SystemExit(f"time_to_accuracy: the eager Phase 1 exited {status}")
     runs = {"captured": {"checkpoint": str(run / "node-phase1"), "command": row["command"],
                          "step": "phase1.step = auto: a CUDA graph on one CUDA device, else eager"},
-            "eager": {"checkpoint": str(eager), "command": "wpcanode " + shlex.join(argv), "step": "eager"}}  # fmt: skip
+            "eager": {"checkpoint": str(eager), "command": "wpcanode " + shlex.join(argv),
+                      "step": "eager"}}  # fmt: skip
     for r in runs.values():
         ckpt = Path(r["checkpoint"])
         r["curve"] = curve(ckpt)
@@ -73,19 +74,19 @@ def main() -> None:
     for name, r in runs.items():
         hit = next((c for c in r["curve"] if c["horizon"] == r["final_horizon"] and c["val_loss"] <= target), None)
         r["seconds_to_target"] = hit["seconds"] if hit else None
-        print(f"{name}: best validation loss {r['best_val_loss']:.4f} at H = {r['final_horizon']}; "
-              f"target {target:.4f} after {r['seconds_to_target']} s; whole run {r['train_wall_time_s']:.0f} s")  # fmt: skip
+        print(f"{name}: best validation loss {r['best_val_loss']:.4f} at H = {r['final_horizon']}; target "
+              f"{target:.4f} after {r['seconds_to_target']} s; whole run {r['train_wall_time_s']:.0f} s")  # fmt: skip
     dev = torch.device(device)
+    captured, eager_s = runs["captured"]["seconds_to_target"], runs["eager"]["seconds_to_target"]
     write_json(args.json, {
         "benchmark": "phase1_time_to_accuracy",
         "device": device,
         "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else recipe.get("machine"),
         "recipe_machine": recipe.get("machine"),
         "target_val_loss": target,
-        "target": "--target" if args.target is not None else "the eager run's best validation loss at the final horizon",
+        "target": "--target" if args.target is not None else "eager's best validation loss at the final horizon",
         "seconds": "cumulative epoch time (training batches and the epoch's validation), from metrics.jsonl",
-        "speedup_to_target": (runs["eager"]["seconds_to_target"] / runs["captured"]["seconds_to_target"]
-                              if runs["captured"]["seconds_to_target"] and runs["eager"]["seconds_to_target"] else None),
+        "speedup_to_target": eager_s / captured if captured and eager_s else None,
         "runs": runs,
     })  # fmt: skip
 
