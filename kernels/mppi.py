@@ -183,13 +183,15 @@ def offset_free_reference(
     limit: float,  # m: bound of each offset column
     # Data in:
     x: wp.array2d(dtype=float),  # (E, nx)
+    reference: wp.array3d(dtype=float),  # (E, H, R) the task's reference (not changed)
     # Data in/out:
     offset: wp.array2d(dtype=float),  # (E, d) the integral of the error
-    reference: wp.array3d(dtype=float),  # (E, H, R) the task's reference; out: its tracked columns + offset
+    # Data out:
+    shifted: wp.array3d(dtype=float),  # (E, H, R) the reference, its tracked columns + offset
 ):
     """Integral action (MPPIConfig.integral_gain): the tracked error against the reference's first
     step, integrated while it is small and finite (no wind-up on the approach, no NaN kept), and the
-    whole horizon's reference shifted by the integral."""
+    whole horizon's reference shifted by the integral into the planner's own copy."""
     e = wp.tid()
     d = state_columns.shape[0]
     squared = float(0.0)
@@ -201,5 +203,7 @@ def offset_free_reference(
             error = reference[e, 0, reference_columns[i]] - x[e, state_columns[i]]
             offset[e, i] = wp.clamp(offset[e, i] + gain * error, -limit, limit)
     for h in range(reference.shape[1]):
+        for r in range(reference.shape[2]):
+            shifted[e, h, r] = reference[e, h, r]
         for i in range(d):
-            reference[e, h, reference_columns[i]] += offset[e, i]
+            shifted[e, h, reference_columns[i]] = reference[e, h, reference_columns[i]] + offset[e, i]

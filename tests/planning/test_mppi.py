@@ -141,7 +141,9 @@ def test_nan_observation_flags_and_holds_only_that_environment(device):
 def test_integral_action_shifts_the_reference_by_the_integrated_error(device):
     """MPPIConfig.integral_gain against the same integral in numpy: the error of the tracked columns
     (position) against the reference's first step is integrated only while it is small and finite,
-    each column bounded, and the whole horizon's reference is shifted by it; reset forgets it."""
+    each column bounded, and the whole horizon's reference is shifted by it into the planner's copy
+    (the caller's reference is not changed, so a reference reused across calls is not shifted twice);
+    reset forgets it."""
     gain, radius, limit = 0.2, 0.15, 0.03
     cfg = config(num_samples=16, horizon=5, seed=2, integral_gain=gain, integral_radius=radius, integral_limit=limit)
     e = 4
@@ -156,15 +158,16 @@ def test_integral_action_shifts_the_reference_by_the_integrated_error(device):
     ref[..., :3] = np.linspace(0.0, 0.04, cfg.horizon)[None, :, None]  # a moving reference: its first step counts
     wpa = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
     expected = np.zeros((e, 3))
-    for _ in range(4):  # the task writes a fresh reference before every call
-        shifted = wpa(ref)
-        planner.command(wpa(x), wpa(z), shifted)
+    given = wpa(ref)  # one reference for every call
+    for _ in range(4):
+        planner.command(wpa(x), wpa(z), given)
+        np.testing.assert_array_equal(given.numpy(), ref)
         error = ref[:, 0, :3] - x[:, :3]
         norm = np.linalg.norm(error, axis=1)
         inside = (np.isfinite(norm) & (norm < radius))[:, None]
         expected = np.where(inside, np.clip(expected + gain * np.nan_to_num(error), -limit, limit), expected)
         np.testing.assert_allclose(planner.offset.numpy(), expected, atol=1e-6)
-        out = shifted.numpy()
+        out = planner.shifted.numpy()
         np.testing.assert_allclose(out[..., :3], ref[..., :3] + expected[:, None, :], atol=1e-6)
         np.testing.assert_array_equal(out[..., 3:], ref[..., 3:])  # velocity and attitude untouched
     assert np.all(np.abs(expected[0]) > 0) and np.all(expected[1:3] == 0) and np.abs(expected[3]).max() == limit

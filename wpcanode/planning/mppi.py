@@ -272,6 +272,7 @@ class MPPI:
             self.tracked = [wp.array(np.asarray(c, np.int32), dtype=wp.int32, device=dev)
                             for c in (cost.tracked_state, cost.tracked_reference)]  # fmt: skip
             self.offset = wp.zeros((e, len(cost.tracked_state)), dtype=float, device=dev)
+            self.shifted = wp.zeros_like(self.reference)  # the reference the samples are scored against
 
     def reset(self) -> None:
         """Forget the warm start: nominal sequences and last actions back to u_ref, the integral to 0
@@ -337,16 +338,18 @@ class MPPI:
 
     def command(self, x: wp.array, z: wp.array, reference: wp.array) -> wp.array:
         """One MPPI iteration; returns the action (E, nu) to apply (a device array the planner owns).
-        With integral action, ``reference``'s tracked columns are shifted in place first."""
+        With integral action the samples are scored against ``self.shifted``, ``reference`` with its
+        tracked columns shifted by the integral (``reference`` itself is not changed)."""
         if self.offset is not None:
             c = self.config
             wp.launch(
                 mk.offset_free_reference,
                 dim=self.num_envs,
-                inputs=[*self.tracked, c.integral_gain, c.integral_radius, c.integral_limit, x],
-                outputs=[self.offset, reference],
+                inputs=[*self.tracked, c.integral_gain, c.integral_radius, c.integral_limit, x, reference],
+                outputs=[self.offset, self.shifted],
                 device=self.device,
             )
+            reference = self.shifted
         self.sample()
         self.evaluate(x, z, reference)
         return self.update()
