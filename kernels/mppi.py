@@ -206,4 +206,4 @@ def offset_free_reference(
         for r in range(reference.shape[2]):
             shifted[e, h, r] = reference[e, h, r]
         for i in range(d):
-            shifted[e, h, reference_columns[i]] = reference[e, h, reference_columns[i]] + offset[e, i]
+            shifted[e, h, reference_columns[i]] += offset[e, i]

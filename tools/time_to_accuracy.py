@@ -28,8 +28,6 @@ def curve(ckpt: Path) -> list[dict]:
     rows, t = [], 0.0
     for line in (ckpt / "metrics.jsonl").read_text().splitlines():
         r = json.loads(line)
-        if "epoch_time_s" not in r:
-            continue
         t += r["epoch_time_s"]
         rows.append({"seconds": t, "epoch": r["epoch"], "horizon": r["horizon"], "val_loss": r["val_loss"]})
     if not rows:
