@@ -17,6 +17,7 @@ WIND_SINUSOID = wp.constant(1)
 WIND_FAN = wp.constant(2)
 WIND_UNIFORM_CONSTANT = wp.constant(3)
 WIND_UNIFORM_STEPS = wp.constant(4)
+WIND_UNIFORM_RAMP = wp.constant(5)
 
 # Offsets of the per-step noise stream and of the re-drawn training wind in the counter-based RNG
 # (the reset draws use other offsets).
@@ -44,6 +45,21 @@ def uniform_steps_wind_force(wind_param: wp.array2d(dtype=float), world: int, st
     hold = wp.max(int(wind_param[world, 5]), 1)
     rng = wp.rand_init(seed, WIND_HOLD_STREAM + step / hold)
     magnitude = wind_param[world, 0] + (wind_param[world, 1] - wind_param[world, 0]) * wp.randf(rng)
+    direction = wp.vec3(wind_param[world, 2], wind_param[world, 3], wind_param[world, 4])
+    return direction * magnitude
+
+
+@wp.func
+def uniform_ramp_wind_force(wind_param: wp.array2d(dtype=float), world: int, step: int, seed: int) -> wp.vec3:
+    """Layout as uniform_steps_wind_force's: the same draws, one every ``hold`` control steps, joined
+    linearly (continuous in time, within the range: in-range winds that change smoothly)."""
+    hold = wp.max(int(wind_param[world, 5]), 1)
+    block = step / hold
+    a = wp.rand_init(seed, WIND_HOLD_STREAM + block)
+    b = wp.rand_init(seed, WIND_HOLD_STREAM + block + 1)
+    frac = float(step - block * hold) / float(hold)
+    draw = wp.lerp(wp.randf(a), wp.randf(b), frac)
+    magnitude = wind_param[world, 0] + (wind_param[world, 1] - wind_param[world, 0]) * draw
     direction = wp.vec3(wind_param[world, 2], wind_param[world, 3], wind_param[world, 4])
     return direction * magnitude
 
@@ -104,6 +120,8 @@ def wind_force(
         return uniform_constant_wind_force(wind_param, world)
     if kind == WIND_UNIFORM_STEPS:
         return uniform_steps_wind_force(wind_param, world, step, seed)
+    if kind == WIND_UNIFORM_RAMP:
+        return uniform_ramp_wind_force(wind_param, world, step, seed)
     return constant_wind_force(wind_param, world)
 
 

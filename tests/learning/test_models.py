@@ -204,6 +204,24 @@ def test_train_cli_phases_and_bad_input(data_dir, tmp_path):
         2, str(data_dir), str(tmp_path / "p2"), "quadrotor-small", over, init=str(tmp_path / "p1"), echo=lambda *_: None
     )
     assert "adaptive" in s2["open_loop_errors"]
+    # h's architecture is Phase 2's to choose: a position-blind module over another history length
+    blind = ["model.adaptive_position=false", "model.history=30"]
+    run_training(
+        2, str(data_dir), str(tmp_path / "p2b"), "quadrotor-small", over + blind, init=str(tmp_path / "p1"),
+        echo=lambda *_: None,
+    )  # fmt: skip
+    p1, _ = load_checkpoint(tmp_path / "p1")
+    seeing, _ = load_checkpoint(tmp_path / "p2")
+    model, _ = load_checkpoint(tmp_path / "p2b")
+    assert not model.config.adaptive_position and model.config.history == 30 and seeing.config.history != 30
+    kept = {k: v for k, v in p1.state_dict().items() if not k.startswith("adaptive.")}
+    assert all(torch.equal(model.state_dict()[k], v) for k, v in kept.items())  # f, g and the normalisers
+    hist, x = torch.randn(6, 30, 14), torch.randn(6, 10)
+    moved = hist.clone()
+    moved[..., :3] += 5.0  # the same motion elsewhere
+    assert torch.equal(model.adapt(hist, x), model.adapt(moved, x))
+    hist = hist[:, : seeing.config.history]
+    assert not torch.allclose(seeing.adapt(hist, x), seeing.adapt(moved[:, : seeing.config.history], x))
     with pytest.raises(ConfigError, match="expected --init"):
         run_training(2, str(data_dir), str(tmp_path / "p3"), "quadrotor-small", over)
     with pytest.raises(ConfigError, match="a phase 2 two-phase checkpoint; expected a Phase 1 two-phase checkpoint"):

@@ -123,7 +123,11 @@ def test_metrics_lines_are_always_json(tmp_path):
         (["phase1.weight_decay=-0.1"], 1, "weight_decay = -0.1: expected a number >= 0"),
         (["phase1.val_fraction=0"], 1, "val_fraction = 0: expected a number in (0, 1)"),
         (["phase1.val_fraction=1.0"], 1, "val_fraction = 1.0: expected a number in (0, 1)"),
-        (["model.hidden=[8, 8]"], 2, "--set model.hidden=[8, 8]: Phase 2 keeps the architecture of its --init"),
+        (
+            ["model.hidden=[8, 8]"],
+            2,
+            "--set model.hidden=[8, 8]: Phase 2 keeps the State Net and encoder of its --init",
+        ),
     ],
 )
 def test_training_settings_are_checked_before_the_work(tiny, tmp_path, overrides, phase, message):

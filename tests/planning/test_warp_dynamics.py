@@ -163,9 +163,15 @@ def test_refresh_follows_fine_tuned_weights(device):
 
 
 @pytest.mark.parametrize(
-    "history, channels, kernels, stride", [(50, 64, (8, 5, 5), 2), (24, 8, (8, 5, 5), 2), (12, 16, (4, 3, 3), 1)]
+    "history, channels, kernels, stride, position",
+    [
+        (50, 64, (8, 5, 5), 2, True),
+        (24, 8, (8, 5, 5), 2, True),
+        (12, 16, (4, 3, 3), 1, True),
+        (24, 8, (8, 5, 5), 2, False),
+    ],
 )
-def test_warp_adaptive_module_matches_torch(history, channels, kernels, stride, device):
+def test_warp_adaptive_module_matches_torch(history, channels, kernels, stride, position, device):
     from wpcanode.planning.warp_dynamics import WarpAdaptiveModule
 
     torch.manual_seed(2)
@@ -177,6 +183,7 @@ def test_warp_adaptive_module_matches_torch(history, channels, kernels, stride, 
             adaptive_hidden=(32, 32),
             adaptive_kernels=kernels,
             adaptive_stride=stride,
+            adaptive_position=position,
         ),
         QUAD,
         0.02,

@@ -50,6 +50,9 @@ class ModelConfig:
     # The adaptive module's three 1-D convolutions: kernel sizes, and the first one's stride (RMA/DATT: 8, 5, 5 and 2).
     adaptive_kernels: tuple[int, int, int] = field(default=(8, 5, 5), metadata=check(positive))
     adaptive_stride: int = field(default=2, metadata=check(positive))
+    # Feed the absolute position to the adaptive module (False: its position channels are zeroed, so z~
+    # depends on the motion alone, as the State Net's f does by default). h's keys are Phase 2's to choose.
+    adaptive_position: bool = True
     # How z is learned: "two-phase" (the paper: g(e) in Phase 1, the adaptive module in Phase 2), or
     # end to end from the last ``history`` transitions by a transition encoder in one phase: "cadm"
     # (forward + backward_weight x backward prediction loss) or "meta" (a Gaussian posterior over z:
@@ -154,6 +157,10 @@ class ContextDynamics(nn.Module):
                 config.adaptive_kernels,
                 config.adaptive_stride,
             )
+            seen = torch.ones(nx + nu)
+            if position and not config.adaptive_position:
+                seen[position[0] : position[1]] = 0.0
+            self.register_buffer("adaptive_input_mask", seen, persistent=False)  # derived from the config
         else:  # the transition encoder: z (cadm) or the posterior's mean and log-variance (meta)
             self.encoder = None
             out = self.nz * (2 if config.context == "meta" else 1)
@@ -196,7 +203,8 @@ class ContextDynamics(nn.Module):
         if not self.end_to_end:  # the paper's adaptive module sees the (x, u) rows only
             mean = torch.cat([self.x_mean, self.u_mean])
             std = torch.cat([self.x_std, self.u_std])
-            return self.adaptive((history - mean) / std)
+            rows = (history - mean) / std
+            return self.adaptive(rows if self.config.adaptive_position else rows * self.adaptive_input_mask)
         return self.posterior(history, x)[0]
 
     def posterior(self, history: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:

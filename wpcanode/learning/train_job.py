@@ -28,7 +28,7 @@ from ..robot import Layout, Robot, get_robot
 from .baselines import train_context
 from .checkpoint import load_checkpoint, save_checkpoint
 from .dataset import load_dataset
-from .models import ModelConfig
+from .models import ContextDynamics, ModelConfig
 from .resume import ResumeState
 from .training import (
     PhaseConfig,
@@ -59,6 +59,28 @@ def load_train_config(robot: Robot, name_or_path: str | None = None, overrides: 
 def model_layout(robot: Robot, config: ModelConfig) -> Layout:
     """The state a model of ``config`` sees: its blocks of the robot's layout (default: the robot's model blocks)."""
     return robot.layout.select(config.blocks or robot.model_blocks)
+
+
+# The adaptive module's architecture (ModelConfig keys): Phase 2 may choose it anew.
+ADAPTIVE_KEYS = (
+    "history",
+    "adaptive_channels",
+    "adaptive_hidden",
+    "adaptive_kernels",
+    "adaptive_stride",
+    "adaptive_position",
+)
+
+
+def with_adaptive(model: ContextDynamics, config: ModelConfig, seed: int) -> ContextDynamics:
+    """``model`` with the adaptive module of ``config`` (initialised from ``seed``); the State Net,
+    the encoder and the normalisation are ``model``'s."""
+    torch.manual_seed(seed)
+    fresh = ContextDynamics(config, model.layout, model.dt).to(model.x_mean.device)
+    kept = {k: v for k, v in model.state_dict().items() if not k.startswith("adaptive.")}
+    missing, unexpected = fresh.load_state_dict(kept, strict=False)
+    assert not unexpected and all(k.startswith("adaptive.") for k in missing), (missing, unexpected)
+    return fresh
 
 
 def run_training(
@@ -121,14 +143,21 @@ def run_training(
                 f"--init {init}: a phase {init_meta['phase']} {model.config.context} checkpoint; expected a Phase 1 "
                 "two-phase checkpoint"
             )
-        for o in overrides or []:  # Phase 2 keeps the Phase 1 architecture: a --set that contradicts it is an error
+        chosen = {}  # h's architecture is Phase 2's to choose; f's and g's are the --init checkpoint's
+        for o in overrides or []:
             key = o.split("=", 1)[0].strip()
             name = key.removeprefix("model.")
-            if key.startswith("model.") and getattr(cfg.model, name, None) != getattr(model.config, name, None):
+            if not key.startswith("model.") or getattr(cfg.model, name, None) == getattr(model.config, name, None):
+                continue
+            if name not in ADAPTIVE_KEYS:
                 raise ConfigError(
-                    f"--set {o}: Phase 2 keeps the architecture of its --init checkpoint ({name} = "
-                    f"{getattr(model.config, name, None)!r}); expected phase2.* keys"
+                    f"--set {o}: Phase 2 keeps the State Net and encoder of its --init checkpoint ({name} = "
+                    f"{getattr(model.config, name, None)!r}); expected phase2.* keys or the adaptive module's "
+                    f"({', '.join('model.' + k for k in ADAPTIVE_KEYS)})"
                 )
+            chosen[name] = getattr(cfg.model, name)
+        if chosen:
+            model = with_adaptive(model, dataclasses.replace(model.config, **chosen), phase_cfg.seed)
         if model.layout != layout:
             raise ConfigError(
                 f"--init {init}: its state is {list(model.layout.state)}; expected {list(layout.state)} "

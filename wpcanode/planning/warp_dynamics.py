@@ -309,13 +309,17 @@ class WarpAdaptiveModule:
         channels, length = len(mean), model.config.history
         self.inp = wp.zeros((num_envs, channels, length), dtype=float, device=dev)
         self.convs = []
+        # the channels h does not see (model.adaptive_position): their first-layer weights zeroed,
+        # the same function as the torch model's zeroed inputs
+        seen = model.adaptive_input_mask.detach().cpu()[None, :, None]
         for m in a.conv:
             if isinstance(m, torch.nn.Conv1d):
                 length = (length - m.kernel_size[0]) // m.stride[0] + 1
                 out = wp.zeros((num_envs, m.out_channels, length), dtype=float, device=dev)
+                weight = m.weight.detach().cpu() * (seen if not self.convs else 1.0)
                 self.convs.append(
                     (
-                        wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=dev),
+                        wp.array(weight.numpy(), dtype=float, device=dev),
                         wp.array(m.bias.detach().cpu().numpy(), dtype=float, device=dev),
                         m.stride[0],
                         out,

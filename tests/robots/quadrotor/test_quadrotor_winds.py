@@ -109,6 +109,30 @@ def test_redrawn_training_wind_is_piecewise_constant_in_the_range(scene, device)
     np.testing.assert_array_equal(env.privileged.numpy()[:, 0], v[0])  # reproducible from the seed
 
 
+def test_ramp_training_wind_joins_the_redrawn_values_linearly(scene, device):
+    n, hold = 500, 7
+    steps, ramp = (
+        QuadrotorEnv(scene, n, wind=f"{w}:{hold}", device=device, max_steps=40) for w in ("train", "train-ramp")
+    )
+    values = []
+    for env in (steps, ramp):
+        env.reset(3, initial_state=hover_rows(n))
+        v = [env.privileged.numpy()[:, 0].copy()]
+        for _ in range(3 * hold):
+            env.step(env.hover_command())
+            v.append(env.privileged.numpy()[:, 0].copy())
+        values.append(np.array(v))
+    held, joined = values
+    for k in range(len(joined)):  # the piecewise-constant wind's draws, joined: the reference by hand
+        block, frac = divmod(k, hold)
+        a = held[block * hold]
+        b = held[(block + 1) * hold] if frac else a
+        np.testing.assert_allclose(joined[k], a + frac / hold * (b - a), atol=1e-5)
+    assert joined.min() >= -1.0 and joined.max() <= 1.0
+    assert np.abs(np.diff(joined, axis=0)).max() <= 2.0 / hold + 1e-5  # continuous: at most the range per block
+    np.testing.assert_array_equal(ramp.privileged.numpy()[:, 1:], 0.0)
+
+
 def test_alpha_and_constant_specs(scene):
     assert parse_wind("alpha:2.5", scene.winds).param[:3] == (2.5, 0.0, 0.0)
     assert parse_wind("constant:-0.7", scene.winds).param[:3] == pytest.approx((-0.7, 0.0, 0.0))
@@ -116,7 +140,20 @@ def test_alpha_and_constant_specs(scene):
 
 
 @pytest.mark.parametrize(
-    "spec", ["gust", "constant", "constant:x", "constant:1,2", "alpha:", "fan:3", "sinusoid:1", "train:0", "train:2.5"]
+    "spec",
+    [
+        "gust",
+        "constant",
+        "constant:x",
+        "constant:1,2",
+        "alpha:",
+        "fan:3",
+        "sinusoid:1",
+        "train:0",
+        "train:2.5",
+        "train-ramp",
+        "train-ramp:0",
+    ],
 )
 def test_bad_wind_specs(scene, spec):
     with pytest.raises(ConfigError, match="--wind"):

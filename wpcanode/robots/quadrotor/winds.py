@@ -1,7 +1,8 @@
 """Wind specifications: the CLI string -> the device rows (kind, params) of kernels/winds.py.
 
 Specs: ``none``, ``train`` (constant per episode, uniform in the scene's range), ``train:N`` (the same
-range re-drawn every N control steps: in-range winds that change within an episode), ``constant:F``
+range re-drawn every N control steps: in-range winds that change within an episode), ``train-ramp:N``
+(the same draws joined linearly: in-range winds that change smoothly), ``constant:F``
 (F N along the scene's training direction, or ``constant:Fx,Fy,Fz``), ``sinusoid`` (test wind i),
 ``fan`` (test wind ii), ``alpha:A`` (the constant A * alpha_unit of the generalisation sweep).
 """
@@ -17,7 +18,7 @@ from ...core.config import ConfigError, float32_safe
 from ...kernels.quadrotor import winds as wk
 from .scene import WindsConfig
 
-SPEC_FORMS = "none, train, train:N, constant:F, constant:Fx,Fy,Fz, sinusoid, fan, alpha:A"
+SPEC_FORMS = "none, train, train:N, train-ramp:N, constant:F, constant:Fx,Fy,Fz, sinusoid, fan, alpha:A"
 
 
 @dataclass(frozen=True)
@@ -57,15 +58,17 @@ def parse_wind(spec: str, winds: WindsConfig) -> WindSpec:
     name, _, arg = spec.partition(":")
     if name == "none" and not arg:
         return WindSpec(spec, int(wk.WIND_CONSTANT), _row([]))
-    if name == "train":  # the training range: drawn per episode, or re-drawn every N steps (train:N)
+    # the training range: drawn per episode, re-drawn every N steps (train:N), or those draws joined linearly
+    if name == "train" or (name == "train-ramp" and arg):
         t = winds.train
         row = [t.low, t.high, *_unit(t.direction, "winds.train.direction")]
         if not arg:
             return WindSpec(spec, int(wk.WIND_UNIFORM_CONSTANT), _row(row))
         hold = _floats(arg, spec, (1,))[0]
         if hold < 1 or hold != int(hold):
-            raise ConfigError(f"--wind {spec!r}: expected a whole number of control steps >= 1 after 'train:'")
-        return WindSpec(spec, int(wk.WIND_UNIFORM_STEPS), _row([*row, hold]))
+            raise ConfigError(f"--wind {spec!r}: expected a whole number of control steps >= 1 after '{name}:'")
+        kind = wk.WIND_UNIFORM_STEPS if name == "train" else wk.WIND_UNIFORM_RAMP
+        return WindSpec(spec, int(kind), _row([*row, hold]))
     if name == "constant" and arg:
         values = _floats(arg, spec, (1, 3))
         force = (
