@@ -47,7 +47,7 @@ def main() -> None:
     p.add_argument("--p2-trajectories", type=int, default=4096, help="Phase 2 data: Phase 1 MPPI trajectories")
     p.add_argument("--p2-epsilon", type=float, default=0.2)
     p.add_argument("--p2-wind", default="train", help="Phase 2 data's wind (train:N: the training range re-drawn "
-                   "every N steps)")  # fmt: skip
+                   "every N steps; train-ramp:N: those draws joined linearly)")  # fmt: skip
     p.add_argument("--p2-samples", type=int, default=512, help="K of the Phase 1 model's MPPI that collects")
     p.add_argument("--baselines", default="", help="also train these baselines on the Phase 1 data with Phase 1's "
                    "schedule (comma-separated: mlp (both phases, Phase 2 as Ours's), cadm, meta; configs "
