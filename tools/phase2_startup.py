@@ -34,14 +34,12 @@ def episode_set(scene, model: str, wind: str, task_name: str, privileged_steps: 
     if ctrl.phase != 2:
         raise SystemExit(f"--model {model}: expected a Phase 2 checkpoint")
     adapt, step = ctrl.adaptive.adapt, [0]
-    latent_sq: list[np.ndarray] = []
     z_seen, z_true_seen = [], []
 
     def latent(history, x):  # z~, or g(e_k) while step < privileged_steps; the error of z~ either way
         z = adapt(history, x)
         with torch.no_grad():
             z_true = ctrl.model.encode(wp.to_torch(env.privileged))
-            latent_sq.append(((wp.to_torch(z) - z_true) ** 2).mean(1).cpu().numpy())
             z_seen.append(wp.to_torch(z).cpu().numpy().copy())
             z_true_seen.append(z_true.cpu().numpy())
             if step[0] < privileged_steps:
@@ -59,9 +57,9 @@ def episode_set(scene, model: str, wind: str, task_name: str, privileged_steps: 
         env.step(ctrl())
         task.accumulate(env)
     final, _ = task.rmse()
-    err = np.array(latent_sq)  # (steps, 8)
+    zs, zt, m = np.array(z_seen), np.array(z_true_seen), ctrl.model.config.history  # (steps, 8, nz)
+    err = ((zs - zt) ** 2).mean(2)  # (steps, 8)
     # the latent's lag: the d that brings z~_k nearest g(e_{k-d}) after the first M steps
-    zs, zt, m = np.array(z_seen), np.array(z_true_seen), ctrl.model.config.history
     lag_mse = [float(((zs[m + d :] - zt[m : len(zt) - d]) ** 2).mean()) for d in range(m)]
     failed = (env.status.numpy() & FAILED) != 0
     return {

@@ -39,26 +39,18 @@ def uniform_constant_wind_force(wind_param: wp.array2d(dtype=float), world: int)
 
 
 @wp.func
-def uniform_steps_wind_force(wind_param: wp.array2d(dtype=float), world: int, step: int, seed: int) -> wp.vec3:
+def uniform_steps_wind_force(
+    wind_param: wp.array2d(dtype=float), world: int, step: int, seed: int, ramp: bool
+) -> wp.vec3:
     """Layout: [low, high, dir_x, dir_y, dir_z, hold steps]: the training range's uniform draw, re-drawn
-    every ``hold`` control steps from the world's episode seed (piecewise constant in time)."""
-    hold = wp.max(int(wind_param[world, 5]), 1)
-    rng = wp.rand_init(seed, WIND_HOLD_STREAM + step / hold)
-    magnitude = wind_param[world, 0] + (wind_param[world, 1] - wind_param[world, 0]) * wp.randf(rng)
-    direction = wp.vec3(wind_param[world, 2], wind_param[world, 3], wind_param[world, 4])
-    return direction * magnitude
-
-
-@wp.func
-def uniform_ramp_wind_force(wind_param: wp.array2d(dtype=float), world: int, step: int, seed: int) -> wp.vec3:
-    """Layout as uniform_steps_wind_force's: the same draws, one every ``hold`` control steps, joined
-    linearly (continuous in time, within the range: in-range winds that change smoothly)."""
+    every ``hold`` control steps from the world's episode seed: piecewise constant in time, or with
+    ``ramp`` each draw joined linearly to the next (continuous: in-range winds that change smoothly)."""
     hold = wp.max(int(wind_param[world, 5]), 1)
     block = step / hold
-    a = wp.rand_init(seed, WIND_HOLD_STREAM + block)
-    b = wp.rand_init(seed, WIND_HOLD_STREAM + block + 1)
-    frac = float(step - block * hold) / float(hold)
-    draw = wp.lerp(wp.randf(a), wp.randf(b), frac)
+    draw = wp.randf(wp.rand_init(seed, WIND_HOLD_STREAM + block))
+    if ramp:
+        frac = float(step - block * hold) / float(hold)
+        draw = wp.lerp(draw, wp.randf(wp.rand_init(seed, WIND_HOLD_STREAM + block + 1)), frac)
     magnitude = wind_param[world, 0] + (wind_param[world, 1] - wind_param[world, 0]) * draw
     direction = wp.vec3(wind_param[world, 2], wind_param[world, 3], wind_param[world, 4])
     return direction * magnitude
@@ -118,10 +110,8 @@ def wind_force(
         return fan_wind_force(wind_param, world, p, wp.rand_init(seed, WIND_RNG_STREAM + step))
     if kind == WIND_UNIFORM_CONSTANT:
         return uniform_constant_wind_force(wind_param, world)
-    if kind == WIND_UNIFORM_STEPS:
-        return uniform_steps_wind_force(wind_param, world, step, seed)
-    if kind == WIND_UNIFORM_RAMP:
-        return uniform_ramp_wind_force(wind_param, world, step, seed)
+    if kind == WIND_UNIFORM_STEPS or kind == WIND_UNIFORM_RAMP:
+        return uniform_steps_wind_force(wind_param, world, step, seed, kind == WIND_UNIFORM_RAMP)
     return constant_wind_force(wind_param, world)
 
 
