@@ -5,7 +5,8 @@ Runs a Phase 2 checkpoint's MPPI planner (wpcanode.planning.controllers.LearnedM
 privileged z = g(e_k) for the first --privileged-steps steps (the history fills meanwhile) and z~
 after (--delay D: the privileged z of D steps earlier, g(e_{k-D}), to measure what a latent's lag costs;
 --fit-context N: instead of h, z = g(e^) with e^ along the training wind's direction fitted to the last N
-transitions through the learned f and g);
+transitions through the learned f and g; --lead L: the latent carried L steps ahead along its trend over the last
+--lead-window S steps, z~_k + (L / S)(z~_k - z~_{k-S}), against the lag);
 logs the latent error |z~ - g(e_k)|^2 per episode, the latent's lag (the d in [0, M) for which
 z~_k is nearest g(e_{k-d}) after the first M steps) and the final-1-s RMSE per episode. JSON out.
 
@@ -54,7 +55,7 @@ def fit_context(
 
 
 def episode_set(
-    scene, model: str, wind: str, task_name: str, privileged_steps: int, delay: int, fit: int, device: str
+    scene, model: str, wind: str, task_name: str, privileged_steps: int, delay: int, fit: int, lead: tuple, device: str
 ) -> dict:
     env = QuadrotorEnv(scene, 8, wind=wind, device=device)
     task = Task(scene, task_name, 8, env.device)
@@ -78,6 +79,10 @@ def episode_set(
                 wp.to_torch(z).copy_(ctrl.model.encode(a_hat[:, None] * d))
             z_true = ctrl.model.encode(wp.to_torch(env.privileged))
             z_seen.append(wp.to_torch(z).cpu().numpy().copy())
+            ahead, window = lead
+            if ahead and step[0] >= ctrl.model.config.history + window:  # the latent's trend carried `ahead` steps on
+                z_now, z_then = z_seen[-1], z_seen[-1 - window]
+                wp.to_torch(z).copy_(torch.from_numpy(z_now + ahead / window * (z_now - z_then)).to(z_true.device))
             z_true_seen.append(z_true.cpu().numpy())
             if step[0] < privileged_steps:  # g(e) of `delay` steps earlier (of the first step before that)
                 wp.to_torch(z).copy_(torch.from_numpy(z_true_seen[max(0, step[0] - delay)]).to(z_true.device))
@@ -135,6 +140,8 @@ def main() -> None:
         default=0,
         help="N > 0: z = g(e^), e^ fitted so that f predicts the last N velocity changes (instead of h); 0: h",
     )
+    p.add_argument("--lead", type=int, default=0, help="L > 0: the latent extrapolated L steps along its trend; 0: off")
+    p.add_argument("--lead-window", type=int, default=10, help="S: the steps over which --lead takes the trend")
     p.add_argument(
         "--conditions",
         default=",".join(f"{w}/{t}" for w, t in CONDITIONS),
@@ -153,8 +160,17 @@ def main() -> None:
             )
     if args.fit_context < 0:
         raise SystemExit(f"--fit-context {args.fit_context}: expected a number of transitions >= 0 (0: h)")
+    if args.lead < 0 or args.lead_window < 1:
+        raise SystemExit(f"--lead {args.lead} / --lead-window {args.lead_window}: expected L >= 0 and S >= 1 steps")
+    lead = (args.lead, args.lead_window)
     scene = load_scene(overrides=args.set)
-    out = {"model": args.model, "overrides": args.set, "fit_context": args.fit_context, "results": {}}
+    out = {
+        "model": args.model,
+        "overrides": args.set,
+        "fit_context": args.fit_context,
+        "lead": list(lead),
+        "results": {},
+    }
     runs = [
         (n, d)
         for n in step_counts(args.privileged_steps, "--privileged-steps")
@@ -162,7 +178,7 @@ def main() -> None:
     ]
     for n, d in runs:
         for wind, task in cells:
-            r = episode_set(scene, args.model, wind, task, n, d, args.fit_context, args.device)
+            r = episode_set(scene, args.model, wind, task, n, d, args.fit_context, lead, args.device)
             out["results"][f"privileged_{n}{f'_delay_{d}' if d else ''}/{wind}/{task}"] = r
             label = f"privileged {n:3d} steps" + (f" delay {d}" if d else "")
             print(
