@@ -77,15 +77,14 @@ def episode_set(
         with torch.no_grad():
             if fit:
                 wp.to_torch(z).copy_(ctrl.model.encode(a_hat[:, None] * d))
-            z_true = ctrl.model.encode(wp.to_torch(env.privileged))
-            z_seen.append(wp.to_torch(z).cpu().numpy().copy())
+            z_seen.append(wp.to_torch(z).clone())  # kept on the device, copied to the host once after the episode
+            z_true_seen.append(ctrl.model.encode(wp.to_torch(env.privileged)))
             ahead, window = lead
             if ahead and step[0] >= ctrl.model.config.history + window:  # the latent's trend carried `ahead` steps on
                 z_now, z_then = z_seen[-1], z_seen[-1 - window]
-                wp.to_torch(z).copy_(torch.from_numpy(z_now + ahead / window * (z_now - z_then)).to(z_true.device))
-            z_true_seen.append(z_true.cpu().numpy())
+                wp.to_torch(z).copy_(z_now + ahead / window * (z_now - z_then))
             if step[0] < privileged_steps:  # g(e) of `delay` steps earlier (of the first step before that)
-                wp.to_torch(z).copy_(torch.from_numpy(z_true_seen[max(0, step[0] - delay)]).to(z_true.device))
+                wp.to_torch(z).copy_(z_true_seen[max(0, step[0] - delay)])
         step[0] += 1
         return z
 
@@ -99,7 +98,8 @@ def episode_set(
         env.step(ctrl())
         task.accumulate(env)
     final, _ = task.rmse()
-    zs, zt, m = np.array(z_seen), np.array(z_true_seen), ctrl.model.config.history  # (steps, 8, nz)
+    zs, zt = (torch.stack(v).cpu().numpy() for v in (z_seen, z_true_seen))  # (steps, 8, nz)
+    m = ctrl.model.config.history
     err = ((zs - zt) ** 2).mean(2)  # (steps, 8)
     # the latent's lag: the d that brings z~_k nearest g(e_{k-d}) after the first M steps
     lag_mse = [float(((zs[m + d :] - zt[m : len(zt) - d]) ** 2).mean()) for d in range(m)]
@@ -118,10 +118,7 @@ def episode_set(
 
 def step_counts(text: str, flag: str) -> list[int]:
     """A comma-separated list of step counts >= 0, or a one-line error naming the flag."""
-    try:
-        counts = [int(v) for v in text.split(",")]
-    except ValueError:
-        counts = [-1]
+    counts = [int(v) if v.strip().isdigit() else -1 for v in text.split(",")]
     if min(counts) < 0:
         raise SystemExit(f"{flag} {text!r}: expected comma-separated step counts >= 0")
     return counts

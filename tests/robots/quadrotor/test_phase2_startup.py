@@ -27,7 +27,8 @@ def test_fit_context_recovers_the_wind_behind_a_history():
     a_true = torch.tensor([1.6, -0.7, 0.4])  # N: one beyond the training range [-1, 1]
     n, m = 15, model.config.history
     x = model.x_mean + 0.3 * model.x_std * torch.randn(3, model.nx, generator=gen)
-    x[:, 6:10] = torch.tensor([0.0, 0.0, 0.0, 1.0])  # level attitude
+    q0, q1 = model.layout.block("quaternion")
+    x[:, q0:q1] = torch.tensor([0.0, 0.0, 0.0, 1.0])  # level attitude
     u = model.u_mean + 0.3 * model.u_std * torch.randn(3, m, model.nu, generator=gen)
     rows, z = [], model.encode(a_true[:, None] * d)
     for k in range(m):  # the history the model itself predicts in the known wind
