@@ -118,3 +118,39 @@ def transition_rows(
     else:
         v = (history[e, i, c] - u_mean[c - nx]) / u_std[c - nx]
     out[e, i * width + c] = v
+
+
+@wp.kernel
+def lead_latent(
+    # Model:
+    ahead: float,  # L / S: the lead in windows
+    history: int,  # M: the transitions of a full history
+    # Data in:
+    z: wp.array2d(dtype=float),  # (E, nz): this step's estimate z~_k
+    counts: wp.array(dtype=wp.int32),  # (2,): transitions pushed into the history, calls, since the reset
+    # Data in/out:
+    ring: wp.array3d(dtype=float),  # (E, S + 1, nz): the last S + 1 estimates, call k in slot k mod (S + 1)
+    # Data out:
+    out: wp.array2d(dtype=float),  # (E, nz)
+):
+    """z~_k + (L / S)(z~_k - z~_{k-S}) once z~_{k-S} came from a full history, else z~_k."""
+    e, c = wp.tid()
+    slots = ring.shape[1]
+    window = slots - 1
+    calls = counts[1]
+    v = z[e, c]
+    ring[e, calls % slots, c] = v
+    if calls >= window and counts[0] - window >= history:
+        v = v + ahead * (v - ring[e, (calls - window) % slots, c])
+    out[e, c] = v
+
+
+@wp.kernel
+def count_transition(
+    # Data in:
+    call: int,  # 1: the planner's own step (pushed after its call), 0: a witnessed one
+    # Data in/out:
+    counts: wp.array(dtype=wp.int32),  # (2,): transitions pushed, calls
+):
+    counts[0] = counts[0] + 1
+    counts[1] = counts[1] + call

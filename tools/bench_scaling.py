@@ -163,6 +163,10 @@ def main() -> None:
                 "--standalone",
                 "--nproc_per_node",
                 str(n),
+                "--log-dir",
+                str(Path(tmp) / f"logs{n}"),
+                "--redirects",
+                "3",  # each rank's stdout and stderr into its own file, shown when a rank fails
                 __file__,
                 "--worker",
                 "--part",
@@ -172,8 +176,8 @@ def main() -> None:
             r = subprocess.run(cmd, env=env, capture_output=True, text=True)
             if r.returncode != 0:
                 sys.exit(
-                    f"bench_scaling: {n} process(es) failed (exit "
-                    f"{r.returncode}):\n{r.stdout[-3000:]}{r.stderr[-3000:]}"
+                    f"bench_scaling: {n} process(es) failed (exit {r.returncode}):\n{r.stdout[-3000:]}"
+                    f"{r.stderr[-3000:]}{rank_logs(Path(tmp) / f'logs{n}')}"
                 )
             results.append(json.loads(part.read_text()))
             print(
@@ -215,6 +219,15 @@ def main() -> None:
         },
     )
     print(f"wrote {args.json}")
+
+
+def rank_logs(log_dir: Path, lines: int = 25) -> str:
+    """The last lines of every rank's stderr under torchrun's --log-dir (what a crashed rank said)."""
+    out = []
+    for f in sorted(log_dir.glob("*/attempt_*/*/stderr.log")):
+        tail = f.read_text(errors="replace").splitlines()[-lines:]
+        out.append(f"\n--- rank {f.parent.name} stderr (last {len(tail)} lines) ---\n" + "\n".join(tail))
+    return "".join(out)
 
 
 def _strip(argv: list[str]) -> list[str]:

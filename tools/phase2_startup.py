@@ -5,10 +5,9 @@ Runs a Phase 2 checkpoint's MPPI planner (wpcanode.planning.controllers.LearnedM
 privileged z = g(e_k) for the first --privileged-steps steps (the history fills meanwhile) and z~
 after (--delay D: the privileged z of D steps earlier, g(e_{k-D}), to measure what a latent's lag costs;
 --fit-context N: instead of h, z = g(e^) with e^ along the training wind's direction fitted to the last N
-transitions through the learned f and g; --lead L: the latent carried L steps ahead along its trend over the last
---lead-window S steps, z~_k + (L / S)(z~_k - z~_{k-S}), against the lag);
+transitions through the learned f and g; the planner's own lead of z~ with --set mppi.latent_lead=L);
 logs the latent error |z~ - g(e_k)|^2 per episode, the latent's lag (the d in [0, M) for which
-z~_k is nearest g(e_{k-d}) after the first M steps) and the final-1-s RMSE per episode. JSON out.
+z~_k, before any lead, is nearest g(e_{k-d}) after the first M steps) and the final-1-s RMSE per episode. JSON out.
 
     python tools/phase2_startup.py --model scenes/quadrotor/models/phase2 --privileged-steps 0,60 --json out.json
 """
@@ -55,7 +54,7 @@ def fit_context(
 
 
 def episode_set(
-    scene, model: str, wind: str, task_name: str, privileged_steps: int, delay: int, fit: int, lead: tuple, device: str
+    scene, model: str, wind: str, task_name: str, privileged_steps: int, delay: int, fit: int, device: str
 ) -> dict:
     env = QuadrotorEnv(scene, 8, wind=wind, device=device)
     task = Task(scene, task_name, 8, env.device)
@@ -79,10 +78,6 @@ def episode_set(
                 wp.to_torch(z).copy_(ctrl.model.encode(a_hat[:, None] * d))
             z_seen.append(wp.to_torch(z).clone())  # kept on the device, copied to the host once after the episode
             z_true_seen.append(ctrl.model.encode(wp.to_torch(env.privileged)))
-            ahead, window = lead
-            if ahead and step[0] >= ctrl.model.config.history + window:  # the latent's trend carried `ahead` steps on
-                z_now, z_then = z_seen[-1], z_seen[-1 - window]
-                wp.to_torch(z).copy_(z_now + ahead / window * (z_now - z_then))
             if step[0] < privileged_steps:  # g(e) of `delay` steps earlier (of the first step before that)
                 wp.to_torch(z).copy_(z_true_seen[max(0, step[0] - delay)])
         step[0] += 1
@@ -137,8 +132,6 @@ def main() -> None:
         default=0,
         help="N > 0: z = g(e^), e^ fitted so that f predicts the last N velocity changes (instead of h); 0: h",
     )
-    p.add_argument("--lead", type=int, default=0, help="L > 0: the latent extrapolated L steps along its trend; 0: off")
-    p.add_argument("--lead-window", type=int, default=10, help="S: the steps over which --lead takes the trend")
     p.add_argument(
         "--conditions",
         default=",".join(f"{w}/{t}" for w, t in CONDITIONS),
@@ -157,15 +150,11 @@ def main() -> None:
             )
     if args.fit_context < 0:
         raise SystemExit(f"--fit-context {args.fit_context}: expected a number of transitions >= 0 (0: h)")
-    if args.lead < 0 or args.lead_window < 1:
-        raise SystemExit(f"--lead {args.lead} / --lead-window {args.lead_window}: expected L >= 0 and S >= 1 steps")
-    lead = (args.lead, args.lead_window)
     scene = load_scene(overrides=args.set)
     out = {
         "model": args.model,
         "overrides": args.set,
         "fit_context": args.fit_context,
-        "lead": list(lead),
         "results": {},
     }
     runs = [
@@ -175,7 +164,7 @@ def main() -> None:
     ]
     for n, d in runs:
         for wind, task in cells:
-            r = episode_set(scene, args.model, wind, task, n, d, args.fit_context, lead, args.device)
+            r = episode_set(scene, args.model, wind, task, n, d, args.fit_context, args.device)
             out["results"][f"privileged_{n}{f'_delay_{d}' if d else ''}/{wind}/{task}"] = r
             label = f"privileged {n:3d} steps" + (f" delay {d}" if d else "")
             print(

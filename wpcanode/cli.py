@@ -699,8 +699,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"wpcanode {args.command}: interrupted; nothing was written", file=sys.stderr)
         return 130
-    shutdown()
-    return status
+    return shutdown(status)
 
 
 if __name__ == "__main__":

@@ -294,7 +294,7 @@ def test_scaling_benchmark_runs_one_and_two_processes(tmp_path):
         timeout=300,
         cwd=str(Path(__file__).parents[2]),
     )
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-6000:]  # the ranks' own stderr last
     report = json.loads(out.read_text())
     assert [row["processes"] for row in report["results"]] == [1, 2] and report["scaling"].startswith("weak")
     for row in report["results"]:
@@ -364,3 +364,21 @@ def test_a_rank_killed_mid_collect_restarts_and_keeps_the_finished_share(tmp_pat
     for field in ("x", "u", "x_next", "e", "trajectory_id", "step"):
         np.testing.assert_array_equal(getattr(two, field), getattr(ref, field), err_msg=field)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ref", "two"]  # parts and stages gone
+
+
+def test_scaling_benchmark_shows_what_a_failed_rank_said(tmp_path):
+    """A rank that fails under the benchmark's torchrun: its own stderr (kept by torchrun's --log-dir)
+    ends the benchmark's error, not only torchrun's summary of exit codes."""
+    cmd = [sys.executable, "tools/bench_scaling.py", "--device", "cpu", "--procs", "2", "--robot", "nosuch",
+           "--json", str(tmp_path / "s.json")]  # fmt: skip
+    r = subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=str(Path(__file__).parents[2]),
+    )
+    assert r.returncode != 0 and not (tmp_path / "s.json").exists()
+    assert "bench_scaling: 2 process(es) failed" in r.stderr
+    tail = r.stderr[r.stderr.index("--- rank 0 stderr") :]
+    assert "--- rank 1 stderr" in tail and tail.count("--robot 'nosuch': unknown robot") == 2, r.stderr[-3000:]

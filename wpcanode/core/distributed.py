@@ -5,6 +5,7 @@ on that index, never on the rank, so merged results do not depend on the process
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 
 import torch.distributed as dist
@@ -75,12 +76,21 @@ def restarted() -> bool:
     return int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
 
 
-def shutdown() -> None:
-    """Under torchrun, once a command is done: wait for every rank, then leave the process group (a
-    rank that exits while another still works, without this, can abort in gloo's teardown)."""
+def shutdown(status: int = 0) -> int:
+    """Under torchrun, once a command is done: wait for every rank, leave the process group (a rank
+    that exits while another still works, without this, can abort in gloo's teardown) and end the
+    process with ``status`` here, skipping the interpreter's finalisation: a DistributedDataParallel
+    keeps the group's gloo threads alive in C++ after destroy_process_group, and about one two-rank
+    exit in 30-90 under load then aborted in the finalisation ("terminate called without an active
+    exception", no Python frame left; tools/bench_scaling.py's CI run of 2026-12-21). Without
+    torchrun: ``status``."""
     if dist.is_initialized():
         dist.barrier()
         dist.destroy_process_group()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
 
 
 def placement(device: str | None) -> tuple[str | None, Ranks]:

@@ -18,8 +18,9 @@ __all__ = ["CONTROLLERS", "CaDMMPPI", "FixedNODEMPPI", "LearnedMPPI", "MetaMPPI"
 class LearnedMPPI:
     """MPPI with a trained context-aware model (``--model CKPT``): a Phase 1 checkpoint plans with the
     privileged latent z = g(e_k); a Phase 2 checkpoint with z~ = h(history), the (x, u) history kept on
-    the device. The model's state is its blocks of the robot's observed state. Samples stay inside the
-    action range the model was trained on (the checkpoint's). The rollouts run where the scene's
+    the device, carried mppi.latent_lead steps ahead along its trend where that is set (LatentLead).
+    The model's state is its blocks of the robot's observed state. Samples stay inside the action
+    range the model was trained on (the checkpoint's). The rollouts run where the scene's
     mppi.rollouts says (auto: torch GEMMs on the CPU device, the fused Warp kernel on CUDA); the
     scene's per-task overrides for learned planners apply."""
 
@@ -30,7 +31,7 @@ class LearnedMPPI:
     def __init__(self, env, task, checkpoint: str | None):
         from ..learning.checkpoint import load_checkpoint
         from .mppi import MPPI, TorchDynamics
-        from .warp_dynamics import WarpAdaptiveModule, WarpEncoder, WarpStateNet, WarpTransitionEncoder
+        from .warp_dynamics import LatentLead, WarpAdaptiveModule, WarpEncoder, WarpStateNet, WarpTransitionEncoder
 
         if not checkpoint:
             raise ConfigError(f"--controller {self.name}: expected --model CKPT, a checkpoint from 'wpcanode train'")
@@ -94,6 +95,16 @@ class LearnedMPPI:
             self.history = wp.zeros(
                 (e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device
             )
+            self.lead = None
+            if config.latent_lead and self.phase == 2:  # the adaptive module's z~ (not the baselines' encoders)
+                self.lead = LatentLead(
+                    config.latent_lead,
+                    config.latent_lead_window,
+                    self.model.config.history,
+                    e,
+                    self.model.nz,
+                    env.device,
+                )
         else:
             self.encoder = WarpEncoder(self.model, e, env.device)
             self.fixed_z = wp.zeros((e, self.model.nz), dtype=float, device=env.device)
@@ -113,6 +124,8 @@ class LearnedMPPI:
             rows = np.concatenate([np.broadcast_to(x, (self.env.num_worlds, x.shape[-1])),
                                    np.tile(u_mean, (self.env.num_worlds, 1))], axis=1)  # fmt: skip
             self.history.assign(np.ascontiguousarray(np.repeat(rows[:, None], m, axis=1)))
+            if self.lead is not None:
+                self.lead.reset()
         elif self.fixed:
             e = self.env.privileged if self.assumed_e is None else self.assumed_e
             wp.copy(self.fixed_z, self.encoder.encode(e))
@@ -139,6 +152,8 @@ class LearnedMPPI:
                 outputs=[self.history],
                 device=self.env.device,
             )
+            if self.lead is not None:
+                self.lead.pushed(call=False)
 
     def __call__(self) -> wp.array:
         """Warp launches only (capturable): state, latent, horizon reference, MPPI, history."""
@@ -146,6 +161,8 @@ class LearnedMPPI:
         self.observe()
         if self.from_history:
             z = self.adaptive.adapt(self.history, self.state)
+            if self.lead is not None:
+                z = self.lead.lead(z)
         else:
             z = self.fixed_z if self.fixed else self.encoder.encode(env.privileged)
         self.task.write_horizon_reference(env.step_count, self.planner.reference)
@@ -161,6 +178,8 @@ class LearnedMPPI:
                 outputs=[self.history],
                 device=env.device,
             )
+            if self.lead is not None:
+                self.lead.pushed(call=True)
         return action
 
 

@@ -64,6 +64,11 @@ class MPPIConfig:
     integral_radius: float = field(default=0.15, metadata=check(positive, "m"))
     integral_limit: float = field(default=0.2, metadata=check(positive, "m"))
     seed: int = 0
+    # The lead of Phase 2's z~ (warp_dynamics.LatentLead; not the end-to-end baselines' encoders): the
+    # estimate carried latent_lead control steps on along its trend over the last latent_lead_window
+    # steps, against the lag of an estimate from past transitions (docs/mppi.md). 0: off.
+    latent_lead: int = field(default=0, metadata=check(non_negative, "control steps"))
+    latent_lead_window: int = field(default=10, metadata=check(positive, "control steps"))
     # Where a learned model's rollouts run: "warp" (the fused tile kernel, kernels/node.py; capturable),
     # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
     # "auto" (torch on the CPU device, warp on CUDA).

@@ -380,3 +380,38 @@ class WarpTransitionEncoder:
             device=self.device,
         )
         return self.mlp(self.inp)
+
+
+class LatentLead:
+    """A history latent carried ``ahead`` (L) steps on along its trend over the last ``window`` (S)
+    steps, against the lag of an estimate from a window of past transitions (docs/mppi.md, "What the
+    lag costs"): z = z~_k + (L / S)(z~_k - z~_{k-S}) once z~_{k-S} came from a full history of
+    ``history`` (M) transitions, z~_k before. The last S + 1 estimates and the counts live on the
+    device (capturable); ``pushed`` after every transition the history takes in."""
+
+    def __init__(self, ahead: int, window: int, history: int, num_envs: int, nz: int, device=None):
+        if ahead < 0 or window < 1:
+            raise ConfigError(f"latent lead {ahead} over {window} steps: expected L >= 0 and S >= 1 control steps")
+        self.device = dev = wp.get_device(device)
+        self.ahead, self.window, self.history = ahead, window, history
+        self.ring = wp.zeros((num_envs, window + 1, nz), dtype=float, device=dev)
+        self.counts = wp.zeros(2, dtype=wp.int32, device=dev)
+        self.out = wp.zeros((num_envs, nz), dtype=float, device=dev)
+
+    def reset(self) -> None:
+        self.counts.zero_()
+
+    def lead(self, z: wp.array) -> wp.array:
+        """z~_k (E, nz) -> the led latent, a view of an internal buffer; records z~_k."""
+        wp.launch(
+            nk_adaptive.lead_latent,
+            dim=z.shape,
+            inputs=[self.ahead / self.window, self.history, z, self.counts],
+            outputs=[self.ring, self.out],
+            device=self.device,
+        )
+        return self.out
+
+    def pushed(self, call: bool) -> None:
+        """The history took in one transition: of the planner's own step (``call``) or a witnessed one."""
+        wp.launch(nk_adaptive.count_transition, dim=1, inputs=[int(call)], outputs=[self.counts], device=self.device)

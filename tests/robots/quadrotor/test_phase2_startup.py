@@ -43,8 +43,7 @@ def test_fit_context_recovers_the_wind_behind_a_history():
 
 def test_bad_step_counts_are_one_line_errors():
     cases = [(["--delay", "ten"], "--delay 'ten'"), (["--privileged-steps=-1"], "--privileged-steps '-1'"),
-             (["--fit-context", "-2"], "--fit-context -2"),
-             (["--lead-window", "0"], "--lead 0 / --lead-window 0")]  # fmt: skip
+             (["--fit-context", "-2"], "--fit-context -2")]  # fmt: skip
     for flags, expected in cases:
         run = subprocess.run([sys.executable, str(TOOL), "--model", "m", "--json", "o.json", *flags],
                              capture_output=True, text=True, timeout=120)  # fmt: skip
