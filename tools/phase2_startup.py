@@ -5,7 +5,9 @@ Runs a Phase 2 checkpoint's MPPI planner (wpcanode.planning.controllers.LearnedM
 privileged z = g(e_k) for the first --privileged-steps steps (the history fills meanwhile) and z~
 after (--delay D: the privileged z of D steps earlier, g(e_{k-D}), to measure what a latent's lag costs;
 --fit-context N: instead of h, z = g(e^) with e^ along the training wind's direction fitted to the last N
-transitions through the learned f and g; the planner's own lead of z~ with --set mppi.latent_lead=L);
+transitions through the learned f and g). The planner's lead (the scene's mppi.latent_lead) acts on z~ alone: a run
+that puts another latent in (--privileged-steps > 0, --fit-context) turns it off, as those were measured;
+--set mppi.latent_lead=0 gives z~ unled;
 logs the latent error |z~ - g(e_k)|^2 per episode, the latent's lag (the d in [0, M) for which
 z~_k, before any lead, is nearest g(e_{k-d}) after the first M steps) and the final-1-s RMSE per episode. JSON out.
 
@@ -61,6 +63,8 @@ def episode_set(
     ctrl = LearnedMPPI(env, task, model)
     if ctrl.phase != 2:
         raise SystemExit(f"--model {model}: expected a Phase 2 checkpoint")
+    if privileged_steps or fit:  # the lead follows z~'s trend; another latent put in is planned with as it is
+        ctrl.lead = None
     adapt, step = ctrl.adaptive.adapt, [0]
     z_seen, z_true_seen = [], []
     ctrl.model.requires_grad_(False)

@@ -88,9 +88,14 @@ def test_phase2_planner_leads_its_estimate_after_a_pre_roll():
     env = robot.make_env(sc, 8, context="sinusoid", device="cpu")
     task = robot.make_task(sc, "circle", 8, "cpu")
     ctrl = make_controller("mppi", env, task, PHASE2)
-    raw = []
-    adapt = ctrl.adaptive.adapt
-    ctrl.adaptive.adapt = lambda h, x: raw.append(adapt(h, x).numpy().copy()) or adapt(h, x)
+    raw, adapt = [], ctrl.adaptive.adapt
+
+    def recorded(history, x):  # z~_k, as the lead receives it
+        z = adapt(history, x)
+        raw.append(z.numpy().copy())
+        return z
+
+    ctrl.adaptive.adapt = recorded
     starts = task.episode_starts(1, 0)
     env.reset(0, initial_state=starts)
     ctrl.reset()
