@@ -25,7 +25,7 @@
 #   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
 #               $EXP_RUNS (default /tmp/recipe; "shipped": the models in scenes/quadrotor/models; the rows of $EXP_ROWS, comma-separated,
 #               default all; more options in $EXP_ARGS), once per pre-roll in $EXP_PRE_ROLLS (default "0 100"
-#               steps), into $OUT/experiment_gpu${EXP_TAG}_preN/
+#               steps), into $OUT/experiment_gpu${EXP_TAG}_preN/ (one that holds a table is refused: a new EXP_TAG per run)
 #   graph       wpcanode eval on cuda:0, eager and --graph, for the learned Phase 2 planner at K = 4096, H = 40
 #               with 1 and 1024 episodes (seeds in $GRAPH_SEEDS, default "1 128"; options in $GRAPH_ARGS): JSON per
 #               run (graph${GRAPH_TAG}_MODE_seedsN.json), wall times
@@ -103,8 +103,9 @@ for step in "$@"; do
           python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/dattrun --out "$OUT/experiment_gpu_$m" --device cuda:0 \
             --seeds 4 --rows "$row" 2>&1 | tee "$OUT/experiment_gpu_$m.log" ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
-    # suite needs hypothesis, which is not carried, and has no device cases; rsl-rl comes from .whl/).
-    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
+    # suite needs hypothesis, which is not carried, and has no device cases; rsl-rl comes from .whl/). A pack without
+    # newton or pymavlink leaves the files that import them uncollected (reported), the others run.
+    tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --continue-on-collection-errors --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;
   esac
 done

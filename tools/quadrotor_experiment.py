@@ -105,6 +105,8 @@ def main() -> None:
     record = {"runs": args.runs, **protocol(scene, args.seeds, args.pre_roll, args.device, args.set)}
     results: dict[str, dict] = {}
     samples: dict[str, str] = {}
+    if not args.resume and (out / "experiment.json").exists():
+        raise SystemExit(f"quadrotor_experiment: {out / 'experiment.json'} exists: expected a new --out (or --resume)")
     if args.resume and (out / "experiment.json").exists():
         old = json.loads((out / "experiment.json").read_text())
         ran = {k: old.get(k) for k in record}

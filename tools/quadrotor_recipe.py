@@ -73,7 +73,7 @@ def main() -> None:
     phase1 = [f"phase1.batch_size={batch}", f"phase1.batches_per_epoch={batches}", "phase1.epochs=20",
               "phase1.curriculum=[[0,1],[3,3],[6,10],[10,20]]", "phase1.patience=30", "phase1.lr=2e-3",
               *args.phase1]  # fmt: skip
-    phase2 = [f"phase2.batch_size={batch}", f"phase2.batches_per_epoch={batches}", "phase2.epochs=12",
+    phase2 = [f"phase2.batch_size={batch}", f"phase2.batches_per_epoch={batches}", "phase2.epochs=40",
               "phase2.patience=30", "phase2.lr=2e-3", *args.phase2]  # fmt: skip
     # two rounds of worlds (a task each: goal, circle); half rounded up, or an odd n costs a third round
     steps = [

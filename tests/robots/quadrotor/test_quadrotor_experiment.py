@@ -1,6 +1,7 @@
 """tools/quadrotor_experiment.py on the shipped models (`--runs shipped`): a row's four cells are what
 `wpcanode eval` measures for them, `--resume` keeps the rows already in OUT and runs only the others,
-and a resumed run under another protocol stops with a one-line error."""
+an OUT that holds a table is never overwritten without it, and a resumed run under another protocol stops with a
+one-line error."""
 
 from __future__ import annotations
 
@@ -41,6 +42,11 @@ def test_experiment_rows_match_eval_and_resume_keeps_them(tmp_path):
     rows = [line.split(" | ") for line in (out / "experiment.md").read_text().splitlines() if line.startswith("| ")]
     assert [r[0] for r in rows[2:]] == ["| DATT", "| PID"]  # the paper's row order, whatever order they ran in
     assert rows[0][-1] == "trained on |" and rows[2][-1] == record["samples"]["DATT"] + " |"
+
+    again = run_tool("--out", str(out), "--rows", "PID")  # without --resume an existing table is never overwritten
+    assert again.returncode != 0
+    assert again.stderr.strip().splitlines()[-1].endswith("expected a new --out (or --resume)")
+    assert json.loads((out / "experiment.json").read_text()) == record
 
     other = run_tool("--out", str(out), "--rows", "PID", "--resume", "--seeds", "2")
     assert other.returncode != 0
