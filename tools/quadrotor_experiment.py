@@ -164,7 +164,9 @@ def markdown(results: dict, samples: dict) -> str:
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {paper} | {samples.get(name, '-')} |")
     lines.append(
         "\nFailed: final-1-s RMSE above 0.2 m (the paper's line), out of the arena or non-finite; "
-        "means and stds include the failed episodes."
+        "means and stds include the failed episodes. A seed varies the planners' sampling noise and the fan's "
+        "turbulence; wind (i) and the starts are the same for every seed, so a controller without sampling (PID, DATT, "
+        "RMA) repeats its 8 wind (i) episodes once per seed."
     )
     return "\n".join(lines)
 
