@@ -105,13 +105,14 @@ def main() -> None:
     record = {"runs": args.runs, **protocol(scene, args.seeds, args.pre_roll, args.device, args.set)}
     results: dict[str, dict] = {}
     samples: dict[str, str] = {}
-    if not args.resume and (out / "experiment.json").exists():
-        raise SystemExit(f"quadrotor_experiment: {out / 'experiment.json'} exists: expected a new --out (or --resume)")
-    if args.resume and (out / "experiment.json").exists():
-        old = json.loads((out / "experiment.json").read_text())
+    json_path = out / "experiment.json"
+    if json_path.exists():  # never overwritten: kept and added to with --resume
+        if not args.resume:
+            raise SystemExit(f"quadrotor_experiment: {json_path} exists: expected a new --out (or --resume)")
+        old = json.loads(json_path.read_text())
         ran = {k: old.get(k) for k in record}
         if ran != record:
-            raise SystemExit(f"--resume: {out / 'experiment.json'} ran with {ran}; expected {record}")
+            raise SystemExit(f"--resume: {json_path} ran with {ran}; expected {record}")
         results, samples = old["results"], old.get("samples", {})
     for name, controller, ckpt in ROWS:
         if (wanted and name not in wanted) or name in results:
@@ -141,7 +142,7 @@ def main() -> None:
         table = markdown(results, samples)
         out.mkdir(parents=True, exist_ok=True)
         (out / "experiment.md").write_text(table + "\n")
-        write_json(out / "experiment.json", {**record, "results": results, "samples": samples})
+        write_json(json_path, {**record, "results": results, "samples": samples})
     print(markdown(results, samples))
 
 
