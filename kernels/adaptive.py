@@ -123,7 +123,7 @@ def transition_rows(
 @wp.kernel
 def lead_latent(
     # Model:
-    ahead: float,  # L / S: the lead in windows
+    ahead: float,  # L: the lead in control steps
     history: int,  # M: the transitions of a full history
     # Data in:
     z: wp.array2d(dtype=float),  # (E, nz): this step's estimate z~_k
@@ -132,17 +132,20 @@ def lead_latent(
     ring: wp.array3d(dtype=float),  # (E, S + 1, nz): the last S + 1 estimates, call k in slot k mod (S + 1)
     # Data out:
     out: wp.array2d(dtype=float),  # (E, nz)
+    rate: wp.array2d(dtype=float),  # (E, nz): the trend per step, (z~_k - z~_{k-S}) / S (0 before)
 ):
-    """z~_k + (L / S)(z~_k - z~_{k-S}) once z~_{k-S} came from a full history, else z~_k."""
+    """z~_k + L (z~_k - z~_{k-S}) / S once z~_{k-S} came from a full history, else z~_k."""
     e, c = wp.tid()
     slots = ring.shape[1]
     window = slots - 1
     calls = counts[1]
     v = z[e, c]
     ring[e, calls % slots, c] = v
+    trend = float(0.0)
     if calls >= window and counts[0] - window >= history:
-        v = v + ahead * (v - ring[e, (calls - window) % slots, c])
-    out[e, c] = v
+        trend = (v - ring[e, (calls - window) % slots, c]) / float(window)
+    out[e, c] = v + ahead * trend
+    rate[e, c] = trend
 
 
 @wp.kernel

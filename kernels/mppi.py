@@ -63,35 +63,117 @@ def advance_counter(counter: wp.array(dtype=wp.int32)):
     counter[0] = counter[0] + 1
 
 
-@wp.kernel
-def sample_weights(
-    # Model:
-    lambda_: float,
-    # Data in:
-    cost: wp.array2d(dtype=float),  # (E, K)
-    # Data in/out:
-    flags: wp.array(dtype=wp.int32),  # (E,): PLANNER_NONFINITE_COST added where no cost is finite
-    # Data out:
-    weight: wp.array2d(dtype=float),  # (E, K): softmax(-(J - J_min) / lambda); 0 for non-finite costs
-):
-    e = wp.tid()
-    samples = cost.shape[1]
-    j_min = float(wp.inf)
-    for k in range(samples):
-        if wp.isfinite(cost[e, k]):
-            j_min = wp.min(j_min, cost[e, k])
-    total = float(0.0)
-    for k in range(samples):
-        w = float(0.0)
-        if wp.isfinite(cost[e, k]) and wp.isfinite(j_min):
-            w = wp.exp(-(cost[e, k] - j_min) / lambda_)
-        weight[e, k] = w
-        total += w
-    if total > 0.0:
-        for k in range(samples):
-            weight[e, k] = weight[e, k] / total
-    else:
-        flags[e] = flags[e] | PLANNER_NONFINITE_COST
+# The temperature's search (MPPIConfig.ess_scale): bisection of log(lambda / mean(J - J_min)) over
+# [TEMPERATURE_LOG_LOW, TEMPERATURE_LOG_HIGH] (1e-6 .. 1e4 times the mean cost gap) in TEMPERATURE_ITERATIONS halvings
+# (a relative precision of lambda of 2e-5).
+TEMPERATURE_LOG_LOW = wp.constant(-13.815511)
+TEMPERATURE_LOG_HIGH = wp.constant(9.2103404)
+TEMPERATURE_ITERATIONS = 20
+
+_weights_kernels = {}
+
+
+def sample_weights(threads: int):
+    """The weights kernel for blocks of ``threads`` threads (one block per environment; 1 on the CPU
+    device, where Warp runs a block as one thread), launched with wp.launch_tiled(dim=E, block_dim=threads).
+
+    w_k = exp(-(J_k - J_min) / lambda) / sum, 0 for non-finite costs. lambda: ``lambda_`` where
+    ``ess_scale`` is 0; otherwise the lambda whose effective sample size (sum w)^2 / sum w^2 is
+    ess_scale x n^ess_exponent of the n finite samples (within [1, n]): a target set by K alone, the
+    same at every H and cost scale (docs/mppi.md). The ESS is monotone in lambda, so a bisection finds
+    it; every pass over the K costs is split over the block's threads."""
+    if threads in _weights_kernels:
+        return _weights_kernels[threads]
+
+    @wp.func
+    def block_sum(value: float):
+        return wp.tile_extract(wp.tile_sum(wp.tile(value)), 0)
+
+    @wp.kernel(module="unique", module_options={"block_dim": threads, "enable_backward": False})
+    def weights(
+        # Model:
+        lambda_: float,  # the fixed temperature (ess_scale = 0)
+        ess_scale: float,  # the effective sample size to reach: ess_scale x n^ess_exponent; 0: the fixed lambda_
+        ess_exponent: float,
+        # Data in:
+        cost: wp.array2d(dtype=float),  # (E, K)
+        # Data in/out:
+        flags: wp.array(dtype=wp.int32),  # (E,): PLANNER_NONFINITE_COST added where no cost is finite
+        ess_sum: wp.array(dtype=float),  # (E,): the effective sample sizes of the calls since the reset
+        calls: wp.array(dtype=wp.int32),  # (E,): the calls since the reset
+        # Data out:
+        weight: wp.array2d(dtype=float),  # (E, K)
+        temperature: wp.array(dtype=float),  # (E,): this call's lambda
+        ess: wp.array(dtype=float),  # (E,): this call's effective sample size
+    ):
+        e, lane = wp.tid()
+        samples = cost.shape[1]
+        j_min = float(wp.inf)
+        count = float(0.0)
+        for k in range(lane, samples, wp.static(threads)):
+            if wp.isfinite(cost[e, k]):
+                j_min = wp.min(j_min, cost[e, k])
+                count += 1.0
+        j_min = wp.tile_extract(wp.tile_min(wp.tile(j_min)), 0)
+        count = block_sum(count)
+        gap = float(0.0)  # sum of J - J_min over the finite samples
+        for k in range(lane, samples, wp.static(threads)):
+            if wp.isfinite(cost[e, k]):
+                gap += cost[e, k] - j_min
+        gap = block_sum(gap)
+        lam = lambda_
+        if ess_scale > 0.0 and count > 0.0:
+            if gap > 0.0:
+                target = wp.clamp(ess_scale * wp.pow(count, ess_exponent), 1.0, count)
+                scale = gap / count
+                lo = float(TEMPERATURE_LOG_LOW)
+                hi = float(TEMPERATURE_LOG_HIGH)
+                for _it in range(TEMPERATURE_ITERATIONS):
+                    mid = 0.5 * (lo + hi)
+                    inv = 1.0 / (scale * wp.exp(mid))
+                    s1 = float(0.0)
+                    s2 = float(0.0)
+                    for k in range(lane, samples, wp.static(threads)):
+                        if wp.isfinite(cost[e, k]):
+                            w = wp.exp(-(cost[e, k] - j_min) * inv)
+                            s1 += w
+                            s2 += w * w
+                    s1 = block_sum(s1)
+                    s2 = block_sum(s2)
+                    if s1 * s1 < target * s2:
+                        lo = mid
+                    else:
+                        hi = mid
+                lam = scale * wp.exp(hi)  # the upper end: an ESS of at least the target
+            else:
+                lam = float(wp.inf)  # every finite cost equal: uniform weights at any lambda
+        total = float(0.0)
+        for k in range(lane, samples, wp.static(threads)):
+            w = float(0.0)
+            if wp.isfinite(cost[e, k]) and count > 0.0:
+                w = wp.exp(-(cost[e, k] - j_min) / lam)
+            weight[e, k] = w
+            total += w
+        total = block_sum(total)
+        squares = float(0.0)
+        if total > 0.0:
+            for k in range(lane, samples, wp.static(threads)):
+                w = weight[e, k] / total
+                weight[e, k] = w
+                squares += w * w
+        squares = block_sum(squares)
+        if lane == 0:
+            temperature[e] = lam
+            calls[e] = calls[e] + 1
+            if total > 0.0:
+                ess[e] = 1.0 / squares
+                ess_sum[e] = ess_sum[e] + 1.0 / squares
+            else:
+                ess[e] = 0.0
+                flags[e] = flags[e] | PLANNER_NONFINITE_COST
+
+    _weights_kernels[threads] = weights
+    return weights
 
 
 @wp.kernel

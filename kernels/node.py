@@ -27,8 +27,9 @@ tf32 computes in fp32, fp16/bf16 with half-precision operands and fp32 accumulat
 rounding of weights and inputs as on CUDA).
 
 Sample n = e K + k of environment e starts from x0[e] and applies, at step h,
-u = clamp(nominal[e, h] + noise[e, k, h], u_low, u_high) with the latent z[e]. A single model step
-is the case K = H = 1 with zero noise.
+u = clamp(nominal[e, h] + noise[e, k, h], u_low, u_high) with the latent z[e] + min(h, z_steps) z_rate[e]
+(a latent that changes along the horizon; z_steps = 0: z[e] at every step). A single model step is the case
+K = H = 1 with zero noise.
 """
 
 from typing import NamedTuple
@@ -146,7 +147,9 @@ def node_rollout_kernel(
         n: int,  # E K
         # Data in:
         x0: wp.array2d(dtype=float),  # (E, nx)
-        z: wp.array2d(dtype=float),  # (E, nz)
+        z: wp.array2d(dtype=float),  # (E, nz): the latent at the horizon's first step
+        z_rate: wp.array2d(dtype=float),  # (E, nz): its change per step along the horizon
+        z_steps: int,  # the steps it changes for (then held); 0: z all along the horizon
         nominal: wp.array3d(dtype=float),  # (E, H, nu)
         last_action: wp.array2d(dtype=float),  # (E, nu): the action applied before, for the rate term
         noise: wp.array4d(dtype=float),  # (E, K, H, nu)
@@ -174,8 +177,6 @@ def node_rollout_kernel(
             else:  # one padded tile of every layer
                 w_all = wp.tile_load(weights, shape=(wp.static(sum(dims[1:])), wp.static(max(dims[:-1]))))
         inp_t = wp.tile_zeros(shape=(wp.static(n_in), wp.static(rows)), dtype=wtype, storage="shared")
-        for j in range(wp.static(nz)):  # the latent is the same at every step
-            wp.tile_scatter_masked(inp_t, wp.static(n_state_in + nu) + j, col, wtype(z[e, j]), owner)
         x = vec_x()
         for j in range(nx):
             x[j] = x0[e, j]
@@ -188,6 +189,10 @@ def node_rollout_kernel(
         if wp.static(looped):  # = mid, from a runtime shape: Warp unrolls loops over constant ranges
             n_mid = (weights.shape[0] - wp.static(dims[1] + dims[-1])) / wp.static(width)
         for h in range(horizon):
+            if h <= z_steps:  # z + min(h, z_steps) z_rate: written while it changes
+                for j in range(wp.static(nz)):
+                    zj = z[e, j] + float(h) * z_rate[e, j]
+                    wp.tile_scatter_masked(inp_t, wp.static(n_state_in + nu) + j, col, wtype(zj), owner)
             u = vec_u()
             for j in range(wp.static(nu)):
                 u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])

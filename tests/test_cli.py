@@ -216,11 +216,16 @@ def test_bench_mppi_cpu(tmp_path):
         acc = row["accuracy_fp16"]
         assert 0 < acc["cost_rel_error_median"] <= acc["cost_rel_error_max"] < 0.05
         assert row["first_call_s_fp32"] > 0 and row["first_call_s_fp16"] > 0
-        for name in ("warp_eager_fp32_auto", "warp_eager_fp16_auto", "torch_eager_fp32", "pytorch_mppi"):
+        names = ("warp_eager_fp32_auto", "warp_eager_fp16_auto", "warp_eager_fp32_torch_rollouts", "torch_eager_fp32")
+        for name in (*names, "pytorch_mppi"):
             assert row[f"{name}_ms_per_step"] > 0
             assert row[f"{name}_node_evals_per_s"] == pytest.approx(
                 row["node_evals_per_step"] / (row[f"{name}_ms_per_step"] * 1e-3)
             )
+        # the best of the planner's own rows, the CPU planner as it runs (torch rollouts) among them
+        best = min(row[f"{n}_ms_per_step"] for n in names[:3])
+        assert row["warp_best_ms_per_step"] == pytest.approx(best)
+        assert row["speedup_vs_pytorch_mppi"] == pytest.approx(row["pytorch_mppi_ms_per_step"] / best)
     assert r["model"]["state_net_hidden"] == [16, 16]
 
 

@@ -19,7 +19,7 @@ import warp as wp
 from . import __version__
 from .kernels import node as nk
 from .learning.models import ContextDynamics, ModelConfig
-from .planning.mppi import MPPI, MPPIConfig, mppi_step_torch
+from .planning.mppi import MPPI, MPPIConfig, TorchDynamics, mppi_step_torch
 from .planning.warp_dynamics import WarpStateNet
 from .robot import Robot, SimBaseline
 
@@ -163,10 +163,13 @@ def _problem(robot: Robot, scene, model: ContextDynamics, e: int, horizon: int, 
     )
 
 
-def _warp_planner(model, config: MPPIConfig, e: int, device, problem, layout=None, precision: str = "fp32"):
-    """The Warp planner of ``model`` on a _problem (its reference filled) and the problem's x, z arrays."""
+def _warp_planner(model, config: MPPIConfig, e: int, device, problem, layout=None, precision: str = "fp32",
+                  torch_rollouts: bool = False):  # fmt: skip
+    """The Warp planner of ``model`` on a _problem (its reference filled) and the problem's x, z arrays;
+    its rollouts in the fused kernel, or with ``torch_rollouts`` in torch (TorchDynamics)."""
     x0, z0, ref, low, high, nominal, cost = problem
-    planner = MPPI(WarpStateNet(model, device, layout, precision), config, cost, e, low, high, nominal)
+    dynamics = TorchDynamics(model, device) if torch_rollouts else WarpStateNet(model, device, layout, precision)
+    planner = MPPI(dynamics, config, cost, e, low, high, nominal)
     planner.reference.assign(ref)
     return planner, wp.array(x0, dtype=float, device=device), wp.array(z0, dtype=float, device=device)
 
@@ -182,12 +185,14 @@ def bench_mppi_warp(
     graph: bool,
     layout=None,
     precision: str = "fp32",
+    torch_rollouts: bool = False,
 ) -> tuple[float, float]:
     """(seconds per MPPI iteration of the Warp planner, seconds of its first call: building the
-    planner and the first command, kernel compilation or cache load included)."""
+    planner and the first command, kernel compilation or cache load included); ``torch_rollouts``:
+    its rollouts in torch (eager only)."""
     problem = _problem(robot, scene, model, e, config.horizon, device)
     t0 = time.perf_counter()
-    planner, x, z = _warp_planner(model, config, e, device, problem, layout, precision)
+    planner, x, z = _warp_planner(model, config, e, device, problem, layout, precision, torch_rollouts)
     planner.command(x, z, planner.reference)  # compiles outside a capture
     wp.synchronize_device(device)
     first = time.perf_counter() - t0
@@ -408,6 +413,10 @@ def bench_mppi(
                         row.setdefault(f"first_call_s_{prec}", first)  # the first build of this precision
                     except Exception as err:  # a tile layout the GPU cannot hold: recorded, not fatal
                         row[f"{name}_error"] = f"{type(err).__name__}: {err}"[:300]
+            if d.is_cpu and prec == "fp32":  # the planner as the controllers run it here (mppi.rollouts = auto)
+                timings["warp_eager_fp32_torch_rollouts"] = bench_mppi_warp(
+                    robot, scene, model, config, e, d, min_time, False, torch_rollouts=True
+                )[0]
             if prec != "fp32":
                 row[f"accuracy_{prec}"] = precision_accuracy(robot, scene, model, config, e, d, prec, variants[0])
         if baselines:
@@ -475,6 +484,8 @@ def bench_mppi(
             "fp16": "cuBLASDx GEMMs, fp16 weights and layer inputs; fp32 accumulation, bias, activation, state, cost",
             "bf16": "as fp16 with bf16",
         },
+        "warp_eager_fp32_torch_rollouts": "CPU: the planner as the controllers run it there (mppi.rollouts = auto): "
+        "the same MPPI, its rollouts as batched torch GEMMs (TorchDynamics)",
         "baselines": {
             "torch_eager_fp32": "wpcanode.planning.mppi.mppi_step_torch, same model and costs, torch.randn noise",
             "torch_graph_P": "the same step captured in torch.cuda.CUDAGraph at precision P: fp32; tf32 "

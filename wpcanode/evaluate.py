@@ -149,6 +149,7 @@ def evaluate(
     status = np.concatenate([p["status"] for p, _ in shares])
     wall = max(p["wall_time_s"] for p, _ in shares)
     flagged = np.concatenate([p["flagged_steps"] for p, _ in shares])
+    ess = np.concatenate([p["effective_sample_size"] for p, _ in shares])
     # failed: out of bounds or non-finite, a planner that held on non-finite values, or a metric beyond
     # one of the task's failure limits (Task.failure_limits: e.g. the paper's 0.2 m RMSE line, a collision)
     reasons = {"status": (status & sk.FAILED) != 0, "planner_flagged": flagged > 0}
@@ -186,6 +187,10 @@ def evaluate(
             "mean_includes_failed": True,  # means and stds: every episode with a finite value (null: none)
             "planner_flagged_episodes": int(reasons["planner_flagged"].sum()),
             "planner_flagged_steps_episode": [int(v) for v in flagged],
+            # MPPI's weights: (sum w)^2 / sum w^2 per call, its mean per episode (null: no sampling planner)
+            "samples": share["samples"],
+            "effective_sample_size_mean": _finite_mean(ess),
+            "effective_sample_size_episode": [float(v) if np.isfinite(v) else None for v in ess],
             "wall_time_s": wall,
             "graph_captured": capture,
             "pre_roll_steps": pre_roll,
@@ -297,10 +302,14 @@ def _run_share(
     status = env.status.numpy()
     planner = getattr(ctrl, "planner", None)  # MPPI: environments whose inputs or costs were not finite held
     flagged = planner.flagged_steps.numpy() if planner is not None else np.zeros(len(status), np.int32)
+    # MPPI: the weights' effective sample size per episode (its mean over the calls), and K
+    ess = planner.mean_ess() if planner is not None else np.full(len(status), np.nan)
+    samples = planner.cost.shape[1] if planner is not None else None
     rollout = None
     if record:
         rollout = Rollout(states.numpy(), refs.numpy()[:, :, :npos], contexts.numpy(), scene.dt, status)
     share = {"metrics": metrics, "status": status, "flagged_steps": flagged, "wall_time_s": wall}
+    share |= {"effective_sample_size": ess, "samples": samples}
     share |= {"device": str(env.device), "online": learner.summary() if learner else None}
     return share, rollout
 
@@ -340,10 +349,14 @@ class _Part:
             return None
         if not isinstance(saved, dict) or saved.get("request") != self.request:
             return None  # another evaluation's share under the same name: run this one
-        share = saved["share"]
-        share["metrics"] = {k: np.asarray(v, dtype=float) for k, v in share["metrics"].items()}  # null: NaN
-        share["status"] = np.asarray(share["status"], dtype=np.int32)
-        share["flagged_steps"] = np.asarray(share["flagged_steps"], dtype=np.int32)
+        try:
+            share = saved["share"]
+            share["metrics"] = {k: np.asarray(v, dtype=float) for k, v in share["metrics"].items()}  # null: NaN
+            share["status"] = np.asarray(share["status"], dtype=np.int32)
+            share["flagged_steps"] = np.asarray(share["flagged_steps"], dtype=np.int32)
+            share["effective_sample_size"] = np.asarray(share["effective_sample_size"], dtype=float)  # null: NaN
+        except (KeyError, TypeError, ValueError, AttributeError):
+            return None  # not a share this version wrote: run it again
         return share
 
     def save(self, share: dict) -> None:
@@ -351,5 +364,6 @@ class _Part:
         plain |= {
             "status": [int(v) for v in share["status"]],
             "flagged_steps": [int(v) for v in share["flagged_steps"]],
+            "effective_sample_size": [float(v) for v in share["effective_sample_size"]],
         }
         write_json(self.path, {"request": self.request, "share": plain})

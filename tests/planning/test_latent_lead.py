@@ -25,7 +25,8 @@ def reference(zs: np.ndarray, ahead: int, window: int, history: int, witnessed: 
     return out
 
 
-def fly(lead: LatentLead, zs: np.ndarray, witnessed: int, device) -> np.ndarray:
+def fly(lead: LatentLead, zs: np.ndarray, witnessed: int, device, rates: list | None = None) -> np.ndarray:
+    """The led latents of the calls (and into ``rates`` the trends per step it reports)."""
     lead.reset()
     for _ in range(witnessed):
         lead.pushed(call=False)
@@ -34,6 +35,8 @@ def fly(lead: LatentLead, zs: np.ndarray, witnessed: int, device) -> np.ndarray:
     for row in zs:
         z.assign(row)
         out.append(lead.lead(z).numpy().copy())
+        if rates is not None:
+            rates.append(lead.rate.numpy().copy())
         lead.pushed(call=True)
     return np.stack(out)
 
@@ -43,9 +46,12 @@ def test_lead_follows_the_formula(ahead, window, history, witnessed, device):
     rng = np.random.default_rng(ahead + window)
     zs = rng.normal(size=(30, 5, 2)).astype(np.float32)  # 30 calls, 5 environments, nz = 2
     lead = LatentLead(ahead, window, history, 5, 2, device)
-    got = fly(lead, zs, witnessed, device)
+    rates: list = []
+    got = fly(lead, zs, witnessed, device, rates)
     want = reference(zs, ahead, window, history, witnessed)
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    # the trend per step along the horizon (mppi.latent_lead_horizon): (z~_k - z~_{k-S}) / S where led, 0 before
+    np.testing.assert_allclose(np.stack(rates), (want - zs) / ahead, rtol=1e-5, atol=1e-6)
     assert np.abs(got - zs).max() > 0.1  # the lead acted
     start = max(window, window + history - witnessed)
     np.testing.assert_array_equal(got[:start], zs[:start])  # not before z~_{k-S} had a full history
@@ -70,8 +76,10 @@ def test_lead_replays_from_a_graph_as_eagerly(device):
     np.testing.assert_allclose(np.stack(got), fly(lead, zs, 0, device), rtol=0, atol=0)
 
 
-def test_phase2_planner_leads_its_estimate_after_a_pre_roll():
-    """The planner's z is the lead of its own z~ sequence, the witnessed pre-roll counted as history."""
+@pytest.mark.parametrize("along", [0, 4])
+def test_phase2_planner_leads_its_estimate_after_a_pre_roll(along):
+    """The planner's z is the lead of its own z~ sequence, the witnessed pre-roll counted as history;
+    with mppi.latent_lead_horizon the trend goes to the rollouts (planner.z_rate for that many steps)."""
     from wpcanode.evaluate import make_controller
     from wpcanode.robot import get_robot
     from wpcanode.robots.quadrotor.scene import load_scene
@@ -83,6 +91,7 @@ def test_phase2_planner_leads_its_estimate_after_a_pre_roll():
             "mppi.horizon=5",
             "mppi.latent_lead=6",
             "mppi.latent_lead_window=3",
+            f"mppi.latent_lead_horizon={along}",
         ]
     )
     env = robot.make_env(sc, 8, context="sinusoid", device="cpu")
@@ -105,14 +114,17 @@ def test_phase2_planner_leads_its_estimate_after_a_pre_roll():
         u = hold()
         ctrl.witness(u)
         env.step(u)
-    planned = []
+    planned, rates = [], []
     for _ in range(8):
         task.write_reference(env.step_count)
         env.step(ctrl())
         planned.append(ctrl.z.numpy().copy())
+        assert ctrl.planner.z_steps == along and (ctrl.planner.z_rate is ctrl.lead.rate) == bool(along)
+        rates.append(ctrl.lead.rate.numpy().copy())
     want = reference(np.stack(raw), 6, 3, m, witnessed)
     np.testing.assert_allclose(np.stack(planned), want, rtol=1e-5, atol=1e-6)
     assert np.abs(np.stack(planned) - np.stack(raw)).max() > 1e-4
+    np.testing.assert_allclose(np.stack(rates), (want - np.stack(raw)) / 6, rtol=1e-4, atol=1e-6)
 
 
 def test_bad_lead_settings_are_one_line_errors():
@@ -120,7 +132,7 @@ def test_bad_lead_settings_are_one_line_errors():
 
     with pytest.raises(ConfigError, match=r"latent lead -1 over 10 steps: expected L >= 0 and S >= 1"):
         LatentLead(-1, 10, 4, 2, 2, "cpu")
-    for key, value in (("latent_lead", "-3"), ("latent_lead_window", "0")):
+    for key, value in (("latent_lead", "-3"), ("latent_lead_window", "0"), ("latent_lead_horizon", "-1")):
         with pytest.raises(ConfigError, match=rf"mppi\.{key}") as err:
             load_scene(overrides=[f"mppi.{key}={value}"])
         assert "\n" not in str(err.value)

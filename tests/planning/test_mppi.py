@@ -34,13 +34,19 @@ def small_model(integrator="euler"):
     return model
 
 
-@pytest.mark.parametrize("integrator", ["euler", "rk4"])
-def test_warp_mppi_matches_torch_with_the_same_noise(integrator, device):
+@pytest.mark.parametrize(
+    "integrator,ess_scale,trend", [("euler", 0.0, 0), ("rk4", 0.0, 0), ("euler", 1.0, 0), ("rk4", 0.0, 5)]
+)
+def test_warp_mppi_matches_torch_with_the_same_noise(integrator, ess_scale, trend, device):
+    """The fused planner against mppi_step_torch in float64: fixed and ESS-set temperatures, and a
+    latent that changes along the horizon (z + min(h, latent_lead_horizon) z_rate)."""
     model = small_model(integrator)
     cfg = config(
         num_samples=64,
         horizon=8,
         lambda_=0.5,
+        ess_scale=ess_scale,
+        latent_lead_horizon=trend,
         w_velocity=0.3,
         w_action=0.1,
         w_action_rate=0.2,
@@ -64,7 +70,8 @@ def test_warp_mppi_matches_torch_with_the_same_noise(integrator, device):
     nominal0 = torch.tensor(planner.nominal.numpy()) + 0.3 * torch.randn(e, cfg.horizon, 4, generator=g)
     planner.nominal.assign(nominal0.numpy())
     last0 = torch.tensor(planner.last_action.numpy())
-    action = planner.command(wpa(x), wpa(z), wpa(ref)).numpy()
+    rate = torch.randn(e, 4, generator=g) * 0.2 if trend else None
+    action = planner.command(wpa(x), wpa(z), wpa(ref), wpa(rate) if trend else None).numpy()
     noise = torch.tensor(planner.noise.numpy())
     assert noise.abs().max() > 0 and abs(float(noise[..., 1].std()) - 0.7) < 0.1
     d = torch.float64
@@ -83,18 +90,94 @@ def test_warp_mppi_matches_torch_with_the_same_noise(integrator, device):
             torch.tensor(U_HIGH, dtype=d),
             torch.tensor(HOVER, dtype=d),
             torch.tensor(obstacles, dtype=d),
+            rate.to(d) if trend else None,
         )
+    if trend:  # the trend changes the costs (it is used)
+        _, _, held_cost = mppi_step_torch(
+            model.double(), cfg, COST.torch, x.to(d), z.to(d), nominal0.to(d), last0.to(d), noise.to(d), ref.to(d),
+            *(torch.tensor(v, dtype=d) for v in (U_LOW, U_HIGH, HOVER, obstacles)),
+        )  # fmt: skip
+        assert (held_cost - ref_cost).abs().max() > 1e-3
     np.testing.assert_allclose(planner.cost.numpy(), ref_cost.numpy(), rtol=1e-4)
     np.testing.assert_allclose(action, ref_action.numpy(), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(planner.nominal.numpy(), ref_nominal.numpy(), rtol=1e-4, atol=1e-4)
 
 
+def _weights(costs: np.ndarray, cfg: MPPIConfig, device):
+    """kernels/mppi.py sample_weights on (E, K) costs: (weights, lambda, ESS, flags, ESS sum, calls)."""
+    from wpcanode.kernels import mppi as mk
+
+    from wpcanode.planning.mppi import WEIGHT_THREADS
+
+    e, k = costs.shape
+    dev = wp.get_device(device)
+    kernel = mk.sample_weights(1 if dev.is_cpu else WEIGHT_THREADS)
+    z = lambda *shape, t=float: wp.zeros(shape, dtype=t, device=dev)  # noqa: E731
+    flags, ess_sum, calls, w, lam, ess = z(e, t=wp.int32), z(e), z(e, t=wp.int32), z(e, k), z(e), z(e)
+    for _ in range(2):  # the sums accumulate over calls
+        wp.launch_tiled(
+            kernel,
+            dim=e,
+            inputs=[cfg.lambda_, cfg.ess_scale, cfg.ess_exponent, wp.array(costs, dtype=float, device=dev)]
+            + [flags, ess_sum, calls],
+            outputs=[w, lam, ess],
+            block_dim=kernel.module.options["block_dim"],
+            device=dev,
+        )
+    return w.numpy(), lam.numpy(), ess.numpy(), flags.numpy(), ess_sum.numpy(), calls.numpy()
+
+
+@pytest.mark.parametrize("samples", [7, 300, 4096])
+def test_temperature_rule_reaches_the_effective_sample_size(samples, device):
+    """MPPIConfig.ess_scale: the weights' ESS (sum w)^2 / sum w^2 is ess_scale x n^ess_exponent of the n
+    finite samples (within [1, n]), lambda equals the float64 bisection of temperature_torch, the weights
+    are the softmax at that lambda, and they do not change when the costs are scaled (lambda scales with
+    them); the fixed lambda_ is the plain softmax; its ESS is reported and summed over calls."""
+    from wpcanode.planning.mppi import temperature_torch
+
+    rng = np.random.default_rng(samples)
+    base = rng.gamma(1.5, 1.0, (4, samples)) + 3.0  # a positive offset: only differences matter
+    base[1] = base[1] ** 4  # a heavy tail
+    base[2, : samples // 3] = np.inf  # a third not finite
+    base[3] = 2.0  # all equal: uniform weights
+    finite = np.isfinite(base)
+    for scale, exponent in ((0.0, 0.5), (1.0, 0.5), (0.05, 1.0), (12.0, 0.0)):
+        cfg = MPPIConfig(lambda_=0.7, ess_scale=scale, ess_exponent=exponent)
+        out = [_weights((base * c).astype(np.float32), cfg, device) for c in (1.0, 1e3)]
+        w, lam, ess, flags, ess_sum, calls = out[0]
+        target = np.clip(scale * finite.sum(1) ** exponent, 1.0, finite.sum(1))
+        costs = torch.tensor(base.astype(np.float32), dtype=torch.float64)
+        expected_lam = temperature_torch(costs, cfg)[:, 0].numpy()
+        gap = np.where(finite, base - np.where(finite, base, np.inf).min(1, keepdims=True), np.inf)
+        soft = np.exp(-gap / np.where(np.isinf(lam), np.inf, lam)[:, None])
+        soft = np.where(finite, np.nan_to_num(soft, nan=1.0), 0.0)
+        soft /= soft.sum(1, keepdims=True)
+        np.testing.assert_allclose(w, soft, rtol=2e-4, atol=1e-7)
+        np.testing.assert_allclose(ess, 1.0 / (soft**2).sum(1), rtol=1e-4)
+        np.testing.assert_allclose(ess_sum, 2 * ess, rtol=1e-6)
+        assert calls.tolist() == [2] * 4 and not flags.any()
+        assert w[2, : samples // 3].max() == 0.0
+        np.testing.assert_allclose(w[3], 1.0 / samples, rtol=1e-5)  # every cost equal
+        if scale:
+            for row in range(3):
+                if 1 < target[row] < finite[row].sum():  # a lambda inside the search
+                    assert target[row] <= ess[row] <= target[row] * 1.001 + 1e-3, (scale, row, ess[row])
+                    np.testing.assert_allclose(lam[row], expected_lam[row], rtol=1e-4)
+            np.testing.assert_allclose(out[1][0], w, rtol=2e-4, atol=1e-7)  # costs x 1000: the same weights
+            np.testing.assert_allclose(out[1][1][:3], 1e3 * lam[:3], rtol=2e-4)
+        else:
+            np.testing.assert_array_equal(lam, np.float32(0.7))
+    nan = np.full((1, samples), np.nan, np.float32)  # no finite cost: flagged, zero weights
+    w, _, ess, flags, _, _ = _weights(nan, MPPIConfig(ess_scale=1.0), device)
+    assert flags[0] != 0 and not w.any() and ess[0] == 0.0
+
+
 def test_torch_rollouts_give_the_warp_kernels_costs(device):
     """TorchDynamics (batched GEMMs on views of the planner's arrays) and the fused Warp kernel: the
-    same costs and action for the same noise."""
+    same costs and action for the same noise, with a latent that changes along the horizon."""
     from wpcanode.planning.mppi import TorchDynamics
 
-    cfg = config(num_samples=48, horizon=7, w_velocity=0.2, w_action_rate=0.1, seed=4)
+    cfg = config(num_samples=48, horizon=7, w_velocity=0.2, w_action_rate=0.1, seed=4, latent_lead_horizon=4)
     e = 2
     x = np.zeros((e, 10), np.float32)
     x[:, 9], x[:, 0] = 1.0, [0.2, -0.1]
@@ -105,7 +188,7 @@ def test_torch_rollouts_give_the_warp_kernels_costs(device):
     for dyn in (WarpStateNet(small_model(), device), TorchDynamics(small_model(), device)):
         planner = MPPI(dyn, cfg, COST, e, U_LOW, U_HIGH, HOVER)
         wpa = lambda a: wp.array(a, dtype=float, device=device)  # noqa: E731
-        action = planner.command(wpa(x), wpa(z), wpa(ref)).numpy().copy()
+        action = planner.command(wpa(x), wpa(z), wpa(ref), wpa(0.1 * z[::-1].copy())).numpy().copy()  # a trend
         out.append((planner.cost.numpy().copy(), action))
     np.testing.assert_allclose(out[1][0], out[0][0], rtol=1e-4)
     np.testing.assert_allclose(out[1][1], out[0][1], rtol=1e-4, atol=1e-4)
@@ -214,10 +297,14 @@ def test_bad_planner_arguments():
             U_HIGH,
             HOVER,
         )
-    with pytest.raises(ValueError, match="lambda_ = 0.0: expected a positive number"):
-        from wpcanode.core.config import from_dict
+    from wpcanode.core.config import from_dict
 
+    with pytest.raises(ValueError, match="lambda_ = 0.0: expected a positive number"):
         from_dict(MPPIConfig, {"lambda_": 0.0}, "mppi")
+    with pytest.raises(ValueError, match=r"ess_scale = -0.1: expected a number >= 0"):
+        from_dict(MPPIConfig, {"ess_scale": -0.1}, "mppi")
+    with pytest.raises(ValueError, match=r"ess_exponent = 1.5: expected a number in \[0, 1\]"):
+        from_dict(MPPIConfig, {"ess_exponent": 1.5}, "mppi")
 
 
 def test_oracle_rollout_costs_match_stepping_the_world(scene, device):

@@ -64,6 +64,7 @@ class LearnedMPPI:
             )
         e = env.num_worlds
         config = env.scene.mppi.for_task(task.name, learned=True)
+        self.horizon_trend = config.latent_lead_horizon > 0
         use_torch = config.rollouts == "torch" or (config.rollouts == "auto" and env.device.is_cpu)
         dynamics = None
         if not use_torch:
@@ -96,7 +97,8 @@ class LearnedMPPI:
                 (e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device
             )
             self.lead = None
-            if config.latent_lead and self.phase == 2:  # the adaptive module's z~ (not the baselines' encoders)
+            # the adaptive module's z~ (not the baselines' encoders): led, and its trend along the horizon
+            if (config.latent_lead or config.latent_lead_horizon) and self.phase == 2:
                 self.lead = LatentLead(
                     config.latent_lead,
                     config.latent_lead_window,
@@ -167,7 +169,8 @@ class LearnedMPPI:
             z = self.fixed_z if self.fixed else self.encoder.encode(env.privileged)
         self.task.write_horizon_reference(env.step_count, self.planner.reference)
         self.z = z
-        action = self.planner.command(self.state, z, self.planner.reference)
+        rate = self.lead.rate if self.from_history and self.lead is not None and self.horizon_trend else None
+        action = self.planner.command(self.state, z, self.planner.reference, rate)
         if self.explore is not None:  # online learning: epsilon-random actions, also into the history
             action = self.explore(action)
         if self.from_history:

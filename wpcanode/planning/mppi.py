@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from ..core.config import ConfigError, below_one, check, from_dict, non_negative, positive
+from ..core.config import ConfigError, below_one, check, from_dict, non_negative, positive, unit_interval
 from ..kernels import costs as ck
 from ..kernels import mppi as mk
 from ..kernels import node as nk
@@ -37,6 +37,7 @@ __all__ = [
 ]
 
 PLANNER_KINDS = ("learned", "oracle")  # sub-tables of a task override: for that kind of planner only
+WEIGHT_THREADS = 256  # CUDA: threads of the block that computes one environment's weights
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,11 @@ class MPPIConfig:
     num_samples: int = field(default=1024, metadata=check(positive, "K"))
     horizon: int = field(default=40, metadata=check(positive, "H"))
     lambda_: float = field(default=0.05, metadata=check(positive, "temperature"))
+    # The temperature by a rule (kernels/mppi.py sample_weights): lambda set per environment and call so
+    # that the weights' effective sample size (sum w)^2 / sum w^2 is ess_scale x K^ess_exponent (within
+    # [1, K]), whatever the horizon and the cost's scale (docs/mppi.md). ess_scale 0: the fixed lambda_.
+    ess_scale: float = field(default=0.0, metadata=check(non_negative, "ESS = ess_scale x K^ess_exponent; 0: off"))
+    ess_exponent: float = field(default=0.5, metadata=check(unit_interval, "in [0, 1]: 0 a fixed ESS, 1 a share of K"))
     noise_sigma: tuple[float, ...] = field(default=(), metadata=check(positive, "per action component, its units"))
     # Correlated noise along the horizon: a robot whose low-level loop is slower than a control step
     # barely feels white per-step perturbations, so their weighted mean is mostly noise (docs/mppi.md).
@@ -69,6 +75,9 @@ class MPPIConfig:
     # steps, against the lag of an estimate from past transitions (docs/mppi.md). 0: off.
     latent_lead: int = field(default=0, metadata=check(non_negative, "control steps"))
     latent_lead_window: int = field(default=10, metadata=check(positive, "control steps"))
+    # The latent along the horizon: the led z~ continued along its trend for this many of the horizon's steps
+    # (then held), for contexts that change along the path (docs/mppi.md). 0: the led z~ at every step.
+    latent_lead_horizon: int = field(default=0, metadata=check(non_negative, "horizon steps"))
     # Where a learned model's rollouts run: "warp" (the fused tile kernel, kernels/node.py; capturable),
     # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
     # "auto" (torch on the CPU device, warp on CUDA).
@@ -176,6 +185,8 @@ class TorchDynamics:
                 t(planner.u_high),
                 t(planner.u_ref),
                 t(planner.obstacles) if planner.obstacles.shape[0] else None,
+                t(planner.z_rate) if planner.z_rate is not None else None,
+                planner.z_steps,
             )
             t(planner.cost).copy_(cost)
 
@@ -264,10 +275,16 @@ class MPPI:
         self.noise = wp.zeros((e, k, h, nu), dtype=float, device=dev)
         self.cost = wp.zeros((e, k), dtype=float, device=dev)
         self.weight = wp.zeros((e, k), dtype=float, device=dev)
+        self.temperature = wp.zeros(e, dtype=float, device=dev)  # per environment, this call's lambda
+        self.ess = wp.zeros(e, dtype=float, device=dev)  # per environment, this call's effective sample size
+        self.ess_sum = wp.zeros(e, dtype=float, device=dev)  # per environment: the ESS summed since reset
+        self.calls = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment: calls since reset
+        self._weights = mk.sample_weights(1 if dev.is_cpu else WEIGHT_THREADS)
         self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
         self.flags = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment, this call: kernels/mppi.py PLANNER_*
         self.flagged_steps = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment: flagged calls since reset
         self.reference = wp.zeros((e, h, cost.reference_width), dtype=float, device=dev)  # a buffer for callers to fill
+        self.z_rate, self.z_steps = None, 0  # the latent's change along the horizon (command)
         self.offset = None  # integral action: (E, d) the tracked error's integral
         if config.integral_gain > 0:
             if not cost.tracked_state:
@@ -287,6 +304,8 @@ class MPPI:
         self.nominal.assign(np.tile(u_ref, (e, h, 1)))
         self.last_action.assign(np.tile(u_ref, (e, 1)))
         self.flagged_steps.zero_()
+        self.ess_sum.zero_()
+        self.calls.zero_()
         if self.offset is not None:
             self.offset.zero_()
 
@@ -314,11 +333,13 @@ class MPPI:
     def update(self) -> wp.array:
         """Weights, the nominal update, the action to apply (E, nu) and the shifted warm start."""
         e, h, nu = self.nominal.shape
-        wp.launch(
-            mk.sample_weights,
+        c = self.config
+        wp.launch_tiled(
+            self._weights,
             dim=e,
-            inputs=[self.config.lambda_, self.cost, self.flags],
-            outputs=[self.weight],
+            inputs=[c.lambda_, c.ess_scale, c.ess_exponent, self.cost, self.flags, self.ess_sum, self.calls],
+            outputs=[self.weight, self.temperature, self.ess],
+            block_dim=self._weights.module.options["block_dim"],
             device=self.device,
         )
         wp.launch(
@@ -337,14 +358,22 @@ class MPPI:
         )
         return self.last_action
 
+    def mean_ess(self) -> np.ndarray:
+        """(E,) the weights' mean effective sample size over the calls since the reset (host copy; syncs)."""
+        return self.ess_sum.numpy() / np.maximum(self.calls.numpy(), 1)
+
     def flagged(self) -> np.ndarray:
         """(E,) bool: environments that held their last action in the last call (host copy; syncs)."""
         return self.flags.numpy() != 0
 
-    def command(self, x: wp.array, z: wp.array, reference: wp.array) -> wp.array:
+    def command(self, x: wp.array, z: wp.array, reference: wp.array, z_rate: wp.array | None = None) -> wp.array:
         """One MPPI iteration; returns the action (E, nu) to apply (a device array the planner owns).
         With integral action the samples are scored against ``self.shifted``, ``reference`` with its
-        tracked columns shifted by the integral (``reference`` itself is not changed)."""
+        tracked columns shifted by the integral (``reference`` itself is not changed). z_rate (E, nz):
+        a learned model's latent changes by it per step along the horizon for mppi.latent_lead_horizon
+        steps (then held); None: z at every step."""
+        self.z_rate = z_rate
+        self.z_steps = self.config.latent_lead_horizon if z_rate is not None else 0
         if self.offset is not None:
             c = self.config
             wp.launch(
@@ -374,10 +403,13 @@ def rollout_costs_torch(
     u_high,
     u_ref,
     obstacles=None,
+    z_rate=None,
+    z_steps: int = 0,
 ):
     """The samples' costs in plain torch, the same math as kernels/node.py + kernels/costs.py: x (E, nx),
-    z (E, nz), nominal (E, H, nu), last_action (E, nu), noise (E, K, H, nu), reference (E, H, R);
-    ``state_cost`` the robot's StageCost.torch. Returns (costs (E, K), the clamped actions (E, K, H, nu))."""
+    z (E, nz) (+ min(h, z_steps) z_rate (E, nz) at step h), nominal (E, H, nu), last_action (E, nu), noise
+    (E, K, H, nu), reference (E, H, R); ``state_cost`` the robot's StageCost.torch. Returns (costs (E, K),
+    the clamped actions (E, K, H, nu))."""
     e, k, h, nu = noise.shape
     u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
     xs = x[:, None].expand(e, k, -1).reshape(e * k, -1)
@@ -388,6 +420,8 @@ def rollout_costs_torch(
     ref = reference[:, None].expand(e, k, h, -1).reshape(e * k, h, -1)
     for step in range(h):
         ut = u[:, :, step].reshape(e * k, nu)
+        if z_rate is not None and step:
+            zs = (z + min(step, z_steps) * z_rate)[:, None].expand(e, k, -1).reshape(e * k, -1)
         xs = model.step(xs, ut, zs)
         c = state_cost(xs, ref[:, step], config, obstacles)
         c = (
@@ -400,6 +434,35 @@ def rollout_costs_torch(
         total = total + c
         u_prev = ut
     return total.reshape(e, k), u
+
+
+def temperature_torch(cost, config: MPPIConfig):
+    """(E, 1) the temperature of the samples' finite costs (E, K): ``config.lambda_``, or with
+    ``config.ess_scale`` the lambda at which the softmax weights' effective sample size is ess_scale x
+    n^ess_exponent of the n finite samples (within [1, n]), found by bisection of log(lambda) in float64
+    to machine precision (inf where every finite cost is equal). The reference of kernels/mppi.py
+    sample_weights."""
+    e = cost.shape[0]
+    if not config.ess_scale:
+        return torch.full((e, 1), config.lambda_, dtype=cost.dtype, device=cost.device)
+    c = cost.double()
+    finite = torch.isfinite(c)
+    gap = torch.where(finite, c - torch.where(finite, c, torch.inf).min(1, keepdim=True).values, 0.0)
+    count = finite.sum(1, keepdim=True).double()
+    target = torch.minimum(torch.clamp(config.ess_scale * count**config.ess_exponent, min=1.0), count)
+
+    def ess(lam):
+        w = torch.where(finite, torch.exp(-gap / lam), 0.0)
+        return w.sum(1, keepdim=True) ** 2 / (w * w).sum(1, keepdim=True)
+
+    lo = torch.full((e, 1), 1e-300, dtype=torch.float64, device=c.device).log()
+    hi = torch.full((e, 1), 1e300, dtype=torch.float64, device=c.device).log()
+    for _ in range(200):  # to the float64 resolution of log(lambda)
+        mid = 0.5 * (lo + hi)
+        below = ess(torch.exp(mid)) < target
+        lo, hi = torch.where(below, mid, lo), torch.where(below, hi, mid)
+    lam = torch.where(gap.amax(1, keepdim=True) > 0, torch.exp(hi), torch.inf)
+    return lam.to(cost.dtype)
 
 
 def mppi_step_torch(
@@ -416,14 +479,17 @@ def mppi_step_torch(
     u_high,
     u_ref,
     obstacles=None,
+    z_rate=None,
 ):
     """The same MPPI step in plain torch (float64 welcome). x (E, nx), z (E, nz), nominal (E, H, nu),
-    last_action (E, nu), noise (E, K, H, nu), reference (E, H, R). Returns (action (E, nu),
-    next nominal (E, H, nu), costs (E, K))."""
+    last_action (E, nu), noise (E, K, H, nu), reference (E, H, R), z_rate (E, nz) or None (MPPI.command).
+    Returns (action (E, nu), next nominal (E, H, nu), costs (E, K))."""
+    steps = config.latent_lead_horizon if z_rate is not None else 0
     cost, u = rollout_costs_torch(
-        model, config, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref, obstacles
-    )
-    w = torch.softmax(-(cost - cost.min(1, keepdim=True).values) / config.lambda_, dim=1)
+        model, config, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref, obstacles,
+        z_rate, steps
+    )  # fmt: skip
+    w = torch.softmax(-(cost - cost.min(1, keepdim=True).values) / temperature_torch(cost, config), dim=1)
     updated = nominal + (w[:, :, None, None] * (u - nominal[:, None])).sum(1)
     next_nominal = torch.cat([updated[:, 1:], updated[:, -1:]], dim=1)
     return updated[:, 0], next_nominal, cost

@@ -152,6 +152,7 @@ class WarpStateNet:
             wp.zeros(1, dtype=float, device=dev),
         )
         self._zero_noise: dict[int, wp.array] = {}
+        self._zero_rows: dict[tuple[int, int], wp.array] = {}
         self._final_state: dict[int, wp.array] = {}
 
     def _packed(self, model: ContextDynamics) -> tuple[np.ndarray, np.ndarray]:
@@ -214,17 +215,25 @@ class WarpStateNet:
             outputs=outputs,
         )
 
+    def _zeros(self, n: int, width: int) -> wp.array:
+        """A zero (n, width) array kept for n (allocated once, outside any capture that replays it)."""
+        if (n, width) not in self._zero_rows:
+            self._zero_rows[n, width] = wp.zeros((n, width), dtype=float, device=self.device)
+        return self._zero_rows[n, width]
+
     def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array) -> None:
-        """MPPI's sample costs (planner.cost, (E, K)) from x (E, nx) with z (E, nz)."""
+        """MPPI's sample costs (planner.cost, (E, K)) from x (E, nx) with z (E, nz) at the horizon's first
+        step, changing by planner.z_rate (E, nz) per step for planner.z_steps steps (MPPI.command)."""
         e, k = planner.cost.shape
         n = e * k
         if n not in self._final_state:
             self._final_state[n] = wp.zeros((n, self.nx), dtype=float, device=self.device)
+        rate = planner.z_rate if planner.z_rate is not None else self._zeros(e, self.nz)
         self.launch(
             self._kernel(self.layout, planner.stage_cost.func),
             n,
             [*planner.planner_inputs(), n],
-            [x, z, planner.nominal, planner.last_action, planner.noise, reference],
+            [x, z, rate, planner.z_steps, planner.nominal, planner.last_action, planner.noise, reference],
             [self._final_state[n], planner.cost.reshape((n,))],
         )
 
@@ -239,7 +248,7 @@ class WarpStateNet:
             self._step_kernel,
             n,
             [*self._no_bounds, u_ref, weights, obstacles, 1, n],
-            [x, z, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference],
+            [x, z, self._zeros(n, self.nz), 0, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference],
             [out, cost],
         )
         return out
@@ -397,17 +406,18 @@ class LatentLead:
         self.ring = wp.zeros((num_envs, window + 1, nz), dtype=float, device=dev)
         self.counts = wp.zeros(2, dtype=wp.int32, device=dev)
         self.out = wp.zeros((num_envs, nz), dtype=float, device=dev)
+        self.rate = wp.zeros((num_envs, nz), dtype=float, device=dev)  # the trend per step (mppi.latent_lead_horizon)
 
     def reset(self) -> None:
         self.counts.zero_()
 
     def lead(self, z: wp.array) -> wp.array:
-        """z~_k (E, nz) -> the led latent, a view of an internal buffer; records z~_k."""
+        """z~_k (E, nz) -> the led latent, a view of an internal buffer; records z~_k and its trend (``rate``)."""
         wp.launch(
             nk_adaptive.lead_latent,
             dim=z.shape,
-            inputs=[self.ahead / self.window, self.history, z, self.counts],
-            outputs=[self.ring, self.out],
+            inputs=[float(self.ahead), self.history, z, self.counts],
+            outputs=[self.ring, self.out, self.rate],
             device=self.device,
         )
         return self.out

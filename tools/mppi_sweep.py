@@ -1,0 +1,175 @@
+#!/usr/bin/env python3
+"""The planner's scale sweep, for any robot: every row (a controller and its model) in every condition
+(context/task) at every sample count K, horizon H and temperature rule, each cell all its episodes in
+parallel (``wpcanode.evaluate``). Records the task's headline metric (mean, std over episodes, the std
+of the per-seed means), failures and the weights' mean effective sample size; checks that the error
+does not rise with K at fixed H and rule beyond the seed std. JSON after every cell (``--resume``
+continues a cut-off run), markdown at the end.
+
+    python tools/mppi_sweep.py --robot quadrotor --out runs/sweep --device cuda:0 --seeds 4 \\
+        --conditions sinusoid/goal,sinusoid/circle,fan/goal,fan/circle \\
+        --row "Oracle MPPI=mppi-oracle" --row "Ours (Phase 2)=mppi:scenes/quadrotor/models/phase2" \\
+        --samples 128,512,4096 --horizons 20,30,40 --rules fixed,ess:1
+
+Rules: ``fixed`` (the scene's lambda_: mppi.ess_scale = 0) or ``ess:C[:P]`` (mppi.ess_scale = C,
+mppi.ess_exponent = P, default the scene's: the temperature set per call for an effective sample size of
+C x K^P; docs/mppi.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from wpcanode.core.fileio import write_json
+from wpcanode.evaluate import evaluate, protocol
+from wpcanode.robot import get_robot
+
+
+def rule_overrides(rule: str) -> list[str]:
+    """A rule's scene overrides: fixed -> ess_scale 0; ess:C[:P] -> ess_scale C (and ess_exponent P)."""
+    parts = rule.split(":")
+    if rule == "fixed":
+        return ["mppi.ess_scale=0"]
+    if parts[0] == "ess" and len(parts) in (2, 3):
+        return [f"mppi.ess_scale={parts[1]}"] + ([f"mppi.ess_exponent={parts[2]}"] if len(parts) == 3 else [])
+    raise SystemExit(f"--rules: {rule!r}: expected fixed or ess:C[:P] (ESS = C x K^P)")
+
+
+def seed_std(values: list[float], seeds: int) -> float:
+    """The std of the per-seed means (episodes seed-major, as Task.episode_starts orders them)."""
+    v = np.asarray([np.nan if x is None else x for x in values], float).reshape(seeds, -1)
+    return float(np.nanmean(v, axis=1).std()) if seeds > 1 else float("nan")
+
+
+def rises(cells: list[dict]) -> list[dict]:
+    """Where the error rises with K (the next larger K at the same rule, row, condition and H) beyond
+    the larger of the two cells' seed stds."""
+    out = []
+    key = lambda c: (c["rule"], c["row"], c["condition"], c["horizon"])  # noqa: E731
+    groups: dict[tuple, list[dict]] = {}
+    for c in cells:
+        groups.setdefault(key(c), []).append(c)
+    for g in groups.values():
+        g = sorted(g, key=lambda c: c["samples"])
+        for a, b in zip(g, g[1:]):
+            slack = np.nanmax([a["seed_std"], b["seed_std"], 0.0])
+            if b["mean"] - a["mean"] > slack:
+                out.append({**{k: a[k] for k in ("rule", "row", "condition", "horizon")},
+                            "samples": [a["samples"], b["samples"]], "means": [a["mean"], b["mean"]],
+                            "slack": slack})  # fmt: skip
+    return out
+
+
+def markdown(cells: list[dict], conditions: list[str]) -> str:
+    """One table per row: a line per (rule, H), a column per condition x K."""
+    ks = sorted({c["samples"] for c in cells})
+    lines = []
+    for row in dict.fromkeys(c["row"] for c in cells):
+        lines += [
+            f"\n### {row}\n",
+            "| rule | H | " + " | ".join(f"{cond} K={k}" for cond in conditions for k in ks) + " |",
+        ]
+        lines.append("| --- | --- | " + " | ".join("---" for _ in conditions for _ in ks) + " |")
+        for rule in dict.fromkeys(c["rule"] for c in cells):
+            for h in sorted({c["horizon"] for c in cells}):
+                found = {(c["condition"], c["samples"]): c for c in cells
+                         if c["row"] == row and c["rule"] == rule and c["horizon"] == h}  # fmt: skip
+                if not found:
+                    continue
+                out = []
+                for cond in conditions:
+                    for k in ks:
+                        c = found.get((cond, k))
+                        fail = f", {c['failed']} failed" if c and c["failed"] else ""
+                        out.append(f"{c['mean']:.3f} ± {c['seed_std']:.3f} (ESS {c['ess']:.0f}{fail})" if c else "-")
+                lines.append(f"| {rule} | {h} | " + " | ".join(out) + " |")
+    lines.append(
+        "\nEach cell: the headline metric's mean over all episodes ± the std of the per-seed means, m; ESS: the "
+        "weights' mean effective sample size (sum w)^2 / sum w^2 per control step."
+    )
+    bad = rises(cells)
+    lines.append(f"\nRises with K beyond the seed std: {len(bad)}" + "".join(
+        f"\n- {b['row']}, {b['condition']}, {b['rule']}, H = {b['horizon']}: K = {b['samples'][0]} -> {b['samples'][1]}"
+        f": {b['means'][0]:.3f} -> {b['means'][1]:.3f} m (slack {b['slack']:.3f})" for b in bad))  # fmt: skip
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default="quadrotor")
+    p.add_argument("--out", required=True, help="output directory (sweep.json, sweep.md)")
+    p.add_argument("--conditions", required=True, help="comma-separated CONTEXT/TASK pairs")
+    p.add_argument("--row", action="append", required=True, help="NAME=CONTROLLER[:MODEL], repeated")
+    p.add_argument("--samples", default="128,512,4096", help="comma-separated K")
+    p.add_argument("--horizons", default="20,30,40", help="comma-separated H")
+    p.add_argument("--rules", default="fixed,ess:1", help="comma-separated temperature rules (fixed, ess:F)")
+    p.add_argument("--seeds", type=int, default=4)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--graph", action="store_true", help="replay each control step as one captured graph (CUDA)")
+    p.add_argument("--set", action="append", default=[], help="scene override for every cell")
+    p.add_argument("--resume", action="store_true", help="keep OUT/sweep.json's cells (same protocol), run the rest")
+    args = p.parse_args()
+    wp.config.log_level = wp.LOG_WARNING
+    robot = get_robot(args.robot)
+    conditions = args.conditions.split(",")
+    rows = []
+    for spec in args.row:
+        name, _, what = spec.partition("=")
+        controller, _, model = what.partition(":")
+        if not name or not controller:
+            raise SystemExit(f"--row {spec!r}: expected NAME=CONTROLLER[:MODEL]")
+        rows.append((name, controller, model or None))
+    grid = [(rule, int(k), int(h)) for rule in args.rules.split(",") for h in args.horizons.split(",")
+            for k in args.samples.split(",")]  # fmt: skip
+    for rule, _, _ in grid:
+        rule_overrides(rule)
+    out = Path(args.out)
+    path = out / "sweep.json"
+    record = {"robot": robot.name, "rows": rows, "conditions": conditions, "graph": args.graph,
+              **protocol(robot.load_scene(overrides=args.set), args.seeds, 0, args.device, args.set)}  # fmt: skip
+    record = json.loads(json.dumps(record))  # as it reads back (tuples as lists)
+    cells: list[dict] = []
+    if path.exists():
+        if not args.resume:
+            raise SystemExit(f"mppi_sweep: {path} exists: expected a new --out (or --resume)")
+        old = json.loads(path.read_text())
+        if {k: old.get(k) for k in record} != record:
+            raise SystemExit(f"--resume: {path} ran with another protocol; expected {record}")
+        cells = old["cells"]
+    done = {(c["rule"], c["samples"], c["horizon"], c["row"], c["condition"]) for c in cells}
+    for rule, k, h in grid:
+        sets = [*args.set, *rule_overrides(rule), f"mppi.num_samples={k}", f"mppi.horizon={h}"]
+        scene = robot.load_scene(overrides=sets)
+        for name, controller, model in rows:
+            for cond in conditions:
+                if (rule, k, h, name, cond) in done:
+                    continue
+                context, _, task = cond.partition("/")
+                t0 = time.perf_counter()
+                r, _ = evaluate(scene, task, context, controller, seeds=args.seeds, device=args.device, model=model,
+                                capture=args.graph)  # fmt: skip
+                m = r["metric"]
+                cell = {"rule": rule, "samples": k, "horizon": h, "row": name, "condition": cond,
+                        "mean": r[f"{m}_mean_m"], "std": r[f"{m}_std_m"],
+                        "seed_std": seed_std(r[f"{m}_episode_m"], args.seeds), "failed": r["failed_episodes"],
+                        "episodes": r["episodes"], "ess": r["effective_sample_size_mean"],
+                        "ess_share": r["effective_sample_size_mean"] / k,
+                        "wall_s": time.perf_counter() - t0}  # fmt: skip
+                cells.append(cell)
+                write_json(path, {**record, "cells": cells, "rises": rises(cells)})
+                print(f"{rule:9s} K={k:5d} H={h:3d} {name:16s} {cond:16s} {cell['mean']:.4f} ± {cell['seed_std']:.4f} m"
+                      f" ESS {cell['ess']:7.1f} {cell['failed']}/{cell['episodes']} failed ({cell['wall_s']:.0f} s)",
+                      flush=True)  # fmt: skip
+    table = markdown(cells, conditions)
+    (out / "sweep.md").write_text(table + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
