@@ -53,6 +53,24 @@ def test_step_keeps_the_quaternion_unit_and_the_loss_respects_its_sign():
     assert torch.allclose(state_error(model, x1, flipped), torch.zeros(64), atol=1e-6)
 
 
+@pytest.mark.parametrize("activation", ["tanh", "silu", "relu", "elu"])
+def test_inference_network_is_the_network(activation):
+    """InferenceNetwork (addmm and in-place activations, tanh as 2 sigmoid(2x) - 1) against the model's
+    own network and step, and after a change of the weights in place (an optimiser's step)."""
+    torch.manual_seed(1)
+    model = ContextDynamics(ModelConfig(hidden=(32, 32, 32), latent_dim=4, activation=activation), QUAD, 0.02)
+    fast = model.inference_network()
+    x, u, z = torch.randn(200, 10) * 2, torch.randn(200, 4) * 3, torch.randn(200, 4)
+    with torch.inference_mode():
+        for _ in range(2):
+            want = model.network(x, u, z)
+            assert (want - model.out_mean).abs().max() > 1e-3
+            torch.testing.assert_close(fast(x, u, z), want, rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(model.step(x, u, z, fast), model.step(x, u, z), rtol=1e-5, atol=1e-6)
+            for p in model.state_net.parameters():
+                p.mul_(1.5)
+
+
 def test_curriculum_schedule():
     cfg = PhaseConfig(curriculum=((0, 1), (3, 5), (6, 10), (10, 25)))
     assert [cfg.horizon(e) for e in range(12)] == [1, 1, 1, 5, 5, 5, 10, 10, 10, 10, 25, 25]

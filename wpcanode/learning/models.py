@@ -235,19 +235,28 @@ class ContextDynamics(nn.Module):
         as indices (capturable, as state_input_index)."""
         return self._error_index
 
+    def network_input(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The State Net's input: the normalised state components it sees, the normalised action, z."""
+        xn = ((x - self.x_mean) / self.x_std).index_select(-1, self.state_input_index())
+        return torch.cat([xn, (u - self.u_mean) / self.u_std, z], dim=-1)
+
     def network(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """The State Net in physical units: x_dot (node) or x_next - x (mlp)."""
-        xn = ((x - self.x_mean) / self.x_std).index_select(-1, self.state_input_index())
-        un = (u - self.u_mean) / self.u_std
-        return self.out_mean + self.out_std * self.state_net(torch.cat([xn, un, z], dim=-1))
+        return self.out_mean + self.out_std * self.state_net(self.network_input(x, u, z))
 
-    def step(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """x_{k+1} from x_k (B, nx), u_k (B, nu) held over dt, z (B, nz)."""
+    def step(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, network=None) -> torch.Tensor:
+        """x_{k+1} from x_k (B, nx), u_k (B, nu) held over dt, z (B, nz); ``network``: another evaluation
+        of ``self.network`` (the same function; InferenceNetwork)."""
+        network = network or self.network
         if self.config.kind == "node":
-            x1 = INTEGRATORS[self.config.integrator](lambda s: self.network(s, u, z), x, self.dt)
+            x1 = INTEGRATORS[self.config.integrator](lambda s: network(s, u, z), x, self.dt)
         else:
-            x1 = x + self.network(x, u, z)
+            x1 = x + network(x, u, z)
         return self.renormalise(x1)
+
+    def inference_network(self) -> InferenceNetwork:
+        """``self.network`` for inference without autograd (the planner's torch rollouts)."""
+        return InferenceNetwork(self)
 
     def renormalise(self, x: torch.Tensor) -> torch.Tensor:
         """The unit blocks (quaternion, heading) back to unit length."""
@@ -265,6 +274,41 @@ class ContextDynamics(nn.Module):
             x = self.step(x, u[:, k], z[:, k])
             out.append(x)
         return torch.stack(out, dim=1)
+
+
+def _tanh_(y: torch.Tensor) -> torch.Tensor:
+    """tanh in place as 2 sigmoid(2 y) - 1 (the same function to 2e-7; about twice as fast as torch.tanh
+    on the CPU, where the State Net's tanh costs as much as its matmuls)."""
+    return y.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
+
+
+ACTIVATIONS_INPLACE = {
+    "tanh": _tanh_,
+    "silu": lambda y: nn.functional.silu(y, inplace=True),
+    "relu": torch.relu_,
+    "elu": lambda y: nn.functional.elu(y, inplace=True),
+}
+
+
+class InferenceNetwork:
+    """A model's ``network`` (the State Net in physical units) for inference without autograd: each
+    layer one addmm, the activations in place (ACTIVATIONS_INPLACE). The layers are views of the model's
+    parameters, so fine-tuning steps reach it. 1.3-1.5x the nn.Sequential's speed on 2 CPU cores at
+    256-1024 rows (3 x 128, tanh)."""
+
+    def __init__(self, model: ContextDynamics):
+        self.model = model
+        self.layers = [(m.weight.t(), m.bias) for m in model.state_net if isinstance(m, nn.Linear)]
+        self.activation = ACTIVATIONS_INPLACE[model.config.activation]
+
+    def __call__(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        m = self.model
+        y = m.network_input(x, u, z)
+        for i, (weight, bias) in enumerate(self.layers):
+            y = torch.addmm(bias, y, weight)
+            if i < len(self.layers) - 1:
+                y = self.activation(y)
+        return torch.addcmul(m.out_mean, m.out_std, y)
 
 
 def state_error(model: ContextDynamics, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

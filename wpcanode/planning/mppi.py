@@ -164,13 +164,14 @@ class TorchDynamics:
         self.device = wp.get_device(device)
         self.model = model.to("cpu" if self.device.is_cpu else f"cuda:{self.device.ordinal}").float().eval()
         self.nx, self.nu, self.nz = model.nx, model.nu, model.nz
+        self.network = self.model.inference_network()
 
     def refresh(self) -> None:
         """Nothing to copy: the rollouts use the torch module itself."""
 
     def rollout_costs(self, planner: MPPI, x: wp.array, z: wp.array, reference: wp.array) -> None:
         t = wp.to_torch
-        with torch.no_grad():
+        with torch.inference_mode():
             cost, _ = rollout_costs_torch(
                 self.model,
                 planner.config,
@@ -187,6 +188,7 @@ class TorchDynamics:
                 t(planner.obstacles) if planner.obstacles.shape[0] else None,
                 t(planner.z_rate) if planner.z_rate is not None else None,
                 planner.z_steps,
+                self.network,
             )
             t(planner.cost).copy_(cost)
 
@@ -405,34 +407,33 @@ def rollout_costs_torch(
     obstacles=None,
     z_rate=None,
     z_steps: int = 0,
+    network=None,
 ):
     """The samples' costs in plain torch, the same math as kernels/node.py + kernels/costs.py: x (E, nx),
     z (E, nz) (+ min(h, z_steps) z_rate (E, nz) at step h), nominal (E, H, nu), last_action (E, nu), noise
-    (E, K, H, nu), reference (E, H, R); ``state_cost`` the robot's StageCost.torch. Returns (costs (E, K),
-    the clamped actions (E, K, H, nu))."""
+    (E, K, H, nu), reference (E, H, R); ``state_cost`` the robot's StageCost.torch; ``network`` the
+    model's network for ``model.step`` (default its own). Returns (costs (E, K), the clamped actions
+    (E, K, H, nu))."""
     e, k, h, nu = noise.shape
+    n = e * k
     u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
-    xs = x[:, None].expand(e, k, -1).reshape(e * k, -1)
-    zs = z[:, None].expand(e, k, -1).reshape(e * k, -1)
-    scale = 2.0 / (u_high - u_low)
-    u_prev = last_action[:, None].expand(e, k, nu).reshape(e * k, nu)
-    total = torch.zeros(e * k, dtype=x.dtype, device=x.device)
-    ref = reference[:, None].expand(e, k, h, -1).reshape(e * k, h, -1)
+    xs = x[:, None].expand(e, k, -1).reshape(n, -1)
+    zs = z[:, None].expand(e, k, -1).reshape(n, -1)
+    last = 1 + config.terminal_scale
+    total = torch.zeros(n, dtype=x.dtype, device=x.device)
+    if config.w_action or config.w_action_rate:  # the action terms of every step at once
+        scale = 2.0 / (u_high - u_low)
+        before = torch.cat([last_action[:, None, None].expand(e, k, 1, nu), u[:, :, :-1]], dim=2)
+        terms = config.w_action_rate * (((u - before) * scale) ** 2).sum(-1)
+        terms = terms + config.w_action * (((u - u_ref) * scale) ** 2).sum(-1)  # (E, K, H)
+        total = total + terms[..., :-1].sum(-1).reshape(n) + last * terms[..., -1].reshape(n)
     for step in range(h):
-        ut = u[:, :, step].reshape(e * k, nu)
         if z_rate is not None and step:
-            zs = (z + min(step, z_steps) * z_rate)[:, None].expand(e, k, -1).reshape(e * k, -1)
-        xs = model.step(xs, ut, zs)
-        c = state_cost(xs, ref[:, step], config, obstacles)
-        c = (
-            c
-            + config.w_action_rate * (((ut - u_prev) * scale) ** 2).sum(1)
-            + config.w_action * (((ut - u_ref) * scale) ** 2).sum(1)
-        )
-        if step == h - 1:
-            c = c * (1 + config.terminal_scale)
-        total = total + c
-        u_prev = ut
+            zs = (z + min(step, z_steps) * z_rate)[:, None].expand(e, k, -1).reshape(n, -1)
+        xs = model.step(xs, u[:, :, step].reshape(n, nu), zs, network)
+        ref = reference[:, step, None].expand(e, k, -1)
+        c = state_cost(xs, ref[0] if e == 1 else ref.reshape(n, -1), config, obstacles)
+        total = total + (c * last if step == h - 1 else c)
     return total.reshape(e, k), u
 
 

@@ -20,7 +20,8 @@ def pose_cost_torch(p, v, q, ref, config, obstacles=None):
     """kernels/quadrotor/cost.py pose_cost in torch: p, v (B, 3), q (B, 4), ref (B, 10) [p, v, q]."""
     w = config.cost
     c = w["w_position"] * ((p - ref[:, :3]) ** 2).sum(1) + w["w_attitude"] * (1 - (q * ref[:, 6:10]).sum(1) ** 2)
-    c = c + w["w_velocity"] * ((v - ref[:, 3:6]) ** 2).sum(1)
+    if w["w_velocity"]:  # (a term of weight 0 is not computed)
+        c = c + w["w_velocity"] * ((v - ref[:, 3:6]) ** 2).sum(1)
     for o in obstacles if obstacles is not None else ():
         c = c + config.obstacle_lambda * torch.exp(-config.obstacle_kappa * ((p - o[:3]).norm(dim=1) - o[3]))
     return c
