@@ -11,9 +11,9 @@ continues a cut-off run), markdown at the end.
         --row "Oracle MPPI=mppi-oracle" --row "Ours (Phase 2)=mppi:scenes/quadrotor/models/phase2" \\
         --samples 128,512,4096 --horizons 20,30,40 --rules fixed,ess:1
 
-Rules: ``fixed`` (the scene's lambda_: mppi.ess_scale = 0) or ``ess:C[:P]`` (mppi.ess_scale = C,
-mppi.ess_exponent = P, default the scene's: the temperature set per call for an effective sample size of
-C x K^P; docs/mppi.md).
+Rules: ``scene`` (the scene's own settings), ``fixed`` (the fixed lambda_: mppi.ess_scale = 0) or ``ess:C[:P]``
+(mppi.ess_scale = C, mppi.ess_exponent = P, default the scene's: the temperature set per call for an effective
+sample size of C x K^P; docs/mppi.md); fixed and ess:... apply to every task table that sets its own as well.
 """
 
 from __future__ import annotations
@@ -31,14 +31,28 @@ from wpcanode.evaluate import evaluate, protocol
 from wpcanode.robot import get_robot
 
 
-def rule_overrides(rule: str) -> list[str]:
-    """A rule's scene overrides: fixed -> ess_scale 0; ess:C[:P] -> ess_scale C (and ess_exponent P)."""
+def rule_overrides(rule: str, mppi) -> list[str]:
+    """A rule's scene overrides, on the [mppi] table and every task table that sets its own temperature
+    (``mppi`` the scene's MPPIConfig): scene -> none; fixed -> ess_scale 0 (lambda_); ess:C[:P] -> ess_scale
+    C (and ess_exponent P)."""
     parts = rule.split(":")
+    if rule == "scene":
+        return []
     if rule == "fixed":
-        return ["mppi.ess_scale=0"]
-    if parts[0] == "ess" and len(parts) in (2, 3):
-        return [f"mppi.ess_scale={parts[1]}"] + ([f"mppi.ess_exponent={parts[2]}"] if len(parts) == 3 else [])
-    raise SystemExit(f"--rules: {rule!r}: expected fixed or ess:C[:P] (ESS = C x K^P)")
+        values = {"ess_scale": "0"}
+    elif parts[0] == "ess" and len(parts) in (2, 3):
+        values = {"ess_scale": parts[1], **({"ess_exponent": parts[2]} if len(parts) == 3 else {})}
+    else:
+        raise SystemExit(f"--rules: {rule!r}: expected scene, fixed or ess:C[:P] (ESS = C x K^P)")
+    tables = ["mppi"]
+    for task, table in mppi.tasks.items():
+        tables += [f"mppi.tasks.{task}"] if any(k in table for k in values) else []
+        tables += [
+            f"mppi.tasks.{task}.{kind}"
+            for kind in ("learned", "oracle")
+            if any(k in table.get(kind, {}) for k in values)
+        ]
+    return [f"{t}.{k}={v}" for t in tables for k, v in values.items()]
 
 
 def seed_std(values: list[float], seeds: int) -> float:
@@ -127,8 +141,9 @@ def main() -> None:
         rows.append((name, controller, model or None))
     grid = [(rule, int(k), int(h)) for rule in args.rules.split(",") for h in args.horizons.split(",")
             for k in args.samples.split(",")]  # fmt: skip
+    base = robot.load_scene(overrides=args.set).mppi
     for rule, _, _ in grid:
-        rule_overrides(rule)
+        rule_overrides(rule, base)
     out = Path(args.out)
     path = out / "sweep.json"
     record = {"robot": robot.name, "rows": rows, "conditions": conditions, "graph": args.graph,
@@ -144,7 +159,7 @@ def main() -> None:
         cells = old["cells"]
     done = {(c["rule"], c["samples"], c["horizon"], c["row"], c["condition"]) for c in cells}
     for rule, k, h in grid:
-        sets = [*args.set, *rule_overrides(rule), f"mppi.num_samples={k}", f"mppi.horizon={h}"]
+        sets = [*args.set, *rule_overrides(rule, base), f"mppi.num_samples={k}", f"mppi.horizon={h}"]
         scene = robot.load_scene(overrides=sets)
         for name, controller, model in rows:
             for cond in conditions:

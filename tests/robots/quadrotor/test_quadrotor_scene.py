@@ -82,8 +82,9 @@ def test_mppi_table_is_one_planner_config_with_task_overrides():
     assert m.noise_sigma[0] == pytest.approx(0.25 * s.vehicle.hover_thrust) and m.noise_sigma[1:] == (0.7, 0.7, 0.7)
     assert m.for_task("circle", learned=True).cost["w_velocity"] == 0.5
     assert m.for_task("circle", learned=False).cost["w_velocity"] == 0.0 and m.for_task("goal", learned=False) is m
-    goal = m.for_task("goal", learned=True)  # the learned planners' own temperature and attitude weight
-    assert (goal.lambda_, goal.cost["w_attitude"], goal.cost["w_position"]) == (0.2, 0.5, 3.0)
+    goal = m.for_task("goal", learned=True)  # the learned planners' own attitude weight; the temperature rule
+    assert (goal.ess_scale, goal.ess_exponent, goal.cost["w_attitude"], goal.cost["w_position"]) == (1.0, 0.5, 0.5, 3.0)
+    assert m.for_task("circle", learned=True).ess_scale == 0.15 and m.for_task("circle", learned=False).ess_scale == 1.0
     integral = [m.for_task(t, learned).integral_gain for t in ("goal", "circle") for learned in (True, False)]
     assert integral == [0.005, 0.0, 0.01, 0.0]  # integral action for the learned planners alone
     over = load_scene(overrides=["mppi.tasks.goal.horizon=30", "mppi.tasks.goal.oracle.w_attitude=0.2"]).mppi
