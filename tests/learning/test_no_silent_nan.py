@@ -1,5 +1,6 @@
 """No silent NaN (issue 16): a diverging run stops with one line and writes nothing; a checkpoint
-with non-finite weights or non-positive scales is refused on load; a model that is finite but
+with non-finite weights or non-positive scales is refused on load, and a model with non-finite weights is
+not written; a model that is finite but
 blows up in the planner's rollouts makes every episode count as failed, with its flagged steps in
 the eval JSON; metrics files are always valid JSON."""
 
@@ -55,8 +56,8 @@ def test_a_diverging_run_stops_with_one_line_and_writes_nothing(tiny, tmp_path, 
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda t: t[next(k for k in t if "state_net" in k)].view(-1).__setitem__(0, math.nan), "holds NaN or inf"),
-        (lambda t: t[next(k for k in t if "encoder" in k)].view(-1).__setitem__(0, math.inf), "holds NaN or inf"),
+        (lambda t: t[next(k for k in t if "state_net" in k)].view(-1).__setitem__(0, math.nan), "holds 1 NaN or inf"),
+        (lambda t: t[next(k for k in t if "encoder" in k)].view(-1).__setitem__(0, math.inf), "holds 1 NaN or inf"),
         (lambda t: t["x_std"].__setitem__(0, 0.0), "x_std has a value <= 0"),
         (lambda t: t["u_std"].__setitem__(0, -1.0), "u_std has a value <= 0"),
     ],
@@ -67,6 +68,25 @@ def test_a_checkpoint_with_bad_weights_is_refused(tiny, tmp_path, change, messag
     _rewrite(ckpt, change)
     with pytest.raises(CheckpointError, match=message):
         load_checkpoint(ckpt)
+
+
+def test_a_model_with_non_finite_weights_is_not_written(tiny, tmp_path):
+    """save_checkpoint refuses NaN weights (a diverged state resumed, a fine-tuning on NaN data) with one
+    line, before writing anything; the finite model is written as before."""
+    import torch
+
+    from wpcanode.learning.checkpoint import save_checkpoint
+
+    model, meta = load_checkpoint(tiny / "p1")
+    with torch.no_grad():
+        next(model.state_net.parameters()).view(-1)[:3] = math.nan
+    out = tmp_path / "nan"
+    with pytest.raises(CheckpointError, match=r"not written: state_net\.0\.weight holds 3 NaN or inf values") as err:
+        save_checkpoint(out, model, 1, "quadrotor")
+    assert "\n" not in str(err.value) and not out.exists()
+    model, _ = load_checkpoint(tiny / "p1")
+    save_checkpoint(out, model, 1, "quadrotor")
+    load_checkpoint(out)
 
 
 @pytest.mark.parametrize(

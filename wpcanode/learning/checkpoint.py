@@ -48,10 +48,25 @@ def weights_sha256(path: str | Path | None) -> str | None:
         return None
 
 
+def check_weights(tensors: dict, where: str) -> None:
+    """CheckpointError unless every floating tensor is finite and every normaliser scale positive."""
+    for name, tensor in tensors.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise CheckpointError(
+                f"{where}: {name} holds {bad} NaN or inf values (a diverged training run?); expected finite weights"
+            )
+        if name.endswith("_std") and not bool((tensor > 0).all()):
+            raise CheckpointError(f"{where}: {name} has a value <= 0; expected positive normaliser scales")
+
+
 def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, robot: str, extra: dict | None = None) -> Path:
+    """The checkpoint directory ``out`` (weights, then metadata, each written atomically); a model with
+    non-finite weights is refused before anything is written."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    check_weights(tensors, f"{out}: not written")
+    out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"format": FORMAT}))
     meta = {
         "format": FORMAT,
@@ -115,11 +130,5 @@ def load_checkpoint(
     except (SafetensorError, RuntimeError, OSError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CheckpointError(f"{weights_path}: weights do not fit the architecture in {META} ({first})") from None
-    for name, tensor in model.state_dict().items():
-        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
-            raise CheckpointError(
-                f"{weights_path}: {name} holds NaN or inf (a diverged training run?); expected finite weights"
-            )
-        if name.endswith("_std") and not bool((tensor > 0).all()):
-            raise CheckpointError(f"{weights_path}: {name} has a value <= 0; expected positive normaliser scales")
+    check_weights(model.state_dict(), str(weights_path))
     return model.to(device), meta
