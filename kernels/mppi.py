@@ -2,6 +2,8 @@
 counter that advances on every call (so graph replays draw fresh noise), softmax weights over the
 samples' costs, the weighted update of the nominal sequence, the applied action, shift and warm start."""
 
+import functools
+
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
@@ -70,9 +72,14 @@ TEMPERATURE_LOG_LOW = wp.constant(-13.815511)
 TEMPERATURE_LOG_HIGH = wp.constant(9.2103404)
 TEMPERATURE_ITERATIONS = 20
 
-_weights_kernels = {}
+
+@wp.func
+def block_sum(value: float):
+    """The sum of ``value`` over the threads of the block (every thread gets it)."""
+    return wp.tile_extract(wp.tile_sum(wp.tile(value)), 0)
 
 
+@functools.cache
 def sample_weights(threads: int):
     """The weights kernel for blocks of ``threads`` threads (one block per environment; 1 on the CPU
     device, where Warp runs a block as one thread), launched with wp.launch_tiled(dim=E, block_dim=threads).
@@ -82,12 +89,6 @@ def sample_weights(threads: int):
     ess_scale x n^ess_exponent of the n finite samples (within [1, n]): a target set by K alone, the
     same at every H and cost scale (docs/mppi.md). The ESS is monotone in lambda, so a bisection finds
     it; every pass over the K costs is split over the block's threads."""
-    if threads in _weights_kernels:
-        return _weights_kernels[threads]
-
-    @wp.func
-    def block_sum(value: float):
-        return wp.tile_extract(wp.tile_sum(wp.tile(value)), 0)
 
     @wp.kernel(module="unique", module_options={"block_dim": threads, "enable_backward": False})
     def weights(
@@ -172,32 +173,45 @@ def sample_weights(threads: int):
                 ess[e] = 0.0
                 flags[e] = flags[e] | PLANNER_NONFINITE_COST
 
-    _weights_kernels[threads] = weights
     return weights
 
 
-@wp.kernel
-def weighted_update(
-    # Model:
-    u_low: wp.array(dtype=float),
-    u_high: wp.array(dtype=float),
-    # Data in:
-    weight: wp.array2d(dtype=float),  # (E, K)
-    nominal: wp.array3d(dtype=float),  # (E, H, nu)
-    noise: wp.array4d(dtype=float),  # (E, K, H, nu)
-    flags: wp.array(dtype=wp.int32),  # (E,)
-    # Data out:
-    updated: wp.array3d(dtype=float),  # (E, H, nu)
-):
-    """updated = nominal + sum_k w_k (clamp(nominal + eps_k) - nominal): the perturbation each sample
-    actually applied."""
-    e, h, j = wp.tid()
-    u = nominal[e, h, j]
-    acc = float(0.0)
-    if flags[e] == 0:
-        for k in range(weight.shape[1]):
-            acc += weight[e, k] * (wp.clamp(u + noise[e, k, h, j], u_low[j], u_high[j]) - u)
-    updated[e, h, j] = u + acc
+@functools.cache
+def weighted_update(threads: int):
+    """The nominal update's kernel for blocks of ``threads`` threads (one block per environment and
+    horizon step, the K samples split over its threads; 1 on the CPU device), launched with
+    wp.launch_tiled(dim=(E, H), block_dim=threads).
+
+    updated = nominal + sum_k w_k (clamp(nominal + eps_k) - nominal): the perturbation each sample
+    actually applied. (One thread per (e, h, j) looping over K was 0.65 ms of a 1.4 ms iteration at
+    E = 1, K = 4096, H = 40 on an H100: docs/benchmarks.md.)"""
+
+    @wp.kernel(module="unique", module_options={"block_dim": threads, "enable_backward": False})
+    def update(
+        # Model:
+        u_low: wp.array(dtype=float),
+        u_high: wp.array(dtype=float),
+        # Data in:
+        weight: wp.array2d(dtype=float),  # (E, K)
+        nominal: wp.array3d(dtype=float),  # (E, H, nu)
+        noise: wp.array4d(dtype=float),  # (E, K, H, nu)
+        flags: wp.array(dtype=wp.int32),  # (E,)
+        # Data out:
+        updated: wp.array3d(dtype=float),  # (E, H, nu)
+    ):
+        e, h, lane = wp.tid()
+        samples = weight.shape[1]
+        for j in range(nominal.shape[2]):
+            u = nominal[e, h, j]
+            acc = float(0.0)
+            if flags[e] == 0:
+                for k in range(lane, samples, wp.static(threads)):
+                    acc += weight[e, k] * (wp.clamp(u + noise[e, k, h, j], u_low[j], u_high[j]) - u)
+            acc = block_sum(acc)
+            if lane == 0:
+                updated[e, h, j] = u + acc
+
+    return update
 
 
 @wp.kernel

@@ -235,20 +235,20 @@ def node_rollout_kernel(
                             a = inp_t
                         # (inline at both GEMM sites: a wp.func cannot return an owning shared tile, and
                         # tile_matmul's precision must be a literal)
+                        bias_t = wp.tile_broadcast(bias, shape=(wp.static(dims[layer + 1]), wp.static(rows)))
                         if wp.static(half):  # half operands, an fp32 result
                             o = wp.tile_zeros(shape=(wp.static(dims[layer + 1]), wp.static(rows)), dtype=float)
                             wp.tile_matmul(w, a, o, beta=0.0)
+                            y = o + bias_t
                         elif wp.static(tf32):
-                            o = wp.tile_matmul(w, a, precision="tf32")
+                            y = wp.tile_matmul(w, a, precision="tf32") + bias_t
                         else:
-                            o = wp.tile_matmul(w, a)
-                        y = o + wp.tile_broadcast(bias, shape=(wp.static(dims[layer + 1]), wp.static(rows)))
+                            y = wp.tile_matmul(w, a) + bias_t
                         if wp.static(layer < n_layers - 1):  # the next layer's input: a (wtype)
-                            y = wp.tile_map(act, y)
                             if wp.static(half):
-                                a = wp.tile_astype(y, wtype)
+                                a = wp.tile_astype(wp.tile_map(act, y), wtype)
                             else:
-                                a = y
+                                a = wp.tile_map(act, y)
                     elif wp.static(layer == 1):
                         for hid in range(n_mid):
                             row = wp.static(offsets[1]) + hid * wp.static(width)
@@ -262,20 +262,15 @@ def node_rollout_kernel(
                             else:
                                 w_h = wp.tile_load(weights, shape=(wp.static(width), wp.static(width)), offset=(row, 0))
                                 b_h = wp.tile_load(biases, shape=(wp.static(width), 1), offset=(row, 0))
+                            b_t = wp.tile_broadcast(b_h, shape=(wp.static(width), wp.static(rows)))
                             if wp.static(half):
                                 o_h = wp.tile_zeros(shape=(wp.static(width), wp.static(rows)), dtype=float)
                                 wp.tile_matmul(w_h, a, o_h, beta=0.0)
+                                a = wp.tile_astype(wp.tile_map(act, o_h + b_t), wtype)
                             elif wp.static(tf32):
-                                o_h = wp.tile_matmul(w_h, a, precision="tf32")
+                                a = wp.tile_map(act, wp.tile_matmul(w_h, a, precision="tf32") + b_t)
                             else:
-                                o_h = wp.tile_matmul(w_h, a)
-                            a_h = wp.tile_map(
-                                act, o_h + wp.tile_broadcast(b_h, shape=(wp.static(width), wp.static(rows)))
-                            )
-                            if wp.static(half):
-                                a = wp.tile_astype(a_h, wtype)
-                            else:
-                                a = a_h
+                                a = wp.tile_map(act, wp.tile_matmul(w_h, a) + b_t)
                 for j in range(nx):
                     k_prev[j] = norm[4, j] + norm[5, j] * wp.tile_extract(y, j, col)
                 acc = acc + rk[1, s] * k_prev

@@ -417,8 +417,14 @@ def bench_mppi(
                 timings["warp_eager_fp32_torch_rollouts"] = bench_mppi_warp(
                     robot, scene, model, config, e, d, min_time, False, torch_rollouts=True
                 )[0]
-            if prec != "fp32":
-                row[f"accuracy_{prec}"] = precision_accuracy(robot, scene, model, config, e, d, prec, variants[0])
+            if prec != "fp32":  # in the first layout that ran at this precision
+                ran = [layout_of[n] for n in timings if n.startswith(f"warp_eager_{prec}_")]
+                try:
+                    row[f"accuracy_{prec}"] = precision_accuracy(
+                        robot, scene, model, config, e, d, prec, ran[0] if ran else variants[0]
+                    )
+                except Exception as err:  # no layout fits: recorded, not fatal
+                    row[f"accuracy_{prec}_error"] = f"{type(err).__name__}: {err}"[:300]
         if baselines:
             timings["torch_eager_fp32"] = bench_mppi_torch(robot, scene, model, config, e, d, min_time, False)
             for prec in precisions if d.is_cuda else ():

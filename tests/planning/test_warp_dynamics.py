@@ -136,6 +136,16 @@ def test_layout_choice_counts_shared_memory_like_warp():
     assert all(kernel_shared_bytes(deep(lay)) > h100 for lay in CUDA_LAYOUTS[: CUDA_LAYOUTS.index(chosen)])
     with pytest.raises(ConfigError, match="needs .* B of shared memory per block, the device allows 1000 B"):
         choose_layout(deep, 1000, 90)
+    # the default architecture (3 x 128, the scene's latent) fits the first two layouts on an H100 at every
+    # precision: one more 128 x 32 activation tile (235 kB) once left fp32 16 samples per block, 358 ms
+    # against 196 ms an MPPI iteration at E = K = 1024, H = 40 (docs/benchmarks.md)
+    from wpcanode.kernels.node import PRECISIONS
+
+    default = ContextDynamics(ModelConfig(history=24), QUAD, 0.02)
+    for precision in PRECISIONS:
+        net = WarpStateNet(default, "cpu", precision=precision)
+        for lay in CUDA_LAYOUTS[:3]:
+            assert kernel_shared_bytes(net._kernel(lay, None), mathdx=precision != "fp32") <= h100, (precision, lay)
     # the MPPI cost is scalar code: the kernel with a robot's cost reserves the same shared memory
     from wpcanode.robot import get_robot
 

@@ -37,7 +37,7 @@ __all__ = [
 ]
 
 PLANNER_KINDS = ("learned", "oracle")  # sub-tables of a task override: for that kind of planner only
-WEIGHT_THREADS = 256  # CUDA: threads of the block that computes one environment's weights
+BLOCK_THREADS = 256  # CUDA: threads of the blocks that reduce over the K samples (weights, nominal update)
 
 
 @dataclass(frozen=True)
@@ -281,7 +281,8 @@ class MPPI:
         self.ess = wp.zeros(e, dtype=float, device=dev)  # per environment, this call's effective sample size
         self.ess_sum = wp.zeros(e, dtype=float, device=dev)  # per environment: the ESS summed since reset
         self.calls = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment: calls since reset
-        self._weights = mk.sample_weights(1 if dev.is_cpu else WEIGHT_THREADS)
+        threads = 1 if dev.is_cpu else BLOCK_THREADS
+        self._weights, self._update = mk.sample_weights(threads), mk.weighted_update(threads)
         self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
         self.flags = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment, this call: kernels/mppi.py PLANNER_*
         self.flagged_steps = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment: flagged calls since reset
@@ -344,11 +345,12 @@ class MPPI:
             block_dim=self._weights.module.options["block_dim"],
             device=self.device,
         )
-        wp.launch(
-            mk.weighted_update,
-            dim=(e, h, nu),
+        wp.launch_tiled(
+            self._update,
+            dim=(e, h),
             inputs=[self.u_low, self.u_high, self.weight, self.nominal, self.noise, self.flags],
             outputs=[self.updated],
+            block_dim=self._update.module.options["block_dim"],
             device=self.device,
         )
         wp.launch(

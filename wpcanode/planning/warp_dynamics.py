@@ -78,9 +78,11 @@ def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS, mathdx: bo
     )
 
 
-# The precision "auto" picks on CUDA: the fastest that passes the accuracy check on an H100
-# (tools/bench_mppi.py --precisions; docs/benchmarks.md); fp32 on the CPU device.
-CUDA_PRECISION = "fp32"
+# The precision "auto" picks on CUDA: the fastest that passes the accuracy check on an H100 (median
+# sample-cost error below 1e-3 relative, the action within 1e-2 sigma of fp32: `wpcanode bench mppi
+# --precisions all`, docs/benchmarks.md): fp16, 1.54x fp32 at E = 1, K = 4096, H = 40 and 2.2x at
+# E = K = 1024 (bf16 as fast, 8x the cost error; tf32 1.1x); fp32 on the CPU device.
+CUDA_PRECISION = "fp16"
 
 
 def resolve_precision(precision: str, device) -> str:
