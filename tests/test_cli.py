@@ -235,6 +235,13 @@ def test_bench_mppi_cpu(tmp_path):
         (["eval", "--task", "hover", "--json", "x.json"], "--task 'hover': unknown task; expected one of goal, circle"),
         (["eval", "--wind", "storm", "--json", "x.json"], "--wind 'storm': unknown wind"),
         (["eval", "--seeds", "0", "--json", "x.json"], "--seeds 0: expected an integer >= 1"),
+        (  # a seed of 2^32 once gave the bytes of seed 0
+            ["collect", "--worlds", "2", "--trajectories", "2", "--out", "d", "--seed", "4294967296"],
+            "argument --seed: expected an integer seed in [0, 2147483647], got '4294967296'",
+        ),
+        (["eval", "--set", "mppi.seed=-3", "--json", "x.json"], "mppi.seed = -3: expected an integer seed in [0, "),
+        (["vehicle", "--latency", "nan"], "argument --latency: expected a finite number, got 'nan'"),
+        (["eval", "--online-lr", "inf", "--json", "x.json"], "argument --online-lr: expected a finite number, got 'inf'"),
         (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
         (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
         (["demo", "--horizon", "0"], "mppi.horizon = 0: expected a positive number"),

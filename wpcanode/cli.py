@@ -8,8 +8,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .core.config import ConfigError, UserError
+from .core.config import ConfigError, UserError, finite_float
 from .core.fileio import resume_path
+from .core.seeds import seed_arg
 
 
 def _robot_name(argv: list[str]) -> str | None:
@@ -73,7 +74,7 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
     )
     p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi / mppi-fixed")
     p.add_argument("--seeds", type=int, default=1, help="episodes per start (default 1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument(
         "--pre-roll",
         type=int,
@@ -83,14 +84,19 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
     )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``wpcanode CMD: error: ...``, exit 2); --help still shows the usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     """The parser for ``robot`` (default: the default robot) and the handler of every command."""
     from .robot import get_robot
 
     robot = robot or get_robot()
-    parser = argparse.ArgumentParser(
-        prog="wpcanode", description="Warp simulation and planning for context-aware Neural ODE dynamics."
-    )
+    parser = _Parser(prog="wpcanode", description="Warp simulation and planning for context-aware Neural ODE dynamics.")
     parser.add_argument("--robot", default=robot.name, help="which robot (also accepted after the command)")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -129,11 +135,11 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         "robot's tasks, epsilon-random)",
     )
     p.add_argument(
-        "--epsilon", type=float, default=0.5, help="mppi policies: probability of a random action per hold block"
+        "--epsilon", type=finite_float, default=0.5, help="mppi policies: probability of a random action per hold block"
     )
     p.add_argument("--model", default=None, help="--policy mppi: the checkpoint MPPI plans with (e.g. Phase 1)")
     p.add_argument("--out", required=True, help="new dataset directory")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "--resume",
@@ -174,13 +180,18 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--method", required=True, help="datt, rma (the quadrotor)")
     p.add_argument("--out", required=True, help="new policy directory (policy.safetensors + policy.json, curve.png)")
     p.add_argument("--worlds", type=int, default=1024, help="parallel worlds")
-    p.add_argument("--env-steps", type=float, default=1e6, help="environment steps to train for, all worlds together")
+    p.add_argument(
+        "--env-steps", type=finite_float, default=1e6, help="environment steps to train for, all worlds together"
+    )
     p.add_argument("--steps-per-env", type=int, default=24, help="PPO rollout length per world and iteration")
     p.add_argument("--hidden", default="128,128", help="actor and critic MLP widths")
     p.add_argument("--mini-batches", type=int, default=4, help="PPO mini-batches per learning epoch")
     p.add_argument("--learning-epochs", type=int, default=5, help="PPO epochs over each iteration's rollouts")
     p.add_argument(
-        "--init-std", type=float, default=0.5, help="the policy's initial action noise (std, [-1, 1] action units)"
+        "--init-std",
+        type=finite_float,
+        default=0.5,
+        help="the policy's initial action noise (std, [-1, 1] action units)",
     )
     p.add_argument(
         "--adaptation-iterations",
@@ -188,7 +199,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         default=30,
         help="rma: phase 2 iterations (each flies 50 steps with the adaptation module in the loop, then fits it)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
 
     p = sub.add_parser("eval", help="closed-loop evaluation of every episode of a condition in parallel")
     _eval_args(p, robot)
@@ -203,10 +214,10 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         help="fine-tune the learned model during the episodes (replay buffer, epsilon-random actions)",
     )
     p.add_argument(
-        "--online-epsilon", type=float, default=0.1, help="--online: probability of a random action per step"
+        "--online-epsilon", type=finite_float, default=0.1, help="--online: probability of a random action per step"
     )
     p.add_argument("--online-every", type=int, default=10, help="--online: control steps between fine-tuning updates")
-    p.add_argument("--online-lr", type=float, default=1e-4, help="--online: learning rate")
+    p.add_argument("--online-lr", type=finite_float, default=1e-4, help="--online: learning rate")
     p.add_argument(
         "--online-save",
         default=None,
@@ -242,7 +253,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         default=None,
         help="largest E for the robot's baseline (Robot.sim_baseline) (default: all on CUDA, 4096 on CPU)",
     )
-    b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
+    b.add_argument("--min-time", type=finite_float, default=1.0, help="seconds timed per point")
     b = bsub.add_parser(
         "mppi", help="one MPPI iteration with a NODE State Net: Warp against torch, torch CUDA graphs and pytorch_mppi"
     )
@@ -273,7 +284,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         help="CUDA: precisions at which torch.compile + CUDA graph is timed too (comma-separated; default none)",
     )
     b.add_argument("--no-baselines", action="store_true", help="time the Warp planner only")
-    b.add_argument("--min-time", type=float, default=1.0, help="seconds timed per point")
+    b.add_argument("--min-time", type=finite_float, default=1.0, help="seconds timed per point")
     b = bsub.add_parser("controller", help="compute time per control step of controllers in the loop")
     scene_args(b, robot)
     b.add_argument("--json", required=True)
@@ -680,7 +691,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wpcanode: error: {err}", file=sys.stderr)
         return 2
     parser, handlers = build_parser(robot)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help, or a flag argparse refused (its one line printed)
+        return int(done.code or 0)
     _terminate_as_interrupt()
     try:
         _check_common(args)

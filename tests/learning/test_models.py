@@ -1,6 +1,7 @@
 """NODE models and training: integrator convergence orders, the quaternion invariants, the
 curriculum schedule, Phase 2 leaving f and g bit-identical, checkpoint round trip and rejection."""
 
+import copy
 import json
 import math
 import os
@@ -181,8 +182,25 @@ def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
     meta = json.loads((tmp_path / "other" / "model.json").read_text())
     meta["robot"], meta["layout"]["state"][0] = "quadrotor", "depth"
     (tmp_path / "other" / "model.json").write_text(json.dumps(meta))
-    with pytest.raises(CheckpointError, match=r"layout state \['depth'.*expected part of state"):
+    with pytest.raises(CheckpointError, match=r"layout state \['depth'.*; expected the quadrotor robot's \['px'"):
         load_checkpoint(tmp_path / "other", robot=ROBOT)
+    # metadata checked as a schema: the robot's names in the robot's order, the phase, one bound per action
+    good = json.loads((tmp_path / "ck" / "model.json").read_text())
+    for change, message in [
+        (lambda m: m["layout"]["state"].reverse(), r"layout state \['qw', .*; expected the quadrotor robot's \['px'"),
+        (lambda m: m.pop("phase"), "phase = None; expected 1 or 2"),
+        (lambda m: m.update(phase=3), "phase = 3; expected 1 or 2"),
+        (lambda m: m.update(phase="1"), "phase = '1'; expected 1 or 2"),
+        (lambda m: m.update(action_low=[0.0]), r"action_low = \[0.0\]; expected a list of 4 finite numbers"),
+    ]:
+        meta = copy.deepcopy(good)
+        change(meta)
+        (tmp_path / "other" / "model.json").write_text(json.dumps(meta))
+        with pytest.raises(CheckpointError, match=message):
+            load_checkpoint(tmp_path / "other", robot=ROBOT)
+    with pytest.raises(CheckpointError, match="not written: phase = 3; expected 1 or 2"):
+        save_checkpoint(tmp_path / "p3", model, phase=3, robot="quadrotor")
+    assert not (tmp_path / "p3").exists()
     with pytest.raises(CheckpointError, match="dt_s = 0.02; expected 0.01"):
         load_checkpoint(tmp_path / "ck", dt=0.01)
     # corrupt weights

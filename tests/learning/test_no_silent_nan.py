@@ -94,8 +94,8 @@ def test_a_model_with_non_finite_weights_is_not_written(tiny, tmp_path):
     [
         ("dt_s", 0, "dt_s = 0; expected a positive, finite control step"),
         ("dt_s", "0.02", "dt_s = '0.02'; expected a positive"),
-        ("action_low", [0.0, "x", 0.0, 0.0], "action_low = .*expected a list of finite numbers"),
-        ("action_high", [1e400, 1.0, 1.0, 1.0], "action_high = .*expected a list of finite numbers"),
+        ("action_low", [0.0, "x", 0.0, 0.0], "action_low = .*expected a list of 4 finite numbers"),
+        ("action_high", [1e400, 1.0, 1.0, 1.0], "action_high = .*expected a list of 4 finite numbers"),
     ],
 )
 def test_a_checkpoint_with_a_bad_manifest_is_refused(tiny, tmp_path, key, value, message):

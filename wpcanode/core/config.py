@@ -7,6 +7,7 @@ names the file, the dotted key and what was expected. Dataclass fields declare t
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import tomllib
@@ -35,6 +36,14 @@ def real_number(v: Any, finite: bool = True) -> bool:
 def float32_safe(v: float) -> bool:
     """Finite and unchanged in kind on the device: no overflow to inf, no underflow to 0 (float32)."""
     return math.isfinite(v) and abs(v) <= FLOAT32_MAX and (v == 0 or abs(v) >= FLOAT32_TINY)
+
+
+def finite_float(text: str) -> float:
+    """argparse type of a float flag: a finite number ("nan" and "inf" parse as floats but set nothing)."""
+    value = float(text)  # a ValueError: argparse's "invalid finite_float value"
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
 
 
 def positive(v: Any) -> str | None:

@@ -30,6 +30,9 @@ OWN_KEYS = ("format", "format_version", "robot", "phase", "architecture", "layou
             "weights_sha256", "wpcanode_version", "torch_version")  # fmt: skip
 
 
+PHASES = (1, 2)  # Phase 1: the environment encoder on privileged information; Phase 2: the adaptive module
+
+
 def inherited(meta: dict) -> dict:
     """What a checkpoint made from another (online fine-tuning) keeps of that one's ``model.json``:
     everything save_checkpoint does not write anew (the action range, the data hashes, the training
@@ -64,6 +67,8 @@ def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, robot: 
     """The checkpoint directory ``out`` (weights, then metadata, each written atomically); a model with
     non-finite weights is refused before anything is written."""
     out = Path(out)
+    if type(phase) is not int or phase not in PHASES:
+        raise CheckpointError(f"{out}: not written: phase = {phase!r}; expected 1 or 2")
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     check_weights(tensors, f"{out}: not written")
     out.mkdir(parents=True, exist_ok=True)
@@ -104,22 +109,37 @@ def load_checkpoint(
         layout = Layout.from_dict(meta["layout"])
     except (ConfigError, KeyError, TypeError) as err:
         raise CheckpointError(f"{meta_path}: {err}") from None
+    phase = meta.get("phase")
+    if type(phase) is not int or phase not in PHASES:
+        raise CheckpointError(f"{meta_path}: phase = {phase!r}; expected 1 or 2 (the integer)")
     if robot is not None:
         if meta.get("robot") != robot.name:
             raise CheckpointError(
                 f"{meta_path}: a model of the {meta.get('robot')!r} robot; expected one of {robot.name!r}"
             )
-        try:
-            layout.columns_in(robot.layout)
+        kinds = [kind for kind, _, _ in layout.blocks]
+        try:  # the robot's layout cut to the model's blocks, names and order included
+            expected = robot.layout.select(kinds)
         except ConfigError as err:
             raise CheckpointError(f"{meta_path}: {err}") from None
+        for field in ("state", "action", "privileged", "blocks"):
+            got, want = getattr(layout, field), getattr(expected, field)
+            if got != want:
+                raise CheckpointError(
+                    f"{meta_path}: layout {field} {list(got)}; expected the {robot.name} robot's {list(want)} "
+                    f"(blocks {', '.join(kinds)})"
+                )
     step = meta.get("dt_s")
     if not (real_number(step) and 0 < step < 1e3):
         raise CheckpointError(f"{meta_path}: dt_s = {step!r}; expected a positive, finite control step in s")
     for key in ("action_low", "action_high"):
         bound = meta.get(key)
-        if bound is not None and not (isinstance(bound, list) and all(map(real_number, bound))):
-            raise CheckpointError(f"{meta_path}: {key} = {bound!r}; expected a list of finite numbers")
+        if bound is not None and not (
+            isinstance(bound, list) and len(bound) == layout.nu and all(map(real_number, bound))
+        ):
+            raise CheckpointError(
+                f"{meta_path}: {key} = {bound!r}; expected a list of {layout.nu} finite numbers, one per action"
+            )
     if dt is not None and abs(float(meta["dt_s"]) - dt) > 1e-12:
         raise CheckpointError(
             f"{meta_path}: dt_s = {meta['dt_s']}; expected {dt} (the model was trained at another control step)"

@@ -31,6 +31,7 @@ from ..core.config import ConfigError, UserError, check, non_negative, open_unit
 from ..core.distributed import Ranks
 from ..core.fileio import json_safe
 from ..core.progress import Progress
+from ..core.seeds import seed_range
 from .dataset import Dataset
 from .models import ContextDynamics, state_error
 
@@ -46,7 +47,7 @@ class PhaseConfig:
     batches_per_epoch: int = field(default=100, metadata=check(positive))
     val_fraction: float = field(default=0.1, metadata=check(open_unit_interval))
     patience: int = field(default=8, metadata=check(positive, "epochs without improvement at the final horizon"))
-    seed: int = 0
+    seed: int = field(default=0, metadata=check(seed_range))
     # Phase 1: (first epoch, horizon) pairs, epochs ascending from 0, horizons ascending from 1.
     curriculum: tuple[tuple[int, int], ...] = ((0, 1), (3, 5), (6, 10), (10, 25))
     # How an optimiser step runs: "graph" (each horizon's step captured once in a CUDA graph and

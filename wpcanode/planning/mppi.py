@@ -20,6 +20,7 @@ import torch
 import warp as wp
 
 from ..core.config import ConfigError, below_one, check, from_dict, non_negative, positive, unit_interval
+from ..core.seeds import seed_range
 from ..kernels import costs as ck
 from ..kernels import mppi as mk
 from ..kernels import node as nk
@@ -69,7 +70,7 @@ class MPPIConfig:
     integral_gain: float = field(default=0.0, metadata=check(non_negative, "share of the error per control step"))
     integral_radius: float = field(default=0.15, metadata=check(positive, "m"))
     integral_limit: float = field(default=0.2, metadata=check(positive, "m"))
-    seed: int = 0
+    seed: int = field(default=0, metadata=check(seed_range, "the noise streams' seed"))
     # The lead of Phase 2's z~ (warp_dynamics.LatentLead; not the end-to-end baselines' encoders): the
     # estimate carried latent_lead control steps on along its trend over the last latent_lead_window
     # steps, against the lag of an estimate from past transitions (docs/mppi.md). 0: off.

@@ -6,14 +6,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ...core.config import ConfigError
+from ...core.config import ConfigError, finite_float
+from ...core.seeds import seed_arg
 
 
 def _link_args(p: argparse.ArgumentParser) -> None:
     """What both ends of the MAVLink link take (wpcanode fly, wpcanode vehicle)."""
     p.add_argument(
         "--max-thrust",
-        type=float,
+        type=finite_float,
         default=None,
         help="N at normalised thrust 1 (default: the vehicle file's motors' total; "
         "a real vehicle: m g / MPC_THR_HOVER)",
@@ -23,7 +24,7 @@ def _link_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--signing-key", default=None, help="64 hex digits: MAVLink 2 signing (unsigned packets refused)")
     p.add_argument(
-        "--drop", type=float, default=0.0, help="fault injection: drop probability of each packet in and out"
+        "--drop", type=finite_float, default=0.0, help="fault injection: drop probability of each packet in and out"
     )
 
 
@@ -46,15 +47,15 @@ def add_commands(subparsers, scene_args) -> dict:
     )
     p.add_argument("--task", default="hover", help="hover | circle (about --goal)")
     p.add_argument("--goal", default="0,0,1", help="x,y,z in m, world ENU (default 0,0,1)")
-    p.add_argument("--duration", type=float, default=10.0, help="s of planned flight before --on-exit")
+    p.add_argument("--duration", type=finite_float, default=10.0, help="s of planned flight before --on-exit")
     p.add_argument("--on-exit", default="land", help="land | disarm (also on Ctrl-C)")
-    p.add_argument("--rate", type=float, default=50.0, help="setpoint stream rate, Hz")
+    p.add_argument("--rate", type=finite_float, default=50.0, help="setpoint stream rate, Hz")
     _link_args(p)
-    p.add_argument("--stale-after", type=float, default=0.25, help="s without valid telemetry before holding")
+    p.add_argument("--stale-after", type=finite_float, default=0.25, help="s without valid telemetry before holding")
     p.add_argument(
-        "--abort-after", type=float, default=1.0, help="s of holding on stale or invalid telemetry before LAND"
+        "--abort-after", type=finite_float, default=1.0, help="s of holding on stale or invalid telemetry before LAND"
     )
-    p.add_argument("--timeout", type=float, default=5.0, help="s to find the autopilot / longest heartbeat gap")
+    p.add_argument("--timeout", type=finite_float, default=5.0, help="s to find the autopilot / longest heartbeat gap")
     p.add_argument(
         "--lockstep",
         action="store_true",
@@ -74,17 +75,19 @@ def add_commands(subparsers, scene_args) -> dict:
         "--speed", default="1", help="sim seconds per wall second (1: real time), or lockstep (a step per setpoint)"
     )
     p.add_argument("--start", default="0,0,0", help="x,y,z start in m, world ENU")
-    p.add_argument("--duration", type=float, default=None, help="sim s before stopping (default: until Ctrl-C)")
-    p.add_argument("--offboard-loss-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s")
+    p.add_argument("--duration", type=finite_float, default=None, help="sim s before stopping (default: until Ctrl-C)")
+    p.add_argument("--offboard-loss-timeout", type=finite_float, default=1.0, help="COM_OF_LOSS_T, s")
     _link_args(p)
-    p.add_argument("--latency", type=float, default=0.0, help="fault injection: s added to every outgoing packet")
+    p.add_argument(
+        "--latency", type=finite_float, default=0.0, help="fault injection: s added to every outgoing packet"
+    )
     p.add_argument(
         "--telemetry-fault",
         default=None,
         help="fault injection KIND@S from sim second S: stop (only HEARTBEAT sent), nan (NaN attitude and "
         "position), jump (position 110 m off), identity (HEARTBEAT of another autopilot and type)",
     )
-    p.add_argument("--seed", type=int, default=0, help="fault injection seed")
+    p.add_argument("--seed", type=seed_arg, default=0, help="fault injection seed")
     return {"fly": cmd_fly, "vehicle": cmd_vehicle}
 
 
