@@ -240,8 +240,10 @@ def test_bench_mppi_cpu(tmp_path):
             "argument --seed: expected an integer seed in [0, 2147483647], got '4294967296'",
         ),
         (["eval", "--set", "mppi.seed=-3", "--json", "x.json"], "mppi.seed = -3: expected an integer seed in [0, "),
-        (["vehicle", "--latency", "nan"], "argument --latency: expected a finite number, got 'nan'"),
-        (["eval", "--online-lr", "inf", "--json", "x.json"], "argument --online-lr: expected a finite number, got 'inf'"),
+        (
+            ["eval", "--online-lr", "inf", "--json", "x.json"],
+            "argument --online-lr: expected a finite number, got 'inf'",
+        ),
         (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
         (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
         (["demo", "--horizon", "0"], "mppi.horizon = 0: expected a positive number"),

@@ -303,10 +303,11 @@ def test_a_replayed_signed_packet_is_refused():
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--duration", "inf"], "duration = inf: expected a positive number of s up to 86400"),
-        (["--duration", "nan"], "duration = nan: expected a positive number"),
-        (["--max-thrust", "inf"], "max_thrust = inf: expected a positive thrust in N below 1e6"),
-        (["--timeout", "inf"], "heartbeat_timeout = inf: expected a positive number of s up to 3600"),
+        (["--duration", "1e9"], "duration = 1000000000.0: expected a positive number of s up to 86400"),
+        (["--duration", "nan"], "argument --duration: expected a finite number, got 'nan'"),
+        (["--max-thrust", "2e6"], "max_thrust = 2000000.0: expected a positive thrust in N below 1e6"),
+        (["--timeout", "inf"], "argument --timeout: expected a finite number, got 'inf'"),
+        (["--timeout", "1e4"], "heartbeat_timeout = 10000.0: expected a positive number of s up to 3600"),
         (["--rate", "0"], "rate = 0.0: expected a positive number of Hz"),
         (["--connect", "udpin:127.0.0.1:70000"], "expected HOST:PORT with a port from 1 to 65535"),
         (["--connect", "udpin:127.0.0.1"], "expected HOST:PORT with a port from 1 to 65535"),
@@ -332,8 +333,10 @@ def test_bad_flight_flags_are_refused_before_arming(tmp_path, capsys, args, mess
         (["--telemetry-fault", "nan"], "--telemetry-fault 'nan': expected KIND@SECONDS"),
         (["--telemetry-fault", "melt@2"], "expected KIND@SECONDS, KIND one of stop, nan, jump, identity"),
         (["--speed", "inf"], "--speed inf: expected a positive factor"),
-        (["--duration", "inf"], "--duration inf: expected sim seconds in (0, 86400]"),
-        (["--max-thrust", "nan"], "--max-thrust nan: expected a positive thrust"),
+        (["--duration", "1e9"], "--duration 1000000000.0: expected sim seconds in (0, 86400]"),
+        (["--duration", "inf"], "argument --duration: expected a finite number, got 'inf'"),
+        (["--max-thrust", "-1"], "--max-thrust -1.0: expected a positive thrust"),
+        (["--latency", "nan"], "argument --latency: expected a finite number, got 'nan'"),
     ],
 )
 def test_bad_vehicle_flags_are_one_line(capsys, args, message):

@@ -55,6 +55,8 @@ LAND_SPEED = 0.7  # m/s, PX4's MPC_LAND_SPEED default
 MAX_RATE = 1000.0  # Hz: the fastest stream SET_MESSAGE_INTERVAL may ask for
 LOCKSTEP_WAIT = 2.0  # s of wall time a lock-step vehicle in OFFBOARD waits for the next setpoint (a planner
 # slowed down by a loaded machine: 0.5 s was stepped past under four busy processes on two cores)
+INPUT_BUDGET = 0.5  # the share of a real-time step's wall time the vehicle spends on incoming packets
+# (the rest steps the world and streams): 10 000 COMMAND_LONG a second once took all of it, telemetry fell to ~1 Hz
 # Telemetry faults (--telemetry-fault KIND@T, from sim second T): stop (every stream but HEARTBEAT
 # stops), nan (attitude, position and odometry carry NaN), jump (position 110 m off), identity
 # (the HEARTBEAT claims an ArduPilot rover).
@@ -154,8 +156,9 @@ class SimulatedVehicle:
                     # (which made lock-step flights depend on the machine's load).
                     flying = self.armed and is_offboard(self.mode) and self._setpoints_live()
                     self._await_setpoint(time.monotonic() + (LOCKSTEP_WAIT if flying else dt))
-                else:
-                    while (msg := self.link.recv(0.0)) is not None:
+                else:  # INPUT_BUDGET of the step at most: a flood waits in the socket, telemetry keeps its rate
+                    budget_end = time.monotonic() + INPUT_BUDGET * dt / self.options.speed
+                    while time.monotonic() < budget_end and (msg := self.link.recv(0.0)) is not None:
                         self._handle(msg)
                 self._supervise()
                 if self.armed:
@@ -281,8 +284,9 @@ class SimulatedVehicle:
             elif self._state[0][2] > 0.05 and msg.param2 != FORCE_DISARM and self.env.step_count.numpy()[0] > 0:
                 self._ack(msg, mavlink.MAV_RESULT_DENIED)  # PX4 refuses to disarm in the air unless forced
             else:
-                self.armed = False
-                self._event("disarmed")
+                if self.armed:  # an event for the change only, as PX4 (a disarmed vehicle just acknowledges)
+                    self.armed = False
+                    self._event("disarmed")
                 self._ack(msg, ok)
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
             mode = self._mode(msg)
