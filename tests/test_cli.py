@@ -240,6 +240,12 @@ def test_bench_mppi_cpu(tmp_path):
             "argument --seed: expected an integer seed in [0, 2147483647], got '4294967296'",
         ),
         (["eval", "--set", "mppi.seed=-3", "--json", "x.json"], "mppi.seed = -3: expected an integer seed in [0, "),
+        (  # size bounds before allocating or looping
+            ["train-policy", "--method", "datt", "--out", "p", "--env-steps", "1e300"],
+            "--env-steps 1e+300: expected a whole number of steps from 1 to 1e+11",
+        ),
+        (["train-policy", "--method", "datt", "--out", "p", "--hidden", "100000000"], "expected widths up to 16384"),
+        (["eval", "--robot", "sphero", "--floor", "mu:0.1-1e9", "--json", "x.json"], "expected at most 10000"),
         (
             ["eval", "--online-lr", "inf", "--json", "x.json"],
             "argument --online-lr: expected a finite number, got 'inf'",

@@ -432,14 +432,23 @@ def cmd_train(args) -> int:
     return 0
 
 
+ENV_STEPS_MAX = 1e11  # train-policy --env-steps: 4000 times the paper's 2.5e7
+WIDTH_MAX = 16384  # train-policy --hidden: one 16384 x 16384 layer is 1 GiB of fp32 weights
+
+
 def cmd_train_policy(args) -> int:
     from .rl.train import train_policy
 
-    if not float(args.env_steps).is_integer() or args.env_steps < 1:
-        raise ConfigError(f"--env-steps {args.env_steps}: expected a whole number of steps >= 1")
+    if not float(args.env_steps).is_integer() or not 1 <= args.env_steps <= ENV_STEPS_MAX:
+        raise ConfigError(
+            f"--env-steps {args.env_steps:g}: expected a whole number of steps from 1 to {ENV_STEPS_MAX:.0e} "
+            "(the paper trains 2.5e7)"
+        )
     if args.adaptation_iterations < 1:
         raise ConfigError(f"--adaptation-iterations {args.adaptation_iterations}: expected an integer >= 1")
     hidden = _int_list(args.hidden, "--hidden")
+    if max(hidden) > WIDTH_MAX:
+        raise ConfigError(f"--hidden {args.hidden}: expected widths up to {WIDTH_MAX}")
     meta = train_policy(
         args.method, args.out, _robot(args), _load_scene(args), args.context, args.worlds, int(args.env_steps),
         args.steps_per_env, hidden, args.device, args.seed, args.adaptation_iterations, args.mini_batches,

@@ -260,6 +260,12 @@ def test_train_cli_phases_and_bad_input(data_dir, tmp_path):
     assert not torch.allclose(seeing.adapt(hist, x), seeing.adapt(moved[:, : seeing.config.history], x))
     with pytest.raises(ConfigError, match="expected --init"):
         run_training(2, str(data_dir), str(tmp_path / "p3"), "quadrotor-small", over)
+    with pytest.raises(ConfigError, match="model.history = 100000: longer than the data's .*-step trajectories"):
+        run_training(
+            2, str(data_dir), str(tmp_path / "p4"), "quadrotor-small", [*over, "model.history=100000"],
+            init=str(tmp_path / "p1"), echo=lambda *_: None,
+        )  # fmt: skip
+    assert not (tmp_path / "p4").exists()
     with pytest.raises(ConfigError, match="a phase 2 two-phase checkpoint; expected a Phase 1 two-phase checkpoint"):
         run_training(2, str(data_dir), str(tmp_path / "p3"), "quadrotor-small", over, init=str(tmp_path / "p2"))
     with pytest.raises(ConfigError, match="phase1.epoch: unknown key"):

@@ -582,6 +582,11 @@ def train_phase2(
     resume=None,
 ) -> dict:
     """Phase 2: f and g frozen; h regresses z~ onto z = g(e)."""
+    if model.config.history > train.steps:
+        raise ConfigError(
+            f"model.history = {model.config.history}: longer than the data's {train.steps}-step trajectories; "
+            f"expected at most {train.steps} (the rest of every history would be padding)"
+        )
     ranks = ranks or Ranks()
     for p in list(model.state_net.parameters()) + list(model.encoder.parameters()):
         p.requires_grad_(False)

@@ -23,6 +23,7 @@ SPEC_FORMS = (
     "mu:X, mu:LO-HI"
 )
 MU_STEP = 0.05  # the grid of mu:LO-HI
+FLOORS_MAX = 10_000  # floors one mu:LO-HI spec may name (each is a row of the device table)
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,11 @@ def parse_floor(spec: str, scene) -> FloorSpec:
                 "mu:0.2-1.0"
             )
         n = int(round((hi - lo) / MU_STEP)) + 1
+        if n > FLOORS_MAX:
+            raise ConfigError(
+                f"--floor {spec!r}: {n} floors {MU_STEP} apart; expected at most {FLOORS_MAX} "
+                f"(a range up to {(FLOORS_MAX - 1) * MU_STEP:g} wide)"
+            )
         return FloorSpec(spec, tuple(Floor(float(mu)) for mu in np.linspace(lo, hi, n)))
     layouts = ", ".join(f.layouts) or "none in the scene"
     raise ConfigError(f"--floor {spec!r}: unknown floor; expected cloth, paper, train, mu:X or a layout ({layouts})")
