@@ -72,3 +72,23 @@ def test_a_saved_replay_buffer_continues_oldest_first(tmp_path):
     assert small.rows()[:, 0].tolist() == [4, 5, 6]
     with pytest.raises(CheckpointError, match="expected 5"):
         ReplayBuffer(5, nx=2, nu=1, nz=0).load(tmp_path / "r.safetensors")
+
+
+def test_non_finite_transitions_never_enter_or_load_into_the_buffer(tmp_path):
+    """A world that blew up gives NaN transitions: they are counted and dropped, not replayed (one
+    made every fine-tuning step NaN); a saved buffer holding one is refused with one line."""
+    from safetensors.torch import save_file
+
+    from wpcanode.learning.checkpoint import CheckpointError
+
+    buf = ReplayBuffer(8, nx=1, nu=1, nz=1)
+    x = torch.tensor([[0.0], [float("nan")], [2.0], [3.0]])
+    u = torch.tensor([[0.0], [1.0], [float("inf")], [3.0]])
+    buf.add(x, u, torch.zeros(4, 1), x.nan_to_num(0.0))
+    assert len(buf) == 2 and buf.rejected == 2 and buf.total == 2
+    assert buf.rows()[:, 0].tolist() == [0.0, 3.0] and bool(torch.isfinite(buf.rows()).all())
+    rows = torch.zeros(3, 4)
+    rows[1, 2] = float("nan")
+    save_file({"rows": rows, "total": torch.tensor([3])}, str(tmp_path / "r.safetensors"))
+    with pytest.raises(CheckpointError, match="1 transitions hold NaN or inf values; expected finite transitions"):
+        ReplayBuffer(8, 1, 1, 1).load(tmp_path / "r.safetensors")

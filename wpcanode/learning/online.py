@@ -38,12 +38,19 @@ class ReplayBuffer:
         self.next = 0  # row the next transition goes to
         self.count = 0  # valid rows
         self.total = 0  # transitions ever added
+        self.rejected = 0  # non-finite transitions refused
 
     def __len__(self) -> int:
         return self.count
 
     def add(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, x_next: torch.Tensor) -> None:
+        """Append transitions; one with a NaN or inf anywhere (a world that blew up) is counted in
+        ``rejected``, not kept: one such row would make every fine-tuning step NaN."""
         rows = torch.cat([x, u, z, x_next], dim=-1).reshape(-1, self.data.shape[1]).detach()
+        finite = torch.isfinite(rows).all(dim=1)
+        if not bool(finite.all()):
+            self.rejected += int((~finite).sum())
+            rows = rows[finite]
         n = rows.shape[0]
         self.total += n
         if n >= self.capacity:  # only the newest capacity rows survive
@@ -74,6 +81,9 @@ class ReplayBuffer:
             raise CheckpointError(
                 f"{path}: rows of width {tuple(rows.shape)[1:]}; expected {self.data.shape[1]} (x, u, z, x_next)"
             )
+        if rows.is_floating_point() and not bool(torch.isfinite(rows).all()):
+            bad = int((~torch.isfinite(rows).all(dim=1)).sum())
+            raise CheckpointError(f"{path}: {bad} transitions hold NaN or inf values; expected finite transitions")
         self.add(*torch.split(rows.to(self.data.device), self.widths, dim=-1))
         self.total = total
 
@@ -194,6 +204,7 @@ class OnlineLearning:
             "updates": self.updates,
             "gradient_steps": len(self.losses),
             "transitions": self.buffer.total,  # ever recorded, the saved buffer's included
+            "rejected_transitions": self.buffer.rejected,  # non-finite (a world that blew up), not recorded
             "online_flight_s": self.online_before + self.flight_s,  # world-seconds flown with learning on
             "continued_buffer": self.continued,
             "first_loss": self.losses[0] if self.losses else None,
