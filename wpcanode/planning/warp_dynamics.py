@@ -101,10 +101,11 @@ class WarpStateNet:
     layout: the kernels' tile layout (kernels/node.py TileLayout); on the CPU device one lane per
     block with preloaded weights. On CUDA the default is the first of CUDA_LAYOUTS whose shared memory
     fits the device; a given layout that does not fit raises ConfigError. precision: the matmuls'
-    (kernels/node.py PRECISIONS; "auto": resolve_precision)."""
+    (kernels/node.py PRECISIONS, default fp32; "auto": resolve_precision, as the planner's mppi.precision
+    = auto)."""
 
     def __init__(
-        self, model: ContextDynamics, device=None, layout: nk.TileLayout | None = None, precision: str = "auto"
+        self, model: ContextDynamics, device=None, layout: nk.TileLayout | None = None, precision: str = "fp32"
     ):
         self.device = wp.get_device(device)
         self.precision = resolve_precision(precision, self.device)
