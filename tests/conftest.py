@@ -61,3 +61,63 @@ def pytest_testnodedown(node, error):  # the xdist controller: a worker is done
 def pytest_terminal_summary(terminalreporter):
     if FUZZ_COUNTS:
         terminalreporter.write_line("fuzz cases per target: " + ", ".join(f"{k} {v}" for k, v in FUZZ_COUNTS.items()))
+
+
+def interrupted(module, updates: int):
+    """Run the job of ``module`` (wpcanode.learning.dataset or .training) as if Ctrl-C came after
+    ``updates`` progress updates: its resumable state stays behind, as a kill leaves it. Returns a
+    context manager; the job is called inside it and raises KeyboardInterrupt."""
+    import contextlib
+
+    real = module.Progress
+
+    class Interrupted(real):
+        def update(self, n: int = 1) -> None:
+            super().update(n)
+            self.done_updates = getattr(self, "done_updates", 0) + 1
+            if self.done_updates >= updates:
+                raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def patched():
+        module.Progress = Interrupted
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                yield
+        finally:
+            module.Progress = real
+
+    return patched()
+
+
+RESUME_COLLECT = {"worlds": 2, "trajectories": 8, "steps": 10, "device": "cpu", "progress": False, "seed": 5}
+RESUME_TRAIN = ["phase1.epochs=4", "phase1.batches_per_epoch=2", "phase1.batch_size=32",
+                "phase1.curriculum=[[0, 1], [2, 2]]", "phase1.patience=1"]  # fmt: skip
+
+
+def small_shards(scene):
+    """The quadrotor scene with shards of two trajectories (20 transitions): a collect of RESUME_COLLECT
+    writes four."""
+    import dataclasses
+
+    return dataclasses.replace(scene, collect=dataclasses.replace(scene.collect, shard_transitions=20))
+
+
+@pytest.fixture(scope="session")
+def resume_states(tmp_path_factory, scene):
+    """A collect interrupted after two of its four shards (``collect``, with the uninterrupted
+    dataset ``collect_ref``), and a Phase 1 training run interrupted after two of its four epochs on
+    that data (``train``): the stages they leave, to be copied and edited."""
+    from wpcanode.learning import dataset, training
+    from wpcanode.learning.dataset import collect
+    from wpcanode.learning.train_job import run_training
+
+    root = tmp_path_factory.mktemp("resume_states")
+    small = small_shards(scene)
+    collect(small, root / "collect_ref", **RESUME_COLLECT)
+    with interrupted(dataset, 2):
+        collect(small, root / "collect", **RESUME_COLLECT)
+    with interrupted(training, 2 * 2 + 1):  # in epoch 3, two saved
+        run_training(1, str(root / "collect_ref"), str(root / "train"), "quadrotor-small", RESUME_TRAIN,
+                     echo=lambda *_: None)  # fmt: skip
+    return root

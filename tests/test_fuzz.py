@@ -1,10 +1,11 @@
 """The fuzz suite (issue 16): hypothesis, derandomized (the same cases in every run) and without an
 example database, over every reader of outside input: the config loader (``--set`` overrides), the
-CLI's value parsers and option checks, the dataset manifest and checkpoint readers, and the MAVLink
-handlers of the simulated vehicle and the bridge. Each target must answer every case with its one-line
-error type or a valid result: no other exception, no hang (hypothesis' deadline), and a vehicle and a
-bridge whose state stays valid (a HEARTBEAT still encodes, telemetry stays finite). The counts of
-cases per target are printed at the end of the test run."""
+CLI's value parsers and option checks, the dataset manifest and checkpoint readers, the resume states
+an interrupted collect and training run leave (issue 39), and the MAVLink handlers of the simulated
+vehicle and the bridge. Each target must answer every case with its one-line error type or a valid
+result: no other exception, no hang (hypothesis' deadline), and a vehicle and a bridge whose state
+stays valid (a HEARTBEAT still encodes, telemetry stays finite). The counts of cases per target are
+printed at the end of the test run."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import socket
 
 import numpy as np
 import pytest
+import torch
 from conftest import FUZZ_COUNTS
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -214,6 +216,69 @@ def test_fuzz_checkpoint_reader(readers, tmp_path_factory, path, value):
         assert "\n" not in str(err)
     finally:
         shutil.rmtree(c.parent)
+
+
+# -- resume states: an interrupted collect's progress.json, an interrupted training's state.json ----
+
+RESUME_FUZZ = settings(FUZZ, max_examples=150)  # an accepted case runs the rest of the job
+PROGRESS_PATHS = [["next_round"], ["dropped"], ["pid"], ["noise_counters"], ["resumed_after_trajectories"],
+                  ["collect_wall_time_s"], ["shards"], ["shards", 0], ["shards", 0, "file"], ["shards", 1, "file"],
+                  ["shards", 0, "transitions"], ["shards", 1, "first_trajectory"], ["shards", 0, "last_trajectory"],
+                  ["shards", 0, "sha256"], ["fingerprint", "seed"]]  # fmt: skip
+STATE_PATHS = [["tensors"], ["tensors_sha256"], ["param_groups"], ["param_groups", 0, "lr"],
+               ["param_groups", 0, "betas"], ["param_groups", 0, "weight_decay"], ["optimizer_state"], ["has_best"],
+               ["best"], ["since_best"], ["stopped"], ["history"], ["history", 0], ["history", 1, "epoch"],
+               ["history", 1, "val_loss"], ["history", 0, "horizon"], ["history", 1, "phase"],
+               ["fingerprint", "phase"]]  # fmt: skip
+
+
+def _edited_stage(resume_states, job: str, meta: str, path: list, value, tmp_path_factory):
+    root = tmp_path_factory.mktemp("fuzz")
+    stage = root / f".{job}.resume"
+    shutil.copytree(resume_states / f".{job}.resume", stage)
+    doc = json.loads((stage / meta).read_text())
+    _mutate(doc, path, value)
+    (stage / meta).write_text(json.dumps(doc))
+    return root
+
+
+@RESUME_FUZZ
+@given(path=st.sampled_from(PROGRESS_PATHS), value=JSON_VALUES)
+def test_fuzz_collect_resume_state(resume_states, scene, tmp_path_factory, path, value):
+    from conftest import RESUME_COLLECT, small_shards
+
+    from wpcanode.learning.dataset import collect, load_dataset
+
+    count("collect resume state")
+    root = _edited_stage(resume_states, "collect", "progress.json", path, value, tmp_path_factory)
+    try:
+        collect(small_shards(scene), root / "collect", **RESUME_COLLECT, resume=True)
+        assert len(load_dataset(root / "collect")) == len(load_dataset(resume_states / "collect_ref"))
+    except UserError as err:
+        assert "\n" not in str(err)
+    finally:
+        shutil.rmtree(root)
+
+
+@RESUME_FUZZ
+@given(path=st.sampled_from(STATE_PATHS), value=JSON_VALUES)
+def test_fuzz_training_resume_state(resume_states, tmp_path_factory, path, value):
+    from conftest import RESUME_TRAIN
+
+    from wpcanode.learning.checkpoint import load_checkpoint
+    from wpcanode.learning.train_job import run_training
+
+    count("training resume state")
+    root = _edited_stage(resume_states, "train", "state.json", path, value, tmp_path_factory)
+    try:
+        run_training(1, str(resume_states / "collect_ref"), str(root / "train"), "quadrotor-small", RESUME_TRAIN,
+                     echo=lambda *_: None, resume=True)  # fmt: skip
+        model, _ = load_checkpoint(root / "train")
+        assert all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point())
+    except UserError as err:
+        assert "\n" not in str(err)
+    finally:
+        shutil.rmtree(root)
 
 
 # -- the MAVLink handlers ------------------------------------------------------------------------

@@ -133,7 +133,7 @@ def evaluate(
             "pre_roll": pre_roll,
             **{"rank": ranks.rank, "processes": ranks.world, "wpcanode_version": __version__},
         }
-        part = _Part(_part_path(parts, ranks.rank, ranks.world), request)
+        part = _Part(_part_path(parts, ranks.rank, ranks.world), request, stop - start)
     share = part.load() if part is not None and (resume or restarted()) else None
     reused = share is not None
     rollout = None
@@ -337,10 +337,11 @@ def remove_parts(out: str | Path, world: int) -> None:
 
 
 class _Part:
-    """One rank's finished share of an evaluation, saved as JSON with the request it answers."""
+    """One rank's finished share of an evaluation (``episodes`` of them), saved as JSON with the
+    request it answers; one read back that is not a whole share of this request is run again."""
 
-    def __init__(self, path: Path, request: dict):
-        self.path, self.request = path, as_json(request)
+    def __init__(self, path: Path, request: dict, episodes: int):
+        self.path, self.request, self.episodes = path, as_json(request), episodes
 
     def load(self) -> dict | None:
         try:
@@ -357,6 +358,9 @@ class _Part:
             share["effective_sample_size"] = np.asarray(share["effective_sample_size"], dtype=float)  # null: NaN
         except (KeyError, TypeError, ValueError, AttributeError):
             return None  # not a share this version wrote: run it again
+        arrays = [*share["metrics"].values(), share["status"], share["flagged_steps"], share["effective_sample_size"]]
+        if not share["metrics"] or any(a.shape != (self.episodes,) for a in arrays):
+            return None  # not one value per episode of this share: run it again
         return share
 
     def save(self, share: dict) -> None:

@@ -382,3 +382,24 @@ def test_scaling_benchmark_shows_what_a_failed_rank_said(tmp_path):
     assert "bench_scaling: 2 process(es) failed" in r.stderr
     tail = r.stderr[r.stderr.index("--- rank 0 stderr") :]
     assert "--- rank 1 stderr" in tail and tail.count("--robot 'nosuch': unknown robot") == 2, r.stderr[-3000:]
+
+
+def test_a_saved_eval_share_that_is_not_whole_is_run_again(tmp_path):
+    """A rank's saved share is reused only when it holds one value per episode of its share, in every
+    array: an edited or truncated one (fewer episodes, a metric list cut) is run again, not gathered."""
+    from wpcanode.evaluate import _Part
+
+    share = {"metrics": {"rmse": np.array([0.1, 0.2])}, "status": np.zeros(2, np.int32),
+             "flagged_steps": np.zeros(2, np.int32), "effective_sample_size": np.array([9.0, 8.0]),
+             "device": "cpu", "wall_time_s": 1.0, "samples": 32, "online": None}  # fmt: skip
+    part = _Part(tmp_path / "part", {"request": 1}, 2)
+    part.save(share)
+    assert part.load()["metrics"]["rmse"].tolist() == [0.1, 0.2]
+    assert _Part(tmp_path / "part", {"request": 1}, 3).load() is None  # another share size
+    doc = json.loads((tmp_path / "part").read_text())
+    doc["share"]["metrics"]["rmse"] = [0.1]
+    (tmp_path / "part").write_text(json.dumps(doc))
+    assert part.load() is None
+    doc["share"]["metrics"] = {}
+    (tmp_path / "part").write_text(json.dumps(doc))
+    assert part.load() is None

@@ -42,6 +42,7 @@ from ..core.fileio import (
     write_json,
 )
 from ..core.progress import Progress
+from ..core.schema import SHA256, TABLE, check_fields, exactly, integer, list_of, number
 from ..core.seeds import world_seeds
 from ..kernels import actions as ak
 from ..kernels.status import FAILED
@@ -214,7 +215,7 @@ def collect(
 
     with staged_directory(out, resumable=True) as stage:
         progress_file = stage / PROGRESS
-        saved = _saved_progress(stage, as_json(request))
+        saved = _saved_progress(stage, request, spec, len(planners))
         first_round = saved["next_round"] if saved else 0
         if saved:
             shards, dropped = saved["shards"], saved["dropped"]
@@ -415,31 +416,117 @@ def _collect_sharded(
     return manifest
 
 
-def _saved_progress(stage: Path, fingerprint: dict) -> dict | None:
-    """The progress of an interrupted collect in ``stage`` (None: nothing to continue), its shards
-    checked; files it had not finished (a shard being written when it was killed) are removed."""
+def _saved_progress(stage: Path, request: dict, spec: dict, planners: int) -> dict | None:
+    """The progress of an interrupted collect in ``stage`` (None: nothing to continue), read as
+    untrusted input: every field typed and ranged, the counters consistent with each other and with
+    the request, every shard the one its index names (``shard-NNNNN.safetensors``, a regular file of
+    the stage) with its hash, its rows and its trajectory ids. Files it had not finished (a shard
+    being written when it was killed) are removed."""
     path = stage / PROGRESS
     saved = None
     if path.exists():
+        damaged = f"; the state is damaged or was edited: remove {stage} to start again"
         try:
             saved = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise DatasetError(f"{path}: not valid JSON ({err}); expected the progress of an interrupted collect")
-        if saved.get("fingerprint") != fingerprint:
+        if not isinstance(saved, dict) or saved.get("fingerprint") != as_json(request):
             raise ConfigError(
                 f"{stage}: the interrupted collect there had another request (scene, context, seed, sizes, policy, "
                 "model or device); expected the same command line to resume it (or that directory removed)"
             )
+        _check_progress(path, saved, request, spec, planners, damaged)
         if saved["pid"] != os.getpid() and alive(saved["pid"]):
             raise UserError(f"{stage}: process {saved['pid']} is still collecting into it; expected it to finish")
-        for shard in saved["shards"]:
-            if not (stage / shard["file"]).is_file() or sha256_file(stage / shard["file"]) != shard["sha256"]:
-                raise DatasetError(f"{stage / shard['file']}: missing or changed since it was written; cannot resume")
     keep = {PROGRESS} | {shard["file"] for shard in (saved["shards"] if saved else [])}
     for leftover in stage.iterdir():
         if leftover.name not in keep:
-            leftover.unlink()
+            shutil.rmtree(leftover) if leftover.is_dir() and not leftover.is_symlink() else leftover.unlink()
     return saved
+
+
+def _check_progress(path: Path, saved: dict, request: dict, spec: dict, planners: int, damaged: str) -> None:
+    worlds, total, steps = request["worlds"], request["trajectories"], request["steps"]
+    first_id = request["trajectory_offset"]
+    check_fields(saved, {
+        "pid": integer(1),
+        "next_round": integer(0, math.ceil(total / worlds)),
+        "shards": list_of(TABLE),
+        "dropped": integer(0, total),
+        "noise_counters": list_of(integer(0), length=planners),
+        "resumed_after_trajectories": list_of(integer(0, total)),
+        "collect_wall_time_s": number(0),
+    }, str(path), DatasetError, damaged)  # fmt: skip
+    done = min(saved["next_round"] * worlds, total)  # every round before next_round is in the shards
+    if saved["dropped"] > done:
+        raise DatasetError(
+            f"{path}: dropped = {saved['dropped']}; expected at most the {done} trajectories done{damaged}"
+        )
+    last = first_id - 1
+    for i, shard in enumerate(saved["shards"]):
+        where = f"{path}: shards[{i}]"
+        check_fields(shard, {
+            "file": exactly(f"shard-{i:05d}.safetensors"),
+            "transitions": integer(steps),
+            "first_trajectory": integer(last + 1),
+            "last_trajectory": integer(last + 1),
+            "sha256": SHA256,
+        }, where, DatasetError, damaged)  # fmt: skip
+        a, b = shard["first_trajectory"], shard["last_trajectory"]
+        if a > b or b >= first_id + done or shard["transitions"] % steps:
+            raise DatasetError(
+                f"{where}: trajectories {a}-{b} in {shard['transitions']} transitions; expected whole trajectories of "
+                f"{steps} steps, in order, below {first_id + done} (next_round = {saved['next_round']}){damaged}"
+            )
+        last = shard["last_trajectory"]
+        _check_saved_shard(path.parent / shard["file"], shard, spec, damaged)
+    held = sum(s["transitions"] for s in saved["shards"])
+    if held != (done - saved["dropped"]) * steps:
+        raise DatasetError(
+            f"{path}: the shards hold {held} transitions; expected {(done - saved['dropped']) * steps} "
+            f"({done} trajectories done, {saved['dropped']} dropped, {steps} steps each){damaged}"
+        )
+
+
+def _check_saved_shard(spath: Path, shard: dict, spec: dict, damaged: str) -> None:
+    """A shard an interrupted collect wrote, read as a dataset's shard is (read_shard), its trajectory
+    ids the ones the progress file names."""
+    ids = read_shard(spath, shard, spec, advice=damaged)["trajectory_id"]
+    if ids[0] != shard["first_trajectory"] or ids[-1] != shard["last_trajectory"] or (np.diff(ids) < 0).any():
+        raise DatasetError(
+            f"{spath}: trajectory ids {ids[0]}-{ids[-1]}; expected {shard['first_trajectory']}-"
+            f"{shard['last_trajectory']} in order, as the progress file says{damaged}"
+        )
+
+
+def read_shard(spath: Path, shard: dict, spec: dict, verify: bool = True, advice: str = "") -> dict[str, np.ndarray]:
+    """One shard's arrays, checked against its entry (``shard``: sha256 when ``verify``, transitions)
+    and the fields ``spec``: a regular file (no link), each field present, of its dtype and shape, finite.
+    ``advice`` ends each error."""
+    if spath.is_symlink() or not spath.is_file():
+        raise DatasetError(
+            f"{spath}: missing or not a regular file; expected a shard written by 'wpcanode collect'{advice}"
+        )
+    if verify and sha256_file(spath) != shard["sha256"]:
+        raise DatasetError(f"{spath}: sha256 differs from the one recorded; the file is corrupt or was changed{advice}")
+    try:
+        arrays = load_file(str(spath))
+    except (SafetensorError, OSError, ValueError) as err:
+        raise DatasetError(f"{spath}: not a readable safetensors file ({err}){advice}") from None
+    n = shard["transitions"]
+    for key, (dtype, width) in spec.items():
+        if key not in arrays:
+            raise DatasetError(f"{spath}: field {key!r} missing{advice}")
+        a = arrays[key]
+        shape = (n,) if width is None else (n, width)
+        if a.dtype != dtype or a.shape != shape:
+            raise DatasetError(
+                f"{spath}: {key} is {a.dtype}{list(a.shape)}; expected {np.dtype(dtype)}{list(shape)}{advice}"
+            )
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            row = int(np.argwhere(~np.isfinite(a))[0][0])
+            raise DatasetError(f"{spath}: {key}[{row}] is not finite; expected finite values{advice}")
+    return arrays
 
 
 def _finished_part(part: Path, request: dict) -> dict | None:
@@ -488,41 +575,28 @@ def read_manifest(path: str | Path) -> dict:
     return manifest
 
 
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+PLAIN_NAME = (lambda v: isinstance(v, str) and v not in ("", ".", "..") and Path(v).name == v,
+              "a file name inside the dataset directory")  # fmt: skip
 
 
 def _check_fields(mpath: Path, manifest: dict) -> None:
     """Every manifest field the readers use, type- and range-checked, and every shard confined to
     the dataset directory: a plain file name (no directory part, no '..', not absolute) of a
     regular file, so a manifest cannot make training read /etc/passwd or hang on /dev/zero."""
-    checks = {
+    check_fields(manifest, {
         "dt_s": (lambda v: real_number(v) and 0 < v < 1e3, "a positive control step in s"),
-        "steps_per_trajectory": (lambda v: _is_int(v) and v >= 1, "a positive integer"),
-        "transitions": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+        "steps_per_trajectory": integer(1),
+        "transitions": integer(0),
         "shards": (lambda v: isinstance(v, list) and len(v) >= 1, "a non-empty list of shards"),
-    }
-    for key, (ok, what) in checks.items():
-        if not ok(manifest.get(key)):
-            raise DatasetError(f"{mpath}: {key} = {manifest.get(key)!r}; expected {what}")
+    }, str(mpath), DatasetError)  # fmt: skip
     actions = manifest.get("random_actions")
-    if actions is not None and not (
-        isinstance(actions, dict)
-        and all(isinstance(actions.get(k), list) and all(map(real_number, actions[k])) for k in ("low", "high"))
-    ):
-        raise DatasetError(f"{mpath}: random_actions = {actions!r}; expected {{low: [...], high: [...]}} of numbers")
+    if actions is not None:
+        bounds = list_of(number())
+        check_fields(actions, {"low": bounds, "high": bounds}, f"{mpath}: random_actions", DatasetError)
     for i, shard in enumerate(manifest["shards"]):
-        where = f"{mpath}: shards[{i}]"
-        if not isinstance(shard, dict):
-            raise DatasetError(f"{where} = {shard!r}; expected a table with file, sha256 and transitions")
-        name, digest, count = shard.get("file"), shard.get("sha256"), shard.get("transitions")
-        if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
-            raise DatasetError(f"{where}.file = {name!r}; expected a file name inside the dataset directory")
-        if not (isinstance(digest, str) and len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)):
-            raise DatasetError(f"{where}.sha256 = {digest!r}; expected 64 lowercase hex digits")
-        if not (_is_int(count) and count >= 0):
-            raise DatasetError(f"{where}.transitions = {count!r}; expected an integer >= 0")
-        spath = mpath.parent / name
+        check_fields(shard, {"file": PLAIN_NAME, "sha256": SHA256, "transitions": integer(0)}, f"{mpath}: shards[{i}]",
+                     DatasetError)  # fmt: skip
+        spath = mpath.parent / shard["file"]
         if spath.is_symlink() or (spath.exists() and not spath.is_file()):
             raise DatasetError(f"{spath}: not a regular file; expected a shard written by 'wpcanode collect'")
 
@@ -535,29 +609,9 @@ def load_dataset(path: str | Path, verify: bool = True) -> Dataset:
     spec = fields(Layout.from_dict(manifest["layout"]))
     parts: dict[str, list[np.ndarray]] = {k: [] for k in spec}
     for shard in manifest.get("shards", []):
-        spath = path / shard["file"]
-        if not spath.exists():
-            raise DatasetError(f"{spath}: missing; the manifest lists it")
-        if verify and sha256_file(spath) != shard["sha256"]:
-            raise DatasetError(f"{spath}: sha256 differs from the manifest; the file is corrupt or was changed")
-        try:
-            arrays = load_file(str(spath))
-        except (SafetensorError, OSError, ValueError) as err:
-            raise DatasetError(f"{spath}: not a readable safetensors file ({err})") from None
-        n = shard["transitions"]
-        for key, (dtype, width) in spec.items():
-            if key not in arrays:
-                raise DatasetError(f"{spath}: field {key!r} missing")
-            a = arrays[key]
-            shape = (n,) if width is None else (n, width)
-            if a.dtype != dtype or a.shape != shape:
-                raise DatasetError(
-                    f"{spath}: {key} is {a.dtype}{list(a.shape)}; expected {np.dtype(dtype)}{list(shape)}"
-                )
-            if a.dtype.kind == "f" and not np.isfinite(a).all():
-                row = int(np.argwhere(~np.isfinite(a))[0][0])
-                raise DatasetError(f"{spath}: {key}[{row}] is not finite; expected finite values")
-            parts[key].append(a)
+        arrays = read_shard(path / shard["file"], shard, spec, verify)
+        for key in spec:
+            parts[key].append(arrays[key])
     if not parts["x"]:
         raise DatasetError(f"{path / MANIFEST}: lists no shards")
     data = {k: np.concatenate(v) for k, v in parts.items()}

@@ -178,8 +178,10 @@ def run_training(
         identity[part].pop("step")
     state = ResumeState(out, {"phase": phase, "data_manifests_sha256": hashes, "train_config": identity, "init": init})
     if state.exists() and not (resume or restarted()):
+        done = state.epochs_done()
+        done = f" ({done} epochs done)" if done is not None else ""
         raise ConfigError(
-            f"--out {out}: an interrupted run left its state in {state.path} ({state.epochs_done()} epochs done); "
+            f"--out {out}: an interrupted run left its state in {state.path}{done}; "
             "expected --resume to continue it (or that directory removed)"
         )
     with staged_directory(out) if writer else nullcontext() as stage:

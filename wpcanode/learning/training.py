@@ -394,11 +394,8 @@ def _epochs(
 ) -> dict:
     step = OptimiserStep(step_loss, params, cfg, graph_step(cfg, params[0].device, ranks.world))
     best, best_state, since_best, history, first = math.inf, None, 0, [], 0
-    saved = resume.load() if resume is not None else None
+    saved = resume.restore(model, step, rng, cfg, phase) if resume is not None else None
     if saved is not None:
-        model.load_state_dict(saved["model"])
-        step.load_state_dict(saved["optimizer"])
-        rng.set_state(saved["rng"])
         best, best_state, since_best = saved["best"], saved["best_state"], saved["since_best"]
         history = saved["history"]
         first = history[-1]["epoch"] + 1
