@@ -245,7 +245,7 @@ def test_bench_mppi_cpu(tmp_path):
             "--env-steps 1e+300: expected a whole number of steps from 1 to 1e+11",
         ),
         (["train-policy", "--method", "datt", "--out", "p", "--hidden", "100000000"], "expected widths up to 16384"),
-        (["eval", "--robot", "sphero", "--floor", "mu:0.1-1e9", "--json", "x.json"], "expected at most 10000"),
+        (["eval", "--robot", "sphero", "--floor", "mu:0.1-1e9", "--json", "x.json"], "relative frictions in (0, 100]"),
         (
             ["eval", "--online-lr", "inf", "--json", "x.json"],
             "argument --online-lr: expected a finite number, got 'inf'",

@@ -46,6 +46,10 @@ def test_layout_and_scene(robot):
     c_low, c_high = robot.collect_bounds(scene)
     assert np.all(low <= c_low) and np.all(c_high <= high) and np.all(low <= robot.nominal_action(scene))
     assert len(scene.mppi.noise_sigma) == lay.nu and robot.tasks and robot.default_context and robot.train_context
+    ranges = robot.plausible_ranges(scene)  # every robot bounds its position and its context
+    assert set(ranges) <= set(lay.state) | set(lay.privileged) and set(lay.privileged) <= set(ranges)
+    a, b = lay.block("position")
+    assert set(lay.state[a:b]) <= set(ranges) and all(np.isfinite(r).all() and r[0] < r[1] for r in ranges.values())
 
 
 def test_reset_step_and_capture_are_bit_equal(robot, device):
@@ -136,6 +140,7 @@ def test_dataset_round_trip(robot, trained):
     assert np.all(d.u >= lo - 1e-6) and np.all(d.u <= hi + 1e-6)
     for a, b in robot.layout.unit_blocks():
         np.testing.assert_allclose(np.linalg.norm(d.x[:, a:b], axis=1), 1.0, atol=1e-5)
+    assert d.manifest["plausible_ranges"]  # and the data are inside them (load_dataset checks)
 
 
 def test_on_policy_data_from_the_learned_model(robot, trained, tmp_path):

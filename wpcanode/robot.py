@@ -366,6 +366,13 @@ class Robot(ABC):
         """(ne,) the context the Fixed NODE assumes all episode, or None for e_0, the episode's start."""
         return None
 
+    def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
+        """Per state or privileged component name: the closed range any real run of ``scene`` stays in,
+        from the scene's physics (its arena, the actuators' limits), loose by design: a value outside it
+        is corrupt or made up, not rare. Datasets are checked against it on write and on load (with the
+        unit length of the layout's unit blocks); a component not named is only checked finite."""
+        return {}
+
     def describe(self, scene) -> dict:
         """What the evaluation JSON and the dataset manifest record of the scene (beyond its name)."""
         return {}

@@ -241,3 +241,72 @@ def test_on_policy_data_fly_towards_the_goal_inside_the_collect_bounds(scene, tm
     assert dist[1.0][0] > final  # random actions do not
     with pytest.raises(Exception, match="--policy 'greedy': expected one of random, mppi-oracle"):
         collect(scene, tmp_path / "bad", worlds=2, trajectories=2, policy="greedy", device="cpu", progress=False)
+
+
+def _edit_shard(d, key, row, columns, value):
+    """Set ``key[row, columns]`` of the first shard to ``value`` and fix its hash in the manifest (the
+    hash check is not what is tested)."""
+    shard = d / "shard-00000.safetensors"
+    arrays = load_file(str(shard))
+    arrays[key][row, columns] = value
+    save_file(arrays, str(shard), metadata={"format": "wpcanode-dataset"})
+    _edit_manifest(d, lambda m: m["shards"][0].__setitem__("sha256", sha256_file(shard)))
+
+
+@pytest.mark.parametrize(
+    "key, columns, value, message",
+    [
+        ("x", 0, 1e30, r"x\[7\] px = 1e\+30; expected within the plausible range \[-20, 20\] \(1 of 2000 rows outside\)"),
+        ("x_next", 5, -500.0, r"x_next\[7\] vz = -500; expected within the plausible range \[-80.8999, 80.8999\]"),
+        ("x", slice(6, 10), 0.0, r"x\[7\] qx/qy/qz/qw has length 0; expected a unit vector \(to 0.01\)"),
+        ("x", slice(6, 10), 0.6, r"x\[7\] qx/qy/qz/qw has length 1.2; expected a unit vector"),
+        ("x", 12, 1e4, r"x\[7\] rate_z = 10000; expected within the plausible range \[-100, 100\]"),
+        ("e", 1, 3e38, r"e\[7\] wind_fy = 3e\+38; expected within the plausible range \[-48, 48\]"),
+    ],
+    ids=["position 1e30 m", "speed 500 m/s", "zero quaternion", "quaternion of length 1.2", "rate", "wind 3e38 N"],
+)
+def test_implausible_data_are_refused_on_load(dataset_dir, tmp_path, key, columns, value, message):
+    """Finite but physically implausible values (issue 39, item 5): outside the robot's plausible
+    ranges for the scene (Robot.plausible_ranges: the arena, the actuators' limits), or a quaternion
+    that is not unit length; before, they trained silently."""
+    d = copy(dataset_dir, tmp_path)
+    _edit_shard(d, key, 7, columns, value)
+    with pytest.raises(DatasetError, match=message) as err:
+        load_dataset(d)
+    assert "\n" not in str(err.value)
+
+
+def test_the_plausible_ranges_are_the_collects_and_checked(dataset_dir, tmp_path, scene):
+    """The manifest records the ranges it was collected with (the scene's); edited ranges must be
+    [low, high] pairs of the layout's components; data written before they were recorded are checked
+    against the robot's ranges in its default scene."""
+    from wpcanode.robot import get_robot
+
+    m = json.loads((dataset_dir / MANIFEST).read_text())
+    robot = get_robot("quadrotor")
+    assert m["plausible_ranges"] == {k: list(v) for k, v in robot.plausible_ranges(scene).items()}
+    for edit, message in [
+        (lambda m: m["plausible_ranges"].__setitem__("px", [1, -1]), r"plausible_ranges: px = \[1, -1\]; expected \[low"),
+        (lambda m: m["plausible_ranges"].__setitem__("px", "wide"), "plausible_ranges: px = 'wide'"),
+        (lambda m: m["plausible_ranges"].__setitem__("altitude", [0, 1]), r"names \['altitude'\]; expected components"),
+        (lambda m: m.__setitem__("plausible_ranges", [0, 1]), r"plausible_ranges = \[0, 1\]; expected a table"),
+    ]:
+        d = copy(dataset_dir, tmp_path / str(len(list(tmp_path.iterdir()))))
+        _edit_manifest(d, edit)
+        with pytest.raises(DatasetError, match=message):
+            load_dataset(d)
+    d = copy(dataset_dir, tmp_path / "old")
+    _edit_manifest(d, lambda m: m.pop("plausible_ranges"))
+    assert len(load_dataset(d)) == 2000
+    _edit_shard(d, "x", 3, 2, 25.0)
+    with pytest.raises(DatasetError, match=r"x\[3\] pz = 25; expected within the plausible range \[-20, 20\]"):
+        load_dataset(d)
+
+
+def test_implausible_data_are_not_written(scene, tmp_path):
+    """On write: a collect whose contexts leave the plausible range (a wind of 60 N on a vehicle whose
+    rotors give 24 N) stops at its first shard with one line and leaves no dataset."""
+    out = tmp_path / "d"
+    with pytest.raises(DatasetError, match=r"shard-00000.safetensors \(not written\): e\[0\] wind_fx = 60; expected"):
+        collect(scene, out, worlds=4, trajectories=4, steps=5, context="alpha:60", device="cpu", progress=False)
+    assert not out.exists() and not list((tmp_path / ".d.resume").glob("shard-*"))

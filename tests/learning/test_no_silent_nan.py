@@ -155,3 +155,62 @@ def test_training_settings_are_checked_before_the_work(tiny, tmp_path, overrides
         run_training(phase, str(tiny / "d"), str(tmp_path / "o"), "quadrotor-small", [*TINY, *overrides],
                      init=str(tiny / "p1"), echo=lambda *_: None)  # fmt: skip
     assert list(tmp_path.iterdir()) == []
+
+
+def test_no_writer_writes_a_non_finite_value(tiny, tmp_path):
+    """Every writer of weights or data refuses a NaN before writing anything (issue 39): a checkpoint
+    (save_checkpoint, the one writer of models: train, resume, online fine-tuning, baselines), a
+    policy (export_policy: train-policy), a replay buffer (eval --online-save) and a dataset shard
+    (collect: check_plausible before each shard). Each finite twin is written and read back."""
+    import numpy as np
+    import torch
+    from rsl_rl.models import MLPModel
+    from tensordict import TensorDict
+
+    from wpcanode.learning.checkpoint import save_checkpoint
+    from wpcanode.learning.dataset import DatasetError, check_plausible, load_dataset
+    from wpcanode.learning.online import ReplayBuffer
+    from wpcanode.rl.policy import export_policy
+    from wpcanode.robot import get_robot
+
+    def poisoned(tensor: torch.Tensor) -> None:
+        with torch.no_grad():
+            tensor.view(-1)[0] = math.nan
+
+    model, _ = load_checkpoint(tiny / "p1")
+    poisoned(next(model.parameters()))
+    with pytest.raises(CheckpointError, match="not written: .* holds 1 NaN"):
+        save_checkpoint(tmp_path / "model", model, 1, "quadrotor")
+    assert not (tmp_path / "model").exists()
+
+    obs = TensorDict({"policy": torch.zeros(1, 5)}, batch_size=[1])
+    actor = MLPModel(obs, {"actor": ["policy"]}, "actor", 2, hidden_dims=[8], obs_normalization=True)
+    for name, finite in (("nan", False), ("ok", True)):
+        (tmp_path / name).mkdir()
+        if not finite:
+            poisoned(actor.mlp[0].weight)
+            with pytest.raises(CheckpointError, match="not written: mlp.0.weight holds 1 NaN"):
+                export_policy(actor, tmp_path / name, {})
+            assert not list((tmp_path / name).iterdir())
+            torch.nn.init.zeros_(actor.mlp[0].weight)
+        else:
+            export_policy(actor, tmp_path / name, {})
+            assert (tmp_path / name / "policy.safetensors").exists()
+
+    buf = ReplayBuffer(8, nx=2, nu=1, nz=1)
+    buf.add(torch.ones(3, 2), torch.ones(3, 1), torch.ones(3, 1), torch.ones(3, 2))
+    buf.data[1, 0] = math.nan  # past add's check: the buffer's own memory
+    with pytest.raises(CheckpointError, match="not written: rows holds 1 NaN"):
+        buf.save(tmp_path / "replay.safetensors")
+    assert not (tmp_path / "replay.safetensors").exists()
+    buf.data[1, 0] = 1.0
+    buf.save(tmp_path / "replay.safetensors")
+
+    data = load_dataset(tiny / "d")
+    arrays = {"x": data.x.copy(), "x_next": data.x_next, "u": data.u, "e": data.e}
+    robot = get_robot("quadrotor")
+    ranges = robot.plausible_ranges(robot.load_scene())
+    check_plausible(arrays, robot.layout, ranges, "shard")
+    arrays["x"][4, 3] = np.nan
+    with pytest.raises(DatasetError, match=r"shard: x\[4\] is not finite"):
+        check_plausible(arrays, robot.layout, ranges, "shard")

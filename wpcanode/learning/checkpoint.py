@@ -51,15 +51,16 @@ def weights_sha256(path: str | Path | None) -> str | None:
         return None
 
 
-def check_weights(tensors: dict, where: str) -> None:
-    """CheckpointError unless every floating tensor is finite and every normaliser scale positive."""
+def check_weights(tensors: dict, where: str, scales: bool = True) -> None:
+    """CheckpointError unless every floating tensor is finite (and with ``scales`` every normaliser
+    scale, a ``*_std`` tensor, positive): what every writer of weights or data checks first."""
     for name, tensor in tensors.items():
         if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
             bad = int((~torch.isfinite(tensor)).sum())
             raise CheckpointError(
-                f"{where}: {name} holds {bad} NaN or inf values (a diverged training run?); expected finite weights"
+                f"{where}: {name} holds {bad} NaN or inf values (a diverged training run?); expected finite values"
             )
-        if name.endswith("_std") and not bool((tensor > 0).all()):
+        if scales and name.endswith("_std") and not bool((tensor > 0).all()):
             raise CheckpointError(f"{where}: {name} has a value <= 0; expected positive normaliser scales")
 
 

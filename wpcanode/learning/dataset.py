@@ -54,6 +54,7 @@ FORMAT_VERSION = 2  # 2: any robot; x is the robot's whole observed state (the q
 MANIFEST = "manifest.json"
 PROGRESS = "progress.json"  # an interrupted collect's state in its .OUT.resume/ stage
 POLICIES = ("random", "mppi-oracle", "mppi")
+UNIT_TOLERANCE = 0.01  # |length - 1| a unit block (quaternion, heading) of a dataset's states may have
 
 
 def fields(layout: Layout) -> dict[str, tuple[type, int | None]]:
@@ -213,9 +214,10 @@ def collect(
         "device": str(env.device),
     }
 
+    ranges = robot.plausible_ranges(scene)
     with staged_directory(out, resumable=True) as stage:
         progress_file = stage / PROGRESS
-        saved = _saved_progress(stage, request, spec, len(planners))
+        saved = _saved_progress(stage, request, layout, ranges, len(planners))
         first_round = saved["next_round"] if saved else 0
         if saved:
             shards, dropped = saved["shards"], saved["dropped"]
@@ -245,6 +247,7 @@ def collect(
             nonlocal pending, pending_count
             arrays = {k: np.concatenate(v) for k, v in pending.items()}
             name = f"shard-{len(shards):05d}.safetensors"
+            check_plausible(arrays, layout, ranges, f"collect {out}: {name} (not written)")
             metadata = {"format": FORMAT}  # one key: safetensors writes a map's keys in a random order (dt: manifest)
             atomic_write(stage / name, lambda path: save_file(arrays, str(path), metadata=metadata))
             ids = arrays["trajectory_id"]
@@ -325,6 +328,9 @@ def collect(
             "transitions": sum(s["transitions"] for s in shards),
             "dt_s": scene.dt,
             "layout": layout.to_dict(),
+            "plausible_ranges": {
+                name: list(r) for name, r in ranges.items()
+            },  # checked on load (Robot.plausible_ranges)
             "random_actions": {"low": np.asarray(low).tolist(), "high": np.asarray(high).tolist(), "hold_steps": hold},
             "policy": {"name": policy, "epsilon": epsilon if planners else 1.0, "model": model},
             "shards": shards,
@@ -416,7 +422,7 @@ def _collect_sharded(
     return manifest
 
 
-def _saved_progress(stage: Path, request: dict, spec: dict, planners: int) -> dict | None:
+def _saved_progress(stage: Path, request: dict, layout: Layout, ranges: dict, planners: int) -> dict | None:
     """The progress of an interrupted collect in ``stage`` (None: nothing to continue), read as
     untrusted input: every field typed and ranged, the counters consistent with each other and with
     the request, every shard the one its index names (``shard-NNNNN.safetensors``, a regular file of
@@ -435,7 +441,7 @@ def _saved_progress(stage: Path, request: dict, spec: dict, planners: int) -> di
                 f"{stage}: the interrupted collect there had another request (scene, context, seed, sizes, policy, "
                 "model or device); expected the same command line to resume it (or that directory removed)"
             )
-        _check_progress(path, saved, request, spec, planners, damaged)
+        _check_progress(path, saved, request, layout, ranges, planners, damaged)
         if saved["pid"] != os.getpid() and alive(saved["pid"]):
             raise UserError(f"{stage}: process {saved['pid']} is still collecting into it; expected it to finish")
     keep = {PROGRESS} | {shard["file"] for shard in (saved["shards"] if saved else [])}
@@ -445,7 +451,9 @@ def _saved_progress(stage: Path, request: dict, spec: dict, planners: int) -> di
     return saved
 
 
-def _check_progress(path: Path, saved: dict, request: dict, spec: dict, planners: int, damaged: str) -> None:
+def _check_progress(
+    path: Path, saved: dict, request: dict, layout: Layout, ranges: dict, planners: int, damaged: str
+) -> None:
     worlds, total, steps = request["worlds"], request["trajectories"], request["steps"]
     first_id = request["trajectory_offset"]
     check_fields(saved, {
@@ -479,7 +487,7 @@ def _check_progress(path: Path, saved: dict, request: dict, spec: dict, planners
                 f"{steps} steps, in order, below {first_id + done} (next_round = {saved['next_round']}){damaged}"
             )
         last = shard["last_trajectory"]
-        _check_saved_shard(path.parent / shard["file"], shard, spec, damaged)
+        _check_saved_shard(path.parent / shard["file"], shard, layout, ranges, damaged)
     held = sum(s["transitions"] for s in saved["shards"])
     if held != (done - saved["dropped"]) * steps:
         raise DatasetError(
@@ -488,10 +496,12 @@ def _check_progress(path: Path, saved: dict, request: dict, spec: dict, planners
         )
 
 
-def _check_saved_shard(spath: Path, shard: dict, spec: dict, damaged: str) -> None:
-    """A shard an interrupted collect wrote, read as a dataset's shard is (read_shard), its trajectory
-    ids the ones the progress file names."""
-    ids = read_shard(spath, shard, spec, advice=damaged)["trajectory_id"]
+def _check_saved_shard(spath: Path, shard: dict, layout: Layout, ranges: dict, damaged: str) -> None:
+    """A shard an interrupted collect wrote, read and checked as a dataset's shard is (read_shard,
+    check_plausible), its trajectory ids the ones the progress file names."""
+    arrays = read_shard(spath, shard, fields(layout), advice=damaged)
+    check_plausible(arrays, layout, ranges, str(spath))
+    ids = arrays["trajectory_id"]
     if ids[0] != shard["first_trajectory"] or ids[-1] != shard["last_trajectory"] or (np.diff(ids) < 0).any():
         raise DatasetError(
             f"{spath}: trajectory ids {ids[0]}-{ids[-1]}; expected {shard['first_trajectory']}-"
@@ -499,10 +509,41 @@ def _check_saved_shard(spath: Path, shard: dict, spec: dict, damaged: str) -> No
         )
 
 
+def check_plausible(arrays: dict, layout: Layout, ranges: dict, where: str) -> None:
+    """DatasetError unless every value is finite, every component of x, x_next and e that ``ranges``
+    names is inside its range (Robot.plausible_ranges) and every unit block of x and x_next has unit
+    length (to UNIT_TOLERANCE): the first row outside, its value, the range and how many rows are outside."""
+    for key, a in arrays.items():
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            row = int(np.argwhere(~np.isfinite(a))[0][0])
+            raise DatasetError(f"{where}: {key}[{row}] is not finite; expected finite values")
+    for key, names in (("x", layout.state), ("x_next", layout.state), ("e", layout.privileged)):
+        a = arrays[key]
+        for c, name in enumerate(names):
+            if name in ranges:
+                lo, hi = ranges[name]
+                bad = (a[:, c] < lo) | (a[:, c] > hi)
+                if bad.any():
+                    row = int(np.argmax(bad))
+                    raise DatasetError(
+                        f"{where}: {key}[{row}] {name} = {a[row, c]:.6g}; expected within the plausible range "
+                        f"[{lo:g}, {hi:g}] ({int(bad.sum())} of {len(a)} rows outside)"
+                    )
+        for start, stop in layout.unit_blocks() if key != "e" else ():
+            length = np.linalg.norm(a[:, start:stop].astype(np.float64), axis=1)
+            bad = np.abs(length - 1) > UNIT_TOLERANCE
+            if bad.any():
+                row = int(np.argmax(bad))
+                raise DatasetError(
+                    f"{where}: {key}[{row}] {'/'.join(names[start:stop])} has length {length[row]:.6g}; expected a "
+                    f"unit vector (to {UNIT_TOLERANCE:g}) ({int(bad.sum())} of {len(a)} rows outside)"
+                )
+
+
 def read_shard(spath: Path, shard: dict, spec: dict, verify: bool = True, advice: str = "") -> dict[str, np.ndarray]:
     """One shard's arrays, checked against its entry (``shard``: sha256 when ``verify``, transitions)
-    and the fields ``spec``: a regular file (no link), each field present, of its dtype and shape, finite.
-    ``advice`` ends each error."""
+    and the fields ``spec``: a regular file (no link), each field present, of its dtype and shape
+    (check_plausible checks the values). ``advice`` ends each error."""
     if spath.is_symlink() or not spath.is_file():
         raise DatasetError(
             f"{spath}: missing or not a regular file; expected a shard written by 'wpcanode collect'{advice}"
@@ -523,9 +564,6 @@ def read_shard(spath: Path, shard: dict, spec: dict, verify: bool = True, advice
             raise DatasetError(
                 f"{spath}: {key} is {a.dtype}{list(a.shape)}; expected {np.dtype(dtype)}{list(shape)}{advice}"
             )
-        if a.dtype.kind == "f" and not np.isfinite(a).all():
-            row = int(np.argwhere(~np.isfinite(a))[0][0])
-            raise DatasetError(f"{spath}: {key}[{row}] is not finite; expected finite values{advice}")
     return arrays
 
 
@@ -589,6 +627,17 @@ def _check_fields(mpath: Path, manifest: dict) -> None:
         "transitions": integer(0),
         "shards": (lambda v: isinstance(v, list) and len(v) >= 1, "a non-empty list of shards"),
     }, str(mpath), DatasetError)  # fmt: skip
+    ranges = manifest.get("plausible_ranges")
+    if ranges is not None:
+        layout = Layout.from_dict(manifest["layout"])
+        names = set(layout.state) | set(layout.privileged)
+        pair = (lambda v: isinstance(v, list) and len(v) == 2 and all(map(real_number, v)) and v[0] <= v[1],
+                "[low, high], finite numbers, low <= high")  # fmt: skip
+        check_fields(ranges, dict.fromkeys(ranges, pair), f"{mpath}: plausible_ranges", DatasetError)
+        if not set(ranges) <= names:
+            raise DatasetError(
+                f"{mpath}: plausible_ranges names {sorted(set(ranges) - names)}; expected components of the layout"
+            )
     actions = manifest.get("random_actions")
     if actions is not None:
         bounds = list_of(number())
@@ -601,6 +650,15 @@ def _check_fields(mpath: Path, manifest: dict) -> None:
             raise DatasetError(f"{spath}: not a regular file; expected a shard written by 'wpcanode collect'")
 
 
+def manifest_ranges(manifest: dict) -> dict[str, tuple[float, float]]:
+    """The plausible ranges a dataset is checked against: the ones it was collected with (checked by
+    read_manifest), or for data written before they were recorded the robot's in its default scene."""
+    if "plausible_ranges" in manifest:
+        return {name: tuple(r) for name, r in manifest["plausible_ranges"].items()}
+    robot = get_robot(manifest["robot"])
+    return robot.plausible_ranges(robot.load_scene())
+
+
 def load_dataset(path: str | Path, verify: bool = True) -> Dataset:
     """Read and check a dataset directory: manifest, shard hashes (``verify``), field shapes and
     dtypes, finite values, counts. Any problem raises DatasetError naming the file and field."""
@@ -608,8 +666,11 @@ def load_dataset(path: str | Path, verify: bool = True) -> Dataset:
     manifest = read_manifest(path)
     spec = fields(Layout.from_dict(manifest["layout"]))
     parts: dict[str, list[np.ndarray]] = {k: [] for k in spec}
+    layout = Layout.from_dict(manifest["layout"])
+    ranges = manifest_ranges(manifest)
     for shard in manifest.get("shards", []):
         arrays = read_shard(path / shard["file"], shard, spec, verify)
+        check_plausible(arrays, layout, ranges, str(path / shard["file"]))
         for key in spec:
             parts[key].append(arrays[key])
     if not parts["x"]:

@@ -18,7 +18,7 @@ from safetensors.torch import load_file, save_file
 from ..core.config import ConfigError, check, positive, unit_interval
 from ..core.fileio import atomic_write, staged_directory
 from ..kernels import actions as ak
-from .checkpoint import CheckpointError, inherited, save_checkpoint
+from .checkpoint import CheckpointError, check_weights, inherited, save_checkpoint
 from .models import ContextDynamics, state_error
 from .training import Trajectories, sample_windows
 
@@ -68,6 +68,7 @@ class ReplayBuffer:
 
     def save(self, path: Path) -> None:
         tensors = {"rows": self.rows().cpu().contiguous(), "total": torch.tensor([self.total])}
+        check_weights(tensors, f"{path}: not written", scales=False)
         atomic_write(path, lambda p: save_file(tensors, str(p)))
 
     def load(self, path: Path) -> None:

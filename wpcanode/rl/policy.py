@@ -14,6 +14,7 @@ from torch import nn
 
 from ..core.config import ConfigError
 from ..core.fileio import atomic_write, write_json
+from ..learning.checkpoint import check_weights
 
 __all__ = ["PolicyNet", "export_policy", "load_policy", "load_tensors", "to_commands"]
 
@@ -69,6 +70,7 @@ def export_policy(actor, out: Path, meta: dict, extra: dict[str, torch.Tensor] |
     tensors.update({k: v.detach().cpu().contiguous() for k, v in (extra or {}).items()})
     arch = {"n_obs": n_obs, "hidden": [m.out_features for m in linears[:-1]], "n_out": linears[-1].out_features,
             "activation": activation, "eps": eps}  # fmt: skip
+    check_weights(tensors, f"{out}: not written", scales=False)
     atomic_write(out / "policy.safetensors", lambda p: save_file(tensors, str(p)))
     write_json(out / "policy.json", {"format": FORMAT, "architecture": arch, **meta})
 

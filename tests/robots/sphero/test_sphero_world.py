@@ -281,7 +281,7 @@ def test_host_actions_are_checked(quiet, bad, match):
             "carpet",
             r"--floor 'carpet': unknown floor; expected cloth, paper, train, mu:X or a layout \(layout1, layout2\)",
         ),
-        ("mu:-1", r"--floor 'mu:-1': expected mu:X or mu:LO-HI with positive relative frictions"),
+        ("mu:-1", r"--floor 'mu:-1': expected mu:X or mu:LO-HI with relative frictions in \(0, 100\]"),
         ("mu:0.9-0.2", r"--floor 'mu:0.9-0.2': expected mu:X or mu:LO-HI"),
     ],
 )

@@ -100,6 +100,12 @@ class PushRobot(Robot):
         """The paper's Fixed NODE: "the learned dynamics assuming the CoM is at the center of the box"."""
         return np.zeros(1)
 
+    def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
+        """On the table (a box past table_half left it) give or take ten camera noise stds; the weight
+        inside its cavity."""
+        edge = scene.limits.table_half + 10 * scene.camera.position_noise
+        return {"x": (-edge, edge), "y": (-edge, edge), "com_offset": (-scene.max_offset, scene.max_offset)}
+
     def describe(self, scene) -> dict:
         return {
             "physics_timestep_s": scene.model.timestep,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 import torch
@@ -122,6 +123,19 @@ class QuadrotorRobot(Robot):
 
     def nominal_action(self, scene) -> np.ndarray:
         return np.array([scene.vehicle.hover_thrust, 0.0, 0.0, 0.0])
+
+    def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
+        """Inside the arena (a world is terminated past position_limit); a wind force of at most twice the
+        rotors' full thrust (no vehicle flies in more); the speed that thrust and wind reach across the
+        arena, sqrt(2 a 2L); body rates within 10x the largest rate command."""
+        v, limit = scene.vehicle, scene.simulation.position_limit
+        thrust = v.action_high[0]
+        accel = 3 * thrust / v.mass + v.gravity  # the rotors' thrust and a wind of twice it, plus gravity
+        speed = math.sqrt(4 * accel * limit)
+        rate = 10 * max(abs(r) for r in (*v.action_low[1:], *v.action_high[1:]))
+        ranges = {f"p{a}": (-limit, limit) for a in "xyz"} | {f"v{a}": (-speed, speed) for a in "xyz"}
+        ranges |= {f"rate_{a}": (-rate, rate) for a in "xyz"} | {f"wind_f{a}": (-2 * thrust, 2 * thrust) for a in "xyz"}
+        return ranges
 
     def describe(self, scene) -> dict:
         return {"vehicle": scene.vehicle.name, "substeps": scene.simulation.substeps}

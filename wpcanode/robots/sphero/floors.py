@@ -23,7 +23,8 @@ SPEC_FORMS = (
     "mu:X, mu:LO-HI"
 )
 MU_STEP = 0.05  # the grid of mu:LO-HI
-FLOORS_MAX = 10_000  # floors one mu:LO-HI spec may name (each is a row of the device table)
+MU_MAX = 100.0  # the largest relative friction (100 x the cloth's: no floor has it; data are checked against it
+# too); it bounds a mu:LO-HI spec to 2001 floors (each a row of the device table)
 
 
 @dataclass(frozen=True)
@@ -56,17 +57,12 @@ def parse_floor(spec: str, scene) -> FloorSpec:
             lo, hi = (float(v) for v in arg.split("-")) if "-" in arg else (float(arg),) * 2
         except ValueError:
             lo = hi = math.nan
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi <= MU_MAX):
             raise ConfigError(
-                f"--floor {spec!r}: expected mu:X or mu:LO-HI with positive relative frictions, e.g. mu:0.5 or "
-                "mu:0.2-1.0"
+                f"--floor {spec!r}: expected mu:X or mu:LO-HI with relative frictions in (0, {MU_MAX:g}], e.g. "
+                "mu:0.5 or mu:0.2-1.0"
             )
         n = int(round((hi - lo) / MU_STEP)) + 1
-        if n > FLOORS_MAX:
-            raise ConfigError(
-                f"--floor {spec!r}: {n} floors {MU_STEP} apart; expected at most {FLOORS_MAX} "
-                f"(a range up to {(FLOORS_MAX - 1) * MU_STEP:g} wide)"
-            )
         return FloorSpec(spec, tuple(Floor(float(mu)) for mu in np.linspace(lo, hi, n)))
     layouts = ", ".join(f.layouts) or "none in the scene"
     raise ConfigError(f"--floor {spec!r}: unknown floor; expected cloth, paper, train, mu:X or a layout ({layouts})")

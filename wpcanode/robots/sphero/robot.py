@@ -13,7 +13,7 @@ from ...core.config import ConfigError
 from ...kernels.sphero.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
 from ...robot import Layout, Robot, SimBaseline, StageCost
 from .env import ACTION_UNITS, LAYOUT, SpheroEnv, states
-from .floors import SPEC_FORMS, parse_floor
+from .floors import MU_MAX, SPEC_FORMS, parse_floor
 from .scene import TASKS, SpheroScene, load_scene
 
 
@@ -87,6 +87,14 @@ class SpheroRobot(Robot):
 
     def nominal_action(self, scene) -> np.ndarray:
         return np.zeros(2)
+
+    def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
+        """On the table (inside its rails) give or take ten camera noise stds; speeds within 10x the
+        largest forward command; a relative friction in (0, MU_MAX]."""
+        f, noise = scene.floor, 10 * scene.simulation.position_noise
+        speed = 10 * scene.sphero.forward_max
+        ranges = {"x": (-f.length / 2 - noise, f.length / 2 + noise), "y": (-f.width / 2 - noise, f.width / 2 + noise)}
+        return ranges | {"vx": (-speed, speed), "vy": (-speed, speed), "friction": (0.0, MU_MAX)}
 
     def describe(self, scene) -> dict:
         s = scene.simulation
