@@ -176,11 +176,14 @@ def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
     u, z = torch.randn(8, 4), torch.randn(8, 4)
     assert torch.equal(loaded.step(x, u, z), model.step(x, u, z))
     # another robot's checkpoint, a state that is not part of the robot's, another control step
-    save_checkpoint(tmp_path / "other", model, phase=1, robot="submarine")
+    with pytest.raises(ConfigError, match="--robot 'submarine': unknown robot"):  # not written for a robot unknown
+        save_checkpoint(tmp_path / "other", model, phase=1, robot="submarine")
+    save_checkpoint(tmp_path / "other", model, phase=1, robot="quadrotor")
+    meta = json.loads((tmp_path / "other" / "model.json").read_text())
+    (tmp_path / "other" / "model.json").write_text(json.dumps({**meta, "robot": "submarine"}))
     with pytest.raises(CheckpointError, match="a model of the 'submarine' robot; expected one of 'quadrotor'"):
         load_checkpoint(tmp_path / "other", robot=ROBOT)
-    meta = json.loads((tmp_path / "other" / "model.json").read_text())
-    meta["robot"], meta["layout"]["state"][0] = "quadrotor", "depth"
+    meta["layout"]["state"][0] = "depth"
     (tmp_path / "other" / "model.json").write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match=r"layout state \['depth'.*; expected the quadrotor robot's \['px'"):
         load_checkpoint(tmp_path / "other", robot=ROBOT)
@@ -198,9 +201,16 @@ def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
         (tmp_path / "other" / "model.json").write_text(json.dumps(meta))
         with pytest.raises(CheckpointError, match=message):
             load_checkpoint(tmp_path / "other", robot=ROBOT)
-    with pytest.raises(CheckpointError, match="not written: phase = 3; expected 1 or 2"):
-        save_checkpoint(tmp_path / "p3", model, phase=3, robot="quadrotor")
-    assert not (tmp_path / "p3").exists()
+    # the same checks before anything is written (check_meta): a phase, an action range, a robot
+    for kwargs, message in [
+        ({"phase": 3}, "not written: phase = 3; expected 1 or 2"),
+        ({"extra": {"action_low": [0.0, 1.0]}}, r"not written: action_low = \[0.0, 1.0\]; expected a list of 4"),
+        ({"extra": {"action_high": [1.0, float("nan"), 1.0, 1.0]}}, "not written: action_high = .*; expected a list"),
+        ({"robot": "push"}, "not written: model.blocks .*'velocity' is not a block of this robot's state"),
+    ]:
+        with pytest.raises(CheckpointError, match=message):
+            save_checkpoint(tmp_path / "bad", model, **{"phase": 1, "robot": "quadrotor", **kwargs})
+        assert not (tmp_path / "bad").exists()
     with pytest.raises(CheckpointError, match="dt_s = 0.02; expected 0.01"):
         load_checkpoint(tmp_path / "ck", dt=0.01)
     # corrupt weights

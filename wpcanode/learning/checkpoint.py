@@ -13,8 +13,8 @@ from safetensors.torch import load_file, save_file
 
 from .. import __version__
 from ..core.config import ConfigError, UserError, from_dict, real_number
-from ..core.fileio import atomic_write, read_format_json, sha256_file, write_json
-from ..robot import Layout
+from ..core.fileio import as_json, atomic_write, read_format_json, sha256_file, write_json
+from ..robot import Layout, get_robot
 from .models import ContextDynamics, ModelConfig
 
 FORMAT = "wpcanode-checkpoint"
@@ -68,12 +68,8 @@ def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, robot: 
     """The checkpoint directory ``out`` (weights, then metadata, each written atomically); a model with
     non-finite weights is refused before anything is written."""
     out = Path(out)
-    if type(phase) is not int or phase not in PHASES:
-        raise CheckpointError(f"{out}: not written: phase = {phase!r}; expected 1 or 2")
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     check_weights(tensors, f"{out}: not written")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"format": FORMAT}))
     meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -83,13 +79,58 @@ def save_checkpoint(out: str | Path, model: ContextDynamics, phase: int, robot: 
         "layout": model.layout.to_dict(),
         "dt_s": model.dt,
         "integrator": model.config.integrator,
-        "weights_sha256": sha256_file(out / WEIGHTS),
         "wpcanode_version": __version__,
         "torch_version": torch.__version__,
         **(extra or {}),
     }
-    write_json(out / META, meta)
+    check_meta(as_json(meta), f"{out}: not written", get_robot(robot))
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"format": FORMAT}))
+    write_json(out / META, {**meta, "weights_sha256": sha256_file(out / WEIGHTS)})
     return out
+
+
+def check_meta(meta: dict, where: str, robot=None) -> tuple[ModelConfig, Layout]:
+    """A checkpoint's metadata checked field by field, on load and before save_checkpoint writes
+    anything: the architecture and layout (with ``robot``: its layout cut to the model's blocks), the
+    phase (the integer 1 or 2), dt_s, the action range (nu finite numbers each). Returns (config, layout)."""
+    try:
+        config = from_dict(ModelConfig, meta["architecture"], "architecture")
+        layout = Layout.from_dict(meta["layout"])
+    except (ConfigError, KeyError, TypeError) as err:
+        raise CheckpointError(f"{where}: {err}") from None
+    phase = meta.get("phase")
+    if type(phase) is not int or phase not in PHASES:
+        raise CheckpointError(f"{where}: phase = {phase!r}; expected 1 or 2 (the integer)")
+    if robot is not None:
+        if meta.get("robot") != robot.name:
+            raise CheckpointError(
+                f"{where}: a model of the {meta.get('robot')!r} robot; expected one of {robot.name!r}"
+            )
+        kinds = [kind for kind, _, _ in layout.blocks]
+        try:  # the robot's layout cut to the model's blocks, names and order included
+            expected = robot.layout.select(kinds)
+        except ConfigError as err:
+            raise CheckpointError(f"{where}: {err}") from None
+        for field in ("state", "action", "privileged", "blocks"):
+            got, want = getattr(layout, field), getattr(expected, field)
+            if got != want:
+                raise CheckpointError(
+                    f"{where}: layout {field} {list(got)}; expected the {robot.name} robot's {list(want)} "
+                    f"(blocks {', '.join(kinds)})"
+                )
+    step = meta.get("dt_s")
+    if not (real_number(step) and 0 < step < 1e3):
+        raise CheckpointError(f"{where}: dt_s = {step!r}; expected a positive, finite control step in s")
+    for key in ("action_low", "action_high"):
+        bound = meta.get(key)
+        if bound is not None and not (
+            isinstance(bound, list) and len(bound) == layout.nu and all(map(real_number, bound))
+        ):
+            raise CheckpointError(
+                f"{where}: {key} = {bound!r}; expected a list of {layout.nu} finite numbers, one per action"
+            )
+    return config, layout
 
 
 def load_checkpoint(
@@ -105,42 +146,7 @@ def load_checkpoint(
     meta = read_format_json(meta_path, FORMAT, FORMAT_VERSION, CheckpointError)
     if sha256_file(weights_path) != meta.get("weights_sha256"):
         raise CheckpointError(f"{weights_path}: sha256 differs from {META}; the weights are corrupt or were replaced")
-    try:
-        config = from_dict(ModelConfig, meta["architecture"], f"{meta_path.name}: architecture")
-        layout = Layout.from_dict(meta["layout"])
-    except (ConfigError, KeyError, TypeError) as err:
-        raise CheckpointError(f"{meta_path}: {err}") from None
-    phase = meta.get("phase")
-    if type(phase) is not int or phase not in PHASES:
-        raise CheckpointError(f"{meta_path}: phase = {phase!r}; expected 1 or 2 (the integer)")
-    if robot is not None:
-        if meta.get("robot") != robot.name:
-            raise CheckpointError(
-                f"{meta_path}: a model of the {meta.get('robot')!r} robot; expected one of {robot.name!r}"
-            )
-        kinds = [kind for kind, _, _ in layout.blocks]
-        try:  # the robot's layout cut to the model's blocks, names and order included
-            expected = robot.layout.select(kinds)
-        except ConfigError as err:
-            raise CheckpointError(f"{meta_path}: {err}") from None
-        for field in ("state", "action", "privileged", "blocks"):
-            got, want = getattr(layout, field), getattr(expected, field)
-            if got != want:
-                raise CheckpointError(
-                    f"{meta_path}: layout {field} {list(got)}; expected the {robot.name} robot's {list(want)} "
-                    f"(blocks {', '.join(kinds)})"
-                )
-    step = meta.get("dt_s")
-    if not (real_number(step) and 0 < step < 1e3):
-        raise CheckpointError(f"{meta_path}: dt_s = {step!r}; expected a positive, finite control step in s")
-    for key in ("action_low", "action_high"):
-        bound = meta.get(key)
-        if bound is not None and not (
-            isinstance(bound, list) and len(bound) == layout.nu and all(map(real_number, bound))
-        ):
-            raise CheckpointError(
-                f"{meta_path}: {key} = {bound!r}; expected a list of {layout.nu} finite numbers, one per action"
-            )
+    config, layout = check_meta(meta, str(meta_path), robot)
     if dt is not None and abs(float(meta["dt_s"]) - dt) > 1e-12:
         raise CheckpointError(
             f"{meta_path}: dt_s = {meta['dt_s']}; expected {dt} (the model was trained at another control step)"
