@@ -26,6 +26,7 @@ class CascadedPIDGains:
     attitude_kp: wp.vec3  # 1/s
     tilt_max: float  # rad, limit on the desired tilt
     yaw: float  # rad, reference heading
+    mass_scale: float  # the mass the controller assumes / the vehicle's (1: exact; PX4's MPC_THR_HOVER sets it)
 
 
 @wp.func
@@ -85,7 +86,8 @@ def cascaded_pid_command(
     if h_norm > h_max:
         horizontal = horizontal * (h_max / h_norm)
         saturated = True
-    f = prm.mass * wp.vec3(horizontal[0], horizontal[1], acc_z)
+    mass = prm.mass * gains.mass_scale
+    f = mass * wp.vec3(horizontal[0], horizontal[1], acc_z)
     # Anti-windup: the integral only moves while the setpoint is reachable.
     if status[i] == 0 and not saturated:
         velocity_integral[i] = clamp_vec3(integral + e_v * dt, gains.velocity_integral_limit)
@@ -102,7 +104,7 @@ def cascaded_pid_command(
     e_r = 0.5 * vee(wp.transpose(r_d) * r - wp.transpose(r) * r_d)
 
     # Rate feed-forward: the turn rate of the desired thrust direction under the reference jerk.
-    h_w = (prm.mass / wp.length(f)) * (j_ref - wp.dot(b3_d, j_ref) * b3_d)
+    h_w = (mass / wp.length(f)) * (j_ref - wp.dot(b3_d, j_ref) * b3_d)
     rate = -wp.cw_mul(gains.attitude_kp, e_r) + wp.vec3(-wp.dot(h_w, b2_d), wp.dot(h_w, b1_d), 0.0)
 
     cmd = wp.vec4(thrust, rate[0], rate[1], rate[2])

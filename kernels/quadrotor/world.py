@@ -227,6 +227,7 @@ def quadrotor_step(
     substeps: int,
     max_steps: int,
     position_limit: float,
+    ground: float,
     # Data in:
     command: wp.array2d(dtype=float),
     # Data in/out:
@@ -262,6 +263,10 @@ def quadrotor_step(
     p1, v1, q1, w1, speed1, integral1 = control_step(
         prm, cmd, wind, p, v, q, w, motor_speed[i], rate_integral[i], substeps, dt
     )
+    if p1[2] < ground:  # resting on the ground plane (inelastic, no sliding, no turning): a pad to take off from
+        p1 = wp.vec3(p1[0], p1[1], ground)
+        v1 = wp.vec3(0.0)
+        w1 = wp.vec3(0.0)
     step_k = step_count[i] + 1
     step_count[i] = step_k
 

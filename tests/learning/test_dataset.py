@@ -256,7 +256,12 @@ def _edit_shard(d, key, row, columns, value):
 @pytest.mark.parametrize(
     "key, columns, value, message",
     [
-        ("x", 0, 1e30, r"x\[7\] px = 1e\+30; expected within the plausible range \[-20, 20\] \(1 of 2000 rows outside\)"),
+        (
+            "x",
+            0,
+            1e30,
+            r"x\[7\] px = 1e\+30; expected within the plausible range \[-20, 20\] \(1 of 2000 rows outside\)",
+        ),
         ("x_next", 5, -500.0, r"x_next\[7\] vz = -500; expected within the plausible range \[-80.8999, 80.8999\]"),
         ("x", slice(6, 10), 0.0, r"x\[7\] qx/qy/qz/qw has length 0; expected a unit vector \(to 0.01\)"),
         ("x", slice(6, 10), 0.6, r"x\[7\] qx/qy/qz/qw has length 1.2; expected a unit vector"),
@@ -286,7 +291,10 @@ def test_the_plausible_ranges_are_the_collects_and_checked(dataset_dir, tmp_path
     robot = get_robot("quadrotor")
     assert m["plausible_ranges"] == {k: list(v) for k, v in robot.plausible_ranges(scene).items()}
     for edit, message in [
-        (lambda m: m["plausible_ranges"].__setitem__("px", [1, -1]), r"plausible_ranges: px = \[1, -1\]; expected \[low"),
+        (
+            lambda m: m["plausible_ranges"].__setitem__("px", [1, -1]),
+            r"plausible_ranges: px = \[1, -1\]; expected \[low",
+        ),
         (lambda m: m["plausible_ranges"].__setitem__("px", "wide"), "plausible_ranges: px = 'wide'"),
         (lambda m: m["plausible_ranges"].__setitem__("altitude", [0, 1]), r"names \['altitude'\]; expected components"),
         (lambda m: m.__setitem__("plausible_ranges", [0, 1]), r"plausible_ranges = \[0, 1\]; expected a table"),

@@ -8,6 +8,7 @@ host sync, so it can be captured in a graph (``capture_step``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -92,6 +93,8 @@ class QuadrotorEnv(VectorEnv):
             np.array([v.action_high for v in self.vehicles])[index],
         )
         self.substeps = scene.simulation.substeps
+        self.ground = -math.inf  # z (ENU, m) of a ground plane the bodies rest on (none: the paper's tasks fly
+        # about z = 0); the simulated vehicle puts its pad there
         e, dev = self.num_worlds, self.device
         self.params = wp.array([vehicle_params(v) for v in self.vehicles], dtype=qk.QuadrotorParams, device=dev)
         self.vehicle = wp.array(index, dtype=wp.int32, device=dev)
@@ -185,6 +188,7 @@ class QuadrotorEnv(VectorEnv):
                 self.substeps,
                 self.max_steps,
                 self.scene.simulation.position_limit,
+                self.ground,
                 command,
             ],
             outputs=[

@@ -28,6 +28,7 @@ class CascadedPID:
         self.gains.attitude_kp = wp.vec3(*g.attitude_kp)
         self.gains.tilt_max = math.radians(g.tilt_max_deg)
         self.gains.yaw = 0.0
+        self.gains.mass_scale = 1.0
         self.integral = wp.zeros(env.num_worlds, dtype=wp.vec3, device=env.device)
         self.command = wp.zeros((env.num_worlds, 4), dtype=float, device=env.device)
 

@@ -2,12 +2,14 @@
 bridge is tested against, since no PX4 can be installed here.
 
 It speaks as a PX4 quadrotor (HEARTBEAT with PX4's base/custom mode, COMMAND_ACK for arm/disarm,
-mode changes, land and SET_MESSAGE_INTERVAL, TIMESYNC), streams telemetry at PX4's default rates
-in NED/FRD, and follows SET_ATTITUDE_TARGET body-rate + normalised-thrust setpoints in OFFBOARD. As
-PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD (failsafe: hold
-position, AUTO.LOITER) when they stop for COM_OF_LOSS_T. Outside OFFBOARD an armed vehicle holds
-its position with the cascaded PID (a PX4 position controller stand-in); a disarmed one is not
-stepped (on the ground, or frozen). Time is simulated: ``speed`` sim seconds per wall second, or
+mode changes, land and SET_MESSAGE_INTERVAL, TIMESYNC, PX4's parameter protocol over its real
+settings: px4/params.py), streams telemetry at PX4's default rates in NED/FRD (EXTENDED_SYS_STATE's
+landed state among them), and follows SET_ATTITUDE_TARGET body-rate + normalised-thrust setpoints
+in OFFBOARD. As PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD when
+they stop for COM_OF_LOSS_T (failsafe: COM_OBL_RC_ACT, hold position by default). Outside OFFBOARD
+an armed vehicle holds its position with the cascaded PID (a PX4 position controller stand-in); a
+disarmed one has its motors off. It starts on a pad, a ground plane at its start height that it
+rests on and takes off from. Time is simulated: ``speed`` sim seconds per wall second, or
 lock-step (``lockstep``): one control step per setpoint received, as fast as the bridge plans
 (in OFFBOARD it waits up to LOCKSTEP_WAIT s of wall time for each), and real-time steps while none
 arrive (before engaging, after a loss).
@@ -40,6 +42,7 @@ from .mavlink import (
     px4_mode,
     px4_mode_name,
 )
+from .params import INT32, REAL32, Parameter, ParameterServer
 
 # PX4's default stream rates on the offboard link (Hz).
 DEFAULT_RATES = {
@@ -49,9 +52,15 @@ DEFAULT_RATES = {
     "ODOMETRY": 30.0,
     "ATTITUDE_TARGET": 10.0,
     "TIMESYNC": 1.0,
+    "EXTENDED_SYS_STATE": 5.0,
 }
 FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in the air
 LAND_SPEED = 0.7  # m/s, PX4's MPC_LAND_SPEED default
+ON_GROUND = 0.02  # m above the pad: landed (with the speed below ON_GROUND_SPEED)
+ON_GROUND_SPEED = 0.1  # m/s
+# COM_OBL_RC_ACT, what PX4 does when offboard setpoints stop: the values implemented here (PX4's default is
+# 0, Position; here 5, Hold, the vehicle's behaviour before the parameter existed: it has no RC to fly by)
+OFFBOARD_LOSS_ACTIONS = {0: ("POSCTL", None), 4: ("AUTO", "LAND"), 5: ("AUTO", "LOITER")}
 MAX_RATE = 1000.0  # Hz: the fastest stream SET_MESSAGE_INTERVAL may ask for
 LOCKSTEP_WAIT = 2.0  # s of wall time a lock-step vehicle in OFFBOARD waits for the next setpoint (a planner
 # slowed down by a loaded machine: 0.5 s was stepped past under four busy processes on two cores)
@@ -130,6 +139,7 @@ class SimulatedVehicle:
         options = options or VehicleOptions()
         self.scene, self.link, self.options, self.log = scene, link, options, log
         self.env = QuadrotorEnv(scene, 1, wind=options.wind, device=device, max_steps=2**30)
+        self.env.ground = options.start[2]  # the pad it starts on
         self.env.reset(0, initial_state=rest_states(1, [options.start]))
         self.hold_ref = _HoldReference(self.env.device)
         self.hold_ref.hold(options.start)
@@ -145,6 +155,45 @@ class SimulatedVehicle:
         self._state = self._read_state()
         self._new_setpoint = False
         self.fault: str | None = None  # the telemetry fault in effect now
+        self.offboard_loss_timeout, self.offboard_loss_action = options.offboard_loss_timeout, 5
+        self.land_speed = LAND_SPEED
+        self.params = ParameterServer(self._parameters(), link.mav, link.send, self._event)
+
+    def _parameters(self) -> list[Parameter]:
+        """The vehicle's settings under PX4's names; each set changes what it names."""
+        mg = self.scene.vehicle.mass * self.scene.vehicle.gravity
+        gains, full = self.pid.gains, self.thrust_map.max_thrust
+
+        def setter(name):
+            return lambda value: setattr(self, name, value)
+
+        return [
+            # the hover thrust the position controller assumes (normalised): its mass estimate
+            Parameter(
+                "MPC_THR_HOVER",
+                REAL32,
+                0.05,
+                0.95,
+                lambda: gains.mass_scale * mg / full,
+                lambda v: setattr(gains, "mass_scale", v * full / mg),
+            ),  # fmt: skip
+            Parameter("MPC_LAND_SPEED", REAL32, 0.1, 5.0, lambda: self.land_speed, setter("land_speed")),
+            Parameter(
+                "MPC_XY_VEL_MAX", REAL32, 0.1, 20.0, lambda: gains.speed_max, lambda v: setattr(gains, "speed_max", v)
+            ),  # fmt: skip
+            Parameter(
+                "COM_OF_LOSS_T", REAL32, 0.01, 60.0, lambda: self.offboard_loss_timeout, setter("offboard_loss_timeout")
+            ),  # fmt: skip
+            Parameter(
+                "COM_OBL_RC_ACT",
+                INT32,
+                0,
+                7,
+                lambda: self.offboard_loss_action,
+                setter("offboard_loss_action"),
+                allowed=tuple(OFFBOARD_LOSS_ACTIONS),
+            ),  # fmt: skip
+        ]
 
     # -- the loop --------------------------------------------------------------------------------
     def run(self) -> None:
@@ -161,9 +210,8 @@ class SimulatedVehicle:
                     while time.monotonic() < budget_end and (msg := self.link.recv(0.0)) is not None:
                         self._handle(msg)
                 self._supervise()
-                if self.armed:
-                    self.env.step(self._command())
-                    self._state = self._read_state()
+                self.env.step(self._command())  # disarmed: motors off, it rests on (or falls to) the pad
+                self._state = self._read_state()
                 self._stream()
                 self.link.flush()
                 tick += 1
@@ -195,20 +243,27 @@ class SimulatedVehicle:
         return x[:10], x[10:13]
 
     def _setpoints_live(self) -> bool:
-        return self.t - self.setpoint_time <= self.options.offboard_loss_timeout
+        return self.t - self.setpoint_time <= self.offboard_loss_timeout
+
+    def on_ground(self) -> bool:
+        x = self._state[0]
+        return x[2] <= self.env.ground + ON_GROUND and float(np.linalg.norm(x[3:6])) < ON_GROUND_SPEED
 
     def _supervise(self) -> None:
         """PX4's offboard loss failsafe, and the end of a landing."""
         if self.armed and is_offboard(self.mode) and not self._setpoints_live():
-            self._set_mode(px4_mode("AUTO", "LOITER"))
-            self._event("Failsafe: offboard setpoints lost, holding position", mavlink.MAV_SEVERITY_CRITICAL)
+            main, sub = OFFBOARD_LOSS_ACTIONS[self.offboard_loss_action]
+            self._set_mode(px4_mode(main, sub))
+            action = "landing" if sub == "LAND" else "holding position"
+            self._event(f"Failsafe: offboard setpoints lost, {action}", mavlink.MAV_SEVERITY_CRITICAL)
         if self.armed and self.mode == px4_mode("AUTO", "LAND"):
             p = self._state[0][:3]
-            if p[2] <= 0.02:
+            if p[2] <= self.env.ground + ON_GROUND:
                 self.armed = False
                 self._event("Landing detected, disarmed")
             else:
-                self.hold_ref.hold([self.land_xy[0], self.land_xy[1], max(p[2] - LAND_SPEED * 0.5, 0.0)])
+                target = max(p[2] - self.land_speed * 0.5, self.env.ground)
+                self.hold_ref.hold([self.land_xy[0], self.land_xy[1], target])
 
     def _set_mode(self, mode: int) -> None:
         if mode != self.mode:
@@ -219,6 +274,9 @@ class SimulatedVehicle:
             self._event(f"mode {px4_mode_name(mode)}")
 
     def _command(self) -> wp.array:
+        if not self.armed:
+            self.command.zero_()
+            return self.command
         if is_offboard(self.mode) and self.setpoint is not None:
             self.command.assign(self.setpoint[None].astype(np.float32))
             return self.command
@@ -247,6 +305,9 @@ class SimulatedVehicle:
                     self._command_long(msg)
                 else:
                     self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if msg.target_system in (0, self.options.system):
+                self.params.handle(msg)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
 
@@ -281,7 +342,7 @@ class SimulatedVehicle:
                 self._ack(msg, ok)
             elif msg.param1 != 0.0:
                 self._ack(msg, mavlink.MAV_RESULT_DENIED)  # neither arm (1) nor disarm (0): NaN, inf, 0.5
-            elif self._state[0][2] > 0.05 and msg.param2 != FORCE_DISARM and self.env.step_count.numpy()[0] > 0:
+            elif not self.on_ground() and msg.param2 != FORCE_DISARM:
                 self._ack(msg, mavlink.MAV_RESULT_DENIED)  # PX4 refuses to disarm in the air unless forced
             else:
                 if self.armed:  # an event for the change only, as PX4 (a disarmed vehicle just acknowledges)
@@ -373,6 +434,14 @@ class SimulatedVehicle:
             )
         if name == "TIMESYNC":
             return mav.timesync_encode(0, time.monotonic_ns())
+        if name == "EXTENDED_SYS_STATE":
+            if self.on_ground():
+                landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+            elif self.mode == px4_mode("AUTO", "LAND"):
+                landed = mavlink.MAV_LANDED_STATE_LANDING
+            else:
+                landed = mavlink.MAV_LANDED_STATE_IN_AIR
+            return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
         raise KeyError(name)
 
 

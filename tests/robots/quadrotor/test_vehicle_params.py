@@ -1,0 +1,209 @@
+"""The simulated vehicle as PX4 (issue 38): PX4's parameter protocol over its real settings (list
+with count and index, read by name and index, set with echo, bytewise INT32, refusals echoed
+unchanged with a STATUSTEXT), each set changing the behaviour it names; a ground it rests on and
+takes off from (zero thrust on the pad stays on the pad; before, it fell through 18.8 m) and the
+landed state in EXTENDED_SYS_STATE. Clients: a pymavlink ground station and MAVSDK-Python."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from mavlink_helpers import finish, free_port, vehicle, warm_kernels  # noqa: F401 (fixture)
+
+from wpcanode.robots.quadrotor.px4.mavlink import PX4_MAIN, Link, mavlink
+from wpcanode.robots.quadrotor.px4.params import INT32, REAL32, decode, encode
+from wpcanode.robots.quadrotor.scene import load_scene
+
+NAMES = ["COM_OBL_RC_ACT", "COM_OF_LOSS_T", "MPC_LAND_SPEED", "MPC_THR_HOVER", "MPC_XY_VEL_MAX"]
+
+
+def wait_for(link: Link, kind: str, timeout: float = 5.0, where=lambda m: True):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = link.recv(0.1)
+        if msg is not None and msg.get_type() == kind and where(msg):
+            return msg
+    return None
+
+
+def param(link: Link, name: str, timeout: float = 3.0):
+    return wait_for(link, "PARAM_VALUE", timeout, lambda m: m.param_id == name)
+
+
+def test_bytewise_integers_round_trip():
+    for v in (0, 4, 5, -7, 2**31 - 1, 123456):
+        assert decode(encode(v, INT32), INT32) == v
+    assert encode(0.25, REAL32) == 0.25
+
+
+def test_the_parameter_protocol_over_pymavlink():
+    port = free_port()
+    proc = vehicle(port, "--duration", "40")
+    gcs = Link(f"udpin:127.0.0.1:{port}", 255, 190)
+    try:
+        assert wait_for(gcs, "HEARTBEAT", 20.0) is not None
+        gcs.send(gcs.mav.param_request_list_encode(1, 1))
+        listed = {}
+        while (msg := wait_for(gcs, "PARAM_VALUE", 2.0)) is not None and len(listed) < len(NAMES):
+            listed[msg.param_id] = msg
+        by_index = [m.param_id for m in sorted(listed.values(), key=lambda m: m.param_index)]
+        counts = {m.param_count for m in listed.values()}
+        gcs.send(gcs.mav.param_request_read_encode(1, 1, b"", 3))  # by index
+        third = wait_for(gcs, "PARAM_VALUE")
+        gcs.send(gcs.mav.param_request_read_encode(1, 1, b"COM_OBL_RC_ACT", -1))  # by name
+        action = param(gcs, "COM_OBL_RC_ACT")
+        gcs.send(gcs.mav.param_request_read_encode(1, 1, b"NO_SUCH_PARAM", -1))
+        unknown = param(gcs, "NO_SUCH_PARAM", 1.0)
+
+        def set_(name, value, kind):
+            gcs.send(gcs.mav.param_set_encode(1, 1, name.encode(), encode(value, kind), kind))
+            return param(gcs, name)
+
+        sets = {
+            "COM_OF_LOSS_T 0.3": set_("COM_OF_LOSS_T", 0.3, REAL32),
+            "COM_OF_LOSS_T 100 (out of range)": set_("COM_OF_LOSS_T", 100.0, REAL32),
+            "COM_OBL_RC_ACT 2 (not implemented)": set_("COM_OBL_RC_ACT", 2, INT32),
+            "COM_OBL_RC_ACT as a float": set_("COM_OBL_RC_ACT", 4.0, REAL32),
+            "COM_OBL_RC_ACT 4": set_("COM_OBL_RC_ACT", 4, INT32),
+        }
+        # the two sets in effect: after the setpoints stop for 0.3 s, the failsafe lands
+        custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        for _ in range(5):
+            gcs.send(gcs.mav.set_attitude_target_encode(0, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.6))
+            time.sleep(0.02)
+        gcs.send(
+            gcs.mav.command_long_encode(
+                1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, custom, PX4_MAIN["OFFBOARD"], 0, 0, 0, 0, 0
+            )
+        )
+        gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        for _ in range(40):  # 0.8 s of climb, then silence
+            gcs.send(gcs.mav.set_attitude_target_encode(0, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.6))
+            time.sleep(0.02)
+        lost = wait_for(gcs, "STATUSTEXT", 3.0, lambda m: "setpoints lost" in m.text)
+        landed = wait_for(gcs, "STATUSTEXT", 15.0, lambda m: "Landing detected" in m.text)
+    finally:
+        gcs.close()
+        out = finish(proc)
+    assert by_index == NAMES and counts == {len(NAMES)}, (listed, out)
+    assert third.param_id == NAMES[3] and third.param_index == 3
+    assert action.param_type == INT32 and decode(action.param_value, INT32) == 5  # Hold: this vehicle's default
+    hover = decode(listed["MPC_THR_HOVER"].param_value, REAL32)
+    v = load_scene().vehicle
+    assert hover == pytest.approx(v.mass * v.gravity / v.max_thrust, rel=1e-6)
+    assert unknown is None
+    values = {k: decode(m.param_value, m.param_type) for k, m in sets.items()}
+    assert values["COM_OF_LOSS_T 0.3"] == pytest.approx(0.3)
+    assert values["COM_OF_LOSS_T 100 (out of range)"] == pytest.approx(0.3)  # refused: the value in effect
+    assert values["COM_OBL_RC_ACT 2 (not implemented)"] == 5 and values["COM_OBL_RC_ACT as a float"] == 5
+    assert values["COM_OBL_RC_ACT 4"] == 4
+    assert "outside [0.01, 60]" in out and "2 not supported here" in out and "type 9, expected 6" in out
+    assert lost is not None and "landing" in lost.text and landed is not None, out
+    assert "Traceback" not in out
+
+
+def test_the_hover_thrust_parameter_is_the_position_controllers():
+    """MPC_THR_HOVER is the hover thrust the position controller assumes: set 30 % low, a held
+    vehicle sinks until its integral makes up the difference; the vehicle's value holds level."""
+    from wpcanode.robots.quadrotor.px4.px4sim import SimulatedVehicle
+
+    def sag(hover_scale: float) -> float:
+        link = Link(f"udpout:127.0.0.1:{free_port()}", 1, 1)
+        vehicle = SimulatedVehicle(load_scene(), link, log=lambda *_: None)
+        hover = vehicle.params.by_name["MPC_THR_HOVER"]
+        hover.apply(hover.get() * hover_scale)
+        vehicle.armed = True
+        vehicle.hold_ref.hold([0.0, 0.0, 1.0])
+        lowest = 1.0
+        for _ in range(150):  # 3 s
+            vehicle.env.step(vehicle._command())
+            vehicle._state = vehicle._read_state()
+            if vehicle.t > 1.5:
+                lowest = min(lowest, float(vehicle._state[0][2]))
+            vehicle.t += vehicle.env.dt
+        link.close()
+        return float(vehicle._state[0][2]), lowest
+
+    exact, low = sag(1.0), sag(0.7)
+    assert exact[0] > 0.95 and low[1] < exact[1] - 0.05, (exact, low)  # deterministic: 0.981 against 0.887
+
+
+def test_the_pad_holds_the_vehicle_and_the_landed_state_follows():
+    """Zero thrust armed in OFFBOARD on the pad stays on the pad (before: it fell 18.8 m through the
+    floor in 2 s); EXTENDED_SYS_STATE says ON_GROUND there, IN_AIR after a climb, and a kill in the air
+    drops it back onto the pad."""
+    port = free_port()
+    proc = vehicle(port, "--duration", "40")
+    gcs = Link(f"udpin:127.0.0.1:{port}", 255, 190)
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+    def fly(thrust: float, seconds: float) -> None:
+        for _ in range(int(seconds / 0.02)):
+            gcs.send(gcs.mav.set_attitude_target_encode(0, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, thrust))
+            time.sleep(0.02)
+
+    def state():  # the newest landed state and height (the socket holds what came while flying)
+        newest, deadline = {}, time.monotonic() + 0.5
+        while time.monotonic() < deadline or len(newest) < 2:
+            msg = gcs.recv(0.05)
+            if msg is not None and msg.get_type() in ("EXTENDED_SYS_STATE", "LOCAL_POSITION_NED"):
+                newest[msg.get_type()] = msg
+        return newest["EXTENDED_SYS_STATE"].landed_state, -newest["LOCAL_POSITION_NED"].z
+
+    try:
+        assert wait_for(gcs, "HEARTBEAT", 20.0) is not None
+        rest = state()
+        fly(0.0, 0.2)
+        gcs.send(
+            gcs.mav.command_long_encode(
+                1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, custom, PX4_MAIN["OFFBOARD"], 0, 0, 0, 0, 0
+            )
+        )
+        gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        fly(0.0, 2.0)
+        zero_thrust = state()
+        fly(0.6, 1.0)
+        climbing = state()
+        gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0))
+        time.sleep(2.0)
+        killed = state()
+    finally:
+        gcs.close()
+        out = finish(proc)
+    on, air = mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_IN_AIR
+    assert rest == (on, 0.0) and zero_thrust[0] == on and abs(zero_thrust[1]) < 1e-6, (rest, zero_thrust, out)
+    assert climbing[0] == air and climbing[1] > 0.2, (climbing, out)
+    assert killed[0] == on and abs(killed[1]) < 1e-6, (killed, out)
+    assert "Traceback" not in out
+
+
+def test_mavsdk_reads_and_sets_px4_parameters():
+    """MAVSDK-Python's param plugin, as a user scripts PX4: get a float and an int by PX4 name, set
+    both (the set is confirmed by the vehicle's echo), and the whole list."""
+    import mavsdk
+    from mavsdk.plugins.param.param import Param
+
+    port = free_port()
+    proc = vehicle(port, "--duration", "40")
+    try:
+        m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(20.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        p = Param(system)
+        hover = p.get_param_float("MPC_THR_HOVER")
+        action = p.get_param_int("COM_OBL_RC_ACT")
+        p.set_param_float("MPC_LAND_SPEED", 1.2)
+        p.set_param_int("COM_OBL_RC_ACT", 4)
+        after = p.get_param_float("MPC_LAND_SPEED"), p.get_param_int("COM_OBL_RC_ACT")
+        every = p.get_all_params()
+        m.destroy()
+    finally:
+        out = finish(proc)
+    v = load_scene().vehicle
+    assert hover == pytest.approx(v.mass * v.gravity / v.max_thrust, rel=1e-6) and action == 5, out
+    assert after == (pytest.approx(1.2), 4), out
+    names = sorted([x.name for x in every.float_params] + [x.name for x in every.int_params])
+    assert names == NAMES, (names, out)
+    assert "Traceback" not in out
