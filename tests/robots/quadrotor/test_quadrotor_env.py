@@ -145,3 +145,26 @@ def test_torch_views_are_zero_copy(scene, device):
     env.step(torch.tensor(env.hover_command(), device=x.device))
     assert float(x[0, 0]) == pytest.approx(env.x.numpy()[0, 0]) and float(x[0, 0]) > 0
     assert float(e[0, 0]) == pytest.approx(0.5)
+
+
+def test_the_ground_plane_holds_a_body_and_lets_it_take_off(scene, device):
+    """QuadrotorEnv.ground: world 0 with zero thrust rests on a plane at z = 0.5 (position on it, velocity
+    and rates zero), world 1 above it falls onto it; hover-plus thrust lifts off; with the default
+    (-inf, no ground) the same steps fall through where the plane was."""
+    env = QuadrotorEnv(scene, 2, device=device)
+    env.ground = 0.5
+    env.reset(0, initial_state=hover_rows(2, [[0.0, 0.0, 0.5], [1.0, 0.0, 1.0]]))
+    for _ in range(100):  # 2 s with the motors off
+        env.step(np.zeros((2, 4), np.float32))
+    x = env.x.numpy()
+    np.testing.assert_allclose(x[:, 2], 0.5, atol=1e-6)
+    np.testing.assert_allclose(x[:, 3:6], 0.0, atol=1e-6)
+    assert np.all(env.status.numpy() & sk.FAILED == 0)
+    for _ in range(50):  # 1 s at 1.5 x hover thrust
+        env.step(np.tile([1.5 * scene.vehicle.hover_thrust, 0.0, 0.0, 0.0], (2, 1)).astype(np.float32))
+    assert np.all(env.x.numpy()[:, 2] > 0.7)
+    free = QuadrotorEnv(scene, 1, device=device)
+    free.reset(0, initial_state=hover_rows(1, [[0.0, 0.0, 0.5]]))
+    for _ in range(10):
+        free.step(np.zeros((1, 4), np.float32))
+    assert free.x.numpy()[0, 2] < 0.4 and free.x.numpy()[0, 5] < -1.5  # through where the plane was, falling
