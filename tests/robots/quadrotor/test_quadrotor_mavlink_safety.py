@@ -45,7 +45,7 @@ def fly_cli(port: int, tmp_path, *args: str) -> int:
     "fault, cause",
     [
         ("nan", "no valid telemetry for .* last rejected: (attitude|position|odometry)"),
-        ("jump", "no valid telemetry for .* last rejected: position jump: 110"),
+        ("jump", r"no valid telemetry for .* last rejected: position jump: 1(09|10|11)\.\d m"),  # 110 m + its motion
         ("identity", "HEARTBEAT changed to autopilot 3, type 10"),
     ],
 )

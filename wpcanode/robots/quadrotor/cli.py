@@ -74,7 +74,13 @@ def add_commands(subparsers, scene_args) -> dict:
     p.add_argument(
         "--speed", default="1", help="sim seconds per wall second (1: real time), or lockstep (a step per setpoint)"
     )
-    p.add_argument("--start", default="0,0,0", help="x,y,z start in m, world ENU")
+    p.add_argument("--start", default="0,0,0", help="x,y,z start in m, world ENU (the pad it rests on)")
+    p.add_argument(
+        "--home",
+        default=None,
+        help="lat,lon,alt of the local origin (deg, deg, m AMSL; default PX4 SITL's; "
+        "a negative latitude as --home=-33.9,151.2,10)",
+    )
     p.add_argument("--duration", type=finite_float, default=None, help="sim s before stopping (default: until Ctrl-C)")
     p.add_argument("--offboard-loss-timeout", type=finite_float, default=1.0, help="COM_OF_LOSS_T, s")
     _link_args(p)
@@ -91,14 +97,19 @@ def add_commands(subparsers, scene_args) -> dict:
     return {"fly": cmd_fly, "vehicle": cmd_vehicle}
 
 
-def _xyz(text: str, name: str) -> tuple[float, float, float]:
+def _numbers(text: str, name: str, expected: str) -> tuple[float, float, float]:
+    """Three finite numbers a,b,c (each below 1e6 in size), or a one-line ConfigError."""
     try:
         v = tuple(float(t) for t in text.split(","))
     except ValueError:
         v = ()
     if len(v) != 3 or not all(abs(c) < 1e6 for c in v):
-        raise ConfigError(f"{name} {text!r}: expected x,y,z in metres, e.g. 0,0,1")
+        raise ConfigError(f"{name} {text!r}: expected {expected}")
     return v
+
+
+def _xyz(text: str, name: str) -> tuple[float, float, float]:
+    return _numbers(text, name, "x,y,z in metres, e.g. 0,0,1")
 
 
 def _scene(args):
@@ -168,6 +179,7 @@ def cmd_vehicle(args) -> int:
         lockstep=lockstep,
         offboard_loss_timeout=args.offboard_loss_timeout,
         start=_xyz(args.start, "--start"),
+        **({"home": _numbers(args.home, "--home", "lat,lon,alt, e.g. 47.397742,8.545594,488")} if args.home else {}),
         duration=args.duration,
         telemetry_fault=telemetry_fault(args.telemetry_fault),
         max_thrust=args.max_thrust,

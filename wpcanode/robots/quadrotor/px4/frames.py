@@ -75,3 +75,23 @@ def attitude_enu_flu_to_ned_frd(q_xyzw) -> np.ndarray:
 def attitude_ned_frd_to_enu_flu(q_wxyz) -> np.ndarray:
     """MAVLink [w, x, y, z] (FRD -> NED) -> engine attitude [x, y, z, w] (FLU -> ENU)."""
     return matrix_to_quat_xyzw(ENU_TO_NED @ quat_wxyz_to_matrix(q_wxyz) @ FLU_TO_FRD)
+
+
+EARTH_RADIUS = 6_371_000.0  # m, the mean radius: the local tangent plane's scale about the origin
+
+
+def ned_to_geodetic(origin, ned) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m AMSL) of a local NED point about ``origin`` = (lat deg, lon deg, alt m),
+    on the tangent plane (an azimuthal equidistant map about the origin, as PX4's map_projection:
+    sub-millimetre against the sphere within a kilometre)."""
+    lat0, lon0, alt0 = (float(v) for v in origin)
+    n, e, d = (float(v) for v in ned)
+    phi0, lam0 = np.radians(lat0), np.radians(lon0)
+    x, y = n / EARTH_RADIUS, e / EARTH_RADIUS
+    c = np.hypot(x, y)
+    if c == 0.0:
+        return lat0, lon0, alt0 - d
+    sin_c, cos_c = np.sin(c), np.cos(c)
+    phi = np.arcsin(cos_c * np.sin(phi0) + x * sin_c * np.cos(phi0) / c)
+    lam = lam0 + np.arctan2(y * sin_c, c * np.cos(phi0) * cos_c - x * np.sin(phi0) * sin_c)
+    return float(np.degrees(phi)), float(np.degrees(lam)), alt0 - d

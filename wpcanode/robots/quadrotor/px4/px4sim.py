@@ -53,7 +53,30 @@ DEFAULT_RATES = {
     "ATTITUDE_TARGET": 10.0,
     "TIMESYNC": 1.0,
     "EXTENDED_SYS_STATE": 5.0,
+    "SYS_STATUS": 5.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "GPS_RAW_INT": 10.0,  # PX4: at each GPS fix (unlimited); a 10 Hz receiver here
+    "HOME_POSITION": 0.5,
+    "BATTERY_STATUS": 0.5,
 }
+# What SYS_STATUS reports present, enabled and healthy: the simulated vehicle's sensors are the true state
+# (a perfect IMU, magnetometer, barometer and GPS), and its pre-arm checks pass (what MAVSDK reads as armable)
+SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+HOME = (47.397742, 8.545594, 488.0)  # lat, lon (deg), alt (m AMSL) of the local origin: PX4 SITL's default
+PX4_VERSION = (1, 15, 0)  # the PX4 release whose behaviour this vehicle follows, in AUTOPILOT_VERSION
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+)
+REQUESTABLE = (*DEFAULT_RATES, "AUTOPILOT_VERSION")  # what MAV_CMD_REQUEST_MESSAGE can ask for
 FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in the air
 LAND_SPEED = 0.7  # m/s, PX4's MPC_LAND_SPEED default
 ON_GROUND = 0.02  # m above the pad: landed (with the speed below ON_GROUND_SPEED)
@@ -92,6 +115,7 @@ class VehicleOptions:
     lockstep: bool = False  # one step per setpoint (real time while none arrive)
     offboard_loss_timeout: float = 1.0  # COM_OF_LOSS_T, s
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ENU, m
+    home: tuple[float, float, float] = HOME  # lat, lon (deg), alt (m AMSL) of the local origin
     duration: float | None = None  # sim seconds before the vehicle stops (None: until stopped)
     telemetry_fault: tuple[str, float] | None = None  # (kind, sim second): TELEMETRY_FAULTS
     max_thrust: float | None = None  # N at normalised thrust 1 (default: the vehicle's motors' total)
@@ -115,6 +139,11 @@ class VehicleOptions:
             raise LinkError(f"--duration {self.duration}: expected sim seconds in (0, 86400]")
         if self.max_thrust is not None and not 0 < self.max_thrust < 1e6:
             raise LinkError(f"--max-thrust {self.max_thrust}: expected a positive thrust in N below 1e6")
+        lat, lon, alt = self.home
+        if not all(real_number(v) for v in self.home) or not (
+            abs(lat) <= 89 and abs(lon) <= 180 and -500 <= alt <= 9000
+        ):
+            raise LinkError(f"--home {self.home}: expected lat (|lat| <= 89), lon (|lon| <= 180) in deg, alt in m AMSL")
         for name in ("system", "component"):
             if not 1 <= getattr(self, name) <= 255:
                 raise LinkError(f"{name} = {getattr(self, name)}: expected a MAVLink id from 1 to 255")
@@ -362,6 +391,12 @@ class SimulatedVehicle:
         elif c == mavlink.MAV_CMD_NAV_LAND:
             self._set_mode(px4_mode("AUTO", "LAND"))
             self._ack(msg, ok)
+        elif c in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                   mavlink.MAV_CMD_GET_HOME_POSITION):  # fmt: skip
+            name = self._requested(msg)
+            self._ack(msg, ok if name else mavlink.MAV_RESULT_DENIED)
+            if name:
+                self.link.send(self._message(name))
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, us = msg.param1, msg.param2  # us: -1 stop, 0 default, > 0 the interval
             known = math.isfinite(msg_id) and msg_id == int(msg_id) and int(msg_id) in mavlink.mavlink_map
@@ -373,6 +408,17 @@ class SimulatedVehicle:
                 self._ack(msg, ok)
         else:
             self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    @staticmethod
+    def _requested(msg) -> str | None:
+        """The message a request command asks for (None: none this vehicle sends)."""
+        if msg.command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return "AUTOPILOT_VERSION" if msg.param1 == 1 else None
+        if msg.command == mavlink.MAV_CMD_GET_HOME_POSITION:
+            return "HOME_POSITION"
+        known = math.isfinite(msg.param1) and msg.param1 == int(msg.param1) and int(msg.param1) in mavlink.mavlink_map
+        name = mavlink.mavlink_map[int(msg.param1)].msgname if known else None
+        return name if name in REQUESTABLE else None
 
     # -- outgoing --------------------------------------------------------------------------------
     def _stream(self) -> None:
@@ -434,6 +480,18 @@ class SimulatedVehicle:
             )
         if name == "TIMESYNC":
             return mav.timesync_encode(0, time.monotonic_ns())
+        if name in ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "HOME_POSITION"):
+            return self._geodetic(name, ms, p, v, q)
+        if name == "SYS_STATUS":  # no battery is simulated: voltage, current and charge "unknown"
+            return mav.sys_status_encode(SENSORS, SENSORS, SENSORS, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+        if name == "BATTERY_STATUS":
+            return mav.battery_status_encode(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
+                                             32767, [65535] * 10, -1, -1, -1, -1)  # fmt: skip
+        if name == "AUTOPILOT_VERSION":
+            major, minor, patch = PX4_VERSION
+            version = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
+            return mav.autopilot_version_encode(CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                                                self.options.system)  # fmt: skip
         if name == "EXTENDED_SYS_STATE":
             if self.on_ground():
                 landed = mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -443,6 +501,33 @@ class SimulatedVehicle:
                 landed = mavlink.MAV_LANDED_STATE_IN_AIR
             return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
         raise KeyError(name)
+
+    def _geodetic(self, name: str, ms: int, p, v, q):
+        """GLOBAL_POSITION_INT, GPS_RAW_INT (a perfect 3-D fix of the true state) and HOME_POSITION (the
+        pad), on the tangent plane about ``home`` (frames.ned_to_geodetic)."""
+        mav, home = self.link.mav, self.options.home
+        if name == "HOME_POSITION":
+            pad = frames.world_vector_enu_to_ned(self.options.start)
+            lat, lon, alt = frames.ned_to_geodetic(home, pad)
+            return mav.home_position_encode(round(lat * 1e7), round(lon * 1e7), round(alt * 1e3), *pad,
+                                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.t * 1e6))  # fmt: skip
+        if not np.all(np.isfinite(p)):  # the nan telemetry fault: no fix
+            lat = lon = alt = 0.0
+        else:
+            lat, lon, alt = frames.ned_to_geodetic(home, p)
+        pad_alt = home[2] - frames.world_vector_enu_to_ned(self.options.start)[2]
+        yaw = math.degrees(math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))) % 360
+        cm = [round(float(c) * 100) for c in v]
+        if name == "GLOBAL_POSITION_INT":
+            above_pad = round((alt - pad_alt) * 1e3)
+            heading = round(yaw * 100) % 36000 if math.isfinite(yaw) else 65535  # unknown (the nan fault)
+            return mav.global_position_int_encode(ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1e3),
+                                                  above_pad, *cm, heading)  # fmt: skip
+        ground = math.hypot(v[0], v[1])
+        course = math.degrees(math.atan2(v[1], v[0])) % 360 if ground > 0.01 else 0.0
+        return mav.gps_raw_int_encode(int(self.t * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7),
+                                      round(lon * 1e7), round(alt * 1e3), 100, 100, round(ground * 100),
+                                      round(course * 100) % 36000, 12)  # fmt: skip
 
 
 def run_vehicle(

@@ -2,7 +2,9 @@
 with count and index, read by name and index, set with echo, bytewise INT32, refusals echoed
 unchanged with a STATUSTEXT), each set changing the behaviour it names; a ground it rests on and
 takes off from (zero thrust on the pad stays on the pad; before, it fell through 18.8 m) and the
-landed state in EXTENDED_SYS_STATE. Clients: a pymavlink ground station and MAVSDK-Python."""
+landed state in EXTENDED_SYS_STATE; a geodetic home, GLOBAL_POSITION_INT, GPS_RAW_INT, SYS_STATUS
+health and REQUEST_MESSAGE (before: MAVSDK's health false, no home, AUTOPILOT_VERSION unsupported).
+Clients: a pymavlink ground station and MAVSDK-Python."""
 
 from __future__ import annotations
 
@@ -206,4 +208,96 @@ def test_mavsdk_reads_and_sets_px4_parameters():
     assert after == (pytest.approx(1.2), 4), out
     names = sorted([x.name for x in every.float_params] + [x.name for x in every.int_params])
     assert names == NAMES, (names, out)
+    assert "Traceback" not in out
+
+
+def test_the_tangent_plane_keeps_distances_and_bearings():
+    """ned_to_geodetic against the haversine great-circle distance and the bearing (independent
+    formulas): equal to 1e-6 m within 5 km; north moves only the latitude, east only (nearly) the longitude."""
+    import math
+
+    from wpcanode.robots.quadrotor.px4.frames import EARTH_RADIUS, ned_to_geodetic
+
+    origin = (47.397742, 8.545594, 488.0)
+    for north, east in [(100.0, 0.0), (0.0, 100.0), (-3000.0, 4000.0), (0.3, -0.4)]:
+        lat, lon, alt = ned_to_geodetic(origin, (north, east, -10.0))
+        p1, p2 = math.radians(origin[0]), math.radians(lat)
+        dl = math.radians(lon - origin[1])
+        h = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+        assert 2 * EARTH_RADIUS * math.asin(math.sqrt(h)) == pytest.approx(math.hypot(north, east), abs=1e-6)
+        bearing = math.atan2(
+            math.sin(dl) * math.cos(p2), math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl)
+        )
+        assert math.cos(bearing - math.atan2(east, north)) == pytest.approx(1.0, abs=1e-9) and alt == 498.0
+    assert ned_to_geodetic(origin, (100.0, 0.0, 0.0))[1] == origin[1]
+
+
+def test_home_requests_and_the_global_position_over_pymavlink():
+    port = free_port()
+    proc = vehicle(port, "--duration", "40", "--home=-33.8568,151.2153,10", "--start", "1,2,0")
+    gcs = Link(f"udpin:127.0.0.1:{port}", 255, 190)
+
+    def request(command, *params):
+        gcs.send(gcs.mav.command_long_encode(1, 1, command, 0, *params, *[0.0] * (7 - len(params))))
+        return wait_for(gcs, "COMMAND_ACK", 3.0, lambda m: m.command == command).result
+
+    try:
+        assert wait_for(gcs, "HEARTBEAT", 20.0) is not None
+        version_ack = request(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        version = wait_for(gcs, "AUTOPILOT_VERSION")
+        capabilities_ack = request(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
+        home_ack = request(mavlink.MAV_CMD_GET_HOME_POSITION)
+        home = wait_for(gcs, "HOME_POSITION")
+        unknown = request(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
+        nan = request(mavlink.MAV_CMD_REQUEST_MESSAGE, float("nan"))
+        status = wait_for(gcs, "SYS_STATUS")
+        fix, where = wait_for(gcs, "GPS_RAW_INT"), wait_for(gcs, "GLOBAL_POSITION_INT")
+    finally:
+        gcs.close()
+        out = finish(proc)
+    ok, denied = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
+    assert (version_ack, capabilities_ack, home_ack, unknown, nan) == (ok, ok, ok, denied, denied), out
+    assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert version.flight_sw_version >> 16 == (1 << 8) | 15  # PX4 1.15
+    # the pad is 1 m east and 2 m north of the origin in Sydney
+    assert (home.x, home.y, home.z) == (2.0, 1.0, 0.0)
+    assert home.latitude == pytest.approx(-33.8568e7 + 2 / 6_371_000 * 180 / 3.141592653589793 * 1e7, abs=1)
+    assert home.longitude > 151.2153e7 and home.altitude == 10_000
+    assert status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    assert status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    assert status.battery_remaining == -1 and status.voltage_battery == 65535  # no battery simulated: unknown
+    assert fix.fix_type == mavlink.GPS_FIX_TYPE_3D_FIX and abs(fix.lat - home.latitude) <= 1
+    assert abs(where.lat - home.latitude) <= 1 and where.relative_alt == 0 and where.alt == 10_000
+    assert "Traceback" not in out
+
+
+def test_mavsdk_reports_the_vehicle_healthy_armable_and_at_home():
+    """MAVSDK-Python's telemetry as a user's script waits for it before take-off: health all true
+    (is_armable, global, local and home position ok), the home and the position at the origin, landed."""
+    import mavsdk
+    from mavsdk.plugins.telemetry.telemetry import LandedState, Telemetry
+
+    port = free_port()
+    proc = vehicle(port, "--duration", "40")
+    try:
+        m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(20.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        telemetry = Telemetry(system)
+        deadline = time.monotonic() + 10.0
+        while not telemetry.health_all_ok() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        health, home, position = telemetry.health(), telemetry.home(), telemetry.position()
+        landed = telemetry.landed_state()
+        m.destroy()
+    finally:
+        out = finish(proc)
+    assert health.is_armable and health.is_global_position_ok and health.is_home_position_ok, (health, out)
+    assert health.is_local_position_ok and health.is_gyrometer_calibration_ok, health
+    assert home.latitude_deg == pytest.approx(47.397742, abs=1e-7) and home.longitude_deg == pytest.approx(
+        8.545594, abs=1e-7
+    )
+    assert position.latitude_deg == pytest.approx(47.397742, abs=1e-7) and abs(position.relative_altitude_m) < 0.01
+    assert landed == LandedState.ON_GROUND, landed
     assert "Traceback" not in out
