@@ -179,7 +179,11 @@ def test_malformed_commands_get_a_result_and_the_vehicle_lives(tmp_path):
         (interval, (aq, -2), mavlink.MAV_RESULT_DENIED),
         (interval, (aq, 1), mavlink.MAV_RESULT_DENIED),
         (interval, (aq, 0), mavlink.MAV_RESULT_ACCEPTED),
-        (mavlink.MAV_CMD_NAV_TAKEOFF, (nan,) * 7, mavlink.MAV_RESULT_UNSUPPORTED),
+        (mavlink.MAV_CMD_NAV_TAKEOFF, (nan,) * 7, mavlink.MAV_RESULT_TEMPORARILY_REJECTED),  # disarmed: arm first
+        (mavlink.MAV_CMD_DO_REPOSITION, (nan,) * 7, mavlink.MAV_RESULT_TEMPORARILY_REJECTED),
+        (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, (), mavlink.MAV_RESULT_TEMPORARILY_REJECTED),
+        (mavlink.MAV_CMD_DO_SET_MODE, (custom, PX4_MAIN["AUTO"], 4), mavlink.MAV_RESULT_TEMPORARILY_REJECTED),
+        (mavlink.MAV_CMD_DO_DIGICAM_CONTROL, (), mavlink.MAV_RESULT_UNSUPPORTED),
     ]  # fmt: skip
     results = []
     try:

@@ -17,7 +17,8 @@ from wpcanode.robots.quadrotor.px4.mavlink import PX4_MAIN, Link, mavlink
 from wpcanode.robots.quadrotor.px4.params import INT32, REAL32, decode, encode
 from wpcanode.robots.quadrotor.scene import load_scene
 
-NAMES = ["COM_OBL_RC_ACT", "COM_OF_LOSS_T", "MPC_LAND_SPEED", "MPC_THR_HOVER", "MPC_XY_VEL_MAX"]
+NAMES = ["COM_OBL_RC_ACT", "COM_OF_LOSS_T", "MIS_TAKEOFF_ALT", "MPC_LAND_SPEED", "MPC_THR_HOVER", "MPC_XY_VEL_MAX",
+         "RTL_RETURN_ALT"]  # fmt: skip
 
 
 def wait_for(link: Link, kind: str, timeout: float = 5.0, where=lambda m: True):
@@ -252,6 +253,14 @@ def test_home_requests_and_the_global_position_over_pymavlink():
         nan = request(mavlink.MAV_CMD_REQUEST_MESSAGE, float("nan"))
         status = wait_for(gcs, "SYS_STATUS")
         fix, where = wait_for(gcs, "GPS_RAW_INT"), wait_for(gcs, "GLOBAL_POSITION_INT")
+        # SET_MODE (message 11) as DO_SET_MODE; COMMAND_INT answered as COMMAND_LONG
+        gcs.send(gcs.mav.set_mode_encode(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["ALTCTL"] << 16))
+        set_mode = wait_for(gcs, "COMMAND_ACK", 3.0, lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE)
+        altctl = wait_for(gcs, "HEARTBEAT", 3.0, lambda m: m.custom_mode == PX4_MAIN["ALTCTL"] << 16)
+        frame = mavlink.MAV_FRAME_GLOBAL_INT
+        takeoff = mavlink.MAV_CMD_NAV_TAKEOFF
+        gcs.send(gcs.mav.command_int_encode(1, 1, frame, takeoff, 0, 0, *[float("nan")] * 4, 0, 0, float("nan")))
+        takeoff_int = wait_for(gcs, "COMMAND_ACK", 3.0, lambda m: m.command == takeoff)
     finally:
         gcs.close()
         out = finish(proc)
@@ -268,6 +277,8 @@ def test_home_requests_and_the_global_position_over_pymavlink():
     assert status.battery_remaining == -1 and status.voltage_battery == 65535  # no battery simulated: unknown
     assert fix.fix_type == mavlink.GPS_FIX_TYPE_3D_FIX and abs(fix.lat - home.latitude) <= 1
     assert abs(where.lat - home.latitude) <= 1 and where.relative_alt == 0 and where.alt == 10_000
+    assert set_mode.result == mavlink.MAV_RESULT_ACCEPTED and altctl is not None
+    assert takeoff_int.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # disarmed: arm first (was UNSUPPORTED)
     assert "Traceback" not in out
 
 
@@ -300,4 +311,56 @@ def test_mavsdk_reports_the_vehicle_healthy_armable_and_at_home():
     )
     assert position.latitude_deg == pytest.approx(47.397742, abs=1e-7) and abs(position.relative_altitude_m) < 0.01
     assert landed == LandedState.ON_GROUND, landed
+    assert "Traceback" not in out
+
+
+def test_mavsdk_takes_off_goes_to_a_location_and_returns_to_launch():
+    """MAVSDK's action plugin as a user flies PX4: set the take-off altitude (MIS_TAKEOFF_ALT), arm,
+    take off (AUTO.TAKEOFF, then Hold at the altitude), goto_location 3 m north (DO_REPOSITION in a
+    COMMAND_INT), return_to_launch (AUTO.RTL: climb to RTL_RETURN_ALT, back over the pad, land, disarm)."""
+    import mavsdk
+    from mavsdk.plugins.action.action import Action
+    from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry
+
+    port = free_port()
+    proc = vehicle(port, "--duration", "90")
+    log = {}
+    try:
+        m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(20.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        telemetry, action = Telemetry(system), Action(system)
+
+        def wait(condition, seconds: float = 20.0) -> bool:
+            deadline = time.monotonic() + seconds
+            while not condition() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            return condition()
+
+        def ned():
+            p = telemetry.position_velocity_ned().position
+            return p.north_m, p.east_m, -p.down_m
+
+        assert wait(telemetry.health_all_ok, 10.0)
+        action.set_takeoff_altitude(1.5)
+        action.set_return_to_launch_altitude(2.0)
+        action.arm()
+        action.takeoff()
+        log["took_off"] = wait(lambda: telemetry.flight_mode() == FlightMode.HOLD and abs(ned()[2] - 1.5) < 0.1)
+        log["after_takeoff"] = ned()
+        home = telemetry.home()
+        target = 3.0 / 6_371_000 * 180 / 3.141592653589793  # 3 m north in degrees of latitude
+        action.goto_location(home.latitude_deg + target, home.longitude_deg, home.absolute_altitude_m + 1.5, 0.0)
+        log["arrived"] = wait(lambda: abs(ned()[0] - 3.0) < 0.1 and abs(ned()[1]) < 0.1 and abs(ned()[2] - 1.5) < 0.1)
+        action.return_to_launch()
+        log["rtl_mode"] = wait(lambda: telemetry.flight_mode() == FlightMode.RETURN_TO_LAUNCH, 3.0)
+        log["landed"] = wait(lambda: not telemetry.armed(), 30.0)
+        log["end"] = ned()
+        m.destroy()
+    finally:
+        out = finish(proc)
+    assert log["took_off"] and log["arrived"] and log["rtl_mode"] and log["landed"], (log, out)
+    assert max(abs(v) for v in log["end"]) < 0.1, (log, out)  # on the pad
+    assert "mode AUTO.TAKEOFF" in out and "mode AUTO.RTL" in out and "Landing detected, disarmed" in out
     assert "Traceback" not in out

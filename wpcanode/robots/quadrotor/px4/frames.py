@@ -95,3 +95,15 @@ def ned_to_geodetic(origin, ned) -> tuple[float, float, float]:
     phi = np.arcsin(cos_c * np.sin(phi0) + x * sin_c * np.cos(phi0) / c)
     lam = lam0 + np.arctan2(y * sin_c, c * np.cos(phi0) * cos_c - x * np.sin(phi0) * sin_c)
     return float(np.degrees(phi)), float(np.degrees(lam)), alt0 - d
+
+
+def geodetic_to_ned(origin, lat: float, lon: float, alt: float) -> np.ndarray:
+    """The local NED point of (lat deg, lon deg, alt m AMSL) about ``origin``: ned_to_geodetic's inverse."""
+    lat0, lon0, alt0 = (float(v) for v in origin)
+    phi0, phi, dlam = np.radians(lat0), np.radians(lat), np.radians(lon - lon0)
+    cos_c = np.sin(phi0) * np.sin(phi) + np.cos(phi0) * np.cos(phi) * np.cos(dlam)
+    c = np.arccos(np.clip(cos_c, -1.0, 1.0))
+    k = c / np.sin(c) if c > 1e-12 else 1.0
+    north = k * (np.cos(phi0) * np.sin(phi) - np.sin(phi0) * np.cos(phi) * np.cos(dlam))
+    east = k * np.cos(phi) * np.sin(dlam)
+    return np.array([north * EARTH_RADIUS, east * EARTH_RADIUS, alt0 - alt])

@@ -2,10 +2,11 @@
 bridge is tested against, since no PX4 can be installed here.
 
 It speaks as a PX4 quadrotor (HEARTBEAT with PX4's base/custom mode, COMMAND_ACK for arm/disarm,
-mode changes, land and SET_MESSAGE_INTERVAL, TIMESYNC, PX4's parameter protocol over its real
-settings: px4/params.py), streams telemetry at PX4's default rates in NED/FRD (EXTENDED_SYS_STATE's
-landed state among them), and follows SET_ATTITUDE_TARGET body-rate + normalised-thrust setpoints
-in OFFBOARD. As PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD when
+mode changes (DO_SET_MODE and SET_MODE), land, take-off, return to launch, reposition,
+REQUEST_MESSAGE and SET_MESSAGE_INTERVAL, as COMMAND_LONG or COMMAND_INT; TIMESYNC; PX4's parameter
+protocol over its real settings: px4/params.py), streams telemetry at PX4's default rates in NED/FRD
+and about a geodetic home (EXTENDED_SYS_STATE's landed state, SYS_STATUS health among them), and
+follows SET_ATTITUDE_TARGET body-rate + normalised-thrust setpoints in OFFBOARD. As PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD when
 they stop for COM_OF_LOSS_T (failsafe: COM_OBL_RC_ACT, hold position by default). Outside OFFBOARD
 an armed vehicle holds its position with the cascaded PID (a PX4 position controller stand-in); a
 disarmed one has its motors off. It starts on a pad, a ground plane at its start height that it
@@ -84,6 +85,9 @@ ON_GROUND_SPEED = 0.1  # m/s
 # COM_OBL_RC_ACT, what PX4 does when offboard setpoints stop: the values implemented here (PX4's default is
 # 0, Position; here 5, Hold, the vehicle's behaviour before the parameter existed: it has no RC to fly by)
 OFFBOARD_LOSS_ACTIONS = {0: ("POSCTL", None), 4: ("AUTO", "LAND"), 5: ("AUTO", "LOITER")}
+NAV_REACHED = 0.1  # m: a take-off altitude or a return point counts as reached this close
+TAKEOFF_ALT = 2.5  # m above the pad: PX4's MIS_TAKEOFF_ALT default
+RTL_RETURN_ALT = 5.0  # m: PX4's RTL_RETURN_ALT is 60 m; here the arena is position_limit (20 m) across
 MAX_RATE = 1000.0  # Hz: the fastest stream SET_MESSAGE_INTERVAL may ask for
 LOCKSTEP_WAIT = 2.0  # s of wall time a lock-step vehicle in OFFBOARD waits for the next setpoint (a planner
 # slowed down by a loaded machine: 0.5 s was stepped past under four busy processes on two cores)
@@ -149,6 +153,44 @@ class VehicleOptions:
                 raise LinkError(f"{name} = {getattr(self, name)}: expected a MAVLink id from 1 to 255")
 
 
+@dataclass
+class _Command:
+    """A command as COMMAND_LONG carries it: what a COMMAND_INT or a SET_MODE is answered as."""
+
+    command: int
+    params: tuple[float, ...]
+    source: object  # the message it came in: its sender gets the COMMAND_ACK
+
+    def __getattr__(self, name):
+        if name.startswith("param") and name[5:].isdigit():
+            return self.params[int(name[5:]) - 1]
+        raise AttributeError(name)
+
+    def get_srcSystem(self):
+        return self.source.get_srcSystem()
+
+    def get_srcComponent(self):
+        return self.source.get_srcComponent()
+
+    @staticmethod
+    def of_int(msg, home_alt: float) -> _Command:
+        """x, y in degrees for a global frame (INT32_MAX: unused, NaN), z in m AMSL (relative frames: above
+        home); in a local frame x, y as given."""
+        f = mavlink
+        global_frames = (f.MAV_FRAME_GLOBAL, f.MAV_FRAME_GLOBAL_INT, f.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                         f.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)  # fmt: skip
+        scale = 1e-7 if msg.frame in global_frames else 1.0
+        x, y = (math.nan if v == 2**31 - 1 else v * scale for v in (msg.x, msg.y))
+        relative = msg.frame in (f.MAV_FRAME_GLOBAL_RELATIVE_ALT, f.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        z = msg.z + home_alt if relative else msg.z
+        return _Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4, x, y, z), msg)
+
+    @staticmethod
+    def of_set_mode(msg) -> _Command:
+        main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+        return _Command(mavlink.MAV_CMD_DO_SET_MODE, (msg.base_mode, main, sub, 0.0, 0.0, 0.0, 0.0), msg)
+
+
 class _HoldReference:
     """The cascaded PID's reference (1, 12) [p, v, a, jerk]: a position to hold."""
 
@@ -185,7 +227,8 @@ class SimulatedVehicle:
         self._new_setpoint = False
         self.fault: str | None = None  # the telemetry fault in effect now
         self.offboard_loss_timeout, self.offboard_loss_action = options.offboard_loss_timeout, 5
-        self.land_speed = LAND_SPEED
+        self.land_speed, self.takeoff_alt, self.rtl_return_alt = LAND_SPEED, TAKEOFF_ALT, RTL_RETURN_ALT
+        self.nav_target, self.rtl_phase, self.land_xy = np.asarray(options.start, float), "climb", np.zeros(2)
         self.params = ParameterServer(self._parameters(), link.mav, link.send, self._event)
 
     def _parameters(self) -> list[Parameter]:
@@ -207,6 +250,8 @@ class SimulatedVehicle:
                 lambda v: setattr(gains, "mass_scale", v * full / mg),
             ),  # fmt: skip
             Parameter("MPC_LAND_SPEED", REAL32, 0.1, 5.0, lambda: self.land_speed, setter("land_speed")),
+            Parameter("MIS_TAKEOFF_ALT", REAL32, 0.5, 15.0, lambda: self.takeoff_alt, setter("takeoff_alt")),
+            Parameter("RTL_RETURN_ALT", REAL32, 0.5, 15.0, lambda: self.rtl_return_alt, setter("rtl_return_alt")),
             Parameter(
                 "MPC_XY_VEL_MAX", REAL32, 0.1, 20.0, lambda: gains.speed_max, lambda v: setattr(gains, "speed_max", v)
             ),  # fmt: skip
@@ -279,28 +324,83 @@ class SimulatedVehicle:
         return x[2] <= self.env.ground + ON_GROUND and float(np.linalg.norm(x[3:6])) < ON_GROUND_SPEED
 
     def _supervise(self) -> None:
-        """PX4's offboard loss failsafe, and the end of a landing."""
+        """PX4's offboard loss failsafe, and the AUTO modes' navigation: take-off to its altitude
+        (then hold), return to launch (climb to RTL_RETURN_ALT, fly over the pad, land), land."""
         if self.armed and is_offboard(self.mode) and not self._setpoints_live():
             main, sub = OFFBOARD_LOSS_ACTIONS[self.offboard_loss_action]
             self._set_mode(px4_mode(main, sub))
             action = "landing" if sub == "LAND" else "holding position"
             self._event(f"Failsafe: offboard setpoints lost, {action}", mavlink.MAV_SEVERITY_CRITICAL)
-        if self.armed and self.mode == px4_mode("AUTO", "LAND"):
-            p = self._state[0][:3]
-            if p[2] <= self.env.ground + ON_GROUND:
-                self.armed = False
-                self._event("Landing detected, disarmed")
-            else:
-                target = max(p[2] - self.land_speed * 0.5, self.env.ground)
-                self.hold_ref.hold([self.land_xy[0], self.land_xy[1], target])
+        if not self.armed:
+            return
+        p = self._state[0][:3]
+        if self.mode == px4_mode("AUTO", "TAKEOFF") and abs(p[2] - self.nav_target[2]) < NAV_REACHED:
+            self._set_mode(px4_mode("AUTO", "LOITER"))  # PX4 holds where the take-off ends
+            self.hold_ref.hold(self.nav_target)
+        elif self.mode == px4_mode("AUTO", "RTL"):
+            pad = np.asarray(self.options.start, float)
+            if self.rtl_phase == "climb" and p[2] >= self.nav_target[2] - NAV_REACHED:
+                self.rtl_phase, self.nav_target = "return", np.array([pad[0], pad[1], self.nav_target[2]])
+                self.hold_ref.hold(self.nav_target)
+            elif self.rtl_phase == "return" and np.hypot(*(p[:2] - pad[:2])) < NAV_REACHED:
+                self.rtl_phase, self.land_xy = "land", pad[:2].copy()
+            elif self.rtl_phase == "land":
+                self._descend(p)
+        elif self.mode == px4_mode("AUTO", "LAND"):
+            self._descend(p)
+
+    def _descend(self, p) -> None:
+        """Down at MPC_LAND_SPEED over land_xy; on the pad, disarm."""
+        if p[2] <= self.env.ground + ON_GROUND:
+            self.armed = False
+            self._event("Landing detected, disarmed")
+        else:
+            target = max(p[2] - self.land_speed * 0.5, self.env.ground)
+            self.hold_ref.hold([self.land_xy[0], self.land_xy[1], target])
 
     def _set_mode(self, mode: int) -> None:
         if mode != self.mode:
             self.mode = mode
-            self.hold_ref.hold(self._state[0][:3])  # every non-offboard mode starts by holding here
+            p = self._state[0][:3]
+            self.hold_ref.hold(p)  # every non-offboard mode starts by holding here
             if mode == px4_mode("AUTO", "LAND"):
-                self.land_xy = self._state[0][:2].copy()
+                self.land_xy = p[:2].copy()
+            if mode == px4_mode("AUTO", "RTL"):
+                self.rtl_phase = "climb"
+                self.nav_target = np.array([p[0], p[1], max(p[2], self.env.ground + self.rtl_return_alt)])
+                self.hold_ref.hold(self.nav_target)
             self._event(f"mode {px4_mode_name(mode)}")
+
+    def _take_off(self, altitude_amsl: float) -> int:
+        """NAV_TAKEOFF: up to ``altitude_amsl`` (NaN: MIS_TAKEOFF_ALT above the pad) in AUTO.TAKEOFF."""
+        if not self.armed:
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # PX4: arm first
+        p = self._state[0][:3]
+        pad_amsl = self.options.home[2] + self.options.start[2]
+        height = self.takeoff_alt if not math.isfinite(altitude_amsl) else altitude_amsl - pad_amsl
+        if not 0 < height < self.scene.simulation.position_limit:
+            return mavlink.MAV_RESULT_DENIED
+        self._set_mode(px4_mode("AUTO", "TAKEOFF"))
+        self.nav_target = np.array([p[0], p[1], self.env.ground + height])
+        self.hold_ref.hold(self.nav_target)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _reposition(self, lat: float, lon: float, alt: float) -> int:
+        """DO_REPOSITION: hold at (lat, lon deg, alt m AMSL), NaN keeping that coordinate, in AUTO.LOITER."""
+        if not self.armed:
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        p = self._state[0][:3]
+        here = frames.ned_to_geodetic(self.options.home, frames.world_vector_enu_to_ned(p))
+        lat, lon, alt = (v if math.isfinite(v) else h for v, h in zip((lat, lon, alt), here))
+        if not (abs(lat) <= 90 and abs(lon) <= 180):
+            return mavlink.MAV_RESULT_DENIED
+        target = frames.world_vector_ned_to_enu(frames.geodetic_to_ned(self.options.home, lat, lon, alt))
+        if np.linalg.norm(target) >= self.scene.simulation.position_limit or target[2] < self.env.ground:
+            self._event("Reposition outside the arena or below the pad: refused", mavlink.MAV_SEVERITY_WARNING)
+            return mavlink.MAV_RESULT_DENIED
+        self._set_mode(px4_mode("AUTO", "LOITER"))
+        self.hold_ref.hold(target)
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def _command(self) -> wp.array:
         if not self.armed:
@@ -330,10 +430,10 @@ class SimulatedVehicle:
             self._new_setpoint = True
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_system in (0, self.options.system) and msg.target_component in (0, self.options.component):
-                if kind == "COMMAND_LONG":
-                    self._command_long(msg)
-                else:
-                    self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+                self._command_long(msg if kind == "COMMAND_LONG" else _Command.of_int(msg, self.options.home[2]))
+        elif kind == "SET_MODE":  # as PX4: the same as DO_SET_MODE, acknowledged as it
+            if msg.target_system == self.options.system:
+                self._command_long(_Command.of_set_mode(msg))
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if msg.target_system in (0, self.options.system):
                 self.params.handle(msg)
@@ -385,12 +485,25 @@ class SimulatedVehicle:
             elif is_offboard(mode) and not self._setpoints_live():
                 self._ack(msg, rejected)  # PX4: no offboard without a live setpoint stream
                 self._event("Offboard refused: no setpoint stream", mavlink.MAV_SEVERITY_WARNING)
+            elif mode == px4_mode("AUTO", "TAKEOFF"):
+                self._ack(msg, self._take_off(math.nan))  # to MIS_TAKEOFF_ALT, as NAV_TAKEOFF
+            elif mode == px4_mode("AUTO", "MISSION"):
+                self._ack(msg, rejected)  # PX4 without a mission (missions are not served yet)
+                self._event("Mission: no mission uploaded", mavlink.MAV_SEVERITY_WARNING)
             else:
                 self._set_mode(mode)
                 self._ack(msg, ok)
         elif c == mavlink.MAV_CMD_NAV_LAND:
             self._set_mode(px4_mode("AUTO", "LAND"))
             self._ack(msg, ok)
+        elif c == mavlink.MAV_CMD_NAV_TAKEOFF:
+            self._ack(msg, self._take_off(msg.param7))
+        elif c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            if self.armed:
+                self._set_mode(px4_mode("AUTO", "RTL"))
+            self._ack(msg, ok if self.armed else rejected)
+        elif c == mavlink.MAV_CMD_DO_REPOSITION:
+            self._ack(msg, self._reposition(msg.param5, msg.param6, msg.param7))
         elif c in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                    mavlink.MAV_CMD_GET_HOME_POSITION):  # fmt: skip
             name = self._requested(msg)
