@@ -364,3 +364,67 @@ def test_mavsdk_takes_off_goes_to_a_location_and_returns_to_launch():
     assert max(abs(v) for v in log["end"]) < 0.1, (log, out)  # on the pad
     assert "mode AUTO.TAKEOFF" in out and "mode AUTO.RTL" in out and "Landing detected, disarmed" in out
     assert "Traceback" not in out
+
+
+def test_mavsdk_offboard_position_velocity_and_acceleration_setpoints():
+    """MAVSDK's offboard plugin with PX4's SET_POSITION_TARGET_LOCAL_NED setpoints (before: ignored, the
+    last rate setpoint kept flying while MAVSDK was told OK): a position held to 0.1 m, a velocity
+    tracked to 0.1 m/s, an acceleration fed forward (the speed gained within 30 % of a t), a yaw turned."""
+    import math
+
+    import mavsdk
+    from mavsdk.plugins.action.action import Action
+    from mavsdk.plugins.offboard.offboard import AccelerationNed, Offboard, PositionNedYaw, VelocityNedYaw
+    from mavsdk.plugins.telemetry.telemetry import Telemetry
+
+    port = free_port()
+    proc = vehicle(port, "--duration", "90")
+    log = {}
+    try:
+        m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(20.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+
+        def hold(send, seconds: float) -> None:  # a setpoint stream at 20 Hz, as MAVSDK users send one
+            for _ in range(int(seconds * 20)):
+                send()
+                time.sleep(0.05)
+
+        def pv():
+            s = telemetry.position_velocity_ned()
+            return (s.position.north_m, s.position.east_m, s.position.down_m), (
+                s.velocity.north_m_s, s.velocity.east_m_s, s.velocity.down_m_s)  # fmt: skip
+
+        deadline = time.monotonic() + 10.0
+        while not telemetry.health_all_ok() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        target = PositionNedYaw(1.0, -1.0, -1.5, 90.0)
+        offboard.set_position_ned(target)
+        offboard.start()
+        action.arm()
+        hold(lambda: offboard.set_position_ned(target), 8.0)
+        log["position"], _ = pv()
+        log["yaw"] = telemetry.heading().heading_deg
+        velocity = VelocityNedYaw(0.5, 0.0, 0.0, 90.0)
+        hold(lambda: offboard.set_velocity_ned(velocity), 3.0)
+        _, log["velocity"] = pv()
+        still = VelocityNedYaw(0.0, 0.0, 0.0, 90.0)
+        hold(lambda: offboard.set_velocity_ned(still), 3.0)
+        _, before = pv()
+        push = AccelerationNed(0.0, 0.6, 0.0)
+        hold(lambda: offboard.set_acceleration_ned(push), 1.0)
+        _, after = pv()
+        log["gained"] = after[1] - before[1]
+        hold(lambda: offboard.set_velocity_ned(still), 2.0)
+        offboard.stop()
+        action.land()
+        m.destroy()
+    finally:
+        out = finish(proc)
+    assert math.dist(log["position"], (1.0, -1.0, -1.5)) < 0.1, (log, out)
+    assert abs(log["yaw"] - 90.0) < 5.0, (log, out)
+    assert abs(log["velocity"][0] - 0.5) < 0.1 and abs(log["velocity"][1]) < 0.1, (log, out)
+    assert 0.7 * 0.6 < log["gained"] < 1.3 * 0.6, (log, out)
+    assert "Traceback" not in out

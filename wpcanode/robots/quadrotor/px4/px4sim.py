@@ -6,8 +6,10 @@ mode changes (DO_SET_MODE and SET_MODE), land, take-off, return to launch, repos
 REQUEST_MESSAGE and SET_MESSAGE_INTERVAL, as COMMAND_LONG or COMMAND_INT; TIMESYNC; PX4's parameter
 protocol over its real settings: px4/params.py), streams telemetry at PX4's default rates in NED/FRD
 and about a geodetic home (EXTENDED_SYS_STATE's landed state, SYS_STATUS health among them), and
-follows SET_ATTITUDE_TARGET body-rate + normalised-thrust setpoints in OFFBOARD. As PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD when
-they stop for COM_OF_LOSS_T (failsafe: COM_OBL_RC_ACT, hold position by default). Outside OFFBOARD
+follows in OFFBOARD SET_ATTITUDE_TARGET body-rate + normalised-thrust setpoints and
+SET_POSITION_TARGET_LOCAL_NED position / velocity / acceleration (+ yaw) ones, the last kind received.
+As PX4 does, it refuses OFFBOARD unless setpoints are live and leaves OFFBOARD when they stop for
+COM_OF_LOSS_T (failsafe: COM_OBL_RC_ACT, hold position by default). Outside OFFBOARD
 an armed vehicle holds its position with the cascaded PID (a PX4 position controller stand-in); a
 disarmed one has its motors off. It starts on a pad, a ground plane at its start height that it
 rests on and takes off from. Time is simulated: ``speed`` sim seconds per wall second, or
@@ -198,8 +200,12 @@ class _HoldReference:
         self.reference = wp.zeros((1, tk.REFERENCE_WIDTH), dtype=float, device=device)
 
     def hold(self, position) -> None:
+        self.track(position, np.zeros(3), np.zeros(3))
+
+    def track(self, position, velocity, acceleration) -> None:
+        """A moving reference: position, velocity and acceleration feed-forward (ENU)."""
         row = np.zeros((1, tk.REFERENCE_WIDTH), np.float32)
-        row[0, :3] = position
+        row[0, :3], row[0, 3:6], row[0, 6:9] = position, velocity, acceleration
         self.reference.assign(row)
 
 
@@ -219,6 +225,8 @@ class SimulatedVehicle:
         self.thrust_map = ThrustMap(options.max_thrust or scene.vehicle.max_thrust)
         self.armed, self.mode = False, px4_mode("POSCTL")
         self.setpoint: np.ndarray | None = None  # [T N, wx, wy, wz FLU]
+        self.target: tuple | None = None  # SET_POSITION_TARGET_LOCAL_NED: (p, v, a NED, used (9,) bool, yaw)
+        self.setpoint_kind = "rates"  # which of the two the vehicle follows in OFFBOARD: the last one received
         self.setpoint_time = -math.inf  # sim time of the last setpoint
         self.rates = dict(DEFAULT_RATES)
         self.next_due = {name: 0.0 for name in self.rates}
@@ -406,10 +414,28 @@ class SimulatedVehicle:
         if not self.armed:
             self.command.zero_()
             return self.command
-        if is_offboard(self.mode) and self.setpoint is not None:
+        if is_offboard(self.mode) and self.setpoint_kind == "rates" and self.setpoint is not None:
             self.command.assign(self.setpoint[None].astype(np.float32))
             return self.command
+        if is_offboard(self.mode) and self.setpoint_kind == "target" and self.target is not None:
+            self._track_target()
         return self.pid()
+
+    def _track_target(self) -> None:
+        """A position target as PX4's position controller flies it, per axis: a given position is held
+        (a given velocity and acceleration feed forward), a velocity alone is tracked from where the
+        vehicle is, an acceleration alone is fed forward at its velocity; a given yaw turns the heading."""
+        p_sp, v_sp, a_sp, used, yaw = self.target
+        x = self._state[0]
+        p_now, v_now = frames.world_vector_enu_to_ned(x[:3]), frames.world_vector_enu_to_ned(x[3:6])
+        has_p, has_v, has_a = used[:3], used[3:6], used[6:9]
+        p_ref = np.where(has_p, p_sp, p_now)
+        v_ref = np.where(has_v, v_sp, np.where(has_p, 0.0, v_now))
+        a_ref = np.where(has_a, a_sp, 0.0)
+        to_enu = frames.world_vector_ned_to_enu
+        self.hold_ref.track(to_enu(p_ref), to_enu(v_ref), to_enu(a_ref))
+        if yaw is not None:
+            self.pid.gains.yaw = math.pi / 2 - yaw  # NED heading (from north, clockwise) -> ENU (from east)
 
     # -- incoming --------------------------------------------------------------------------------
     def _handle(self, msg) -> None:
@@ -426,8 +452,12 @@ class SimulatedVehicle:
             if not np.all(np.isfinite(rates)) or not math.isfinite(msg.thrust):
                 return
             self.setpoint = np.array([self.thrust_map.newtons(msg.thrust), *rates])
-            self.setpoint_time = self.t
-            self._new_setpoint = True
+            self.setpoint_kind, self.setpoint_time, self._new_setpoint = "rates", self.t, True
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            target = self._position_target(msg)
+            if target is not None:
+                self.target = target
+                self.setpoint_kind, self.setpoint_time, self._new_setpoint = "target", self.t, True
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_system in (0, self.options.system) and msg.target_component in (0, self.options.component):
                 self._command_long(msg if kind == "COMMAND_LONG" else _Command.of_int(msg, self.options.home[2]))
@@ -439,6 +469,21 @@ class SimulatedVehicle:
                 self.params.handle(msg)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+
+    def _position_target(self, msg) -> tuple | None:
+        """SET_POSITION_TARGET_LOCAL_NED under PX4's type-mask rules, or None for one not followed: another
+        system, a frame other than LOCAL_NED, force setpoints, nothing given, a non-finite value used."""
+        mask = msg.type_mask
+        if msg.target_system not in (0, self.options.system) or msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+            return None
+        if mask & mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET:
+            return None
+        values = np.array([msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz], np.float64)
+        used = np.array([not mask & (1 << i) for i in range(9)])
+        if not used.any() or not np.all(np.isfinite(values[used])):
+            return None
+        yaw = msg.yaw if not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE and math.isfinite(msg.yaw) else None
+        return values[:3], values[3:6], values[6:9], used, yaw
 
     def _ack(self, msg, result: int) -> None:
         self.link.send(
