@@ -17,8 +17,8 @@ from wpcanode.robots.quadrotor.px4.mavlink import PX4_MAIN, Link, mavlink
 from wpcanode.robots.quadrotor.px4.params import INT32, REAL32, decode, encode
 from wpcanode.robots.quadrotor.scene import load_scene
 
-NAMES = ["COM_OBL_RC_ACT", "COM_OF_LOSS_T", "MIS_TAKEOFF_ALT", "MPC_LAND_SPEED", "MPC_THR_HOVER", "MPC_XY_VEL_MAX",
-         "RTL_RETURN_ALT"]  # fmt: skip
+NAMES = ["COM_OBL_RC_ACT", "COM_OF_LOSS_T", "GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "MIS_TAKEOFF_ALT",
+         "MPC_LAND_SPEED", "MPC_THR_HOVER", "MPC_XY_VEL_MAX", "RTL_RETURN_ALT"]  # fmt: skip
 
 
 def wait_for(link: Link, kind: str, timeout: float = 5.0, where=lambda m: True):
@@ -428,3 +428,63 @@ def test_mavsdk_offboard_position_velocity_and_acceleration_setpoints():
     assert abs(log["velocity"][0] - 0.5) < 0.1 and abs(log["velocity"][1]) < 0.1, (log, out)
     assert 0.7 * 0.6 < log["gained"] < 1.3 * 0.6, (log, out)
     assert "Traceback" not in out
+
+
+def test_the_geofence_holds_and_the_end_of_the_world_terminates_loudly():
+    """GF_MAX_HOR_DIST = 3 m: flown north at 1.5 m/s in OFFBOARD, the vehicle breaches it, says so
+    (STATUSTEXT) and holds (GF_ACTION 2, AUTO.LOITER) at its last point inside. With GF_ACTION 1 (warning
+    only) it flies on to the world's end (position_limit, 20 m): before, the world froze silently there
+    (armed, commands still ACKed); now a flight termination, a STATUSTEXT and MAV_STATE_FLIGHT_TERMINATION."""
+    port = free_port()
+    proc = vehicle(port, "--duration", "60")
+    gcs = Link(f"udpin:127.0.0.1:{port}", 255, 190)
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    velocity_only = 0b110111000111  # PX4's type mask: vx, vy, vz used; position, acceleration, yaw ignored
+    texts, newest = [], {}
+
+    def stream(north: float, up: float, seconds: float) -> None:  # setpoints at 20 Hz, reading all that comes
+        for _ in range(int(seconds / 0.05)):
+            values = (0, 0, 0, north, 0, -up, 0, 0, 0, 0, 0)
+            gcs.send(gcs.mav.set_position_target_local_ned_encode(0, 1, 1, 1, velocity_only, *values))  # LOCAL_NED
+            deadline = time.monotonic() + 0.05
+            while (left := deadline - time.monotonic()) > 0:
+                msg = gcs.recv(left)
+                if msg is not None:
+                    newest[msg.get_type()] = msg
+                    if msg.get_type() == "STATUSTEXT":
+                        texts.append(msg.text)
+
+    def command(*args) -> None:
+        gcs.send(gcs.mav.command_long_encode(1, 1, *args))
+
+    offboard = (mavlink.MAV_CMD_DO_SET_MODE, 0, custom, PX4_MAIN["OFFBOARD"], 0, 0, 0, 0, 0)
+    try:
+        assert wait_for(gcs, "HEARTBEAT", 20.0) is not None
+        gcs.send(gcs.mav.param_set_encode(1, 1, b"GF_MAX_HOR_DIST", 3.0, REAL32))
+        assert decode(param(gcs, "GF_MAX_HOR_DIST").param_value, REAL32) == 3.0
+        stream(0.0, 0.5, 0.2)
+        command(*offboard)
+        command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        stream(0.0, 0.5, 2.0)  # up 1 m
+        stream(1.5, 0.0, 5.0)  # north into the fence
+        held, north_held = newest["HEARTBEAT"], newest["LOCAL_POSITION_NED"].x
+        gcs.send(gcs.mav.param_set_encode(1, 1, b"GF_ACTION", encode(1, INT32), INT32))
+        stream(5.0, 0.0, 0.2)
+        command(*offboard)
+        stream(5.0, 0.0, 8.0)  # north to the end of the world
+        last = newest["HEARTBEAT"]
+    finally:
+        gcs.close()
+        out = finish(proc)
+    breaches = [t for t in texts if t.startswith("Geofence exceeded")]
+    assert breaches[:1] == ["Geofence exceeded, holding position"], (texts, out)
+    assert held.custom_mode == px4_loiter() and 2.7 < north_held <= 3.0, (north_held, out)
+    assert "Geofence exceeded, warning" in texts and "Flight terminated: left the simulated world" in texts
+    assert last.system_status == mavlink.MAV_STATE_FLIGHT_TERMINATION and not last.base_mode & 128, out
+    assert "Traceback" not in out
+
+
+def px4_loiter() -> int:
+    from wpcanode.robots.quadrotor.px4.mavlink import px4_mode
+
+    return px4_mode("AUTO", "LOITER")

@@ -28,6 +28,7 @@ import numpy as np
 import warp as wp
 
 from ....core.config import real_number
+from ....kernels import status as sk
 from ....kernels.quadrotor import tasks as tk
 from ..env import QuadrotorEnv, rest_states
 from ..pid import CascadedPID
@@ -90,6 +91,15 @@ OFFBOARD_LOSS_ACTIONS = {0: ("POSCTL", None), 4: ("AUTO", "LAND"), 5: ("AUTO", "
 NAV_REACHED = 0.1  # m: a take-off altitude or a return point counts as reached this close
 TAKEOFF_ALT = 2.5  # m above the pad: PX4's MIS_TAKEOFF_ALT default
 RTL_RETURN_ALT = 5.0  # m: PX4's RTL_RETURN_ALT is 60 m; here the arena is position_limit (20 m) across
+FENCE = 0.8  # GF_MAX_HOR_DIST and GF_MAX_VER_DIST default: this share of the world's position_limit (PX4: 0, off;
+# here the world ends at position_limit, so the fence is on)
+# GF_ACTION, what a fence breach does (PX4's values; default 2, Hold, as PX4's)
+FENCE_ACTIONS = {
+    1: ("warning", None),
+    2: ("holding position", ("AUTO", "LOITER")),
+    3: ("returning", ("AUTO", "RTL")),
+    5: ("landing", ("AUTO", "LAND")),
+}
 MAX_RATE = 1000.0  # Hz: the fastest stream SET_MESSAGE_INTERVAL may ask for
 LOCKSTEP_WAIT = 2.0  # s of wall time a lock-step vehicle in OFFBOARD waits for the next setpoint (a planner
 # slowed down by a loaded machine: 0.5 s was stepped past under four busy processes on two cores)
@@ -236,12 +246,16 @@ class SimulatedVehicle:
         self.fault: str | None = None  # the telemetry fault in effect now
         self.offboard_loss_timeout, self.offboard_loss_action = options.offboard_loss_timeout, 5
         self.land_speed, self.takeoff_alt, self.rtl_return_alt = LAND_SPEED, TAKEOFF_ALT, RTL_RETURN_ALT
+        limit = scene.simulation.position_limit
+        self.fence_horizontal, self.fence_vertical, self.fence_action = FENCE * limit, FENCE * limit, 2
+        self.fence_breached = self.terminated = False
+        self.inside = np.asarray(options.start, float)  # the last position inside the fence
         self.nav_target, self.rtl_phase, self.land_xy = np.asarray(options.start, float), "climb", np.zeros(2)
         self.params = ParameterServer(self._parameters(), link.mav, link.send, self._event)
 
     def _parameters(self) -> list[Parameter]:
         """The vehicle's settings under PX4's names; each set changes what it names."""
-        mg = self.scene.vehicle.mass * self.scene.vehicle.gravity
+        mg, limit = self.scene.vehicle.mass * self.scene.vehicle.gravity, self.scene.simulation.position_limit
         gains, full = self.pid.gains, self.thrust_map.max_thrust
 
         def setter(name):
@@ -275,6 +289,17 @@ class SimulatedVehicle:
                 setter("offboard_loss_action"),
                 allowed=tuple(OFFBOARD_LOSS_ACTIONS),
             ),  # fmt: skip
+            Parameter(
+                "GF_ACTION",
+                INT32,
+                0,
+                5,
+                lambda: self.fence_action,
+                setter("fence_action"),
+                allowed=tuple(FENCE_ACTIONS),
+            ),  # fmt: skip
+            Parameter("GF_MAX_HOR_DIST", REAL32, 1.0, limit, lambda: self.fence_horizontal, setter("fence_horizontal")),
+            Parameter("GF_MAX_VER_DIST", REAL32, 1.0, limit, lambda: self.fence_vertical, setter("fence_vertical")),
         ]
 
     # -- the loop --------------------------------------------------------------------------------
@@ -342,6 +367,9 @@ class SimulatedVehicle:
         if not self.armed:
             return
         p = self._state[0][:3]
+        self._fence(p)
+        if not self.armed:
+            return
         if self.mode == px4_mode("AUTO", "TAKEOFF") and abs(p[2] - self.nav_target[2]) < NAV_REACHED:
             self._set_mode(px4_mode("AUTO", "LOITER"))  # PX4 holds where the take-off ends
             self.hold_ref.hold(self.nav_target)
@@ -356,6 +384,27 @@ class SimulatedVehicle:
                 self._descend(p)
         elif self.mode == px4_mode("AUTO", "LAND"):
             self._descend(p)
+
+    def _fence(self, p) -> None:
+        """PX4's geofence about the pad (GF_MAX_HOR_DIST, GF_MAX_VER_DIST; GF_ACTION on the breach), and the
+        world's own end: past position_limit the world stops, which the vehicle reports as a flight
+        termination (motors off, a STATUSTEXT, MAV_STATE_FLIGHT_TERMINATION), never a silent freeze."""
+        if self.env.status.numpy()[0] & sk.STATUS_OUT_OF_BOUNDS:
+            self.armed, self.terminated = False, True
+            self._event("Flight terminated: left the simulated world", mavlink.MAV_SEVERITY_EMERGENCY)
+            return
+        pad = np.asarray(self.options.start, float)
+        outside = np.hypot(*(p[:2] - pad[:2])) > self.fence_horizontal or p[2] - pad[2] > self.fence_vertical
+        if outside and not self.fence_breached:
+            what, mode = FENCE_ACTIONS[self.fence_action]
+            self._event(f"Geofence exceeded, {what}", mavlink.MAV_SEVERITY_CRITICAL)
+            if mode is not None:
+                self._set_mode(px4_mode(*mode))
+            if mode == ("AUTO", "LOITER"):
+                self.hold_ref.hold(self.inside)  # back to its last point inside, as PX4 holds
+        if not outside:
+            self.inside = p.copy()
+        self.fence_breached = outside
 
     def _descend(self, p) -> None:
         """Down at MPC_LAND_SPEED over land_xy; on the pad, disarm."""
@@ -600,6 +649,7 @@ class SimulatedVehicle:
         if name == "HEARTBEAT":
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
             status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+            status = mavlink.MAV_STATE_FLIGHT_TERMINATION if self.terminated else status
             if self.fault == "identity":
                 kind, autopilot = mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
             else:
