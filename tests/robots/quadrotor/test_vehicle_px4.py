@@ -488,3 +488,122 @@ def px4_loiter() -> int:
     from wpcanode.robots.quadrotor.px4.mavlink import px4_mode
 
     return px4_mode("AUTO", "LOITER")
+
+
+def _north_east(lat0: float, lon0: float, north: float, east: float) -> tuple[int, int]:
+    """lat, lon (1e-7 deg) of a point north / east of (lat0, lon0), by the tangent plane."""
+    from wpcanode.robots.quadrotor.px4.frames import ned_to_geodetic
+
+    lat, lon, _ = ned_to_geodetic((lat0, lon0, 0.0), (north, east, 0.0))
+    return round(lat * 1e7), round(lon * 1e7)
+
+
+def test_mavsdk_uploads_downloads_and_flies_a_mission():
+    """MAVSDK's mission_raw as a user plans with PX4 (before: MISSION_COUNT and the rest unanswered):
+    upload take-off, two waypoints and a landing (relative altitudes), download them back unchanged,
+    arm, start: every item reached in order (MISSION_ITEM_REACHED), the landing at its point, disarmed."""
+    import mavsdk
+    from mavsdk.plugins.action.action import Action
+    from mavsdk.plugins.mission_raw.mission_raw import MissionItem, MissionRaw
+    from mavsdk.plugins.telemetry.telemetry import Telemetry
+
+    port = free_port()
+    proc = vehicle(port, "--duration", "90")
+    log = {}
+    rel, f = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink
+    lat0, lon0 = 47.397742, 8.545594
+    points = [(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.5, 1.0)]
+    commands = [f.MAV_CMD_NAV_TAKEOFF, f.MAV_CMD_NAV_WAYPOINT, f.MAV_CMD_NAV_WAYPOINT, f.MAV_CMD_NAV_LAND]
+    items = [MissionItem(i, rel, c, int(i == 0), 1, 0.0, 0.0, 0.0, float("nan"), *_north_east(lat0, lon0, n, e),
+                         1.5 if c != f.MAV_CMD_NAV_LAND else 0.0, 0)
+             for i, (c, (n, e)) in enumerate(zip(commands, points))]  # fmt: skip
+    try:
+        m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(20.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        mission, action, telemetry = MissionRaw(system), Action(system), Telemetry(system)
+        deadline = time.monotonic() + 10.0
+        while not telemetry.health_all_ok() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        mission.upload_mission(items)
+        back = mission.download_mission()
+        action.arm()
+        mission.start_mission()
+        deadline, seen = time.monotonic() + 60.0, []
+        while time.monotonic() < deadline and not (mission.is_mission_finished() and not telemetry.armed()):
+            progress = mission.mission_progress()
+            seen += [progress.current] if not seen or seen[-1] != progress.current else []
+            time.sleep(0.1)
+        log["finished"], log["armed"], log["progress"] = mission.is_mission_finished(), telemetry.armed(), seen
+        p = telemetry.position_velocity_ned().position
+        log["end"] = (p.north_m, p.east_m, p.down_m)
+        m.destroy()
+    finally:
+        out = finish(proc)
+    assert [(i.command, i.x, i.y, i.z, i.frame) for i in back] == [(i.command, i.x, i.y, i.z, i.frame) for i in items]
+    assert log["finished"] and not log["armed"], (log, out)
+    assert log["progress"][-1] == len(items) and log["progress"] == sorted(log["progress"]), (log, out)
+    assert abs(log["end"][0] - 0.5) < 0.15 and abs(log["end"][1] - 1.0) < 0.15 and abs(log["end"][2]) < 0.05, log
+    assert "mode AUTO.MISSION" in out and "Landing detected, disarmed" in out and "Traceback" not in out
+
+
+def test_the_mission_protocol_answers_what_it_cannot_fly():
+    """Over pymavlink: fence and rally lists downloaded as empty, cleared, their upload refused as
+    unsupported; an item of a command the vehicle does not fly, one outside the arena, and a silent
+    uploader each end the upload with PX4's MISSION_ACK result and keep the old mission; AUTO.MISSION
+    with no mission refused."""
+    port = free_port()
+    proc = vehicle(port, "--duration", "40")
+    gcs = Link(f"udpin:127.0.0.1:{port}", 255, 190)
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    lat, lon = _north_east(47.397742, 8.545594, 1.0, 0.0)
+
+    def ack(timeout: float = 3.0):
+        return wait_for(gcs, "MISSION_ACK", timeout)
+
+    def upload_one(command, x, y, z):
+        gcs.send(gcs.mav.mission_count_encode(1, 1, 1, 0))
+        assert wait_for(gcs, "MISSION_REQUEST_INT") is not None
+        gcs.send(gcs.mav.mission_item_int_encode(1, 1, 0, rel, command, 1, 1, 0, 0, 0, 0, x, y, z, 0))
+        return ack().type
+
+    try:
+        assert wait_for(gcs, "HEARTBEAT", 20.0) is not None
+        results = {}
+        for name, kind in (("fence", mavlink.MAV_MISSION_TYPE_FENCE), ("rally", mavlink.MAV_MISSION_TYPE_RALLY)):
+            gcs.send(gcs.mav.mission_request_list_encode(1, 1, kind))
+            results[f"{name} count"] = wait_for(gcs, "MISSION_COUNT").count
+            gcs.send(gcs.mav.mission_clear_all_encode(1, 1, kind))
+            results[f"{name} clear"] = ack().type
+            gcs.send(gcs.mav.mission_count_encode(1, 1, 2, kind))
+            results[f"{name} upload"] = ack().type
+        results["waypoint"] = upload_one(mavlink.MAV_CMD_NAV_WAYPOINT, lat, lon, 1.0)
+        results["camera item"] = upload_one(mavlink.MAV_CMD_DO_DIGICAM_CONTROL, lat, lon, 1.0)
+        far_lat, far_lon = _north_east(47.397742, 8.545594, 50.0, 0.0)
+        results["outside the arena"] = upload_one(mavlink.MAV_CMD_NAV_WAYPOINT, far_lat, far_lon, 1.0)
+        gcs.send(gcs.mav.mission_count_encode(1, 1, 3, 0))  # then silence
+        asked = [wait_for(gcs, "MISSION_REQUEST_INT", 1.0) for _ in range(3)]
+        results["silent uploader"] = ack(5.0).type
+        gcs.send(gcs.mav.mission_request_list_encode(1, 1, 0))
+        results["kept"] = wait_for(gcs, "MISSION_COUNT").count
+        gcs.send(gcs.mav.mission_clear_all_encode(1, 1, 0))
+        results["clear"] = ack().type
+        custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        gcs.send(
+            gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, custom, PX4_MAIN["AUTO"], 4, 0, 0, 0, 0)
+        )
+        results["AUTO.MISSION"] = wait_for(gcs, "COMMAND_ACK", 3.0, lambda m: m.command == 176).result
+    finally:
+        gcs.close()
+        out = finish(proc)
+    a = mavlink
+    assert results == {
+        "fence count": 0, "fence clear": a.MAV_MISSION_ACCEPTED, "fence upload": a.MAV_MISSION_UNSUPPORTED,
+        "rally count": 0, "rally clear": a.MAV_MISSION_ACCEPTED, "rally upload": a.MAV_MISSION_UNSUPPORTED,
+        "waypoint": a.MAV_MISSION_ACCEPTED, "camera item": a.MAV_MISSION_UNSUPPORTED,
+        "outside the arena": a.MAV_MISSION_DENIED, "silent uploader": a.MAV_MISSION_OPERATION_CANCELLED,
+        "kept": 1, "clear": a.MAV_MISSION_ACCEPTED, "AUTO.MISSION": a.MAV_RESULT_TEMPORARILY_REJECTED,
+    }, (results, out)  # fmt: skip
+    assert all(r is not None and r.seq == 0 for r in asked)  # the request repeated while nothing came
+    assert "Traceback" not in out

@@ -46,6 +46,7 @@ from .mavlink import (
     px4_mode,
     px4_mode_name,
 )
+from .missions import MissionServer, enu_point
 from .params import INT32, REAL32, Parameter, ParameterServer
 
 # PX4's default stream rates on the offboard link (Hz).
@@ -62,6 +63,7 @@ DEFAULT_RATES = {
     "GPS_RAW_INT": 10.0,  # PX4: at each GPS fix (unlimited); a 10 Hz receiver here
     "HOME_POSITION": 0.5,
     "BATTERY_STATUS": 0.5,
+    "MISSION_CURRENT": 1.0,  # and at each change
 }
 # What SYS_STATUS reports present, enabled and healthy: the simulated vehicle's sensors are the true state
 # (a perfect IMU, magnetometer, barometer and GPS), and its pre-arm checks pass (what MAVSDK reads as armable)
@@ -79,6 +81,10 @@ CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
 )
 REQUESTABLE = (*DEFAULT_RATES, "AUTOPILOT_VERSION")  # what MAV_CMD_REQUEST_MESSAGE can ask for
 FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in the air
@@ -89,6 +95,7 @@ ON_GROUND_SPEED = 0.1  # m/s
 # 0, Position; here 5, Hold, the vehicle's behaviour before the parameter existed: it has no RC to fly by)
 OFFBOARD_LOSS_ACTIONS = {0: ("POSCTL", None), 4: ("AUTO", "LAND"), 5: ("AUTO", "LOITER")}
 NAV_REACHED = 0.1  # m: a take-off altitude or a return point counts as reached this close
+WAYPOINT_RADIUS = 0.2  # m: a mission waypoint's acceptance radius when its param2 gives none
 TAKEOFF_ALT = 2.5  # m above the pad: PX4's MIS_TAKEOFF_ALT default
 RTL_RETURN_ALT = 5.0  # m: PX4's RTL_RETURN_ALT is 60 m; here the arena is position_limit (20 m) across
 FENCE = 0.8  # GF_MAX_HOR_DIST and GF_MAX_VER_DIST default: this share of the world's position_limit (PX4: 0, off;
@@ -252,6 +259,13 @@ class SimulatedVehicle:
         self.inside = np.asarray(options.start, float)  # the last position inside the fence
         self.nav_target, self.rtl_phase, self.land_xy = np.asarray(options.start, float), "climb", np.zeros(2)
         self.params = ParameterServer(self._parameters(), link.mav, link.send, self._event)
+        pad_amsl = options.home[2] + options.start[2]
+        self.missions = MissionServer(
+            link.mav, link.send, self._event,
+            lambda relative, lat, lon, alt: enu_point(options.home, scene.simulation.position_limit, options.start[2],
+                                                      relative, lat, lon, alt, pad_amsl),
+        )  # fmt: skip
+        self.leg: tuple | None = None  # the mission item being flown: (index, where it began, reached at)
 
     def _parameters(self) -> list[Parameter]:
         """The vehicle's settings under PX4's names; each set changes what it names."""
@@ -364,6 +378,7 @@ class SimulatedVehicle:
             self._set_mode(px4_mode(main, sub))
             action = "landing" if sub == "LAND" else "holding position"
             self._event(f"Failsafe: offboard setpoints lost, {action}", mavlink.MAV_SEVERITY_CRITICAL)
+        self.missions.tick(self.t)
         if not self.armed:
             return
         p = self._state[0][:3]
@@ -384,6 +399,47 @@ class SimulatedVehicle:
                 self._descend(p)
         elif self.mode == px4_mode("AUTO", "LAND"):
             self._descend(p)
+        elif self.mode == px4_mode("AUTO", "MISSION"):
+            self._fly_mission(p)
+
+    def _fly_mission(self, p) -> None:
+        """AUTO.MISSION: each item in turn with the position controller; MISSION_ITEM_REACHED and
+        MISSION_CURRENT as each is done; after the last, it holds there (NAV_LAND: landed and disarmed;
+        NAV_RETURN_TO_LAUNCH: AUTO.RTL)."""
+        m = self.missions
+        if m.current >= len(m.items):
+            return
+        if self.leg is None or self.leg[0] != m.current:
+            self.leg = (m.current, p.copy(), None)
+        index, start, reached = self.leg
+        item = m.items[index]
+        target = np.where(np.isnan(item.point), start, item.point)
+        if item.command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._item_done()
+            self._set_mode(px4_mode("AUTO", "RTL"))
+            return
+        if item.command == mavlink.MAV_CMD_NAV_LAND:  # over the point first, then down, then disarmed
+            if reached is None and np.hypot(*(p[:2] - target[:2])) > NAV_REACHED:
+                self.hold_ref.hold([target[0], target[1], p[2]])
+            else:
+                self.leg, self.land_xy = (index, start, reached or self.t), target[:2]
+                self._descend(p)
+                if not self.armed:
+                    self._item_done()
+            return
+        self.hold_ref.hold(target)
+        close = abs(p[2] - target[2]) < NAV_REACHED if item.command == mavlink.MAV_CMD_NAV_TAKEOFF else (
+            np.linalg.norm(p - target) < (item.radius or WAYPOINT_RADIUS))  # fmt: skip
+        if close and reached is None:
+            self.leg = (index, start, self.t)
+        elif reached is not None and self.t - reached >= item.hold_s:
+            self._item_done()
+
+    def _item_done(self) -> None:
+        m = self.missions
+        self.link.send(self.link.mav.mission_item_reached_encode(m.current))
+        m.current += 1
+        self.link.send(m.current_message())
 
     def _fence(self, p) -> None:
         """PX4's geofence about the pad (GF_MAX_HOR_DIST, GF_MAX_VER_DIST; GF_ACTION on the breach), and the
@@ -513,6 +569,9 @@ class SimulatedVehicle:
         elif kind == "SET_MODE":  # as PX4: the same as DO_SET_MODE, acknowledged as it
             if msg.target_system == self.options.system:
                 self._command_long(_Command.of_set_mode(msg))
+        elif kind.startswith("MISSION_"):
+            if getattr(msg, "target_system", self.options.system) in (0, self.options.system):
+                self.missions.handle(msg, self.t)
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if msg.target_system in (0, self.options.system):
                 self.params.handle(msg)
@@ -581,15 +640,23 @@ class SimulatedVehicle:
                 self._event("Offboard refused: no setpoint stream", mavlink.MAV_SEVERITY_WARNING)
             elif mode == px4_mode("AUTO", "TAKEOFF"):
                 self._ack(msg, self._take_off(math.nan))  # to MIS_TAKEOFF_ALT, as NAV_TAKEOFF
-            elif mode == px4_mode("AUTO", "MISSION"):
-                self._ack(msg, rejected)  # PX4 without a mission (missions are not served yet)
-                self._event("Mission: no mission uploaded", mavlink.MAV_SEVERITY_WARNING)
+            elif mode == px4_mode("AUTO", "MISSION") and self.missions.current >= len(self.missions.items):
+                self._ack(msg, rejected)  # PX4 without a mission, or with its last item done
+                self._event("Mission: no mission to fly", mavlink.MAV_SEVERITY_WARNING)
             else:
                 self._set_mode(mode)
                 self._ack(msg, ok)
         elif c == mavlink.MAV_CMD_NAV_LAND:
             self._set_mode(px4_mode("AUTO", "LAND"))
             self._ack(msg, ok)
+        elif c == mavlink.MAV_CMD_MISSION_START:
+            first = int(msg.param1) if math.isfinite(msg.param1) and 0 <= msg.param1 < len(self.missions.items) else 0
+            if not self.missions.items:
+                self._ack(msg, rejected)
+            else:
+                self.missions.current, self.leg = first, None
+                self._set_mode(px4_mode("AUTO", "MISSION"))
+                self._ack(msg, ok)
         elif c == mavlink.MAV_CMD_NAV_TAKEOFF:
             self._ack(msg, self._take_off(msg.param7))
         elif c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -700,6 +767,8 @@ class SimulatedVehicle:
             version = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
             return mav.autopilot_version_encode(CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
                                                 self.options.system)  # fmt: skip
+        if name == "MISSION_CURRENT":
+            return self.missions.current_message()
         if name == "EXTENDED_SYS_STATE":
             if self.on_ground():
                 landed = mavlink.MAV_LANDED_STATE_ON_GROUND
