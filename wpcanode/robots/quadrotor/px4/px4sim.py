@@ -66,9 +66,11 @@ DEFAULT_RATES = {
     "MISSION_CURRENT": 1.0,  # and at each change
 }
 # What SYS_STATUS reports present, enabled and healthy: the simulated vehicle's sensors are the true state
-# (a perfect IMU, magnetometer, barometer and GPS), and its pre-arm checks pass (what MAVSDK reads as armable)
+# (a perfect IMU, magnetometer, barometer and GPS), its pre-arm checks pass (what MAVSDK reads as armable),
+# and its geofence (healthy unless breached: what MAVProxy reads)
 SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    mavlink.MAV_SYS_STATUS_GEOFENCE
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
     | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
     | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -96,6 +98,7 @@ ON_GROUND_SPEED = 0.1  # m/s
 OFFBOARD_LOSS_ACTIONS = {0: ("POSCTL", None), 4: ("AUTO", "LAND"), 5: ("AUTO", "LOITER")}
 NAV_REACHED = 0.1  # m: a take-off altitude or a return point counts as reached this close
 WAYPOINT_RADIUS = 0.2  # m: a mission waypoint's acceptance radius when its param2 gives none
+FTP_NAK, FTP_UNKNOWN_COMMAND = 129, 7  # MAVLink FTP's NAK opcode and its "unknown command" error
 TAKEOFF_ALT = 2.5  # m above the pad: PX4's MIS_TAKEOFF_ALT default
 RTL_RETURN_ALT = 5.0  # m: PX4's RTL_RETURN_ALT is 60 m; here the arena is position_limit (20 m) across
 FENCE = 0.8  # GF_MAX_HOR_DIST and GF_MAX_VER_DIST default: this share of the world's position_limit (PX4: 0, off;
@@ -572,11 +575,24 @@ class SimulatedVehicle:
         elif kind.startswith("MISSION_"):
             if getattr(msg, "target_system", self.options.system) in (0, self.options.system):
                 self.missions.handle(msg, self.t)
+        elif kind == "FILE_TRANSFER_PROTOCOL" and msg.target_system in (0, self.options.system):
+            self.link.send(self._ftp_nak(msg))
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if msg.target_system in (0, self.options.system):
                 self.params.handle(msg)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+
+    def _ftp_nak(self, msg):
+        """MAVLink FTP is not served: every request is answered NAK UnknownCommand at once (PX4 serves it;
+        MAVProxy and QGroundControl then fetch parameters with PARAM_REQUEST_LIST instead of timing out)."""
+        request = bytes(msg.payload)
+        seq = (int.from_bytes(request[0:2], "little") + 1) & 0xFFFF
+        reply = bytearray(251)
+        reply[0:2], reply[2] = seq.to_bytes(2, "little"), request[2]  # sequence, session
+        reply[3], reply[4], reply[5] = FTP_NAK, 1, request[3]  # opcode, data size, the request's opcode
+        reply[12] = FTP_UNKNOWN_COMMAND
+        return self.link.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), reply)
 
     def _position_target(self, msg) -> tuple | None:
         """SET_POSITION_TARGET_LOCAL_NED under PX4's type-mask rules, or None for one not followed: another
@@ -758,7 +774,8 @@ class SimulatedVehicle:
         if name in ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "HOME_POSITION"):
             return self._geodetic(name, ms, p, v, q)
         if name == "SYS_STATUS":  # no battery is simulated: voltage, current and charge "unknown"
-            return mav.sys_status_encode(SENSORS, SENSORS, SENSORS, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+            health = SENSORS & ~mavlink.MAV_SYS_STATUS_GEOFENCE if self.fence_breached else SENSORS
+            return mav.sys_status_encode(SENSORS, SENSORS, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
         if name == "BATTERY_STATUS":
             return mav.battery_status_encode(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
                                              32767, [65535] * 10, -1, -1, -1, -1)  # fmt: skip
