@@ -56,6 +56,10 @@ def add_commands(subparsers, scene_args) -> dict:
         "--abort-after", type=finite_float, default=1.0, help="s of holding on stale or invalid telemetry before LAND"
     )
     p.add_argument("--timeout", type=finite_float, default=5.0, help="s to find the autopilot / longest heartbeat gap")
+    p.add_argument("--max-error", type=finite_float, default=1.0, help="m of tracking error that aborts (LAND)")
+    p.add_argument(
+        "--max-sink", type=finite_float, default=0.5, help="m below the engage height that aborts the flight (LAND)"
+    )
     p.add_argument(
         "--lockstep",
         action="store_true",
@@ -133,6 +137,8 @@ def cmd_fly(args) -> int:
         stale_after=args.stale_after,
         abort_after=args.abort_after,
         heartbeat_timeout=args.timeout,
+        max_error=args.max_error,
+        max_sink=args.max_sink,
         on_exit=args.on_exit,
         max_thrust=args.max_thrust,
         lockstep=args.lockstep,

@@ -78,6 +78,8 @@ class FlyOptions:
     final_window: float = 2.0  # s at the end of the flight the RMSE is taken over
     lockstep: bool = False  # a lock-step vehicle: plan at the pace of its attitude messages, no repeating stream
     approach_speed: float = 0.5  # m/s: the goal (circle centre) moves from the engage position to --goal at this speed
+    max_error: float = 1.0  # m: a tracking error above it aborts the flight (LAND), never "completed"
+    max_sink: float = 0.5  # m: sinking more than this below the engage position (towards the ground) aborts it
 
     def __post_init__(self):
         if self.task not in ("hover", "circle"):
@@ -96,6 +98,8 @@ class FlyOptions:
             "land_timeout": (3600.0, "s"),
             "final_window": (MAX_DURATION, "s"),
             "approach_speed": (100.0, "m/s"),
+            "max_error": (MAX_POSITION, "m"),
+            "max_sink": (MAX_POSITION, "m"),
         }
         for name, (largest, unit) in limits.items():
             value = getattr(self, name)
@@ -370,9 +374,11 @@ class Bridge:
         )
 
     # -- commands --------------------------------------------------------------------------------
-    def command(self, command: int, *params: float, what: str) -> None:
+    def command(self, command: int, *params: float, what: str, confirmed=None) -> None:
         """COMMAND_LONG with retries until ACCEPTED (IN_PROGRESS waits on within the attempt,
-        TEMPORARILY_REJECTED and silence try again); any other result, known or not, raises."""
+        TEMPORARILY_REJECTED and silence try again); any other result, known or not, raises. With
+        ``confirmed`` (a predicate on the telemetry: the vehicle's HEARTBEAT shows the command done), a
+        lost ACK does not fail the command once the vehicle shows it carried it out."""
         p = [*params, *[0.0] * (7 - len(params))]
         result = None
         for attempt in range(self.options.retries):
@@ -385,6 +391,9 @@ class Bridge:
                 if ack and ack[1] >= sent and ack[0] != mavlink.MAV_RESULT_IN_PROGRESS:
                     result = ack[0]
                     break
+                if result is None and confirmed is not None and confirmed():
+                    self.log(f"fly: {what}: no COMMAND_ACK, the vehicle's heartbeat shows it done")
+                    return
                 time.sleep(0.01)
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 return
@@ -403,14 +412,23 @@ class Bridge:
         self._setpoint = self.hover.copy()
         self._streaming.set()
         time.sleep(self.options.prestream)
+
+        def state(check):
+            def seen() -> bool:
+                with self.telemetry.lock:
+                    return check(self.telemetry)
+
+            return seen
+
         self.command(
             mavlink.MAV_CMD_DO_SET_MODE,
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             PX4_MAIN["OFFBOARD"],
             what="OFFBOARD mode",
+            confirmed=state(lambda t: is_offboard(t.custom_mode)),
         )
         self.arm_sent = True  # from here on, whatever happens, the flight ends with the vehicle landed
-        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, what="arm")
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, what="arm", confirmed=state(lambda t: t.armed))
         deadline = time.monotonic() + self.options.heartbeat_timeout
         while time.monotonic() < deadline:
             with self.telemetry.lock:
@@ -479,6 +497,12 @@ class Bridge:
                 with t.lock:
                     p = t.position.copy()
                 errors.append((k * dt, float(np.linalg.norm(p - self.reference(k)))))
+                if errors[-1][1] > o.max_error:
+                    raise FlightAborted(f"tracking error {errors[-1][1]:.2f} m above --max-error {o.max_error:g} m "
+                                        f"{k * dt:.2f} s into the flight")  # fmt: skip
+                if p[2] < p0[2] - o.max_sink:
+                    raise FlightAborted(f"{p0[2] - p[2]:.2f} m below the engage height, past --max-sink "
+                                        f"{o.max_sink:g} m, {k * dt:.2f} s into the flight")  # fmt: skip
             else:
                 if stale_since is None:
                     stale_events, stale_since = stale_events + 1, now

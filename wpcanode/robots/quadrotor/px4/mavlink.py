@@ -204,8 +204,7 @@ class Link:
         self.rng = random.Random(self.faults.seed)
         self._delayed: deque = deque()  # (release time, message); one latency for all, so FIFO order is release order
         self.tlog = Tlog(tlog) if tlog else None
-        if self.tlog:
-            self.conn.message_hooks.append(lambda _conn, msg: self.tlog.record(msg))
+        if self.tlog:  # what was really sent and received: after the fault model's drops and delays
             self.conn.mav.set_send_callback(self.tlog.record)
         if key:
             # Signed outgoing; unsigned incoming refused.
@@ -277,6 +276,8 @@ class Link:
             if msg is None:
                 return None
             if msg.get_type() != "BAD_DATA" and not (self.faults.drop and self.rng.random() < self.faults.drop):
+                if self.tlog:
+                    self.tlog.record(msg)
                 return msg
 
     def close(self) -> None:

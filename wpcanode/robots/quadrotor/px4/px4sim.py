@@ -113,6 +113,7 @@ FENCE_ACTIONS = {
 MAX_RATE = 1000.0  # Hz: the fastest stream SET_MESSAGE_INTERVAL may ask for
 LOCKSTEP_WAIT = 2.0  # s of wall time a lock-step vehicle in OFFBOARD waits for the next setpoint (a planner
 # slowed down by a loaded machine: 0.5 s was stepped past under four busy processes on two cores)
+FLUSH_SLICE = 0.002  # s: a lock-step wait looks at its delayed packets at least this often
 INPUT_BUDGET = 0.5  # the share of a real-time step's wall time the vehicle spends on incoming packets
 # (the rest steps the world and streams): 10 000 COMMAND_LONG a second once took all of it, telemetry fell to ~1 Hz
 # Telemetry faults (--telemetry-fault KIND@T, from sim second T): stop (every stream but HEARTBEAT
@@ -350,8 +351,9 @@ class SimulatedVehicle:
         """Lock-step: handle messages until a new setpoint arrives or the wall-clock deadline passes."""
         self._new_setpoint = False
         while not self._new_setpoint:
+            self.link.flush()  # delayed packets (--latency) go out on time while it waits, not once per step
             left = deadline - time.monotonic()
-            msg = self.link.recv(left) if left > 0 else self.link.recv(0.0)
+            msg = self.link.recv(min(left, FLUSH_SLICE)) if left > 0 else self.link.recv(0.0)
             if msg is None:
                 if left <= 0:
                     return
