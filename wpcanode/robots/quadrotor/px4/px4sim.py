@@ -483,6 +483,8 @@ class SimulatedVehicle:
             self.hold_ref.hold(p)  # every non-offboard mode starts by holding here
             if mode == px4_mode("AUTO", "LAND"):
                 self.land_xy = p[:2].copy()
+            if mode == px4_mode("AUTO", "MISSION"):
+                self.leg = None  # the current item starts again from here
             if mode == px4_mode("AUTO", "RTL"):
                 self.rtl_phase = "climb"
                 self.nav_target = np.array([p[0], p[1], max(p[2], self.env.ground + self.rtl_return_alt)])
