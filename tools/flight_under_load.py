@@ -38,6 +38,7 @@ def main() -> int:
     ap.add_argument("--latency", type=float, default=0.0, help="s the vehicle delays every packet it sends")
     ap.add_argument("--bridge-drop", type=float, default=0.0, help="the bridge's packet drop probability (in and out)")
     ap.add_argument("--lockstep", action="store_true", help="a lock-step vehicle (one step per setpoint)")
+    ap.add_argument("--no-delay-prediction", action="store_true", help="the bridge plans on samples as they arrive")
     ap.add_argument("--json", required=True)
     args = ap.parse_args()
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
@@ -52,7 +53,13 @@ def main() -> int:
                  *(["--speed", "lockstep"] if args.lockstep else [])],
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             )  # fmt: skip
-            options = FlyOptions(goal=(0.2, -0.1, 1.0), duration=6.0, heartbeat_timeout=20.0, lockstep=args.lockstep)
+            options = FlyOptions(
+                goal=(0.2, -0.1, 1.0),
+                duration=6.0,
+                heartbeat_timeout=20.0,
+                lockstep=args.lockstep,
+                predict_delay=not args.no_delay_prediction,
+            )
             try:
                 s = run_fly(load_scene(), f"udpin:127.0.0.1:{port}", "oracle", options, tlog=None,
                             log=lambda *_: None, faults=Faults(drop=args.bridge_drop, seed=i))  # fmt: skip
@@ -83,6 +90,7 @@ def main() -> int:
         "latency_s": args.latency,
         "bridge_drop": args.bridge_drop,
         "lockstep": args.lockstep,
+        "delay_prediction": not args.no_delay_prediction,
         "outcomes": outcomes,
         "engages_not_recognised": sum(not f["engage_recognised"] for f in flights),
         "completed_above_max_error": sum(

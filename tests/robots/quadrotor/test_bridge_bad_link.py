@@ -3,17 +3,21 @@
 HEARTBEAT (before: "no COMMAND_ACK after 3 attempts" while the vehicle had armed in OFFBOARD); a flight
 whose tracking error passes --max-error, or that sinks past --max-sink, is aborted and landed, never
 "completed"; a lock-step vehicle with --latency sends its delayed packets on time (before: up to 2 s
-late, flushed once per step while it waited for a setpoint)."""
+late, flushed once per step while it waited for a setpoint); a real-time flight behind a 60 ms
+one-way latency is flown by carrying each sample forward over the measured delay (before: every
+such flight swung past 1 m and was aborted)."""
 
 from __future__ import annotations
 
 import json
 import time
 
+import numpy as np
+import pytest
 from mavlink_helpers import finish, free_port, read_tlog, vehicle, warm_kernels  # noqa: F401 (fixture)
 
 from wpcanode.cli import main
-from wpcanode.robots.quadrotor.px4.bridge import Bridge, FlyOptions
+from wpcanode.robots.quadrotor.px4.bridge import MAX_AHEAD, Bridge, FlyOptions
 from wpcanode.robots.quadrotor.px4.mavlink import ONBOARD_COMPONENT, PX4_MAIN, Faults, Link, mavlink
 from wpcanode.robots.quadrotor.scene import load_scene
 
@@ -49,12 +53,13 @@ def test_an_engage_whose_acks_are_lost_is_recognised_from_the_heartbeat():
         bridge.engage()
         with bridge.telemetry.lock:
             engaged = bridge.telemetry.armed and bridge.telemetry.custom_mode == PX4_MAIN["OFFBOARD"] << 16
-        bridge.command(mavlink.MAV_CMD_NAV_LAND, what="land", confirmed=lambda: True)
+        bridge.land()  # its ACK lost too: done once the HEARTBEAT shows AUTO.LAND
     finally:
         bridge.close()
         out = finish(proc)
     assert engaged, (logs, out)
-    assert sum("no COMMAND_ACK, the vehicle's heartbeat shows it done" in line for line in logs) >= 2, logs
+    assert sum("no COMMAND_ACK, the vehicle's heartbeat shows it done" in line for line in logs) == 3, logs
+    assert "mode AUTO.LAND" in out, out
     assert "Traceback" not in out
 
 
@@ -116,3 +121,77 @@ def test_a_lockstep_vehicle_sends_its_delayed_packets_on_time():
     assert len(delays) == 3 and max(delays) < 0.5, (delays, out)
     assert "mode OFFBOARD" in out and "armed" in out
     assert "Traceback" not in out
+
+
+def _offline_bridge(**options) -> Bridge:
+    """A bridge that is never connected: its planner mirror and telemetry, for the delay prediction."""
+    return Bridge(load_scene(), Link(f"udpin:127.0.0.1:{free_port()}", 1, ONBOARD_COMPONENT), "oracle",
+                  FlyOptions(**options))  # fmt: skip
+
+
+def test_the_delay_is_the_round_trip_plus_the_samples_age_plus_planning_in_whole_steps():
+    bridge = _offline_bridge()
+    try:
+        now, t = time.monotonic(), bridge.telemetry
+        assert bridge.delay_steps(now) == 0  # no round trip measured yet
+        t.rtt_s.extend([0.050, 0.048, 0.300])  # the median, not the one late answer
+        assert bridge.delay_steps(now) == 0  # no setpoint sent yet: nothing to carry the sample with
+        t.attitude_time = now - 0.004
+        bridge._plan_times.extend([0.005, 0.004, 0.9])
+        bridge._sent.extend([bridge.hover] * 5)
+        assert bridge.delay_steps(now) == 2  # (0.050 + 0.004 + 0.005) s / 0.02 s = 2.95
+        t.rtt_s.extend([1.0] * 3)  # 1 s: as far back as the setpoints sent reach (4), then MAX_AHEAD
+        assert bridge.delay_steps(now) == 4
+        bridge._sent.extend([bridge.hover] * 20)
+        assert bridge.delay_steps(now) == MAX_AHEAD
+    finally:
+        bridge.close()
+    for options in ({"lockstep": True}, {"predict_delay": False}):
+        bridge = _offline_bridge(**options)
+        try:
+            bridge.telemetry.rtt_s.append(0.5)
+            bridge._sent.extend([bridge.hover] * 5)
+            assert bridge.delay_steps(time.monotonic()) == 0, options
+        finally:
+            bridge.close()
+
+
+@pytest.mark.parametrize("ahead", [0, 3])
+def test_a_sample_is_carried_forward_under_the_setpoints_sent_since(ahead):
+    """Level at rest, the motors already at 1.4 m g (the setpoint before the window): `ahead` steps of
+    1.4 m g climb at 0.4 g, v = 0.4 g t and z = 0.2 g t^2 (no drag in the nominal model; the motors'
+    lag does not enter, they start at the thrust they hold)."""
+    bridge = _offline_bridge()
+    try:
+        v = bridge.scene.vehicle
+        t, dt = bridge.telemetry, bridge.env.dt
+        t.position, t.velocity = np.array([0.0, 0.0, 1.0]), np.zeros(3)
+        t.attitude, t.body_rate = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3)
+        up = np.array([1.4 * v.hover_thrust, 0.0, 0.0, 0.0])
+        bridge._sent.extend([bridge.hover] * 3 + [up] * (ahead + 1))
+        bridge.carry_forward(ahead)
+        x = bridge.env.x.numpy()[0]
+        time_ahead = ahead * dt
+        assert x[5] == pytest.approx(0.4 * v.gravity * time_ahead, rel=1e-3, abs=1e-6), x
+        assert x[2] == pytest.approx(1.0 + 0.2 * v.gravity * time_ahead**2, rel=1e-3, abs=1e-6), x
+        assert np.allclose(x[:2], 0.0, atol=1e-6) and np.allclose(x[3:5], 0.0, atol=1e-6), x
+    finally:
+        bridge.close()
+
+
+def test_a_real_time_flight_behind_a_60_ms_latency_holds_its_hover(tmp_path):
+    """60 ms one-way from the vehicle (about 80 ms round trip with its input wait): planned on the raw
+    samples, both such flights swung past 1 m and were aborted (measured); carried forward, the hover
+    test's bound holds."""
+    port = free_port()
+    proc = vehicle(port, "--duration", "40", "--latency", "0.06")
+    try:
+        rc = main(["fly", "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "20", "--device", "cpu",
+                   "--tlog", str(tmp_path / "f.tlog"), "--json", str(tmp_path / "f.json"), "--goal", "0,0,1",
+                   "--duration", "6"])  # fmt: skip
+    finally:
+        out = finish(proc)
+    s = json.loads((tmp_path / "f.json").read_text())
+    assert rc == 0 and s["outcome"] == "completed", (s, out)
+    assert s["rmse_final_m"] < 0.04 and s["max_error_final_m"] < 0.08, s
+    assert 60 < s["timesync_rtt_ms"] < 120 and 2.5 < s["delay_steps_mean"] < 5.0, s

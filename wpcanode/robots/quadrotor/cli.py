@@ -65,6 +65,11 @@ def add_commands(subparsers, scene_args) -> dict:
         action="store_true",
         help="for a lock-step vehicle: one setpoint per attitude message, no repeating stream",
     )
+    p.add_argument(
+        "--no-delay-prediction",
+        action="store_true",
+        help="plan on each sample as it arrives (default: carried forward over the link's measured delay)",
+    )
     p.add_argument("--json", default=None, help="flight summary JSON")
 
     p = subparsers.add_parser(
@@ -142,6 +147,7 @@ def cmd_fly(args) -> int:
         on_exit=args.on_exit,
         max_thrust=args.max_thrust,
         lockstep=args.lockstep,
+        predict_delay=not args.no_delay_prediction,
     )
     tlog = args.tlog or time.strftime("fly-%Y%m%d-%H%M%S.tlog")
     for flag, path in (("--json", args.json), ("--tlog", tlog)):

@@ -9,6 +9,14 @@ setpoint leaves (wpcanode.frames).
 The planner runs on a one-world mirror of the engine's quadrotor whose state is overwritten from
 telemetry every control step: ``oracle`` plans through the nominal simulator (no wind knowledge),
 a Phase 2 checkpoint with the learned model and z~ = h(history) from the flight's own history.
+
+The link's delay: a setpoint planned on a sample the vehicle took some time ago reaches it later
+still, and MPPI does not model that delay (a 40 ms one-way latency made hover flights swing past
+1 m). In real time the bridge first carries the sample forward through the nominal simulator with
+the setpoints it sent since: as many control steps as the loop's delay (the TIMESYNC round trip,
+the sample's age on arrival here and the planning time) spans. Inbound plus outbound is the round
+trip whatever their split, so no clock synchronisation is needed, and the setpoints the vehicle
+applies over that span are the last ones sent.
 """
 
 from __future__ import annotations
@@ -17,7 +25,7 @@ import dataclasses
 import math
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +44,7 @@ from .mavlink import (
     ThrustMap,
     is_offboard,
     mavlink,
+    px4_mode,
     px4_mode_name,
 )
 
@@ -56,6 +65,9 @@ MAX_POSITION = 1e5  # m from the local origin
 UNIT_QUATERNION_TOLERANCE = 0.01  # | |q| - 1 |
 MAX_DURATION = 86400.0  # s: one flight at most a day, so every time is finite and fits the step counter
 LOCKSTEP_STALE = 1.0  # s of wall time without an attitude from a lock-step vehicle before holding
+MAX_AHEAD = 10  # control steps at most that a sample is carried forward (beyond, the nominal model is no guide)
+RTT_SAMPLES = 9  # TIMESYNC round trips the delay is the median of
+CONFIRM_GRACE = 2.5  # s a command's effect is still looked for in the HEARTBEAT after its last attempt (1 Hz)
 
 
 @dataclass(frozen=True)
@@ -80,6 +92,7 @@ class FlyOptions:
     approach_speed: float = 0.5  # m/s: the goal (circle centre) moves from the engage position to --goal at this speed
     max_error: float = 1.0  # m: a tracking error above it aborts the flight (LAND), never "completed"
     max_sink: float = 0.5  # m: sinking more than this below the engage position (towards the ground) aborts it
+    predict_delay: bool = True  # real time: carry each sample forward over the loop's delay before planning
 
     def __post_init__(self):
         if self.task not in ("hover", "circle"):
@@ -108,6 +121,8 @@ class FlyOptions:
         thrust = self.max_thrust
         if thrust is not None and not (real_number(thrust) and 0 < thrust < 1e6):
             raise ConfigError(f"max_thrust = {self.max_thrust}: expected a positive thrust in N below 1e6")
+        if not isinstance(self.predict_delay, bool):
+            raise ConfigError(f"predict_delay = {self.predict_delay!r}: expected true or false")
         if not (real_number(self.retries) and isinstance(self.retries, int) and 1 <= self.retries <= 100):
             raise ConfigError(f"retries = {self.retries}: expected a whole number from 1 to 100")
         if self.system is not None and not (
@@ -135,7 +150,7 @@ class Telemetry:
     armed: bool = False
     acks: dict = field(default_factory=dict)  # command id -> (result, receive time)
     status_texts: list = field(default_factory=list)
-    rtt_s: float | None = None
+    rtt_s: deque = field(default_factory=lambda: deque(maxlen=RTT_SAMPLES))  # TIMESYNC round trips, s
     rejected: Counter = field(default_factory=Counter)  # reason -> samples not used
     last_rejected: str | None = None
     foreign_messages: int = 0  # from other system/component ids on the autopilot's address
@@ -187,6 +202,9 @@ class Bridge:
         self.autopilot: tuple[int, int] | None = None
         self.boot = time.monotonic()
         self._sent_at = -math.inf  # when the last setpoint left
+        self._sent = deque(maxlen=MAX_AHEAD + 1)  # the setpoint of each of the last flight steps, oldest first
+        self._plan_times = deque(maxlen=25)  # s the last plan() calls took
+        self.ahead: list[int] = []  # control steps each planned sample was carried forward
         self._planned_on = -math.inf  # the receive time of the attitude the last step used
         self._lockstep_wait = 0.1  # s: how long a lock-step flight waits for the vehicle's answer (4x its mean)
         self._flying = False
@@ -215,18 +233,45 @@ class Bridge:
                 )
         self.controller.reset()
 
-    def plan(self, step: int) -> np.ndarray:
-        """One planner step from the latest telemetry: the command [T, wx, wy, wz] (FLU)."""
+    def delay_steps(self, now: float) -> int:
+        """Control steps between the latest sample and the moment a setpoint sent now takes effect:
+        the median TIMESYNC round trip + the sample's age here + the planning time, in whole steps
+        (0 in lock-step, before a round trip, a sample and a setpoint, or with predict_delay off)."""
+        if self.options.lockstep or not self.options.predict_delay:
+            return 0
+        with self.telemetry.lock:
+            rtts, received = list(self.telemetry.rtt_s), self.telemetry.attitude_time
+        if not rtts or not self._sent or not math.isfinite(received):
+            return 0
+        planning = float(np.median(self._plan_times)) if self._plan_times else 0.0
+        delay = float(np.median(rtts)) + max(now - received, 0.0) + planning
+        return min(int(delay / self.env.dt), MAX_AHEAD, len(self._sent) - 1)
+
+    def carry_forward(self, ahead: int) -> None:
+        """The planner mirror's state: the latest sample stepped ``ahead`` control steps through the
+        nominal simulator with the last ``ahead`` setpoints sent, its motors spun up by the one before."""
         t = self.telemetry
         with t.lock:
             x = np.concatenate([t.position, t.velocity, t.attitude, t.body_rate]).astype(np.float32)
-        env = self.env
-        env.x.assign(x[None])
-        env.motor_speed.assign(
-            np.full((1, 4), self.scene.vehicle.motor_speed(self._setpoint[0]), np.float32)
-        )  # from the last command
-        env.step_count.assign(np.array([step], np.int32))
-        return self.controller().numpy()[0].astype(np.float64)
+        sent = list(self._sent)[len(self._sent) - ahead - 1 :] if ahead else list(self._sent)[-1:]
+        sent = sent or [self._setpoint]
+        self.env.x.assign(x[None])
+        self.env.motor_speed.assign(np.full((1, 4), self.scene.vehicle.motor_speed(sent[0][0]), np.float32))
+        for u in sent[1:]:
+            self.env.step(u[None].astype(np.float32))
+
+    def plan(self, step: int) -> np.ndarray:
+        """One planner step from the latest telemetry: the command [T, wx, wy, wz] (FLU). The sample
+        is first carried ``delay_steps`` forward through the nominal simulator with the setpoints sent
+        over that span (the motors from the one before it)."""
+        t0 = time.perf_counter()
+        ahead = self.delay_steps(time.monotonic())
+        self.carry_forward(ahead)
+        self.env.step_count.assign(np.array([step], np.int32))
+        self.ahead.append(ahead)
+        command = self.controller().numpy()[0].astype(np.float64)
+        self._plan_times.append(time.perf_counter() - t0)
+        return command
 
     def reference(self, step: int) -> np.ndarray:
         self.env.step_count.assign(np.array([step], np.int32))
@@ -329,7 +374,7 @@ class Bridge:
             elif kind == "STATUSTEXT":
                 t.status_texts.append(msg.text)
             elif kind == "TIMESYNC" and msg.tc1 != 0:
-                t.rtt_s = (time.monotonic_ns() - msg.ts1) * 1e-9
+                t.rtt_s.append((time.monotonic_ns() - msg.ts1) * 1e-9)
         if kind == "TIMESYNC" and msg.tc1 == 0:  # the autopilot's request: answer with our clock
             self.link.send(self.link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
 
@@ -381,6 +426,13 @@ class Bridge:
         lost ACK does not fail the command once the vehicle shows it carried it out."""
         p = [*params, *[0.0] * (7 - len(params))]
         result = None
+
+        def done() -> bool:
+            if confirmed is not None and confirmed():
+                self.log(f"fly: {what}: no COMMAND_ACK, the vehicle's heartbeat shows it done")
+                return True
+            return False
+
         for attempt in range(self.options.retries):
             sent = time.monotonic()
             self.link.send(self.link.mav.command_long_encode(*self.autopilot, command, attempt, *p))
@@ -391,14 +443,19 @@ class Bridge:
                 if ack and ack[1] >= sent and ack[0] != mavlink.MAV_RESULT_IN_PROGRESS:
                     result = ack[0]
                     break
-                if result is None and confirmed is not None and confirmed():
-                    self.log(f"fly: {what}: no COMMAND_ACK, the vehicle's heartbeat shows it done")
+                if result is None and done():
                     return
                 time.sleep(0.01)
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 return
             if result is not None and result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
                 break
+        if result is None and confirmed is not None:  # every ACK lost: the next heartbeats may still show it
+            deadline = time.monotonic() + CONFIRM_GRACE
+            while time.monotonic() < deadline:
+                if done():
+                    return
+                time.sleep(0.01)
         if result is None:
             name = "no COMMAND_ACK"
         elif result in mavlink.enums["MAV_RESULT"]:
@@ -407,19 +464,27 @@ class Bridge:
             name = f"unknown MAV_RESULT {result}"
         raise LinkError(f"{what}: {name} after {attempt + 1} attempt(s)")
 
+    def _seen(self, check):
+        """A predicate for ``command(confirmed=...)``: ``check(telemetry)`` under the lock."""
+
+        def seen() -> bool:
+            with self.telemetry.lock:
+                return check(self.telemetry)
+
+        return seen
+
+    def land(self) -> None:
+        """NAV_LAND, done once the vehicle's HEARTBEAT shows AUTO.LAND or it disarmed (on the ground)."""
+        landing = px4_mode("AUTO", "LAND")
+        self.command(mavlink.MAV_CMD_NAV_LAND, what="land",
+                     confirmed=self._seen(lambda t: t.custom_mode == landing or not t.armed))  # fmt: skip
+
     def engage(self) -> None:
         """Stream setpoints, switch to OFFBOARD, arm, and confirm both from the vehicle's heartbeat."""
         self._setpoint = self.hover.copy()
         self._streaming.set()
         time.sleep(self.options.prestream)
-
-        def state(check):
-            def seen() -> bool:
-                with self.telemetry.lock:
-                    return check(self.telemetry)
-
-            return seen
-
+        state = self._seen
         self.command(
             mavlink.MAV_CMD_DO_SET_MODE,
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -454,6 +519,7 @@ class Bridge:
         plan_s = []
         with t.lock:
             p0 = t.position.copy()
+        lowest = float(p0[2])
         goal = np.asarray(o.goal, np.float64)
         ramp_steps = np.linalg.norm(goal - p0) / (o.approach_speed * dt)
         start = time.monotonic()
@@ -497,6 +563,7 @@ class Bridge:
                 with t.lock:
                     p = t.position.copy()
                 errors.append((k * dt, float(np.linalg.norm(p - self.reference(k)))))
+                lowest = min(lowest, float(p[2]))
                 if errors[-1][1] > o.max_error:
                     raise FlightAborted(f"tracking error {errors[-1][1]:.2f} m above --max-error {o.max_error:g} m "
                                         f"{k * dt:.2f} s into the flight")  # fmt: skip
@@ -514,11 +581,12 @@ class Bridge:
                         why = f"; last rejected: {t.last_rejected}" if t.last_rejected else ""
                     raise FlightAborted(f"no valid telemetry for {now - stale_since + o.stale_after:.2f} s{why}")
                 self._setpoint = self.hover.copy()
+            self._sent.append(self._setpoint.copy())
             self.send_setpoint()
         final = [e for tt, e in errors if tt >= o.duration - o.final_window]
         with t.lock:
             position = None if t.position is None else t.position.tolist()
-            rtt = t.rtt_s
+            rtt = float(np.median(t.rtt_s)) if t.rtt_s else None
         return {
             "task": o.task,
             "goal": list(o.goal),
@@ -528,9 +596,13 @@ class Bridge:
             "stale_events": stale_events,
             "rmse_final_m": float(np.sqrt(np.mean(np.square(final)))) if final else None,
             "max_error_final_m": float(np.max(final)) if final else None,
+            "max_error_m": max((e for _, e in errors), default=None),
+            "engage_z_m": float(p0[2]),
+            "lowest_z_m": lowest,
             "final_position": position,
             "plan_ms_mean": 1e3 * float(np.mean(plan_s)) if plan_s else None,
-            "timesync_rtt_ms": None if rtt is None else 1e3 * rtt,
+            "timesync_rtt_ms": None if rtt is None else 1e3 * rtt,  # the median of the last RTT_SAMPLES
+            "delay_steps_mean": float(np.mean(self.ahead)) if self.ahead else None,
         }
 
     def _await_attitude(self, deadline: float) -> None:
@@ -545,10 +617,11 @@ class Bridge:
     def finish(self) -> None:
         """The exit action (land, or disarm by force)."""
         if self.options.on_exit == "land":
-            self.command(mavlink.MAV_CMD_NAV_LAND, what="land")
+            self.land()
             self.log("fly: landing")
         else:
-            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0, what="disarm")
+            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0, what="disarm",
+                         confirmed=self._seen(lambda t: not t.armed))  # fmt: skip
             self.log("fly: disarmed")
 
     def land_and_wait(self, reason: str) -> str:
@@ -560,7 +633,7 @@ class Bridge:
         try:
             text = f"wpcanode abort: {reason}"[:50].encode()
             self.link.send(self.link.mav.statustext_encode(mavlink.MAV_SEVERITY_CRITICAL, text))
-            self.command(mavlink.MAV_CMD_NAV_LAND, what="land")
+            self.land()
         except Exception as err:  # noqa: BLE001 - the abort goes on: report, then wait for the vehicle
             self.log(f"fly: LAND not confirmed ({err})")
         self.log("fly: landing")
