@@ -79,6 +79,7 @@ def evaluate(
     parts: str | Path | None = None,
     resume: bool = False,
     pre_roll: int = 0,
+    on_step=None,
 ) -> tuple[dict, Rollout | None]:
     """Run every episode of ``task_name`` (its starts_per_seed x seeds) of the scene's robot under
     ``context``; returns (metrics dict, rollout).
@@ -98,7 +99,11 @@ def evaluate(
     parts: under torchrun, each rank saves its finished share to ``.NAME.rankR-of-W`` beside this path
     (the output); in a worker torchrun restarted, or with ``resume``, a rank whose share an earlier
     attempt of the same request finished reuses it instead of running it again (remove_parts clears
-    them once the output is written)."""
+    them once the output is written).
+    on_step: a callable ``on_step(k, env)`` run on the host before every control step k of the episode
+    (after the pre-roll): it may read the state and write the context (the quadrotor's
+    ``env.set_wind_forces`` with ``context`` an ``external`` wind). Eager only (not with capture).
+    context: the robot's context spec, or for the quadrotor a WindSpec (winds.wind_series, ...)."""
     robot = get_robot(scene.robot)
     controller = controller or robot.default_controller
     if task_name not in robot.tasks:
@@ -123,11 +128,14 @@ def evaluate(
         raise ConfigError("evaluate: recording (--png, render) runs in one process, not under torchrun")
     if capture and record:
         raise ConfigError("evaluate: capture and record are exclusive (the recording copies differ per step)")
+    if on_step is not None and (capture or not callable(on_step)):
+        raise ConfigError("evaluate: on_step is a callable run on the host each step, not with capture (--graph)")
+    context_name = getattr(context, "text", context)  # a spec given as data is named by its text
     part = None
     if parts is not None and ranks.world > 1:
         request = {
             "scene": dataclasses.asdict(scene),
-            **{"task": task_name, "context": context, "controller": controller, "seeds": seeds, "seed": seed},
+            **{"task": task_name, "context": context_name, "controller": controller, "seeds": seeds, "seed": seed},
             "model_weights_sha256": weights_sha256(model),
             **{"device": str(device), "graph": capture, "online": dataclasses.asdict(online) if online else None},
             "pre_roll": pre_roll,
@@ -139,7 +147,7 @@ def evaluate(
     rollout = None
     if share is None:
         share, rollout = _run_share(robot, scene, task_name, context, controller, seeds, seed, device, record, model,
-                                    capture, online, start, stop, pre_roll)  # fmt: skip
+                                    capture, online, start, stop, pre_roll, on_step)  # fmt: skip
         if part is not None:
             part.save(share)
     else:
@@ -162,8 +170,8 @@ def evaluate(
         "scene": scene.name,
         **robot.describe(scene),
         "task": task_name,
-        "context": context,
-        robot.context_flag: context,  # the robot's own name for it (the quadrotor's wind)
+        "context": context_name,
+        robot.context_flag: context_name,  # the robot's own name for it (the quadrotor's wind)
         "controller": controller,
         "model": model,
         "device": share["device"],
@@ -219,6 +227,7 @@ def _run_share(
     start,
     stop,
     pre_roll,
+    on_step,
 ) -> tuple[dict, Rollout | None]:
     """Episodes [start, stop) of the whole set: their metrics, final status, planner flags, wall time."""
     num = stop - start
@@ -269,6 +278,8 @@ def _run_share(
             wp.copy(contexts, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
 
     def control_step(k: int) -> None:
+        if on_step is not None:
+            on_step(k, env)
         task.write_reference(env.step_count)
         snapshot(k)  # records x_k and its reference (nothing unless record)
         if learner is None:

@@ -3,7 +3,9 @@
 Every field returns the disturbance force (N, world frame ENU) acting on the vehicle's centre of
 mass during one control step; the force is held over the step's physics substeps. Per world:
 ``wind_kind[w]`` (one of the WIND_* constants) and ``wind_param[w, :]`` (WIND_PARAM_WIDTH floats,
-layout documented at each field). The host side (wpcanode/winds.py) builds these rows from config.
+layout documented at each field); a wind given as data (a time series, a schedule, a function of
+time, or forces the caller writes every step) is a row of ``wind_table`` (R, T) of forces per
+control step. The host side (wpcanode/robots/quadrotor/winds.py) builds these from specs.
 """
 
 import warp as wp
@@ -18,6 +20,7 @@ WIND_FAN = wp.constant(2)
 WIND_UNIFORM_CONSTANT = wp.constant(3)
 WIND_UNIFORM_STEPS = wp.constant(4)
 WIND_UNIFORM_RAMP = wp.constant(5)
+WIND_TABLE = wp.constant(6)
 
 # Offsets of the per-step noise stream and of the re-drawn training wind in the counter-based RNG
 # (the reset draws use other offsets).
@@ -72,6 +75,13 @@ def sinusoid_wind_force(wind_param: wp.array2d(dtype=float), world: int, step: i
 
 
 @wp.func
+def table_wind_force(wind_param: wp.array2d(dtype=float), wind_table: wp.array2d(dtype=wp.vec3), world: int, step: int):
+    """Layout: [table row, samples]: the force of control step ``step`` from that row of the wind
+    table, its last sample held after the end."""
+    return wind_table[int(wind_param[world, 0]), wp.clamp(step, 0, int(wind_param[world, 1]) - 1)]
+
+
+@wp.func
 def fan_wind_force(wind_param: wp.array2d(dtype=float), world: int, p: wp.vec3, rng: wp.uint32) -> wp.vec3:
     """DATT's fan field. Layout: [origin xyz, dir xyz, v_max, k_perp, k_para, radius, tan(spread),
     force per speed, noise per speed ratio].
@@ -96,6 +106,7 @@ def fan_wind_force(wind_param: wp.array2d(dtype=float), world: int, p: wp.vec3, 
 def wind_force(
     wind_kind: wp.array(dtype=wp.int32),
     wind_param: wp.array2d(dtype=float),
+    wind_table: wp.array2d(dtype=wp.vec3),
     world: int,
     p: wp.vec3,
     step: int,
@@ -104,6 +115,8 @@ def wind_force(
 ) -> wp.vec3:
     """Dispatch to the world's field for control step ``step`` at position ``p``."""
     kind = wind_kind[world]
+    if kind == WIND_TABLE:
+        return table_wind_force(wind_param, wind_table, world, step)
     if kind == WIND_SINUSOID:
         return sinusoid_wind_force(wind_param, world, step, dt)
     if kind == WIND_FAN:

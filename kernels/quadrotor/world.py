@@ -222,6 +222,7 @@ def quadrotor_step(
     vehicle: wp.array(dtype=wp.int32),
     wind_kind: wp.array(dtype=wp.int32),
     wind_param: wp.array2d(dtype=float),
+    wind_table: wp.array2d(dtype=wp.vec3),
     seed: wp.array(dtype=wp.int32),
     dt: float,
     substeps: int,
@@ -285,7 +286,7 @@ def quadrotor_step(
         flags = flags | STATUS_TIME_LIMIT | STATUS_TERMINATED
     status[i] = flags
 
-    e = wind_force(wind_kind, wind_param, i, p1, step_k, seed[i], dt)
+    e = wind_force(wind_kind, wind_param, wind_table, i, p1, step_k, seed[i], dt)
     for c in range(3):
         privileged[i, c] = e[c]
 
@@ -296,6 +297,7 @@ def quadrotor_reset(
     params: wp.array(dtype=QuadrotorParams),
     vehicle: wp.array(dtype=wp.int32),
     wind_kind: wp.array(dtype=wp.int32),
+    wind_table: wp.array2d(dtype=wp.vec3),
     dt: float,
     ranges: InitialStateRanges,
     use_initial_state: int,
@@ -351,7 +353,7 @@ def quadrotor_reset(
     status[i] = 0
     if wind_kind[i] == WIND_UNIFORM_CONSTANT:
         wind_param[i, 6] = wind_param[i, 0] + (wind_param[i, 1] - wind_param[i, 0]) * wp.randf(rng)
-    e = wind_force(wind_kind, wind_param, i, p, 0, s, dt)
+    e = wind_force(wind_kind, wind_param, wind_table, i, p, 0, s, dt)
     for c in range(3):
         privileged[i, c] = e[c]
 

@@ -26,7 +26,17 @@ def quiet():
     return load_scene(overrides=QUIET)
 
 
-@pytest.mark.parametrize("floor", ["cloth", "paper", "layout1", "layout2"])
+@pytest.mark.parametrize(
+    "floor",
+    [
+        "cloth",
+        "paper",
+        "layout1",
+        "layout2",
+        "layout2:0.3,0.7",
+        "patches:0.8;-0.5,-0.5,0,0.2,0.25;0.1,-0.3,0.6,0.4,1.5",
+    ],
+)
 def test_warp_matches_plain_torch(floor, quiet, device):
     n = 64
     env = SpheroEnv(quiet, n, floor=floor, device=device, max_steps=1000)
@@ -283,6 +293,11 @@ def test_host_actions_are_checked(quiet, bad, match):
         ),
         ("mu:-1", r"--floor 'mu:-1': expected mu:X or mu:LO-HI with relative frictions in \(0, 100\]"),
         ("mu:0.9-0.2", r"--floor 'mu:0.9-0.2': expected mu:X or mu:LO-HI"),
+        ("layout2:0.3,0.4,0.5", r"expected 1 or 2 relative frictions"),
+        ("layout1:0", r"relative frictions in \(0, 100\]"),
+        ("patches:1;0,0,1", r"expected patches:BASE;X0,Y0,X1,Y1,MU"),
+        ("patches:1;0.5,0,0.1,1,0.3", r"X0 < X1 and Y0 < Y1"),
+        ("patches:x;0,0,1,1,0.3", r"relative frictions"),
     ],
 )
 def test_bad_floors_are_one_line(quiet, spec, match):

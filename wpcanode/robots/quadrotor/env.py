@@ -20,7 +20,7 @@ from ...kernels.quadrotor import winds as wk
 from ...kernels.quadrotor import world as qk
 from ...robot import Layout
 from .scene import QuadrotorScene, VehicleConfig
-from .winds import WindSpec, parse_wind
+from .winds import MAX_TABLE_FORCE, WindSpec, parse_wind
 
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "qx", "qy", "qz", "qw", "rate_x", "rate_y", "rate_z")
 ACTION_NAMES = ("thrust", "wx", "wy", "wz")
@@ -118,7 +118,7 @@ class QuadrotorEnv(VectorEnv):
     def set_wind(self, wind: str | WindSpec | Sequence[str | WindSpec]) -> None:
         """Set every world's wind field (takes effect at the next reset)."""
         specs = [wind] if isinstance(wind, (str, WindSpec)) else list(wind)
-        specs = [parse_wind(s, self.scene.winds) if isinstance(s, str) else s for s in specs]
+        specs = [parse_wind(s, self.scene.winds, self.dt) if isinstance(s, str) else s for s in specs]
         if len(specs) == 1:
             specs = specs * self.num_worlds
         if len(specs) != self.num_worlds:
@@ -126,8 +126,39 @@ class QuadrotorEnv(VectorEnv):
         self.wind_specs = specs
         kinds = np.array([s.kind for s in specs], np.int32)
         rows = np.array([s.param for s in specs], np.float32)
+        # winds as data: one table row per distinct series, one per world for ``external``
+        tables, index = [], {}
+        for w, spec in enumerate(specs):
+            if spec.kind != int(wk.WIND_TABLE):
+                continue
+            key = ("external", w) if spec.external else id(spec.table)
+            if key not in index:
+                index[key] = len(tables)
+                tables.append(np.zeros((1, 3), np.float32) if spec.external else spec.table)
+            rows[w, :2] = index[key], len(tables[index[key]])
+        longest = max((len(t) for t in tables), default=1)
+        table = np.zeros((max(len(tables), 1), longest, 3), np.float32)
+        for r, t in enumerate(tables):
+            table[r, : len(t)], table[r, len(t) :] = t, t[-1]
+        self.wind_table = wp.array(table, dtype=wp.vec3, device=self.device)
+        self._external = np.array([s.external for s in specs])
         self.wind_kind.assign(kinds)
         self.wind_param.assign(rows)
+
+    def set_wind_forces(self, forces) -> None:
+        """The wind of the coming control step for every world of an ``external`` wind: (E, 3) N,
+        ENU (also what the privileged information e reports for it)."""
+        if not self._external.all():
+            raise ConfigError("set_wind_forces: expected every world's wind to be 'external'")
+        f = np.asarray(forces, np.float32)
+        if f.shape != (self.num_worlds, 3) or not np.all(np.isfinite(f)) or np.abs(f).max() > MAX_TABLE_FORCE:
+            raise ConfigError(
+                f"set_wind_forces: expected ({self.num_worlds}, 3) finite forces of at most {MAX_TABLE_FORCE:g} N"
+            )
+        self.wind_table.assign(f.reshape(self.num_worlds, 1, 3))
+        privileged = self.privileged.numpy()
+        privileged[:, :3] = f
+        self.privileged.assign(privileged)
 
     # -- episode control -----------------------------------------------------------------------
     def reset(self, seed: int | np.ndarray = 0, mask: np.ndarray | None = None, initial_state=None) -> None:
@@ -145,6 +176,7 @@ class QuadrotorEnv(VectorEnv):
                 self.params,
                 self.vehicle,
                 self.wind_kind,
+                self.wind_table,
                 self.dt,
                 self.initial_ranges,
                 use_initial,
@@ -183,6 +215,7 @@ class QuadrotorEnv(VectorEnv):
                 self.vehicle,
                 self.wind_kind,
                 self.wind_param,
+                self.wind_table,
                 self.seed,
                 self.dt,
                 self.substeps,
