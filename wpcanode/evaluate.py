@@ -103,7 +103,8 @@ def evaluate(
     on_step: a callable ``on_step(k, env)`` run on the host before every control step k of the episode
     (after the pre-roll): it may read the state and write the context (the quadrotor's
     ``env.set_wind_forces`` with ``context`` an ``external`` wind). Eager only (not with capture).
-    context: the robot's context spec, or for the quadrotor a WindSpec (winds.wind_series, ...)."""
+    context: the robot's context spec, or for the quadrotor a WindSpec (winds.wind_series, ...), or a
+    sequence of one per episode (in the order of task.episode_starts)."""
     robot = get_robot(scene.robot)
     controller = controller or robot.default_controller
     if task_name not in robot.tasks:
@@ -130,7 +131,12 @@ def evaluate(
         raise ConfigError("evaluate: capture and record are exclusive (the recording copies differ per step)")
     if on_step is not None and (capture or not callable(on_step)):
         raise ConfigError("evaluate: on_step is a callable run on the host each step, not with capture (--graph)")
-    context_name = getattr(context, "text", context)  # a spec given as data is named by its text
+    # a spec given as data is named by its text; one per world: the list of them
+    context_name = (
+        [getattr(c, "text", c) for c in context]
+        if isinstance(context, (list, tuple))
+        else (getattr(context, "text", context))
+    )
     part = None
     if parts is not None and ranks.world > 1:
         request = {
@@ -231,6 +237,8 @@ def _run_share(
 ) -> tuple[dict, Rollout | None]:
     """Episodes [start, stop) of the whole set: their metrics, final status, planner flags, wall time."""
     num = stop - start
+    if isinstance(context, (list, tuple)):  # one spec per episode of the whole set: this share's
+        context = context[start:stop]
     env = robot.make_env(scene, num, context=context, device=device, world_offset=start)
     task = robot.make_task(scene, task_name, num, env.device)
     ctrl = make_controller(controller, env, task, model)
