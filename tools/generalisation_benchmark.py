@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Adaptation you can measure: the quadrotor's goal reaching in families of winds no model was trained
-or tuned on, their parameters drawn per episode from a seed, every row flying the same episodes.
+"""Adaptation you can measure: each robot's task in families of contexts no model was trained or tuned
+on, their parameters drawn per episode from a seed, every row flying the same episodes.
 
-Families (N; the training winds are constant per episode, uniform in [-1, 1] N along x):
+Quadrotor (goal reaching; N; the training winds are constant per episode, uniform in [-1, 1] N along x):
   step          one change between two levels in [-1, 1] (at least 0.5 apart) at 2-3.5 s
   step_beyond   from a level in [-1, 1] to one of magnitude 1-1.5 (up to 1.5x past the range) at 2-3.5 s
   square        a square wave along x: mean in [-0.5, 0.5], amplitude 0.5-1, period 1.5-3 s
@@ -10,14 +10,27 @@ Families (N; the training winds are constant per episode, uniform in [-1, 1] N a
   ramp          linear from one level in [-1.5, 1.5] to another over the episode (continuous)
   rotating      0.5-1.5 N turning in the horizontal plane at 0.5-2 rad/s (continuous; y is never trained)
   turbulent     an Ornstein-Uhlenbeck process in x and y, std 0.7 N, correlation time 0.5 s (continuous)
-(No spatial field other than the fan yet: a wind given as data is a function of time.)
+(No spatial field other than the fan yet: a wind given as data is a function of time.) Scores per episode,
+from the position error |p_k - p_ref| at every step (the goal's approach, the first 2 s, excluded):
+after-change RMS over the first second after each change at or after 2 s; settled RMS over the rest of
+[2 s, end) (for continuous families: all of it).
 
-Scores per episode, from the position error |p_k - p_ref| at every step (the goal's approach, the first 2 s,
-excluded): after-change RMS over the first second after each change at or after 2 s; settled RMS over the rest
-of [2 s, end) (for continuous families: all of it). Ours (Phase 2) is paired with the Fixed NODE and with Ours
-(Phase 1) episode by episode (sign tests, two-sided). JSON, a markdown table and a PNG.
+Rolling robot (circle tracking, the mean distance to the path; trained on uniform floors of relative friction
+0.2-1.0, never on patches of other frictions):
+  patches          2-4 rectangles of 0.2-0.6 m anywhere on the cloth, each of a friction in [0.2, 1.0]
+  patches_beyond   the same with frictions in [0.1, 0.2) or (1.0, 1.5] (past the range)
+  uniform_beyond   the whole table at a friction in [0.1, 0.2) or (1.0, 1.5]
+Pushing (goal reaching, the minimum distance to the goal; trained with the weight at 0, 1.8 and 3.6 cm):
+  offset_beyond    the weight fixed at -6..-1 or 4.5..6 cm
+  moving           the weight from X to Y (-5..5 cm, at least 2 apart) at push 5-15
+Scored by the task's own episode metric.
+
+Ours (Phase 2) is paired with the Fixed NODE and with Ours (Phase 1) episode by episode (sign tests,
+two-sided). JSON, a markdown table and a PNG.
 
     python tools/generalisation_benchmark.py --out OUT --seeds 1 --set mppi.num_samples=128 --set mppi.horizon=30
+    python tools/generalisation_benchmark.py --robot sphero --out OUT
+    python tools/generalisation_benchmark.py --robot push --out OUT
 """
 
 from __future__ import annotations
@@ -31,32 +44,47 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from wpcanode import get_robot
 from wpcanode.core.fileio import atomic_write, write_json
 from wpcanode.evaluate import evaluate
 from wpcanode.render import pyplot, save_png
-from wpcanode.robots.quadrotor.scene import load_scene
-from wpcanode.robots.quadrotor.tasks import Task
 from wpcanode.robots.quadrotor.winds import wind_series
 
-MODELS = Path(__file__).resolve().parents[1] / "scenes" / "quadrotor" / "models"
-ROWS = {  # name: (controller, model)
-    "PID": ("pid", None),
-    "Oracle MPPI": ("mppi-oracle", None),
-    "Ours (Phase 1)": ("mppi", MODELS / "phase1"),
-    "Ours (Phase 2)": ("mppi", MODELS / "phase2"),
-    "Fixed NODE": ("mppi-fixed", MODELS / "phase1"),
-    "RMA": ("rma", MODELS / "rma"),
-    "DATT": ("datt", MODELS / "datt"),
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def rows_of(robot: str) -> dict:
+    """name: (controller, model) of every row the robot has."""
+    m = SCENES / robot / "models"
+    rows = {"PID": ("pid", None)} if robot == "quadrotor" else {}
+    rows |= {
+        "Oracle MPPI": ("mppi-oracle", None),
+        "Ours (Phase 1)": ("mppi", m / "phase1"),
+        "Ours (Phase 2)": ("mppi", m / "phase2"),
+        "Fixed NODE": ("mppi-fixed", m / "phase1"),
+    }
+    if robot in ("quadrotor", "push"):
+        rows["RMA"] = ("rma", m / "rma")
+    if robot == "quadrotor":
+        rows["DATT"] = ("datt", m / "datt")
+    return rows
+
+
+TASKS = {"quadrotor": "goal", "sphero": "circle", "push": "goal"}
+FAMILIES = {
+    "quadrotor": ("step", "step_beyond", "square", "gusts", "ramp", "rotating", "turbulent"),
+    "sphero": ("patches", "patches_beyond", "uniform_beyond"),
+    "push": ("offset_beyond", "moving"),
 }
-FAMILIES = ("step", "step_beyond", "square", "gusts", "ramp", "rotating", "turbulent")
 CONTINUOUS = ("ramp", "rotating", "turbulent")
-DURATION = 5.0  # s: the goal task's episode
+DURATION = 5.0  # s: the quadrotor's goal episode
 SCORED_FROM = 2.0  # s: the goal's approach before it is not scored
 AFTER = 1.0  # s after a change that count as its response
 
 
 def draw(family: str, rng: np.random.Generator, dt: float) -> tuple[np.ndarray, np.ndarray, list[float]]:
-    """One episode's wind: sample times (s), forces (T, 3) N, and the change times (s; none if continuous)."""
+    """One quadrotor episode's wind: sample times (s), forces (T, 3) N, and the change times (s; none if
+    continuous)."""
     t = np.arange(int(DURATION / dt) + 1) * dt
     f = np.zeros((len(t), 3))
     changes: list[float] = []
@@ -99,8 +127,35 @@ def draw(family: str, rng: np.random.Generator, dt: float) -> tuple[np.ndarray, 
             f[k, :2] = x
             x = x - theta * x * dt + sigma * math.sqrt(2 * theta * dt) * rng.normal(size=2)
     else:
-        raise SystemExit(f"unknown family {family!r}: expected one of {', '.join(FAMILIES)}")
+        raise SystemExit(f"unknown family {family!r}: expected one of {', '.join(FAMILIES['quadrotor'])}")
     return t, f, [c for c in changes if c < DURATION]
+
+
+def _beyond(rng: np.random.Generator) -> float:
+    """A relative friction outside the rolling robot's training range: [0.1, 0.2) or (1.0, 1.5]."""
+    return float(rng.uniform(0.1, 0.2) if rng.uniform() < 0.5 else rng.uniform(1.0, 1.5))
+
+
+def context_spec(robot: str, family: str, rng: np.random.Generator, scene) -> str:
+    """One episode's context spec of the rolling robot's or pushing's family."""
+    if robot == "sphero":
+        if family == "uniform_beyond":
+            return f"mu:{_beyond(rng):.4f}"
+        half_x, half_y = scene.floor.length / 2, scene.floor.width / 2
+        rects = []
+        for _ in range(rng.integers(2, 5)):
+            w, h = rng.uniform(0.2, 0.6, 2)
+            x0, y0 = rng.uniform(-half_x, half_x - w), rng.uniform(-half_y, half_y - h)
+            mu = rng.uniform(0.2, 1.0) if family == "patches" else _beyond(rng)
+            rects.append(f"{x0:.3f},{y0:.3f},{x0 + w:.3f},{y0 + h:.3f},{mu:.4f}")
+        return f"patches:{scene.floor.cloth};" + ";".join(rects)
+    if family == "offset_beyond":
+        return f"com:{rng.uniform(-6, -1) if rng.uniform() < 0.5 else rng.uniform(4.5, 6):.3f}"
+    x = rng.uniform(-5, 5)
+    y = x
+    while abs(y - x) < 2:
+        y = rng.uniform(-5, 5)
+    return f"com:{x:.3f}>{y:.3f}@{rng.integers(5, 16)}"
 
 
 def scores(err: np.ndarray, changes: list[float], dt: float) -> tuple[float, float]:
@@ -130,66 +185,99 @@ def sign_test(wins: int, losses: int) -> float:
     return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
 
 
+def run_row(robot, scene, task_name, contexts, controller, model, seeds, device, changes=None) -> dict:
+    """One row over the episodes: the quadrotor's after-change and settled RMS from its error per step, or
+    the task's own metric per episode."""
+    errs = []
+    on_step = None
+    if robot.name == "quadrotor":
+        reference = robot.make_task(scene, task_name, len(contexts), device)
+
+        def on_step(k, env):  # |p_k - p_ref,k| before control step k
+            reference.write_reference(env.step_count)
+            errs.append(np.linalg.norm(env.x.numpy()[:, :3] - reference.reference.numpy()[:, :3], axis=1))
+
+    t0 = time.perf_counter()
+    metrics, _ = evaluate(scene, task_name, contexts, controller, seeds=seeds, device=device,
+                          model=str(model) if model else None, on_step=on_step)  # fmt: skip
+    name = metrics["metric"]
+    out = {"metric": name, f"{name}_m": metrics[f"{name}_episode_m"], f"{name}_mean_m": metrics[f"{name}_mean_m"],
+           "failed": metrics["failed_episodes"], "wall_time_s": time.perf_counter() - t0}  # fmt: skip
+    if errs:
+        err = np.array(errs).T  # (E, steps)
+        after, settled = (np.array(v) for v in zip(*[scores(err[i], changes[i], scene.dt) for i in range(len(err))]))
+        out |= {
+            "after_change_rms_m": after.tolist(),
+            "settled_rms_m": settled.tolist(),
+            "after_change_mean_m": None if np.all(np.isnan(after)) else float(np.nanmean(after)),
+            "settled_mean_m": float(np.nanmean(settled)),
+            "max_error_scored_m": float(err[:, int(SCORED_FROM / scene.dt) :].max()),
+        }
+    return out
+
+
+def score_key(robot: str, cell: dict, row: dict) -> str:
+    """The per-episode list a family's pairing uses."""
+    if robot != "quadrotor":
+        return f"{row['metric']}_m"
+    return "settled_rms_m" if cell["continuous"] else "after_change_rms_m"
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default="quadrotor", choices=sorted(FAMILIES))
     p.add_argument("--out", required=True)
-    p.add_argument("--seeds", type=int, default=1, help="8 starts per seed")
+    p.add_argument("--seeds", type=int, default=1, help="the task's starts per seed each")
     p.add_argument("--seed", type=int, default=0, help="the draws' seed")
-    p.add_argument("--families", default=",".join(FAMILIES))
-    p.add_argument("--rows", default=",".join(ROWS))
+    p.add_argument("--families", default=None, help="comma-separated (default: all of the robot's)")
+    p.add_argument("--rows", default=None, help="comma-separated (default: all of the robot's)")
     p.add_argument("--set", action="append", default=[], help="scene override")
     p.add_argument("--device", default="cpu")
     args = p.parse_args()
     wp.config.log_level = wp.LOG_WARNING
-    families = [f.strip() for f in args.families.split(",")]
-    rows = [r.strip() for r in args.rows.split(",")]
+    robot = get_robot(args.robot)
+    known = rows_of(args.robot)
+    families = [f.strip() for f in (args.families or ",".join(FAMILIES[args.robot])).split(",")]
+    rows = [r.strip() for r in (args.rows or ",".join(known)).split(",")]
     for r in rows:
-        if r not in ROWS:
-            raise SystemExit(f"--rows: unknown row {r!r}; expected some of {', '.join(ROWS)}")
-    scene = load_scene(overrides=args.set)
-    dt, n = scene.dt, 8 * args.seeds
+        if r not in known:
+            raise SystemExit(f"--rows: unknown row {r!r}; expected some of {', '.join(known)}")
+    for f in families:
+        if f not in FAMILIES[args.robot]:
+            raise SystemExit(f"--families: unknown {f!r}; expected some of {', '.join(FAMILIES[args.robot])}")
+    scene = robot.load_scene(overrides=args.set)
+    task_name = TASKS[args.robot]
+    n = robot.make_task(scene, task_name, 1, args.device).starts_per_seed * args.seeds
     out = Path(args.out)
-    result = {"command": " ".join(["python", *sys.argv]), "overrides": args.set, "episodes": n, "seed": args.seed,
-              "after_window_s": AFTER, "scored_from_s": SCORED_FROM, "families": {}}  # fmt: skip
+    result = {"command": " ".join(["python", *sys.argv]), "robot": args.robot, "task": task_name,
+              "overrides": args.set, "episodes": n, "seed": args.seed, "families": {}}  # fmt: skip
+    if args.robot == "quadrotor":
+        result |= {"after_window_s": AFTER, "scored_from_s": SCORED_FROM}
     for fi, family in enumerate(families):
         rng = np.random.default_rng([args.seed, fi])
-        draws = [draw(family, rng, dt) for _ in range(n)]
-        specs = [wind_series(t, f, dt, f"{family}[{i}]") for i, (t, f, _) in enumerate(draws)]
-        cell = {"continuous": family in CONTINUOUS, "rows": {}}
+        changes = None
+        if args.robot == "quadrotor":
+            draws = [draw(family, rng, scene.dt) for _ in range(n)]
+            contexts = [wind_series(t, f, scene.dt, f"{family}[{i}]") for i, (t, f, _) in enumerate(draws)]
+            changes = [c for _, _, c in draws]
+        else:
+            contexts = [context_spec(args.robot, family, rng, scene) for _ in range(n)]
+        cell = {"continuous": args.robot == "quadrotor" and family in CONTINUOUS, "rows": {}}
+        if args.robot != "quadrotor":
+            cell["contexts"] = contexts
         for row in rows:
-            controller, model = ROWS[row]
-            errs, reference = [], Task(scene, "goal", n, args.device)
-
-            def record(k, env, errs=errs, reference=reference):  # |p_k - p_ref,k| before control step k
-                reference.write_reference(env.step_count)
-                errs.append(np.linalg.norm(env.x.numpy()[:, :3] - reference.reference.numpy()[:, :3], axis=1))
-
-            t0 = time.perf_counter()
-            metrics, _ = evaluate(scene, "goal", specs, controller, seeds=args.seeds, device=args.device,
-                                  model=str(model) if model else None, on_step=record)  # fmt: skip
-            err = np.array(errs).T  # (E, steps)
-            per = [scores(err[i], draws[i][2], dt) for i in range(n)]
-            after, settled = (np.array(v) for v in zip(*per))
-            cell["rows"][row] = {
-                "after_change_rms_m": after.tolist(),
-                "settled_rms_m": settled.tolist(),
-                "final_rmse_m": metrics["rmse_episode_m"],
-                "after_change_mean_m": float(np.nanmean(after)) if not np.all(np.isnan(after)) else None,
-                "settled_mean_m": float(np.nanmean(settled)),
-                "final_rmse_mean_m": metrics["rmse_mean_m"],
-                "max_error_scored_m": float(err[:, int(SCORED_FROM / dt) :].max()),
-                "failed": metrics["failed_episodes"],
-                "wall_time_s": time.perf_counter() - t0,
-            }
-            c = cell["rows"][row]
-            print(f"{family:12s} {row:16s} after {c['after_change_mean_m']}  settled {c['settled_mean_m']:.4f}  "
-                  f"failed {c['failed']}", flush=True)  # fmt: skip
+            controller, model = known[row]
+            c = run_row(robot, scene, task_name, contexts, controller, model, args.seeds, args.device, changes)
+            cell["rows"][row] = c
+            print(f"{family:14s} {row:16s} {c['metric']} {c[c['metric'] + '_mean_m']:.4f}"
+                  + (f"  after {c['after_change_mean_m']}  settled {c['settled_mean_m']:.4f}" if changes else "")
+                  + f"  failed {c['failed']}", flush=True)  # fmt: skip
         ours = cell["rows"].get("Ours (Phase 2)")
         for other in ("Fixed NODE", "Ours (Phase 1)"):
             if ours is None or other not in cell["rows"]:
                 continue
-            key = "settled_rms_m" if cell["continuous"] else "after_change_rms_m"
-            a, b = np.array(ours[key]), np.array(cell["rows"][other][key])
+            key = score_key(args.robot, cell, ours)
+            a, b = np.array(ours[key], float), np.array(cell["rows"][other][key], float)
             wins, losses = int(np.sum(a < b)), int(np.sum(a > b))
             cell[f"phase2_vs_{other}"] = {"score": key, "wins": wins, "losses": losses,
                                           "sign_test_p": sign_test(wins, losses)}  # fmt: skip
@@ -201,41 +289,46 @@ def main() -> int:
     return 0
 
 
+def _cells(result: dict, rows: list[str]):
+    """(family, score label, value key, paired here) of every line of the table."""
+    for family, cell in result["families"].items():
+        if result["robot"] != "quadrotor":
+            metric = next(iter(cell["rows"].values()))["metric"]
+            yield family, metric, f"{metric}_mean_m", True
+            continue
+        if not cell["continuous"]:
+            yield family, "first second after a change", "after_change_mean_m", True
+        yield family, "settled", "settled_mean_m", cell["continuous"]
+
+
 def table(result: dict, rows: list[str]) -> str:
-    head = "| family | score | " + " | ".join(rows) + " | Phase 2 vs Fixed NODE (wins, p) |\n"
+    head = "| family | score (m) | " + " | ".join(rows) + " | Phase 2 vs Fixed NODE (wins, p) |\n"
     head += "| --- | --- | " + " | ".join("---" for _ in rows) + " | --- |\n"
     lines = []
-    for family, cell in result["families"].items():
-        for key, label in (("after_change_mean_m", "first second after a change"), ("settled_mean_m", "settled")):
-            if cell["continuous"] and key == "after_change_mean_m":
-                continue
-            vals = []
-            for r in rows:
-                v = cell["rows"][r][key]
-                failed = cell["rows"][r]["failed"]
-                vals.append("-" if v is None else f"{v:.3f}" + (f" ({failed} failed)" if failed else ""))
-            pair = cell.get("phase2_vs_Fixed NODE")
-            vs = f"{pair['wins']} of {result['episodes']}, p = {pair['sign_test_p']:.3f}" if pair else ""
-            score_is_paired = (key == "settled_mean_m") == cell["continuous"]
-            lines.append(f"| {family} | {label} | " + " | ".join(vals) + f" | {vs if score_is_paired else ''} |")
+    for family, label, key, paired in _cells(result, rows):
+        cell = result["families"][family]
+        vals = []
+        for r in rows:
+            v, failed = cell["rows"][r].get(key), cell["rows"][r]["failed"]
+            vals.append("-" if v is None else f"{v:.3f}" + (f" ({failed} failed)" if failed else ""))
+        pair = cell.get("phase2_vs_Fixed NODE")
+        pv = pair and (f"p = {pair['sign_test_p']:.3f}" if pair["sign_test_p"] >= 0.001 else "p < 0.001")
+        vs = f"{pair['wins']} of {result['episodes']}, {pv}" if pair and paired else ""
+        lines.append(f"| {family} | {label} | " + " | ".join(vals) + f" | {vs} |")
     return head + "\n".join(lines) + "\n"
 
 
 def plot(result: dict, rows: list[str], path: Path) -> None:
     plt = pyplot()
-    fams = list(result["families"])
+    lines = [c for c in _cells(result, rows) if c[3]]
     fig, ax = plt.subplots(figsize=(11, 4))
     width = 0.8 / len(rows)
     for j, r in enumerate(rows):
-        vals = []
-        for f in fams:
-            c = result["families"][f]
-            v = c["rows"][r]["settled_mean_m" if c["continuous"] else "after_change_mean_m"]
-            vals.append(np.nan if v is None else v)
-        ax.bar(np.arange(len(fams)) + j * width, vals, width, label=r)
-    ax.set_xticks(np.arange(len(fams)) + 0.4 - width / 2, fams)
-    ax.set_ylabel("position RMS (m): after a change, or settled (continuous)")
-    ax.set_title("Quadrotor goal reaching in winds no model was trained on")
+        vals = [result["families"][f]["rows"][r].get(key) for f, _, key, _ in lines]
+        ax.bar(np.arange(len(lines)) + j * width, [np.nan if v is None else v for v in vals], width, label=r)
+    ax.set_xticks(np.arange(len(lines)) + 0.4 - width / 2, [f for f, *_ in lines])
+    ax.set_ylabel("m (the paired score)")
+    ax.set_title(f"{result['robot']}: {result['task']} in contexts no model was trained on")
     ax.legend(fontsize=7, ncol=4)
     save_png(fig, path)
 

@@ -133,6 +133,17 @@ def test_time_varying_weight_moves_at_its_push(device):
         np.testing.assert_allclose(poses[i, :, :2], ref[:, :2], atol=1e-5)
 
 
+def test_a_weight_given_as_data_moves_at_its_push(quiet):
+    """com:X>Y@K: e is X cm before push K and Y cm from it on, as the scene's time_varying condition with
+    the same switch does."""
+    env = offsets_env(quiet, "cpu", ["com:-2.5>4@2", "com:1>-3@1"])
+    es = [env.privileged.numpy()[:, 0].copy()]
+    for u in PUSHES[:3]:
+        env.step(np.tile(u, (2, 1)))
+        es.append(env.privileged.numpy()[:, 0].copy())
+    np.testing.assert_allclose(np.array(es), [[-0.025, 0.01], [-0.025, -0.03], [0.04, -0.03], [0.04, -0.03]], atol=1e-7)
+
+
 def test_disturbance_pushes_the_box_along_minus_y(quiet, device):
     """The disturbance condition's force after pushes 1, 5, 20 (here 1): against MuJoCo C with the
     same force, and against the same pushes without it (the box slides ~2-3 cm in -y)."""
@@ -283,6 +294,9 @@ def test_oracle_costs_match_pushing_copies(quiet, device):
         ("com:a", "expected one of"),
         ("com:3:1", "lo <= hi"),
         ("com:nan", "within"),
+        ("com:1>2", "com:X>Y@K"),
+        ("com:1>2@x", "com:X>Y@K"),
+        ("com:1>9@3", r"within \+-6.00 cm"),
     ],
 )
 def test_bad_conditions_are_one_line_errors(quiet, spec, message):

@@ -21,7 +21,7 @@ spec.loader.exec_module(gb)
 DT = 0.02
 
 
-@pytest.mark.parametrize("family", gb.FAMILIES)
+@pytest.mark.parametrize("family", gb.FAMILIES["quadrotor"])
 def test_the_draws_are_in_their_ranges_and_reproducible(family):
     for i in range(20):
         t, f, changes = gb.draw(family, np.random.default_rng([3, i]), DT)
@@ -44,6 +44,31 @@ def test_the_draws_are_in_their_ranges_and_reproducible(family):
             assert np.ptp(magnitude) < 1e-9 and 0.5 <= magnitude[0] <= 1.5
         if family == "square":
             assert all(f[int(round(c / DT)), 0] != f[int(round(c / DT)) - 1, 0] for c in changes)
+
+
+def test_the_other_robots_contexts_are_in_their_ranges_and_parse():
+    from wpcanode import get_robot
+
+    sphero, push = (get_robot(r).load_scene() for r in ("sphero", "push"))
+    from wpcanode.robots.push.conditions import parse_condition
+    from wpcanode.robots.sphero.floors import parse_floor
+
+    for i in range(30):
+        for family in gb.FAMILIES["sphero"]:
+            floor = parse_floor(gb.context_spec("sphero", family, np.random.default_rng([5, i]), sphero), sphero)
+            (f,) = floor.floors
+            mus = [f.base] if family == "uniform_beyond" else [p[4] for p in f.patches]
+            inside = [0.2 <= m <= 1.0 for m in mus]
+            assert all(inside) if family == "patches" else not any(inside), (family, mus)
+            assert family == "uniform_beyond" or (2 <= len(f.patches) <= 4 and f.base == sphero.floor.cloth)
+        for family in gb.FAMILIES["push"]:
+            c = parse_condition(gb.context_spec("push", family, np.random.default_rng([5, i]), push), push).config
+            if family == "offset_beyond":
+                assert -6 <= c.com[0] <= -1 or 4.5 <= c.com[0] <= 6
+            else:
+                assert (
+                    5 <= c.switch_step <= 15 and abs(c.after[0] - c.com[0]) >= 2 and max(map(abs, c.offsets_cm())) <= 5
+                )
 
 
 def test_the_scores_windows():

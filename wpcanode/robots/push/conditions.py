@@ -8,6 +8,7 @@ for it) takes:
   com:X                  the weight X cm from the centre (+ towards the box's +x end)
   com:A,B,...            d_0 drawn per episode from these (cm)
   com:LO:HI              d_0 uniform in [LO, HI] cm
+  com:X>Y@K              X cm from the centre, then Y cm from push K on (a weight that moves)
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from .scene import ConditionConfig, PushScene
 
 SPEC_FORMS = (
     "training | moderate | extreme | time_varying | disturbance (the paper's) | train | centred | com:X | "
-    "com:A,B,... | com:LO:HI (cm)"
+    "com:A,B,... | com:LO:HI | com:X>Y@K (cm; from push K)"
 )
 
 
@@ -56,7 +57,14 @@ def parse_condition(spec: str, scene: PushScene) -> Condition:
         raise ConfigError(f"--com {spec!r}: unknown condition; expected one of {SPEC_FORMS}")
     body = spec[4:]
     try:
-        if ":" in body:
+        if ">" in body:
+            first, _, rest = body.partition(">")
+            then, at, step = rest.partition("@")
+            if not at or not step.strip().isdigit():
+                raise ValueError("expected com:X>Y@K with K a push index >= 0")
+            y = float(then)
+            config = ConditionConfig(com=(float(first),), switch_step=int(step), after=(y, y))
+        elif ":" in body:
             lo, hi = (float(v) for v in body.split(":"))
             config = ConditionConfig(com_range=(lo, hi))
         else:
