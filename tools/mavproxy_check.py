@@ -10,7 +10,10 @@ console needs only its core, so a venv of its own does:
     python tools/mavproxy_check.py --mavproxy /tmp/mp/bin/mavproxy.py --out docs/results/mavproxy_check.json
 
 MAVProxy reads NAV_TAKEOFF's altitude as given (param7): PX4, and this vehicle, take it as AMSL, so
-the take-off is asked at the pad's altitude AMSL plus 1.5 m."""
+the take-off is asked at the pad's altitude AMSL plus 1.5 m. Modes are switched with `long DO_SET_MODE`:
+MAVProxy 1.8.75's own `mode NAME` fails for every PX4 autopilot before anything is sent (its cmd_mode
+passes pymavlink 2.4.50's px4_map entry, a tuple, to set_mode, whose PX4 branch sends it as param1:
+"required argument is not a float")."""
 
 from __future__ import annotations
 
@@ -57,7 +60,9 @@ SCRIPT = [
     (0.5, "wp list"),
     (3.0, "arm throttle"),
     (2.0, "takeoff 489.5"),  # the pad at PX4 SITL's home, 488 m AMSL, + 1.5 m
-    (6.0, "long NAV_RETURN_TO_LAUNCH"),
+    (6.0, "long DO_SET_MODE 1 3"),  # POSCTL (custom mode flag, PX4 main mode 3)
+    (2.0, "long DO_SET_MODE 1 4 3"),  # AUTO.LOITER (main mode 4, sub mode 3)
+    (2.0, "long NAV_RETURN_TO_LAUNCH"),
     (16.0, ""),
 ]
 
@@ -100,6 +105,9 @@ def main() -> int:
         "takeoff accepted, AUTO.TAKEOFF then AUTO.LOITER": "NAV_TAKEOFF: ACCEPTED" in out
         and "Mode TAKEOFF" in out
         and "Mode LOITER" in out,  # fmt: skip
+        "modes switched: POSCTL, then AUTO.LOITER": out.count("DO_SET_MODE: ACCEPTED") == 2
+        and "mode POSCTL" in vehicle_log.split("AUTO.TAKEOFF", 1)[-1]
+        and "mode AUTO.LOITER" in vehicle_log.split("mode POSCTL", 1)[-1],  # fmt: skip
         "return to launch: AUTO.RTL, landed and disarmed": "NAV_RETURN_TO_LAUNCH: ACCEPTED" in out
         and "Mode RTL" in out
         and "DISARMED" in out,  # fmt: skip
