@@ -296,8 +296,10 @@ def test_mavsdk_reports_the_vehicle_healthy_armable_and_at_home():
         system = m.first_autopilot(20.0)
         assert system is not None, "MAVSDK found no autopilot"
         telemetry = Telemetry(system)
-        deadline = time.monotonic() + 10.0
-        while not telemetry.health_all_ok() and time.monotonic() < deadline:
+        deadline = time.monotonic() + 10.0  # as a script waits: health, and a landed state reported (5 Hz)
+        while time.monotonic() < deadline and not (
+            telemetry.health_all_ok() and telemetry.landed_state() != LandedState.UNKNOWN
+        ):
             time.sleep(0.1)
         health, home, position = telemetry.health(), telemetry.home(), telemetry.position()
         landed = telemetry.landed_state()
