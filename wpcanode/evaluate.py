@@ -101,10 +101,10 @@ def evaluate(
     attempt of the same request finished reuses it instead of running it again (remove_parts clears
     them once the output is written).
     on_step: a callable ``on_step(k, env)`` run on the host before every control step k of the episode
-    (after the pre-roll): it may read the state and write the context (the quadrotor's
-    ``env.set_wind_forces`` with ``context`` an ``external`` wind). Eager only (not with capture).
-    context: the robot's context spec, or for the quadrotor a WindSpec (winds.wind_series, ...), or a
-    sequence of one per episode (in the order of task.episode_starts)."""
+    (after the pre-roll): it may read the state and write the context through the robot's env. Eager
+    only (not with capture).
+    context: the robot's context spec, or a context object its make_env takes (one named by a ``text``),
+    or a sequence of one per episode (in the order of task.episode_starts)."""
     robot = get_robot(scene.robot)
     controller = controller or robot.default_controller
     if task_name not in robot.tasks:

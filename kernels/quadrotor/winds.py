@@ -75,7 +75,9 @@ def sinusoid_wind_force(wind_param: wp.array2d(dtype=float), world: int, step: i
 
 
 @wp.func
-def table_wind_force(wind_param: wp.array2d(dtype=float), wind_table: wp.array2d(dtype=wp.vec3), world: int, step: int):
+def table_wind_force(
+    wind_param: wp.array2d(dtype=float), wind_table: wp.array2d(dtype=wp.vec3), world: int, step: int
+) -> wp.vec3:
     """Layout: [table row, samples]: the force of control step ``step`` from that row of the wind
     table, its last sample held after the end."""
     return wind_table[int(wind_param[world, 0]), wp.clamp(step, 0, int(wind_param[world, 1]) - 1)]

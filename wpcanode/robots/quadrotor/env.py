@@ -156,9 +156,7 @@ class QuadrotorEnv(VectorEnv):
                 f"set_wind_forces: expected ({self.num_worlds}, 3) finite forces of at most {MAX_TABLE_FORCE:g} N"
             )
         self.wind_table.assign(f.reshape(self.num_worlds, 1, 3))
-        privileged = self.privileged.numpy()
-        privileged[:, :3] = f
-        self.privileged.assign(privileged)
+        self.privileged.assign(f)  # e is the wind force (PRIVILEGED_WIDTH = 3)
 
     # -- episode control -----------------------------------------------------------------------
     def reset(self, seed: int | np.ndarray = 0, mask: np.ndarray | None = None, initial_state=None) -> None:

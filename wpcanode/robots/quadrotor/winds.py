@@ -61,8 +61,7 @@ def wind_series(times, forces, dt: float, name: str = "series", direction=None, 
         raise ConfigError(f"{name}: expected finite times >= 0 s, strictly increasing")
     if not (np.all(np.isfinite(f)) and np.abs(f).max() <= MAX_TABLE_FORCE):
         raise ConfigError(f"{name}: expected finite forces of at most {MAX_TABLE_FORCE:g} N")
-    if not (real_number(dt) and dt > 0):
-        raise ConfigError(f"{name}: dt = {dt!r}: expected a positive control period in s")
+    _check_dt(dt, name)
     steps = int(t[-1] / dt) + 1
     if steps > MAX_TABLE_STEPS:
         raise ConfigError(f"{name}: {t[-1]:g} s is {steps} control steps; expected at most {MAX_TABLE_STEPS}")
@@ -74,11 +73,15 @@ def wind_series(times, forces, dt: float, name: str = "series", direction=None, 
     return WindSpec(name, int(wk.WIND_TABLE), _row([0, steps]), np.ascontiguousarray(table, np.float32))
 
 
+def _check_dt(dt, name: str) -> None:
+    if not (real_number(dt) and dt > 0):
+        raise ConfigError(f"{name}: dt = {dt!r}: expected a positive control period in s")
+
+
 def wind_function(fn, duration: float, dt: float, name: str = "function") -> WindSpec:
     """A wind from ``fn(t) -> force`` (N along +x, or a 3-vector in the world frame), evaluated at
     every control step of ``duration`` s."""
-    if not (real_number(dt) and dt > 0):
-        raise ConfigError(f"{name}: dt = {dt!r}: expected a positive control period in s")
+    _check_dt(dt, name)
     if not (real_number(duration) and duration > 0 and duration / dt <= MAX_TABLE_STEPS):
         raise ConfigError(f"{name}: duration = {duration!r}: expected positive s, at most {MAX_TABLE_STEPS} steps")
     at = np.arange(int(duration / dt) + 1) * dt

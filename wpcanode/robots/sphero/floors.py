@@ -75,8 +75,7 @@ def parse_floor(spec: str, scene) -> FloorSpec:
             )
         if not all(math.isfinite(v) for r in rects for v in r[:4]) or any(r[0] >= r[2] or r[1] >= r[3] for r in rects):
             raise ConfigError(f"--floor {spec!r}: expected each rectangle's X0 < X1 and Y0 < Y1 (finite, m)")
-        (base_mu,) = _frictions([base], spec)
-        mus = _frictions([str(r[4]) for r in rects], spec)
+        base_mu, *mus = _frictions([base, *(r[4] for r in rects)], spec)
         return FloorSpec(spec, (Floor(base_mu, tuple((*r[:4], mu) for r, mu in zip(rects, mus))),))
     if name == "mu" and arg:
         try:
@@ -94,9 +93,10 @@ def parse_floor(spec: str, scene) -> FloorSpec:
     raise ConfigError(f"--floor {spec!r}: unknown floor; expected cloth, paper, train, mu:X or a layout ({layouts})")
 
 
-def _frictions(texts: list[str], spec: str) -> list[float]:
+def _frictions(values_in: list[str | float], spec: str) -> list[float]:
+    """Relative frictions from numbers or their texts, each in (0, MU_MAX], or a one-line ConfigError."""
     try:
-        values = [float(t) for t in texts]
+        values = [float(v) for v in values_in]
     except ValueError:
         values = [math.nan]
     if not all(math.isfinite(v) and 0 < v <= MU_MAX for v in values):

@@ -67,6 +67,7 @@ MAX_DURATION = 86400.0  # s: one flight at most a day, so every time is finite a
 LOCKSTEP_STALE = 1.0  # s of wall time without an attitude from a lock-step vehicle before holding
 MAX_AHEAD = 10  # control steps at most that a sample is carried forward (beyond, the nominal model is no guide)
 RTT_SAMPLES = 9  # TIMESYNC round trips the delay is the median of
+PLAN_SAMPLES = 25  # planning times the delay is the median of
 CONFIRM_GRACE = 2.5  # s a command's effect is still looked for in the HEARTBEAT after its last attempt (1 Hz)
 
 
@@ -203,7 +204,7 @@ class Bridge:
         self.boot = time.monotonic()
         self._sent_at = -math.inf  # when the last setpoint left
         self._sent = deque(maxlen=MAX_AHEAD + 1)  # the setpoint of each of the last flight steps, oldest first
-        self._plan_times = deque(maxlen=25)  # s the last plan() calls took
+        self._plan_times: list[float] = []  # s each plan() call of the flight took
         self.ahead: list[int] = []  # control steps each planned sample was carried forward
         self._planned_on = -math.inf  # the receive time of the attitude the last step used
         self._lockstep_wait = 0.1  # s: how long a lock-step flight waits for the vehicle's answer (4x its mean)
@@ -243,7 +244,7 @@ class Bridge:
             rtts, received = list(self.telemetry.rtt_s), self.telemetry.attitude_time
         if not rtts or not self._sent or not math.isfinite(received):
             return 0
-        planning = float(np.median(self._plan_times)) if self._plan_times else 0.0
+        planning = float(np.median(self._plan_times[-PLAN_SAMPLES:])) if self._plan_times else 0.0
         delay = float(np.median(rtts)) + max(now - received, 0.0) + planning
         return min(int(delay / self.env.dt), MAX_AHEAD, len(self._sent) - 1)
 
@@ -253,8 +254,7 @@ class Bridge:
         t = self.telemetry
         with t.lock:
             x = np.concatenate([t.position, t.velocity, t.attitude, t.body_rate]).astype(np.float32)
-        sent = list(self._sent)[len(self._sent) - ahead - 1 :] if ahead else list(self._sent)[-1:]
-        sent = sent or [self._setpoint]
+        sent = list(self._sent)[len(self._sent) - ahead - 1 :] or [self._setpoint]
         self.env.x.assign(x[None])
         self.env.motor_speed.assign(np.full((1, 4), self.scene.vehicle.motor_speed(sent[0][0]), np.float32))
         for u in sent[1:]:
@@ -484,16 +484,15 @@ class Bridge:
         self._setpoint = self.hover.copy()
         self._streaming.set()
         time.sleep(self.options.prestream)
-        state = self._seen
         self.command(
             mavlink.MAV_CMD_DO_SET_MODE,
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             PX4_MAIN["OFFBOARD"],
             what="OFFBOARD mode",
-            confirmed=state(lambda t: is_offboard(t.custom_mode)),
+            confirmed=self._seen(lambda t: is_offboard(t.custom_mode)),
         )
         self.arm_sent = True  # from here on, whatever happens, the flight ends with the vehicle landed
-        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, what="arm", confirmed=state(lambda t: t.armed))
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, what="arm", confirmed=self._seen(lambda t: t.armed))
         deadline = time.monotonic() + self.options.heartbeat_timeout
         while time.monotonic() < deadline:
             with self.telemetry.lock:
@@ -516,7 +515,6 @@ class Bridge:
         changed) and OffboardLost."""
         o, t, dt = self.options, self.telemetry, self.env.dt
         steps, errors, stale_events, stale_since = int(round(o.duration / dt)), [], 0, None
-        plan_s = []
         with t.lock:
             p0 = t.position.copy()
         lowest = float(p0[2])
@@ -557,9 +555,7 @@ class Bridge:
                 if stale_since is not None:
                     self.log("fly: telemetry back, planning again")
                 stale_since = None
-                t0 = time.perf_counter()
                 self._setpoint = self.plan(k)
-                plan_s.append(time.perf_counter() - t0)
                 with t.lock:
                     p = t.position.copy()
                 errors.append((k * dt, float(np.linalg.norm(p - self.reference(k)))))
@@ -600,7 +596,7 @@ class Bridge:
             "engage_z_m": float(p0[2]),
             "lowest_z_m": lowest,
             "final_position": position,
-            "plan_ms_mean": 1e3 * float(np.mean(plan_s)) if plan_s else None,
+            "plan_ms_mean": 1e3 * float(np.mean(self._plan_times)) if self._plan_times else None,
             "timesync_rtt_ms": None if rtt is None else 1e3 * rtt,  # the median of the last RTT_SAMPLES
             "delay_steps_mean": float(np.mean(self.ahead)) if self.ahead else None,
         }
