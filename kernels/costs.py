@@ -11,7 +11,8 @@ from typing import Any
 import warp as wp
 
 COST_ACTION, COST_ACTION_RATE, COST_TERMINAL_SCALE, COST_OBSTACLE_LAMBDA, COST_OBSTACLE_KAPPA = 0, 1, 2, 3, 4
-COST_STATE = 5  # the robot's first state-cost weight
+COST_DISCOUNT = 5
+COST_STATE = 6  # the robot's first state-cost weight
 
 
 @wp.func
@@ -60,8 +61,9 @@ def obstacles_cost(p: wp.vec3, obstacles: wp.array2d(dtype=float), weights: wp.a
 
 
 @wp.func
-def terminal_scale(cost: float, h: int, horizon: int, weights: wp.array(dtype=float)) -> float:
-    """The last step's cost scaled by 1 + terminal_scale."""
+def step_scale(cost: float, h: int, horizon: int, weights: wp.array(dtype=float)) -> float:
+    """Step h's cost (h = 0 the first) discounted by discount^h, the last step's scaled by 1 + terminal_scale."""
+    scaled = cost * wp.pow(weights[COST_DISCOUNT], float(h))
     if h == horizon - 1:
-        return cost * (1.0 + weights[COST_TERMINAL_SCALE])
-    return cost
+        return scaled * (1.0 + weights[COST_TERMINAL_SCALE])
+    return scaled

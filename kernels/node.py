@@ -20,7 +20,7 @@ expression a loop iteration runs); otherwise each layer's weights are loaded whe
 
 ``precision`` (PRECISIONS): the matmuls' operands. "fp32": fp32 tiles through Warp's own tile GEMM
 (fast to compile). "tf32", "fp16", "bf16": cuBLASDx (MathDx) GEMMs on the tensor cores with fp32
-accumulation: tf32 keeps fp32 tiles and rounds the operands to TF32 inside the GEMM; fp16/bf16 keep
+accumulation: tf32 keeps fp32 tiles and the tensor cores truncate the operands to TF32 (the low 13 mantissa bits dropped); fp16/bf16 keep
 the weights and the layer inputs in half precision (half the shared memory) and everything else in
 fp32 (layer outputs, bias, activation, state, integrator, cost). On the CPU device there is no MathDx:
 tf32 computes in fp32, fp16/bf16 with half-precision operands and fp32 accumulation (the same
@@ -36,7 +36,7 @@ from typing import NamedTuple
 
 import warp as wp
 
-from .costs import action_cost, terminal_scale
+from .costs import action_cost, step_scale
 
 RK_STAGES = {
     "euler": ((0.0,), (1.0,)),
@@ -292,7 +292,7 @@ def node_rollout_kernel(
             if wp.static(with_cost):
                 c = state_cost(x, reference, e, h, cost_weights, obstacles)
                 c += action_cost(u, u_prev, nu, cost_weights, u_ref, u_low, u_high)
-                total += terminal_scale(c, h, horizon, cost_weights)
+                total += step_scale(c, h, horizon, cost_weights)
             u_prev = u
         if owner and blk * wp.static(rows) + lane < n:
             for j in range(nx):

@@ -6,7 +6,7 @@ horizon at the one the next push applies (what a Phase 1 model with privileged e
 
 import warp as wp
 
-from ..costs import action_cost, terminal_scale
+from ..costs import action_cost, step_scale
 from .cost import goal_cost
 from .world import PushParams, write_weight
 
@@ -93,4 +93,4 @@ def add_costs(
     s = pose[n]
     c = goal_cost(wp.vec2(s[0], s[1]), reference, e, h, cost_weights, obstacles)
     c += action_cost(u, u_prev, 3, cost_weights, u_ref, u_low, u_high)
-    cost[n] += terminal_scale(c, h, horizon, cost_weights)
+    cost[n] += step_scale(c, h, horizon, cost_weights)

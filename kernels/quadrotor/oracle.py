@@ -6,7 +6,7 @@ horizon (what a Phase 1 model with privileged e_k knows). Costs as for the learn
 
 import warp as wp
 
-from ..costs import action_cost, terminal_scale
+from ..costs import action_cost, step_scale
 from .cost import pose_cost
 from .world import QuadrotorParams, control_step, read_state
 
@@ -57,6 +57,6 @@ def oracle_rollout(
         p, v, q, w, speed, integral = control_step(prm, u, wind, p, v, q, w, speed, integral, substeps, dt)
         c = pose_cost(p, v, q, reference, e, h, cost_weights, obstacles)
         c += action_cost(u, u_prev, 4, cost_weights, u_ref, u_low, u_high)
-        total += terminal_scale(c, h, horizon, cost_weights)
+        total += step_scale(c, h, horizon, cost_weights)
         u_prev = u
     cost_out[i] = total

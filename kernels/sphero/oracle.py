@@ -6,7 +6,7 @@ rolling_cost + kernels/costs.py)."""
 
 import warp as wp
 
-from ..costs import action_cost, terminal_scale
+from ..costs import action_cost, step_scale
 from .cost import rolling_cost
 from .world import SpheroParams, control_step
 
@@ -57,6 +57,6 @@ def oracle_rollout(
         p, v, heading = control_step(prm, floor_base, floor_patch, floor_patches, world_floor[e], u, p, v, heading, mu)
         c = rolling_cost(p, wp.vec2(wp.cos(heading), wp.sin(heading)), v, reference, e, h, cost_weights, obstacles)
         c += action_cost(u, u_prev, 2, cost_weights, u_ref, u_low, u_high)
-        total += terminal_scale(c, h, horizon, cost_weights)
+        total += step_scale(c, h, horizon, cost_weights)
         u_prev = u
     cost_out[i] = total

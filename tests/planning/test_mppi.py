@@ -53,6 +53,7 @@ def test_warp_mppi_matches_torch_with_the_same_noise(integrator, ess_scale, tren
         obstacle_lambda=2.0,
         obstacle_kappa=5.0,
         terminal_scale=1.0,
+        discount=0.9,
         seed=3,
     )
     e = 3
@@ -305,6 +306,8 @@ def test_bad_planner_arguments():
         from_dict(MPPIConfig, {"ess_scale": -0.1}, "mppi")
     with pytest.raises(ValueError, match=r"ess_exponent = 1.5: expected a number in \[0, 1\]"):
         from_dict(MPPIConfig, {"ess_exponent": 1.5}, "mppi")
+    with pytest.raises(ValueError, match=r"discount = 0.0: expected a number in \(0, 1\], 0 excluded"):
+        from_dict(MPPIConfig, {"discount": 0.0}, "mppi")
 
 
 def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
@@ -322,7 +325,7 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
         env.hover_command() + np.array([1.0, 0.3, -0.2, 0.1], np.float32)
     )  # body rates, motors, integrals non-trivial
     v = scene.vehicle
-    cfg = config(num_samples=k, horizon=h, w_velocity=0.5, w_action=0.2, w_action_rate=0.3, terminal_scale=2.0, seed=1)
+    cfg = config(num_samples=k, horizon=h, w_velocity=0.5, w_action=0.2, w_action_rate=0.3, terminal_scale=2.0, discount=0.8, seed=1)
     planner = MPPI(
         oracle_dynamics(env),
         cfg,
@@ -359,6 +362,6 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
             c += cfg.w_action_rate * np.sum(((u - u_prev) * scale) ** 2, 1) + cfg.w_action * np.sum(
                 ((u - u_ref) * scale) ** 2, 1
             )
-            total += c * (1 + cfg.terminal_scale if step == h - 1 else 1)
+            total += c * cfg.discount**step * (1 + cfg.terminal_scale if step == h - 1 else 1)
             u_prev = u
         np.testing.assert_allclose(cost[:, s], total, rtol=1e-4)

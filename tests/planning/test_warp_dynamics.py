@@ -286,17 +286,18 @@ def test_a_net_too_big_for_the_cpu_tile_arena_runs_per_layer():
 
 class RoundedStateNet(torch.nn.Module):
     """The State Net with the fused kernel's reduced-precision math in plain torch: the weights and
-    every layer's input rounded to ``dtype`` (fp16/bf16; "tf32": the operands rounded to TF32's
-    10-bit mantissa), products, sums, bias and activation in fp32."""
+    every layer's input rounded to ``dtype`` (fp16/bf16, to nearest even; "tf32": the operands truncated to
+    TF32's 10-bit mantissa, as the tensor cores read fp32 operands: on an H200 the kernel equals this
+    reference bit for bit on one row, where rounding to nearest differs by 5x its own effect), products, sums,
+    bias and activation in fp32."""
 
     def __init__(self, seq: torch.nn.Sequential, precision: str):
         super().__init__()
         self.seq, self.precision = seq, precision
 
     def round(self, t: torch.Tensor) -> torch.Tensor:
-        if self.precision == "tf32":  # round to nearest on the 13 dropped mantissa bits
-            bits = t.contiguous().view(torch.int32)
-            return ((bits + 0x1000) & ~0x1FFF).view(torch.float32)
+        if self.precision == "tf32":  # the 13 dropped mantissa bits cleared
+            return (t.contiguous().view(torch.int32) & ~0x1FFF).view(torch.float32)
         return t.to(torch.float16 if self.precision == "fp16" else torch.bfloat16).float()
 
     def forward(self, a: torch.Tensor) -> torch.Tensor:

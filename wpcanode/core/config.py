@@ -66,6 +66,10 @@ def open_unit_interval(v: Any) -> str | None:
     return None if all(0 < x < 1 for x in _flat(v)) else "a number in (0, 1), both ends excluded"
 
 
+def discount_factor(v: Any) -> str | None:
+    return None if all(0 < x <= 1 for x in _flat(v)) else "a number in (0, 1], 0 excluded"
+
+
 def _flat(v: Any) -> tuple:
     return tuple(v) if isinstance(v, tuple) else (v,)
 

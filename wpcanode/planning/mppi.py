@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from ..core.config import ConfigError, below_one, check, from_dict, non_negative, positive, unit_interval
+from ..core.config import ConfigError, below_one, check, discount_factor, from_dict, non_negative, positive, unit_interval
 from ..core.seeds import seed_range
 from ..kernels import costs as ck
 from ..kernels import mppi as mk
@@ -63,6 +63,9 @@ class MPPIConfig:
     obstacle_lambda: float = field(default=0.0, metadata=check(non_negative))
     obstacle_kappa: float = field(default=10.0, metadata=check(non_negative))
     terminal_scale: float = field(default=0.0, metadata=check(non_negative))
+    # Step h's cost weighted by discount^h: the near steps, which the first action decides, weigh more
+    # than the far ones, whose cost the later steps' noise mostly sets (1: every step alike).
+    discount: float = field(default=1.0, metadata=check(discount_factor, "the cost of step h times discount^h"))
     # Integral action (offset-free tracking, docs/mppi.md): each call adds integral_gain x the tracked
     # error (the robot's StageCost.tracked_state against the reference's first step) to a per-environment
     # offset while the error's norm is below integral_radius, each column within +-integral_limit, and
@@ -137,6 +140,7 @@ class MPPIConfig:
             self.terminal_scale,
         )
         row[ck.COST_OBSTACLE_LAMBDA], row[ck.COST_OBSTACLE_KAPPA] = self.obstacle_lambda, self.obstacle_kappa
+        row[ck.COST_DISCOUNT] = self.discount
         row[ck.COST_STATE :] = [self.cost[t] for t in terms]
         return row
 
@@ -422,21 +426,22 @@ def rollout_costs_torch(
     u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
     xs = x[:, None].expand(e, k, -1).reshape(n, -1)
     zs = z[:, None].expand(e, k, -1).reshape(n, -1)
-    last = 1 + config.terminal_scale
+    step_scale = config.discount ** torch.arange(h, dtype=x.dtype, device=x.device)  # kernels/costs.py step_scale
+    step_scale[-1] *= 1 + config.terminal_scale
     total = torch.zeros(n, dtype=x.dtype, device=x.device)
     if config.w_action or config.w_action_rate:  # the action terms of every step at once
         scale = 2.0 / (u_high - u_low)
         before = torch.cat([last_action[:, None, None].expand(e, k, 1, nu), u[:, :, :-1]], dim=2)
         terms = config.w_action_rate * (((u - before) * scale) ** 2).sum(-1)
         terms = terms + config.w_action * (((u - u_ref) * scale) ** 2).sum(-1)  # (E, K, H)
-        total = total + terms[..., :-1].sum(-1).reshape(n) + last * terms[..., -1].reshape(n)
+        total = total + (terms * step_scale).sum(-1).reshape(n)
     for step in range(h):
         if z_rate is not None and step:
             zs = (z + min(step, z_steps) * z_rate)[:, None].expand(e, k, -1).reshape(n, -1)
         xs = model.step(xs, u[:, :, step].reshape(n, nu), zs, network)
         ref = reference[:, step, None].expand(e, k, -1)
         c = state_cost(xs, ref[0] if e == 1 else ref.reshape(n, -1), config, obstacles)
-        total = total + (c * last if step == h - 1 else c)
+        total = total + c * step_scale[step]
     return total.reshape(e, k), u
 
 
