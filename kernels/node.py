@@ -20,8 +20,9 @@ expression a loop iteration runs); otherwise each layer's weights are loaded whe
 
 ``precision`` (PRECISIONS): the matmuls' operands. "fp32": fp32 tiles through Warp's own tile GEMM
 (fast to compile). "tf32", "fp16", "bf16": cuBLASDx (MathDx) GEMMs on the tensor cores with fp32
-accumulation: tf32 keeps fp32 tiles and the tensor cores truncate the operands to TF32 (the low 13 mantissa bits dropped); fp16/bf16 keep
-the weights and the layer inputs in half precision (half the shared memory) and everything else in
+accumulation: tf32 keeps fp32 tiles and the tensor cores truncate the operands to TF32 (the low 13
+mantissa bits dropped); fp16/bf16 keep the weights and the layer inputs in half precision (half the
+shared memory) and everything else in
 fp32 (layer outputs, bias, activation, state, integrator, cost). On the CPU device there is no MathDx:
 tf32 computes in fp32, fp16/bf16 with half-precision operands and fp32 accumulation (the same
 rounding of weights and inputs as on CUDA).

@@ -1,13 +1,16 @@
 """MPPI rollouts through the true simulator (the "oracle" model): sample n = e K + k copies the
 full physical state of world e (observed state with the body rates, motors, rate-loop integral) and
 flies the sampled actions with the world's own control step, the world's current wind held over the
-horizon (what a Phase 1 model with privileged e_k knows). Costs as for the learned model
+horizon (what a Phase 1 model with privileged e_k knows), or with ``foresight`` each step's true wind at the
+rollout's own position and time, the fan's turbulence included (the bound of what a context along the horizon
+can give). Costs as for the learned model
 (kernels/quadrotor/cost.py pose_cost + kernels/costs.py)."""
 
 import warp as wp
 
 from ..costs import action_cost, step_scale
 from .cost import pose_cost
+from .winds import wind_force
 from .world import QuadrotorParams, control_step, read_state
 
 wp.set_module_options({"enable_backward": False})
@@ -20,6 +23,12 @@ def oracle_rollout(
     vehicle: wp.array(dtype=wp.int32),
     dt: float,
     substeps: int,
+    wind_kind: wp.array(dtype=wp.int32),
+    wind_param: wp.array2d(dtype=float),
+    wind_table: wp.array2d(dtype=wp.vec3),
+    wind_draw: wp.array(dtype=float),
+    seed: wp.array(dtype=wp.int32),
+    foresight: int,
     # Planner:
     u_low: wp.array(dtype=float),
     u_high: wp.array(dtype=float),
@@ -32,6 +41,7 @@ def oracle_rollout(
     motor_speed: wp.array(dtype=wp.vec4),
     rate_integral: wp.array(dtype=wp.vec3),
     privileged: wp.array2d(dtype=float),
+    step_count: wp.array(dtype=wp.int32),
     nominal: wp.array3d(dtype=float),  # (E, H, 4)
     last_action: wp.array2d(dtype=float),  # (E, 4)
     noise: wp.array4d(dtype=float),  # (E, K, H, 4)
@@ -54,6 +64,8 @@ def oracle_rollout(
         u = wp.vec4(0.0)
         for j in range(4):
             u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])
+        if foresight != 0 and h > 0:  # (at h = 0 the world's own e: this field at p and step_count)
+            wind = wind_force(wind_kind, wind_param, wind_table, wind_draw, e, p, step_count[e] + h, seed[e], dt)
         p, v, q, w, speed, integral = control_step(prm, u, wind, p, v, q, w, speed, integral, substeps, dt)
         c = pose_cost(p, v, q, reference, e, h, cost_weights, obstacles)
         c += action_cost(u, u_prev, 4, cost_weights, u_ref, u_low, u_high)

@@ -23,7 +23,7 @@ from ..status import (
     STATUS_TERMINATED,
     STATUS_TIME_LIMIT,
 )
-from .winds import WIND_UNIFORM_CONSTANT, wind_force
+from .winds import UNIFORM_HIGH, UNIFORM_LOW, WIND_UNIFORM_CONSTANT, wind_force
 
 wp.set_module_options({"enable_backward": False})
 
@@ -230,6 +230,7 @@ def quadrotor_step(
     position_limit: float,
     ground: float,
     # Data in:
+    wind_draw: wp.array(dtype=float),
     command: wp.array2d(dtype=float),
     # Data in/out:
     x: wp.array2d(dtype=float),
@@ -286,7 +287,7 @@ def quadrotor_step(
         flags = flags | STATUS_TIME_LIMIT | STATUS_TERMINATED
     status[i] = flags
 
-    e = wind_force(wind_kind, wind_param, wind_table, i, p1, step_k, seed[i], dt)
+    e = wind_force(wind_kind, wind_param, wind_table, wind_draw, i, p1, step_k, seed[i], dt)
     for c in range(3):
         privileged[i, c] = e[c]
 
@@ -297,6 +298,7 @@ def quadrotor_reset(
     params: wp.array(dtype=QuadrotorParams),
     vehicle: wp.array(dtype=wp.int32),
     wind_kind: wp.array(dtype=wp.int32),
+    wind_param: wp.array2d(dtype=float),
     wind_table: wp.array2d(dtype=wp.vec3),
     dt: float,
     ranges: InitialStateRanges,
@@ -306,7 +308,7 @@ def quadrotor_reset(
     reset_seed: wp.array(dtype=wp.int32),
     initial_state: wp.array2d(dtype=float),
     # Data out:
-    wind_param: wp.array2d(dtype=float),
+    wind_draw: wp.array(dtype=float),
     seed: wp.array(dtype=wp.int32),
     x: wp.array2d(dtype=float),
     motor_speed: wp.array(dtype=wp.vec4),
@@ -352,8 +354,9 @@ def quadrotor_reset(
     step_count[i] = 0
     status[i] = 0
     if wind_kind[i] == WIND_UNIFORM_CONSTANT:
-        wind_param[i, 6] = wind_param[i, 0] + (wind_param[i, 1] - wind_param[i, 0]) * wp.randf(rng)
-    e = wind_force(wind_kind, wind_param, wind_table, i, p, 0, s, dt)
+        low = wind_param[i, UNIFORM_LOW]
+        wind_draw[i] = low + (wind_param[i, UNIFORM_HIGH] - low) * wp.randf(rng)
+    e = wind_force(wind_kind, wind_param, wind_table, wind_draw, i, p, 0, s, dt)
     for c in range(3):
         privileged[i, c] = e[c]
 

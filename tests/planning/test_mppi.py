@@ -310,22 +310,34 @@ def test_bad_planner_arguments():
         from_dict(MPPIConfig, {"discount": 0.0}, "mppi")
 
 
-def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
+@pytest.mark.parametrize("wind,foresight", [("constant:0.8", False), ("fan", True)])
+def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, foresight):
     """The oracle's fused rollout against flying copies of the world with the same clamped actions
-    and computing the same cost in numpy."""
+    and computing the same cost in numpy: a constant wind held, and the fan's field (turbulence included)
+    along the horizon with ``winds.oracle_foresight`` (each copy's world then meets the same wind)."""
     from conftest import hover_rows
 
     from wpcanode.robots.quadrotor.env import QuadrotorEnv
     from wpcanode.robots.quadrotor.oracle import oracle_dynamics
 
     e, k, h = 2, 3, 6
-    env = QuadrotorEnv(scene, e, wind="constant:0.8", device=device)
+    scene = dataclasses.replace(scene, winds=dataclasses.replace(scene.winds, oracle_foresight=foresight))
+    env = QuadrotorEnv(scene, e, wind=wind, device=device)
     env.reset(0, initial_state=hover_rows(e, positions=[[0.1, -0.2, 0.0], [-0.2, 0.2, 0.2]]))
     env.step(
         env.hover_command() + np.array([1.0, 0.3, -0.2, 0.1], np.float32)
     )  # body rates, motors, integrals non-trivial
     v = scene.vehicle
-    cfg = config(num_samples=k, horizon=h, w_velocity=0.5, w_action=0.2, w_action_rate=0.3, terminal_scale=2.0, discount=0.8, seed=1)
+    cfg = config(
+        num_samples=k,
+        horizon=h,
+        w_velocity=0.5,
+        w_action=0.2,
+        w_action_rate=0.3,
+        terminal_scale=2.0,
+        discount=0.8,
+        seed=1,
+    )
     planner = MPPI(
         oracle_dynamics(env),
         cfg,
@@ -345,9 +357,9 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device):
     lo, hi, u_ref = np.array(v.action_low), np.array(v.action_high), np.array([v.hover_thrust, 0, 0, 0])
     scale = 2 / (hi - lo)
     for s in range(k):
-        copy = QuadrotorEnv(scene, e, wind="constant:0.8", device=device)
+        copy = QuadrotorEnv(scene, e, wind=wind, device=device)
         copy.reset(0, initial_state=env.x.numpy())
-        for name in ("motor_speed", "rate_integral", "privileged"):
+        for name in ("motor_speed", "rate_integral", "privileged", "seed", "step_count", "wind_draw"):
             getattr(copy, name).assign(getattr(env, name).numpy())
         total, u_prev = np.zeros(e), last.copy()
         for step in range(h):

@@ -19,7 +19,16 @@ import numpy as np
 import torch
 import warp as wp
 
-from ..core.config import ConfigError, below_one, check, discount_factor, from_dict, non_negative, positive, unit_interval
+from ..core.config import (
+    ConfigError,
+    below_one,
+    check,
+    discount_factor,
+    from_dict,
+    non_negative,
+    positive,
+    unit_interval,
+)
 from ..core.seeds import seed_range
 from ..kernels import costs as ck
 from ..kernels import mppi as mk
@@ -202,7 +211,8 @@ class KernelRollouts:
     """MPPI's dynamics as a robot's own rollout kernel (its oracle: the true simulator), launched over
     the E K samples as kernel(*model_inputs, *planner.planner_inputs(), *state_inputs, nominal,
     last_action, noise, reference) -> cost (E K,). The arrays in the lists are read at every launch,
-    so they may be the env's live state."""
+    so they may be the env's live state; an entry may also be a function returning its array (one the env
+    replaces), called at every launch."""
 
     def __init__(self, kernel, device, nx: int, nu: int, model_inputs: list, state_inputs: list):
         self.kernel, self.device, self.nx, self.nu = kernel, device, nx, nu
@@ -215,9 +225,9 @@ class KernelRollouts:
             dim=e * k,
             device=self.device,
             inputs=[
-                *self.model_inputs,
+                *(a() if callable(a) else a for a in self.model_inputs),
                 *planner.planner_inputs(),
-                *self.state_inputs,
+                *(a() if callable(a) else a for a in self.state_inputs),
                 planner.nominal,
                 planner.last_action,
                 planner.noise,

@@ -100,6 +100,7 @@ class QuadrotorEnv(VectorEnv):
         self.vehicle = wp.array(index, dtype=wp.int32, device=dev)
         self.wind_kind = wp.zeros(e, dtype=wp.int32, device=dev)
         self.wind_param = wp.zeros((e, wk.WIND_PARAM_WIDTH), dtype=float, device=dev)
+        self.wind_draw = wp.zeros(e, dtype=float, device=dev)  # the episode's draw of the training range (N)
         self.set_wind(wind)
         self.x = wp.zeros((e, qk.STATE_WIDTH), dtype=float, device=dev)
         self.motor_speed = wp.zeros(e, dtype=wp.vec4, device=dev)
@@ -135,7 +136,7 @@ class QuadrotorEnv(VectorEnv):
             if key not in index:
                 index[key] = len(tables)
                 tables.append(np.zeros((1, 3), np.float32) if spec.external else spec.table)
-            rows[w, :2] = index[key], len(tables[index[key]])
+            rows[w, wk.TABLE_ROW], rows[w, wk.TABLE_LENGTH] = index[key], len(tables[index[key]])
         longest = max((len(t) for t in tables), default=1)
         table = np.zeros((max(len(tables), 1), longest, 3), np.float32)
         for r, t in enumerate(tables):
@@ -174,6 +175,7 @@ class QuadrotorEnv(VectorEnv):
                 self.params,
                 self.vehicle,
                 self.wind_kind,
+                self.wind_param,
                 self.wind_table,
                 self.dt,
                 self.initial_ranges,
@@ -183,7 +185,7 @@ class QuadrotorEnv(VectorEnv):
                 self._initial_state,
             ],
             outputs=[
-                self.wind_param,
+                self.wind_draw,
                 self.seed,
                 self.x,
                 self.motor_speed,
@@ -220,6 +222,7 @@ class QuadrotorEnv(VectorEnv):
                 self.max_steps,
                 self.scene.simulation.position_limit,
                 self.ground,
+                self.wind_draw,
                 command,
             ],
             outputs=[

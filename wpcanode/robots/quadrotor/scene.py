@@ -158,6 +158,9 @@ class WindsConfig:
     sinusoid: SinusoidWindConfig
     fan: FanWindConfig
     alpha_unit: tuple[float, float, float]  # N: the constant force that alpha = 1 means
+    # The oracle MPPI's rollouts: the current wind held (False), or each step's true wind at the rollout's own
+    # position and time (True; the bound of what a context along the horizon can give, docs/mppi.md).
+    oracle_foresight: bool = False
 
 
 @dataclass(frozen=True)

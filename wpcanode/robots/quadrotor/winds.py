@@ -70,7 +70,8 @@ def wind_series(times, forces, dt: float, name: str = "series", direction=None, 
         table = np.stack([np.interp(at, t, f[:, c]) for c in range(3)], axis=1)
     else:
         table = f[np.clip(np.searchsorted(t, at + 1e-9 * dt, side="right") - 1, 0, t.size - 1)]
-    return WindSpec(name, int(wk.WIND_TABLE), _row([0, steps]), np.ascontiguousarray(table, np.float32))
+    table = np.ascontiguousarray(table, np.float32)
+    return WindSpec(name, int(wk.WIND_TABLE), _row({wk.TABLE_ROW: 0, wk.TABLE_LENGTH: steps}), table)
 
 
 def _check_dt(dt, name: str) -> None:
@@ -145,9 +146,12 @@ def _floats(text: str, spec: str, n: tuple[int, ...]) -> list[float]:
     return values
 
 
-def _row(values: list[float]) -> tuple[float, ...]:
+def _row(values: dict) -> tuple[float, ...]:
+    """A wind_param row from {first index (kernels/quadrotor/winds.py's layout names): a value or a vec3}."""
     row = np.zeros(wk.WIND_PARAM_WIDTH)
-    row[: len(values)] = values
+    for first, v in values.items():
+        v = np.atleast_1d(np.asarray(v, np.float64))
+        row[first : first + v.size] = v
     return tuple(float(v) for v in row)
 
 
@@ -162,9 +166,9 @@ def parse_wind(spec: str, winds: WindsConfig, dt: float | None = None) -> WindSp
     """Parse a wind spec against the scene's wind config (``dt``: the control period, for winds as data)."""
     name, _, arg = spec.partition(":")
     if name == "none" and not arg:
-        return WindSpec(spec, int(wk.WIND_CONSTANT), _row([]))
+        return WindSpec(spec, int(wk.WIND_CONSTANT), _row({}))
     if name == "external" and not arg:
-        return WindSpec(spec, int(wk.WIND_TABLE), _row([0, 1]), None, external=True)
+        return WindSpec(spec, int(wk.WIND_TABLE), _row({wk.TABLE_ROW: 0, wk.TABLE_LENGTH: 1}), None, external=True)
     if name in ("file", "steps", "ramps") and arg:
         if dt is None:
             raise ConfigError(f"--wind {spec!r}: a wind given as data needs the control period (dt)")
@@ -176,14 +180,15 @@ def parse_wind(spec: str, winds: WindsConfig, dt: float | None = None) -> WindSp
     # the training range: drawn per episode, re-drawn every N steps (train:N), or those draws joined linearly
     if name == "train" or (name == "train-ramp" and arg):
         t = winds.train
-        row = [t.low, t.high, *_unit(t.direction, "winds.train.direction")]
+        direction = _unit(t.direction, "winds.train.direction")
+        row = {wk.UNIFORM_LOW: t.low, wk.UNIFORM_HIGH: t.high, wk.UNIFORM_DIRECTION: direction}
         if not arg:
             return WindSpec(spec, int(wk.WIND_UNIFORM_CONSTANT), _row(row))
         hold = _floats(arg, spec, (1,))[0]
         if hold < 1 or hold != int(hold):
             raise ConfigError(f"--wind {spec!r}: expected a whole number of control steps >= 1 after '{name}:'")
         kind = wk.WIND_UNIFORM_STEPS if name == "train" else wk.WIND_UNIFORM_RAMP
-        return WindSpec(spec, int(kind), _row([*row, hold]))
+        return WindSpec(spec, int(kind), _row({**row, wk.UNIFORM_HOLD: hold}))
     if name == "constant" and arg:
         values = _floats(arg, spec, (1, 3))
         force = (
@@ -191,22 +196,32 @@ def parse_wind(spec: str, winds: WindsConfig, dt: float | None = None) -> WindSp
             if len(values) == 3
             else [values[0] * c for c in _unit(winds.train.direction, "winds.train.direction")]
         )
-        return WindSpec(spec, int(wk.WIND_CONSTANT), _row(force))
+        return WindSpec(spec, int(wk.WIND_CONSTANT), _row({wk.CONSTANT_FORCE: force}))
     if name == "alpha" and arg:
         (alpha,) = _floats(arg, spec, (1,))
-        return WindSpec(spec, int(wk.WIND_CONSTANT), _row([alpha * c for c in winds.alpha_unit]))
+        return WindSpec(spec, int(wk.WIND_CONSTANT), _row({wk.CONSTANT_FORCE: [alpha * c for c in winds.alpha_unit]}))
     if name == "sinusoid" and not arg:
         s = winds.sinusoid
         return WindSpec(
             spec,
             int(wk.WIND_SINUSOID),
             _row(
-                [s.mean, s.amplitude, s.period, s.hold_steps, s.phase, *_unit(s.direction, "winds.sinusoid.direction")]
-            ),
+                {
+                    wk.SINUSOID_MEAN: s.mean,
+                    wk.SINUSOID_AMPLITUDE: s.amplitude,
+                    wk.SINUSOID_PERIOD: s.period,
+                    wk.SINUSOID_HOLD: s.hold_steps,
+                    wk.SINUSOID_PHASE: s.phase,
+                    wk.SINUSOID_DIRECTION: _unit(s.direction, "winds.sinusoid.direction"),
+                }
+            ),  # fmt: skip
         )
     if name == "fan" and not arg:
         f = winds.fan
-        row = [*f.origin, *_unit(f.direction, "winds.fan.direction"), f.v_max, f.k_perp, f.k_para, f.radius]
-        row += [math.tan(math.radians(f.spread_deg)), f.force_per_speed, f.noise_per_speed_ratio]
+        direction = _unit(f.direction, "winds.fan.direction")
+        row = {wk.FAN_ORIGIN: f.origin, wk.FAN_DIRECTION: direction, wk.FAN_V_MAX: f.v_max,
+               wk.FAN_K_PERP: f.k_perp, wk.FAN_K_PARA: f.k_para, wk.FAN_RADIUS: f.radius,
+               wk.FAN_SPREAD: math.tan(math.radians(f.spread_deg)), wk.FAN_FORCE_PER_SPEED: f.force_per_speed,
+               wk.FAN_NOISE: f.noise_per_speed_ratio}  # fmt: skip
         return WindSpec(spec, int(wk.WIND_FAN), _row(row))
     raise ConfigError(f"--wind {spec!r}: unknown wind; expected one of {SPEC_FORMS}")
