@@ -268,7 +268,15 @@ def test_oracle_costs_match_pushing_copies(quiet, device):
     from wpcanode.planning.mppi import MPPI
     from wpcanode.robots.push.robot import ROBOT
 
-    scene = load_scene(overrides=[*QUIET, "mppi.num_samples=2", "mppi.horizon=2", "mppi.noise_sigma=[1e-9,1e-9,1e-9]"])
+    scene = load_scene(
+        overrides=[
+            *QUIET,
+            "mppi.num_samples=2",
+            "mppi.horizon=2",
+            "mppi.noise_sigma=[1e-9,1e-9,1e-9]",
+            "mppi.discount=0.7",
+        ]
+    )
     env = offsets_env(scene, device, ["com:3.6", "com:-2.5"])
     config = scene.mppi
     low, high = scene.action_bounds()
@@ -282,7 +290,7 @@ def test_oracle_costs_match_pushing_copies(quiet, device):
     poses = run(env, [nominal, nominal])
     d = np.linalg.norm(poses[:, 1:, :2] - scene.task.goal, axis=2)
     w = config.cost["w_position"]
-    expected = w * d[:, 0] + w * d[:, 1] * (1 + config.terminal_scale)
+    expected = w * d[:, 0] + config.discount * w * d[:, 1] * (1 + config.terminal_scale)
     np.testing.assert_allclose(cost, np.tile(expected[:, None], (1, 2)), rtol=1e-4)
 
 

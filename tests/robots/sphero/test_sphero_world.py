@@ -230,7 +230,12 @@ def test_oracle_rollout_costs_match_stepping_the_world(quiet, device):
     env = SpheroEnv(quiet, e, floor="cloth", device=device)  # uniform: holding e_k is then exact
     env.reset(0, initial_state=start)
     cfg = replace(
-        quiet.mppi.for_task("circle", learned=False), num_samples=k, horizon=h, terminal_scale=1.5, w_action=0.1
+        quiet.mppi.for_task("circle", learned=False),
+        num_samples=k,
+        horizon=h,
+        terminal_scale=1.5,
+        w_action=0.1,
+        discount=0.85,
     )
     cost = robot.stage_cost(robot.layout)
     planner = MPPI(oracle_dynamics(env), cfg, cost, e, *quiet.action_bounds(), [0.0, 0.0])
@@ -263,7 +268,7 @@ def test_oracle_rollout_costs_match_stepping_the_world(quiet, device):
             c = w["w_position"] * (d * d).sum(1) + w["w_heading"] * ((hd - ref[:, step, 3:5]) ** 2).sum(1)
             c += w["w_speed"] * (np.linalg.norm(vel, axis=1) - ref[:, step, 2]) ** 2
             c += cfg.w_action_rate * (((u - u_prev) * scale) ** 2).sum(1) + cfg.w_action * ((u * scale) ** 2).sum(1)
-            total += c * (1 + cfg.terminal_scale if step == h - 1 else 1)
+            total += c * cfg.discount**step * (1 + cfg.terminal_scale if step == h - 1 else 1)
             u_prev = u
         np.testing.assert_allclose(got[:, s], total, rtol=2e-4)
 
