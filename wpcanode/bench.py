@@ -17,7 +17,7 @@ import torch
 import warp as wp
 
 from . import __version__
-from .kernels import node as nk
+from .kernels import node as node_kernels
 from .learning.models import ContextDynamics, ModelConfig
 from .planning.mppi import MPPI, MPPIConfig, TorchDynamics, mppi_step_torch
 from .planning.warp_dynamics import WarpStateNet
@@ -386,7 +386,7 @@ def bench_mppi(
     a CUDA graph at each precision; torch.compile + graph at each of ``torch_compile``) and pytorch_mppi."""
     d = wp.get_device(device)
     model = _bench_model(robot, tuple(hidden), integrator, d, scene.dt)
-    stages = len(nk.RK_STAGES[integrator][0])
+    stages = len(node_kernels.RK_STAGES[integrator][0])
     variants = variants or [None]  # the layout WarpStateNet picks for the device
     flops = matmul_flops(model)
     rows_out = []

@@ -17,7 +17,7 @@ from . import __version__
 from .core.config import ConfigError
 from .core.distributed import Ranks, restarted
 from .core.fileio import as_json, require_new_directory, write_json
-from .kernels import status as sk
+from .kernels import status as status_kernels
 from .learning.checkpoint import weights_sha256
 from .planning.controllers import CONTROLLERS, LearnedMPPI
 from .robot import Robot, get_robot
@@ -166,7 +166,7 @@ def evaluate(
     ess = np.concatenate([p["effective_sample_size"] for p, _ in shares])
     # failed: out of bounds or non-finite, a planner that held on non-finite values, or a metric beyond
     # one of the task's failure limits (Task.failure_limits: e.g. the paper's 0.2 m RMSE line, a collision)
-    reasons = {"status": (status & sk.FAILED) != 0, "planner_flagged": flagged > 0}
+    reasons = {"status": (status & status_kernels.FAILED) != 0, "planner_flagged": flagged > 0}
     with np.errstate(invalid="ignore"):
         for name, side, value in probe.failure_limits:
             reasons[f"{name} {side} {value:g}"] = metrics[name] > value if side == ">" else metrics[name] < value
@@ -293,11 +293,11 @@ def _run_share(
         if learner is None:
             env.step(ctrl())
         else:
-            live = (env.status.numpy() & int(sk.STATUS_TERMINATED)) == 0
+            live = (env.status.numpy() & int(status_kernels.STATUS_TERMINATED)) == 0
             u = ctrl()
             x, z, u_t = (wp.to_torch(a).clone() for a in (ctrl.state, ctrl.z, u))
             env.step(u)
-            live &= (env.status.numpy() & int(sk.STATUS_TERMINATED)) == 0
+            live &= (env.status.numpy() & int(status_kernels.STATUS_TERMINATED)) == 0
             learner.record(x, u_t, z, wp.to_torch(ctrl.observe()).clone(), live)
         task.accumulate(env)
 

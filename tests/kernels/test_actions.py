@@ -4,7 +4,7 @@ action components (collect --policy random | mppi-oracle, eval --online)."""
 import numpy as np
 import pytest
 import warp as wp
-from wpcanode.kernels import actions as ak
+from wpcanode.kernels import actions as action_kernels
 
 N = 10000
 
@@ -20,13 +20,13 @@ def arrays(nu):
 def test_uniform_actions_fill_the_box(nu):
     low, high, lo, hi, seeds = arrays(nu)
     out = wp.zeros((N, nu), dtype=float, device="cpu")
-    wp.launch(ak.uniform_random_actions, dim=N, inputs=[lo, hi, seeds, 5], outputs=[out], device="cpu")
+    wp.launch(action_kernels.uniform_random_actions, dim=N, inputs=[lo, hi, seeds, 5], outputs=[out], device="cpu")
     a = out.numpy()
     assert np.all(a >= low) and np.all(a <= high)
     np.testing.assert_allclose(a.mean(0), 0.5 * (low + high), atol=0.02 * (high - low).max())
     np.testing.assert_allclose(a.std(0), (high - low) / np.sqrt(12), rtol=0.03)  # uniform
     again = wp.zeros_like(out)
-    wp.launch(ak.uniform_random_actions, dim=N, inputs=[lo, hi, seeds, 5], outputs=[again], device="cpu")
+    wp.launch(action_kernels.uniform_random_actions, dim=N, inputs=[lo, hi, seeds, 5], outputs=[again], device="cpu")
     np.testing.assert_array_equal(again.numpy(), a)  # the same stream: the same draw (held actions)
 
 
@@ -38,7 +38,11 @@ def test_epsilon_action(nu):
     def draw(epsilon):
         out = wp.zeros((N, nu), dtype=float, device="cpu")
         wp.launch(
-            ak.epsilon_policy_actions, dim=N, inputs=[lo, hi, epsilon, seeds, 3, planned], outputs=[out], device="cpu"
+            action_kernels.epsilon_policy_actions,
+            dim=N,
+            inputs=[lo, hi, epsilon, seeds, 3, planned],
+            outputs=[out],
+            device="cpu",
         )
         a = out.numpy().copy()
         return a, (a != np.clip(0.25, low, high)).any(1)

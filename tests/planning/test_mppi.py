@@ -106,13 +106,13 @@ def test_warp_mppi_matches_torch_with_the_same_noise(integrator, ess_scale, tren
 
 def _weights(costs: np.ndarray, cfg: MPPIConfig, device):
     """kernels/mppi.py sample_weights on (E, K) costs: (weights, lambda, ESS, flags, ESS sum, calls)."""
-    from wpcanode.kernels import mppi as mk
+    from wpcanode.kernels import mppi as mppi_kernels
 
     from wpcanode.planning.mppi import BLOCK_THREADS
 
     e, k = costs.shape
     dev = wp.get_device(device)
-    kernel = mk.sample_weights(1 if dev.is_cpu else BLOCK_THREADS)
+    kernel = mppi_kernels.sample_weights(1 if dev.is_cpu else BLOCK_THREADS)
     z = lambda *shape, t=float: wp.zeros(shape, dtype=t, device=dev)  # noqa: E731
     flags, ess_sum, calls, w, lam, ess = z(e, t=wp.int32), z(e), z(e, t=wp.int32), z(e, k), z(e), z(e)
     for _ in range(2):  # the sums accumulate over calls

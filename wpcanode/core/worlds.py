@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..kernels import status as sk
+from ..kernels import status as status_kernels
 from .config import ConfigError
 from .seeds import world_seeds
 
@@ -35,7 +35,7 @@ class VectorEnv:
         e, dev = self.num_worlds, self.device
         self.seed = wp.zeros(e, dtype=wp.int32, device=dev)
         self.step_count = wp.zeros(e, dtype=wp.int32, device=dev)
-        self.status = wp.full(e, int(sk.STATUS_TERMINATED), dtype=wp.int32, device=dev)
+        self.status = wp.full(e, int(status_kernels.STATUS_TERMINATED), dtype=wp.int32, device=dev)
         self._action_host = wp.zeros((e, action_width), dtype=float, device=dev)
         self._initial_state = wp.zeros((e, state_width), dtype=float, device=dev)
         self._mask = wp.ones(e, dtype=wp.int32, device=dev)
@@ -130,4 +130,4 @@ class VectorEnv:
 
     def done(self) -> np.ndarray:
         """(E,) bool: terminated worlds (host copy; syncs)."""
-        return (self.status.numpy() & int(sk.STATUS_TERMINATED)) != 0
+        return (self.status.numpy() & int(status_kernels.STATUS_TERMINATED)) != 0

@@ -44,7 +44,7 @@ from ..core.fileio import (
 from ..core.progress import Progress
 from ..core.schema import SHA256, TABLE, check_fields, exactly, integer, list_of, number
 from ..core.seeds import world_seeds
-from ..kernels import actions as ak
+from ..kernels import actions as action_kernels
 from ..kernels.status import FAILED
 from ..robot import Layout, get_robot
 from .checkpoint import weights_sha256
@@ -275,7 +275,7 @@ def collect(
                 stream = k // hold
                 if planner:
                     wp.launch(
-                        ak.epsilon_policy_actions,
+                        action_kernels.epsilon_policy_actions,
                         dim=worlds,
                         inputs=[low_d, high_d, epsilon, env.seed, stream, planner()],
                         outputs=[actions],
@@ -283,7 +283,7 @@ def collect(
                     )
                 else:
                     wp.launch(
-                        ak.uniform_random_actions,
+                        action_kernels.uniform_random_actions,
                         dim=worlds,
                         inputs=[low_d, high_d, env.seed, stream],
                         outputs=[actions],

@@ -17,7 +17,7 @@ from safetensors.torch import load_file, save_file
 
 from ..core.config import ConfigError, check, positive, unit_interval
 from ..core.fileio import atomic_write, staged_directory
-from ..kernels import actions as ak
+from ..kernels import actions as action_kernels
 from .checkpoint import CheckpointError, check_weights, inherited, save_checkpoint
 from .models import ContextDynamics, state_error
 from .training import Trajectories, sample_windows
@@ -178,7 +178,7 @@ class OnlineLearning:
     def explore(self, planned: wp.array) -> wp.array:
         env = self.ctrl.env
         wp.launch(
-            ak.epsilon_policy_actions,
+            action_kernels.epsilon_policy_actions,
             dim=env.num_worlds,
             inputs=[self.low, self.high, self.config.epsilon, env.seed, 1_000_003 + self.step, planned],
             outputs=[self.actions],

@@ -9,7 +9,7 @@ import numpy as np
 import warp as wp
 
 from ..core.config import ConfigError
-from ..kernels import mppi as mk
+from ..kernels import mppi as mppi_kernels
 from ..robot import get_robot
 
 __all__ = ["CONTROLLERS", "CaDMMPPI", "FixedNODEMPPI", "LearnedMPPI", "MetaMPPI", "OracleMPPI"]
@@ -135,7 +135,7 @@ class LearnedMPPI:
     def observe(self) -> wp.array:
         """The env's observed state in the model's layout, into ``self.state``."""
         wp.launch(
-            mk.gather_columns,
+            mppi_kernels.gather_columns,
             dim=self.state.shape,
             inputs=[self.columns, self.env.x],
             outputs=[self.state],
@@ -148,7 +148,7 @@ class LearnedMPPI:
         the observed (x, action) into its history as if it had acted itself."""
         if self.from_history:
             wp.launch(
-                mk.push_history,
+                mppi_kernels.push_history,
                 dim=self.env.num_worlds,
                 inputs=[self.observe(), action],
                 outputs=[self.history],
@@ -175,7 +175,7 @@ class LearnedMPPI:
             action = self.explore(action)
         if self.from_history:
             wp.launch(
-                mk.push_history,
+                mppi_kernels.push_history,
                 dim=env.num_worlds,
                 inputs=[self.state, action],
                 outputs=[self.history],

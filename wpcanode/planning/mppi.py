@@ -30,9 +30,9 @@ from ..core.config import (
     unit_interval,
 )
 from ..core.seeds import seed_range
-from ..kernels import costs as ck
-from ..kernels import mppi as mk
-from ..kernels import node as nk
+from ..kernels import costs as cost_kernels
+from ..kernels import mppi as mppi_kernels
+from ..kernels import node as node_kernels
 from ..learning.models import ContextDynamics
 from ..robot import StageCost
 
@@ -105,8 +105,8 @@ class MPPIConfig:
     def __post_init__(self):
         if self.rollouts not in ("auto", "warp", "torch"):
             raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
-        if self.precision not in ("auto", *nk.PRECISIONS):
-            raise ValueError(f"precision = {self.precision!r}: expected auto, {', '.join(nk.PRECISIONS)}")
+        if self.precision not in ("auto", *node_kernels.PRECISIONS):
+            raise ValueError(f"precision = {self.precision!r}: expected auto, {', '.join(node_kernels.PRECISIONS)}")
         for name, table in self.tasks.items():
             if not isinstance(table, dict) or any(
                 k in PLANNER_KINDS and not isinstance(v, dict) for k, v in table.items()
@@ -142,15 +142,18 @@ class MPPIConfig:
         missing = [t for t in terms if t not in self.cost]
         if missing:
             raise ConfigError(f"mppi.{missing[0]}: missing; expected the cost weights {', '.join(terms)}")
-        row = np.zeros(ck.COST_STATE + len(terms), np.float32)
-        row[ck.COST_ACTION], row[ck.COST_ACTION_RATE], row[ck.COST_TERMINAL_SCALE] = (
+        row = np.zeros(cost_kernels.COST_STATE + len(terms), np.float32)
+        row[cost_kernels.COST_ACTION], row[cost_kernels.COST_ACTION_RATE], row[cost_kernels.COST_TERMINAL_SCALE] = (
             self.w_action,
             self.w_action_rate,
             self.terminal_scale,
         )
-        row[ck.COST_OBSTACLE_LAMBDA], row[ck.COST_OBSTACLE_KAPPA] = self.obstacle_lambda, self.obstacle_kappa
-        row[ck.COST_DISCOUNT] = self.discount
-        row[ck.COST_STATE :] = [self.cost[t] for t in terms]
+        row[cost_kernels.COST_OBSTACLE_LAMBDA], row[cost_kernels.COST_OBSTACLE_KAPPA] = (
+            self.obstacle_lambda,
+            self.obstacle_kappa,
+        )
+        row[cost_kernels.COST_DISCOUNT] = self.discount
+        row[cost_kernels.COST_STATE :] = [self.cost[t] for t in terms]
         return row
 
 
@@ -297,7 +300,7 @@ class MPPI:
         self.ess_sum = wp.zeros(e, dtype=float, device=dev)  # per environment: the ESS summed since reset
         self.calls = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment: calls since reset
         threads = 1 if dev.is_cpu else BLOCK_THREADS
-        self._weights, self._update = mk.sample_weights(threads), mk.weighted_update(threads)
+        self._weights, self._update = mppi_kernels.sample_weights(threads), mppi_kernels.weighted_update(threads)
         self.counter = wp.zeros(1, dtype=wp.int32, device=dev)
         self.flags = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment, this call: kernels/mppi.py PLANNER_*
         self.flagged_steps = wp.zeros(e, dtype=wp.int32, device=dev)  # per environment: flagged calls since reset
@@ -333,19 +336,19 @@ class MPPI:
 
     def sample(self) -> None:
         wp.launch(
-            mk.sample_noise,
+            mppi_kernels.sample_noise,
             dim=self.noise.shape[:2],
             inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.env_offset, self.counter],
             outputs=[self.noise],
             device=self.device,
         )
-        wp.launch(mk.advance_counter, dim=1, inputs=[self.counter], device=self.device)
+        wp.launch(mppi_kernels.advance_counter, dim=1, inputs=[self.counter], device=self.device)
 
     def evaluate(self, x: wp.array, z: wp.array, reference: wp.array) -> None:
         """Costs (E, K) of the current noise around the nominal sequences from x (E, nx) with z (E, nz)
         against reference (E, H, reference_width); environments whose x or z is not finite are
         flagged (they hold their last action)."""
-        wp.launch(mk.check_inputs, dim=self.num_envs, inputs=[x, z], outputs=[self.flags], device=self.device)
+        wp.launch(mppi_kernels.check_inputs, dim=self.num_envs, inputs=[x, z], outputs=[self.flags], device=self.device)
         self.dynamics.rollout_costs(self, x, z, reference)
 
     def update(self) -> wp.array:
@@ -369,7 +372,7 @@ class MPPI:
             device=self.device,
         )
         wp.launch(
-            mk.apply_and_shift,
+            mppi_kernels.apply_and_shift,
             dim=(e, h, nu),
             inputs=[self.updated, self.flags],
             outputs=[self.last_action, self.nominal, self.flagged_steps],
@@ -396,7 +399,7 @@ class MPPI:
         if self.offset is not None:
             c = self.config
             wp.launch(
-                mk.offset_free_reference,
+                mppi_kernels.offset_free_reference,
                 dim=self.num_envs,
                 inputs=[*self.tracked, c.integral_gain, c.integral_radius, c.integral_limit, x, reference],
                 outputs=[self.offset, self.shifted],

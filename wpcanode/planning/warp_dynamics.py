@@ -10,9 +10,9 @@ import torch
 import warp as wp
 
 from ..core.config import ConfigError
-from ..kernels import adaptive as nk_adaptive
-from ..kernels import costs as ck
-from ..kernels import node as nk
+from ..kernels import adaptive as adaptive_kernels
+from ..kernels import costs as cost_kernels
+from ..kernels import node as node_kernels
 from ..learning.models import ContextDynamics
 
 __all__ = [
@@ -30,16 +30,19 @@ __all__ = [
 # Tile layouts tried on CUDA, fastest first (H100 measurements: docs/benchmarks.md); the first whose
 # shared memory fits the device is used.
 CUDA_LAYOUTS = (
-    nk.TileLayout(32, 128, True),
-    nk.TileLayout(16, 128, True),
-    nk.TileLayout(64, 256, False),
-    nk.TileLayout(32, 128, False),
-    nk.TileLayout(16, 128, False),
-    nk.TileLayout(8, 64, False),
-    nk.TileLayout(4, 32, False),
+    node_kernels.TileLayout(32, 128, True),
+    node_kernels.TileLayout(16, 128, True),
+    node_kernels.TileLayout(64, 256, False),
+    node_kernels.TileLayout(32, 128, False),
+    node_kernels.TileLayout(16, 128, False),
+    node_kernels.TileLayout(8, 64, False),
+    node_kernels.TileLayout(4, 32, False),
 )
 
-CPU_LAYOUTS = (nk.CPU_LAYOUT, nk.TileLayout(1, 1, False))  # one lane per block; preloaded weights, or per layer
+CPU_LAYOUTS = (
+    node_kernels.CPU_LAYOUT,
+    node_kernels.TileLayout(1, 1, False),
+)  # one lane per block; preloaded weights, or per layer
 CPU_TILE_ARENA = int(256 * 1024 * 0.97)
 
 
@@ -65,7 +68,7 @@ def shared_memory_limit(device) -> tuple[int, int]:
     return int(limit * 0.97), props.major * 10 + props.minor
 
 
-def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS, mathdx: bool = True) -> nk.TileLayout:
+def choose_layout(build, limit: int, arch: int, layouts=CUDA_LAYOUTS, mathdx: bool = True) -> node_kernels.TileLayout:
     """The first of ``layouts`` whose kernel (``build(layout)``) fits ``limit`` bytes of shared memory
     per block on compute capability ``arch``; ConfigError naming the last one tried if none does."""
     for layout in layouts:
@@ -89,8 +92,10 @@ def resolve_precision(precision: str, device) -> str:
     """The rollout kernels' matmul precision for ``precision`` (kernels/node.py PRECISIONS or "auto")."""
     if precision == "auto":
         return CUDA_PRECISION if wp.get_device(device).is_cuda else "fp32"
-    if precision not in nk.PRECISIONS:
-        raise ConfigError(f"mppi.precision = {precision!r}: expected auto or one of {', '.join(nk.PRECISIONS)}")
+    if precision not in node_kernels.PRECISIONS:
+        raise ConfigError(
+            f"mppi.precision = {precision!r}: expected auto or one of {', '.join(node_kernels.PRECISIONS)}"
+        )
     return precision
 
 
@@ -105,7 +110,11 @@ class WarpStateNet:
     = auto)."""
 
     def __init__(
-        self, model: ContextDynamics, device=None, layout: nk.TileLayout | None = None, precision: str = "fp32"
+        self,
+        model: ContextDynamics,
+        device=None,
+        layout: node_kernels.TileLayout | None = None,
+        precision: str = "fp32",
     ):
         self.device = wp.get_device(device)
         self.precision = resolve_precision(precision, self.device)
@@ -125,7 +134,7 @@ class WarpStateNet:
                 lambda lay: self._kernel(lay, None),
                 limit,
                 arch,
-                CUDA_LAYOUTS if layout is None else (nk.TileLayout(*layout),),
+                CUDA_LAYOUTS if layout is None else (node_kernels.TileLayout(*layout),),
             )
         w, b = self._packed(model)
         nx, nu = self.nx, self.nu
@@ -133,9 +142,9 @@ class WarpStateNet:
         for r, name in enumerate(("x_mean", "x_std", "u_mean", "u_std", "out_mean", "out_std")):
             v = getattr(model, name).detach().cpu().numpy()
             norm[r, : len(v)] = v
-        c, bs = nk.RK_STAGES[cfg.integrator] if cfg.kind == "node" else ((0.0,), (1.0,))
+        c, bs = node_kernels.RK_STAGES[cfg.integrator] if cfg.kind == "node" else ((0.0,), (1.0,))
         dev = self.device
-        self.weights = wp.empty(w.shape, dtype=nk.HALF_TYPES.get(self.precision, float), device=dev)
+        self.weights = wp.empty(w.shape, dtype=node_kernels.HALF_TYPES.get(self.precision, float), device=dev)
         self._assign_weights(w)
         self.biases = wp.array(b, dtype=float, device=dev)
         self.state_index = wp.array(
@@ -149,7 +158,7 @@ class WarpStateNet:
         self._no_bounds = (wp.array(-big, dtype=float, device=dev), wp.array(big, dtype=float, device=dev))
         self._no_cost = (
             wp.zeros(nu, dtype=float, device=dev),
-            wp.zeros(ck.COST_STATE, dtype=float, device=dev),
+            wp.zeros(cost_kernels.COST_STATE, dtype=float, device=dev),
             wp.zeros((0, 4), dtype=float, device=dev),
             wp.zeros((1, 1, 1), dtype=float, device=dev),
             wp.zeros(1, dtype=float, device=dev),
@@ -178,18 +187,18 @@ class WarpStateNet:
 
     def _assign_weights(self, w: np.ndarray) -> None:
         """The packed fp32 weights into the device array, rounded to its dtype (torch rounds to nearest even)."""
-        if self.precision in nk.HALF_TYPES:
+        if self.precision in node_kernels.HALF_TYPES:
             half = torch.float16 if self.precision == "fp16" else torch.bfloat16
             wp.to_torch(self.weights).copy_(torch.from_numpy(w).to(half))
         else:
             self.weights.assign(w)
 
-    def _kernel(self, layout: nk.TileLayout, state_cost):
+    def _kernel(self, layout: node_kernels.TileLayout, state_cost):
         """The rollout kernel of this net for a tile layout, with a robot's state cost (a wp.func) or none."""
         key = (tuple(layout), state_cost)  # (this net's precision is fixed)
         if key not in self._kernels:
             cfg = self.model.config
-            self._kernels[key] = nk.node_rollout_kernel(
+            self._kernels[key] = node_kernels.node_rollout_kernel(
                 self.dims,
                 cfg.activation,
                 self.nx,
@@ -266,7 +275,9 @@ class WarpMLP:
         linears = [m for m in seq if isinstance(m, torch.nn.Linear)]
         self.layers = []
         for j, m in enumerate(linears):
-            act = nk_adaptive.ACTIVATION_IDS[activation] if j < len(linears) - 1 else int(nk_adaptive.ACT_NONE)
+            act = (
+                adaptive_kernels.ACTIVATION_IDS[activation] if j < len(linears) - 1 else int(adaptive_kernels.ACT_NONE)
+            )
             self.layers.append(
                 (
                     wp.array(m.weight.detach().cpu().numpy(), dtype=float, device=device),
@@ -279,7 +290,7 @@ class WarpMLP:
     def __call__(self, h: wp.array) -> wp.array:
         for weight, bias, act, out in self.layers:
             wp.launch(
-                nk_adaptive.dense, dim=out.shape, inputs=[weight, bias, act, h], outputs=[out], device=self.device
+                adaptive_kernels.dense, dim=out.shape, inputs=[weight, bias, act, h], outputs=[out], device=self.device
             )
             h = out
         return h
@@ -297,7 +308,7 @@ class WarpEncoder:
 
     def encode(self, e: wp.array) -> wp.array:
         wp.launch(
-            nk_adaptive.normalise_rows,
+            adaptive_kernels.normalise_rows,
             dim=e.shape,
             inputs=[self.mean, self.std, e],
             outputs=[self.inp],
@@ -344,7 +355,7 @@ class WarpAdaptiveModule:
         current state ``x`` is not an input of the paper's module."""
         e = self.num_envs
         wp.launch(
-            nk_adaptive.normalise_history,
+            adaptive_kernels.normalise_history,
             dim=history.shape,
             inputs=[self.mean, self.std, history],
             outputs=[self.inp],
@@ -353,7 +364,7 @@ class WarpAdaptiveModule:
         h = self.inp
         for weight, bias, stride, out in self.convs:
             wp.launch(
-                nk_adaptive.conv1d_relu,
+                adaptive_kernels.conv1d_relu,
                 dim=out.shape,
                 inputs=[weight, bias, stride, h],
                 outputs=[out],
@@ -385,7 +396,7 @@ class WarpTransitionEncoder:
 
     def adapt(self, history: wp.array, x: wp.array) -> wp.array:
         wp.launch(
-            nk_adaptive.transition_rows,
+            adaptive_kernels.transition_rows,
             dim=history.shape,
             inputs=[*self.norm, history, x],
             outputs=[self.inp],
@@ -417,7 +428,7 @@ class LatentLead:
     def lead(self, z: wp.array) -> wp.array:
         """z~_k (E, nz) -> the led latent, a view of an internal buffer; records z~_k and its trend (``rate``)."""
         wp.launch(
-            nk_adaptive.lead_latent,
+            adaptive_kernels.lead_latent,
             dim=z.shape,
             inputs=[float(self.ahead), self.history, z, self.counts],
             outputs=[self.ring, self.out, self.rate],
@@ -427,4 +438,6 @@ class LatentLead:
 
     def pushed(self, call: bool) -> None:
         """The history took in one transition: of the planner's own step (``call``) or a witnessed one."""
-        wp.launch(nk_adaptive.count_transition, dim=1, inputs=[int(call)], outputs=[self.counts], device=self.device)
+        wp.launch(
+            adaptive_kernels.count_transition, dim=1, inputs=[int(call)], outputs=[self.counts], device=self.device
+        )

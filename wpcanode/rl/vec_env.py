@@ -22,7 +22,7 @@ import warp as wp
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from ..kernels import status as sk
+from ..kernels import status as status_kernels
 from .policy import to_commands
 
 __all__ = ["PolicyEnv", "PolicyMethod"]
@@ -84,8 +84,8 @@ class PolicyEnv(VecEnv):
         self.steps_taken += self.num_envs
         self.episode_length_buf += 1
         status = wp.to_torch(self.env.status)
-        done = (status & int(sk.STATUS_TERMINATED)) != 0
-        time_out = (status & int(sk.STATUS_TIME_LIMIT)) != 0
+        done = (status & int(status_kernels.STATUS_TERMINATED)) != 0
+        time_out = (status & int(status_kernels.STATUS_TIME_LIMIT)) != 0
         failed = done & ~time_out
         reward = self.method.reward()
         remaining = (self.max_episode_length - self.episode_length_buf).clamp_min(0)

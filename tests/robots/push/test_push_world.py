@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 import warp as wp
-from wpcanode.kernels import status as sk
+from wpcanode.kernels import status as status_kernels
 
 from wpcanode.core.config import ConfigError
 from wpcanode.robots.push.conditions import parse_condition
@@ -212,10 +212,14 @@ def test_time_limit_clamping_and_nan_actions(quiet, device):
     u = wp.array(np.array([[1.0, 0.0, 0.0], [np.nan, 0.0, 0.0], [0.02, 0.0, 0.0]], np.float32), device=env.device)
     env.step(u)
     status = env.status.numpy()
-    assert status[0] & sk.STATUS_ACTION_CLAMPED and status[1] & sk.STATUS_NONFINITE_ACTION and status[2] == 0
+    assert (
+        status[0] & status_kernels.STATUS_ACTION_CLAMPED
+        and status[1] & status_kernels.STATUS_NONFINITE_ACTION
+        and status[2] == 0
+    )
     np.testing.assert_allclose(env.last_command.numpy()[0], [quiet.primitive.u_len[1], 0.0, 0.0])
     env.step(u)
-    assert (env.status.numpy() & sk.STATUS_TIME_LIMIT).all() and (env.step_count.numpy() == 2).all()
+    assert (env.status.numpy() & status_kernels.STATUS_TIME_LIMIT).all() and (env.step_count.numpy() == 2).all()
     frozen = env.pose.numpy().copy()
     env.step(u)  # terminated worlds stay put
     np.testing.assert_array_equal(env.pose.numpy(), frozen)

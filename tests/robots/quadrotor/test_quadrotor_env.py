@@ -6,7 +6,7 @@ import pytest
 import torch
 import warp as wp
 from conftest import hover_rows
-from wpcanode.kernels import status as sk
+from wpcanode.kernels import status as status_kernels
 
 from wpcanode.core.config import ConfigError
 from wpcanode.core.seeds import world_seeds
@@ -54,8 +54,10 @@ def test_time_limit_and_bounds_terminate_and_freeze(scene, device):
     for _ in range(5):
         env.step(env.hover_command())
     status = env.status.numpy()
-    assert status[0] & int(sk.STATUS_TIME_LIMIT) and status[0] & int(sk.STATUS_TERMINATED)
-    assert status[1] & int(sk.STATUS_OUT_OF_BOUNDS) and not status[1] & int(sk.STATUS_TIME_LIMIT)
+    assert status[0] & int(status_kernels.STATUS_TIME_LIMIT) and status[0] & int(status_kernels.STATUS_TERMINATED)
+    assert status[1] & int(status_kernels.STATUS_OUT_OF_BOUNDS) and not status[1] & int(
+        status_kernels.STATUS_TIME_LIMIT
+    )
     np.testing.assert_array_equal(env.step_count.numpy(), [3, 1])
     assert env.done().all()
 
@@ -76,8 +78,10 @@ def test_nan_action_is_held_and_flagged_in_that_world_only(scene, device):
         dirty.step(wp.array(bad, dtype=float, device=device))  # device input: no host check
     np.testing.assert_array_equal(dirty.x.numpy()[:2], clean.x.numpy()[:2])
     status = dirty.status.numpy()
-    assert status[2] & int(sk.STATUS_NONFINITE_ACTION) and not status[2] & int(sk.STATUS_TERMINATED)
-    assert status[3] & int(sk.STATUS_ACTION_CLAMPED)
+    assert status[2] & int(status_kernels.STATUS_NONFINITE_ACTION) and not status[2] & int(
+        status_kernels.STATUS_TERMINATED
+    )
+    assert status[3] & int(status_kernels.STATUS_ACTION_CLAMPED)
     assert status[0] == 0 and status[1] == 0
     assert np.isfinite(dirty.x.numpy()).all()
 
@@ -90,7 +94,7 @@ def test_nonfinite_state_is_flagged_and_held(scene, device):
     env.x.assign(x)
     held = env.x.numpy().copy()
     env.step(env.hover_command())
-    assert env.status.numpy()[1] & int(sk.STATUS_NONFINITE_STATE)
+    assert env.status.numpy()[1] & int(status_kernels.STATUS_NONFINITE_STATE)
     np.testing.assert_array_equal(env.x.numpy()[1], held[1])
     assert env.status.numpy()[0] == 0
 
@@ -159,7 +163,7 @@ def test_the_ground_plane_holds_a_body_and_lets_it_take_off(scene, device):
     x = env.x.numpy()
     np.testing.assert_allclose(x[:, 2], 0.5, atol=1e-6)
     np.testing.assert_allclose(x[:, 3:6], 0.0, atol=1e-6)
-    assert np.all(env.status.numpy() & sk.FAILED == 0)
+    assert np.all(env.status.numpy() & status_kernels.FAILED == 0)
     for _ in range(50):  # 1 s at 1.5 x hover thrust
         env.step(np.tile([1.5 * scene.vehicle.hover_thrust, 0.0, 0.0, 0.0], (2, 1)).astype(np.float32))
     assert np.all(env.x.numpy()[:, 2] > 0.7)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 from conftest import hover_rows
-from wpcanode.kernels.quadrotor import world as qk
+from wpcanode.kernels.quadrotor import world as quadrotor_kernels
 
 from wpcanode.robots.quadrotor.env import QuadrotorEnv
 from wpcanode.robots.quadrotor.scene import load_scene
@@ -83,7 +83,7 @@ def rigid_body(env, force_body, force_world, torque_body, dt, steps):
         for v in (force_body, force_world, torque_body)
     ]
     wp.launch(
-        qk.rigid_body_step_kernel,
+        quadrotor_kernels.rigid_body_step_kernel,
         dim=n,
         inputs=[env.params, env.vehicle, dt, steps, *arrays],
         outputs=[env.x],

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import warp as wp
 from conftest import hover_rows
-from wpcanode.kernels.quadrotor import winds as wk
+from wpcanode.kernels.quadrotor import winds as wind_kernels
 
 from wpcanode.core.config import ConfigError
 from wpcanode.robots.quadrotor.env import QuadrotorEnv
@@ -31,7 +31,13 @@ def fan_samples(scene, device, points, samples=20000, seed=7):
     param = wp.array(np.array([spec.param], np.float32), dtype=float, device=device)
     pos = wp.array(np.array(points, np.float32), dtype=wp.vec3, device=device)
     out = wp.zeros((len(points), samples), dtype=wp.vec3, device=device)
-    wp.launch(wk.fan_wind_samples, dim=(len(points), samples), inputs=[param, pos, seed], outputs=[out], device=device)
+    wp.launch(
+        wind_kernels.fan_wind_samples,
+        dim=(len(points), samples),
+        inputs=[param, pos, seed],
+        outputs=[out],
+        device=device,
+    )
     return out.numpy()
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
-from wpcanode.kernels import status as sk
+from wpcanode.kernels import status as status_kernels
 
 from wpcanode.core.config import ConfigError
 from wpcanode.robots.sphero.env import SpheroEnv, states
@@ -327,4 +327,4 @@ def test_bad_initial_state_and_scene_values(quiet):
     ):
         load_scene(overrides=["mppi.tasks.spiral.w_speed=1.0"])
     env.reset(0)
-    assert env.status.numpy()[0] == 0 and not (env.status.numpy()[0] & int(sk.STATUS_TERMINATED))
+    assert env.status.numpy()[0] == 0 and not (env.status.numpy()[0] & int(status_kernels.STATUS_TERMINATED))

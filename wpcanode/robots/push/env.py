@@ -23,7 +23,7 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...core.worlds import VectorEnv
-from ...kernels.push import world as pw
+from ...kernels.push import world as push_kernels
 from ...robot import Layout
 from .conditions import Condition, parse_condition
 from .scene import PushScene
@@ -37,9 +37,9 @@ BATCHED_FIELDS = ("body_ipos", "body_inertia", "body_iquat", "body_invweight0")
 NCONMAX, NJMAX = 16, 64  # per world: box-table (up to 8 corners) and pusher-box contacts, 3 rows each (elliptic)
 
 
-def params(scene: PushScene) -> pw.PushParams:
+def params(scene: PushScene) -> push_kernels.PushParams:
     m, p, c, lim = scene.model, scene.primitive, scene.camera, scene.limits
-    prm = pw.PushParams()
+    prm = push_kernels.PushParams()
     prm.box_body = m.box_body
     prm.half_length, prm.half_width = m.half_size[0], m.half_size[1]
     prm.pusher_radius, prm.pusher_height, prm.park_height = m.pusher_radius, m.pusher_height, p.park_height
@@ -87,7 +87,9 @@ class PushEnv(VectorEnv):
     ):
         import mujoco_warp as mjw
 
-        self._setup(scene, num_worlds, device, max_steps, world_offset, pw.STATE_WIDTH, pw.ACTION_WIDTH)
+        self._setup(
+            scene, num_worlds, device, max_steps, world_offset, push_kernels.STATE_WIDTH, push_kernels.ACTION_WIDTH
+        )
         self._set_action_bounds(*scene.action_bounds())
         e, dev = self.num_worlds, self.device
         self.params = params(scene)
@@ -95,16 +97,16 @@ class PushEnv(VectorEnv):
         with wp.ScopedDevice(dev):
             self.model = mjw.put_model(self.mjmodel, batch_sizes={f: e for f in BATCHED_FIELDS})
             self.data = mjw.make_data(self.mjmodel, nworld=e, nconmax=NCONMAX, njmax=NJMAX)
-        self.x = wp.zeros((e, pw.STATE_WIDTH), dtype=float, device=dev)
-        self.privileged = wp.zeros((e, pw.PRIVILEGED_WIDTH), dtype=float, device=dev)
+        self.x = wp.zeros((e, push_kernels.STATE_WIDTH), dtype=float, device=dev)
+        self.privileged = wp.zeros((e, push_kernels.PRIVILEGED_WIDTH), dtype=float, device=dev)
         self.pose = wp.zeros(e, dtype=wp.vec3, device=dev)
         self.last_command = wp.zeros(e, dtype=wp.vec3, device=dev)
         self.weight_start = wp.zeros(e, dtype=float, device=dev)
         self.weight_after = wp.zeros(e, dtype=float, device=dev)
         self.weight_now = wp.zeros(e, dtype=float, device=dev)
-        self.plan = wp.zeros((e, pw.PLAN_WIDTH), dtype=float, device=dev)
+        self.plan = wp.zeros((e, push_kernels.PLAN_WIDTH), dtype=float, device=dev)
         self.kick = wp.zeros((e, self.mjmodel.nbody), dtype=wp.spatial_vector, device=dev)
-        self.action = wp.zeros((e, pw.ACTION_WIDTH), dtype=float, device=dev)
+        self.action = wp.zeros((e, push_kernels.ACTION_WIDTH), dtype=float, device=dev)
         self._reset_mask = wp.zeros(e, dtype=bool, device=dev)
         self._graph = None
         self.set_condition(condition)
@@ -142,7 +144,7 @@ class PushEnv(VectorEnv):
             mjw.reset_data(self.model, self.data, reset=self._reset_mask)
         m, d = self.model, self.data
         wp.launch(
-            pw.push_reset,
+            push_kernels.push_reset,
             dim=self.num_worlds,
             device=dev,
             inputs=[
@@ -205,7 +207,7 @@ class PushEnv(VectorEnv):
 
         m, d, prm, dev = self.model, self.data, self.params, self.device
         wp.launch(
-            pw.push_begin,
+            push_kernels.push_begin,
             dim=self.num_worlds,
             device=dev,
             inputs=[
@@ -230,7 +232,7 @@ class PushEnv(VectorEnv):
         )
         for k in range(1, prm.push_steps + 1):
             wp.launch(
-                pw.pusher_move,
+                push_kernels.pusher_move,
                 dim=self.num_worlds,
                 device=dev,
                 inputs=[self.plan, k, prm.push_steps],
@@ -238,7 +240,7 @@ class PushEnv(VectorEnv):
             )
             mjw.step(m, d)
         wp.launch(
-            pw.pusher_park,
+            push_kernels.pusher_park,
             dim=self.num_worlds,
             device=dev,
             inputs=[prm, self.step_count, self.kicks, self.status],
@@ -248,7 +250,7 @@ class PushEnv(VectorEnv):
         for k in range(prm.settle_steps):
             if k in (0, prm.kick_steps):
                 wp.launch(
-                    pw.apply_force,
+                    push_kernels.apply_force,
                     dim=shape,
                     device=dev,
                     inputs=[self.kick, 1.0 if k == 0 else 0.0],
@@ -256,7 +258,7 @@ class PushEnv(VectorEnv):
                 )
             mjw.step(m, d)
         wp.launch(
-            pw.push_end,
+            push_kernels.push_end,
             dim=self.num_worlds,
             device=dev,
             inputs=[

@@ -11,7 +11,7 @@ import os
 import numpy as np
 import warp as wp
 
-from ...kernels.push import world as pw
+from ...kernels.push import world as push_kernels
 from ...robot import SimBaseline
 
 
@@ -41,13 +41,13 @@ def pusher_paths(scene, poses: np.ndarray, actions: np.ndarray, device=None) -> 
     n, device = len(poses), wp.get_device(device)
     path = wp.zeros((n, scene.push_steps + 1, 3), dtype=float, device=device)
     wp.launch(
-        pw.pusher_paths,
+        push_kernels.pusher_paths,
         dim=n,
         inputs=[
             params(scene),
             wp.array(np.asarray(poses, np.float32), dtype=wp.vec3, device=device),
             wp.array(np.asarray(actions, np.float32), dtype=float, device=device),
-            wp.zeros((n, pw.PLAN_WIDTH), dtype=float, device=device),
+            wp.zeros((n, push_kernels.PLAN_WIDTH), dtype=float, device=device),
         ],
         outputs=[path],
         device=device,

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ...kernels.push import oracle as ok
+from ...kernels.push import oracle as oracle_kernels
 
 
 class PushOracle:
@@ -31,7 +31,7 @@ class PushOracle:
         sim, n, cost = self.sim, e * k, planner.cost.reshape((e * k,))
         m, d = sim.model, sim.data
         wp.launch(
-            ok.clone_worlds,
+            oracle_kernels.clone_worlds,
             dim=n,
             device=self.device,
             inputs=[sim.params, k, env.data.qpos, env.privileged],
@@ -51,7 +51,7 @@ class PushOracle:
         u_low, u_high, u_ref, weights, obstacles, _ = planner.planner_inputs()
         for h in range(horizon):
             wp.launch(
-                ok.sample_actions,
+                oracle_kernels.sample_actions,
                 dim=n,
                 device=self.device,
                 inputs=[k, h, u_low, u_high, planner.nominal, planner.noise],
@@ -59,7 +59,7 @@ class PushOracle:
             )
             sim.step(sim.action)
             wp.launch(
-                ok.add_costs,
+                oracle_kernels.add_costs,
                 dim=n,
                 device=self.device,
                 inputs=[

@@ -12,7 +12,7 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...core.seeds import world_seeds
-from ...kernels.push import tasks as tk
+from ...kernels.push import tasks as task_kernels
 from ...kernels.push.cost import REFERENCE_WIDTH
 from .env import states
 from .scene import TASKS, PushScene
@@ -42,8 +42,10 @@ class Task:
         )
         self._now = wp.zeros((num_worlds, 1, REFERENCE_WIDTH), dtype=float, device=self.device)
         self.reference = self._now.reshape((num_worlds, REFERENCE_WIDTH))  # the goal
-        self.metric_sums = wp.zeros((num_worlds, tk.METRIC_WIDTH), dtype=float, device=self.device)
-        wp.launch(tk.write_goal, dim=(num_worlds, 1), inputs=[self.param], outputs=[self._now], device=self.device)
+        self.metric_sums = wp.zeros((num_worlds, task_kernels.METRIC_WIDTH), dtype=float, device=self.device)
+        wp.launch(
+            task_kernels.write_goal, dim=(num_worlds, 1), inputs=[self.param], outputs=[self._now], device=self.device
+        )
 
     def reset(self) -> None:
         self.metric_sums.assign(np.tile(np.array([1.0e30, 1.0e30, 1.0e30, 0.0], np.float32), (self.num_worlds, 1)))
@@ -53,12 +55,12 @@ class Task:
 
     def write_horizon_reference(self, step_count: wp.array, out: wp.array) -> None:
         """out (E, H, 2): the goal at every step of the horizon."""
-        wp.launch(tk.write_goal, dim=out.shape[:2], inputs=[self.param], outputs=[out], device=self.device)
+        wp.launch(task_kernels.write_goal, dim=out.shape[:2], inputs=[self.param], outputs=[out], device=self.device)
 
     def accumulate(self, env) -> None:
         m = self.scene.model
         wp.launch(
-            tk.accumulate_push_metrics,
+            task_kernels.accumulate_push_metrics,
             dim=self.num_worlds,
             inputs=[self.param, m.half_size[0], m.half_size[1], env.pose, env.step_count],
             outputs=[self.metric_sums],

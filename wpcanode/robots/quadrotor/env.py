@@ -16,8 +16,8 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...core.worlds import VectorEnv
-from ...kernels.quadrotor import winds as wk
-from ...kernels.quadrotor import world as qk
+from ...kernels.quadrotor import winds as wind_kernels
+from ...kernels.quadrotor import world as quadrotor_kernels
 from ...robot import Layout
 from .scene import QuadrotorScene, VehicleConfig
 from .winds import MAX_TABLE_FORCE, WindSpec, parse_wind
@@ -34,10 +34,10 @@ LAYOUT = Layout(
 )
 
 
-def vehicle_params(v: VehicleConfig) -> qk.QuadrotorParams:
+def vehicle_params(v: VehicleConfig) -> quadrotor_kernels.QuadrotorParams:
     """Device struct of one vehicle (actuation matrix and its inverse, the mixer, from the layout)."""
     a = v.actuation_matrix()
-    p = qk.QuadrotorParams()
+    p = quadrotor_kernels.QuadrotorParams()
     p.mass = v.mass
     p.inertia = wp.vec3(*v.inertia)
     p.gravity = v.gravity
@@ -82,7 +82,15 @@ class QuadrotorEnv(VectorEnv):
         vehicle_index: Sequence[int] | np.ndarray | None = None,
         world_offset: int = 0,
     ):
-        self._setup(scene, num_worlds, device, max_steps, world_offset, qk.STATE_WIDTH, qk.ACTION_WIDTH)
+        self._setup(
+            scene,
+            num_worlds,
+            device,
+            max_steps,
+            world_offset,
+            quadrotor_kernels.STATE_WIDTH,
+            quadrotor_kernels.ACTION_WIDTH,
+        )
         self.vehicles = list(vehicles) if vehicles else [scene.vehicle]
         index = np.zeros(self.num_worlds, np.int32) if vehicle_index is None else np.asarray(vehicle_index, np.int32)
         if index.shape != (self.num_worlds,) or index.min() < 0 or index.max() >= len(self.vehicles):
@@ -96,19 +104,21 @@ class QuadrotorEnv(VectorEnv):
         self.ground = -math.inf  # z (ENU, m) of a ground plane the bodies rest on (none: the paper's tasks fly
         # about z = 0); the simulated vehicle puts its pad there
         e, dev = self.num_worlds, self.device
-        self.params = wp.array([vehicle_params(v) for v in self.vehicles], dtype=qk.QuadrotorParams, device=dev)
+        self.params = wp.array(
+            [vehicle_params(v) for v in self.vehicles], dtype=quadrotor_kernels.QuadrotorParams, device=dev
+        )
         self.vehicle = wp.array(index, dtype=wp.int32, device=dev)
         self.wind_kind = wp.zeros(e, dtype=wp.int32, device=dev)
-        self.wind_param = wp.zeros((e, wk.WIND_PARAM_WIDTH), dtype=float, device=dev)
+        self.wind_param = wp.zeros((e, wind_kernels.WIND_PARAM_WIDTH), dtype=float, device=dev)
         self.wind_draw = wp.zeros(e, dtype=float, device=dev)  # the episode's draw of the training range (N)
         self.set_wind(wind)
-        self.x = wp.zeros((e, qk.STATE_WIDTH), dtype=float, device=dev)
+        self.x = wp.zeros((e, quadrotor_kernels.STATE_WIDTH), dtype=float, device=dev)
         self.motor_speed = wp.zeros(e, dtype=wp.vec4, device=dev)
         self.rate_integral = wp.zeros(e, dtype=wp.vec3, device=dev)
         self.last_command = wp.zeros(e, dtype=wp.vec4, device=dev)
-        self.privileged = wp.zeros((e, qk.PRIVILEGED_WIDTH), dtype=float, device=dev)
+        self.privileged = wp.zeros((e, quadrotor_kernels.PRIVILEGED_WIDTH), dtype=float, device=dev)
         c = scene.collect
-        self.initial_ranges = qk.InitialStateRanges()
+        self.initial_ranges = quadrotor_kernels.InitialStateRanges()
         self.initial_ranges.position_low = wp.vec3(*c.position_low)
         self.initial_ranges.position_high = wp.vec3(*c.position_high)
         self.initial_ranges.speed_max = c.speed_max
@@ -130,13 +140,13 @@ class QuadrotorEnv(VectorEnv):
         # winds as data: one table row per distinct series, one per world for ``external``
         tables, index = [], {}
         for w, spec in enumerate(specs):
-            if spec.kind != int(wk.WIND_TABLE):
+            if spec.kind != int(wind_kernels.WIND_TABLE):
                 continue
             key = ("external", w) if spec.external else id(spec.table)
             if key not in index:
                 index[key] = len(tables)
                 tables.append(np.zeros((1, 3), np.float32) if spec.external else spec.table)
-            rows[w, wk.TABLE_ROW], rows[w, wk.TABLE_LENGTH] = index[key], len(tables[index[key]])
+            rows[w, wind_kernels.TABLE_ROW], rows[w, wind_kernels.TABLE_LENGTH] = index[key], len(tables[index[key]])
         longest = max((len(t) for t in tables), default=1)
         table = np.zeros((max(len(tables), 1), longest, 3), np.float32)
         for r, t in enumerate(tables):
@@ -169,7 +179,7 @@ class QuadrotorEnv(VectorEnv):
         """
         use_initial = self._reset_inputs(seed, mask, initial_state)
         wp.launch(
-            qk.quadrotor_reset,
+            quadrotor_kernels.quadrotor_reset,
             dim=self.num_worlds,
             inputs=[
                 self.params,
@@ -208,7 +218,7 @@ class QuadrotorEnv(VectorEnv):
         """
         command = self._command(actions)
         wp.launch(
-            qk.quadrotor_step,
+            quadrotor_kernels.quadrotor_step,
             dim=self.num_worlds,
             inputs=[
                 self.params,
@@ -248,7 +258,7 @@ class QuadrotorEnv(VectorEnv):
 
 def rest_states(n: int, positions=None) -> np.ndarray:
     """(n, 13) states at rest, level, at ``positions`` (n, 3) (default the origin)."""
-    x = np.zeros((n, qk.STATE_WIDTH), np.float32)
+    x = np.zeros((n, quadrotor_kernels.STATE_WIDTH), np.float32)
     if positions is not None:
         x[:, :3] = positions
     x[:, 9] = 1.0

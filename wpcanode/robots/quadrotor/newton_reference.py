@@ -14,7 +14,7 @@ import numpy as np
 import warp as wp
 
 from ...core.config import ConfigError
-from ...kernels.quadrotor import newton_wrench as nk
+from ...kernels.quadrotor import newton_wrench as wrench_kernels
 from .env import QuadrotorEnv
 
 
@@ -67,7 +67,7 @@ class NewtonQuadrotor:
         h = self.env.dt / self.substeps
         for _ in range(self.substeps):
             wp.launch(
-                nk.motor_body_wrench,
+                wrench_kernels.motor_body_wrench,
                 dim=self.env.num_worlds,
                 inputs=[
                     self.motor_position,

@@ -6,7 +6,7 @@ import math
 
 import warp as wp
 
-from ...kernels.quadrotor import cascaded_pid as pk
+from ...kernels.quadrotor import cascaded_pid as pid_kernels
 
 
 class CascadedPID:
@@ -19,7 +19,7 @@ class CascadedPID:
     def __init__(self, env, task, checkpoint: str | None = None):
         self.env, self.task = env, task
         g = env.scene.pid
-        self.gains = pk.CascadedPIDGains()
+        self.gains = pid_kernels.CascadedPIDGains()
         self.gains.position_kp = wp.vec3(*g.position_kp)
         self.gains.velocity_kp = wp.vec3(*g.velocity_kp)
         self.gains.velocity_ki = wp.vec3(*g.velocity_ki)
@@ -40,7 +40,7 @@ class CascadedPID:
         [p, v, a, jerk], which the caller writes (Task.write_reference) before each call."""
         env, reference = self.env, self.task.reference
         wp.launch(
-            pk.cascaded_pid_command,
+            pid_kernels.cascaded_pid_command,
             dim=env.num_worlds,
             inputs=[env.params, env.vehicle, self.gains, env.dt, env.x, reference, env.status],
             outputs=[self.integral, self.command],

@@ -9,11 +9,11 @@ import numpy as np
 import warp as wp
 
 from ...core.config import ConfigError
-from ...kernels.quadrotor import tasks as tk
+from ...kernels.quadrotor import tasks as task_kernels
 from .env import rest_states
 from .scene import QuadrotorScene
 
-TASKS = {"goal": int(tk.TASK_GOAL), "circle": int(tk.TASK_CIRCLE)}
+TASKS = {"goal": int(task_kernels.TASK_GOAL), "circle": int(task_kernels.TASK_CIRCLE)}
 
 
 def task_kind(name: str) -> int:
@@ -48,7 +48,7 @@ class Task:
         self.device = wp.get_device(device)
         t = scene.task
         self.param = wp.array(self._param_rows(t.centre), dtype=float, device=self.device)
-        self.reference = wp.zeros((num_worlds, tk.REFERENCE_WIDTH), dtype=float, device=self.device)
+        self.reference = wp.zeros((num_worlds, task_kernels.REFERENCE_WIDTH), dtype=float, device=self.device)
         self.error_sums = wp.zeros((num_worlds, 4), dtype=float, device=self.device)
         self.final_window_start = scene.episode_steps - scene.final_window_steps
         self.failure_limits = [("rmse", ">", t.failure_rmse)]
@@ -82,7 +82,7 @@ class Task:
     def write_reference(self, step_count: wp.array) -> None:
         """reference (E, 12) = [p, v, a, jerk] at each world's current time."""
         wp.launch(
-            tk.write_reference,
+            task_kernels.write_reference,
             dim=self.num_worlds,
             inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
             outputs=[self.reference],
@@ -92,7 +92,7 @@ class Task:
     def write_horizon_reference(self, step_count: wp.array, out: wp.array) -> None:
         """out (E, H, 10) = [p, v, q] of the reference at the next H steps (the planner's)."""
         wp.launch(
-            tk.write_horizon_reference,
+            task_kernels.write_horizon_reference,
             dim=out.shape[:2],
             inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
             outputs=[out],
@@ -102,7 +102,7 @@ class Task:
     def accumulate(self, env) -> None:
         """After every control step: the squared position error of every live world."""
         wp.launch(
-            tk.accumulate_tracking_error,
+            task_kernels.accumulate_tracking_error,
             dim=self.num_worlds,
             inputs=[self.kind, self.param, self.scene.simulation.dt, self.final_window_start, env.x, env.step_count],
             outputs=[self.error_sums],
@@ -110,7 +110,7 @@ class Task:
         )
         if self.obstacles is not None:
             wp.launch(
-                tk.accumulate_clearance,
+                task_kernels.accumulate_clearance,
                 dim=self.num_worlds,
                 inputs=[self._spheres, self.scene.task.vehicle_radius, env.x],
                 outputs=[self.clearance],

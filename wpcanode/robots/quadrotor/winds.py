@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ...core.config import ConfigError, float32_safe, real_number
-from ...kernels.quadrotor import winds as wk
+from ...kernels.quadrotor import winds as wind_kernels
 from .scene import WindsConfig
 
 SPEC_FORMS = (
@@ -71,7 +71,9 @@ def wind_series(times, forces, dt: float, name: str = "series", direction=None, 
     else:
         table = f[np.clip(np.searchsorted(t, at + 1e-9 * dt, side="right") - 1, 0, t.size - 1)]
     table = np.ascontiguousarray(table, np.float32)
-    return WindSpec(name, int(wk.WIND_TABLE), _row({wk.TABLE_ROW: 0, wk.TABLE_LENGTH: steps}), table)
+    return WindSpec(
+        name, int(wind_kernels.WIND_TABLE), _row({wind_kernels.TABLE_ROW: 0, wind_kernels.TABLE_LENGTH: steps}), table
+    )
 
 
 def _check_dt(dt, name: str) -> None:
@@ -148,7 +150,7 @@ def _floats(text: str, spec: str, n: tuple[int, ...]) -> list[float]:
 
 def _row(values: dict) -> tuple[float, ...]:
     """A wind_param row from {first index (kernels/quadrotor/winds.py's layout names): a value or a vec3}."""
-    row = np.zeros(wk.WIND_PARAM_WIDTH)
+    row = np.zeros(wind_kernels.WIND_PARAM_WIDTH)
     for first, v in values.items():
         v = np.atleast_1d(np.asarray(v, np.float64))
         row[first : first + v.size] = v
@@ -166,9 +168,15 @@ def parse_wind(spec: str, winds: WindsConfig, dt: float | None = None) -> WindSp
     """Parse a wind spec against the scene's wind config (``dt``: the control period, for winds as data)."""
     name, _, arg = spec.partition(":")
     if name == "none" and not arg:
-        return WindSpec(spec, int(wk.WIND_CONSTANT), _row({}))
+        return WindSpec(spec, int(wind_kernels.WIND_CONSTANT), _row({}))
     if name == "external" and not arg:
-        return WindSpec(spec, int(wk.WIND_TABLE), _row({wk.TABLE_ROW: 0, wk.TABLE_LENGTH: 1}), None, external=True)
+        return WindSpec(
+            spec,
+            int(wind_kernels.WIND_TABLE),
+            _row({wind_kernels.TABLE_ROW: 0, wind_kernels.TABLE_LENGTH: 1}),
+            None,
+            external=True,
+        )
     if name in ("file", "steps", "ramps") and arg:
         if dt is None:
             raise ConfigError(f"--wind {spec!r}: a wind given as data needs the control period (dt)")
@@ -181,14 +189,18 @@ def parse_wind(spec: str, winds: WindsConfig, dt: float | None = None) -> WindSp
     if name == "train" or (name == "train-ramp" and arg):
         t = winds.train
         direction = _unit(t.direction, "winds.train.direction")
-        row = {wk.UNIFORM_LOW: t.low, wk.UNIFORM_HIGH: t.high, wk.UNIFORM_DIRECTION: direction}
+        row = {
+            wind_kernels.UNIFORM_LOW: t.low,
+            wind_kernels.UNIFORM_HIGH: t.high,
+            wind_kernels.UNIFORM_DIRECTION: direction,
+        }
         if not arg:
-            return WindSpec(spec, int(wk.WIND_UNIFORM_CONSTANT), _row(row))
+            return WindSpec(spec, int(wind_kernels.WIND_UNIFORM_CONSTANT), _row(row))
         hold = _floats(arg, spec, (1,))[0]
         if hold < 1 or hold != int(hold):
             raise ConfigError(f"--wind {spec!r}: expected a whole number of control steps >= 1 after '{name}:'")
-        kind = wk.WIND_UNIFORM_STEPS if name == "train" else wk.WIND_UNIFORM_RAMP
-        return WindSpec(spec, int(kind), _row({**row, wk.UNIFORM_HOLD: hold}))
+        kind = wind_kernels.WIND_UNIFORM_STEPS if name == "train" else wind_kernels.WIND_UNIFORM_RAMP
+        return WindSpec(spec, int(kind), _row({**row, wind_kernels.UNIFORM_HOLD: hold}))
     if name == "constant" and arg:
         values = _floats(arg, spec, (1, 3))
         force = (
@@ -196,32 +208,43 @@ def parse_wind(spec: str, winds: WindsConfig, dt: float | None = None) -> WindSp
             if len(values) == 3
             else [values[0] * c for c in _unit(winds.train.direction, "winds.train.direction")]
         )
-        return WindSpec(spec, int(wk.WIND_CONSTANT), _row({wk.CONSTANT_FORCE: force}))
+        return WindSpec(spec, int(wind_kernels.WIND_CONSTANT), _row({wind_kernels.CONSTANT_FORCE: force}))
     if name == "alpha" and arg:
         (alpha,) = _floats(arg, spec, (1,))
-        return WindSpec(spec, int(wk.WIND_CONSTANT), _row({wk.CONSTANT_FORCE: [alpha * c for c in winds.alpha_unit]}))
+        return WindSpec(
+            spec,
+            int(wind_kernels.WIND_CONSTANT),
+            _row({wind_kernels.CONSTANT_FORCE: [alpha * c for c in winds.alpha_unit]}),
+        )
     if name == "sinusoid" and not arg:
         s = winds.sinusoid
         return WindSpec(
             spec,
-            int(wk.WIND_SINUSOID),
+            int(wind_kernels.WIND_SINUSOID),
             _row(
                 {
-                    wk.SINUSOID_MEAN: s.mean,
-                    wk.SINUSOID_AMPLITUDE: s.amplitude,
-                    wk.SINUSOID_PERIOD: s.period,
-                    wk.SINUSOID_HOLD: s.hold_steps,
-                    wk.SINUSOID_PHASE: s.phase,
-                    wk.SINUSOID_DIRECTION: _unit(s.direction, "winds.sinusoid.direction"),
+                    wind_kernels.SINUSOID_MEAN: s.mean,
+                    wind_kernels.SINUSOID_AMPLITUDE: s.amplitude,
+                    wind_kernels.SINUSOID_PERIOD: s.period,
+                    wind_kernels.SINUSOID_HOLD: s.hold_steps,
+                    wind_kernels.SINUSOID_PHASE: s.phase,
+                    wind_kernels.SINUSOID_DIRECTION: _unit(s.direction, "winds.sinusoid.direction"),
                 }
-            ),  # fmt: skip
+            ),
         )
     if name == "fan" and not arg:
         f = winds.fan
         direction = _unit(f.direction, "winds.fan.direction")
-        row = {wk.FAN_ORIGIN: f.origin, wk.FAN_DIRECTION: direction, wk.FAN_V_MAX: f.v_max,
-               wk.FAN_K_PERP: f.k_perp, wk.FAN_K_PARA: f.k_para, wk.FAN_RADIUS: f.radius,
-               wk.FAN_SPREAD: math.tan(math.radians(f.spread_deg)), wk.FAN_FORCE_PER_SPEED: f.force_per_speed,
-               wk.FAN_NOISE: f.noise_per_speed_ratio}  # fmt: skip
-        return WindSpec(spec, int(wk.WIND_FAN), _row(row))
+        row = {
+            wind_kernels.FAN_ORIGIN: f.origin,
+            wind_kernels.FAN_DIRECTION: direction,
+            wind_kernels.FAN_V_MAX: f.v_max,
+            wind_kernels.FAN_K_PERP: f.k_perp,
+            wind_kernels.FAN_K_PARA: f.k_para,
+            wind_kernels.FAN_RADIUS: f.radius,
+            wind_kernels.FAN_SPREAD: math.tan(math.radians(f.spread_deg)),
+            wind_kernels.FAN_FORCE_PER_SPEED: f.force_per_speed,
+            wind_kernels.FAN_NOISE: f.noise_per_speed_ratio,
+        }
+        return WindSpec(spec, int(wind_kernels.WIND_FAN), _row(row))
     raise ConfigError(f"--wind {spec!r}: unknown wind; expected one of {SPEC_FORMS}")

@@ -16,7 +16,7 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...core.worlds import VectorEnv
-from ...kernels.sphero import world as sw
+from ...kernels.sphero import world as sphero_kernels
 from ...robot import Layout
 from .floors import FloorSpec, floor_table, parse_floor
 from .scene import SpheroScene
@@ -30,9 +30,9 @@ LAYOUT = Layout(
 )
 
 
-def params(scene: SpheroScene) -> sw.SpheroParams:
+def params(scene: SpheroScene) -> sphero_kernels.SpheroParams:
     r, f, s = scene.sphero, scene.floor, scene.simulation
-    p = sw.SpheroParams()
+    p = sphero_kernels.SpheroParams()
     p.speed_gain, p.accel_max, p.heading_gain, p.turn_rate_max, p.drag = (
         r.speed_gain,
         r.accel_max,
@@ -73,14 +73,16 @@ class SpheroEnv(VectorEnv):
         max_steps: int | None = None,
         world_offset: int = 0,
     ):
-        self._setup(scene, num_worlds, device, max_steps, world_offset, sw.STATE_WIDTH, sw.ACTION_WIDTH)
+        self._setup(
+            scene, num_worlds, device, max_steps, world_offset, sphero_kernels.STATE_WIDTH, sphero_kernels.ACTION_WIDTH
+        )
         self._set_action_bounds(*scene.action_bounds())
         e, dev, frames = self.num_worlds, self.device, scene.simulation.frames
         self.params = params(scene)
-        self.ranges = sw.InitialStateRanges()
+        self.ranges = sphero_kernels.InitialStateRanges()
         self.ranges.margin, self.ranges.speed_max = scene.collect.margin, scene.collect.speed_max
-        self.x = wp.zeros((e, sw.STATE_WIDTH), dtype=float, device=dev)
-        self.privileged = wp.zeros((e, sw.PRIVILEGED_WIDTH), dtype=float, device=dev)
+        self.x = wp.zeros((e, sphero_kernels.STATE_WIDTH), dtype=float, device=dev)
+        self.privileged = wp.zeros((e, sphero_kernels.PRIVILEGED_WIDTH), dtype=float, device=dev)
         self.frame_positions = wp.zeros((e, frames, 2), dtype=float, device=dev)
         self.pose = wp.zeros(e, dtype=wp.vec3, device=dev)
         self.velocity = wp.zeros(e, dtype=wp.vec2, device=dev)
@@ -117,7 +119,7 @@ class SpheroEnv(VectorEnv):
         vy], or None for random states on the table (collect's ranges)."""
         use_initial = self._reset_inputs(seed, mask, initial_state, _check_headings)
         wp.launch(
-            sw.sphero_reset,
+            sphero_kernels.sphero_reset,
             dim=self.num_worlds,
             device=self.device,
             inputs=[
@@ -151,7 +153,7 @@ class SpheroEnv(VectorEnv):
         of range are clamped, both flagged in ``status``), host arrays are checked first."""
         command = self._command(actions)
         wp.launch(
-            sw.sphero_step,
+            sphero_kernels.sphero_step,
             dim=self.num_worlds,
             device=self.device,
             inputs=[self.params, *self.floor_inputs(), self.world_floor, self.seed, self.max_steps, command],

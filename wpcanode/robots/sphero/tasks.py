@@ -12,11 +12,15 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...core.seeds import world_seeds
-from ...kernels.sphero import tasks as tk
+from ...kernels.sphero import tasks as task_kernels
 from .env import states
 from .scene import SpheroScene
 
-TASKS = {"goal": int(tk.TASK_GOAL), "circle": int(tk.TASK_CIRCLE), "triangle": int(tk.TASK_TRIANGLE)}
+TASKS = {
+    "goal": int(task_kernels.TASK_GOAL),
+    "circle": int(task_kernels.TASK_CIRCLE),
+    "triangle": int(task_kernels.TASK_TRIANGLE),
+}
 METRICS = {"goal": "min_goal_distance", "circle": "mean_path_distance", "triangle": "mean_path_distance"}
 
 
@@ -37,18 +41,18 @@ class Task:
             [*t.goal, 0.0, 0.0, 0.0] if name == "goal" else [*t.path_centre, t.path_radius, t.path_speed, t.path_phase]
         )
         self.param = wp.array(np.tile(np.array(row, np.float32), (num_worlds, 1)), dtype=float, device=self.device)
-        self._now = wp.zeros((num_worlds, 1, tk.REFERENCE_WIDTH), dtype=float, device=self.device)
+        self._now = wp.zeros((num_worlds, 1, task_kernels.REFERENCE_WIDTH), dtype=float, device=self.device)
         self.reference = self._now.reshape(
-            (num_worlds, tk.REFERENCE_WIDTH)
+            (num_worlds, task_kernels.REFERENCE_WIDTH)
         )  # [p_ref, v_ref, heading ref, pure pursuit] now
-        self.metric_sums = wp.zeros((num_worlds, tk.METRIC_WIDTH), dtype=float, device=self.device)
+        self.metric_sums = wp.zeros((num_worlds, task_kernels.METRIC_WIDTH), dtype=float, device=self.device)
 
     def reset(self) -> None:
         self.metric_sums.assign(np.tile(np.array([1.0e30, 0.0, 0.0, 0.0], np.float32), (self.num_worlds, 1)))
 
     def write_reference(self, step_count: wp.array) -> None:
         wp.launch(
-            tk.write_reference,
+            task_kernels.write_reference,
             dim=self.num_worlds,
             inputs=[self.kind, self.param, self.scene.dt, step_count],
             outputs=[self._now],
@@ -58,7 +62,7 @@ class Task:
     def write_horizon_reference(self, step_count: wp.array, out: wp.array) -> None:
         """out (E, H, 6): the reference at the times of the planner's predicted states."""
         wp.launch(
-            tk.write_horizon_reference,
+            task_kernels.write_horizon_reference,
             dim=out.shape[:2],
             inputs=[self.kind, self.param, self.scene.dt, step_count],
             outputs=[out],
@@ -68,7 +72,7 @@ class Task:
     def accumulate(self, env) -> None:
         """After every control step: the distances of its camera frames."""
         wp.launch(
-            tk.accumulate_path_error,
+            task_kernels.accumulate_path_error,
             dim=self.num_worlds,
             inputs=[self.kind, self.param, env.frame_positions, env.step_count],
             outputs=[self.metric_sums],

@@ -28,8 +28,8 @@ import numpy as np
 import warp as wp
 
 from ....core.config import real_number
-from ....kernels import status as sk
-from ....kernels.quadrotor import tasks as tk
+from ....kernels import status as status_kernels
+from ....kernels.quadrotor import tasks as task_kernels
 from ..env import QuadrotorEnv, rest_states
 from ..pid import CascadedPID
 from ..scene import QuadrotorScene
@@ -218,14 +218,14 @@ class _HoldReference:
     """The cascaded PID's reference (1, 12) [p, v, a, jerk]: a position to hold."""
 
     def __init__(self, device):
-        self.reference = wp.zeros((1, tk.REFERENCE_WIDTH), dtype=float, device=device)
+        self.reference = wp.zeros((1, task_kernels.REFERENCE_WIDTH), dtype=float, device=device)
 
     def hold(self, position) -> None:
         self.track(position, np.zeros(3), np.zeros(3))
 
     def track(self, position, velocity, acceleration) -> None:
         """A moving reference: position, velocity and acceleration feed-forward (ENU)."""
-        row = np.zeros((1, tk.REFERENCE_WIDTH), np.float32)
+        row = np.zeros((1, task_kernels.REFERENCE_WIDTH), np.float32)
         row[0, :3], row[0, 3:6], row[0, 6:9] = position, velocity, acceleration
         self.reference.assign(row)
 
@@ -450,7 +450,7 @@ class SimulatedVehicle:
         """PX4's geofence about the pad (GF_MAX_HOR_DIST, GF_MAX_VER_DIST; GF_ACTION on the breach), and the
         world's own end: past position_limit the world stops, which the vehicle reports as a flight
         termination (motors off, a STATUSTEXT, MAV_STATE_FLIGHT_TERMINATION), never a silent freeze."""
-        if self.env.status.numpy()[0] & sk.STATUS_OUT_OF_BOUNDS:
+        if self.env.status.numpy()[0] & status_kernels.STATUS_OUT_OF_BOUNDS:
             self.armed, self.terminated = False, True
             self._event("Flight terminated: left the simulated world", mavlink.MAV_SEVERITY_EMERGENCY)
             return
