@@ -42,7 +42,7 @@ def sample_noise(
     correlation: float,  # AR(1) coefficient along the horizon: 0 = white noise per step
     seed: int,
     env_offset: int,  # global index of environment 0 (its stream does not depend on how envs are split)
-    # Data in/out:
+    # Data in:
     counter: wp.array(dtype=wp.int32),  # (1,): draws so far; advanced by advance_counter
     # Data out:
     noise: wp.array4d(dtype=float),  # (E, K, H, nu)
@@ -61,7 +61,10 @@ def sample_noise(
 
 
 @wp.kernel
-def advance_counter(counter: wp.array(dtype=wp.int32)):
+def advance_counter(
+    # Data in/out:
+    counter: wp.array(dtype=wp.int32),
+):
     counter[0] = counter[0] + 1
 
 

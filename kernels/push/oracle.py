@@ -15,6 +15,7 @@ wp.set_module_options({"enable_backward": False})
 
 @wp.kernel
 def clone_worlds(
+    # Model:
     prm: PushParams,
     samples: int,
     # Data in (the worlds' state):
@@ -49,12 +50,16 @@ def clone_worlds(
 
 @wp.kernel
 def sample_actions(
+    # Model:
     samples: int,
     h: int,
+    # Planner:
     u_low: wp.array(dtype=float),
     u_high: wp.array(dtype=float),
+    # Data in:
     nominal: wp.array3d(dtype=float),  # (E, H, 3)
     noise: wp.array4d(dtype=float),  # (E, K, H, 3)
+    # Data out:
     actions: wp.array2d(dtype=float),  # (E K, 3)
 ):
     n = wp.tid()
@@ -66,20 +71,24 @@ def sample_actions(
 
 @wp.kernel
 def add_costs(
+    # Model:
     samples: int,
     h: int,
     horizon: int,
+    # Planner:
     u_low: wp.array(dtype=float),
     u_high: wp.array(dtype=float),
     u_ref: wp.array(dtype=float),
     cost_weights: wp.array(dtype=float),
     obstacles: wp.array2d(dtype=float),
+    # Data in:
     pose: wp.array(dtype=wp.vec3),  # (E K,) after push h
     actions: wp.array2d(dtype=float),  # (E K, 3) push h
     nominal: wp.array3d(dtype=float),
     noise: wp.array4d(dtype=float),
     last_action: wp.array2d(dtype=float),  # (E, 3)
     reference: wp.array3d(dtype=float),  # (E, H, 2)
+    # Data in/out:
     cost: wp.array(dtype=float),  # (E K,)
 ):
     n = wp.tid()

@@ -14,7 +14,9 @@ METRIC_WIDTH = 4  # [min goal distance, last goal distance, min obstacle clearan
 
 @wp.kernel
 def write_goal(
+    # Model:
     task_param: wp.array2d(dtype=float),
+    # Data out:
     reference_out: wp.array3d(dtype=float),  # (E, H, 2): the goal at every step of the horizon
 ):
     i, h = wp.tid()
@@ -37,11 +39,14 @@ def footprint_clearance(pose: wp.vec3, half_length: float, half_width: float, ce
 
 @wp.kernel
 def accumulate_push_metrics(
+    # Model:
     task_param: wp.array2d(dtype=float),
     half_length: float,
     half_width: float,
+    # Data in:
     pose: wp.array(dtype=wp.vec3),  # (E,) the true [x, y, yaw] after the last push
     step_count: wp.array(dtype=wp.int32),
+    # Data in/out:
     metric: wp.array2d(dtype=float),  # (E, METRIC_WIDTH)
 ):
     """After every push; a world that stopped stepping (its step count stays put) adds nothing more."""

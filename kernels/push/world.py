@@ -194,9 +194,11 @@ def push_begin(
 
 @wp.kernel
 def pusher_move(
+    # Data in:
     plan: wp.array2d(dtype=float),
     k: int,
     steps: int,
+    # Data out:
     mocap_pos: wp.array2d(dtype=wp.vec3),
 ):
     i = wp.tid()
@@ -206,11 +208,15 @@ def pusher_move(
 
 @wp.kernel
 def pusher_park(
+    # Model:
     prm: PushParams,
+    # Data in:
     step_count: wp.array(dtype=wp.int32),
     kicks: wp.array2d(dtype=wp.int32),  # (E, MAX_KICKS) push indices with the disturbance, -1: none
     status: wp.array(dtype=wp.int32),
+    # Data in/out:
     mocap_pos: wp.array2d(dtype=wp.vec3),
+    # Data out:
     kick: wp.array2d(dtype=wp.spatial_vector),  # (E, nbody): the disturbance the settle steps apply
 ):
     """Withdraw the pusher (straight up to the park height) and set this push's disturbance force."""
@@ -227,8 +233,10 @@ def pusher_park(
 
 @wp.kernel
 def apply_force(
+    # Data in:
     kick: wp.array2d(dtype=wp.spatial_vector),
     scale: float,
+    # Data out:
     xfrc_applied: wp.array2d(dtype=wp.spatial_vector),
 ):
     i, b = wp.tid()
@@ -375,9 +383,12 @@ def push_reset(
 
 @wp.kernel
 def pusher_paths(
+    # Model:
     prm: PushParams,
+    # Data in:
     poses: wp.array(dtype=wp.vec3),  # (E,) [x, y, yaw] of the box at the push's start
     actions: wp.array2d(dtype=float),  # (E, 3), inside the bounds
+    # Data out:
     plan: wp.array2d(dtype=float),  # (E, PLAN_WIDTH) scratch
     path: wp.array3d(dtype=float),  # (E, push_steps + 1, 3): the pusher's centre at every step
 ):
