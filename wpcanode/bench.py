@@ -411,8 +411,11 @@ def bench_mppi(
                             robot, scene, model, config, e, d, min_time, graph, lay, prec
                         )
                         row.setdefault(f"first_call_s_{prec}", first)  # the first build of this precision
+                        # as it comes: a run cut off later keeps what it measured in its log
+                        log(f"  {e}x{k}x{h} {name}: {1e3 * timings[name]:.4g} ms per step (first call {first:.2f} s)")
                     except Exception as err:  # a tile layout the GPU cannot hold: recorded, not fatal
                         row[f"{name}_error"] = f"{type(err).__name__}: {err}"[:300]
+                        log(f"  {e}x{k}x{h} {name}: {row[f'{name}_error']}")
             if d.is_cpu and prec == "fp32":  # the planner as the controllers run it here (mppi.rollouts = auto)
                 timings["warp_eager_fp32_torch_rollouts"] = bench_mppi_warp(
                     robot, scene, model, config, e, d, min_time, False, torch_rollouts=True
