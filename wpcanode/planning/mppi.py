@@ -214,7 +214,7 @@ class KernelRollouts:
     """MPPI's dynamics as a robot's own rollout kernel (its oracle: the true simulator), launched over
     the E K samples as kernel(*model_inputs, *planner.planner_inputs(), *state_inputs, nominal,
     last_action, noise, reference) -> cost (E K,). The arrays in the lists are read at every launch,
-    so they may be the env's live state; an entry may also be a function returning its array (one the env
+    so they may be the env's live state; a model input may also be a function returning its array (one the env
     replaces), called at every launch."""
 
     def __init__(self, kernel, device, nx: int, nu: int, model_inputs: list, state_inputs: list):
@@ -230,7 +230,7 @@ class KernelRollouts:
             inputs=[
                 *(a() if callable(a) else a for a in self.model_inputs),
                 *planner.planner_inputs(),
-                *(a() if callable(a) else a for a in self.state_inputs),
+                *self.state_inputs,
                 planner.nominal,
                 planner.last_action,
                 planner.noise,

@@ -29,6 +29,6 @@ def oracle_dynamics(env) -> KernelRollouts:
             env.wind_draw,
             env.seed,
             int(env.scene.winds.oracle_foresight),
-        ],  # fmt: skip
+        ],
         [env.x, env.motor_speed, env.rate_integral, env.privileged, env.step_count],
     )

@@ -70,10 +70,8 @@ def wind_series(times, forces, dt: float, name: str = "series", direction=None, 
         table = np.stack([np.interp(at, t, f[:, c]) for c in range(3)], axis=1)
     else:
         table = f[np.clip(np.searchsorted(t, at + 1e-9 * dt, side="right") - 1, 0, t.size - 1)]
-    table = np.ascontiguousarray(table, np.float32)
-    return WindSpec(
-        name, int(wind_kernels.WIND_TABLE), _row({wind_kernels.TABLE_ROW: 0, wind_kernels.TABLE_LENGTH: steps}), table
-    )
+    # (the row's TABLE_ROW and TABLE_LENGTH are the env's to set: QuadrotorEnv.set_wind packs the tables)
+    return WindSpec(name, int(wind_kernels.WIND_TABLE), _row({}), np.ascontiguousarray(table, np.float32))
 
 
 def _check_dt(dt, name: str) -> None:
@@ -170,13 +168,7 @@ def parse_wind(spec: str, winds: WindsConfig, dt: float | None = None) -> WindSp
     if name == "none" and not arg:
         return WindSpec(spec, int(wind_kernels.WIND_CONSTANT), _row({}))
     if name == "external" and not arg:
-        return WindSpec(
-            spec,
-            int(wind_kernels.WIND_TABLE),
-            _row({wind_kernels.TABLE_ROW: 0, wind_kernels.TABLE_LENGTH: 1}),
-            None,
-            external=True,
-        )
+        return WindSpec(spec, int(wind_kernels.WIND_TABLE), _row({}), None, external=True)
     if name in ("file", "steps", "ramps") and arg:
         if dt is None:
             raise ConfigError(f"--wind {spec!r}: a wind given as data needs the control period (dt)")
