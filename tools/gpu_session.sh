@@ -13,17 +13,17 @@
 #               baseline too for the precisions in $MPPI_COMPILE), more options in $MPPI_ARGS
 #   first-call  the planner's first call (auto layout) at every precision of $FIRST_PRECISIONS (comma-separated,
 #               default all) again, after bench-mppi compiled them (warm caches)
-#   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then tools/quadrotor_experiment.py
+#   pred        tools/prediction_table.py at GPU scale (options in $PRED_ARGS), then wpcanode experiment --all
 #               on its checkpoints (options in $EXP_ARGS)
 #   pred-recipe tools/prediction_table.py on the checkpoints of /tmp/recipe (the recipe step's; options in $PRED_ARGS)
-#   push-exp    tools/push_experiment.py on cuda:0 with the shipped models (the oracle row included;
+#   push-exp    wpcanode experiment --robot push --all on cuda:0 with the shipped models (the oracle row included;
 #               options in $PUSH_ARGS)
 #   recipe      tools/quadrotor_recipe.py on cuda:0 into /tmp/recipe (options in $RECIPE_ARGS; time limit
 #               $RECIPE_LIMIT s, default 560); its recipe.json, and it with the data manifests and checkpoints
 #               in $OUT/recipe.tgz
 #   tta         tools/time_to_accuracy.py on /tmp/recipe (the recipe step's Phase 1, captured, against the same
 #               command with the eager step): $OUT/tta_gpu.json
-#   exp         tools/quadrotor_experiment.py on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
+#   exp         wpcanode experiment --robot quadrotor --all on cuda:0 at K = 4096, H = 40, 4 seeds, on the checkpoints of
 #               $EXP_RUNS (default /tmp/recipe; "shipped": the models in scenes/quadrotor/models; the rows of $EXP_ROWS, comma-separated,
 #               default all; more options in $EXP_ARGS), once per pre-roll in $EXP_PRE_ROLLS (default "0 100"
 #               steps), into $OUT/experiment_gpu${EXP_TAG}_preN/ (one that holds a table is refused: a new EXP_TAG per run)
@@ -75,13 +75,13 @@ for step in "$@"; do
             ${PRED_ARGS:-} 2>&1 | tee "$OUT/pred_gpu.log"
           cp /tmp/pred/table.md "$OUT/pred_table_gpu.md"; cp /tmp/pred/prediction_table.json "$OUT/pred_table_gpu.json"
           tar -C /tmp/pred -czf "$OUT/pred_checkpoints.tgz" --exclude='data-*' .
-          python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/pred --out /tmp/exp --device cuda:0 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu.log"
+          python3 -m wpcanode.cli experiment --robot quadrotor --all --models /tmp/pred --out /tmp/exp --device cuda:0 ${EXP_ARGS:-} 2>&1 | tee "$OUT/experiment_gpu.log"
           cp /tmp/exp/experiment.md "$OUT/experiment_gpu.md"; cp /tmp/exp/experiment.json "$OUT/experiment_gpu.json" ;;
     pred-recipe) python3 "$repo/tools/prediction_table.py" --out /tmp/pred-recipe --runs /tmp/recipe --device cuda:0 \
                    --test-trajectories 2000 ${PRED_ARGS:-} 2>&1 | tee "$OUT/pred_recipe_gpu.log"
                  cp /tmp/pred-recipe/table.md "$OUT/pred_table_recipe_gpu.md"
                  cp /tmp/pred-recipe/prediction_table.json "$OUT/pred_table_recipe_gpu.json" ;;
-    push-exp) python3 "$repo/tools/push_experiment.py" --out /tmp/pexp --device cuda:0 --seeds 4 --with privileged --with oracle ${PUSH_ARGS:-} 2>&1 | tee "$OUT/push_experiment_gpu.log"
+    push-exp) python3 -m wpcanode.cli experiment --robot push --all --out /tmp/pexp --device cuda:0 --seeds 4 ${PUSH_ARGS:-} 2>&1 | tee "$OUT/push_experiment_gpu.log"
               cp /tmp/pexp/experiment.md "$OUT/push_experiment_gpu.md"; cp /tmp/pexp/experiment.json "$OUT/push_experiment_gpu.json"
               (set +f; cp /tmp/pexp/*.png "$OUT/") ;;  # globbing back on for the paths alone
     recipe) timeout "${RECIPE_LIMIT:-560}" python3 "$repo/tools/quadrotor_recipe.py" --out /tmp/recipe --device cuda:0 \
@@ -92,7 +92,8 @@ for step in "$@"; do
     tta) python3 "$repo/tools/time_to_accuracy.py" --run /tmp/recipe --json "$OUT/tta_gpu.json" 2>&1 | tail -4 | tee "$OUT/tta_gpu.log" ;;
     exp) for pre in ${EXP_PRE_ROLLS:-0 100}; do  # the table is rewritten after every row: a cut-off run keeps its rows
            dir="$OUT/experiment_gpu${EXP_TAG:-}_pre$pre"
-           python3 "$repo/tools/quadrotor_experiment.py" --runs "${EXP_RUNS:-/tmp/recipe}" --out "$dir" --device cuda:0 \
+           models=${EXP_RUNS:-/tmp/recipe}; [ "$models" = shipped ] && models=$wpc/wpcanode/scenes/quadrotor/models
+           python3 -m wpcanode.cli experiment --robot quadrotor --all --models "$models" --out "$dir" --device cuda:0 \
              --seeds 4 --pre-roll "$pre" --set mppi.num_samples=4096 --set mppi.horizon=40 ${EXP_ROWS:+--rows "$EXP_ROWS"} \
              ${EXP_ARGS:-} 2>&1 | tee "$dir.log"
          done ;;
@@ -106,7 +107,7 @@ for step in "$@"; do
           timeout "${DATT_LIMIT:-420}" python3 -m wpcanode.cli train-policy --method "$m" --device cuda:0 --worlds "${DATT_WORLDS:-4096}" \
             --env-steps "${DATT_STEPS:-25000000}" ${DATT_ARGS:-} --out "/tmp/dattrun/$m" 2>&1 | tee "$OUT/${m}_gpu.log"
           mkdir -p "$OUT/$m" && (set +f; cp /tmp/dattrun/$m/* "$OUT/$m/")
-          python3 "$repo/tools/quadrotor_experiment.py" --runs /tmp/dattrun --out "$OUT/experiment_gpu_$m" --device cuda:0 \
+          python3 -m wpcanode.cli experiment --robot quadrotor --models /tmp/dattrun --out "$OUT/experiment_gpu_$m" --device cuda:0 \
             --seeds 4 --rows "$row" 2>&1 | tee "$OUT/experiment_gpu_$m.log" ;;
     sweep) models=$wpc/wpcanode/scenes/quadrotor/models; rows=()
            for r in ${SWEEP_ROWS:-oracle phase2 phase1}; do case $r in

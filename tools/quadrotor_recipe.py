@@ -6,7 +6,7 @@ of the Phase 1 model under MPPI (the paper's protocol for pushing), Phase 2 on b
 the same schedule. Every step is one `wpcanode` command; each command line, its wall time and the
 machine go to RUN/recipe.json after the step (an interrupted run keeps what it finished; --resume
 goes on with it) and to provenance.json beside each checkpoint. Then
-`tools/quadrotor_experiment.py --runs RUN` evaluates it.
+`wpcanode experiment --robot quadrotor --models RUN` evaluates it.
 
     python tools/quadrotor_recipe.py --out runs/gpu --device cuda:0            # GPU-sized defaults
     python tools/quadrotor_recipe.py --out runs/cpu --device cpu --scale 0.02  # minutes on a CPU

@@ -2,7 +2,7 @@
 # The state-block ablation of the model-based rows (issue 14): CaDM, MLP (Phase 1) and Ours (Phase 1)
 # trained on one dataset with the paper's model state [p, v, q] ("pvq") and with the measured body
 # rates appended ([p, v, q, w], "pvqw": what every shipped model has), each flown in the paper's four
-# cells (tools/quadrotor_experiment.py, K = 128, H = 20, 8 starts x 4 seeds). Training settings are
+# cells (wpcanode experiment --robot quadrotor, K = 128, H = 20, 8 starts x 4 seeds). Training settings are
 # the shipped ones: CaDM as scenes/quadrotor/models/cadm (its config, 20 x 51 batches of 1024), the
 # MLP and the NODE as tools/train_demo_model.sh (14 x 120 batches of 1024; the MLP over a fixed
 # horizon of 20, the NODE with the curriculum). About 1.5 h on 2 CPU cores (the pvq arm and the pvqw
@@ -14,7 +14,6 @@ set -euo pipefail
 data=${1:?usage: tools/state_block_ablation.sh DATA RUN_DIR [ARM...]}
 run=${2:?usage: tools/state_block_ablation.sh DATA RUN_DIR [ARM...]}
 shift 2
-tools=$(dirname "$0")
 arms=("$@"); [ ${#arms[@]} -gt 0 ] || arms=(pvq pvqw)
 for a in "${arms[@]}"; do
   case $a in
@@ -31,6 +30,6 @@ for a in "${arms[@]}"; do
     --set "phase1.curriculum=[[0,20]]"
   wpcanode train --phase 1 --data "$data" --out "$out/node-phase1" "${demo[@]}" \
     --set "phase1.curriculum=[[0,1],[3,3],[6,10],[10,20]]"
-  python3 "$tools/quadrotor_experiment.py" --runs "$out" --out "$run/exp-$a" --device cpu --seeds 4 \
+  wpcanode experiment --robot quadrotor --models "$out" --out "$run/exp-$a" --device cpu --seeds 4 \
     --set mppi.num_samples=128 --rows "Ours (Phase 1),MLP (Phase 1),CaDM"
 done

@@ -2,13 +2,12 @@
 # The paper's nine-row quadrotor table from one run (issue 14), on 2 CPU cores: after
 # tools/train_demo_model.sh RUN_DIR (the demo's data, Ours Phase 1 / Phase 2 and the MLP ablation),
 # CaDM and the meta-learning model on the same training data with the same Phase 1 schedule, the
-# DATT and RMA policies at the paper's 25 M environment steps, then tools/quadrotor_experiment.py on
+# DATT and RMA policies at the paper's 25 M environment steps, then wpcanode experiment --robot quadrotor on
 # all of them (8 vertex starts x 4 seeds per cell, K = 128, H = 20 for every MPPI row).
 #   Usage: tools/train_demo_baselines.sh RUN_DIR     (RUN_DIR/table/experiment.md is the table)
 # Each step's command and wall time go to RUN_DIR/baselines.log; a step whose output exists is skipped.
 set -euo pipefail
 run=${1:?usage: tools/train_demo_baselines.sh RUN_DIR}
-here=$(dirname "$0")
 log="$run/baselines.log"
 step() {  # step OUTPUT COMMAND...: run it unless OUTPUT exists, logging the command and its wall time
   local out=$1; shift
@@ -33,5 +32,5 @@ step "$run/rma" wpcanode train-policy --method rma "${policy[@]}" --adaptation-i
 mkdir -p "$run/table-runs"  # the experiment's layout: node-phase2 is the demo's longer Phase 2
 for d in node-phase1 mlp-phase1 mlp-phase2 cadm meta datt rma; do ln -sfn "../$d" "$run/table-runs/$d"; done
 ln -sfn ../node-phase2-long "$run/table-runs/node-phase2"
-step "$run/table" python3 "$here/quadrotor_experiment.py" --runs "$run/table-runs" --out "$run/table" --seeds 4 \
+step "$run/table" wpcanode experiment --robot quadrotor --all --models "$run/table-runs" --out "$run/table" --seeds 4 \
   --set mppi.num_samples=128 --device cpu

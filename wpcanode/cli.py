@@ -6,7 +6,9 @@ context, controllers, scene options) come from it."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
 from .core.config import ConfigError, UserError, finite_float
 from .core.fileio import resume_path
@@ -230,6 +232,31 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         help="under torchrun: reuse the shares that the ranks of a killed run of the same --json finished",
     )
 
+    p = sub.add_parser(
+        "experiment", help="the robot's paper table: its methods in every condition, beside the paper's values"
+    )
+    scene_args(p, robot)
+    p.add_argument(
+        "--out", required=True, help="output directory (experiment.json, experiment.md, the robot's pictures)"
+    )
+    p.add_argument(
+        "--models",
+        default=None,
+        help=f"directory of the rows' checkpoints (default: the shipped scenes/{robot.name}/models); a row whose "
+        "checkpoint is not there is skipped",
+    )
+    p.add_argument(
+        "--rows", default=None, help="comma-separated row names to run (default: the paper's rows; see --all)"
+    )
+    p.add_argument("--all", action="store_true", help="also the reference rows (privileged context, oracle MPPI, ...)")
+    p.add_argument("--seeds", type=int, default=1, help="episodes per start of every cell (default 1)")
+    p.add_argument(
+        "--pre-roll", type=int, default=0, help="hold-controller steps before every episode, every row alike (as eval)"
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="keep the finished rows of OUT (same models and protocol), run the others"
+    )
+
     p = sub.add_parser("render", help="run a condition and export it: time-sampled USD, a PNG plot, an animated GIF")
     _eval_args(p, robot)
     p.add_argument("--usd", default=None, help="USD file (.usda or .usd)")
@@ -302,6 +329,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         "train": cmd_train,
         "train-policy": cmd_train_policy,
         "eval": cmd_eval,
+        "experiment": cmd_experiment,
         "render": cmd_render,
         "bench": cmd_bench,
     }
@@ -509,6 +537,23 @@ def cmd_eval(args) -> int:
         f"{format_metric(result)} m, "
         f"{result['episodes']} episodes -> {args.json}"
     )
+    return 0
+
+
+def cmd_experiment(args) -> int:
+    from .experiment import experiment_module, run, select_rows, split_rows
+
+    robot = _robot(args)
+    module = experiment_module(robot)
+    scene = _load_scene(args)
+    models = Path(args.models) if args.models else robot.scenes_dir() / "models"
+    names = split_rows(args.rows) if args.rows else None
+    rows = select_rows(module, models, names, args.all)
+    out = Path(args.out)
+    run(robot, scene, models, out, rows, args.seeds, args.device, overrides=args.set, pre_roll=args.pre_roll,
+        resume=args.resume)  # fmt: skip
+    print((out / "experiment.md").read_text())
+    print("\n".join(module.summary_lines(json.loads((out / "experiment.json").read_text())["results"])))
     return 0
 
 

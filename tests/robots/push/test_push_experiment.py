@@ -4,11 +4,14 @@ the pictures; the summary against the paper's claim."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import numpy as np
 import pytest
 
+from wpcanode.cli import main
 from wpcanode.robot import get_robot
 from wpcanode.robots.push.experiment import PAPER, ROWS, run_experiment, slug, summary_lines
 from wpcanode.robots.push.scene import CONDITIONS
@@ -68,6 +71,28 @@ def experiment(tmp_path_factory):
     lines = []
     r = run_experiment(robot, scene, root / "models", out, device="cpu", log=lines.append)
     return out, r, s1, s2, lines
+
+
+def test_the_experiment_command_writes_the_same_table(experiment, tmp_path):
+    """`wpcanode experiment --robot push` on the same models and scene: the same episodes, digit for digit;
+    --resume, which the pushing table does not take, is refused before anything is written."""
+    out, r, _, _, _ = experiment
+    overrides = ["--set", "task.pushes=3", "--set", "task.starts_per_seed=2", "--set", "mppi.num_samples=16"]
+    models = out.parent / "models"
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        code = main(["experiment", "--robot", "push", "--device", "cpu", "--models", str(models), "--out",
+                     str(tmp_path / "cli"), *overrides])  # fmt: skip
+    assert code == 0
+    saved = json.loads((tmp_path / "cli" / "experiment.json").read_text())
+    for name, cells in r["results"].items():
+        for condition, c in cells.items():
+            assert saved["results"][name][condition]["episode_cm"] == c["episode_cm"]
+    assert "| Ours |" in (tmp_path / "cli" / "experiment.md").read_text()
+    assert "Ours better than Fixed NODE in" in text.getvalue()
+    assert main(["experiment", "--robot", "push", "--device", "cpu", "--models", str(models), "--out",
+                 str(tmp_path / "again"), "--resume"]) == 2  # fmt: skip
+    assert not (tmp_path / "again").exists()
 
 
 def test_every_cell_is_measured_and_written(experiment):

@@ -1,5 +1,6 @@
 """The rolling robot from the command line: eval and render for every task on both layouts, the demo
-with the shipped models (its table, pictures and animation), collect and train for the robot."""
+with the shipped models (its table, pictures and animation), the experiment command at a toy size,
+collect and train for the robot."""
 
 import json
 
@@ -108,6 +109,32 @@ def test_demo_runs_the_experiment_with_the_shipped_models(tmp_path, capsys):
     # the shipped models plan: Ours tracks both paths better than the Fixed NODE on layout 1 (docs/sphero.md)
     for task in ("circle", "triangle"):
         assert results["Ours"][f"layout1/{task}"]["mean_cm"] < results["Fixed NODE"][f"layout1/{task}"]["mean_cm"]
+
+
+def test_experiment_command_runs_the_named_rows_at_a_toy_size(tmp_path, capsys):
+    out = tmp_path / "exp"
+    toy = ["--set", "mppi.num_samples=16", "--set", "task.duration=1.0", "--set", "task.starts_per_seed=2"]
+    assert main(["experiment", "--robot", "sphero", "--device", "cpu", "--out", str(out),
+                 "--rows", "Fixed NODE,Oracle MPPI", *toy]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    saved = json.loads((out / "experiment.json").read_text())
+    assert list(saved["results"]) == ["Fixed NODE", "Oracle MPPI"]  # the robot's row order
+    assert all(
+        len(cells) == 6 and all(c["episodes"] == 2 for c in cells.values()) for cells in saved["results"].values()
+    )
+    assert "| Fixed NODE, paper |" in text and (out / "trajectories-layout2.png").exists()
+    # the same cell through eval: the experiment runs what eval runs
+    report = tmp_path / "eval.json"
+    assert main(["eval", "--robot", "sphero", "--device", "cpu", "--controller", "mppi-oracle", "--task", "circle",
+                 "--floor", "layout2", "--json", str(report), *toy]) == 0  # fmt: skip
+    cell = saved["results"]["Oracle MPPI"]["layout2/circle"]
+    metric = cell["metric"]
+    assert cell["mean_cm"] == pytest.approx(100 * json.loads(report.read_text())[f"{metric}_mean_m"], rel=1e-12)
+    capsys.readouterr()
+    assert main(["experiment", "--robot", "sphero", "--device", "cpu", "--out", str(tmp_path / "b"),
+                 "--pre-roll", "5"]) == 2  # fmt: skip
+    assert "--pre-roll: the sphero experiment does not take it" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
 
 
 def test_collect_and_train_from_the_cli(tmp_path, capsys):

@@ -22,7 +22,7 @@ def run_demo(robot, args, out: Path) -> int:
     print(
         f"wpcanode demo: the pushing robot's context-aware NODE ({models}) in MPPI (K = {args.samples}, H = "
         f"{scene.mppi.horizon} pushes), Ours (Phase 2, adaptive module) against the Fixed NODE (weight assumed "
-        f"centred), {trials} trials per condition (the experiment: 16, tools/push_experiment.py)"
+        f"centred), {trials} trials per condition (the experiment: 16, wpcanode experiment --robot push)"
     )
     run_experiment(robot, scene, models, out, seeds=args.seeds, device=args.device)
     results = json.loads((out / "experiment.json").read_text())["results"]

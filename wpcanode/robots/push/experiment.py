@@ -4,7 +4,7 @@ and the Fixed NODE (the Phase 1 model assuming the weight at the centre), every 
 parallel; the minimum distance to the goal (cm) beside the paper's values, the compute time per
 planning step and the training sample counts (the paper's extra columns), the obstacle case (the same
 model, the barrier added at test time), JSON per cell, markdown and pictures of the box's trajectories.
-``wpcanode demo --robot push`` runs it on the shipped models; tools/push_experiment.py on any."""
+``wpcanode demo --robot push`` runs it on the shipped models; ``wpcanode experiment --robot push`` on any."""
 
 from __future__ import annotations
 
@@ -17,9 +17,13 @@ from .scene import CONDITIONS
 
 ROWS = (("Ours", "mppi", "phase2"), ("Fixed NODE", "mppi-fixed", "phase1"))
 # Reference rows: the same model with the privileged weight position (what Phase 2 infers), and MPPI
-# through the true simulator with the weight held (a GPU's work: tools/push_experiment.py --with oracle).
-EXTRA_ROWS = (("Ours (Phase 1, privileged)", "mppi", "phase1"), ("Oracle MPPI", "mppi-oracle", None))
-RMA_ROW = ("RMA", "rma", "rma")  # the model-free baseline: an exported policy (wpcanode train-policy --method rma)
+# through the true simulator with the weight held (a GPU's work: wpcanode experiment --robot push --all).
+# RMA: the model-free baseline, an exported policy (wpcanode train-policy --method rma).
+EXTRA_ROWS = (
+    ("Ours (Phase 1, privileged)", "mppi", "phase1"),
+    ("Oracle MPPI", "mppi-oracle", None),
+    ("RMA", "rma", "rma"),
+)
 COLORS = {
     "Ours": "tab:blue",
     "Fixed NODE": "tab:orange",

@@ -3,7 +3,7 @@ tracking on the two friction layouts, for Ours (Phase 2: z~ from the robot's own
 Fixed NODE (a Phase 1 model with z = g(e_0), the friction at the start, held), every episode of a
 cell in parallel; the table in the paper's units (cm) beside the paper's values, JSON, markdown and
 one picture per layout of the trajectories over its floor (as the paper's figure). ``wpcanode demo
---robot sphero`` runs it on the shipped models; tools/sphero_experiment.py on any."""
+--robot sphero`` runs it on the shipped models; ``wpcanode experiment --robot sphero`` on any."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ LAYOUTS = ("layout1", "layout2")
 TASKS = ("goal", "circle", "triangle")
 ROWS = (("Ours", "mppi", "phase2"), ("Fixed NODE", "mppi-fixed", "phase1"))
 # Reference rows beside the paper's two: the same model with the privileged friction under the robot
-# (what Phase 2 infers), and MPPI through the true dynamics with that friction held (tools/sphero_experiment.py --all).
+# (what Phase 2 infers), and MPPI through the true dynamics with that friction held
+# (wpcanode experiment --robot sphero --all).
 EXTRA_ROWS = (("Ours (Phase 1, privileged)", "mppi", "phase1"), ("Oracle MPPI", "mppi-oracle", None))
 # The paper's table (tab:real_world_navigation), cm: (layout 1, layout 2) per task.
 PAPER = {
