@@ -52,6 +52,16 @@ def test_layout_and_scene(robot):
     assert set(lay.state[a:b]) <= set(ranges) and all(np.isfinite(r).all() and r[0] < r[1] for r in ranges.values())
 
 
+def test_every_controller_keeps_the_controller_contract(robot):
+    """evaluate, online learning and the bench call reset, the action and witness of any controller."""
+    from wpcanode.core.controller import Controller
+    from wpcanode.evaluate import controllers
+
+    for name, cls in controllers(robot).items():
+        assert issubclass(cls, Controller) and cls.name == name, name
+        assert not getattr(cls, "__abstractmethods__", None), name
+
+
 def test_reset_step_and_capture_are_bit_equal(robot, device):
     scene = small_scene(robot)
     n, steps = 8, 6

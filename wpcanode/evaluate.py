@@ -57,6 +57,7 @@ def controllers(robot: Robot) -> dict[str, type]:
 
 
 def make_controller(name: str, env, task, model: str | None = None):
+    """The controller ``name`` of the env's robot for ``task`` (a Controller; ``model``: its checkpoint)."""
     known = controllers(get_robot(env.scene.robot))
     if name not in known:
         raise ConfigError(f"--controller {name!r}: unknown controller; expected one of {', '.join(known)}")
@@ -249,11 +250,9 @@ def _run_share(
         hold = robot.hold_controller(env, starts[start:stop])
         if hold is None:
             raise ConfigError(f"--pre-roll {pre_roll}: the {robot.name} robot has no hold controller; expected 0")
-        witness = getattr(ctrl, "witness", None)
         for _ in range(pre_roll):
             u = hold()
-            if witness is not None:
-                witness(u)
+            ctrl.witness(u)
             env.step(u)
         env.step_count.zero_()  # the episode's clock starts here
     task.reset()

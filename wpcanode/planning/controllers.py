@@ -9,13 +9,14 @@ import numpy as np
 import warp as wp
 
 from ..core.config import ConfigError
+from ..core.controller import Controller
 from ..kernels import mppi as mppi_kernels
 from ..robot import get_robot
 
 __all__ = ["CONTROLLERS", "CaDMMPPI", "FixedNODEMPPI", "LearnedMPPI", "MetaMPPI", "OracleMPPI"]
 
 
-class LearnedMPPI:
+class LearnedMPPI(Controller):
     """MPPI with a trained context-aware model (``--model CKPT``): a Phase 1 checkpoint plans with the
     privileged latent z = g(e_k); a Phase 2 checkpoint with z~ = h(history), the (x, u) history kept on
     the device, carried mppi.latent_lead steps ahead along its trend where that is set (LatentLead).
@@ -210,7 +211,7 @@ class MetaMPPI(LearnedMPPI):
     context = "meta"
 
 
-class OracleMPPI:
+class OracleMPPI(Controller):
     """MPPI planning through the true simulator (the robot's oracle dynamics) with the scene's [mppi]
     settings (and its per-task overrides for oracle planners) and the task's reference over the horizon."""
 

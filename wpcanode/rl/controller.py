@@ -12,6 +12,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from ..core.controller import Controller
 from ..learning.models import AdaptiveModule
 from .policy import load_policy, load_tensors, to_commands
 
@@ -51,7 +52,7 @@ def adaptation_module(channels_in: int, cfg: dict = ADAPTATION) -> AdaptiveModul
     )
 
 
-class PolicyController:
+class PolicyController(Controller):
     """An exported policy of method ``name`` flying ``env`` on ``task``; subclasses define
     ``make_method(env, task)``, the robot's policy method for this one task."""
 

@@ -6,10 +6,11 @@ import math
 
 import warp as wp
 
+from ...core.controller import Controller
 from ...kernels.quadrotor import cascaded_pid as pid_kernels
 
 
-class CascadedPID:
+class CascadedPID(Controller):
     """The cascaded position -> attitude -> body-rate controller with the scene's [pid] gains; emits
     the world's [T, wx, wy, wz] command for E worlds on the device."""
 
