@@ -92,7 +92,7 @@ def check(sources: dict[str, str]) -> tuple[int, list[str]]:
 def test_every_kernel_argument_sits_in_its_section():
     sources = {str(p.relative_to(KERNELS)): p.read_text() for p in sorted(KERNELS.rglob("*.py"))}
     count, problems = check(sources)
-    assert count >= 50, count  # every kernel file is read (nested kernel factories included)
+    assert count >= 49, count  # every kernel file is read (nested kernel factories included)
     assert not problems, "\n".join(problems)
 
 

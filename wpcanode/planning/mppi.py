@@ -211,15 +211,14 @@ class TorchDynamics:
 
 
 class KernelRollouts:
-    """MPPI's dynamics as a robot's own rollout kernel (its oracle: the true simulator), launched over
-    the E K samples as kernel(*model_inputs, *planner.planner_inputs(), *state_inputs, nominal,
-    last_action, noise, reference) -> cost (E K,). The arrays in the lists are read at every launch,
-    so they may be the env's live state; a model input may also be a function returning its array (one the env
-    replaces), called at every launch."""
+    """MPPI's dynamics as a robot's oracle rollout kernel (kernels/oracle.py: the true simulator), launched
+    over the E K samples as kernel(model, *planner.planner_inputs(), worlds, nominal, last_action, noise,
+    reference) -> cost (E K,). ``model`` is the robot's model struct or a function returning it, called
+    at every launch (for arrays the env replaces); ``worlds`` the struct of the env's live state arrays."""
 
-    def __init__(self, kernel, device, nx: int, nu: int, model_inputs: list, state_inputs: list):
+    def __init__(self, kernel, device, nx: int, nu: int, model, worlds):
         self.kernel, self.device, self.nx, self.nu = kernel, device, nx, nu
-        self.model_inputs, self.state_inputs = model_inputs, state_inputs
+        self.model, self.worlds = model, worlds
 
     def rollout_costs(self, planner: MPPI, x: wp.array, z: wp.array, reference: wp.array) -> None:
         e, k = planner.cost.shape
@@ -228,9 +227,9 @@ class KernelRollouts:
             dim=e * k,
             device=self.device,
             inputs=[
-                *(a() if callable(a) else a for a in self.model_inputs),
+                self.model() if callable(self.model) else self.model,
                 *planner.planner_inputs(),
-                *self.state_inputs,
+                self.worlds,
                 planner.nominal,
                 planner.last_action,
                 planner.noise,
