@@ -1,4 +1,4 @@
-"""tools/phase2_startup.py: the fitted context recovers the wind that made a history through the learned
+"""tools/lab/phase2_startup.py: the fitted context recovers the wind that made a history through the learned
 model (the model's own prediction as the data, so the true e is known), and bad step lists are one-line errors."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import torch
 from wpcanode.learning.checkpoint import load_checkpoint
 from wpcanode.robot import scenes_dir
 
-TOOL = Path(__file__).resolve().parents[3] / "tools" / "phase2_startup.py"
+TOOL = Path(__file__).resolve().parents[3] / "tools" / "lab" / "phase2_startup.py"
 spec = importlib.util.spec_from_file_location("phase2_startup", TOOL)
 ps = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(ps)

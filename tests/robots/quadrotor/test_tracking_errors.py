@@ -1,4 +1,4 @@
-"""tools/tracking_errors.py: the circle's radius / phase / height decomposition and the goal offset
+"""tools/lab/tracking_errors.py: the circle's radius / phase / height decomposition and the goal offset
 recover what a synthetic flight was built with, and the PID (which tracks the circle to 0.03 m) flies
 the reference's radius in phase."""
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-TOOL = Path(__file__).resolve().parents[3] / "tools" / "tracking_errors.py"
+TOOL = Path(__file__).resolve().parents[3] / "tools" / "lab" / "tracking_errors.py"
 spec = importlib.util.spec_from_file_location("tracking_errors", TOOL)
 te = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(te)

@@ -5,7 +5,7 @@ radius and phase about the circle's centre against the reference's (a smaller ci
 lead) and the height error. 8 vertex starts x seeds per wind, the scene's episode; JSON per
 controller and wind. Controllers are CONTROLLER[:CHECKPOINT] as `wpcanode eval` takes them.
 
-    python tools/tracking_errors.py datt:scenes/quadrotor/models/datt pid --json out.json --device cpu
+    python tools/lab/tracking_errors.py datt:scenes/quadrotor/models/datt pid --json out.json --device cpu
 """
 
 from __future__ import annotations

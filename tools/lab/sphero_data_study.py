@@ -6,7 +6,7 @@ tools/train_sphero_model.sh). Each variant is collected, trained through Phase 1
 sphero/train/sphero.toml) and run through the experiment (Ours vs Fixed NODE, both layouts, three
 tasks, 16 episodes per cell and seed); prints one table and writes JSON + markdown.
 
-    python tools/sphero_data_study.py --out runs/sphero-data --set mppi.num_samples=128
+    python tools/lab/sphero_data_study.py --out runs/sphero-data --set mppi.num_samples=128
 """
 
 from __future__ import annotations

@@ -7,12 +7,12 @@
 # MLP and the NODE as tools/train_demo_model.sh (14 x 120 batches of 1024; the MLP over a fixed
 # horizon of 20, the NODE with the curriculum). About 1.5 h on 2 CPU cores (the pvq arm and the pvqw
 # CaDM took 73 min in docs/results/state_block_ablation_cpu.md).
-#   Usage: tools/state_block_ablation.sh DATA RUN_DIR [ARM...]
+#   Usage: tools/lab/state_block_ablation.sh DATA RUN_DIR [ARM...]
 #   DATA: a Phase 1 dataset (wpcanode collect), e.g. a tools/train_demo_model.sh RUN/data-train;
 #   ARM: pvq, pvqw (default both). Tables: RUN_DIR/exp-ARM/experiment.{md,json}.
 set -euo pipefail
-data=${1:?usage: tools/state_block_ablation.sh DATA RUN_DIR [ARM...]}
-run=${2:?usage: tools/state_block_ablation.sh DATA RUN_DIR [ARM...]}
+data=${1:?usage: tools/lab/state_block_ablation.sh DATA RUN_DIR [ARM...]}
+run=${2:?usage: tools/lab/state_block_ablation.sh DATA RUN_DIR [ARM...]}
 shift 2
 arms=("$@"); [ ${#arms[@]} -gt 0 ] || arms=(pvq pvqw)
 for a in "${arms[@]}"; do

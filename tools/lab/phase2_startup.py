@@ -11,7 +11,7 @@ that puts another latent in (--privileged-steps > 0, --fit-context) turns it off
 logs the latent error |z~ - g(e_k)|^2 per episode, the latent's lag (the d in [0, M) for which
 z~_k, before any lead, is nearest g(e_{k-d}) after the first M steps) and the final-1-s RMSE per episode. JSON out.
 
-    python tools/phase2_startup.py --model scenes/quadrotor/models/phase2 --privileged-steps 0,60 --json out.json
+    python tools/lab/phase2_startup.py --model scenes/quadrotor/models/phase2 --privileged-steps 0,60 --json out.json
 """
 
 from __future__ import annotations
