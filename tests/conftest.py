@@ -64,7 +64,7 @@ def pytest_terminal_summary(terminalreporter):
 
 
 def interrupted(module, updates: int):
-    """Run the job of ``module`` (wpcanode.learning.dataset or .training) as if Ctrl-C came after
+    """Run the job of ``module`` (wpcanode.collect or wpcanode.learning.training) as if Ctrl-C came after
     ``updates`` progress updates: its resumable state stays behind, as a kill leaves it. Returns a
     context manager; the job is called inside it and raises KeyboardInterrupt."""
     import contextlib
@@ -108,14 +108,15 @@ def resume_states(tmp_path_factory, scene):
     """A collect interrupted after two of its four shards (``collect``, with the uninterrupted
     dataset ``collect_ref``), and a Phase 1 training run interrupted after two of its four epochs on
     that data (``train``): the stages they leave, to be copied and edited."""
-    from wpcanode.learning import dataset, training
-    from wpcanode.learning.dataset import collect
+    import wpcanode.collect as collect_job
+    from wpcanode.collect import collect
+    from wpcanode.learning import training
     from wpcanode.learning.train_job import run_training
 
     root = tmp_path_factory.mktemp("resume_states")
     small = small_shards(scene)
     collect(small, root / "collect_ref", **RESUME_COLLECT)
-    with interrupted(dataset, 2):
+    with interrupted(collect_job, 2):
         collect(small, root / "collect", **RESUME_COLLECT)
     with interrupted(training, 2 * 2 + 1):  # in epoch 3, two saved
         run_training(1, str(root / "collect_ref"), str(root / "train"), "quadrotor-small", RESUME_TRAIN,

@@ -285,7 +285,7 @@ def small_overrides() -> list[str]:
 def test_eval_learned_mppi_runs_a_closed_loop(phase, tmp_path_factory, scene):
     """One short closed loop with a (briefly) trained checkpoint: Phase 1 plans with the privileged
     latent, Phase 2 with the adaptive module over the device-side history. Runs, not performance."""
-    from wpcanode.learning.dataset import collect
+    from wpcanode.collect import collect
     from wpcanode.learning.train_job import run_training
 
     root = tmp_path_factory.mktemp(f"learned{phase}")

@@ -143,7 +143,7 @@ def test_fuzz_fly_and_vehicle_options(field, value):
 
 @pytest.fixture(scope="module")
 def readers(tmp_path_factory, scene):
-    from wpcanode.learning.dataset import collect
+    from wpcanode.collect import collect
     from wpcanode.learning.train_job import run_training
 
     root = tmp_path_factory.mktemp("fuzz")
@@ -247,7 +247,8 @@ def _edited_stage(resume_states, job: str, meta: str, path: list, value, tmp_pat
 def test_fuzz_collect_resume_state(resume_states, scene, tmp_path_factory, path, value):
     from conftest import RESUME_COLLECT, small_shards
 
-    from wpcanode.learning.dataset import collect, load_dataset
+    from wpcanode.collect import collect
+    from wpcanode.learning.dataset import load_dataset
 
     count("collect resume state")
     root = _edited_stage(resume_states, "collect", "progress.json", path, value, tmp_path_factory)

@@ -160,16 +160,16 @@ def module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def test_no_import_cycles_at_module_level():
-    """The graph of module-level imports (imports inside functions are deliberate, lazy, and left out)
-    between the package's own modules has no cycle."""
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the package's own modules it imports, at module level and inside functions alike.
+    ``from P import m`` of a submodule m is an edge to P.m alone (P is already imported by then)."""
     files = [*(ROOT / "wpcanode").rglob("*.py"), *(ROOT / "kernels").rglob("*.py")]
     names = {module_name(p): p for p in files}
     graph = {}
     for name, path in names.items():
         package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
         edges = set()
-        for node in ast.parse(path.read_text()).body:  # module level only
+        for node in ast.walk(ast.parse(path.read_text())):
             targets = []
             if isinstance(node, ast.ImportFrom):
                 if node.level:
@@ -177,11 +177,19 @@ def test_no_import_cycles_at_module_level():
                     mod = ".".join(base + ([node.module] if node.module else []))
                 else:
                     mod = node.module or ""
-                targets = [mod] + [f"{mod}.{a.name}" for a in node.names]
+                subs = [f"{mod}.{a.name}" for a in node.names if f"{mod}.{a.name}" in names]
+                targets = subs if len(subs) == len(node.names) else [mod, *subs]
             elif isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
             edges |= {t for t in targets if t in names and t != name}
         graph[name] = edges
+    return graph
+
+
+def test_no_import_cycles():
+    """The graph of every import between the package's own modules, the ones inside functions
+    included (a lazy import may not hide a loop), has no cycle."""
+    graph = import_graph()
     seen, stack, cycle = set(), [], []
 
     def visit(n):
@@ -197,3 +205,19 @@ def test_no_import_cycles_at_module_level():
         return found
 
     assert len(graph) > 40 and not any(visit(n) for n in sorted(graph)), " -> ".join(cycle)
+
+
+FACETS = {"demo", "experiment", "render", "cli"}  # a robot's top-floor modules (its demo, table, pictures, commands)
+TOP_FLOOR = {"wpcanode.cli", "wpcanode.evaluate", "wpcanode.render", "wpcanode.experiment", "wpcanode.bench"}
+
+
+def test_the_physics_sits_below_evaluate_and_the_cli():
+    """A robot's core modules (world, scene, tasks, oracle, controllers, ...) import nothing of the top
+    floor; only the command line itself imports wpcanode.cli."""
+    graph = import_graph()
+    core = [n for n in graph if n.startswith("wpcanode.robots.") and n.rsplit(".", 1)[-1] not in FACETS]
+    assert len(core) > 20
+    wrong = {n: sorted(graph[n] & TOP_FLOOR) for n in core if graph[n] & TOP_FLOOR}
+    assert not wrong, wrong
+    users = sorted(n for n, edges in graph.items() if "wpcanode.cli" in edges)
+    assert users in ([], ["wpcanode.__main__"]), users

@@ -102,7 +102,7 @@ def test_seeds_follow_the_global_world_index_and_masks_isolate(robot):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """Per robot: a tiny dataset and a Phase 1 and Phase 2 checkpoint trained on it."""
-    from wpcanode.learning.dataset import collect
+    from wpcanode.collect import collect
     from wpcanode.learning.train_job import run_training
 
     out = {}
@@ -156,7 +156,8 @@ def test_dataset_round_trip(robot, trained):
 def test_on_policy_data_from_the_learned_model(robot, trained, tmp_path):
     """collect --policy mppi --model: MPPI through a Phase 1 model (the paper's Phase 2 data for
     pushing), the model recorded in the manifest, the actions inside the collect bounds."""
-    from wpcanode.learning.dataset import collect, load_dataset
+    from wpcanode.collect import collect
+    from wpcanode.learning.dataset import load_dataset
 
     root, _, _ = trained[robot.name]
     scene = small_scene(robot)

@@ -22,8 +22,9 @@ import time
 import torch
 import warp as wp
 
+from wpcanode.collect import collect
 from wpcanode.core.fileio import write_json
-from wpcanode.learning.dataset import collect, load_dataset
+from wpcanode.learning.dataset import load_dataset
 from wpcanode.learning.models import state_error
 from wpcanode.learning.train_job import load_train_config, model_layout
 from wpcanode.learning.training import (

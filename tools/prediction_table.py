@@ -23,9 +23,10 @@ from pathlib import Path
 import torch
 import warp as wp
 
+from wpcanode.collect import collect
 from wpcanode.core.fileio import write_json
 from wpcanode.learning.checkpoint import load_checkpoint
-from wpcanode.learning.dataset import collect, load_dataset
+from wpcanode.learning.dataset import load_dataset
 from wpcanode.learning.train_job import load_train_config, run_training
 from wpcanode.learning.training import open_loop_errors, trajectories_from
 from wpcanode.robot import get_robot

@@ -348,49 +348,6 @@ def _load_scene(args):
     return robot.load_scene(args.scene, args.set, **{name: getattr(args, name) for name, _ in robot.scene_options})
 
 
-def format_metric(result: dict, metric: str | None = None) -> str:
-    """'mean ± std' of a result's metric (default its headline one), with the failed episodes."""
-    metric = metric or result["metric"]
-    failed = result["failed_episodes"]
-    text = f"{result[f'{metric}_mean_m']:.4f} ± {result[f'{metric}_std_m']:.4f}"
-    return text + (f"  ({failed} of {result['episodes']} failed)" if failed else "")
-
-
-def describe_metric(result: dict) -> str:
-    """The headline metric in words: 'RMSE over the final 1 s', 'min goal distance', ..."""
-    name = result["metric"]
-    if name == "rmse":
-        return f"RMSE over the final {result['final_window_s']:g} s" if result.get("final_window_s") else "RMSE"
-    return name.replace("_", " ")
-
-
-def plot_rollout(path, rollout, result: dict, robot, scene) -> None:
-    """The PNG of a recorded evaluation, titled with its condition and metric."""
-    from .render import write_png
-
-    condition = f"{result['controller']}, {result['task']}, {robot.context_flag} {result['context']}"
-    title = f"{condition}: {describe_metric(result)} {format_metric(result)} m"
-    write_png(path, rollout, title, robot, scene, result["context"], result.get("final_window_s"))
-
-
-def print_table(results: list[dict], columns: list[tuple[str, str]], context_title: str = "context") -> None:
-    """One row per result: label, task, context, then 'mean ± std' of each (title, metric) column and
-    the failed episodes."""
-    task_width = max(8, max(len(r["task"]) for r in results) + 2)
-    widths = [24] + [20] * (len(columns) - 1)
-    print(
-        f"{'model':<12}{'task':<{task_width}}{context_title:<14}"
-        + "".join(f"{t:<{w}}" for (t, _), w in zip(columns, widths))
-        + f"{'failed':>8}"
-    )
-    for r in results:
-        cells = "".join(
-            f"{r[f'{m}_mean_m']:.4f} ± {r[f'{m}_std_m']:.4f}".ljust(w) for (_, m), w in zip(columns, widths)
-        )
-        label = r.get("label", r["controller"])
-        print(f"{label:<12}{r['task']:<{task_width}}{r['context']:<14}{cells}{r['failed_episodes']:>4}/{r['episodes']}")
-
-
 def cmd_demo(args) -> int:
     from .core.fileio import staged_directory
 
@@ -399,8 +356,8 @@ def cmd_demo(args) -> int:
 
 
 def cmd_collect(args) -> int:
+    from .collect import collect
     from .core.distributed import placement
-    from .learning.dataset import collect
 
     device, here = placement(args.device)
     manifest = collect(
@@ -491,6 +448,7 @@ def cmd_eval(args) -> int:
     from .core.distributed import placement
     from .core.fileio import write_json
     from .evaluate import evaluate, remove_parts
+    from .render import describe_metric, format_metric, plot_rollout
 
     scene = _load_scene(args)
     if args.online_save and not args.online:
@@ -559,7 +517,7 @@ def cmd_experiment(args) -> int:
 
 def cmd_render(args) -> int:
     from .evaluate import evaluate
-    from .render import write_animation
+    from .render import plot_rollout, write_animation
 
     if not (args.usd or args.png or args.gif):
         raise ConfigError("render: expected --usd OUT.usda, --png OUT.png and/or --gif OUT.gif")

@@ -1,6 +1,7 @@
 """Look at a rollout of any robot: a PNG of the episodes (top view, error over time, the first
-episode's axes, the privileged information), an animated GIF of a few episodes from above, and the
-robot's own time-sampled USD (``Robot.write_usd``)."""
+episode's axes, the privileged information), an animated GIF of a few episodes from above, the
+robot's own time-sampled USD (``Robot.write_usd``), and the results as text (a metric's
+"mean ± std", a table of evaluations)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,18 @@ import numpy as np
 from .core.fileio import atomic_write
 from .evaluate import Rollout
 
-__all__ = ["pyplot", "save_png", "usd_curve", "write_animation", "write_png", "write_usd_stage"]
+__all__ = [
+    "describe_metric",
+    "format_metric",
+    "plot_rollout",
+    "print_table",
+    "pyplot",
+    "save_png",
+    "usd_curve",
+    "write_animation",
+    "write_png",
+    "write_usd_stage",
+]
 
 
 def pyplot():
@@ -183,3 +195,44 @@ def usd_curve(stage, prim_path: str, points: np.ndarray, color, width: float = 0
     curve.CreateCurveVertexCountsAttr([len(points)])
     curve.CreateWidthsAttr([width])
     curve.CreateDisplayColorAttr([Gf.Vec3f(*color)])
+
+
+def format_metric(result: dict, metric: str | None = None) -> str:
+    """'mean ± std' of a result's metric (default its headline one), with the failed episodes."""
+    metric = metric or result["metric"]
+    failed = result["failed_episodes"]
+    text = f"{result[f'{metric}_mean_m']:.4f} ± {result[f'{metric}_std_m']:.4f}"
+    return text + (f"  ({failed} of {result['episodes']} failed)" if failed else "")
+
+
+def describe_metric(result: dict) -> str:
+    """The headline metric in words: 'RMSE over the final 1 s', 'min goal distance', ..."""
+    name = result["metric"]
+    if name == "rmse":
+        return f"RMSE over the final {result['final_window_s']:g} s" if result.get("final_window_s") else "RMSE"
+    return name.replace("_", " ")
+
+
+def plot_rollout(path, rollout, result: dict, robot, scene) -> None:
+    """The PNG of a recorded evaluation, titled with its condition and metric."""
+    condition = f"{result['controller']}, {result['task']}, {robot.context_flag} {result['context']}"
+    title = f"{condition}: {describe_metric(result)} {format_metric(result)} m"
+    write_png(path, rollout, title, robot, scene, result["context"], result.get("final_window_s"))
+
+
+def print_table(results: list[dict], columns: list[tuple[str, str]], context_title: str = "context") -> None:
+    """One row per result: label, task, context, then 'mean ± std' of each (title, metric) column and
+    the failed episodes."""
+    task_width = max(8, max(len(r["task"]) for r in results) + 2)
+    widths = [24] + [20] * (len(columns) - 1)
+    print(
+        f"{'model':<12}{'task':<{task_width}}{context_title:<14}"
+        + "".join(f"{t:<{w}}" for (t, _), w in zip(columns, widths))
+        + f"{'failed':>8}"
+    )
+    for r in results:
+        cells = "".join(
+            f"{r[f'{m}_mean_m']:.4f} ± {r[f'{m}_std_m']:.4f}".ljust(w) for (_, m), w in zip(columns, widths)
+        )
+        label = r.get("label", r["controller"])
+        print(f"{label:<12}{r['task']:<{task_width}}{r['context']:<14}{cells}{r['failed_episodes']:>4}/{r['episodes']}")

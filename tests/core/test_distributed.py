@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 import torch
 
+from wpcanode.collect import collect
 from wpcanode.core.config import ConfigError
 from wpcanode.core.distributed import Ranks
 from wpcanode.core.fileio import json_safe
 from wpcanode.evaluate import evaluate
 from wpcanode.learning.checkpoint import load_checkpoint
-from wpcanode.learning.dataset import collect, load_dataset
+from wpcanode.learning.dataset import load_dataset
 from wpcanode.learning.train_job import run_training
 from wpcanode.robots.quadrotor.scene import load_scene
 

@@ -14,9 +14,10 @@ import pytest
 import torch
 
 from wpcanode.cli import main
+from wpcanode.collect import collect
 from wpcanode.core.config import ConfigError
 from wpcanode.learning.baselines import context_loss
-from wpcanode.learning.dataset import collect, load_dataset
+from wpcanode.learning.dataset import load_dataset
 from wpcanode.learning.models import state_error
 from wpcanode.learning.train_job import load_train_config, model_layout, run_training
 from wpcanode.learning.training import history_windows, trajectories_from, windows

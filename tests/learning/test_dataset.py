@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file, save_file
 
+from wpcanode.collect import collect
 from wpcanode.core.fileio import sha256_file
-from wpcanode.learning.dataset import MANIFEST, DatasetError, collect, load_dataset
+from wpcanode.learning.dataset import MANIFEST, DatasetError, load_dataset
 
 
 @pytest.fixture(scope="module")

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import torch
 
+from wpcanode.collect import collect
 from wpcanode.core.config import ConfigError
 from wpcanode.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from wpcanode.learning.dataset import collect, load_dataset
+from wpcanode.learning.dataset import load_dataset
 from wpcanode.learning.integrators import INTEGRATORS, ORDER
 from wpcanode.learning.models import ContextDynamics, ModelConfig, state_error
 from wpcanode.learning.train_job import model_layout, run_training

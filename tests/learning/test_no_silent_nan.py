@@ -14,10 +14,10 @@ import pytest
 from safetensors.torch import load_file, save_file
 
 from wpcanode.cli import main
+from wpcanode.collect import collect
 from wpcanode.core.config import ConfigError
 from wpcanode.core.fileio import sha256_file
 from wpcanode.learning.checkpoint import META, WEIGHTS, CheckpointError, load_checkpoint
-from wpcanode.learning.dataset import collect
 from wpcanode.learning.train_job import run_training
 from wpcanode.learning.training import TrainingDiverged, jsonl_logger
 

@@ -16,8 +16,9 @@ import pytest
 import torch
 
 from wpcanode.cli import main
+from wpcanode.collect import collect
 from wpcanode.learning.checkpoint import load_checkpoint
-from wpcanode.learning.dataset import collect, read_manifest
+from wpcanode.learning.dataset import read_manifest
 from wpcanode.learning.train_job import run_training
 
 OVER = ["phase1.epochs=4", "phase1.batches_per_epoch=12", "phase1.batch_size=256", "phase1.curriculum=[[0, 1], [2, 3]]",

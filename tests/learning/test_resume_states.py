@@ -16,10 +16,11 @@ import torch
 from conftest import RESUME_COLLECT, RESUME_TRAIN, small_shards
 from safetensors.torch import load_file, save_file
 
+from wpcanode.collect import collect
 from wpcanode.core.config import UserError
 from wpcanode.core.fileio import sha256_file
 from wpcanode.learning.checkpoint import load_checkpoint
-from wpcanode.learning.dataset import collect, load_dataset, read_manifest
+from wpcanode.learning.dataset import load_dataset, read_manifest
 from wpcanode.learning.train_job import run_training
 
 

@@ -15,9 +15,9 @@ import time
 import pytest
 import torch
 
+from wpcanode.collect import collect
 from wpcanode.core.config import ConfigError
 from wpcanode.learning.checkpoint import load_checkpoint
-from wpcanode.learning.dataset import collect
 from wpcanode.learning.train_job import run_training
 
 P1 = ["phase1.epochs=3", "phase1.batches_per_epoch=10", "phase1.batch_size=256", "phase1.curriculum=[[0, 1], [1, 3]]",

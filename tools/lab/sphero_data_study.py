@@ -17,8 +17,8 @@ from pathlib import Path
 
 import warp as wp
 
+from wpcanode.collect import collect
 from wpcanode.core.fileio import write_json
-from wpcanode.learning.dataset import collect
 from wpcanode.learning.train_job import run_training
 from wpcanode.robot import get_robot
 from wpcanode.robots.sphero.experiment import LAYOUTS, TASKS, run_experiment

@@ -38,7 +38,7 @@ TINY = [
 def experiment(tmp_path_factory):
     """Phase 1 on random pushes, Phase 2 on them and on MPPI rollouts of the Phase 1 model (the paper's
     Phase 2 data), then the experiment with two trials per cell and three pushes per trial."""
-    from wpcanode.learning.dataset import collect
+    from wpcanode.collect import collect
     from wpcanode.learning.train_job import run_training
 
     robot = get_robot("push")
@@ -146,8 +146,8 @@ def test_summary_names_the_conditions_against_the_claim():
 
 
 def test_datasets_train_together_only_when_they_match(experiment, tmp_path):
+    from wpcanode.collect import collect
     from wpcanode.core.config import ConfigError
-    from wpcanode.learning.dataset import collect
     from wpcanode.learning.train_job import run_training
 
     out = experiment[0]

@@ -9,10 +9,9 @@ from pathlib import Path
 
 
 def run_demo(robot, args, out: Path) -> int:
-    from ...cli import plot_rollout, print_table
     from ...core.fileio import write_json
     from ...evaluate import evaluate
-    from ...render import write_animation
+    from ...render import plot_rollout, print_table, write_animation
 
     scene = robot.load_scene(overrides=robot.demo_overrides(args))
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
