@@ -228,6 +228,11 @@ def test_checkpoint_round_trip_and_rejection(data_dir, tmp_path):
     (tmp_path / "ck2" / "model.json").write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match="weights do not fit the architecture"):
         load_checkpoint(tmp_path / "ck2")
+    # widths edited to sizes no memory holds: refused from the file's tensor shapes, nothing built (was an OOM kill)
+    meta["architecture"]["hidden"] = [2**30, 2**30]
+    (tmp_path / "ck2" / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"weights do not fit the architecture in model.json \(tensor .*expected"):
+        load_checkpoint(tmp_path / "ck2")
     meta["architecture"]["depth"] = 3
     (tmp_path / "ck2" / "model.json").write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match="depth: unknown key"):

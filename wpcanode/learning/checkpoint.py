@@ -8,7 +8,7 @@ import dataclasses
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from .. import __version__
@@ -150,6 +150,19 @@ def load_checkpoint(
     if dt is not None and abs(float(meta["dt_s"]) - dt) > 1e-12:
         raise CheckpointError(
             f"{meta_path}: dt_s = {meta['dt_s']}; expected {dt} (the model was trained at another control step)"
+        )
+    with torch.device("meta"):  # the architecture's tensors, no memory: an architecture edited to huge widths is
+        shapes = {k: tuple(v.shape) for k, v in ContextDynamics(config, layout, 1.0).state_dict().items()}  # refused
+    try:
+        with safe_open(str(weights_path), framework="pt") as f:
+            stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    except (SafetensorError, OSError) as err:
+        raise CheckpointError(f"{weights_path}: not a safetensors file ({err})") from None
+    if stored != shapes:
+        wrong = sorted(set(stored) ^ set(shapes)) or sorted(k for k in shapes if stored[k] != shapes[k])
+        raise CheckpointError(
+            f"{weights_path}: weights do not fit the architecture in {META} (tensor {wrong[0]}: "
+            f"{stored.get(wrong[0])} stored, {shapes.get(wrong[0])} expected)"
         )
     model = ContextDynamics(config, layout, float(meta["dt_s"]))
     try:

@@ -134,17 +134,16 @@ class ContextDynamics(nn.Module):
         self.config, self.layout, self.dt = config, layout, float(dt)
         nx, nu, ne = len(layout.state), len(layout.action), len(layout.privileged)
         self.nx, self.nu, self.ne, self.nz = nx, nu, ne, config.latent_dim
-        keep = torch.ones(nx, dtype=torch.bool)
         position = layout.block("position")
-        if position and not config.use_position:
-            keep[position[0] : position[1]] = False
-        self.register_buffer("state_input_mask", keep)
+        dropped = range(*position) if position and not config.use_position else range(0)
+        kept = [i for i in range(nx) if i not in dropped]  # (host lists: the model also builds on torch's meta device)
+        self.register_buffer("state_input_mask", torch.tensor([i in kept for i in range(nx)], dtype=torch.bool))
         # derived index buffers (not saved): they follow the model's device, index_select needs no host sync
-        self.register_buffer("_state_index", torch.nonzero(keep).flatten(), persistent=False)
+        self.register_buffer("_state_index", torch.tensor(kept, dtype=torch.long), persistent=False)
         q = layout.block("quaternion")
         error = [i for i in range(nx) if not (q and q[0] <= i < q[1])]
         self.register_buffer("_error_index", torch.tensor(error, dtype=torch.long), persistent=False)
-        n_in = int(keep.sum()) + nu + self.nz
+        n_in = len(kept) + nu + self.nz
         self.state_net = mlp(n_in, config.hidden, nx, config.activation)
         if config.context == "two-phase":
             self.encoder = mlp(ne, config.encoder_hidden, self.nz, config.activation)
