@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from wpcanode.kernels import costs as cost_kernels
 
 from wpcanode.core.config import ConfigError
 from wpcanode.learning.models import ContextDynamics, ModelConfig
@@ -308,6 +309,14 @@ def test_bad_planner_arguments():
         from_dict(MPPIConfig, {"ess_exponent": 1.5}, "mppi")
     with pytest.raises(ValueError, match=r"discount = 0.0: expected a number in \(0, 1\], 0 excluded"):
         from_dict(MPPIConfig, {"discount": 0.0}, "mppi")
+    # the discount applies from discount_horizon steps on: the kernels' weight row and the torch reference see 1 below
+    terms = ("position",)
+    for horizon, expected in ((20, 1.0), (30, 0.9), (40, 0.9)):
+        c = from_dict(
+            MPPIConfig, {"discount": 0.9, "discount_horizon": 30, "horizon": horizon, "cost": {"position": 1.0}}, "mppi"
+        )
+        assert c.step_discount == expected
+        assert c.weight_row(terms)[cost_kernels.COST_DISCOUNT] == np.float32(expected)
 
 
 @pytest.mark.parametrize("wind,foresight", [("constant:0.8", False), ("fan", True)])

@@ -73,8 +73,10 @@ class MPPIConfig:
     obstacle_kappa: float = field(default=10.0, metadata=check(non_negative))
     terminal_scale: float = field(default=0.0, metadata=check(non_negative))
     # Step h's cost weighted by discount^h: the near steps, which the first action decides, weigh more
-    # than the far ones, whose cost the later steps' noise mostly sets (1: every step alike).
+    # than the far ones, whose cost the later steps' noise mostly sets (1: every step alike); only for a
+    # horizon of at least discount_horizon steps (a short one has no noisy tail to damp; docs/mppi.md).
     discount: float = field(default=1.0, metadata=check(discount_factor, "the cost of step h times discount^h"))
+    discount_horizon: int = field(default=0, metadata=check(non_negative, "the discount applies from this horizon on"))
     # Integral action (offset-free tracking, docs/mppi.md): each call adds integral_gain x the tracked
     # error (the robot's StageCost.tracked_state against the reference's first step) to a per-environment
     # offset while the error's norm is below integral_radius, each column within +-integral_limit, and
@@ -115,6 +117,11 @@ class MPPIConfig:
             for learned in (True, False):
                 self.for_task(name, learned)  # every override names a known key with a valid value
 
+    @property
+    def step_discount(self) -> float:
+        """The discount the rollouts apply: ``discount`` at a horizon of at least ``discount_horizon``, else 1."""
+        return self.discount if self.horizon >= self.discount_horizon else 1.0
+
     def for_task(self, task: str, learned: bool) -> MPPIConfig:
         """This config with the overrides of ``task`` for a learned-model (or oracle) planner."""
         table = self.tasks.get(task, {})
@@ -152,7 +159,7 @@ class MPPIConfig:
             self.obstacle_lambda,
             self.obstacle_kappa,
         )
-        row[cost_kernels.COST_DISCOUNT] = self.discount
+        row[cost_kernels.COST_DISCOUNT] = self.step_discount
         row[cost_kernels.COST_STATE :] = [self.cost[t] for t in terms]
         return row
 
@@ -438,7 +445,7 @@ def rollout_costs_torch(
     u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
     xs = x[:, None].expand(e, k, -1).reshape(n, -1)
     zs = z[:, None].expand(e, k, -1).reshape(n, -1)
-    step_scale = config.discount ** torch.arange(h, dtype=x.dtype, device=x.device)  # kernels/costs.py step_scale
+    step_scale = config.step_discount ** torch.arange(h, dtype=x.dtype, device=x.device)  # kernels/costs.py step_scale
     step_scale[-1] *= 1 + config.terminal_scale
     total = torch.zeros(n, dtype=x.dtype, device=x.device)
     if config.w_action or config.w_action_rate:  # the action terms of every step at once
