@@ -7,6 +7,7 @@ JSON) reproduces rsl-rl's own actor, and `wpcanode eval --controller datt` on it
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -139,6 +140,31 @@ def test_policy_and_method_errors_are_one_line(tmp_path, capsys):
     (tmp_path / "policy.safetensors").write_bytes(b"")
     with pytest.raises(ConfigError, match="a 'rma' policy .*expected a 'datt' policy"):
         load_policy(str(tmp_path), "datt", "cpu")
+    # the shipped DATT policy with its policy.json edited: every field checked, the widths against the file's tensors
+    # before anything is built (widths no memory holds were an OOM kill), one line each
+    shipped = get_robot("quadrotor").scenes_dir() / "models" / "datt"
+    edits = [
+        (
+            {"hidden": [2**30, 2**30]},
+            r"policy.safetensors does not fit policy.json \(tensor mlp.0.bias: \(128,\) stored",
+        ),
+        ({"n_obs": 7}, r"does not fit policy.json \(tensor mlp.0.weight: \(128, 43\) stored, \(128, 7\) expected\)"),
+        ({"activation": "gelu"}, "architecture: activation = 'gelu'; expected one of elu, relu, tanh, silu"),
+        ({"eps": float("nan")}, "architecture: eps = nan; expected a finite number >= 0"),
+        ({"hidden": "wide"}, "architecture: hidden = 'wide'; expected a list of items, each an integer in"),
+    ]
+    for i, (edit, message) in enumerate(edits):
+        d = tmp_path / f"edited{i}"
+        shutil.copytree(shipped, d)
+        meta = json.loads((d / "policy.json").read_text())
+        meta["architecture"].update(edit)
+        (d / "policy.json").write_text(json.dumps(meta))
+        with pytest.raises(ConfigError, match=message) as err:
+            load_policy(str(d), "datt", "cpu")
+        assert "\n" not in str(err.value)
+    (d / "policy.json").write_text("{not json")
+    with pytest.raises(ConfigError, match="policy.json is not valid JSON"):
+        load_policy(str(d), "datt", "cpu")
     assert main(["train-policy", "--method", "ppo", "--out", str(tmp_path / "x"), "--device", "cpu"]) == 2
     assert "the quadrotor robot's model-free methods are datt" in capsys.readouterr().err
     assert main(["train-policy", "--robot", "sphero", "--method", "datt", "--out", str(tmp_path / "y"),

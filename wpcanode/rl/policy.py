@@ -9,17 +9,25 @@ import json
 from pathlib import Path
 
 import torch
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
 from ..core.config import ConfigError
 from ..core.fileio import atomic_write, write_json
+from ..core.schema import MISSING, check_fields, integer, list_of, number
 from ..learning.checkpoint import check_weights
 
 __all__ = ["PolicyNet", "export_policy", "load_policy", "load_tensors", "to_commands"]
 
 ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
 FORMAT = 1
+ARCHITECTURE = {  # policy.json's architecture as load_policy checks it (hidden: a list of such widths)
+    "n_obs": integer(1, 2**31 - 1),
+    "n_out": integer(1, 2**31 - 1),
+    "activation": (lambda v: v in ACTIVATIONS, f"one of {', '.join(ACTIVATIONS)}"),
+    "eps": number(0.0),
+}
 
 
 def to_commands(actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
@@ -82,18 +90,38 @@ def load_policy(path: str | None, method: str, device) -> tuple[PolicyNet, dict]
     d = Path(path)
     if not (d / "policy.json").is_file() or not (d / "policy.safetensors").is_file():
         raise ConfigError(f"--model {path}: expected a policy directory with policy.json and policy.safetensors")
-    meta = json.loads((d / "policy.json").read_text())
-    if meta.get("format") != FORMAT or meta.get("method") != method:
+    try:
+        meta = json.loads((d / "policy.json").read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"--model {path}: policy.json is not valid JSON ({err})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("method") != method:
+        found = (meta.get("method"), meta.get("format")) if isinstance(meta, dict) else (None, None)
         raise ConfigError(
-            f"--model {path}: a {meta.get('method')!r} policy (format {meta.get('format')}); expected a {method!r} "
-            f"policy of format {FORMAT}"
+            f"--model {path}: a {found[0]!r} policy (format {found[1]}); expected a {method!r} policy of format "
+            f"{FORMAT}"
         )
+    check_fields(meta.get("architecture", MISSING), ARCHITECTURE | {"hidden": list_of(integer(1, 2**31 - 1))},
+                 f"--model {path}: policy.json architecture", ConfigError)  # fmt: skip
     a = meta["architecture"]
-    net = PolicyNet(a["n_obs"], a["hidden"], a["n_out"], a["activation"], a["eps"])
+    layers = (a["n_obs"], a["hidden"], a["n_out"], a["activation"], a["eps"])
+    with torch.device("meta"):  # the architecture's tensor shapes without memory: compared with the file's first
+        shapes = {k: tuple(v.shape) for k, v in PolicyNet(*layers).state_dict().items()}
+    try:
+        with safe_open(str(d / "policy.safetensors"), framework="pt") as f:
+            stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys() if k in shapes}
+    except (SafetensorError, OSError) as err:
+        raise ConfigError(f"--model {path}: policy.safetensors is not a safetensors file ({err})") from None
+    if stored != shapes:
+        wrong = sorted(k for k in shapes if stored.get(k) != shapes[k])[0]
+        raise ConfigError(
+            f"--model {path}: policy.safetensors does not fit policy.json (tensor {wrong}: {stored.get(wrong)} stored, "
+            f"{shapes[wrong]} expected)"
+        )
+    net = PolicyNet(*layers)
     try:
         tensors = load_file(str(d / "policy.safetensors"))
         net.load_state_dict({k: v for k, v in tensors.items() if k.startswith("mlp.") or k in ("obs_mean", "obs_std")})
-    except (RuntimeError, OSError) as exc:
+    except (RuntimeError, OSError, SafetensorError) as exc:
         first = str(exc).splitlines()[0]
         raise ConfigError(f"--model {path}: policy.safetensors does not fit policy.json ({first})") from None
     if not all(torch.isfinite(t).all() for t in net.state_dict().values()):
