@@ -252,6 +252,19 @@ def test_train_cli_phases_and_bad_input(data_dir, tmp_path):
     names = {p.name for p in (tmp_path / "p1").iterdir()}
     assert {"model.safetensors", "model.json", "metrics.jsonl", "summary.json", "losses.png"} <= names
     assert len((tmp_path / "p1" / "metrics.jsonl").read_text().splitlines()) == 3
+    # TensorBoard's own reader sees every epoch's losses, per curriculum stage too, and the throughput
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    rows = [json.loads(line) for line in (tmp_path / "p1" / "metrics.jsonl").read_text().splitlines()]
+    board = EventAccumulator(str(tmp_path / "p1" / "tensorboard"))
+    board.Reload()
+    for tag in ("train_loss", "val_loss", "lr", "horizon"):
+        events = board.Scalars(f"phase1/{tag}")
+        assert [e.step for e in events] == [r["epoch"] for r in rows]
+        assert [e.value for e in events] == pytest.approx([r[tag] for r in rows], rel=1e-6)
+    assert [e.step for e in board.Scalars("phase1/val_loss_h3")] == [r["epoch"] for r in rows if r["horizon"] == 3]
+    speeds = board.Scalars("phase1/samples_per_s")
+    assert [e.value for e in speeds] == pytest.approx([10 * 512 / r["epoch_time_s"] for r in rows], rel=1e-5)
     s2 = run_training(
         2, str(data_dir), str(tmp_path / "p2"), "quadrotor-small", over, init=str(tmp_path / "p1"), echo=lambda *_: None
     )

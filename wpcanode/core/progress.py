@@ -1,37 +1,26 @@
-"""A small progress bar on stderr (redrawn in place on a terminal, a line per 10 % otherwise)."""
+"""Progress of long jobs (collect, training) on stderr through tqdm: a bar redrawn in place on a
+terminal, nothing where stderr is not one (logs, CI), so a job's output there stays its results."""
 
 from __future__ import annotations
 
 import sys
-import time
+
+from tqdm import tqdm
 
 
 class Progress:
+    """``total`` steps of ``label`` counted in ``unit``; ``enabled=False`` draws nothing."""
+
     def __init__(self, total: int, label: str, unit: str = "", enabled: bool = True, stream=None):
-        self.total = max(int(total), 1)
-        self.label = label
-        self.unit = unit
-        self.enabled = enabled
-        self.stream = stream or sys.stderr
-        self.done = 0
-        self.start = time.perf_counter()
-        self._last_decile = -1
-        self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        stream = stream or sys.stderr
+        shown = enabled and hasattr(stream, "isatty") and stream.isatty()
+        self.total, self.done = max(int(total), 1), 0
+        self._bar = tqdm(total=self.total, desc=label, unit=f" {unit}" if unit else "it", file=stream,
+                         disable=not shown, dynamic_ncols=True, leave=True)  # fmt: skip
 
     def update(self, n: int = 1) -> None:
-        self.done = min(self.done + n, self.total)
-        if not self.enabled:
-            return
-        frac = self.done / self.total
-        elapsed = time.perf_counter() - self.start
-        rate = self.done / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
-        bar = "#" * int(30 * frac)
-        line = f"{self.label} [{bar:<30}] {self.done}/{self.total} {self.unit} {rate:,.0f}/s eta {eta:.0f}s"
-        if self._tty:
-            self.stream.write("\r" + line + ("\n" if self.done == self.total else ""))
-            self.stream.flush()
-        elif int(10 * frac) > self._last_decile:
-            self._last_decile = int(10 * frac)
-            self.stream.write(line + "\n")
-            self.stream.flush()
+        step = min(n, self.total - self.done)
+        self.done += step
+        self._bar.update(step)
+        if self.done == self.total:
+            self._bar.close()

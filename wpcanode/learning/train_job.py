@@ -185,7 +185,16 @@ def run_training(
             "expected --resume to continue it (or that directory removed)"
         )
     with staged_directory(out) if writer else nullcontext() as stage:
-        log = jsonl_logger(stage / "metrics.jsonl", echo=lambda r: echo(_row_text(r))) if writer else (lambda row: None)
+        log = (
+            jsonl_logger(
+                stage / "metrics.jsonl",
+                lambda r: echo(_row_text(r)),
+                stage / "tensorboard",
+                phase_cfg.batches_per_epoch * phase_cfg.batch_size,
+            )  # fmt: skip
+            if writer
+            else (lambda row: None)
+        )
         t0 = time.perf_counter()
         try:
             trainer = train_phase2 if phase == 2 else train_context if model.end_to_end else train_phase1
