@@ -120,6 +120,16 @@ def test_train_policy_exports_rsl_rls_actor_and_eval_flies_it(tmp_path, monkeypa
     assert meta["ppo"]["algorithm"]["num_mini_batches"] == 3 and meta["ppo"]["algorithm"]["num_learning_epochs"] == 2
     assert meta["ppo"]["actor"]["distribution_cfg"]["init_std"] == 0.3
     assert len((out / "curve.jsonl").read_text().splitlines()) == 3 and (out / "curve.png").stat().st_size > 0
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    board = EventAccumulator(str(out / "tensorboard"))  # the curve as TensorBoard scalars over environment steps
+    board.Reload()
+    curve = [json.loads(line) for line in (out / "curve.jsonl").read_text().splitlines()]
+    assert [e.step for e in board.Scalars("datt/iteration")] == [r["env_steps"] for r in curve]
+    assert [e.value for e in board.Scalars("datt/wall_s")] == pytest.approx([r["wall_s"] for r in curve])
+    # no episode ends within these 72 steps: a field without a value (null in curve.jsonl) is no scalar
+    assert all(r["mean_return"] is None for r in curve) and "datt/mean_return" not in board.Tags()["scalars"]
+    assert not list(out.rglob("*.pt")) and not list(out.rglob("*.pkl"))  # no pickle in what users keep
     net, _ = load_policy(str(out), "datt", "cpu")
     obs = torch.randn(50, DATTMethod.policy_width) * 3
     actor = runners[0].alg.actor

@@ -610,11 +610,18 @@ def train_phase2(
     return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 2, progress, ranks, g, resume)
 
 
-def jsonl_logger(path, echo: Callable | None = None, tensorboard=None, samples_per_epoch: int = 0) -> Callable:
+def jsonl_logger(
+    path,
+    echo: Callable | None = None,
+    tensorboard=None,
+    samples_per_epoch: int = 0,
+    tag: Callable[[dict], str] = lambda row: f"phase{row.get('phase', 0)}",
+    step: str = "epoch",
+) -> Callable:
     """A log function appending one JSON line per call (an epoch's row) to ``path`` (flushed each time);
     with ``tensorboard`` (a folder) and the tensorboard package installed, also each numeric field as the
-    scalar ``phase<P>/<field>`` at step ``epoch`` there, the losses per curriculum stage as
-    ``phase<P>/<loss>_h<H>``, and ``phase<P>/samples_per_s`` (``samples_per_epoch`` / the epoch's time)."""
+    scalar ``<tag(row)>/<field>`` at the row's ``step`` there, the losses per curriculum stage (rows with a
+    horizon) as ``<tag>/<loss>_h<H>``, and ``<tag>/samples_per_s`` (``samples_per_epoch`` / the epoch's time)."""
     fh = open(path, "a")
     board = None
     if tensorboard is not None:
@@ -629,14 +636,14 @@ def jsonl_logger(path, echo: Callable | None = None, tensorboard=None, samples_p
         fh.write(json.dumps(json_safe(row), allow_nan=False) + "\n")  # always valid JSON
         fh.flush()
         if board is not None:
-            prefix, step = f"phase{row.get('phase', 0)}", int(row.get("epoch", 0))
+            prefix, at = tag(row), int(row.get(step, 0))
             for key, value in row.items():
-                if key not in ("phase", "epoch") and isinstance(value, (int, float)) and not isinstance(value, bool):
-                    board.add_scalar(f"{prefix}/{key}", value, step)
+                if key not in ("phase", step) and isinstance(value, (int, float)) and not isinstance(value, bool):
+                    board.add_scalar(f"{prefix}/{key}", value, at)
                     if key.endswith("_loss") and "horizon" in row:
-                        board.add_scalar(f"{prefix}/{key}_h{row['horizon']}", value, step)
+                        board.add_scalar(f"{prefix}/{key}_h{row['horizon']}", value, at)
             if samples_per_epoch and row.get("epoch_time_s"):
-                board.add_scalar(f"{prefix}/samples_per_s", samples_per_epoch / row["epoch_time_s"], step)
+                board.add_scalar(f"{prefix}/samples_per_s", samples_per_epoch / row["epoch_time_s"], at)
             board.flush()
         if echo:
             echo(row)

@@ -5,7 +5,6 @@ and the environment steps it saw. The output directory appears only when complet
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import numpy as np
 
 from ..core.config import ConfigError
 from ..core.fileio import staged_directory, write_json
+from ..learning.training import jsonl_logger
 from .policy import export_policy
 
 __all__ = ["ppo_config", "train_policy"]
@@ -117,7 +117,10 @@ def train_policy(
         runner = OnPolicyRunner(venv, ppo, log_dir=None, device=str(venv.device))
         iterations = -(-env_steps // (worlds * num_steps_per_env))
         curve, t0 = [], time.perf_counter()
-        with open(stage / "curve.jsonl", "w") as log:
+        # curve.jsonl, and the same rows as TensorBoard scalars <method>/<field> over env steps where it is installed
+        log = jsonl_logger(stage / "curve.jsonl", tensorboard=stage / "tensorboard", tag=lambda row: method,
+                           step="env_steps")  # fmt: skip
+        try:
             for it in range(iterations):
                 runner.learn(1)
                 done, venv.finished = venv.finished, []
@@ -125,11 +128,12 @@ def train_policy(
                        "mean_return": float(np.mean([r for r, _ in done])) if done else None,
                        "mean_length": float(np.mean([n for _, n in done])) if done else None}  # fmt: skip
                 curve.append(row)
-                log.write(json.dumps(row) + "\n")
-                log.flush()
+                log(row)
                 if it % max(1, iterations // 20) == 0 or it == iterations - 1:
                     echo(f"{method} iteration {it + 1}/{iterations}: {venv.steps_taken} env steps, mean return "
                          f"{row['mean_return']}, mean length {row['mean_length']} ({row['wall_s']:.0f} s)")  # fmt: skip
+        finally:
+            log.close()
         ppo_steps, extra, rma = venv.steps_taken, None, None
         if hasattr(m, "history"):  # RMA phase 2: the adaptation module on the policy's own rollouts
             from .controller import adaptation_cfg
