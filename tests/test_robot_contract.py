@@ -32,24 +32,38 @@ def small_scene(robot, *extra):
 
 
 def random_actions(robot, scene, n, steps, seed=0):
-    lo, hi = robot.collect_bounds(scene)
+    lo, hi = robot.data.collect_bounds(scene)
     return np.random.default_rng(seed).uniform(lo, hi, size=(steps, n, len(lo))).astype(np.float32)
 
 
 def test_layout_and_scene(robot):
     lay = robot.layout
-    assert lay.nx == sum(b - a for _, a, b in lay.blocks) and lay.nu == len(robot.action_units) and lay.ne >= 1
+    assert lay.nx == sum(b - a for _, a, b in lay.blocks) and lay.nu == len(robot.data.action_units) and lay.ne >= 1
     assert set(robot.model_blocks) <= {b[0] for b in lay.blocks} and lay.block("position") is not None
     scene = robot.load_scene()
     assert scene.robot == robot.name and scene.dt > 0 and scene.episode_steps >= 1
     low, high = robot.action_bounds(scene)
-    c_low, c_high = robot.collect_bounds(scene)
+    c_low, c_high = robot.data.collect_bounds(scene)
     assert np.all(low <= c_low) and np.all(c_high <= high) and np.all(low <= robot.nominal_action(scene))
-    assert len(scene.mppi.noise_sigma) == lay.nu and robot.tasks and robot.default_context and robot.train_context
-    ranges = robot.plausible_ranges(scene)  # every robot bounds its position and its context
+    assert len(scene.mppi.noise_sigma) == lay.nu and robot.tasks
+    assert robot.cli.default_context and robot.data.train_context
+    ranges = robot.data.plausible_ranges(scene)  # every robot bounds its position and its context
     assert set(ranges) <= set(lay.state) | set(lay.privileged) and set(lay.privileged) <= set(ranges)
     a, b = lay.block("position")
     assert set(lay.state[a:b]) <= set(ranges) and all(np.isfinite(r).all() and r[0] < r[1] for r in ranges.values())
+
+
+def test_the_core_is_small_and_the_rest_are_facets(robot):
+    """Robot's own members are the core the whole engine uses (at most 13); the CLI and demo, data checks,
+    controllers, benchmarks and pictures are facet objects that know their robot."""
+    from wpcanode.robot import BenchFacet, CommandFacet, ControlFacet, DataFacet, Robot, ViewFacet
+
+    core = {n for n in dir(Robot) if not n.startswith("_")} | set(Robot.__annotations__)
+    assert len(core) <= 13, sorted(core)
+    for attr, base in (("cli", CommandFacet), ("data", DataFacet), ("control", ControlFacet), ("bench", BenchFacet),
+                       ("view", ViewFacet)):  # fmt: skip
+        facet = getattr(robot, attr)
+        assert isinstance(facet, base) and facet.robot is robot, attr
 
 
 def test_every_controller_keeps_the_controller_contract(robot):
@@ -65,8 +79,8 @@ def test_every_controller_keeps_the_controller_contract(robot):
 def test_reset_step_and_capture_are_bit_equal(robot, device):
     scene = small_scene(robot)
     n, steps = 8, 6
-    eager = robot.make_env(scene, n, context=robot.train_context, device=device, max_steps=100)
-    graphed = robot.make_env(scene, n, context=robot.train_context, device=device, max_steps=100)
+    eager = robot.make_env(scene, n, context=robot.data.train_context, device=device, max_steps=100)
+    graphed = robot.make_env(scene, n, context=robot.data.train_context, device=device, max_steps=100)
     for env in (eager, graphed):
         env.reset(3)
     np.testing.assert_array_equal(eager.x.numpy(), graphed.x.numpy())
@@ -87,8 +101,8 @@ def test_reset_step_and_capture_are_bit_equal(robot, device):
 
 def test_seeds_follow_the_global_world_index_and_masks_isolate(robot):
     scene = small_scene(robot)
-    whole = robot.make_env(scene, 8, context=robot.train_context, device="cpu")
-    part = robot.make_env(scene, 4, context=robot.train_context, device="cpu", world_offset=4)
+    whole = robot.make_env(scene, 8, context=robot.data.train_context, device="cpu")
+    part = robot.make_env(scene, 4, context=robot.data.train_context, device="cpu", world_offset=4)
     whole.reset(7)
     part.reset(7)
     np.testing.assert_array_equal(whole.x.numpy()[4:], part.x.numpy())
@@ -175,7 +189,7 @@ def test_on_policy_data_from_the_learned_model(robot, trained, tmp_path):
     )
     assert m["policy"] == {"name": "mppi", "epsilon": 0.0, "model": str(root / "p1")} and m["transitions"] == 6
     d = load_dataset(tmp_path / "on")
-    lo, hi = robot.collect_bounds(scene)
+    lo, hi = robot.data.collect_bounds(scene)
     assert np.all(d.u >= lo - 1e-6) and np.all(d.u <= hi + 1e-6)
     with pytest.raises(ConfigError, match="expected --model CKPT exactly with --policy mppi"):
         collect(scene, tmp_path / "bad", worlds=2, trajectories=2, steps=3, device="cpu", policy="mppi")
@@ -197,7 +211,7 @@ def test_one_planning_step_through_the_learned_model_and_the_oracle(robot, train
 
     root, _, _ = trained[robot.name]
     scene = small_scene(robot, "mppi.rollouts=warp")
-    env = robot.make_env(scene, 3, context=robot.default_context, device="cpu")
+    env = robot.make_env(scene, 3, context=robot.cli.default_context, device="cpu")
     task = robot.make_task(scene, robot.tasks[-1], 3, env.device)
     env.reset(0, initial_state=task.episode_starts(1)[:3])
     task.reset()
@@ -220,10 +234,9 @@ def test_learned_closed_loop_captures_like_eager(robot, trained):
 
     root, _, _ = trained[robot.name]
     scene = small_scene(robot, "mppi.rollouts=warp")
+    context = robot.cli.default_context
     runs = [
-        evaluate(scene, robot.tasks[0], robot.default_context, "mppi", device="cpu", model=str(root / "p2"), capture=c)[
-            0
-        ]
+        evaluate(scene, robot.tasks[0], context, "mppi", device="cpu", model=str(root / "p2"), capture=c)[0]
         for c in (False, True)
     ]
     metric = runs[0]["metric"]
@@ -254,7 +267,7 @@ def test_stage_cost_function_and_its_torch_twin_agree(robot):
         cost={k: 0.5 + i for i, k in enumerate(scene.mppi.cost)},
     )
     e = 3
-    env = robot.make_env(scene, e, context=robot.default_context, device="cpu")
+    env = robot.make_env(scene, e, context=robot.cli.default_context, device="cpu")
     task = robot.make_task(scene, robot.tasks[-1], e, "cpu")
     env.reset(1, initial_state=task.episode_starts(1)[:e])
     x = wp.array(env.x.numpy()[:, layout.columns_in(robot.layout)], dtype=float, device="cpu")
@@ -278,11 +291,11 @@ def test_pictures(robot, tmp_path):
     from wpcanode.render import write_animation, write_png
 
     scene = small_scene(robot)
-    result, rollout = evaluate(scene, robot.tasks[-1], robot.default_context, device="cpu", record=True)
+    result, rollout = evaluate(scene, robot.tasks[-1], robot.cli.default_context, device="cpu", record=True)
     assert rollout.states.shape == (scene.episode_steps + 1, result["episodes"], robot.layout.nx)
-    write_png(tmp_path / "r.png", rollout, "contract", robot, scene, robot.default_context)
-    write_animation(tmp_path / "r.gif", rollout, robot, scene, robot.default_context, episodes=2)
-    robot.write_usd(tmp_path / "r.usda", rollout, scene, robot.default_context)
+    write_png(tmp_path / "r.png", rollout, "contract", robot, scene, robot.cli.default_context)
+    write_animation(tmp_path / "r.gif", rollout, robot, scene, robot.cli.default_context, episodes=2)
+    robot.view.write_usd(tmp_path / "r.usda", rollout, scene, robot.cli.default_context)
     assert (tmp_path / "r.png").stat().st_size > 10_000 and (tmp_path / "r.gif").read_bytes()[:6] in (
         b"GIF89a",
         b"GIF87a",
@@ -297,13 +310,13 @@ def test_bad_input_is_one_line(robot, trained, tmp_path):
     scene = small_scene(robot)
     for call, match in (
         (
-            lambda: evaluate(scene, "somersault", robot.default_context, device="cpu"),
+            lambda: evaluate(scene, "somersault", robot.cli.default_context, device="cpu"),
             "--task 'somersault': unknown task",
         ),
         (lambda: robot.make_env(scene, 2, context="lava", device="cpu"), "'lava'"),
         (lambda: robot.make_env(scene, 0, device="cpu"), "num_worlds = 0"),
         (
-            lambda: evaluate(scene, robot.tasks[0], robot.default_context, "teleport", device="cpu"),
+            lambda: evaluate(scene, robot.tasks[0], robot.cli.default_context, "teleport", device="cpu"),
             "--controller 'teleport'",
         ),
     ):

@@ -55,9 +55,9 @@ def _time_loop(step, sync, min_time: float, min_reps: int) -> tuple[float, int]:
 def bench_warp(robot: Robot, scene, worlds: int, device, min_time: float, graph: bool) -> dict:
     t0 = time.perf_counter()
     env = robot.make_env(scene, worlds, device=device, max_steps=2**30)
-    env.reset(0, initial_state=robot.bench_state(scene, worlds))
+    env.reset(0, initial_state=robot.bench.bench_state(scene, worlds))
     command = wp.array(
-        np.tile(np.asarray(robot.bench_action(scene), np.float32), (worlds, 1)), dtype=float, device=env.device
+        np.tile(np.asarray(robot.bench.bench_action(scene), np.float32), (worlds, 1)), dtype=float, device=env.device
     )
     if graph:
         g = env.capture_step(command)
@@ -72,7 +72,7 @@ def bench_warp(robot: Robot, scene, worlds: int, device, min_time: float, graph:
 
 
 def bench_baseline(robot: Robot, scene, worlds: int, device, min_time: float) -> tuple[dict, SimBaseline]:
-    baseline = robot.sim_baseline(scene, worlds, wp.get_device(device))
+    baseline = robot.bench.sim_baseline(scene, worlds, wp.get_device(device))
     with torch.no_grad():
         seconds, reps = _time_loop(baseline.step, baseline.sync, min_time, 3)
     return {"seconds_per_control_step": seconds, "reps": reps}, baseline
@@ -83,7 +83,7 @@ def bench_sim(
 ) -> dict:
     """Time the Warp world (eager, and graph-captured on CUDA) and the robot's baseline for each E."""
     d = wp.get_device(device)
-    sub = robot.substeps(scene)
+    sub = robot.bench.substeps(scene)
     rows, about = [], None
     for e in worlds:
         row = {"worlds": e}
@@ -109,7 +109,7 @@ def bench_sim(
         "device": str(d),
         "device_name": device_name(d),
         "scene": scene.name,
-        **robot.describe(scene),
+        **robot.data.describe(scene),
         "substeps_per_control_step": sub,
         "dt_s": scene.dt,
         "context": "the robot's default (no disturbance): no world terminates while timed",
@@ -146,7 +146,7 @@ def _bench_model(robot: Robot, hidden: tuple[int, ...], integrator: str, device,
 def _problem(robot: Robot, scene, model: ContextDynamics, e: int, horizon: int, device):
     """At rest at the robot's bench state, the robot's first task: states (E, nx), latents (E, nz),
     reference (E, H, R), bounds, nominal action."""
-    x = robot.bench_state(scene, e)[:, model.layout.columns_in(robot.layout)]
+    x = robot.bench.bench_state(scene, e)[:, model.layout.columns_in(robot.layout)]
     task = robot.make_task(scene, robot.tasks[0], e, device)
     cost = robot.stage_cost(model.layout)
     ref = wp.zeros((e, horizon, cost.reference_width), dtype=float, device=device)
@@ -525,7 +525,7 @@ def bench_controller(robot: Robot, scene, controllers: list[tuple[str, str | Non
     sync = lambda: wp.synchronize_device(d)  # noqa: E731
     rows = []
     for name, model in controllers:
-        env = robot.make_env(scene, envs, context=robot.default_context, device=d, max_steps=steps + 10)
+        env = robot.make_env(scene, envs, context=robot.cli.default_context, device=d, max_steps=steps + 10)
         task = robot.make_task(scene, robot.tasks[0], envs, d)
         ctrl = make_controller(name, env, task, model)
         env.reset(0, initial_state=task.episode_starts(-(-envs // task.starts_per_seed))[:envs])
@@ -551,7 +551,7 @@ def bench_controller(robot: Robot, scene, controllers: list[tuple[str, str | Non
         "device_name": device_name(d),
         "scene": scene.name,
         "task": robot.tasks[0],
-        "context": robot.default_context,
+        "context": robot.cli.default_context,
         "mppi": {"num_samples": scene.mppi.num_samples, "horizon": scene.mppi.horizon, "rollouts": scene.mppi.rollouts},
         "results": rows,
         "torch_threads": torch.get_num_threads(),

@@ -37,7 +37,7 @@ def scene_args(p: argparse.ArgumentParser, robot) -> None:
         default=robot.default_scene,
         help=f"scene name in scenes/{robot.name}/ or a .toml path (default: {robot.default_scene})",
     )
-    for name, text in robot.scene_options:
+    for name, text in robot.cli.scene_options:
         p.add_argument(f"--{name}", default=None, help=text)
     p.add_argument(
         "--set",
@@ -50,12 +50,12 @@ def scene_args(p: argparse.ArgumentParser, robot) -> None:
 
 
 def _context_arg(p: argparse.ArgumentParser, robot, default: str) -> None:
-    flags = ["--context"] + ([f"--{robot.context_flag}"] if robot.context_flag != "context" else [])
+    flags = ["--context"] + ([f"--{robot.cli.context_flag}"] if robot.cli.context_flag != "context" else [])
     p.add_argument(
         *flags,
         dest="context",
         default=default,
-        help=f"the {robot.name}'s context ({robot.context_flag}): {robot.context_help}",
+        help=f"the {robot.name}'s context ({robot.cli.context_flag}): {robot.cli.context_help}",
     )
 
 
@@ -64,14 +64,14 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
 
     scene_args(p, robot)
     p.add_argument("--task", default=robot.tasks[0], help=" | ".join(robot.tasks))
-    _context_arg(p, robot, robot.default_context)
+    _context_arg(p, robot, robot.cli.default_context)
     p.add_argument(
         "--controller",
-        default=robot.default_controller,
+        default=robot.cli.default_controller,
         help=f"{' | '.join(controllers(robot))} (mppi: --model CKPT, Phase 1 privileged latent or Phase 2 adaptive "
         "module; "
         "mppi-fixed: Fixed NODE, a Phase 1 CKPT with z = g(e) held, e the robot's assumption "
-        "(Robot.fixed_node_context) or e_0; mppi-oracle: through the true simulator); the "
+        "(Robot.control.fixed_node_context) or e_0; mppi-oracle: through the true simulator); the "
         "scene's [mppi]",
     )
     p.add_argument("--model", default=None, help="checkpoint directory for --controller mppi / mppi-fixed")
@@ -129,7 +129,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--worlds", type=int, required=True, help="worlds stepped in parallel")
     p.add_argument("--steps", type=int, default=50, help="transitions per trajectory (paper: 50)")
     p.add_argument("--trajectories", type=int, required=True)
-    _context_arg(p, robot, robot.train_context)
+    _context_arg(p, robot, robot.data.train_context)
     p.add_argument(
         "--policy",
         default="random",
@@ -178,7 +178,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         "train-policy", help="a model-free baseline (DATT, RMA) trained with rsl-rl's PPO on the robot's Warp worlds"
     )
     scene_args(p, robot)
-    _context_arg(p, robot, robot.train_context)
+    _context_arg(p, robot, robot.data.train_context)
     p.add_argument("--method", required=True, help="datt, rma (the quadrotor)")
     p.add_argument("--out", required=True, help="new policy directory (policy.safetensors + policy.json, curve.png)")
     p.add_argument("--worlds", type=int, default=1024, help="parallel worlds")
@@ -278,7 +278,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         dest="baseline_max_worlds",
         type=int,
         default=None,
-        help="largest E for the robot's baseline (Robot.sim_baseline) (default: all on CUDA, 4096 on CPU)",
+        help="largest E for the robot's baseline (Robot.bench.sim_baseline) (default: all on CUDA, 4096 on CPU)",
     )
     b.add_argument("--min-time", type=finite_float, default=1.0, help="seconds timed per point")
     b = bsub.add_parser(
@@ -333,7 +333,7 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         "render": cmd_render,
         "bench": cmd_bench,
     }
-    handlers.update(robot.add_commands(sub, lambda q: scene_args(q, robot)))
+    handlers.update(robot.cli.add_commands(sub, lambda q: scene_args(q, robot)))
     return parser, handlers
 
 
@@ -345,14 +345,14 @@ def _robot(args):
 
 def _load_scene(args):
     robot = _robot(args)
-    return robot.load_scene(args.scene, args.set, **{name: getattr(args, name) for name, _ in robot.scene_options})
+    return robot.load_scene(args.scene, args.set, **{name: getattr(args, name) for name, _ in robot.cli.scene_options})
 
 
 def cmd_demo(args) -> int:
     from .core.fileio import staged_directory
 
     with staged_directory(args.out) as stage:  # the output appears only when the whole demo succeeded
-        return _robot(args).demo(args, stage)
+        return _robot(args).cli.demo(args, stage)
 
 
 def cmd_collect(args) -> int:
@@ -491,7 +491,7 @@ def cmd_eval(args) -> int:
     if args.png:
         plot_rollout(args.png, rollout, result, _robot(args), scene)
     print(
-        f"{args.controller} {args.task} {_robot(args).context_flag}={args.context}: {describe_metric(result)} = "
+        f"{args.controller} {args.task} {_robot(args).cli.context_flag}={args.context}: {describe_metric(result)} = "
         f"{format_metric(result)} m, "
         f"{result['episodes']} episodes -> {args.json}"
     )
@@ -535,7 +535,7 @@ def cmd_render(args) -> int:
         pre_roll=args.pre_roll,
     )
     if args.usd:
-        robot.write_usd(args.usd, rollout, scene, args.context)
+        robot.view.write_usd(args.usd, rollout, scene, args.context)
     if args.png:
         plot_rollout(args.png, rollout, result, robot, scene)
     if args.gif:

@@ -97,7 +97,7 @@ def collect(
     resumed dataset's shards equal an uninterrupted run's byte for byte.
     """
     robot = get_robot(scene.robot)
-    context = context or robot.train_context
+    context = context or robot.data.train_context
     if policy not in POLICIES:
         raise ConfigError(f"--policy {policy!r}: expected one of {', '.join(POLICIES)}")
     if not 0.0 <= epsilon <= 1.0:
@@ -135,7 +135,7 @@ def collect(
     worlds = min(worlds, trajectories)
     env = robot.make_env(scene, worlds, context=context, device=device, max_steps=steps)
     layout = robot.layout
-    low, high = robot.collect_bounds(scene)
+    low, high = robot.data.collect_bounds(scene)
     low_d = wp.array(np.asarray(low, np.float32), dtype=float, device=env.device)
     high_d = wp.array(np.asarray(high, np.float32), dtype=float, device=env.device)
     actions = wp.zeros((worlds, layout.nu), dtype=float, device=env.device)
@@ -170,7 +170,7 @@ def collect(
         "device": str(env.device),
     }
 
-    ranges = robot.plausible_ranges(scene)
+    ranges = robot.data.plausible_ranges(scene)
     with staged_directory(out, resumable=True) as stage:
         progress_file = stage / PROGRESS
         saved = _saved_progress(stage, request, layout, ranges, len(planners))
@@ -274,7 +274,7 @@ def collect(
             "format_version": FORMAT_VERSION,
             "robot": robot.name,
             "scene": scene.name,
-            **robot.describe(scene),
+            **robot.data.describe(scene),
             "context": context,
             "seed": seed,
             "trajectory_offset": trajectory_offset,
@@ -286,7 +286,7 @@ def collect(
             "layout": layout.to_dict(),
             "plausible_ranges": {
                 name: list(r) for name, r in ranges.items()
-            },  # checked on load (Robot.plausible_ranges)
+            },  # checked on load (Robot.data.plausible_ranges)
             "random_actions": {"low": np.asarray(low).tolist(), "high": np.asarray(high).tolist(), "hold_steps": hold},
             "policy": {"name": policy, "epsilon": epsilon if planners else 1.0, "model": model},
             "shards": shards,

@@ -53,7 +53,7 @@ def _finite_std(a: np.ndarray) -> float:
 
 def controllers(robot: Robot) -> dict[str, type]:
     """Every controller name of a robot: its reference controllers, then the generic planners."""
-    return {**robot.reference_controllers(), **CONTROLLERS}
+    return {**robot.control.reference_controllers(), **CONTROLLERS}
 
 
 def make_controller(name: str, env, task, model: str | None = None):
@@ -89,7 +89,7 @@ def evaluate(
     capture: replay the whole control step (reference, controller, world step, metrics) as one
     captured graph (not with record: the recording copies differ per step).
     pre_roll: control steps before each episode in which the robot's hold controller
-    (Robot.hold_controller) holds the start while the
+    (Robot.control.hold_controller) holds the start while the
     controller watches (a Phase 2 planner's history fills with them); the episode, its clock and its
     metrics begin after them, from where each world then is.
     online: a wpcanode.learning.online.OnlineConfig to fine-tune a learned model during the episodes
@@ -107,7 +107,7 @@ def evaluate(
     context: the robot's context spec, or a context object its make_env takes (one named by a ``text``),
     or a sequence of one per episode (in the order of task.episode_starts)."""
     robot = get_robot(scene.robot)
-    controller = controller or robot.default_controller
+    controller = controller or robot.cli.default_controller
     if task_name not in robot.tasks:
         raise ConfigError(f"--task {task_name!r}: unknown task; expected one of {', '.join(robot.tasks)}")
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
@@ -175,10 +175,10 @@ def evaluate(
     result = {
         "robot": robot.name,
         "scene": scene.name,
-        **robot.describe(scene),
+        **robot.data.describe(scene),
         "task": task_name,
         "context": context_name,
-        robot.context_flag: context_name,  # the robot's own name for it (the quadrotor's wind)
+        robot.cli.context_flag: context_name,  # the robot's own name for it (the quadrotor's wind)
         "controller": controller,
         "model": model,
         "device": share["device"],
@@ -247,7 +247,7 @@ def _run_share(
     env.reset(seed, initial_state=starts[start:stop])
     ctrl.reset()
     if pre_roll:
-        hold = robot.hold_controller(env, starts[start:stop])
+        hold = robot.control.hold_controller(env, starts[start:stop])
         if hold is None:
             raise ConfigError(f"--pre-roll {pre_roll}: the {robot.name} robot has no hold controller; expected 0")
         for _ in range(pre_roll):

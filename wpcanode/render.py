@@ -1,6 +1,6 @@
 """Look at a rollout of any robot: a PNG of the episodes (top view, error over time, the first
 episode's axes, the privileged information), an animated GIF of a few episodes from above, the
-robot's own time-sampled USD (``Robot.write_usd``), and the results as text (a metric's
+robot's own time-sampled USD (``Robot.view.write_usd``), and the results as text (a metric's
 "mean ± std", a table of evaluations)."""
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def write_png(
     err = np.linalg.norm(p - ref, axis=-1)
     fig, ax = plt.subplots(2, 2, figsize=(11, 8.5))
     a = ax[0, 0]
-    robot.draw_scene(a, scene, context)
+    robot.view.draw_scene(a, scene, context)
     for e in range(p.shape[1]):
         a.plot(p[:, e, 0], p[:, e, 1], lw=0.8, alpha=0.8)
         a.plot(p[0, e, 0], p[0, e, 1], "k.", ms=4)
@@ -113,9 +113,9 @@ def write_animation(
     stride = max(1, int(np.ceil(frames_total / max_frames)))
     index = np.arange(0, frames_total, stride)
     p, ref = rollout.states[:, :e, :2], rollout.reference[:, :e, :2]
-    heading = robot.heading(rollout.states[:, :e])
+    heading = robot.view.heading(rollout.states[:, :e])
     fig, ax = plt.subplots(figsize=(6, 5))
-    robot.draw_scene(ax, scene, context)
+    robot.view.draw_scene(ax, scene, context)
     lo = np.minimum(p.reshape(-1, 2).min(0), ref.reshape(-1, 2).min(0))
     hi = np.maximum(p.reshape(-1, 2).max(0), ref.reshape(-1, 2).max(0))
     pad = 0.1 * max(float(np.max(hi - lo)), 0.1)
@@ -215,7 +215,7 @@ def describe_metric(result: dict) -> str:
 
 def plot_rollout(path, rollout, result: dict, robot, scene) -> None:
     """The PNG of a recorded evaluation, titled with its condition and metric."""
-    condition = f"{result['controller']}, {result['task']}, {robot.context_flag} {result['context']}"
+    condition = f"{result['controller']}, {result['task']}, {robot.cli.context_flag} {result['context']}"
     title = f"{condition}: {describe_metric(result)} {format_metric(result)} m"
     write_png(path, rollout, title, robot, scene, result["context"], result.get("final_window_s"))
 

@@ -37,6 +37,10 @@ from .core.config import ConfigError
 
 __all__ = [
     "BLOCK_KINDS",
+    "BenchFacet",
+    "CommandFacet",
+    "ControlFacet",
+    "DataFacet",
     "Env",
     "Layout",
     "Robot",
@@ -44,6 +48,7 @@ __all__ = [
     "SimBaseline",
     "StageCost",
     "Task",
+    "ViewFacet",
     "get_robot",
     "register",
     "robot_names",
@@ -273,41 +278,148 @@ class Task(Protocol):
     def describe(self) -> dict: ...  # what the evaluation JSON records of the task
 
 
+class Facet:
+    """A part of a robot the engine's core does not need (the CLI and demo, data checks, reference
+    controllers, benchmarks, pictures); ``robot`` is set when the robot is built."""
+
+    robot: Robot
+
+
+class CommandFacet(Facet):
+    """What the command line and the demo read of a robot."""
+
+    context_flag: ClassVar[str] = "context"  # the CLI's name for the context (quadrotor: wind), an alias of --context
+    context_help: ClassVar[str] = ""  # the context forms, for --help
+    default_context: ClassVar[str]  # for eval
+    default_controller: ClassVar[str] = "mppi-oracle"
+    scene_options: ClassVar[tuple[tuple[str, str], ...]] = ()  # extra load_scene keyword arguments: (name, help)
+    demo_horizon: ClassVar[int | None] = None  # the demo's MPPI horizon H without --horizon (None: the scene's)
+
+    def add_commands(self, subparsers, scene_args: Callable) -> dict[str, Callable]:
+        """Extra CLI commands of this robot (name -> handler(args) -> exit code); ``scene_args(parser)``
+        adds the generic --robot, --scene, --set and --device options to a subparser."""
+        return {}
+
+    def demo_overrides(self, args) -> list[str]:
+        """The demo's planner settings as scene overrides: K = --samples, H = --horizon, else demo_horizon."""
+        horizon = self.demo_horizon if args.horizon is None else args.horizon
+        return [f"mppi.num_samples={args.samples}", *([] if horizon is None else [f"mppi.horizon={horizon}"])]
+
+    def demo(self, args, out: Path) -> int:
+        """``wpcanode demo``: the robot's embedded default run with its shipped models, written into
+        ``out`` (a staging directory that becomes ``args.out`` only when the demo succeeds)."""
+        raise NotImplementedError
+
+
+class DataFacet(Facet):
+    """What data collection and its checks read of a robot."""
+
+    train_context: ClassVar[str]  # for collect
+    default_train_config: ClassVar[str]  # scenes/<name>/train/<default_train_config>.toml
+    action_units: ClassVar[tuple[str, ...]]
+
+    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) (nu,) of data collection's random actions (inside action_bounds)."""
+        raise NotImplementedError
+
+    def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
+        """Per state or privileged component name: the closed range any real run of ``scene`` stays in,
+        from the scene's physics (its arena, the actuators' limits), loose by design: a value outside it
+        is corrupt or made up, not rare. Datasets are checked against it on write and on load (with the
+        unit length of the layout's unit blocks); a component not named is only checked finite."""
+        return {}
+
+    def describe(self, scene) -> dict:
+        """What the evaluation JSON and the dataset manifest record of the scene (beyond its name)."""
+        return {}
+
+
+class ControlFacet(Facet):
+    """The robot's own controllers and the assumptions of the paper's baselines."""
+
+    def reference_controllers(self) -> dict[str, type]:
+        """Controllers of this robot beside the generic planners (name -> a Controller class(env, task, checkpoint))."""
+        return {}
+
+    def policy_methods(self) -> dict[str, Callable]:
+        """The model-free methods ``wpcanode train-policy`` trains for this robot (name -> factory(scene,
+        env, seed) of a wpcanode.rl.vec_env.PolicyMethod); their controllers are among reference_controllers."""
+        return {}
+
+    def hold_controller(self, env, starts: np.ndarray):
+        """A controller (called once per control step for the action (E, nu)) that holds every world at
+        its start state ``starts`` (E, nx): what the robot does before an episode begins (the
+        quadrotor: its flight stack hovering after take-off), for ``evaluate``'s pre-roll; None: the
+        robot has none."""
+        return None
+
+    def fixed_node_context(self, scene) -> np.ndarray | None:
+        """(ne,) the context the Fixed NODE assumes all episode, or None for e_0, the episode's start."""
+        return None
+
+
+class BenchFacet(Facet):
+    """What ``bench sim`` needs: states that stay alive while timed and the baseline of the same step."""
+
+    def bench_state(self, scene, num_worlds: int) -> np.ndarray:
+        """(E, nx) initial states for ``bench sim`` (worlds that stay alive while timed)."""
+        raise NotImplementedError
+
+    def sim_baseline(self, scene, num_worlds: int, device) -> SimBaseline:
+        """bench sim's baseline: the same control step of E worlds outside the engine (a plain torch
+        step on the Warp ``device``'s torch twin, or the simulator's own C stepping)."""
+        raise NotImplementedError
+
+    def bench_action(self, scene) -> np.ndarray:
+        """(nu,) the action bench sim applies every step (default: the nominal action)."""
+        return self.robot.nominal_action(scene)
+
+    def substeps(self, scene) -> int:
+        """Physics substeps per control step (bench sim counts them)."""
+        raise NotImplementedError
+
+
+class ViewFacet(Facet):
+    """How a rollout of the robot is drawn: the pictures' floor and heading, the USD export."""
+
+    def draw_scene(self, ax, scene, context: str) -> None:
+        """Draw what lies under the robot's top view (floors, obstacles) on a matplotlib axis; nothing by default."""
+
+    def heading(self, x: np.ndarray) -> np.ndarray:
+        """(..., 2) unit heading in the xy plane of states (..., nx), for the animation's arrows."""
+        raise NotImplementedError
+
+    def write_usd(self, path, rollout, scene, context: str) -> Path:
+        """The rollout as time-sampled USD (usdview, Omniverse)."""
+        raise NotImplementedError
+
+
 class Robot(ABC):
-    """A robot behind the engine. Subclasses set the class attributes and implement the abstract
-    methods; the rest have working defaults."""
+    """A robot behind the engine: the core every part of the engine uses (the class attributes and the
+    abstract methods below), and its facets, built with it: ``cli`` (CommandFacet), ``data``
+    (DataFacet), ``control`` (ControlFacet), ``bench`` (BenchFacet), ``view`` (ViewFacet)."""
 
     name: ClassVar[str]
     layout: ClassVar[Layout]  # the observed state (the env's x), actions, privileged information
     model_blocks: ClassVar[tuple[str, ...]]  # the blocks a model uses by default (the paper's state)
     tasks: ClassVar[tuple[str, ...]]  # task names; the first is the default
-    context_flag: ClassVar[str]  # the CLI's name for the context (quadrotor: wind), an alias of --context
-    context_help: ClassVar[str]  # the context forms, for --help
-    default_context: ClassVar[str]  # for eval
-    train_context: ClassVar[str]  # for collect
-    default_controller: ClassVar[str] = "mppi-oracle"
     default_scene: ClassVar[str]  # scenes/<name>/<default_scene>.toml
-    default_train_config: ClassVar[str]  # scenes/<name>/train/<default_train_config>.toml
-    action_units: ClassVar[tuple[str, ...]]
-    scene_options: ClassVar[
-        tuple[tuple[str, str], ...]
-    ] = ()  # extra load_scene keyword arguments as CLI options: (name, help)
-    demo_horizon: ClassVar[int | None] = None  # the demo's MPPI horizon H without --horizon (None: the scene's)
 
-    # -- files ---------------------------------------------------------------------------------
+    def __init__(self, cli: CommandFacet, data: DataFacet, control=None, bench=None, view=None):
+        self.cli, self.data = cli, data
+        self.control = control or ControlFacet()
+        self.bench, self.view = bench or BenchFacet(), view or ViewFacet()
+        for facet in (self.cli, self.data, self.control, self.bench, self.view):
+            facet.robot = self
+
     def scenes_dir(self) -> Path:
         """scenes/<name>/, shipped inside the package as wpcanode.scenes."""
         return scenes_dir(self.name)
-
-    def resolve(self, name_or_path: str, subdir: str = "", what: str = "scene") -> Path:
-        """A .toml path as given, or scenes/<robot>/<subdir>/<name>.toml."""
-        return resolve_file(self.name, name_or_path, subdir, what)
 
     @abstractmethod
     def load_scene(self, name_or_path: str | None = None, overrides: Sequence[str] = (), **options) -> Any:
         """The scene (scenes/<name>/<default_scene>.toml unless named); ``overrides`` are section.key=value."""
 
-    # -- worlds and tasks ----------------------------------------------------------------------
     @abstractmethod
     def make_env(
         self,
@@ -324,24 +436,6 @@ class Robot(ABC):
     def make_task(self, scene, name: str, num_worlds: int, device) -> Task:
         """The task ``name`` (one of ``tasks``) for E worlds."""
 
-    def reference_controllers(self) -> dict[str, type]:
-        """Controllers of this robot beside the generic planners (name -> class(env, task, checkpoint))."""
-        return {}
-
-    def policy_methods(self) -> dict[str, Callable]:
-        """The model-free methods ``wpcanode train-policy`` trains for this robot (name -> factory(scene,
-        env, seed) of a wpcanode.rl.vec_env.PolicyMethod); their controllers are among
-        reference_controllers."""
-        return {}
-
-    def hold_controller(self, env, starts: np.ndarray):
-        """A controller (called once per control step for the action (E, nu)) that holds every world at
-        its start state ``starts`` (E, nx): what the robot does before an episode begins (the
-        quadrotor: its flight stack hovering after take-off), for ``evaluate``'s pre-roll; None: the
-        robot has none."""
-        return None
-
-    # -- planning ------------------------------------------------------------------------------
     @abstractmethod
     def stage_cost(self, layout: Layout) -> StageCost:
         """The state cost for a model of ``layout`` (the robot's own layout for the oracle)."""
@@ -355,71 +449,8 @@ class Robot(ABC):
         """(low, high) (nu,) of the env's actions."""
 
     @abstractmethod
-    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
-        """(low, high) (nu,) of data collection's random actions (inside action_bounds)."""
-
-    @abstractmethod
     def nominal_action(self, scene) -> np.ndarray:
         """(nu,) the action MPPI's sequences start from and its magnitude term pulls towards."""
-
-    def fixed_node_context(self, scene) -> np.ndarray | None:
-        """(ne,) the context the Fixed NODE assumes all episode, or None for e_0, the episode's start."""
-        return None
-
-    def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
-        """Per state or privileged component name: the closed range any real run of ``scene`` stays in,
-        from the scene's physics (its arena, the actuators' limits), loose by design: a value outside it
-        is corrupt or made up, not rare. Datasets are checked against it on write and on load (with the
-        unit length of the layout's unit blocks); a component not named is only checked finite."""
-        return {}
-
-    def describe(self, scene) -> dict:
-        """What the evaluation JSON and the dataset manifest record of the scene (beyond its name)."""
-        return {}
-
-    # -- CLI, demo, benchmarks, pictures -------------------------------------------------------
-    def add_commands(self, subparsers, scene_args: Callable) -> dict[str, Callable]:
-        """Extra CLI commands of this robot (name -> handler(args) -> exit code); ``scene_args(parser)``
-        adds the generic --robot, --scene, --set and --device options to a subparser."""
-        return {}
-
-    def demo_overrides(self, args) -> list[str]:
-        """The demo's planner settings as scene overrides: K = --samples, H = --horizon, else demo_horizon."""
-        horizon = self.demo_horizon if args.horizon is None else args.horizon
-        return [f"mppi.num_samples={args.samples}", *([] if horizon is None else [f"mppi.horizon={horizon}"])]
-
-    @abstractmethod
-    def demo(self, args, out: Path) -> int:
-        """``wpcanode demo``: the robot's embedded default run with its shipped models, written into
-        ``out`` (a staging directory that becomes ``args.out`` only when the demo succeeds)."""
-
-    @abstractmethod
-    def bench_state(self, scene, num_worlds: int) -> np.ndarray:
-        """(E, nx) initial states for ``bench sim`` (worlds that stay alive while timed)."""
-
-    @abstractmethod
-    def sim_baseline(self, scene, num_worlds: int, device) -> SimBaseline:
-        """bench sim's baseline: the same control step of E worlds outside the engine (a plain torch
-        step on the Warp ``device``'s torch twin, or the simulator's own C stepping)."""
-
-    def bench_action(self, scene) -> np.ndarray:
-        """(nu,) the action bench sim applies every step (default: the nominal action)."""
-        return self.nominal_action(scene)
-
-    @abstractmethod
-    def substeps(self, scene) -> int:
-        """Physics substeps per control step (bench sim counts them)."""
-
-    def draw_scene(self, ax, scene, context: str) -> None:
-        """Draw what lies under the robot's top view (floors, obstacles) on a matplotlib axis; nothing by default."""
-
-    @abstractmethod
-    def heading(self, x: np.ndarray) -> np.ndarray:
-        """(..., 2) unit heading in the xy plane of states (..., nx), for the animation's arrows."""
-
-    @abstractmethod
-    def write_usd(self, path, rollout, scene, context: str) -> Path:
-        """The rollout as time-sampled USD (usdview, Omniverse)."""
 
 
 def scenes_dir(robot: str) -> Path:

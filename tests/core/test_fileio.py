@@ -23,13 +23,13 @@ def hidden(tmp_path) -> list[str]:
 
 
 def test_a_failing_demo_leaves_nothing(tmp_path, monkeypatch):
-    from wpcanode.robots.quadrotor.robot import QuadrotorRobot
+    from wpcanode.robots.quadrotor.robot import QuadrotorCommands
 
     def half_a_demo(self, args, out):
         (out / "phase2-goal-sinusoid.json").write_text("{}")  # some results written, then a failure
         raise RuntimeError("the demo failed half-way")
 
-    monkeypatch.setattr(QuadrotorRobot, "demo", half_a_demo)
+    monkeypatch.setattr(QuadrotorCommands, "demo", half_a_demo)
     with pytest.raises(RuntimeError, match="half-way"):
         main(["demo", "--out", str(tmp_path / "demo"), "--device", "cpu"])
     assert list(tmp_path.iterdir()) == []

@@ -273,7 +273,7 @@ def _edit_shard(d, key, row, columns, value):
 )
 def test_implausible_data_are_refused_on_load(dataset_dir, tmp_path, key, columns, value, message):
     """Finite but physically implausible values (issue 39, item 5): outside the robot's plausible
-    ranges for the scene (Robot.plausible_ranges: the arena, the actuators' limits), or a quaternion
+    ranges for the scene (Robot.data.plausible_ranges: the arena, the actuators' limits), or a quaternion
     that is not unit length; before, they trained silently."""
     d = copy(dataset_dir, tmp_path)
     _edit_shard(d, key, 7, columns, value)
@@ -290,7 +290,7 @@ def test_the_plausible_ranges_are_the_collects_and_checked(dataset_dir, tmp_path
 
     m = json.loads((dataset_dir / MANIFEST).read_text())
     robot = get_robot("quadrotor")
-    assert m["plausible_ranges"] == {k: list(v) for k, v in robot.plausible_ranges(scene).items()}
+    assert m["plausible_ranges"] == {k: list(v) for k, v in robot.data.plausible_ranges(scene).items()}
     for edit, message in [
         (
             lambda m: m["plausible_ranges"].__setitem__("px", [1, -1]),

@@ -209,7 +209,7 @@ def test_no_writer_writes_a_non_finite_value(tiny, tmp_path):
     data = load_dataset(tiny / "d")
     arrays = {"x": data.x.copy(), "x_next": data.x_next, "u": data.u, "e": data.e}
     robot = get_robot("quadrotor")
-    ranges = robot.plausible_ranges(robot.load_scene())
+    ranges = robot.data.plausible_ranges(robot.load_scene())
     check_plausible(arrays, robot.layout, ranges, "shard")
     arrays["x"][4, 3] = np.nan
     with pytest.raises(DatasetError, match=r"shard: x\[4\] is not finite"):

@@ -109,7 +109,7 @@ def test_phase2_planner_leads_its_estimate_after_a_pre_roll(along):
     env.reset(0, initial_state=starts)
     ctrl.reset()
     m, witnessed = ctrl.model.config.history, ctrl.model.config.history - 2
-    hold = robot.hold_controller(env, starts)
+    hold = robot.control.hold_controller(env, starts)
     for _ in range(witnessed):
         u = hold()
         ctrl.witness(u)

@@ -1,7 +1,7 @@
 """The controller contract: what evaluate, online learning, the bench and the demo use of a controller.
 A controller is built as ``cls(env, task, checkpoint)`` for the env's E worlds and called once per
 control step for the action (E, nu), a device array; the robot's reference controllers
-(Robot.reference_controllers), the generic planners (wpcanode.planning.controllers) and the exported
+(Robot.control.reference_controllers), the generic planners (wpcanode.planning.controllers) and the exported
 policies (wpcanode.rl.controller) all derive from it."""
 
 from __future__ import annotations

@@ -76,7 +76,7 @@ class Dataset:
 
 def check_plausible(arrays: dict, layout: Layout, ranges: dict, where: str) -> None:
     """DatasetError unless every value is finite, every component of x, x_next and e that ``ranges``
-    names is inside its range (Robot.plausible_ranges) and every unit block of x and x_next has unit
+    names is inside its range (Robot.data.plausible_ranges) and every unit block of x and x_next has unit
     length (to UNIT_TOLERANCE): the first row outside, its value, the range and how many rows are outside."""
     for key, a in arrays.items():
         if a.dtype.kind == "f" and not np.isfinite(a).all():
@@ -200,7 +200,7 @@ def manifest_ranges(manifest: dict) -> dict[str, tuple[float, float]]:
     if "plausible_ranges" in manifest:
         return {name: tuple(r) for name, r in manifest["plausible_ranges"].items()}
     robot = get_robot(manifest["robot"])
-    return robot.plausible_ranges(robot.load_scene())
+    return robot.data.plausible_ranges(robot.load_scene())
 
 
 def load_dataset(path: str | Path, verify: bool = True) -> Dataset:

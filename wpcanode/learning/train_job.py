@@ -24,7 +24,7 @@ import torch
 from ..core.config import ConfigError, apply_overrides, from_dict, load_toml
 from ..core.distributed import Ranks, restarted
 from ..core.fileio import sha256_file, staged_directory, write_json
-from ..robot import Layout, Robot, get_robot
+from ..robot import Layout, Robot, get_robot, resolve_file
 from .baselines import train_context
 from .checkpoint import load_checkpoint, save_checkpoint
 from .dataset import load_dataset
@@ -52,7 +52,7 @@ class TrainConfig:
 
 def load_train_config(robot: Robot, name_or_path: str | None = None, overrides: list[str] | None = None) -> TrainConfig:
     """A training config: a .toml path, or a name in scenes/<robot>/train (default: the robot's)."""
-    p = robot.resolve(name_or_path or robot.default_train_config, "train", "training config")
+    p = resolve_file(robot.name, name_or_path or robot.data.default_train_config, "train", "training config")
     return from_dict(TrainConfig, apply_overrides(load_toml(p), overrides or []), p.name)
 
 

@@ -111,7 +111,7 @@ class LearnedMPPI(Controller):
         else:
             self.encoder = WarpEncoder(self.model, e, env.device)
             self.fixed_z = wp.zeros((e, self.model.nz), dtype=float, device=env.device)
-            assumed = robot.fixed_node_context(env.scene)  # the robot's assumed e, or None: e_0 at reset
+            assumed = robot.control.fixed_node_context(env.scene)  # the robot's assumed e, or None: e_0 at reset
             self.assumed_e = None
             if assumed is not None:
                 rows = np.tile(np.asarray(assumed, np.float32), (e, 1))
@@ -189,7 +189,7 @@ class LearnedMPPI(Controller):
 
 class FixedNODEMPPI(LearnedMPPI):
     """The paper's Fixed NODE ablation in the loop: a Phase 1 model with z = g(e) held all episode, e
-    the robot's assumed context (Robot.fixed_node_context) or, where it has none, e_0 of the episode."""
+    the robot's assumed context (Robot.control.fixed_node_context) or, where it has none, e_0 of the episode."""
 
     name = "mppi-fixed"
     fixed = True

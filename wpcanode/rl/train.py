@@ -87,7 +87,7 @@ def train_policy(
 
     from .vec_env import PolicyEnv
 
-    methods = robot.policy_methods()
+    methods = robot.control.policy_methods()
     if method not in methods:
         raise ConfigError(
             f"--method {method!r}: the {robot.name} robot's model-free methods are {', '.join(methods) or 'none'}; "
@@ -105,7 +105,7 @@ def train_policy(
             f"--mini-batches {mini_batches} --learning-epochs {learning_epochs}: expected integers >= 1, "
             f"at most {worlds * num_steps_per_env} mini-batches (the samples of one iteration)"
         )
-    context = context or robot.train_context
+    context = context or robot.data.train_context
     torch.manual_seed(seed)
     with staged_directory(out) as stage:
         env = robot.make_env(scene, worlds, context=context, device=device)

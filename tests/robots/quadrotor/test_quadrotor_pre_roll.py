@@ -24,7 +24,7 @@ def test_the_hold_controller_hovers_at_each_start_and_fills_the_history(scene):
     starts = task.episode_starts(1, 0)
     env.reset(0, initial_state=starts)
     ctrl.reset()
-    hold = robot.hold_controller(env, starts)
+    hold = robot.control.hold_controller(env, starts)
     m = ctrl.model.config.history
     observed = []
     for _ in range(m):

@@ -17,7 +17,7 @@ def run_demo(robot, args, out: Path) -> int:
     from .experiment import run_experiment, summary_lines
 
     trials = DEMO_TRIALS * args.seeds
-    scene = robot.load_scene(overrides=[*robot.demo_overrides(args), f"task.starts_per_seed={DEMO_TRIALS}"])
+    scene = robot.load_scene(overrides=[*robot.cli.demo_overrides(args), f"task.starts_per_seed={DEMO_TRIALS}"])
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
     print(
         f"wpcanode demo: the pushing robot's context-aware NODE ({models}) in MPPI (K = {args.samples}, H = "

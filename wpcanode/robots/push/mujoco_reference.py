@@ -116,7 +116,7 @@ def mujoco_c_baseline(robot, scene, num_worlds: int) -> SimBaseline:
     threads = os.cpu_count() or 1
     datas = [mujoco.MjData(m) for _ in range(threads)]
     d = datas[0]
-    x0 = robot.bench_state(scene, 1)[0]
+    x0 = robot.bench.bench_state(scene, 1)[0]
     yaw = float(np.arctan2(x0[3], x0[2]))
     d.qpos[:3] = [x0[0], x0[1], scene.model.box_height]
     d.qpos[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
@@ -126,7 +126,7 @@ def mujoco_c_baseline(robot, scene, num_worlds: int) -> SimBaseline:
     state = np.zeros(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, state, spec)
     initial = np.tile(state, (num_worlds, 1))
-    action = np.asarray(robot.bench_action(scene), np.float64)[None]
+    action = np.asarray(robot.bench.bench_action(scene), np.float64)[None]
     controls = mocap_controls(scene, pusher_paths(scene, np.array([[x0[0], x0[1], yaw]]), action))
     out = np.zeros((num_worlds, controls.shape[1], len(state)))
 

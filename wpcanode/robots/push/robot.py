@@ -10,7 +10,7 @@ import torch
 
 from ...core.config import ConfigError
 from ...kernels.push.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
-from ...robot import Layout, Robot, SimBaseline, StageCost
+from ...robot import BenchFacet, CommandFacet, ControlFacet, DataFacet, Layout, Robot, SimBaseline, StageCost, ViewFacet
 from .conditions import SPEC_FORMS
 from .env import ACTION_UNITS, LAYOUT, PushEnv, states
 from .scene import TASKS, PushScene, load_scene
@@ -29,14 +29,7 @@ class PushRobot(Robot):
     layout = LAYOUT
     model_blocks = ("position", "heading")  # the paper's [x, y, theta], theta as (cos, sin)
     tasks = TASKS
-    context_flag = "com"
-    context_help = SPEC_FORMS
-    default_context = "training"
-    train_context = "train"
-    default_controller = "mppi-oracle"  # it replays K H pushes per step: a GPU's work (or small K, H)
     default_scene = "push"
-    default_train_config = "push"
-    action_units = ACTION_UNITS
 
     def load_scene(self, name_or_path: str | None = None, overrides=()) -> PushScene:
         return load_scene(name_or_path or self.default_scene, overrides)
@@ -68,19 +61,6 @@ class PushRobot(Robot):
 
         return StageCost(make_state_cost(p), cost_torch, COST_TERMS, REFERENCE_WIDTH)
 
-    def reference_controllers(self) -> dict[str, type]:
-        from .rma import PushRMAController
-
-        return {"rma": PushRMAController}
-
-    def policy_methods(self) -> dict:
-        def make(scene, env, seed):
-            from .rma import PushRMAMethod
-
-            return PushRMAMethod(env, scene, seed)
-
-        return {"rma": make}
-
     def oracle_dynamics(self, env):
         from .oracle import PushOracle
 
@@ -89,16 +69,35 @@ class PushRobot(Robot):
     def action_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
         return scene.action_bounds()
 
-    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
-        return scene.collect_action_bounds()
-
     def nominal_action(self, scene) -> np.ndarray:
         """A push at the face's centre, straight, half the longest."""
         return np.array([0.5 * scene.primitive.u_len[1], 0.0, 0.0])
 
-    def fixed_node_context(self, scene) -> np.ndarray:
-        """The paper's Fixed NODE: "the learned dynamics assuming the CoM is at the center of the box"."""
-        return np.zeros(1)
+
+class PushCommands(CommandFacet):
+    context_flag = "com"
+
+    context_help = SPEC_FORMS
+
+    default_context = "training"
+
+    default_controller = "mppi-oracle"  # it replays K H pushes per step: a GPU's work (or small K, H)
+
+    def demo(self, args, out) -> int:
+        from .demo import run_demo
+
+        return run_demo(self.robot, args, out)
+
+
+class PushData(DataFacet):
+    train_context = "train"
+
+    default_train_config = "push"
+
+    action_units = ACTION_UNITS
+
+    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        return scene.collect_action_bounds()
 
     def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
         """On the table (a box past table_half left it) give or take ten camera noise stds; the weight
@@ -114,11 +113,27 @@ class PushRobot(Robot):
             "settle_time_s": scene.primitive.settle_time,
         }
 
-    def demo(self, args, out) -> int:
-        from .demo import run_demo
 
-        return run_demo(self, args, out)
+class PushControl(ControlFacet):
+    def reference_controllers(self) -> dict[str, type]:
+        from .rma import PushRMAController
 
+        return {"rma": PushRMAController}
+
+    def policy_methods(self) -> dict:
+        def make(scene, env, seed):
+            from .rma import PushRMAMethod
+
+            return PushRMAMethod(env, scene, seed)
+
+        return {"rma": make}
+
+    def fixed_node_context(self, scene) -> np.ndarray:
+        """The paper's Fixed NODE: "the learned dynamics assuming the CoM is at the center of the box"."""
+        return np.zeros(1)
+
+
+class PushBench(BenchFacet):
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:
         """Boxes at the table's centre, each in its own world: the nominal push moves them 2 cm a push."""
         return states(np.zeros((num_worlds, 2)), np.zeros(num_worlds))
@@ -126,11 +141,13 @@ class PushRobot(Robot):
     def sim_baseline(self, scene, num_worlds: int, device) -> SimBaseline:
         from .mujoco_reference import mujoco_c_baseline
 
-        return mujoco_c_baseline(self, scene, num_worlds)
+        return mujoco_c_baseline(self.robot, scene, num_worlds)
 
     def substeps(self, scene) -> int:
         return scene.push_steps + scene.settle_steps
 
+
+class PushView(ViewFacet):
     def draw_scene(self, ax, scene, context: str) -> None:
         from .render import draw_table
 
@@ -147,5 +164,5 @@ class PushRobot(Robot):
         return write_usd(path, rollout, scene)
 
 
-ROBOT = PushRobot()
+ROBOT = PushRobot(cli=PushCommands(), data=PushData(), control=PushControl(), bench=PushBench(), view=PushView())
 __all__ = ["ROBOT", "PushRobot"]

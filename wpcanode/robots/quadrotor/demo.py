@@ -13,7 +13,7 @@ def run_demo(robot, args, out: Path) -> int:
     from ...evaluate import evaluate
     from ...render import plot_rollout, print_table, write_animation
 
-    scene = robot.load_scene(overrides=robot.demo_overrides(args))
+    scene = robot.load_scene(overrides=robot.cli.demo_overrides(args))
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
     results = []
     for label, controller, model in (
@@ -39,7 +39,7 @@ def run_demo(robot, args, out: Path) -> int:
                 write_json(out / f"{stem}.json", result)
                 plot_rollout(out / f"{stem}.png", rollout, result, robot, scene)
                 if label == "phase2" and task == "circle" and wind == "sinusoid":
-                    robot.write_usd(out / f"{stem}.usda", rollout, scene, wind)
+                    robot.view.write_usd(out / f"{stem}.usda", rollout, scene, wind)
                     write_animation(
                         out / f"{stem}.gif", rollout, robot, scene, wind, title=f"Phase 2, circle, wind {wind}"
                     )
@@ -50,7 +50,7 @@ def run_demo(robot, args, out: Path) -> int:
         f"{results[0]['episodes']} "
         f"episodes per condition ({scene.task.duration:g} s), device {results[0]['device']}"
     )
-    print_table(results, [("RMSE final 1 s (m)", "rmse"), ("RMSE episode (m)", "rmse_whole")], robot.context_flag)
+    print_table(results, [("RMSE final 1 s (m)", "rmse"), ("RMSE episode (m)", "rmse_whole")], robot.cli.context_flag)
     write_json(
         out / "summary.json",
         {

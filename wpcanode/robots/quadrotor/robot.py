@@ -11,7 +11,7 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...kernels.quadrotor.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
-from ...robot import Layout, Robot, SimBaseline, StageCost
+from ...robot import BenchFacet, CommandFacet, ControlFacet, DataFacet, Layout, Robot, SimBaseline, StageCost, ViewFacet
 from .env import ACTION_UNITS, LAYOUT, QuadrotorEnv, rest_states
 from .scene import TASKS, QuadrotorScene, load_scene
 from .winds import SPEC_FORMS
@@ -33,18 +33,9 @@ class QuadrotorRobot(Robot):
     layout = LAYOUT
     model_blocks = ("position", "velocity", "quaternion")  # the paper's [p, v, q]
     tasks = TASKS
-    context_flag = "wind"
-    context_help = SPEC_FORMS
-    default_context = "sinusoid"
-    train_context = "train"
-    default_controller = "pid"
     default_scene = "quadrotor"
     # the demo's K = 128 on 2 CPU cores: at H = 20 the shipped Phase 2 loses one start per goal cell (an
     # oscillation that grows), at H = 30 none of 32 per cell (docs/mppi.md, "The planning horizon")
-    demo_horizon = 30
-    default_train_config = "quadrotor"
-    action_units = ACTION_UNITS
-    scene_options = (("vehicle", "vehicle name in scenes/quadrotor/vehicles or a .toml path (default: the scene's)"),)
 
     def load_scene(self, name_or_path: str | None = None, overrides=(), vehicle: str | None = None) -> QuadrotorScene:
         """scenes/quadrotor/<name>.toml; ``vehicle`` a name in scenes/quadrotor/vehicles or a path."""
@@ -59,39 +50,6 @@ class QuadrotorRobot(Robot):
         from .tasks import Task
 
         return Task(scene, name, num_worlds, device)
-
-    def reference_controllers(self) -> dict[str, type]:
-        from .datt import DATTController, RMAController
-        from .pid import CascadedPID
-
-        return {"pid": CascadedPID, "datt": DATTController, "rma": RMAController}
-
-    def policy_methods(self) -> dict:
-        def method(name):
-            def make(scene, env, seed):
-                from . import datt
-
-                tasks = [self.make_task(scene, task, env.num_worlds, env.device) for task in self.tasks]
-                return getattr(datt, name)(env, tasks, seed=seed)
-
-            return make
-
-        return {"datt": method("DATTMethod"), "rma": method("RMAMethod")}
-
-    def hold_controller(self, env, starts: np.ndarray):
-        """The cascaded PID hovering at each start position (a real vehicle after take-off)."""
-        from .pid import CascadedPID
-        from .tasks import Task
-
-        hold = Task(env.scene, "goal", env.num_worlds, env.device)
-        hold.set_centre(np.asarray(starts)[:, :3])
-        pid = CascadedPID(env, hold)
-
-        def command() -> wp.array:
-            hold.write_reference(env.step_count)
-            return pid()
-
-        return command
 
     @functools.cache
     def stage_cost(self, layout: Layout) -> StageCost:
@@ -118,11 +76,43 @@ class QuadrotorRobot(Robot):
     def action_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
         return np.array(scene.vehicle.action_low), np.array(scene.vehicle.action_high)
 
-    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
-        return scene.collect_action_bounds()
-
     def nominal_action(self, scene) -> np.ndarray:
         return np.array([scene.vehicle.hover_thrust, 0.0, 0.0, 0.0])
+
+
+class QuadrotorCommands(CommandFacet):
+    context_flag = "wind"
+
+    context_help = SPEC_FORMS
+
+    default_context = "sinusoid"
+
+    default_controller = "pid"
+
+    demo_horizon = 30
+
+    scene_options = (("vehicle", "vehicle name in scenes/quadrotor/vehicles or a .toml path (default: the scene's)"),)
+
+    def add_commands(self, subparsers, scene_args) -> dict:
+        from .cli import add_commands
+
+        return add_commands(subparsers, scene_args)
+
+    def demo(self, args, out) -> int:
+        from .demo import run_demo
+
+        return run_demo(self.robot, args, out)
+
+
+class QuadrotorData(DataFacet):
+    train_context = "train"
+
+    default_train_config = "quadrotor"
+
+    action_units = ACTION_UNITS
+
+    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        return scene.collect_action_bounds()
 
     def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
         """Inside the arena (a world is terminated past position_limit); a wind force of at most twice the
@@ -140,16 +130,43 @@ class QuadrotorRobot(Robot):
     def describe(self, scene) -> dict:
         return {"vehicle": scene.vehicle.name, "substeps": scene.simulation.substeps}
 
-    def add_commands(self, subparsers, scene_args) -> dict:
-        from .cli import add_commands
 
-        return add_commands(subparsers, scene_args)
+class QuadrotorControl(ControlFacet):
+    def reference_controllers(self) -> dict[str, type]:
+        from .datt import DATTController, RMAController
+        from .pid import CascadedPID
 
-    def demo(self, args, out) -> int:
-        from .demo import run_demo
+        return {"pid": CascadedPID, "datt": DATTController, "rma": RMAController}
 
-        return run_demo(self, args, out)
+    def policy_methods(self) -> dict:
+        def method(name):
+            def make(scene, env, seed):
+                from . import datt
 
+                tasks = [self.robot.make_task(scene, task, env.num_worlds, env.device) for task in self.robot.tasks]
+                return getattr(datt, name)(env, tasks, seed=seed)
+
+            return make
+
+        return {"datt": method("DATTMethod"), "rma": method("RMAMethod")}
+
+    def hold_controller(self, env, starts: np.ndarray):
+        """The cascaded PID hovering at each start position (a real vehicle after take-off)."""
+        from .pid import CascadedPID
+        from .tasks import Task
+
+        hold = Task(env.scene, "goal", env.num_worlds, env.device)
+        hold.set_centre(np.asarray(starts)[:, :3])
+        pid = CascadedPID(env, hold)
+
+        def command() -> wp.array:
+            hold.write_reference(env.step_count)
+            return pid()
+
+        return command
+
+
+class QuadrotorBench(BenchFacet):
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:
         return rest_states(num_worlds)
 
@@ -182,6 +199,8 @@ class QuadrotorRobot(Robot):
     def substeps(self, scene) -> int:
         return scene.simulation.substeps
 
+
+class QuadrotorView(ViewFacet):
     def draw_scene(self, ax, scene, context: str) -> None:
         """The scene's obstacles from above: each sphere (solid) and what the planners keep the
         vehicle's centre out of (dashed: the sphere grown by the vehicle's radius)."""
@@ -203,5 +222,11 @@ class QuadrotorRobot(Robot):
         return write_usd(path, rollout, scene.vehicle)
 
 
-ROBOT = QuadrotorRobot()
+ROBOT = QuadrotorRobot(
+    cli=QuadrotorCommands(),
+    data=QuadrotorData(),
+    control=QuadrotorControl(),
+    bench=QuadrotorBench(),
+    view=QuadrotorView(),
+)
 __all__ = ["ROBOT", "QuadrotorRobot"]

@@ -13,7 +13,7 @@ def run_demo(robot, args, out: Path) -> int:
     from ...render import write_animation
     from .experiment import run_experiment, summary_lines
 
-    scene = robot.load_scene(overrides=robot.demo_overrides(args))
+    scene = robot.load_scene(overrides=robot.cli.demo_overrides(args))
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
     print(
         f"wpcanode demo: the rolling robot's context-aware NODE ({models}) in MPPI (K = {args.samples}, H = "

@@ -120,7 +120,7 @@ def picture(path: Path, robot, scene, layout: str, rollouts: dict, names: list[s
     }
     fig, axes = plt.subplots(1, len(TASKS), figsize=(6 * len(TASKS), 3.6))
     for ax, task in zip(axes, TASKS):
-        robot.draw_scene(ax, scene, layout)
+        robot.view.draw_scene(ax, scene, layout)
         for name in names:
             ro = rollouts.get((name, layout, task))
             if ro is None:

@@ -11,7 +11,7 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...kernels.sphero.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
-from ...robot import Layout, Robot, SimBaseline, StageCost
+from ...robot import BenchFacet, CommandFacet, DataFacet, Layout, Robot, SimBaseline, StageCost, ViewFacet
 from .env import ACTION_UNITS, LAYOUT, SpheroEnv, states
 from .floors import MU_MAX, SPEC_FORMS, parse_floor
 from .scene import TASKS, SpheroScene, load_scene
@@ -37,14 +37,7 @@ class SpheroRobot(Robot):
     layout = LAYOUT
     model_blocks = ("position", "heading", "velocity")  # the paper's [x, y, dx, dy, x_dot, y_dot]
     tasks = TASKS
-    context_flag = "floor"
-    context_help = SPEC_FORMS
-    default_context = "layout1"
-    train_context = "train"
-    default_controller = "mppi-oracle"
     default_scene = "sphero"
-    default_train_config = "sphero"
-    action_units = ACTION_UNITS
 
     def load_scene(self, name_or_path: str | None = None, overrides=()) -> SpheroScene:
         return load_scene(name_or_path or self.default_scene, overrides)
@@ -82,11 +75,34 @@ class SpheroRobot(Robot):
     def action_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
         return scene.action_bounds()
 
-    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
-        return scene.collect_action_bounds()
-
     def nominal_action(self, scene) -> np.ndarray:
         return np.zeros(2)
+
+
+class SpheroCommands(CommandFacet):
+    context_flag = "floor"
+
+    context_help = SPEC_FORMS
+
+    default_context = "layout1"
+
+    default_controller = "mppi-oracle"
+
+    def demo(self, args, out) -> int:
+        from .demo import run_demo
+
+        return run_demo(self.robot, args, out)
+
+
+class SpheroData(DataFacet):
+    train_context = "train"
+
+    default_train_config = "sphero"
+
+    action_units = ACTION_UNITS
+
+    def collect_bounds(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        return scene.collect_action_bounds()
 
     def plausible_ranges(self, scene) -> dict[str, tuple[float, float]]:
         """On the table (inside its rails) give or take ten camera noise stds; speeds within 10x the
@@ -100,11 +116,8 @@ class SpheroRobot(Robot):
         s = scene.simulation
         return {"camera_hz": 1.0 / s.frame_dt, "control_hz": 1.0 / scene.dt, "substeps": s.frames * s.substeps}
 
-    def demo(self, args, out) -> int:
-        from .demo import run_demo
 
-        return run_demo(self, args, out)
-
+class SpheroBench(BenchFacet):
     def bench_state(self, scene, num_worlds: int) -> np.ndarray:
         """Spread along the table, heading along it: at bench sim's nominal action (rest) they stay put."""
         x = np.linspace(-0.5, 0.5, num_worlds)
@@ -130,6 +143,8 @@ class SpheroRobot(Robot):
     def substeps(self, scene) -> int:
         return scene.simulation.frames * scene.simulation.substeps
 
+
+class SpheroView(ViewFacet):
     def draw_scene(self, ax, scene, context: str) -> None:
         from .render import draw_floor
 
@@ -144,5 +159,5 @@ class SpheroRobot(Robot):
         return write_usd(path, rollout, scene, context)
 
 
-ROBOT = SpheroRobot()
+ROBOT = SpheroRobot(cli=SpheroCommands(), data=SpheroData(), bench=SpheroBench(), view=SpheroView())
 __all__ = ["ROBOT", "SpheroRobot"]
