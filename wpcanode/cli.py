@@ -422,7 +422,7 @@ WIDTH_MAX = 16384  # train-policy --hidden: one 16384 x 16384 layer is 1 GiB of 
 
 
 def cmd_train_policy(args) -> int:
-    from .rl.train import train_policy
+    from .rl.train import PPOSettings, train_policy
 
     if not float(args.env_steps).is_integer() or not 1 <= args.env_steps <= ENV_STEPS_MAX:
         raise ConfigError(
@@ -434,11 +434,9 @@ def cmd_train_policy(args) -> int:
     hidden = _int_list(args.hidden, "--hidden")
     if max(hidden) > WIDTH_MAX:
         raise ConfigError(f"--hidden {args.hidden}: expected widths up to {WIDTH_MAX}")
-    meta = train_policy(
-        args.method, args.out, _robot(args), _load_scene(args), args.context, args.worlds, int(args.env_steps),
-        args.steps_per_env, hidden, args.device, args.seed, args.adaptation_iterations, args.mini_batches,
-        args.learning_epochs, args.init_std,
-    )  # fmt: skip
+    settings = PPOSettings(args.steps_per_env, tuple(hidden), args.mini_batches, args.learning_epochs, args.init_std)
+    meta = train_policy(args.method, args.out, _robot(args), _load_scene(args), args.context, args.worlds,
+                        int(args.env_steps), args.device, args.seed, args.adaptation_iterations, settings)  # fmt: skip
     print(f"wrote {args.out}: {args.method} policy, {meta['env_steps']} environment steps, "
           f"{meta['train_wall_time_s']:.0f} s")  # fmt: skip
     return 0

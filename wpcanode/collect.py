@@ -16,7 +16,9 @@ import os
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -55,6 +57,25 @@ from .learning.dataset import (
 )
 from .planning.controllers import CONTROLLERS
 from .robot import Layout, get_robot
+
+
+@dataclass(frozen=True)
+class Collection:
+    """What one collect runs (``collect``'s arguments but the scale-out ones)."""
+
+    scene: Any
+    out: Path
+    worlds: int
+    trajectories: int
+    steps: int = 50
+    context: str | None = None
+    seed: int = 0
+    device: str | None = None
+    trajectory_offset: int = 0
+    progress: bool = True
+    policy: str = "random"
+    epsilon: float = 0.5
+    model: str | None = None
 
 
 def collect(
@@ -109,23 +130,9 @@ def collect(
             raise ConfigError(f"{name} {value!r}: expected an integer >= {low}")
     ranks = ranks or Ranks()
     if ranks.world > 1:
-        return _collect_sharded(
-            scene,
-            Path(out),
-            worlds,
-            trajectories,
-            steps,
-            context,
-            seed,
-            device,
-            trajectory_offset,
-            progress,
-            policy,
-            epsilon,
-            model,
-            ranks,
-            resume,
-        )
+        job = Collection(scene, Path(out), worlds, trajectories, steps, context, seed, device, trajectory_offset,
+                         progress, policy, epsilon, model)  # fmt: skip
+        return _collect_sharded(job, ranks, resume)
     out = Path(out)
     if resume_path(out).exists() and not (resume or restarted()):
         raise ConfigError(
@@ -300,26 +307,19 @@ def collect(
     return manifest
 
 
-def _collect_sharded(
-    scene,
-    out: Path,
-    worlds,
-    trajectories,
-    steps,
-    context,
-    seed,
-    device,
-    trajectory_offset,
-    progress,
-    policy,
-    epsilon,
-    model,
-    ranks: Ranks,
-    resume: bool,
-) -> dict:
+def _collect_sharded(job: Collection, ranks: Ranks, resume: bool) -> dict:
     """collect() across processes: rank r writes its ids to a part directory beside ``out``; after
     a barrier rank 0 moves every part's shards, in rank (= id) order, into the dataset and writes
     the merged manifest."""
+    scene, out, trajectories, steps, context, seed = (
+        job.scene,
+        job.out,
+        job.trajectories,
+        job.steps,
+        job.context,
+        job.seed,
+    )
+    trajectory_offset, policy = job.trajectory_offset, job.policy
     start, stop = ranks.shard(trajectories)
     if stop == start:
         raise ConfigError(
@@ -336,22 +336,10 @@ def _collect_sharded(
         print(f"collect: rank {ranks.rank}: reusing its finished part {parts[ranks.rank]}", file=sys.stderr)
     else:
         shutil.rmtree(parts[ranks.rank], ignore_errors=True)  # another job's part under the same name
-        mine = collect(
-            scene,
-            parts[ranks.rank],
-            worlds,
-            stop - start,
-            steps,
-            context,
-            seed,
-            device,
-            trajectory_offset + start,
-            progress and ranks.rank == 0,
-            policy,
-            epsilon,
-            model,
-            resume=resume,
-        )
+        share = dataclasses.replace(job, out=parts[ranks.rank], trajectories=stop - start,
+                                    trajectory_offset=trajectory_offset + start,
+                                    progress=job.progress and ranks.rank == 0)  # fmt: skip
+        mine = collect(**{f.name: getattr(share, f.name) for f in dataclasses.fields(share)}, resume=resume)
     reused_ranks = [r for r, flag in enumerate(ranks.gather(reused)) if flag]  # also the barrier
     if ranks.rank != 0:
         return mine

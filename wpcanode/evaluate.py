@@ -9,6 +9,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 import warp as wp
@@ -22,7 +23,7 @@ from .learning.checkpoint import weights_sha256
 from .planning.controllers import CONTROLLERS, LearnedMPPI
 from .robot import Robot, get_robot
 
-__all__ = ["Rollout", "controllers", "evaluate", "make_controller"]
+__all__ = ["Evaluation", "Rollout", "controllers", "evaluate", "make_controller"]
 
 
 @dataclass
@@ -62,6 +63,26 @@ def make_controller(name: str, env, task, model: str | None = None):
     if name not in known:
         raise ConfigError(f"--controller {name!r}: unknown controller; expected one of {', '.join(known)}")
     return known[name](env, task, model)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """What one evaluation runs (``evaluate``'s arguments but the scale-out ones): every episode of ``task``
+    (its starts_per_seed x seeds) of the scene's robot under ``context`` with ``controller``."""
+
+    scene: Any
+    task: str
+    context: Any
+    controller: str
+    seeds: int = 1
+    seed: int = 0
+    device: str | None = None
+    record: bool = False
+    model: str | None = None
+    capture: bool = False
+    online: Any = None
+    pre_roll: int = 0
+    on_step: Callable | None = None
 
 
 def evaluate(
@@ -153,8 +174,9 @@ def evaluate(
     reused = share is not None
     rollout = None
     if share is None:
-        share, rollout = _run_share(robot, scene, task_name, context, controller, seeds, seed, device, record, model,
-                                    capture, online, start, stop, pre_roll, on_step)  # fmt: skip
+        request = Evaluation(scene, task_name, context, controller, seeds, seed, device, record, model, capture, online,
+                             pre_roll, on_step)  # fmt: skip
+        share, rollout = _run_share(robot, request, start, stop)
         if part is not None:
             part.save(share)
     else:
@@ -218,25 +240,12 @@ def evaluate(
     return result, rollout
 
 
-def _run_share(
-    robot,
-    scene,
-    task_name,
-    context,
-    controller,
-    seeds,
-    seed,
-    device,
-    record,
-    model,
-    capture,
-    online,
-    start,
-    stop,
-    pre_roll,
-    on_step,
-) -> tuple[dict, Rollout | None]:
+def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict, Rollout | None]:
     """Episodes [start, stop) of the whole set: their metrics, final status, planner flags, wall time."""
+    r = request
+    scene, task_name, context, controller, seeds, seed = r.scene, r.task, r.context, r.controller, r.seeds, r.seed
+    device, record, model, capture, online, pre_roll, on_step = (r.device, r.record, r.model, r.capture, r.online,
+                                                                   r.pre_roll, r.on_step)  # fmt: skip
     num = stop - start
     if isinstance(context, (list, tuple)):  # one spec per episode of the whole set: this share's
         context = context[start:stop]

@@ -6,6 +6,7 @@ and the environment steps it saw. The output directory appears only when complet
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,36 +16,40 @@ from ..core.fileio import staged_directory, write_json
 from ..learning.training import jsonl_logger
 from .policy import export_policy
 
-__all__ = ["ppo_config", "train_policy"]
+__all__ = ["PPOSettings", "ppo_config", "train_policy"]
 
 
-def ppo_config(
-    num_steps_per_env: int,
-    hidden: list[int],
-    seed: int,
-    actor: dict | None = None,
-    mini_batches: int = 4,
-    learning_epochs: int = 5,
-    init_std: float = 0.5,
-) -> dict:
-    """rsl-rl 5.x's runner configuration: PPO with its usual settings, an MLP actor with a Gaussian
-    and observation normalisation on the policy group, a critic also on the privileged group.
-    ``actor``: a method's actor model (``class_name`` and ``groups``, e.g. RMA's over both groups);
-    ``mini_batches`` x ``learning_epochs`` gradient steps per iteration; ``init_std`` the Gaussian's
-    initial standard deviation in the policy's [-1, 1] action units."""
+@dataclass(frozen=True)
+class PPOSettings:
+    """PPO's settings a user chooses: steps per world and iteration, the actor's and critic's hidden widths,
+    ``mini_batches`` x ``learning_epochs`` gradient steps per iteration, the Gaussian's initial standard
+    deviation ``init_std`` in the policy's [-1, 1] action units."""
+
+    num_steps_per_env: int = 24
+    hidden: tuple[int, ...] = (128, 128)
+    mini_batches: int = 4
+    learning_epochs: int = 5
+    init_std: float = 0.5
+
+
+def ppo_config(settings: PPOSettings, seed: int, actor: dict | None = None) -> dict:
+    """rsl-rl 5.x's runner configuration: PPO with its usual settings and ``settings``, an MLP actor with a
+    Gaussian and observation normalisation on the policy group, a critic also on the privileged group.
+    ``actor``: a method's actor model (``class_name`` and ``groups``, e.g. RMA's over both groups)."""
+    hidden, init_std = list(settings.hidden), settings.init_std
     mlp = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
     actor = dict(actor or {})
     groups = actor.pop("groups", ["policy"])
     return {
         "seed": seed,
-        "num_steps_per_env": num_steps_per_env,
+        "num_steps_per_env": settings.num_steps_per_env,
         "save_interval": 10**9,
         "obs_groups": {"actor": groups, "critic": ["policy", "privileged"]},
         "algorithm": {
             "class_name": "PPO",
             "learning_rate": 1e-3,
-            "num_learning_epochs": learning_epochs,
-            "num_mini_batches": mini_batches,
+            "num_learning_epochs": settings.learning_epochs,
+            "num_mini_batches": settings.mini_batches,
             "clip_param": 0.2,
             "gamma": 0.99,
             "lam": 0.95,
@@ -67,21 +72,18 @@ def train_policy(
     context: str | None = None,
     worlds: int = 1024,
     env_steps: int = 1_000_000,
-    num_steps_per_env: int = 24,
-    hidden: tuple[int, ...] = (128, 128),
     device: str = "cpu",
     seed: int = 0,
     adaptation_iterations: int = 30,
-    mini_batches: int = 4,
-    learning_epochs: int = 5,
-    init_std: float = 0.5,
+    settings: PPOSettings = PPOSettings(),
     echo=print,
 ) -> dict:
     """Train ``method`` on ``robot``'s worlds of ``scene`` for at least ``env_steps`` environment
-    steps (all worlds together) in ``context`` (default: the robot's training context); a method
-    with a history (RMA) then trains its adaptation module for ``adaptation_iterations``. Each PPO
-    iteration takes ``mini_batches`` x ``learning_epochs`` gradient steps on its rollouts; the policy's
-    exploration starts at ``init_std`` (in [-1, 1] action units)."""
+    steps (all worlds together) in ``context`` (default: the robot's training context) with PPO's
+    ``settings``; a method with a history (RMA) then trains its adaptation module for
+    ``adaptation_iterations``."""
+    num_steps_per_env, mini_batches = settings.num_steps_per_env, settings.mini_batches
+    learning_epochs, init_std = settings.learning_epochs, settings.init_std
     import torch
     from rsl_rl.runners import OnPolicyRunner
 
@@ -113,7 +115,7 @@ def train_policy(
         low, high = robot.action_bounds(scene)
         venv = PolicyEnv(env, m, low, high, seed=seed)
         actor = getattr(m, "actor", None)
-        ppo = ppo_config(num_steps_per_env, list(hidden), seed, actor, mini_batches, learning_epochs, init_std)
+        ppo = ppo_config(settings, seed, actor)
         runner = OnPolicyRunner(venv, ppo, log_dir=None, device=str(venv.device))
         iterations = -(-env_steps // (worlds * num_steps_per_env))
         curve, t0 = [], time.perf_counter()
