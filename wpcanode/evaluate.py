@@ -303,7 +303,7 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
         else:
             live = (env.status.numpy() & int(status_kernels.STATUS_TERMINATED)) == 0
             u = ctrl()
-            x, z, u_t = (wp.to_torch(a).clone() for a in (ctrl.state, ctrl.z, u))
+            x, z, u_t = (wp.to_torch(a).clone() for a in (*ctrl.planned(), u))
             env.step(u)
             live &= (env.status.numpy() & int(status_kernels.STATUS_TERMINATED)) == 0
             learner.record(x, u_t, z, wp.to_torch(ctrl.observe()).clone(), live)

@@ -173,7 +173,7 @@ class OnlineLearning:
             self.buffer.load(Path(ctrl.checkpoint) / REPLAY)
         self._total_at_start = self.buffer.total
         self.online_before = ctrl.meta.get("online", {}).get("online_flight_s", 0.0)
-        ctrl.explore = self.explore
+        ctrl.set_exploration(self.explore)
 
     def explore(self, planned: wp.array) -> wp.array:
         env = self.ctrl.env

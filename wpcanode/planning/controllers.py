@@ -41,7 +41,7 @@ class LearnedMPPI(Controller):
         self.model, meta = load_checkpoint(checkpoint, robot=robot, dt=env.dt, device=device)
         self.env, self.task, self.phase = env, task, meta["phase"]
         self.checkpoint, self.meta = checkpoint, meta
-        self.explore = None  # set by OnlineLearning: planned action -> applied action
+        self.explore = None  # set_exploration: planned action -> applied action
         context = self.model.config.context
         if self.fixed and (self.phase != 1 or self.model.end_to_end):
             raise ConfigError(
@@ -143,6 +143,16 @@ class LearnedMPPI(Controller):
             device=self.env.device,
         )
         return self.state
+
+    # -- what online learning uses (wpcanode.learning.online): model, env, phase, checkpoint, meta, planner and these
+    def planned(self) -> tuple[wp.array, wp.array]:
+        """The model state (E, nx) and the latent (E, nz) the last call planned from."""
+        return self.state, self.z
+
+    def set_exploration(self, explore) -> None:
+        """``explore(planned action) -> applied action`` after every plan (None: the planned one), also into the
+        history: online learning's epsilon-random actions."""
+        self.explore = explore
 
     def witness(self, action: wp.array) -> None:
         """Before the episode (evaluate's pre-roll): another controller acted; a Phase 2 planner takes
