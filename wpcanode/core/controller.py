@@ -2,7 +2,9 @@
 A controller is built as ``cls(env, task, checkpoint)`` for the env's E worlds and called once per
 control step for the action (E, nu), a device array; the robot's reference controllers
 (Robot.control.reference_controllers), the generic planners (wpcanode.planning.controllers) and the exported
-policies (wpcanode.rl.controller) all derive from it."""
+policies (wpcanode.rl.controller) all derive from it. Online learning takes a learned planner
+(planning.controllers.LearnedMPPI), which adds ``planned()`` (the state and latent it planned from) and
+``set_exploration(explore)`` to this contract."""
 
 from __future__ import annotations
 
