@@ -44,6 +44,19 @@ def hover_rows(n: int, positions=None):
     return rest_states(n, positions)
 
 
+def video_facts(path) -> dict:
+    """An MP4 read back with PyAV's own decoder: codec, frames, seconds, size, and the last frame's pixel spread
+    (a blank frame has none)."""
+    import av
+    import numpy as np
+
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        frames = [f.to_ndarray(format="rgb24") for f in container.decode(stream)]
+        return {"codec": stream.codec_context.name, "frames": len(frames), "seconds": container.duration / 1e6,
+                "size": (stream.width, stream.height), "spread": float(np.std(frames[-1]))}  # fmt: skip
+
+
 FUZZ_COUNTS: dict[str, int] = {}  # tests/test_fuzz.py: cases tried per target
 
 

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import video_facts
 
 from wpcanode.cli import main
 from wpcanode.core.config import ConfigError
@@ -99,7 +100,11 @@ def test_demo_writes_the_table_plots_and_usd(tmp_path, capsys):
         "phase1-circle-fan.json",
         "pid-circle-fan.json",
         "phase2-circle-sinusoid.usda",
+        "phase2-circle-sinusoid.mp4",
     } <= names
+    video = video_facts(tmp_path / "demo" / "phase2-circle-sinusoid.mp4")  # 10 s of the 5 s episode's 84 frames
+    assert video["codec"] == "h264" and video["frames"] == 84 and video["seconds"] == pytest.approx(10.0, rel=0.02)
+    assert video["spread"] > 5
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     rows = {(r["label"], r["task"], r["wind"]): r for r in summary["results"]}
     assert all(r["rmse_mean_m"] < 0.05 for (label, _, _), r in rows.items() if label == "pid")

@@ -262,7 +262,8 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument("--usd", default=None, help="USD file (.usda or .usd)")
     p.add_argument("--png", default=None, help="PNG file")
     p.add_argument("--gif", default=None, help="animated GIF of the first --episodes episodes from above")
-    p.add_argument("--episodes", type=int, default=4, help="--gif: episodes drawn (default 4)")
+    p.add_argument("--mp4", default=None, help="the same as an H.264 video, in real time")
+    p.add_argument("--episodes", type=int, default=4, help="--gif / --mp4: episodes drawn (default 4)")
 
     p = sub.add_parser("bench", help="benchmarks (JSON output)")
     bsub = p.add_subparsers(dest="bench", required=True)
@@ -517,8 +518,10 @@ def cmd_render(args) -> int:
     from .evaluate import evaluate
     from .render import plot_rollout, write_animation
 
-    if not (args.usd or args.png or args.gif):
-        raise ConfigError("render: expected --usd OUT.usda, --png OUT.png and/or --gif OUT.gif")
+    if not (args.usd or args.png or args.gif or args.mp4):
+        raise ConfigError("render: expected --usd OUT.usda, --png OUT.png, --gif OUT.gif and/or --mp4 OUT.mp4")
+    if args.mp4 and not args.mp4.lower().endswith(".mp4"):
+        raise ConfigError(f"--mp4 {args.mp4}: expected a path ending in .mp4")
     robot, scene = _robot(args), _load_scene(args)
     result, rollout = evaluate(
         scene,
@@ -536,17 +539,12 @@ def cmd_render(args) -> int:
         robot.view.write_usd(args.usd, rollout, scene, args.context)
     if args.png:
         plot_rollout(args.png, rollout, result, robot, scene)
-    if args.gif:
-        write_animation(
-            args.gif,
-            rollout,
-            robot,
-            scene,
-            args.context,
-            title=f"{args.controller}, {args.task}",
-            episodes=args.episodes,
-        )
-    print(f"rendered {result['episodes']} episodes: " + ", ".join(p for p in (args.usd, args.png, args.gif) if p))
+    for path in (args.gif, args.mp4):
+        if path:
+            title = f"{args.controller}, {args.task}"
+            write_animation(path, rollout, robot, scene, args.context, title=title, episodes=args.episodes)
+    written = (args.usd, args.png, args.gif, args.mp4)
+    print(f"rendered {result['episodes']} episodes: " + ", ".join(p for p in written if p))
     return 0
 
 
@@ -674,7 +672,7 @@ def _check_common(args) -> None:
 
     from .core.fileio import check_output_file
 
-    for flag in ("json", "png", "usd", "gif", "tlog"):
+    for flag in ("json", "png", "usd", "gif", "mp4", "tlog"):
         check_output_file(getattr(args, flag, None), f"--{flag}")
     device = getattr(args, "device", None)
     if device is not None:

@@ -6,6 +6,7 @@ robot's own time-sampled USD (``Robot.view.write_usd``), and the results as text
 from __future__ import annotations
 
 from collections.abc import Callable
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -103,9 +104,10 @@ def write_animation(
     max_frames: int = 120,
     seconds: float | None = None,
 ) -> Path:
-    """An animated GIF of the first ``episodes`` episodes from above: every robot's position with its
+    """An animation of the first ``episodes`` episodes from above: every robot's position with its
     heading arrow and trail, the reference point, over what the robot draws of its scene. At most
-    ``max_frames`` frames, played in ``seconds`` (default: real time)."""
+    ``max_frames`` frames, played in ``seconds`` (default: real time). ``path`` ending in .mp4: an
+    H.264 video (PyAV), else an animated GIF."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     plt = pyplot()
@@ -156,12 +158,34 @@ def write_animation(
     anim = FuncAnimation(fig, draw, frames=len(index), blit=False)
 
     def write(tmp: Path) -> None:
+        if Path(path).suffix.lower() == ".mp4":
+            _write_mp4(tmp, fig, draw, len(index), fps)
+            plt.close(fig)
+            return
         staging = tmp.with_suffix(".gif")  # Pillow picks the format from the extension
         anim.save(str(staging), writer=PillowWriter(fps=max(1.0, min(fps, 30.0))))
         plt.close(fig)
         staging.replace(tmp)
 
     return atomic_write(path, write)
+
+
+def _write_mp4(path: Path, fig, draw: Callable, frames: int, fps: float) -> None:
+    """The figure's ``frames`` (``draw(k)`` sets frame k) as an H.264 MP4 at ``fps`` (its exact duration)."""
+    import av
+
+    fig.canvas.draw()
+    width, height = fig.canvas.get_width_height(physical=True)
+    rate = Fraction(fps).limit_denominator(1000)
+    with av.open(str(path), mode="w", format="mp4") as container:
+        stream = container.add_stream("libx264", rate=rate)
+        stream.width, stream.height, stream.pix_fmt = width - width % 2, height - height % 2, "yuv420p"
+        for k in range(frames):
+            draw(k)
+            fig.canvas.draw()
+            image = np.asarray(fig.canvas.buffer_rgba())[: stream.height, : stream.width, :3]
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")))
+        container.mux(stream.encode())
 
 
 def write_usd_stage(path: str | Path, rollout: Rollout, fill: Callable) -> Path:

@@ -4,6 +4,7 @@
 import json
 
 import pytest
+from conftest import video_facts
 
 from wpcanode.cli import main
 from wpcanode.robot import get_robot
@@ -75,3 +76,5 @@ def test_demo_prints_the_five_conditions_with_the_shipped_models(tmp_path, capsy
     assert set(saved["results"]["Ours"]) == set(CONDITIONS)
     assert saved["compute_and_samples"]["Ours"]["samples"] == 355000
     assert (out / "trajectories.png").exists() and (out / "trajectories-obstacle.png").exists()
+    video = video_facts(out / "ours-moderate.mp4")  # the demo's video: 10 s of the box and pusher from above
+    assert video["codec"] == "h264" and video["seconds"] == pytest.approx(10.0, rel=0.02) and video["spread"] > 5

@@ -5,6 +5,7 @@ collect and train for the robot."""
 import json
 
 import pytest
+from conftest import video_facts
 
 from wpcanode.cli import main
 
@@ -48,10 +49,10 @@ def test_eval_oracle(task, floor, tmp_path, capsys):
     assert f"floor={floor}" in capsys.readouterr().out
 
 
-def test_render_writes_usd_png_and_gif(tmp_path):
+def test_render_writes_usd_png_gif_and_mp4(tmp_path):
     from pxr import Usd
 
-    files = {k: tmp_path / f"r.{k}" for k in ("usda", "png", "gif")}
+    files = {k: tmp_path / f"r.{k}" for k in ("usda", "png", "gif", "mp4")}
     assert (
         main(
             [
@@ -71,6 +72,8 @@ def test_render_writes_usd_png_and_gif(tmp_path):
                 str(files["png"]),
                 "--gif",
                 str(files["gif"]),
+                "--mp4",
+                str(files["mp4"]),
                 "--episodes",
                 "2",
             ]
@@ -84,6 +87,9 @@ def test_render_writes_usd_png_and_gif(tmp_path):
         and stage.GetEndTimeCode() == 30
     )
     assert files["png"].stat().st_size > 10_000 and files["gif"].read_bytes()[:3] == b"GIF"
+    video = video_facts(files["mp4"])  # real time: the 2 s episode's 31 frames (30 control steps and the start)
+    assert video["codec"] == "h264" and video["frames"] == 31 and video["seconds"] == pytest.approx(31 / 15, rel=0.02)
+    assert video["size"] == (600, 500) and video["spread"] > 5
 
 
 def test_demo_runs_the_experiment_with_the_shipped_models(tmp_path, capsys):
@@ -98,6 +104,7 @@ def test_demo_runs_the_experiment_with_the_shipped_models(tmp_path, capsys):
         "trajectories-layout1.png",
         "trajectories-layout2.png",
         "ours-triangle-layout1.gif",
+        "ours-triangle-layout1.mp4",
         "ours-goal-layout1.json",
         "fixed-node-triangle-layout2.json",
     } <= names
@@ -109,6 +116,8 @@ def test_demo_runs_the_experiment_with_the_shipped_models(tmp_path, capsys):
     # the shipped models plan: Ours tracks both paths better than the Fixed NODE on layout 1 (docs/sphero.md)
     for task in ("circle", "triangle"):
         assert results["Ours"][f"layout1/{task}"]["mean_cm"] < results["Fixed NODE"][f"layout1/{task}"]["mean_cm"]
+    video = video_facts(out / "ours-triangle-layout1.mp4")  # the demo's video: 10 s
+    assert video["codec"] == "h264" and video["seconds"] == pytest.approx(10.0, rel=0.02) and video["spread"] > 5
 
 
 def test_experiment_command_runs_the_named_rows_at_a_toy_size(tmp_path, capsys):

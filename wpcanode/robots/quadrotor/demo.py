@@ -40,9 +40,9 @@ def run_demo(robot, args, out: Path) -> int:
                 plot_rollout(out / f"{stem}.png", rollout, result, robot, scene)
                 if label == "phase2" and task == "circle" and wind == "sinusoid":
                     robot.view.write_usd(out / f"{stem}.usda", rollout, scene, wind)
-                    write_animation(
-                        out / f"{stem}.gif", rollout, robot, scene, wind, title=f"Phase 2, circle, wind {wind}"
-                    )
+                    for suffix, seconds in ((".gif", None), (".mp4", 10.0)):  # the video: 10 s, the GIF real time
+                        write_animation(out / f"{stem}{suffix}", rollout, robot, scene, wind,
+                                        title=f"Phase 2, circle, wind {wind}", seconds=seconds)  # fmt: skip
     print(
         f"wpcanode demo: context-aware NODE ({models}) in MPPI (K = {args.samples}, H = {scene.mppi.horizon}), Phase "
         "2 (adaptive "
@@ -62,6 +62,6 @@ def run_demo(robot, args, out: Path) -> int:
     )
     print(
         f"wrote {args.out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, "
-        "phase2-circle-sinusoid.usda and .gif"
+        "phase2-circle-sinusoid.usda, .gif and .mp4"
     )
     return 0

@@ -27,12 +27,12 @@ def run_demo(robot, args, out: Path) -> int:
     _, rollout = evaluate(
         scene, "triangle", "layout1", "mppi", device=args.device, record=True, model=str(models / "phase2")
     )
-    write_animation(
-        out / "ours-triangle-layout1.gif", rollout, robot, scene, "layout1", title="Ours (Phase 2), triangle, layout 1"
-    )
+    for suffix, seconds in ((".gif", None), (".mp4", 10.0)):  # the video: 10 s, the GIF real time
+        write_animation(out / f"ours-triangle-layout1{suffix}", rollout, robot, scene, "layout1",
+                        title="Ours (Phase 2), triangle, layout 1", seconds=seconds)  # fmt: skip
     print(
         f"wrote {args.out}/: experiment.json and .md, <method>-<task>-<layout>.json, trajectories-layout1.png and "
         "-layout2.png, "
-        "ours-triangle-layout1.gif"
+        "ours-triangle-layout1.gif and .mp4"
     )
     return 0
