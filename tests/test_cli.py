@@ -258,7 +258,11 @@ def test_bench_mppi_cpu(tmp_path):
         (["collect", "--worlds", "0", "--trajectories", "5", "--out", "d"], "--worlds 0: expected an integer >= 1"),
         (["eval", "--set", "vehicle.mass=-2", "--json", "x.json"], "mass = -2: expected a positive number"),
         (["demo", "--horizon", "0"], "mppi.horizon = 0: expected a positive number"),
-        (["render", "--task", "goal"], "render: expected --usd OUT.usda, --png OUT.png and/or --gif OUT.gif"),
+        (
+            ["render", "--task", "goal"],
+            "render: expected --usd OUT.usda, --png OUT.png, --gif OUT.gif and/or --mp4 OUT.mp4",
+        ),
+        (["render", "--task", "goal", "--mp4", "out.gif"], "--mp4 out.gif: expected a path ending in .mp4"),
         (
             ["bench", "mppi", "--cases", "1x0x40", "--json", "x.json"],
             "--cases '1x0x40': expected comma-separated ExKxH triples",

@@ -82,14 +82,13 @@ def test_the_experiment_command_writes_the_same_table(experiment, tmp_path):
     text = io.StringIO()
     with contextlib.redirect_stdout(text):
         code = main(["experiment", "--robot", "push", "--device", "cpu", "--models", str(models), "--out",
-                     str(tmp_path / "cli"), *overrides])  # fmt: skip
+                     str(tmp_path / "cli"), "--rows", "Ours", *overrides])  # fmt: skip
     assert code == 0
     saved = json.loads((tmp_path / "cli" / "experiment.json").read_text())
-    for name, cells in r["results"].items():
-        for condition, c in cells.items():
-            assert saved["results"][name][condition]["episode_cm"] == c["episode_cm"]
-    assert "| Ours |" in (tmp_path / "cli" / "experiment.md").read_text()
-    assert "Ours better than Fixed NODE in" in text.getvalue()
+    assert list(saved["results"]) == ["Ours"]
+    for condition, c in r["results"]["Ours"].items():
+        assert saved["results"]["Ours"][condition]["episode_cm"] == c["episode_cm"]
+    assert "| Ours |" in (tmp_path / "cli" / "experiment.md").read_text() and "| Ours |" in text.getvalue()
     assert main(["experiment", "--robot", "push", "--device", "cpu", "--models", str(models), "--out",
                  str(tmp_path / "again"), "--resume"]) == 2  # fmt: skip
     assert not (tmp_path / "again").exists()
