@@ -133,6 +133,21 @@ def check_meta(meta: dict, where: str, robot=None) -> tuple[ModelConfig, Layout]
     return config, layout
 
 
+def misfit_tensor(build, weights_path, extra_allowed: bool = False) -> str | None:
+    """The first tensor in which the safetensors file ``weights_path`` and the module ``build()`` makes
+    differ, as "NAME: STORED stored, EXPECTED expected", or None where they fit; the module is built on
+    torch's meta device (no memory, whatever widths its architecture names) and the file's shapes are read
+    from its header. ``extra_allowed``: the file may hold more tensors than the module's. Raises
+    SafetensorError or OSError for a file that is not safetensors."""
+    with torch.device("meta"):
+        shapes = {k: tuple(v.shape) for k, v in build().state_dict().items()}
+    with safe_open(str(weights_path), framework="pt") as f:
+        stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys() if not extra_allowed or k in shapes}
+    names = sorted(set(stored) | set(shapes))
+    wrong = [k for k in names if stored.get(k) != shapes.get(k)]
+    return f"{wrong[0]}: {stored.get(wrong[0])} stored, {shapes.get(wrong[0])} expected" if wrong else None
+
+
 def load_checkpoint(
     path: str | Path, robot=None, dt: float | None = None, device="cpu"
 ) -> tuple[ContextDynamics, dict]:
@@ -151,19 +166,12 @@ def load_checkpoint(
         raise CheckpointError(
             f"{meta_path}: dt_s = {meta['dt_s']}; expected {dt} (the model was trained at another control step)"
         )
-    with torch.device("meta"):  # the architecture's tensors, no memory: an architecture edited to huge widths is
-        shapes = {k: tuple(v.shape) for k, v in ContextDynamics(config, layout, 1.0).state_dict().items()}  # refused
-    try:
-        with safe_open(str(weights_path), framework="pt") as f:
-            stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    try:  # an architecture edited to huge widths is refused here, before anything is built
+        wrong = misfit_tensor(lambda: ContextDynamics(config, layout, 1.0), weights_path)
     except (SafetensorError, OSError) as err:
         raise CheckpointError(f"{weights_path}: not a safetensors file ({err})") from None
-    if stored != shapes:
-        wrong = sorted(set(stored) ^ set(shapes)) or sorted(k for k in shapes if stored[k] != shapes[k])
-        raise CheckpointError(
-            f"{weights_path}: weights do not fit the architecture in {META} (tensor {wrong[0]}: "
-            f"{stored.get(wrong[0])} stored, {shapes.get(wrong[0])} expected)"
-        )
+    if wrong:
+        raise CheckpointError(f"{weights_path}: weights do not fit the architecture in {META} (tensor {wrong})")
     model = ContextDynamics(config, layout, float(meta["dt_s"]))
     try:
         model.load_state_dict(load_file(str(weights_path)), strict=True)

@@ -9,14 +9,14 @@ import json
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError, safe_open
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
 from ..core.config import ConfigError
 from ..core.fileio import atomic_write, write_json
 from ..core.schema import MISSING, check_fields, integer, list_of, number
-from ..learning.checkpoint import check_weights
+from ..learning.checkpoint import check_weights, misfit_tensor
 
 __all__ = ["PolicyNet", "export_policy", "load_policy", "load_tensors", "to_commands"]
 
@@ -104,19 +104,12 @@ def load_policy(path: str | None, method: str, device) -> tuple[PolicyNet, dict]
                  f"--model {path}: policy.json architecture", ConfigError)  # fmt: skip
     a = meta["architecture"]
     layers = (a["n_obs"], a["hidden"], a["n_out"], a["activation"], a["eps"])
-    with torch.device("meta"):  # the architecture's tensor shapes without memory: compared with the file's first
-        shapes = {k: tuple(v.shape) for k, v in PolicyNet(*layers).state_dict().items()}
-    try:
-        with safe_open(str(d / "policy.safetensors"), framework="pt") as f:
-            stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys() if k in shapes}
+    try:  # widths edited to sizes no memory holds are refused here, before anything is built
+        wrong = misfit_tensor(lambda: PolicyNet(*layers), d / "policy.safetensors", extra_allowed=True)
     except (SafetensorError, OSError) as err:
         raise ConfigError(f"--model {path}: policy.safetensors is not a safetensors file ({err})") from None
-    if stored != shapes:
-        wrong = sorted(k for k in shapes if stored.get(k) != shapes[k])[0]
-        raise ConfigError(
-            f"--model {path}: policy.safetensors does not fit policy.json (tensor {wrong}: {stored.get(wrong)} stored, "
-            f"{shapes[wrong]} expected)"
-        )
+    if wrong:
+        raise ConfigError(f"--model {path}: policy.safetensors does not fit policy.json (tensor {wrong})")
     net = PolicyNet(*layers)
     try:
         tensors = load_file(str(d / "policy.safetensors"))
