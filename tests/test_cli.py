@@ -260,8 +260,17 @@ def test_bench_mppi_cpu(tmp_path):
         (["demo", "--horizon", "0"], "mppi.horizon = 0: expected a positive number"),
         (
             ["render", "--task", "goal"],
-            "render: expected --usd OUT.usda, --png OUT.png, --gif OUT.gif and/or --mp4 OUT.mp4",
+            "render: expected --usd OUT.usda, --png OUT.png, --gif OUT.gif, --mp4 OUT.mp4 and/or --view OUT.rrd",
         ),
+        (
+            ["eval", "--view", "out.mp4", "--json", "x.json"],
+            "--view 'out.mp4': expected a recording path ending in .rrd",
+        ),
+        (
+            ["eval", "--view", "v.rrd", "--view-every", "0", "--json", "x.json"],
+            "--view-every 0: expected an integer >= 1",
+        ),
+        (["eval", "--view", "v.rrd", "--graph", "--json", "x.json"], "--view: the viewer reads every step on the host"),
         (["render", "--task", "goal", "--mp4", "out.gif"], "--mp4 out.gif: expected a path ending in .mp4"),
         (
             ["bench", "mppi", "--cases", "1x0x40", "--json", "x.json"],

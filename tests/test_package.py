@@ -89,6 +89,7 @@ def test_import_wpcanode_is_light():
         "wpcanode.evaluate",
         "wpcanode.render",
         "wpcanode.bench",
+        "wpcanode.viewer",
         "wpcanode.planning.mppi",
         "wpcanode.planning.warp_dynamics",
         "wpcanode.robots.quadrotor",
@@ -208,7 +209,8 @@ def test_no_import_cycles():
 
 
 FACETS = {"demo", "experiment", "render", "cli"}  # a robot's top-floor modules (its demo, table, pictures, commands)
-TOP_FLOOR = {"wpcanode.cli", "wpcanode.evaluate", "wpcanode.render", "wpcanode.experiment", "wpcanode.bench"}
+TOP_FLOOR = {"wpcanode.cli", "wpcanode.evaluate", "wpcanode.render", "wpcanode.experiment", "wpcanode.bench",
+             "wpcanode.viewer"}  # fmt: skip
 
 
 def test_the_physics_sits_below_evaluate_and_the_cli():

@@ -84,6 +84,15 @@ def _eval_args(p: argparse.ArgumentParser, robot) -> None:
         help="control steps before each episode with the robot's hold controller keeping it at its start "
         "(as a real robot waits before the run) while the controller watches; the episode begins after them",
     )
+    p.add_argument(
+        "--view",
+        default=None,
+        help="the 3-D viewer (Rerun) as it runs: OUT.rrd (a recording: rerun OUT.rrd) or serve[:PORT] (Rerun's web "
+        "viewer on 127.0.0.1:PORT, default 9090); every world, and a learned planner's sample fan, plan and latent",
+    )
+    p.add_argument("--view-world", type=int, default=0, help="--view: the world whose planner is drawn (default 0)")
+    p.add_argument("--view-samples", type=int, default=64, help="--view: sampled paths drawn of its K (default 64)")
+    p.add_argument("--view-every", type=int, default=1, help="--view: log every N-th control step (default 1)")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -443,6 +452,12 @@ def cmd_train_policy(args) -> int:
     return 0
 
 
+def _view(args):
+    from .viewer import parse_view
+
+    return parse_view(args.view, args.view_world, args.view_samples, args.view_every)
+
+
 def cmd_eval(args) -> int:
     from .core.distributed import placement
     from .core.fileio import write_json
@@ -482,6 +497,7 @@ def cmd_eval(args) -> int:
         parts=args.json,
         resume=args.resume,
         pre_roll=args.pre_roll,
+        view=_view(args),
     )
     if here.rank != 0:  # rank 0 writes the gathered result
         return 0
@@ -518,8 +534,10 @@ def cmd_render(args) -> int:
     from .evaluate import evaluate
     from .render import plot_rollout, write_animation
 
-    if not (args.usd or args.png or args.gif or args.mp4):
-        raise ConfigError("render: expected --usd OUT.usda, --png OUT.png, --gif OUT.gif and/or --mp4 OUT.mp4")
+    if not (args.usd or args.png or args.gif or args.mp4 or args.view):
+        raise ConfigError(
+            "render: expected --usd OUT.usda, --png OUT.png, --gif OUT.gif, --mp4 OUT.mp4 and/or --view OUT.rrd"
+        )
     if args.mp4 and not args.mp4.lower().endswith(".mp4"):
         raise ConfigError(f"--mp4 {args.mp4}: expected a path ending in .mp4")
     robot, scene = _robot(args), _load_scene(args)
@@ -534,6 +552,7 @@ def cmd_render(args) -> int:
         record=True,
         model=args.model,
         pre_roll=args.pre_roll,
+        view=_view(args),
     )
     if args.usd:
         robot.view.write_usd(args.usd, rollout, scene, args.context)
@@ -543,7 +562,7 @@ def cmd_render(args) -> int:
         if path:
             title = f"{args.controller}, {args.task}"
             write_animation(path, rollout, robot, scene, args.context, title=title, episodes=args.episodes)
-    written = (args.usd, args.png, args.gif, args.mp4)
+    written = (args.usd, args.png, args.gif, args.mp4, args.view)
     print(f"rendered {result['episodes']} episodes: " + ", ".join(p for p in written if p))
     return 0
 

@@ -83,6 +83,7 @@ class Evaluation:
     online: Any = None
     pre_roll: int = 0
     on_step: Callable | None = None
+    view: Any = None
 
 
 def evaluate(
@@ -102,6 +103,7 @@ def evaluate(
     resume: bool = False,
     pre_roll: int = 0,
     on_step=None,
+    view=None,
 ) -> tuple[dict, Rollout | None]:
     """Run every episode of ``task_name`` (its starts_per_seed x seeds) of the scene's robot under
     ``context``; returns (metrics dict, rollout).
@@ -125,6 +127,8 @@ def evaluate(
     on_step: a callable ``on_step(k, env)`` run on the host before every control step k of the episode
     (after the pre-roll): it may read the state and write the context through the robot's env. Eager
     only (not with capture).
+    view: a wpcanode.viewer.ViewerConfig: every world in the 3-D viewer as it runs (a Rerun recording or a served
+    web viewer), the picked world's planner with it; one process, eager (not with capture).
     context: the robot's context spec, or a context object its make_env takes (one named by a ``text``),
     or a sequence of one per episode (in the order of task.episode_starts)."""
     robot = get_robot(scene.robot)
@@ -151,6 +155,10 @@ def evaluate(
         raise ConfigError("evaluate: recording (--png, render) runs in one process, not under torchrun")
     if capture and record:
         raise ConfigError("evaluate: capture and record are exclusive (the recording copies differ per step)")
+    if view is not None and (capture or ranks.world > 1):
+        raise ConfigError(
+            "--view: the viewer reads every step on the host in one process; expected no --graph, no torchrun"
+        )
     if on_step is not None and (capture or not callable(on_step)):
         raise ConfigError("evaluate: on_step is a callable run on the host each step, not with capture (--graph)")
     # a spec given as data is named by its text; one per world: the list of them
@@ -175,7 +183,7 @@ def evaluate(
     rollout = None
     if share is None:
         request = Evaluation(scene, task_name, context, controller, seeds, seed, device, record, model, capture, online,
-                             pre_roll, on_step)  # fmt: skip
+                             pre_roll, on_step, view)  # fmt: skip
         share, rollout = _run_share(robot, request, start, stop)
         if part is not None:
             part.save(share)
@@ -246,6 +254,7 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
     scene, task_name, context, controller, seeds, seed = r.scene, r.task, r.context, r.controller, r.seeds, r.seed
     device, record, model, capture, online, pre_roll, on_step = (r.device, r.record, r.model, r.capture, r.online,
                                                                    r.pre_roll, r.on_step)  # fmt: skip
+    viewer = None
     num = stop - start
     if isinstance(context, (list, tuple)):  # one spec per episode of the whole set: this share's
         context = context[start:stop]
@@ -265,6 +274,12 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
             env.step(u)
         env.step_count.zero_()  # the episode's clock starts here
     task.reset()
+    if r.view is not None:
+        from .viewer import Viewer
+
+        viewer = Viewer(robot, scene, context, r.view)
+        if viewer.url:
+            print(f"eval: the viewer is at {viewer.url}", file=sys.stderr)
     learner = None
     if online is not None:
         from .learning.online import OnlineLearning
@@ -293,16 +308,25 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
             wp.copy(refs, task.reference, dest_offset=k * task.reference.size, count=task.reference.size)
             wp.copy(contexts, env.privileged, dest_offset=k * env.privileged.size, count=env.privileged.size)
 
+    def frame(k: int, u: wp.array | None) -> None:
+        if viewer is not None:
+            reference = task.reference.numpy()[:, :npos]
+            viewer.frame(k, env.x.numpy(), reference, env.privileged.numpy(), None if u is None else u.numpy())
+
     def control_step(k: int) -> None:
         if on_step is not None:
             on_step(k, env)
         task.write_reference(env.step_count)
         snapshot(k)  # records x_k and its reference (nothing unless record)
+        act = ctrl if viewer is None else (lambda: viewer.control(k, env, ctrl))
         if learner is None:
-            env.step(ctrl())
+            u = act()
+            frame(k, u)
+            env.step(u)
         else:
             live = (env.status.numpy() & int(status_kernels.STATUS_TERMINATED)) == 0
-            u = ctrl()
+            u = act()
+            frame(k, u)
             x, z, u_t = (wp.to_torch(a).clone() for a in (*ctrl.planned(), u))
             env.step(u)
             live &= (env.status.numpy() & int(status_kernels.STATUS_TERMINATED)) == 0
@@ -322,6 +346,9 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
             graph = cap.graph
     task.write_reference(env.step_count)
     snapshot(steps)
+    frame(steps, None)
+    if viewer is not None:
+        viewer.close()
     if learner is not None and online.save is not None:
         learner.save(online.save)
     metrics = task.metrics()

@@ -18,6 +18,7 @@ __all__ = [
     "describe_metric",
     "format_metric",
     "plot_rollout",
+    "plot_sample_fan",
     "print_table",
     "pyplot",
     "save_png",
@@ -186,6 +187,48 @@ def _write_mp4(path: Path, fig, draw: Callable, frames: int, fps: float) -> None
             image = np.asarray(fig.canvas.buffer_rgba())[: stream.height, : stream.width, :3]
             container.mux(stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")))
         container.mux(stream.encode())
+
+
+def plot_sample_fan(
+    path,
+    paths: np.ndarray,
+    costs: np.ndarray,
+    plan: np.ndarray,
+    reference: np.ndarray,
+    dt: float,
+    title: str,
+    robot,
+    scene,
+    context: str,
+) -> Path:
+    """One MPPI call's sampled predicted paths (F, H + 1, 3) coloured by cost rank (green low, red high) with the
+    chosen plan (H + 1, 3) and the horizon's reference positions (H, 3): from above (over the robot's scene), and
+    each path's distance to the reference along the horizon."""
+    plt = pyplot()
+    fig, (top, gap) = plt.subplots(1, 2, figsize=(11, 4.6))
+    robot.view.draw_scene(top, scene, context)
+    rank = np.argsort(np.argsort(np.where(np.isfinite(costs), costs, np.inf))) / max(len(costs) - 1, 1)
+    colours = plt.get_cmap("RdYlGn_r")(rank)
+    order = np.argsort(-rank)  # the best drawn last, on top
+    t = np.arange(plan.shape[0]) * dt
+    for i in order:
+        top.plot(paths[i, :, 0], paths[i, :, 1], color=colours[i], lw=0.6, alpha=0.7)
+        gap.plot(t[1:], np.linalg.norm(paths[i, 1:] - reference, axis=-1), color=colours[i], lw=0.6, alpha=0.7)
+    for ax, xs, ys in ((top, plan[:, 0], plan[:, 1]), (gap, t[1:], np.linalg.norm(plan[1:] - reference, axis=-1))):
+        ax.plot(xs, ys, color="tab:blue", lw=2.2, label="chosen plan")
+    top.plot(reference[:, 0], reference[:, 1], "k.", ms=3, label="reference (horizon)")
+    top.plot(*plan[0, :2], "ko", ms=6, label="state")
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.legend(loc="best", fontsize=8)
+    gap.set_xlabel("time along the horizon (s)")
+    gap.set_ylabel("distance to the reference (m)")
+    sm = plt.cm.ScalarMappable(cmap="RdYlGn_r")
+    fig.colorbar(sm, ax=gap, label="cost rank (0: lowest)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_png(fig, path)
 
 
 def write_usd_stage(path: str | Path, rollout: Rollout, fill: Callable) -> Path:

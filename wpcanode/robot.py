@@ -45,6 +45,7 @@ __all__ = [
     "Layout",
     "Robot",
     "Scene",
+    "Shapes",
     "SimBaseline",
     "StageCost",
     "Task",
@@ -379,8 +380,43 @@ class BenchFacet(Facet):
         raise NotImplementedError
 
 
+@dataclass(frozen=True)
+class Shapes:
+    """One batch of solids for the 3-D viewer (wpcanode.viewer): ``kind`` "box" or "ellipsoid", centres (N, 3),
+    half sizes (N, 3) or (3,) for all, rotations as unit quaternions (x, y, z, w) (N, 4) or None, an RGB colour
+    (0-255) for all or one per solid (N, 3)."""
+
+    kind: str
+    centers: np.ndarray
+    half_sizes: np.ndarray
+    quaternions: np.ndarray | None = None
+    colors: Any = (180, 180, 180)
+
+
 class ViewFacet(Facet):
-    """How a rollout of the robot is drawn: the pictures' floor and heading, the USD export."""
+    """How a rollout of the robot is drawn: the pictures' floor and heading, the USD export, the 3-D viewer's
+    solids (wpcanode.viewer)."""
+
+    def lift(self, scene, positions: np.ndarray) -> np.ndarray:
+        """(..., 3) world points of positions (..., d) of the state's position block (a planar robot's at its
+        height above the floor; by default the missing coordinates are 0)."""
+        pad = [(0, 0)] * (positions.ndim - 1) + [(0, 3 - positions.shape[-1])]
+        return np.pad(positions, pad)
+
+    def scene_shapes(self, scene, context: str) -> dict[str, Shapes]:
+        """The still solids the robots move among (floors, patches, obstacles), by name; none by default."""
+        return {}
+
+    def body_shapes(self, scene, x: np.ndarray, e: np.ndarray, u: np.ndarray | None = None) -> dict[str, Shapes]:
+        """The robots of states x (E, nx) with privileged e (E, ne) as solids, by part name, with the action u (E, nu)
+        about to be applied where there is one (default: a 2 cm sphere at each position)."""
+        start, stop = self.robot.layout.block("position")
+        return {"body": Shapes("ellipsoid", self.lift(scene, x[:, start:stop]), np.full(3, 0.02))}
+
+    def context_arrows(self, scene, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Arrows (origins (N, 3), vectors (N, 3)) that show the context acting on each robot (the quadrotor's
+        wind), or None where the solids show it."""
+        return None
 
     def draw_scene(self, ax, scene, context: str) -> None:
         """Draw what lies under the robot's top view (floors, obstacles) on a matplotlib axis; nothing by default."""

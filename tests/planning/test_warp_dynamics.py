@@ -136,16 +136,13 @@ def test_layout_choice_counts_shared_memory_like_warp():
     assert all(kernel_shared_bytes(deep(lay)) > h100 for lay in CUDA_LAYOUTS[: CUDA_LAYOUTS.index(chosen)])
     with pytest.raises(ConfigError, match="needs .* B of shared memory per block, the device allows 1000 B"):
         choose_layout(deep, 1000, 90)
-    # the default architecture (3 x 128, the scene's latent) fits the first two layouts on an H100 at every
-    # precision: one more 128 x 32 activation tile (235 kB) once left fp32 16 samples per block, 358 ms
-    # against 196 ms an MPPI iteration at E = K = 1024, H = 40 (docs/benchmarks.md)
-    from wpcanode.kernels.node import PRECISIONS
-
-    default = ContextDynamics(ModelConfig(history=24), QUAD, 0.02)
-    for precision in PRECISIONS:
-        net = WarpStateNet(default, "cpu", precision=precision)
-        for lay in CUDA_LAYOUTS[:3]:
-            assert kernel_shared_bytes(net._kernel(lay, None), mathdx=precision != "fp32") <= h100, (precision, lay)
+    # the default architecture (3 x 128, the scene's latent) fits the first two layouts on an H100 in fp32 (Warp's
+    # GEMM; the MathDx precisions: test_the_default_architecture_takes_the_first_layout_at_every_precision on CUDA):
+    # one more 128 x 32 activation tile (235 kB) once left fp32 16 samples per block, 358 ms against 196 ms an MPPI
+    # iteration at E = K = 1024, H = 40 (docs/benchmarks.md)
+    default = WarpStateNet(ContextDynamics(ModelConfig(history=24), QUAD, 0.02), "cpu")
+    for lay in CUDA_LAYOUTS[:2]:
+        assert kernel_shared_bytes(default._kernel(lay, None), mathdx=False) <= h100, lay
     # the MPPI cost is scalar code: the kernel with a robot's cost reserves the same shared memory
     from wpcanode.robot import get_robot
 
@@ -154,6 +151,19 @@ def test_layout_choice_counts_shared_memory_like_warp():
     assert kernel_shared_bytes(net._kernel(TileLayout(32, 128, True), cost)) == kernel_shared_bytes(
         net._kernel(TileLayout(32, 128, True), None)
     )
+
+
+@pytest.mark.parametrize("precision", ["fp32", "tf32", "fp16", "bf16"])
+def test_the_default_architecture_takes_the_first_layout_at_every_precision(precision, device):
+    """On a GPU the default architecture (3 x 128) takes CUDA_LAYOUTS[0] (32 samples / 128 threads, weights preloaded)
+    at every precision, measured against the device's own shared-memory limit (its MathDx GEMMs included), and the
+    wide per-layer BATCH_LAYOUT fits beside it."""
+    if device == "cpu":
+        pytest.skip("the CUDA layouts are chosen on a CUDA device (the CPU runs one lane per block)")
+    from wpcanode.planning.warp_dynamics import BATCH_LAYOUT, CUDA_LAYOUTS
+
+    net = WarpStateNet(ContextDynamics(ModelConfig(history=24), QUAD, 0.02), device, precision=precision)
+    assert net.layout == CUDA_LAYOUTS[0] and net.batch_layout == BATCH_LAYOUT
 
 
 def test_refresh_follows_fine_tuned_weights(device):
@@ -358,3 +368,18 @@ def test_half_precision_halves_the_weights_shared_memory():
 def test_unknown_precision_is_a_config_error():
     with pytest.raises(ConfigError, match="mppi.precision = 'int8': expected auto or one of fp32, tf32, fp16, bf16"):
         WarpStateNet(random_model("node", "euler", "tanh", (16,), False), "cpu", precision="int8")
+
+
+def test_large_batches_take_the_batch_layout():
+    """rollout_layout: the default layout up to BATCH_WAVES waves of its blocks over the SMs, the batch layout beyond
+    (E = 1, K = 4096 on an H100: one wave, the default; E = K = 1024: 248 waves, the batch layout), and the default
+    wherever no batch layout fits (None)."""
+    from wpcanode.planning.warp_dynamics import BATCH_LAYOUT, BATCH_WAVES, CUDA_LAYOUTS, rollout_layout
+
+    first = CUDA_LAYOUTS[0]
+    assert rollout_layout(4096, first, BATCH_LAYOUT, 132) == first
+    assert rollout_layout(1024 * 1024, first, BATCH_LAYOUT, 132) == BATCH_LAYOUT
+    edge = BATCH_WAVES * 132 * first.rows
+    assert rollout_layout(edge, first, BATCH_LAYOUT, 132) == first
+    assert rollout_layout(edge + 1, first, BATCH_LAYOUT, 132) == BATCH_LAYOUT
+    assert rollout_layout(1024 * 1024, first, None, 132) == first

@@ -154,6 +154,30 @@ class LearnedMPPI(Controller):
         history: online learning's epsilon-random actions."""
         self.explore = explore
 
+    def sample_fan(self, world: int, warm_start: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The viewer's picture of the last call for environment ``world``: ``count`` of its K samples (evenly
+        spaced in sample index: the samples are independent draws), each as the model state path it was scored
+        on (from the state it planned from, its actions the warm start ``warm_start`` (H, nu) plus its noise,
+        clamped), their costs, and the chosen plan (the call's updated sequence) rolled out the same way.
+        Returns (paths (F, H + 1, nx), costs (F,), plan (H + 1, nx)) of the model's state layout."""
+        import torch
+
+        from .mppi import rollout_states
+
+        p, t = self.planner, wp.to_torch
+        k = p.cost.shape[1]
+        pick = torch.as_tensor(np.unique(np.linspace(0, k - 1, min(count, k)).round().astype(np.int64)))
+        pick = pick.to(t(p.noise).device)
+        start = torch.as_tensor(warm_start, dtype=torch.float32, device=pick.device)
+        u = torch.minimum(torch.maximum(start + t(p.noise)[world, pick], t(p.u_low)), t(p.u_high))
+        u = torch.cat([u, t(p.updated)[world][None]])[None]  # (1, F + 1, H, nu): the samples, then the plan
+        x, z = t(self.state)[world : world + 1], t(self.z)[world : world + 1]
+        rate = t(p.z_rate)[world : world + 1] if p.z_rate is not None else None
+        with torch.inference_mode():
+            states = [x.expand(u.shape[1], -1)] + [xs for _, xs in rollout_states(self.model, x, z, u, rate, p.z_steps)]
+        paths = torch.stack(states, dim=1).cpu().numpy()  # (F + 1, H + 1, nx)
+        return paths[:-1], t(p.cost)[world, pick].cpu().numpy(), paths[-1]
+
     def witness(self, action: wp.array) -> None:
         """Before the episode (evaluate's pre-roll): another controller acted; a Phase 2 planner takes
         the observed (x, action) into its history as if it had acted itself."""

@@ -443,8 +443,6 @@ def rollout_costs_torch(
     e, k, h, nu = noise.shape
     n = e * k
     u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
-    xs = x[:, None].expand(e, k, -1).reshape(n, -1)
-    zs = z[:, None].expand(e, k, -1).reshape(n, -1)
     step_scale = config.step_discount ** torch.arange(h, dtype=x.dtype, device=x.device)  # kernels/costs.py step_scale
     step_scale[-1] *= 1 + config.terminal_scale
     total = torch.zeros(n, dtype=x.dtype, device=x.device)
@@ -454,14 +452,25 @@ def rollout_costs_torch(
         terms = config.w_action_rate * (((u - before) * scale) ** 2).sum(-1)
         terms = terms + config.w_action * (((u - u_ref) * scale) ** 2).sum(-1)  # (E, K, H)
         total = total + (terms * step_scale).sum(-1).reshape(n)
-    for step in range(h):
-        if z_rate is not None and step:
-            zs = (z + min(step, z_steps) * z_rate)[:, None].expand(e, k, -1).reshape(n, -1)
-        xs = model.step(xs, u[:, :, step].reshape(n, nu), zs, network)
+    for step, xs in rollout_states(model, x, z, u, z_rate, z_steps, network):
         ref = reference[:, step, None].expand(e, k, -1)
         c = state_cost(xs, ref[0] if e == 1 else ref.reshape(n, -1), config, obstacles)
         total = total + c * step_scale[step]
     return total.reshape(e, k), u
+
+
+def rollout_states(model: ContextDynamics, x, z, u, z_rate=None, z_steps: int = 0, network=None):
+    """The model's states along action sequences u (E, K, H, nu) from x (E, nx) with z (E, nz) (+ min(h,
+    z_steps) z_rate (E, nz) at step h): yields (h, the states (E K, nx) after step h) for h = 0 .. H - 1."""
+    e, k, h, nu = u.shape
+    n = e * k
+    xs = x[:, None].expand(e, k, -1).reshape(n, -1)
+    zs = z[:, None].expand(e, k, -1).reshape(n, -1)
+    for step in range(h):
+        if z_rate is not None and step:
+            zs = (z + min(step, z_steps) * z_rate)[:, None].expand(e, k, -1).reshape(n, -1)
+        xs = model.step(xs, u[:, :, step].reshape(n, nu), zs, network)
+        yield step, xs
 
 
 def temperature_torch(cost, config: MPPIConfig):

@@ -39,6 +39,23 @@ CUDA_LAYOUTS = (
     node_kernels.TileLayout(4, 32, False),
 )
 
+# The layout for large batches (H100, docs/benchmarks.md): at E = K = 1024 (32 768 blocks of 32 samples) 64 samples /
+# 256 threads with the weights loaded per layer is 9-27 % faster than the first of CUDA_LAYOUTS at every precision
+# timed; at E = 1, K = 4096 (one wave of blocks) it is 1.4-1.6x slower. Used where the default layout's blocks would
+# fill more than BATCH_WAVES waves of the device's SMs (the switch point between the measured 1 and 248 waves is not
+# measured).
+BATCH_LAYOUT = node_kernels.TileLayout(64, 256, False)
+BATCH_WAVES = 8
+
+
+def rollout_layout(samples: int, layout, batch_layout, sms: int):
+    """The tile layout of a rollout over ``samples`` samples: ``batch_layout`` (or None: none fits) where ``layout``'s
+    blocks would fill more than BATCH_WAVES waves of ``sms`` multiprocessors, else ``layout``."""
+    if batch_layout is not None and samples > BATCH_WAVES * sms * layout.rows:
+        return batch_layout
+    return layout
+
+
 CPU_LAYOUTS = (
     node_kernels.CPU_LAYOUT,
     node_kernels.TileLayout(1, 1, False),
@@ -126,6 +143,7 @@ class WarpStateNet:
         self._kernels: dict[
             tuple, object
         ] = {}  # (layout, cost func) -> kernel: the one built to measure a layout is reused
+        self.batch_layout, self.sms = None, 1  # CUDA, default layout: rollout_layout's
         if self.device.is_cpu:  # Warp's CPU tiles live in a 256 KiB arena: weights preloaded where they fit
             self.layout = choose_layout(lambda lay: self._kernel(lay, None), CPU_TILE_ARENA, 90, CPU_LAYOUTS, False)
         else:  # the cost is scalar code: it adds no shared memory, so the bare step measures the layout
@@ -136,6 +154,12 @@ class WarpStateNet:
                 arch,
                 CUDA_LAYOUTS if layout is None else (node_kernels.TileLayout(*layout),),
             )
+            if layout is None:  # the default: the wider layout for large batches, where it fits
+                try:
+                    self.batch_layout = choose_layout(lambda lay: self._kernel(lay, None), limit, arch, (BATCH_LAYOUT,))
+                except ConfigError:
+                    pass
+                self.sms = torch.cuda.get_device_properties(self.device.ordinal).multi_processor_count
         w, b = self._packed(model)
         nx, nu = self.nx, self.nu
         norm = np.zeros((6, max(nx, nu)), np.float32)
@@ -216,8 +240,9 @@ class WarpStateNet:
     def model_inputs(self) -> list:
         return [self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt]
 
-    def launch(self, kernel, n: int, planner_inputs: list, data_inputs: list, outputs: list) -> None:
-        rows, threads, _ = self.layout
+    def launch(self, kernel, n: int, planner_inputs: list, data_inputs: list, outputs: list, layout=None) -> None:
+        """``kernel`` (built for ``layout``, default self.layout) over n samples."""
+        rows, threads, _ = layout or self.layout
         wp.launch_tiled(
             kernel,
             dim=[(n + rows - 1) // rows],
@@ -241,12 +266,14 @@ class WarpStateNet:
         if n not in self._final_state:
             self._final_state[n] = wp.zeros((n, self.nx), dtype=float, device=self.device)
         rate = planner.z_rate if planner.z_rate is not None else self._zeros(e, self.nz)
+        layout = rollout_layout(n, self.layout, self.batch_layout, self.sms)
         self.launch(
-            self._kernel(self.layout, planner.stage_cost.func),
+            self._kernel(layout, planner.stage_cost.func),
             n,
             [*planner.planner_inputs(), n],
             [x, z, rate, planner.z_steps, planner.nominal, planner.last_action, planner.noise, reference],
             [self._final_state[n], planner.cost.reshape((n,))],
+            layout,
         )
 
     def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None) -> wp.array:

@@ -10,7 +10,18 @@ import torch
 
 from ...core.config import ConfigError
 from ...kernels.push.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
-from ...robot import BenchFacet, CommandFacet, ControlFacet, DataFacet, Layout, Robot, SimBaseline, StageCost, ViewFacet
+from ...robot import (
+    BenchFacet,
+    CommandFacet,
+    ControlFacet,
+    DataFacet,
+    Layout,
+    Robot,
+    Shapes,
+    SimBaseline,
+    StageCost,
+    ViewFacet,
+)
 from .conditions import SPEC_FORMS
 from .env import ACTION_UNITS, LAYOUT, PushEnv, states
 from .scene import TASKS, PushScene, load_scene
@@ -162,6 +173,53 @@ class PushView(ViewFacet):
         from .render import write_usd
 
         return write_usd(path, rollout, scene)
+
+    def lift(self, scene, positions: np.ndarray) -> np.ndarray:
+        """The box centre at its half height."""
+        return np.concatenate([positions, np.full((*positions.shape[:-1], 1), scene.model.half_size[2])], axis=-1)
+
+    def scene_shapes(self, scene, context: str) -> dict[str, Shapes]:
+        """The table, the goal and the obstacle post."""
+        t = scene.task
+        return {
+            "table": Shapes("box", np.array([[0.0, 0.0, -0.005]]), np.array([1.0, 1.0, 0.005]), colors=(140, 107, 77)),
+            "goal": Shapes(
+                "cylinder",
+                np.array([[t.goal[0], t.goal[1], 0.001]]),
+                np.array([0.01, 0.01, 0.001]),
+                colors=(230, 50, 50),
+            ),  # fmt: skip
+            "obstacle": Shapes(
+                "cylinder",
+                np.array([[t.obstacle[0], t.obstacle[1], 0.05]]),
+                np.array([t.obstacle[2], t.obstacle[2], 0.05]),
+                colors=(80, 80, 80),
+            ),  # fmt: skip
+        }
+
+    def body_shapes(self, scene, x: np.ndarray, e: np.ndarray, u: np.ndarray | None = None) -> dict[str, Shapes]:
+        """The box, inside it the weight at the privileged centre-of-mass offset along the box's long axis, and with an
+        action the pusher where that push starts (kernels/push/world.py plan_push: u_loc along the face, gap in front
+        of it, tilted u_angle from its normal)."""
+        m, p = scene.model, scene.primitive
+        centre = self.lift(scene, x[:, 0:2])
+        h = x[:, 2:4] / np.maximum(np.linalg.norm(x[:, 2:4], axis=-1, keepdims=True), 1e-9)
+        half = 0.5 * np.arctan2(h[:, 1], h[:, 0])
+        quats = np.stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)], axis=-1)
+        weight = centre + np.stack([h[:, 0] * e[:, 0], h[:, 1] * e[:, 0], np.zeros(len(x))], axis=-1)
+        shapes = {
+            "box": Shapes("box", centre, np.asarray(m.half_size), quats, (204, 166, 102)),
+            "weight": Shapes("box", weight, np.array([m.weight_half_length, 0.02, 0.015]), quats, (100, 100, 115)),
+        }
+        if u is not None:
+            along = np.sin(u[:, 1]), np.cos(u[:, 1])  # the push direction in the box frame (face normal +y)
+            bx = u[:, 2] - p.gap / along[1] * along[0]
+            by = -m.half_size[1] - m.pusher_radius - p.gap
+            start = np.stack([h[:, 0] * bx - h[:, 1] * by, h[:, 1] * bx + h[:, 0] * by], axis=-1) + x[:, 0:2]
+            shapes["pusher"] = Shapes("cylinder", np.c_[start, np.full(len(x), m.pusher_height)],
+                                      np.array([m.pusher_radius, m.pusher_radius, m.pusher_height]),
+                                      colors=(60, 60, 200))  # fmt: skip
+        return shapes
 
 
 ROBOT = PushRobot(cli=PushCommands(), data=PushData(), control=PushControl(), bench=PushBench(), view=PushView())

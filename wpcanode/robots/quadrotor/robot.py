@@ -11,7 +11,18 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...kernels.quadrotor.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
-from ...robot import BenchFacet, CommandFacet, ControlFacet, DataFacet, Layout, Robot, SimBaseline, StageCost, ViewFacet
+from ...robot import (
+    BenchFacet,
+    CommandFacet,
+    ControlFacet,
+    DataFacet,
+    Layout,
+    Robot,
+    Shapes,
+    SimBaseline,
+    StageCost,
+    ViewFacet,
+)
 from .env import ACTION_UNITS, LAYOUT, QuadrotorEnv, rest_states
 from .scene import TASKS, QuadrotorScene, load_scene
 from .winds import SPEC_FORMS
@@ -220,6 +231,45 @@ class QuadrotorView(ViewFacet):
         from .render import write_usd
 
         return write_usd(path, rollout, scene.vehicle)
+
+    def scene_shapes(self, scene, context: str) -> dict[str, Shapes]:
+        """The task's obstacle spheres."""
+        spheres = np.asarray(scene.task.obstacles, np.float32).reshape(-1, 4)
+        if not len(spheres):
+            return {}
+        return {
+            "obstacles": Shapes("ellipsoid", spheres[:, :3], np.repeat(spheres[:, 3:], 3, axis=1), colors=(90, 90, 90))
+        }
+
+    def body_shapes(self, scene, x: np.ndarray, e: np.ndarray, u: np.ndarray | None = None) -> dict[str, Shapes]:
+        """The body (a flat box) and its four rotor discs, turned by the attitude quaternion."""
+        v = scene.vehicle
+        arm, p, q = v.arm_length, x[:, 0:3], x[:, 6:10]
+        rotors = v.motor_positions() + np.array([0.0, 0.0, 0.1 * arm])  # (4, 3) body frame
+        centres = p[:, None] + rotate(q[:, None], rotors[None])  # (E, 4, 3)
+        quats = np.repeat(q, 4, axis=0)
+        return {
+            "body": Shapes("box", p, np.array([0.3 * arm, 0.3 * arm, 0.075 * arm]), q, (60, 60, 70)),
+            "rotors": Shapes(
+                "cylinder",
+                centres.reshape(-1, 3),
+                np.array([0.45 * arm, 0.45 * arm, 0.01 * arm]),
+                quats,
+                (200, 120, 40),
+            ),  # fmt: skip
+        }
+
+    def context_arrows(self, scene, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The wind force on each vehicle, 0.5 m per its weight (m g)."""
+        v = scene.vehicle
+        return x[:, 0:3], e[:, 0:3] * (0.5 / (v.mass * v.gravity))
+
+
+def rotate(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Vectors r (..., 3) turned by unit quaternions q (..., 4) (x, y, z, w), broadcast."""
+    u, w = q[..., :3], q[..., 3:]
+    t = 2.0 * np.cross(u, r)
+    return r + w * t + np.cross(u, t)
 
 
 ROBOT = QuadrotorRobot(

@@ -11,7 +11,7 @@ import warp as wp
 
 from ...core.config import ConfigError
 from ...kernels.sphero.cost import COST_TERMS, REFERENCE_WIDTH, make_state_cost
-from ...robot import BenchFacet, CommandFacet, DataFacet, Layout, Robot, SimBaseline, StageCost, ViewFacet
+from ...robot import BenchFacet, CommandFacet, DataFacet, Layout, Robot, Shapes, SimBaseline, StageCost, ViewFacet
 from .env import ACTION_UNITS, LAYOUT, SpheroEnv, states
 from .floors import MU_MAX, SPEC_FORMS, parse_floor
 from .scene import TASKS, SpheroScene, load_scene
@@ -157,6 +157,43 @@ class SpheroView(ViewFacet):
         from .render import write_usd
 
         return write_usd(path, rollout, scene, context)
+
+    def lift(self, scene, positions: np.ndarray) -> np.ndarray:
+        """The sphere's centre, one radius above the table."""
+        return np.concatenate([positions, np.full((*positions.shape[:-1], 1), scene.sphero.radius)], axis=-1)
+
+    def scene_shapes(self, scene, context: str) -> dict[str, Shapes]:
+        """The table (cloth, or paper for a paper floor) and the context's paper patches."""
+        from .floors import parse_floor
+        from .render import CLOTH, PAPER
+
+        f = scene.floor
+        shapes = {"table": Shapes("box", np.array([[0.0, 0.0, -0.005]]), np.array([f.length / 2, f.width / 2, 0.005]),
+                                  colors=_rgb(PAPER if context == "paper" else CLOTH))}  # fmt: skip
+        patches = np.asarray(parse_floor(context, scene).floors[0].patches, np.float32).reshape(-1, 5)
+        if len(patches):
+            centres = np.c_[
+                (patches[:, 0] + patches[:, 2]) / 2, (patches[:, 1] + patches[:, 3]) / 2, np.full(len(patches), 0.0005)
+            ]
+            halves = np.c_[
+                (patches[:, 2] - patches[:, 0]) / 2, (patches[:, 3] - patches[:, 1]) / 2, np.full(len(patches), 0.0005)
+            ]
+            shapes["patches"] = Shapes("box", centres, halves, colors=_rgb(PAPER))
+        return shapes
+
+    def body_shapes(self, scene, x: np.ndarray, e: np.ndarray, u: np.ndarray | None = None) -> dict[str, Shapes]:
+        """The sphere and a small cube on the side it heads to."""
+        r = scene.sphero.radius
+        centre = self.lift(scene, x[:, 0:2])
+        nose = centre + np.c_[0.8 * r * self.heading(x), np.zeros(len(x))]
+        return {
+            "body": Shapes("ellipsoid", centre, np.full(3, r), colors=(70, 110, 200)),
+            "heading": Shapes("box", nose, np.full(3, 0.25 * r), colors=(240, 240, 240)),
+        }
+
+
+def _rgb(hex_colour: str) -> tuple[int, int, int]:
+    return tuple(int(hex_colour[i : i + 2], 16) for i in (1, 3, 5))
 
 
 ROBOT = SpheroRobot(cli=SpheroCommands(), data=SpheroData(), bench=SpheroBench(), view=SpheroView())
