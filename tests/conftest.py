@@ -13,14 +13,6 @@ if os.environ.get("PYTEST_XDIST_WORKER"):  # `pytest -n N`: one core per worker,
 import pytest
 import warp as wp
 
-
-def pytest_xdist_auto_num_workers(config):
-    """``-n auto``: a worker per core and one more. The real-time MAVLink tests (a vehicle and its ground station in
-    wall-clock time) idle about two thirds of their wall time (tests/robots/quadrotor/test_vehicle_px4.py: 37 s of CPU
-    in 103 s); the extra worker keeps the cores busy meanwhile."""
-    return (os.cpu_count() or 1) + 1
-
-
 from wpcanode.core.warp_init import init_warp
 
 wp.config.log_level = wp.LOG_WARNING
@@ -31,6 +23,13 @@ DEVICES = (
     if os.environ.get("WPCANODE_TEST_DEVICES")
     else (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
 )
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: a worker per core and one more. The real-time MAVLink tests (a vehicle and its ground station in
+    wall-clock time) idle about two thirds of their wall time (tests/robots/quadrotor/test_vehicle_px4.py: 37 s of CPU
+    in 103 s); the extra worker keeps the cores busy meanwhile."""
+    return (os.cpu_count() or 1) + 1
 
 
 @pytest.fixture(params=DEVICES)

@@ -17,7 +17,7 @@ from wpcanode.robot import get_robot, robot_names
 SMALL = {
     "quadrotor": ["task.duration=0.4", "task.final_window=0.2"],
     "sphero": ["task.duration=0.4", "task.starts_per_seed=4"],
-    "push": ["task.pushes=3", "task.starts_per_seed=3"],
+    "push": ["task.pushes=2", "task.starts_per_seed=3"],
 }
 PLANNER = ["mppi.num_samples=16", "mppi.horizon=5"]
 

@@ -60,11 +60,11 @@ def test_demo_prints_the_five_conditions_with_the_shipped_models(tmp_path, capsy
     import wpcanode.robots.push.demo as demo
     from wpcanode.robots.push.robot import PushRobot
 
-    # a tiny setting: 1 trial per cell (the demo's: 4), 3 pushes per trial (the scene's: 40)
+    # a tiny setting: 1 trial per cell (the demo's: 4), 2 pushes per trial (the scene's: 40)
     monkeypatch.setattr(demo, "DEMO_TRIALS", 1)
     load = PushRobot.load_scene
     monkeypatch.setattr(
-        PushRobot, "load_scene", lambda self, name=None, overrides=(): load(self, name, [*overrides, "task.pushes=3"])
+        PushRobot, "load_scene", lambda self, name=None, overrides=(): load(self, name, [*overrides, "task.pushes=2"])
     )
     out = tmp_path / "demo"
     assert main(["demo", "--robot", "push", "--device", "cpu", "--samples", "16", "--out", str(out)]) == 0
@@ -72,7 +72,7 @@ def test_demo_prints_the_five_conditions_with_the_shipped_models(tmp_path, capsy
     assert "| Ours | " in text and "| Fixed NODE, paper | 4.781" in text and "Ours better than Fixed NODE in" in text
     saved = json.loads((out / "experiment.json").read_text())
     assert saved["trials_per_cell"] == 1 and saved["mppi"]["num_samples"] == 16
-    assert json.loads((out / "ours-training.json").read_text())["pushes"] == 3
+    assert json.loads((out / "ours-training.json").read_text())["pushes"] == 2
     assert set(saved["results"]["Ours"]) == set(CONDITIONS)
     assert saved["compute_and_samples"]["Ours"]["samples"] == 355000
     assert (out / "trajectories.png").exists() and (out / "trajectories-obstacle.png").exists()

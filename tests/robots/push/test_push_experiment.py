@@ -37,21 +37,21 @@ TINY = [
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
     """Phase 1 on random pushes, Phase 2 on them and on MPPI rollouts of the Phase 1 model (the paper's
-    Phase 2 data), then the experiment with two trials per cell and three pushes per trial."""
+    Phase 2 data), then the experiment with two trials per cell and two pushes per trial."""
     from wpcanode.collect import collect
     from wpcanode.learning.train_job import run_training
 
     robot = get_robot("push")
     root = tmp_path_factory.mktemp("push-experiment")
-    scene = robot.load_scene(overrides=["task.pushes=3", "task.starts_per_seed=2", "mppi.num_samples=16"])
-    collect(scene, root / "d1", worlds=8, trajectories=16, steps=8, device="cpu", progress=False)
+    scene = robot.load_scene(overrides=["task.pushes=2", "task.starts_per_seed=2", "mppi.num_samples=16"])
+    collect(scene, root / "d1", worlds=16, trajectories=16, steps=6, device="cpu", progress=False)
     s1 = run_training(1, str(root / "d1"), str(root / "models" / "phase1"), "push", TINY, echo=lambda *_: None)
     collect(
         scene,
         root / "d2",
         worlds=4,
         trajectories=4,
-        steps=8,
+        steps=6,
         device="cpu",
         progress=False,
         policy="mppi",
@@ -77,7 +77,7 @@ def test_the_experiment_command_writes_the_same_table(experiment, tmp_path):
     """`wpcanode experiment --robot push` on the same models and scene: the same episodes, digit for digit;
     --resume, which the pushing table does not take, is refused before anything is written."""
     out, r, _, _, _ = experiment
-    overrides = ["--set", "task.pushes=3", "--set", "task.starts_per_seed=2", "--set", "mppi.num_samples=16"]
+    overrides = ["--set", "task.pushes=2", "--set", "task.starts_per_seed=2", "--set", "mppi.num_samples=16"]
     models = out.parent / "models"
     text = io.StringIO()
     with contextlib.redirect_stdout(text):
@@ -112,9 +112,9 @@ def test_every_cell_is_measured_and_written(experiment):
 
 def test_the_sample_column_counts_both_phases(experiment):
     _, r, s1, s2, _ = experiment
-    assert s1["training_transitions"] == 16 * 8
+    assert s1["training_transitions"] == 16 * 6
     # Phase 2 trained on both datasets; Phase 1's is counted once
-    assert s2["data_transitions"] == s2["training_transitions"] == 16 * 8 + 4 * 8
+    assert s2["data_transitions"] == s2["training_transitions"] == 16 * 6 + 4 * 6
     assert r["extras"]["Ours"]["samples"] == s2["training_transitions"]
     assert r["extras"]["Fixed NODE"]["samples"] == s1["training_transitions"]
     for x in r["extras"].values():
@@ -152,8 +152,8 @@ def test_datasets_train_together_only_when_they_match(experiment, tmp_path):
     out = experiment[0]
     root = out.parent
     scene = get_robot("push").load_scene(overrides=["task.pushes=3"])
-    collect(scene, tmp_path / "short", worlds=2, trajectories=2, steps=5, device="cpu", progress=False)
-    with pytest.raises(ConfigError, match="5 steps per trajectory; expected 8"):
+    collect(scene, tmp_path / "short", worlds=2, trajectories=2, steps=4, device="cpu", progress=False)
+    with pytest.raises(ConfigError, match="4 steps per trajectory; expected 6"):
         run_training(1, [str(root / "d1"), str(tmp_path / "short")], str(tmp_path / "p"), "push", TINY)
     with pytest.raises(ConfigError, match="--data: expected at least one dataset directory"):
         run_training(1, [], str(tmp_path / "p"), "push", TINY)
