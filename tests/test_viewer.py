@@ -3,6 +3,7 @@ fan against the model's own rollout, every robot's solids."""
 
 from __future__ import annotations
 
+import gc
 import socket
 import urllib.request
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+import wpcanode.viewer as viewer_module
 from wpcanode.core.config import ConfigError
 from wpcanode.evaluate import evaluate, make_controller
 from wpcanode.robot import Shapes, get_robot, robot_names
@@ -124,6 +126,11 @@ def test_the_served_viewer_answers_on_loopback():
         pass
     assert viewer.url.startswith(f"http://127.0.0.1:{port}/?url=")
     viewer.close()
+    del viewer
+    gc.collect()  # a finished evaluation's served viewer stays up (keep_serving holds the CLI's process)
+    with socket.create_connection(("127.0.0.1", port + 1), timeout=5):
+        pass
+    viewer_module._SERVING.clear()
 
 
 @pytest.mark.parametrize(

@@ -37,6 +37,9 @@
 #               cells): the rows of $SWEEP_ROWS (default "oracle phase2 phase1"; fixed = Fixed NODE; the shipped models),
 #               K in $SWEEP_SAMPLES (default 4096), H in $SWEEP_HORIZONS (default 20,30,40), rules $SWEEP_RULES (default
 #               scene), $SWEEP_SEEDS seeds (default 2), the paper's four cells; more options in $SWEEP_ARGS
+#   viewer-cost tools/viewer_cost.py on cuda:0: eval episodes/s with the 3-D viewer off / recording / recording without the
+#               fan, Phase 2 of the quadrotor ($VIEW_ARGS, default K = 4096, H = 40, 128 episodes) and the rolling robot:
+#               $OUT/viewer_cost_gpu.json (rerun-sdk is 187 MB: pack it with `../shared/tools/gpu-pack rerun-sdk==0.47.0 pyarrow`)
 #   tests       the device-parametrised tests on cuda:0 (a pytest -k expression in $TESTS_K narrows them)
 set -uo pipefail
 repo=$PWD
@@ -120,6 +123,10 @@ for step in "$@"; do
            python3 "$repo/tools/mppi_sweep.py" --out "$OUT/sweep${SWEEP_TAG:-}" --device cuda:0 --seeds "${SWEEP_SEEDS:-2}" \
              --conditions sinusoid/goal,sinusoid/circle,fan/goal,fan/circle "${rows[@]}" --samples "${SWEEP_SAMPLES:-4096}" \
              --horizons "${SWEEP_HORIZONS:-20,30,40}" --rules "${SWEEP_RULES:-scene}" ${SWEEP_ARGS:-} 2>&1 | tee "$OUT/sweep${SWEEP_TAG:-}.log" ;;
+    viewer-cost) models=$wpc/wpcanode/scenes
+                 python3 "$repo/tools/viewer_cost.py" --robot quadrotor --model "$models/quadrotor/models/phase2" --robot sphero \
+                   --model "$models/sphero/models/phase2" --device cuda:0 ${VIEW_ARGS:---seeds 16 --set mppi.num_samples=4096 --set mppi.horizon=40} \
+                   --json "$OUT/viewer_cost_gpu.json" 2>&1 | grep -v "^Module" | tee "$OUT/viewer_cost_gpu.log" ;;
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
     # suite needs hypothesis, which is not carried, and has no device cases; rsl-rl comes from .whl/). A pack without
     # newton or pymavlink leaves the files that import them uncollected (reported), the others run.

@@ -458,6 +458,13 @@ def _view(args):
     return parse_view(args.view, args.view_world, args.view_samples, args.view_every)
 
 
+def _keep_serving(args) -> None:
+    if args.view is not None:
+        from .viewer import keep_serving
+
+        keep_serving()
+
+
 def cmd_eval(args) -> int:
     from .core.distributed import placement
     from .core.fileio import write_json
@@ -510,6 +517,7 @@ def cmd_eval(args) -> int:
         f"{format_metric(result)} m, "
         f"{result['episodes']} episodes -> {args.json}"
     )
+    _keep_serving(args)
     return 0
 
 
@@ -564,6 +572,7 @@ def cmd_render(args) -> int:
             write_animation(path, rollout, robot, scene, args.context, title=title, episodes=args.episodes)
     written = (args.usd, args.png, args.gif, args.mp4, args.view)
     print(f"rendered {result['episodes']} episodes: " + ", ".join(p for p in written if p))
+    _keep_serving(args)
     return 0
 
 

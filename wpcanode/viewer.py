@@ -16,6 +16,7 @@ What it shows, on the timelines ``step`` (control steps) and ``time`` (seconds):
 from __future__ import annotations
 
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ import numpy as np
 from .core.config import ConfigError
 from .robot import Robot, Shapes
 
-__all__ = ["Viewer", "ViewerConfig", "parse_view", "read_recording"]
+__all__ = ["Viewer", "ViewerConfig", "keep_serving", "parse_view", "read_recording"]
 
 SERVE = re.compile(r"serve(?::(\d+))?$")
 
@@ -168,8 +169,27 @@ class Viewer:
         """Flush the stream (a recording is complete on disk after this; a served one keeps serving until the
         process ends)."""
         self.rec.flush()
-        if not SERVE.match(self.config.target):
+        if SERVE.match(self.config.target):
+            _SERVING.append(self)  # the stream (and its relay) lives as long as a reference to it
+        else:
             self.rec.disconnect()
+
+
+_SERVING: list[Viewer] = []  # served viewers whose evaluation finished: they serve until the process ends
+
+
+def keep_serving() -> None:
+    """Block until Ctrl-C while a finished evaluation's viewer is served (the CLI's --view serve)."""
+    import time
+
+    if not _SERVING:
+        return
+    print(f"the viewer keeps serving at {_SERVING[-1].url}: Ctrl-C to stop", file=sys.stderr, flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
 
 
 def wp_row(array, row: int, model):

@@ -163,7 +163,8 @@ def test_the_default_architecture_takes_the_first_layout_at_every_precision(prec
     from wpcanode.planning.warp_dynamics import BATCH_LAYOUT, CUDA_LAYOUTS
 
     net = WarpStateNet(ContextDynamics(ModelConfig(history=24), QUAD, 0.02), device, precision=precision)
-    assert net.layout == CUDA_LAYOUTS[0] and net.batch_layout == BATCH_LAYOUT
+    assert net.layout == CUDA_LAYOUTS[0] and net.rollout_layout(4096) == CUDA_LAYOUTS[0]
+    assert net.rollout_layout(1024 * 1024) == BATCH_LAYOUT
 
 
 def test_refresh_follows_fine_tuned_weights(device):
@@ -371,15 +372,14 @@ def test_unknown_precision_is_a_config_error():
 
 
 def test_large_batches_take_the_batch_layout():
-    """rollout_layout: the default layout up to BATCH_WAVES waves of its blocks over the SMs, the batch layout beyond
-    (E = 1, K = 4096 on an H100: one wave, the default; E = K = 1024: 248 waves, the batch layout), and the default
-    wherever no batch layout fits (None)."""
-    from wpcanode.planning.warp_dynamics import BATCH_LAYOUT, BATCH_WAVES, CUDA_LAYOUTS, rollout_layout
+    """batch_rollout: the default layout up to BATCH_WAVES waves of its blocks over the SMs, the batch layout beyond
+    (E = 1, K = 4096 on an H100's 132 SMs: one wave, the default; E = K = 1024: 248 waves, the batch layout); on the
+    CPU device (one lane per block) a planner always keeps its own layout."""
+    from wpcanode.planning.warp_dynamics import BATCH_WAVES, CUDA_LAYOUTS, batch_rollout
 
     first = CUDA_LAYOUTS[0]
-    assert rollout_layout(4096, first, BATCH_LAYOUT, 132) == first
-    assert rollout_layout(1024 * 1024, first, BATCH_LAYOUT, 132) == BATCH_LAYOUT
+    assert not batch_rollout(4096, first, 132) and batch_rollout(1024 * 1024, first, 132)
     edge = BATCH_WAVES * 132 * first.rows
-    assert rollout_layout(edge, first, BATCH_LAYOUT, 132) == first
-    assert rollout_layout(edge + 1, first, BATCH_LAYOUT, 132) == BATCH_LAYOUT
-    assert rollout_layout(1024 * 1024, first, None, 132) == first
+    assert not batch_rollout(edge, first, 132) and batch_rollout(edge + 1, first, 132)
+    net = WarpStateNet(random_model("node", "euler", "tanh", (16,), False), "cpu")
+    assert net.rollout_layout(1024 * 1024) == net.layout

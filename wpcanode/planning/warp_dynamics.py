@@ -48,12 +48,10 @@ BATCH_LAYOUT = node_kernels.TileLayout(64, 256, False)
 BATCH_WAVES = 8
 
 
-def rollout_layout(samples: int, layout, batch_layout, sms: int):
-    """The tile layout of a rollout over ``samples`` samples: ``batch_layout`` (or None: none fits) where ``layout``'s
-    blocks would fill more than BATCH_WAVES waves of ``sms`` multiprocessors, else ``layout``."""
-    if batch_layout is not None and samples > BATCH_WAVES * sms * layout.rows:
-        return batch_layout
-    return layout
+def batch_rollout(samples: int, layout, sms: int) -> bool:
+    """Whether a rollout over ``samples`` takes BATCH_LAYOUT: ``layout``'s blocks would fill more than BATCH_WAVES
+    waves of ``sms`` multiprocessors."""
+    return samples > BATCH_WAVES * sms * layout.rows
 
 
 CPU_LAYOUTS = (
@@ -143,7 +141,7 @@ class WarpStateNet:
         self._kernels: dict[
             tuple, object
         ] = {}  # (layout, cost func) -> kernel: the one built to measure a layout is reused
-        self.batch_layout, self.sms = None, 1  # CUDA, default layout: rollout_layout's
+        self._batch_limit, self._batch_layout, self.sms = None, None, 1  # CUDA with the default layout: rollout_layout
         if self.device.is_cpu:  # Warp's CPU tiles live in a 256 KiB arena: weights preloaded where they fit
             self.layout = choose_layout(lambda lay: self._kernel(lay, None), CPU_TILE_ARENA, 90, CPU_LAYOUTS, False)
         else:  # the cost is scalar code: it adds no shared memory, so the bare step measures the layout
@@ -154,11 +152,8 @@ class WarpStateNet:
                 arch,
                 CUDA_LAYOUTS if layout is None else (node_kernels.TileLayout(*layout),),
             )
-            if layout is None:  # the default: the wider layout for large batches, where it fits
-                try:
-                    self.batch_layout = choose_layout(lambda lay: self._kernel(lay, None), limit, arch, (BATCH_LAYOUT,))
-                except ConfigError:
-                    pass
+            if layout is None:  # the default: the wider layout for large batches, where it fits (rollout_layout)
+                self._batch_limit = limit, arch
                 self.sms = torch.cuda.get_device_properties(self.device.ordinal).multi_processor_count
         w, b = self._packed(model)
         nx, nu = self.nx, self.nu
@@ -266,7 +261,7 @@ class WarpStateNet:
         if n not in self._final_state:
             self._final_state[n] = wp.zeros((n, self.nx), dtype=float, device=self.device)
         rate = planner.z_rate if planner.z_rate is not None else self._zeros(e, self.nz)
-        layout = rollout_layout(n, self.layout, self.batch_layout, self.sms)
+        layout = self.rollout_layout(n)
         self.launch(
             self._kernel(layout, planner.stage_cost.func),
             n,
@@ -275,6 +270,20 @@ class WarpStateNet:
             [self._final_state[n], planner.cost.reshape((n,))],
             layout,
         )
+
+    def rollout_layout(self, samples: int):
+        """The tile layout of a rollout over ``samples`` samples: BATCH_LAYOUT where batch_rollout says so, the layout
+        is the default's (none given) and it fits the device (measured on first use: its MathDx GEMMs are built only
+        where a batch needs them), else ``self.layout``."""
+        if self._batch_limit is None or not batch_rollout(samples, self.layout, self.sms):
+            return self.layout
+        if self._batch_layout is None:
+            limit, arch = self._batch_limit
+            try:
+                self._batch_layout = choose_layout(lambda lay: self._kernel(lay, None), limit, arch, (BATCH_LAYOUT,))
+            except ConfigError:
+                self._batch_layout = self.layout
+        return self._batch_layout
 
     def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None) -> wp.array:
         """x (N, nx), u (N, nu), z (N, nz) -> x_next (N, nx) (written into ``out`` if given)."""
