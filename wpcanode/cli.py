@@ -130,6 +130,12 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
         default=None,
         help="MPPI horizon H (default: the robot's demo setting; the quadrotor's 30 steps, the others' scene value)",
     )
+    p.add_argument(
+        "--view",
+        action="store_true",
+        help="also record the run the video shows for the 3-D viewer, OUT/<run>.rrd (rerun OUT/<run>.rrd; the view "
+        "extra: pip install 'wpcanode[view]')",
+    )
 
     p = sub.add_parser(
         "collect", help="collect a transition dataset with random initial states and random (or on-policy) actions"

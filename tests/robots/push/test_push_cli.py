@@ -67,7 +67,7 @@ def test_demo_prints_the_five_conditions_with_the_shipped_models(tmp_path, capsy
         PushRobot, "load_scene", lambda self, name=None, overrides=(): load(self, name, [*overrides, "task.pushes=2"])
     )
     out = tmp_path / "demo"
-    assert main(["demo", "--robot", "push", "--device", "cpu", "--samples", "16", "--out", str(out)]) == 0
+    assert main(["demo", "--robot", "push", "--device", "cpu", "--samples", "16", "--out", str(out), "--view"]) == 0
     text = capsys.readouterr().out
     assert "| Ours | " in text and "| Fixed NODE, paper | 4.781" in text and "Ours better than Fixed NODE in" in text
     saved = json.loads((out / "experiment.json").read_text())
@@ -78,3 +78,8 @@ def test_demo_prints_the_five_conditions_with_the_shipped_models(tmp_path, capsy
     assert (out / "trajectories.png").exists() and (out / "trajectories-obstacle.png").exists()
     video = video_facts(out / "ours-moderate.mp4")  # the demo's video: 10 s of the box and pusher from above
     assert video["codec"] == "h264" and video["seconds"] == pytest.approx(10.0, rel=0.02) and video["spread"] > 5
+    from wpcanode.viewer import read_recording  # --view: the video's run as a recording too, the pusher in it
+
+    entities = read_recording(out / "ours-moderate.rrd")
+    assert entities["/world/bodies/box"]["steps"] == [0, 1, 2] and entities["/world/bodies/pusher"]["steps"] == [0, 1]
+    assert entities["/plan/samples"]["steps"] == [0, 1] and "/world/scene/obstacle" in entities

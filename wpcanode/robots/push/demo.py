@@ -16,6 +16,7 @@ DEMO_TRIALS = 4
 def run_demo(robot, args, out: Path) -> int:
     from ...evaluate import evaluate
     from ...render import write_animation
+    from ...viewer import parse_view
     from .experiment import run_experiment, summary_lines
 
     trials = DEMO_TRIALS * args.seeds
@@ -30,12 +31,13 @@ def run_demo(robot, args, out: Path) -> int:
     results = json.loads((out / "experiment.json").read_text())["results"]
     print((out / "experiment.md").read_text())
     print("\n".join(summary_lines(results)))
+    view = parse_view(str(out / "ours-moderate.rrd") if args.view else None)
     _, rollout = evaluate(scene, "goal", "moderate", "mppi", seeds=args.seeds, device=args.device, record=True,
-                          model=str(models / "phase2"))  # fmt: skip
+                          model=str(models / "phase2"), view=view)  # fmt: skip
     write_animation(out / "ours-moderate.mp4", rollout, robot, scene, "moderate",
                     title="Ours (Phase 2), weight moderate", seconds=10.0)  # fmt: skip
     print(
         f"wrote {args.out}/: experiment.json and .md, <method>-<condition>.json, trajectories.png, "
-        "trajectories-obstacle.png, ours-moderate.mp4"
+        "trajectories-obstacle.png, ours-moderate.mp4" + (" and .rrd" if args.view else "")
     )
     return 0

@@ -12,6 +12,7 @@ def run_demo(robot, args, out: Path) -> int:
     from ...core.fileio import write_json
     from ...evaluate import evaluate
     from ...render import plot_rollout, print_table, write_animation
+    from ...viewer import parse_view
 
     scene = robot.load_scene(overrides=robot.cli.demo_overrides(args))
     models = Path(args.models) if args.models else robot.scenes_dir() / "models"
@@ -23,6 +24,8 @@ def run_demo(robot, args, out: Path) -> int:
     ):
         for task in ("goal", "circle"):
             for wind in ("sinusoid", "fan"):
+                stem = f"{label}-{task}-{wind}"
+                featured = stem == "phase2-circle-sinusoid"  # its USD, GIF, MP4 (and with --view its recording)
                 result, rollout = evaluate(
                     scene,
                     task,
@@ -32,13 +35,13 @@ def run_demo(robot, args, out: Path) -> int:
                     device=args.device,
                     record=True,
                     model=str(model) if model else None,
+                    view=parse_view(str(out / f"{stem}.rrd") if featured and args.view else None),
                 )
                 result["label"] = label
                 results.append(result)
-                stem = f"{label}-{task}-{wind}"
                 write_json(out / f"{stem}.json", result)
                 plot_rollout(out / f"{stem}.png", rollout, result, robot, scene)
-                if label == "phase2" and task == "circle" and wind == "sinusoid":
+                if featured:
                     robot.view.write_usd(out / f"{stem}.usda", rollout, scene, wind)
                     for suffix, seconds in ((".gif", None), (".mp4", 10.0)):  # the video: 10 s, the GIF real time
                         write_animation(out / f"{stem}{suffix}", rollout, robot, scene, wind,
@@ -62,6 +65,6 @@ def run_demo(robot, args, out: Path) -> int:
     )
     print(
         f"wrote {args.out}/: summary.json, <phase2|phase1|pid>-<task>-<wind>.json and .png, "
-        "phase2-circle-sinusoid.usda, .gif and .mp4"
+        "phase2-circle-sinusoid.usda, .gif and .mp4" + (" and .rrd" if args.view else "")
     )
     return 0

@@ -11,6 +11,7 @@ from pathlib import Path
 def run_demo(robot, args, out: Path) -> int:
     from ...evaluate import evaluate
     from ...render import write_animation
+    from ...viewer import parse_view
     from .experiment import run_experiment, summary_lines
 
     scene = robot.load_scene(overrides=robot.cli.demo_overrides(args))
@@ -24,8 +25,9 @@ def run_demo(robot, args, out: Path) -> int:
     results = run_experiment(robot, scene, models, out, seeds=args.seeds, device=args.device)
     print((out / "experiment.md").read_text())
     print("\n".join(summary_lines(results)))
+    view = parse_view(str(out / "ours-triangle-layout1.rrd") if args.view else None)
     _, rollout = evaluate(
-        scene, "triangle", "layout1", "mppi", device=args.device, record=True, model=str(models / "phase2")
+        scene, "triangle", "layout1", "mppi", device=args.device, record=True, model=str(models / "phase2"), view=view
     )
     for suffix, seconds in ((".gif", None), (".mp4", 10.0)):  # the video: 10 s, the GIF real time
         write_animation(out / f"ours-triangle-layout1{suffix}", rollout, robot, scene, "layout1",
@@ -33,6 +35,6 @@ def run_demo(robot, args, out: Path) -> int:
     print(
         f"wrote {args.out}/: experiment.json and .md, <method>-<task>-<layout>.json, trajectories-layout1.png and "
         "-layout2.png, "
-        "ours-triangle-layout1.gif and .mp4"
+        "ours-triangle-layout1.gif and .mp4" + (" and .rrd" if args.view else "")
     )
     return 0
