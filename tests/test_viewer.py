@@ -42,6 +42,9 @@ def test_an_evaluation_recording_has_every_world_the_fan_and_the_latent_at_every
     for name in ("/plan/samples", "/plan/chosen", "/plan/path", "/latent/z_tilde/0", "/latent/g_e/0"):
         assert entities[name]["steps"] == list(range(steps)), name
     assert entities["/world/scene/table"]["static"] == 1 and entities["/world/scene/patches"]["static"] == 1
+    import rerun as rr
+
+    assert len(rr.chunk.RrdReader(path).blueprints()) == 1  # the layout (3-D view, latent plots) opens with it
 
 
 def test_every_view_step_logs_what_the_config_says(tmp_path):

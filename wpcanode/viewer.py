@@ -55,6 +55,23 @@ def parse_view(target: str | None, world: int = 0, samples: int = 64, every: int
     return None if target is None else ViewerConfig(target, world, samples, every)
 
 
+def blueprint():
+    """The viewer's layout: the worlds and the plan in one 3-D view, the latent's dimensions over time beside it."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="worlds and plan", origin="/", contents=["/world/**", "/plan/**"]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="z~ (planner)", origin="/latent/z_tilde"),
+                rrb.TimeSeriesView(name="g(e) (privileged)", origin="/latent/g_e"),
+            ),
+            column_shares=[3, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
 def _colours(values: np.ndarray) -> np.ndarray:
     """(N, 3) uint8 green -> yellow -> red by rank of ``values`` (non-finite: grey)."""
     order = np.argsort(np.argsort(np.where(np.isfinite(values), values, np.inf)))
@@ -79,16 +96,17 @@ class Viewer:
         self.context = context if isinstance(context, str) else getattr(context, "text", str(context))
         self.rec = rr.RecordingStream(f"wpcanode-{robot.name}", recording_id=name)
         self.url = None
+        layout = blueprint()
         serve = SERVE.match(config.target)
         if serve:
             port = int(serve.group(1) or 9090)
-            grpc = self.rec.serve_relay(grpc_port=port + 1)
+            grpc = self.rec.serve_relay(grpc_port=port + 1, default_blueprint=layout)
             rr.serve_web_viewer(web_port=port, open_browser=False, connect_to=grpc)
             self.url = f"http://127.0.0.1:{port}/?url={grpc}"
         else:
             Path(config.target).parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(config.target)
-        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+            self.rec.save(config.target, default_blueprint=layout)
+        self.rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for name, shapes in robot.view.scene_shapes(scene, self.context).items():
             self._log_shapes(f"world/scene/{name}", shapes, static=True)
         self.trail: list[np.ndarray] = []
