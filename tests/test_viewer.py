@@ -106,13 +106,14 @@ def test_every_robot_draws_its_scene_and_bodies(name, tmp_path):
     for part, s in bodies.items():
         assert isinstance(s, Shapes) and s.kind in ("box", "ellipsoid", "cylinder")
         assert len(s.centers) % 3 == 0 and np.isfinite(s.centers).all(), part
-    viewer = Viewer(robot, scene, robot.cli.default_context, ViewerConfig(str(tmp_path / "v.rrd")))
+    viewer = Viewer(robot, scene, robot.cli.default_context, ViewerConfig(str(tmp_path / "v.rrd")), robot.tasks[-1])
     start, stop = robot.layout.block("position")
     viewer.frame(0, x, x[:, start:stop], e, u)
     viewer.close()
     entities = read_recording(tmp_path / "v.rrd")
     assert {f"/world/bodies/{part}" for part in bodies} <= set(entities)
-    assert {f"/world/scene/{n}" for n in robot.view.scene_shapes(scene, robot.cli.default_context)} <= set(entities)
+    still = robot.view.scene_shapes(scene, robot.cli.default_context, robot.tasks[-1])
+    assert {f"/world/scene/{n}" for n in still} <= set(entities)
 
 
 def test_the_served_viewer_answers_on_loopback():
@@ -122,7 +123,7 @@ def test_the_served_viewer_answers_on_loopback():
         port = s.getsockname()[1]
     robot = get_robot("sphero")
     scene = robot.load_scene(None, [])
-    viewer = Viewer(robot, scene, "layout1", ViewerConfig(f"serve:{port}"))
+    viewer = Viewer(robot, scene, "layout1", ViewerConfig(f"serve:{port}"), "goal")
     page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
     assert "<html" in page.lower() and "rerun" in page.lower()
     with socket.create_connection(("127.0.0.1", port + 1), timeout=5):
@@ -169,3 +170,13 @@ def test_the_pusher_stands_where_the_push_starts():
     back = m.half_size[1] + m.pusher_radius + gap
     np.testing.assert_allclose(pusher[0, :2], [0.1 + 0.03, 0.2 - back], atol=1e-6)
     np.testing.assert_allclose(pusher[1, :2], [0.1 + back, 0.2 + 0.03], atol=1e-6)
+
+
+def test_one_context_per_episode_draws_world_zeros_scene(tmp_path):
+    """A context per episode (evaluate's list form): the still scene is the first episode's (layout 2's two patches)."""
+    robot = get_robot("sphero")
+    scene = robot.load_scene(None, [])
+    viewer = Viewer(robot, scene, ["layout2", "layout1"], ViewerConfig(str(tmp_path / "v.rrd")), "goal")
+    viewer.close()
+    assert viewer.context == "layout2"
+    assert "/world/scene/patches" in read_recording(tmp_path / "v.rrd")

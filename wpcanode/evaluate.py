@@ -277,7 +277,7 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
     if r.view is not None:
         from .viewer import Viewer
 
-        viewer = Viewer(robot, scene, context, r.view)
+        viewer = Viewer(robot, scene, context, r.view, task_name)
         if viewer.url:
             print(f"eval: the viewer is at {viewer.url}", file=sys.stderr)
     learner = None

@@ -403,8 +403,9 @@ class ViewFacet(Facet):
         pad = [(0, 0)] * (positions.ndim - 1) + [(0, 3 - positions.shape[-1])]
         return np.pad(positions, pad)
 
-    def scene_shapes(self, scene, context: str) -> dict[str, Shapes]:
-        """The still solids the robots move among (floors, patches, obstacles), by name; none by default."""
+    def scene_shapes(self, scene, context: str, task: str) -> dict[str, Shapes]:
+        """The still solids the robots move among in ``task`` under ``context`` (floors, patches, obstacles), by
+        name; none by default."""
         return {}
 
     def body_shapes(self, scene, x: np.ndarray, e: np.ndarray, u: np.ndarray | None = None) -> dict[str, Shapes]:

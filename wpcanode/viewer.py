@@ -86,13 +86,15 @@ class Viewer:
     control step; ``control`` wraps the controller's call to log the picked world's plan too (evaluate calls
     it in place of ``ctrl()``)."""
 
-    def __init__(self, robot: Robot, scene, context, config: ViewerConfig, name: str = "wpcanode"):
+    def __init__(self, robot: Robot, scene, context, config: ViewerConfig, task: str, name: str = "wpcanode"):
         try:
             import rerun as rr
         except ImportError as exc:
             raise ConfigError(f"--view: expected the rerun-sdk package (pip install 'wpcanode[view]'): {exc}") from None
 
         self.rr, self.robot, self.scene, self.config = rr, robot, scene, config
+        if isinstance(context, (list, tuple)):  # one context per episode: the scene drawn is world 0's
+            context = context[0]
         self.context = context if isinstance(context, str) else getattr(context, "text", str(context))
         self.rec = rr.RecordingStream(f"wpcanode-{robot.name}", recording_id=name)
         self.url = None
@@ -107,7 +109,7 @@ class Viewer:
             Path(config.target).parent.mkdir(parents=True, exist_ok=True)
             self.rec.save(config.target, default_blueprint=layout)
         self.rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for name, shapes in robot.view.scene_shapes(scene, self.context).items():
+        for name, shapes in robot.view.scene_shapes(scene, self.context, task).items():
             self._log_shapes(f"world/scene/{name}", shapes, static=True)
         self.trail: list[np.ndarray] = []
 

@@ -82,4 +82,5 @@ def test_demo_prints_the_five_conditions_with_the_shipped_models(tmp_path, capsy
 
     entities = read_recording(out / "ours-moderate.rrd")
     assert entities["/world/bodies/box"]["steps"] == [0, 1, 2] and entities["/world/bodies/pusher"]["steps"] == [0, 1]
-    assert entities["/plan/samples"]["steps"] == [0, 1] and "/world/scene/obstacle" in entities
+    assert entities["/plan/samples"]["steps"] == [0, 1] and "/world/scene/goal" in entities
+    assert "/world/scene/obstacle" not in entities  # the post stands in the obstacle task only

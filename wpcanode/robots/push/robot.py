@@ -178,10 +178,10 @@ class PushView(ViewFacet):
         """The box centre at its half height."""
         return np.concatenate([positions, np.full((*positions.shape[:-1], 1), scene.model.half_size[2])], axis=-1)
 
-    def scene_shapes(self, scene, context: str) -> dict[str, Shapes]:
-        """The table, the goal and the obstacle post."""
+    def scene_shapes(self, scene, context: str, task: str) -> dict[str, Shapes]:
+        """The table, the goal and, in the obstacle task, the post."""
         t = scene.task
-        return {
+        shapes = {
             "table": Shapes("box", np.array([[0.0, 0.0, -0.005]]), np.array([1.0, 1.0, 0.005]), colors=(140, 107, 77)),
             "goal": Shapes(
                 "cylinder",
@@ -189,13 +189,13 @@ class PushView(ViewFacet):
                 np.array([0.01, 0.01, 0.001]),
                 colors=(230, 50, 50),
             ),  # fmt: skip
-            "obstacle": Shapes(
-                "cylinder",
-                np.array([[t.obstacle[0], t.obstacle[1], 0.05]]),
-                np.array([t.obstacle[2], t.obstacle[2], 0.05]),
-                colors=(80, 80, 80),
-            ),  # fmt: skip
         }
+        if task == "obstacle":
+            x, y, r = t.obstacle
+            shapes["obstacle"] = Shapes(
+                "cylinder", np.array([[x, y, 0.05]]), np.array([r, r, 0.05]), colors=(80, 80, 80)
+            )
+        return shapes
 
     def body_shapes(self, scene, x: np.ndarray, e: np.ndarray, u: np.ndarray | None = None) -> dict[str, Shapes]:
         """The box, inside it the weight at the privileged centre-of-mass offset along the box's long axis, and with an

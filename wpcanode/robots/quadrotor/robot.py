@@ -232,7 +232,7 @@ class QuadrotorView(ViewFacet):
 
         return write_usd(path, rollout, scene.vehicle)
 
-    def scene_shapes(self, scene, context: str) -> dict[str, Shapes]:
+    def scene_shapes(self, scene, context: str, task: str) -> dict[str, Shapes]:
         """The task's obstacle spheres."""
         spheres = np.asarray(scene.task.obstacles, np.float32).reshape(-1, 4)
         if not len(spheres):

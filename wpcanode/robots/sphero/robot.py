@@ -162,7 +162,7 @@ class SpheroView(ViewFacet):
         """The sphere's centre, one radius above the table."""
         return np.concatenate([positions, np.full((*positions.shape[:-1], 1), scene.sphero.radius)], axis=-1)
 
-    def scene_shapes(self, scene, context: str) -> dict[str, Shapes]:
+    def scene_shapes(self, scene, context: str, task: str) -> dict[str, Shapes]:
         """The table (cloth, or paper for a paper floor) and the context's paper patches."""
         from .floors import parse_floor
         from .render import CLOTH, PAPER
