@@ -207,9 +207,10 @@ def plot_sample_fan(
     plt = pyplot()
     fig, (top, gap) = plt.subplots(1, 2, figsize=(11, 4.6))
     robot.view.draw_scene(top, scene, context)
-    rank = np.argsort(np.argsort(np.where(np.isfinite(costs), costs, np.inf))) / max(len(costs) - 1, 1)
-    colours = plt.get_cmap("RdYlGn_r")(rank)
-    order = np.argsort(-rank)  # the best drawn last, on top
+    from .viewer import cost_colours
+
+    colours = cost_colours(costs)
+    order = np.argsort(np.where(np.isfinite(costs), costs, np.inf))[::-1]  # the best drawn last, on top
     t = np.arange(plan.shape[0]) * dt
     for i in order:
         top.plot(paths[i, :, 0], paths[i, :, 1], color=colours[i], lw=0.6, alpha=0.7)

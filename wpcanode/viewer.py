@@ -25,7 +25,7 @@ import numpy as np
 from .core.config import ConfigError
 from .robot import Robot, Shapes
 
-__all__ = ["Viewer", "ViewerConfig", "keep_serving", "parse_view", "read_recording"]
+__all__ = ["Viewer", "ViewerConfig", "cost_colours", "keep_serving", "parse_view", "read_recording"]
 
 SERVE = re.compile(r"serve(?::(\d+))?$")
 
@@ -72,13 +72,16 @@ def blueprint():
     )
 
 
-def _colours(values: np.ndarray) -> np.ndarray:
-    """(N, 3) uint8 green -> yellow -> red by rank of ``values`` (non-finite: grey)."""
-    order = np.argsort(np.argsort(np.where(np.isfinite(values), values, np.inf)))
-    t = order / max(len(values) - 1, 1)
-    rgb = np.stack([np.clip(2 * t, 0, 1), np.clip(2 - 2 * t, 0, 1), np.full_like(t, 0.15)], axis=-1)
-    rgb[~np.isfinite(values)] = 0.5
-    return (255 * rgb).astype(np.uint8)
+def cost_colours(costs: np.ndarray) -> np.ndarray:
+    """(N, 4) RGBA in [0, 1] of sample costs (N,) by rank, green (lowest) to red (highest) (matplotlib's RdYlGn_r),
+    non-finite costs grey: the fan's colours in the viewer and in render.plot_sample_fan."""
+    from matplotlib import colormaps
+
+    finite = np.isfinite(costs)
+    rank = np.argsort(np.argsort(np.where(finite, costs, np.inf))) / max(len(costs) - 1, 1)
+    rgba = colormaps["RdYlGn_r"](rank)
+    rgba[~finite] = (0.5, 0.5, 0.5, 1.0)
+    return rgba
 
 
 class Viewer:
@@ -153,12 +156,14 @@ class Viewer:
     def control(self, k: int, env, ctrl):
         """ctrl()'s action, and for a learned planner (planning.controllers.LearnedMPPI) the picked world's sample
         fan, chosen plan and latent logged at step k."""
+        import warp as wp
+
         from .planning.controllers import LearnedMPPI
 
         w = self.config.world
         if not isinstance(ctrl, LearnedMPPI) or k % self.config.every or w >= env.num_worlds:
             return ctrl()
-        warm_start = ctrl.planner.nominal.numpy()[w].copy()
+        warm_start = wp.to_torch(ctrl.planner.nominal)[w].clone()  # on the device: no host copy before the plan
         action = ctrl()
         rr, lift = self.rr, self.robot.view.lift
         position = ctrl.model.layout.block("position")
@@ -166,23 +171,24 @@ class Viewer:
         if position is not None and self.config.samples:
             paths, costs, plan = ctrl.sample_fan(w, warm_start, self.config.samples)
             a, b = position
-            self.rec.log("plan/samples", rr.LineStrips3D(lift(self.scene, paths[..., a:b]), radii=0.002,
-                                                         colors=_colours(costs)))  # fmt: skip
+            colours = (255 * cost_colours(costs)[:, :3]).astype(np.uint8)
+            self.rec.log(
+                "plan/samples", rr.LineStrips3D(lift(self.scene, paths[..., a:b]), radii=0.002, colors=colours)
+            )
             self.rec.log(
                 "plan/chosen", rr.LineStrips3D([lift(self.scene, plan[:, a:b])], radii=0.005, colors=(40, 40, 230))
             )
             self.trail.append(lift(self.scene, plan[0, a:b]))
             self.rec.log("plan/path", rr.LineStrips3D([np.asarray(self.trail)], radii=0.003, colors=(120, 120, 120)))
-        z = ctrl.z.numpy()[w]
-        for i, v in enumerate(z):
-            self.rec.log(f"latent/z_tilde/{i}", rr.Scalars(float(v)))
+        for i, v in enumerate(wp.to_torch(ctrl.z)[w].tolist()):
+            self.rec.log(f"latent/z_tilde/{i}", rr.Scalars(v))
         if not ctrl.model.end_to_end:
             import torch
 
-            with torch.inference_mode():
-                g = ctrl.model.encode(wp_row(env.privileged, w, ctrl.model)).cpu().numpy()
+            with torch.inference_mode():  # the model and the env share the device
+                g = ctrl.model.encode(wp.to_torch(env.privileged)[w]).tolist()
             for i, v in enumerate(g):
-                self.rec.log(f"latent/g_e/{i}", rr.Scalars(float(v)))
+                self.rec.log(f"latent/g_e/{i}", rr.Scalars(v))
         return action
 
     def close(self) -> None:
@@ -210,13 +216,6 @@ def keep_serving() -> None:
             time.sleep(3600)
     except KeyboardInterrupt:
         pass
-
-
-def wp_row(array, row: int, model):
-    """Row ``row`` of a Warp array (E, n) as a torch tensor on the model's device."""
-    import warp as wp
-
-    return wp.to_torch(array)[row].to(model.e_mean.device)
 
 
 def read_recording(path: str | Path) -> dict[str, dict]:

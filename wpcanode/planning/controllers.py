@@ -157,7 +157,8 @@ class LearnedMPPI(Controller):
     def sample_fan(self, world: int, warm_start: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The viewer's picture of the last call for environment ``world``: ``count`` of its K samples (evenly
         spaced in sample index: the samples are independent draws), each as the model state path it was scored
-        on (from the state it planned from, its actions the warm start ``warm_start`` (H, nu) plus its noise,
+        on (from the state it planned from, its actions the warm start ``warm_start`` (H, nu), an array or a tensor
+        on the planner's device, plus its noise,
         clamped), their costs, and the chosen plan (the call's updated sequence) rolled out the same way.
         Returns (paths (F, H + 1, nx), costs (F,), plan (H + 1, nx)) of the model's state layout."""
         import torch

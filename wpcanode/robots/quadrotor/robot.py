@@ -246,7 +246,10 @@ class QuadrotorView(ViewFacet):
         v = scene.vehicle
         arm, p, q = v.arm_length, x[:, 0:3], x[:, 6:10]
         rotors = v.motor_positions() + np.array([0.0, 0.0, 0.1 * arm])  # (4, 3) body frame
-        centres = p[:, None] + rotate(q[:, None], rotors[None])  # (E, 4, 3)
+        from .torch_reference import quat_rotate
+
+        turned = quat_rotate(torch.from_numpy(np.asarray(q, np.float64))[:, None], torch.from_numpy(rotors)[None])
+        centres = p[:, None] + turned.numpy()  # (E, 4, 3)
         quats = np.repeat(q, 4, axis=0)
         return {
             "body": Shapes("box", p, np.array([0.3 * arm, 0.3 * arm, 0.075 * arm]), q, (60, 60, 70)),
@@ -263,13 +266,6 @@ class QuadrotorView(ViewFacet):
         """The wind force on each vehicle, 0.5 m per its weight (m g)."""
         v = scene.vehicle
         return x[:, 0:3], e[:, 0:3] * (0.5 / (v.mass * v.gravity))
-
-
-def rotate(q: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Vectors r (..., 3) turned by unit quaternions q (..., 4) (x, y, z, w), broadcast."""
-    u, w = q[..., :3], q[..., 3:]
-    t = 2.0 * np.cross(u, r)
-    return r + w * t + np.cross(u, t)
 
 
 ROBOT = QuadrotorRobot(
