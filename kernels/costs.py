@@ -11,8 +11,9 @@ from typing import Any
 import warp as wp
 
 COST_ACTION, COST_ACTION_RATE, COST_TERMINAL_SCALE, COST_OBSTACLE_LAMBDA, COST_OBSTACLE_KAPPA = 0, 1, 2, 3, 4
-COST_DISCOUNT = 5
-COST_STATE = 6  # the robot's first state-cost weight
+COST_DISCOUNT = 5  # per planner step
+COST_STEP_TIME = 6  # the planner step in control steps (mppi.plan_dt / dt): every step's cost weighs its duration
+COST_STATE = 7  # the robot's first state-cost weight
 
 
 @wp.func
@@ -62,8 +63,9 @@ def obstacles_cost(p: wp.vec3, obstacles: wp.array2d(dtype=float), weights: wp.a
 
 @wp.func
 def step_scale(cost: float, h: int, horizon: int, weights: wp.array(dtype=float)) -> float:
-    """Step h's cost (h = 0 the first) discounted by discount^h, the last step's scaled by 1 + terminal_scale."""
-    scaled = cost * wp.pow(weights[COST_DISCOUNT], float(h))
+    """Step h's cost (h = 0 the first) times the step's duration in control steps, discounted by discount^h (both
+    per planner step, MPPIConfig.weight_row), the last step's scaled by 1 + terminal_scale."""
+    scaled = cost * weights[COST_STEP_TIME] * wp.pow(weights[COST_DISCOUNT], float(h))
     if h == horizon - 1:
         return scaled * (1.0 + weights[COST_TERMINAL_SCALE])
     return scaled

@@ -222,11 +222,14 @@ def apply_and_shift(
     # Data in:
     updated: wp.array3d(dtype=float),  # (E, H, nu)
     flags: wp.array(dtype=wp.int32),  # (E,): flagged environments keep their action and nominal
+    shift: float,  # rollout steps a control step moves the sequence: dt / plan_dt (1: one step)
     # Data out:
     action: wp.array2d(dtype=float),  # (E, nu): the first action, to apply now
     nominal: wp.array3d(dtype=float),  # (E, H, nu): the warm start of the next call
     flagged_steps: wp.array(dtype=wp.int32),  # (E,): calls since the reset in which the environment was flagged
 ):
+    """The first action applied, the sequence moved ``shift`` steps earlier for the next call (linear between steps,
+    the last step held)."""
     e, h, j = wp.tid()
     if flags[e] != 0:
         if h == 0 and j == 0:
@@ -235,7 +238,13 @@ def apply_and_shift(
     horizon = updated.shape[1]
     if h == 0:
         action[e, j] = updated[e, 0, j]
-    nominal[e, h, j] = updated[e, wp.min(h + 1, horizon - 1), j]
+    at = float(h) + shift
+    lo = int(wp.floor(at))
+    if lo >= horizon - 1:
+        nominal[e, h, j] = updated[e, horizon - 1, j]
+    else:
+        frac = at - float(lo)
+        nominal[e, h, j] = updated[e, lo, j] * (1.0 - frac) + updated[e, lo + 1, j] * frac
 
 
 @wp.kernel

@@ -91,8 +91,10 @@ def node_rollout_kernel(
     layout: TileLayout,
     state_cost=None,
     precision: str = "fp32",
+    time_input: bool = False,
 ):
-    """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net;
+    """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net, whose last
+    input is the step input tau (the kernel's ``step_input``) where ``time_input`` (a time-conditioned NODE);
     unit_blocks: up to two [start, stop) ranges of the state renormalised after every step (quaternion,
     heading); state_cost: a robot's wp.func state_cost(x, reference, e, h, weights, obstacles) (adds
     the MPPI cost with the generic action and terminal terms), or None for the bare model step;
@@ -103,7 +105,7 @@ def node_rollout_kernel(
     if not 1 <= rows <= threads:
         raise ValueError(f"tile layout {layout}: expected 1 <= rows <= threads")
     n_in, n_layers = dims[0], len(dims) - 1
-    n_state_in = n_in - nu - nz
+    n_state_in = n_in - nu - nz - int(time_input)
     offsets = [sum(dims[1 : layer + 1]) for layer in range(n_layers)]
     width = dims[1]
     # Layers 1 .. n_layers - 2 map width -> width when every hidden layer has one width: they run in
@@ -137,7 +139,8 @@ def node_rollout_kernel(
         state_index: wp.array(dtype=int),  # the state components the State Net sees
         norm: wp.array2d(dtype=float),  # rows: x mean, x std, u mean, u std, out mean, out std (padded)
         rk: wp.array2d(dtype=float),  # (2, stages): c, b
-        dt: float,
+        dt: float,  # the model step (the planner's, mppi.plan_dt)
+        step_input: float,  # tau of that step (a time-conditioned State Net's last input; unused otherwise)
         # Planner:
         u_low: wp.array(dtype=float),
         u_high: wp.array(dtype=float),
@@ -189,6 +192,8 @@ def node_rollout_kernel(
         n_mid = int(0)
         if wp.static(looped):  # = mid, from a runtime shape: Warp unrolls loops over constant ranges
             n_mid = (weights.shape[0] - wp.static(dims[1] + dims[-1])) / wp.static(width)
+        if wp.static(time_input):
+            wp.tile_scatter_masked(inp_t, wp.static(n_in - 1), col, wtype(step_input), owner)
         for h in range(horizon):
             if h <= z_steps:  # z + min(h, z_steps) z_rate: written while it changes
                 for j in range(wp.static(nz)):

@@ -1,7 +1,8 @@
 """MPPI rollouts through a robot's true dynamics (its "oracle" model), one kernel for every robot that
 steps in a Warp function: sample n = e K + k starts from world e's state, flies its sampled actions
-(the nominal plus the noise, clamped to the bounds) with the robot's own step and sums the stage cost
-as the learned model's kernel does (kernels/node.py: the robot's state cost, the generic action terms,
+(the nominal plus the noise, clamped to the bounds, each held for ``stride`` control steps: the planner's step
+mppi.plan_dt) with the robot's own step and sums the stage cost at the end of every planner step as the learned
+model's kernel does (kernels/node.py: the robot's state cost, the generic action terms,
 kernels/costs.py step_scale). A robot gives three wp.funcs over its own structs (kernels/quadrotor/oracle.py,
 kernels/sphero/oracle.py):
 
@@ -32,6 +33,7 @@ def oracle_rollout_kernel(nu: int, model_type, worlds_type, start, advance, stat
         cost_weights: wp.array(dtype=float),
         obstacles: wp.array2d(dtype=float),
         samples: int,
+        stride: int,  # control steps per planner step
         # Data in:
         worlds: worlds_type,  # the worlds' state
         nominal: wp.array3d(dtype=float),  # (E, H, nu)
@@ -54,7 +56,8 @@ def oracle_rollout_kernel(nu: int, model_type, worlds_type, start, advance, stat
             u = vec_u()
             for j in range(wp.static(nu)):
                 u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])
-            s = advance(model, worlds, s, u, e, h)
+            for j in range(stride):
+                s = advance(model, worlds, s, u, e, h * stride + j)
             c = state_cost(s, reference, e, h, cost_weights, obstacles)
             c += action_cost(u, u_prev, wp.static(nu), cost_weights, u_ref, u_low, u_high)
             total += step_scale(c, h, horizon, cost_weights)

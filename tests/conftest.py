@@ -44,6 +44,16 @@ def scene():
     return load_scene()
 
 
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory, scene):
+    """Real quadrotor transitions of random actions in the training winds (256 trajectories x 50 steps)."""
+    from wpcanode.collect import collect
+
+    out = tmp_path_factory.mktemp("train") / "d"
+    collect(scene, out, worlds=128, trajectories=256, steps=50, context="train", seed=4, device="cpu", progress=False)
+    return out
+
+
 def hover_rows(n: int, positions=None):
     """(n, 13) quadrotor states at rest, level, at ``positions`` (default the origin)."""
     from wpcanode.robots.quadrotor.env import rest_states

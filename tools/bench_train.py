@@ -124,7 +124,7 @@ def optimiser_step(model, traj, params, phase_cfg, kind: str) -> OptimiserStep:
     """The trainer's step (wpcanode.learning.training) of the Phase 1 loss on ``traj``."""
 
     def loss(horizon, t, s):
-        return phase1_loss(model, traj, horizon, t, s, True)
+        return phase1_loss(model, traj, horizon, (t, s), True)
 
     return OptimiserStep(loss, params, dataclasses.replace(phase_cfg, step=kind), kind == "graph")
 

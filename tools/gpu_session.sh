@@ -36,7 +36,8 @@
 #   sweep       tools/mppi_sweep.py on cuda:0 into $OUT/sweep${SWEEP_TAG}/ (written after every cell: a cut-off call keeps its
 #               cells): the rows of $SWEEP_ROWS (default "oracle phase2 phase1"; fixed = Fixed NODE; the shipped models),
 #               K in $SWEEP_SAMPLES (default 4096), H in $SWEEP_HORIZONS (default 20,30,40), rules $SWEEP_RULES (default
-#               scene), $SWEEP_SEEDS seeds (default 2), the paper's four cells; more options in $SWEEP_ARGS
+#               scene), $SWEEP_SEEDS seeds (default 2), the paper's four cells; more options in $SWEEP_ARGS (the planner's
+#               step: SWEEP_ARGS="--plan-strides 1,2,4,8 --look-ahead 40"; rows tc-phase1 / tc-phase2: the time-conditioned models)
 #   viewer-cost tools/viewer_cost.py on cuda:0: eval episodes/s with the 3-D viewer off / recording / recording without the
 #               fan, Phase 2 of the quadrotor ($VIEW_ARGS, default K = 4096, H = 40, 128 episodes) and the rolling robot:
 #               $OUT/viewer_cost_gpu.json (rerun-sdk is 187 MB: pack it with `../shared/tools/gpu-pack rerun-sdk==0.47.0 pyarrow`)
@@ -118,7 +119,9 @@ for step in "$@"; do
              phase1) rows+=(--row "Ours (Phase 1)=mppi:$models/phase1") ;;
              phase2) rows+=(--row "Ours (Phase 2)=mppi:$models/phase2") ;;
              fixed) rows+=(--row "Fixed NODE=mppi-fixed:$models/phase1") ;;
-             *) echo "SWEEP_ROWS: unknown row $r (expected oracle, phase1, phase2, fixed)" ;;
+             tc-phase1) rows+=(--row "Time-conditioned (Phase 1)=mppi:$models/tc-phase1") ;;
+             tc-phase2) rows+=(--row "Time-conditioned (Phase 2)=mppi:$models/tc-phase2") ;;
+             *) echo "SWEEP_ROWS: unknown row $r (expected oracle, phase1, phase2, fixed, tc-phase1, tc-phase2)" ;;
            esac; done
            python3 "$repo/tools/mppi_sweep.py" --out "$OUT/sweep${SWEEP_TAG:-}" --device cuda:0 --seeds "${SWEEP_SEEDS:-2}" \
              --conditions sinusoid/goal,sinusoid/circle,fan/goal,fan/circle "${rows[@]}" --samples "${SWEEP_SAMPLES:-4096}" \

@@ -8,10 +8,16 @@ history length) of each held-out trajectory, so Phase 2 sees a full history and 
 environment (that of the episode's first step) has had M steps to change. Prints a markdown table,
 writes JSON (after every wind, so an interrupted run keeps what it measured). With --runs, the
 checkpoints of a training run (node-phase1/2, mlp-phase1/2 of tools/quadrotor_recipe.py) are
-measured instead of training new ones.
+measured instead of training new ones. With --checkpoint NAME=CKPT (repeated) those checkpoints are measured (Phase
+1: z = g(e_k), Phase 2: z~ = h(history)) at every model step of --strides (control steps; the time-conditioned NODE
+against the fixed-dt one integrated over the longer step: docs/models.md), after 8, 16, 24 and 48 control steps, on
+held-out trajectories whose random actions are held --test-hold steps (the planner's zero-order hold; the
+predictions start at a block boundary).
 
     python tools/prediction_table.py --out runs/pred --config quadrotor-small --device cpu
     python tools/prediction_table.py --out runs/pred-recipe --runs runs/recipe --device cuda:0
+    python tools/prediction_table.py --out runs/pred-dt --checkpoint "Fixed-dt NODE=scenes/quadrotor/models/phase1" \
+        --checkpoint "Time-conditioned NODE=RUN/node-phase1" --strides 1,2,4,8 --test-hold 8
 """
 
 from __future__ import annotations
@@ -64,7 +70,12 @@ def main() -> None:
     p.add_argument(
         "--runs", default=None, help="measure this run's node-/mlp-phase1/2 checkpoints (no training data, no training)"
     )
+    p.add_argument("--checkpoint", action="append", default=[], help="NAME=CKPT: measure it (no training), repeated")
+    p.add_argument("--strides", default="1", help="comma-separated model steps in control steps (with --checkpoint)")
+    p.add_argument("--test-hold", type=int, default=1, help="control steps each held-out random action is held")
     args = p.parse_args()
+    if args.checkpoint:
+        return measure_checkpoints(args)
     wp.config.log_level = wp.LOG_WARNING
     out = Path(args.out)
     runs = Path(args.runs) if args.runs else None
@@ -97,21 +108,7 @@ def main() -> None:
             policy=args.policy,
             epsilon=args.epsilon,
         )
-    tests = {}
-    for i, wind in enumerate(TEST_WINDS):
-        d = out / f"data-test-{wind.replace(':', '_')}"
-        collect(
-            scene,
-            d,
-            worlds=min(args.test_trajectories, 65536),
-            trajectories=args.test_trajectories,
-            steps=start + 50,
-            context=wind,
-            seed=10_000 + args.seed + i,
-            device=warp_dev,
-            progress=False,
-        )
-        tests[wind] = load_dataset(d)
+    tests = test_sets(out, scene, start + 50, args.test_trajectories, args.seed, warp_dev)
     results, seconds = {wind: {} for wind in TEST_WINDS}, {}
     for kind in ("node", "mlp"):  # each kind's rows are written as soon as it is trained
         # The paper's MLP ablation: discrete-time, trained over a fixed horizon (no curriculum).
@@ -161,8 +158,55 @@ def main() -> None:
     print(table)
 
 
-def markdown(results: dict) -> str:
-    horizons = ["1", "10", "25", "50"]
+def test_sets(out: Path, scene, steps: int, trajectories: int, seed: int, device: str) -> dict:
+    """The held-out trajectories of every TEST_WINDS wind (collected into ``out``): wind -> Dataset."""
+    tests = {}
+    for i, wind in enumerate(TEST_WINDS):
+        d = out / f"data-test-{wind.replace(':', '_')}"
+        collect(scene, d, worlds=min(trajectories, 65536), trajectories=trajectories, steps=steps, context=wind,
+                seed=10_000 + seed + i, device=device, progress=False)  # fmt: skip
+        tests[wind] = load_dataset(d)
+    return tests
+
+
+def measure_checkpoints(args) -> None:
+    """--checkpoint mode: each checkpoint's open-loop errors at every stride, on held-out trajectories of held
+    actions."""
+    import dataclasses
+
+    robot = get_robot("quadrotor")
+    scene = robot.load_scene()
+    scene = dataclasses.replace(scene, collect=dataclasses.replace(scene.collect, action_hold_steps=args.test_hold))
+    models = {}
+    for spec in args.checkpoint:
+        name, _, path = spec.partition("=")
+        if not name or not path:
+            raise SystemExit(f"--checkpoint {spec!r}: expected NAME=CKPT")
+        models[name] = load_checkpoint(path, robot=robot, device=args.device)
+    strides = [int(v) for v in args.strides.split(",")]
+    history = max(m.config.history for m, _ in models.values())
+    start = -(-history // args.test_hold) * args.test_hold  # a full history, at an action block's start
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=False)
+    tests = test_sets(out, scene, start + 48, args.test_trajectories, args.seed, args.device)
+    results = {}
+    for wind, data in tests.items():
+        for name, (model, meta) in models.items():
+            traj = trajectories_from(data, model.layout.columns_in(robot.layout)).to(args.device)
+            latent = "adaptive" if meta["phase"] == 2 else "privileged"
+            for stride in strides:
+                errs = open_loop_errors(model, traj, (8, 16, 24, 48), latent=latent, start=start, stride=stride)
+                results.setdefault(wind, {})[f"{name}, step {stride} dt"] = errs
+    write_json(out / "prediction_table.json", {"checkpoints": args.checkpoint, "strides": strides,
+               "test_hold_steps": args.test_hold, "test_trajectories": args.test_trajectories,
+               "prediction_start_step": start, "device": args.device, "torch_version": torch.__version__,
+               "results": results})  # fmt: skip
+    table = markdown(results, ["8", "16", "24", "48"])
+    (out / "table.md").write_text(table + "\n")
+    print(table)
+
+
+def markdown(results: dict, horizons=("1", "10", "25", "50")) -> str:
     lines = []
     for wind, rows in results.items():
         lines.append(f"\n**wind {wind}**: position error (m) / attitude error (deg) after H steps\n")

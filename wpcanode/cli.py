@@ -180,7 +180,12 @@ def build_parser(robot=None) -> tuple[argparse.ArgumentParser, dict]:
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value, e.g. phase1.epochs=5"
     )
-    p.add_argument("--init", default=None, help="Phase 2: the Phase 1 checkpoint directory")
+    p.add_argument(
+        "--init",
+        default=None,
+        help="Phase 2: the Phase 1 checkpoint directory; Phase 1 with model.strides: "
+        "the fixed-dt Phase 1 checkpoint the time-conditioned NODE starts from",
+    )
     p.add_argument(
         "--resume",
         action="store_true",

@@ -266,7 +266,9 @@ class Task(Protocol):
 
     def write_reference(self, step_count) -> None: ...  # reference at each world's current time
 
-    def write_horizon_reference(self, step_count, out) -> None: ...  # (E, H, reference_width) for the planner
+    def write_horizon_reference(self, step_count, out, stride: float = 1.0) -> None: ...  # (E, H, reference_width)
+
+    # for the planner, at the times of its predicted states: stride control steps apart (mppi.plan_dt / dt)
 
     def accumulate(self, env: Env) -> None: ...  # after every control step
 

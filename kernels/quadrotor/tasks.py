@@ -110,15 +110,16 @@ def write_horizon_reference(
     kind: int,
     task_param: wp.array2d(dtype=float),
     dt: float,
+    stride: float,  # control steps per planner step (mppi.plan_dt / dt)
     # Data in:
     step_count: wp.array(dtype=wp.int32),
     # Data out:
-    reference_out: wp.array3d(dtype=float),  # (E, H, 10): [p, v, q xyzw] after 1 .. H steps
+    reference_out: wp.array3d(dtype=float),  # (E, H, 10): [p, v, q xyzw] after 1 .. H planner steps
 ):
     """The planner's reference over its horizon: the task's p and v at the times of the predicted
-    states (k + 1 .. k + H), level attitude (q = identity)."""
+    states (k + stride, k + 2 stride, .., k + H stride), level attitude (q = identity)."""
     i, h = wp.tid()
-    p, v, _a, _j = task_reference(kind, task_param, i, float(step_count[i] + h + 1) * dt)
+    p, v, _a, _j = task_reference(kind, task_param, i, (float(step_count[i]) + float(h + 1) * stride) * dt)
     for c in range(3):
         reference_out[i, h, c] = p[c]
         reference_out[i, h, 3 + c] = v[c]

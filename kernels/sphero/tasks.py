@@ -102,13 +102,14 @@ def write_horizon_reference(
     kind: int,
     task_param: wp.array2d(dtype=float),
     dt: float,
+    stride: float,  # control steps per planner step (mppi.plan_dt / dt)
     # Data in:
     step_count: wp.array(dtype=wp.int32),
     # Data out:
     reference_out: wp.array3d(dtype=float),  # (E, H, REFERENCE_WIDTH) at the predicted states' times
 ):
     i, h = wp.tid()
-    write_row(kind, task_param, i, float(step_count[i] + h + 1) * dt, reference_out, h)
+    write_row(kind, task_param, i, (float(step_count[i]) + float(h + 1) * stride) * dt, reference_out, h)
 
 
 @wp.kernel

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import torch
 
-from wpcanode.collect import collect
 from wpcanode.core.config import ConfigError
 from wpcanode.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from wpcanode.learning.dataset import load_dataset
@@ -81,13 +80,6 @@ def test_curriculum_schedule():
     for bad in (((1, 1),), ((0, 1), (0, 5)), ((0, 5), (3, 1)), ((0, 0),)):
         with pytest.raises(ValueError, match="curriculum"):
             PhaseConfig(curriculum=bad)
-
-
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory, scene):
-    out = tmp_path_factory.mktemp("train") / "d"
-    collect(scene, out, worlds=128, trajectories=256, steps=50, context="train", seed=4, device="cpu", progress=False)
-    return out
 
 
 def fitted_model(data_dir, kind="node", integrator="euler"):

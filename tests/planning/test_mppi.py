@@ -315,15 +315,25 @@ def test_bad_planner_arguments():
         c = from_dict(
             MPPIConfig, {"discount": 0.9, "discount_horizon": 30, "horizon": horizon, "cost": {"position": 1.0}}, "mppi"
         )
-        assert c.step_discount == expected
+        assert c.step_discount() == expected
         assert c.weight_row(terms)[cost_kernels.COST_DISCOUNT] == np.float32(expected)
+    # per rollout step of 2 control steps: the look-ahead in control steps decides, the discount per step squared,
+    # each step's cost weighs 2, the action rate per control step
+    c = from_dict(MPPIConfig, {"discount": 0.9, "discount_horizon": 30, "horizon": 15, "w_action_rate": 0.4,
+                               "cost": {"position": 1.0}}, "mppi")  # fmt: skip
+    row = c.weight_row(terms, 2.0)
+    assert c.step_discount(2.0) == pytest.approx(0.81) and row[cost_kernels.COST_DISCOUNT] == np.float32(0.81)
+    assert row[cost_kernels.COST_STEP_TIME] == 2.0 and row[cost_kernels.COST_ACTION_RATE] == np.float32(0.1)
+    assert c.step_discount(1.0) == 1.0  # 15 control steps: below discount_horizon
 
 
-@pytest.mark.parametrize("wind,foresight", [("constant:0.8", False), ("fan", True)])
-def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, foresight):
+@pytest.mark.parametrize("wind,foresight,stride", [("constant:0.8", False, 1), ("fan", True, 1), ("fan", True, 3)])
+def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, foresight, stride):
     """The oracle's fused rollout against flying copies of the world with the same clamped actions
     and computing the same cost in numpy: a constant wind held, and the fan's field (turbulence included)
-    along the horizon with ``winds.oracle_foresight`` (each copy's world then meets the same wind)."""
+    along the horizon with ``winds.oracle_foresight`` (each copy's world then meets the same wind); at a planner step
+    of ``stride`` control steps each action held that long, the cost at the step's end (x stride, the discount per
+    control step, the action rate per control step)."""
     from conftest import hover_rows
 
     from wpcanode.robots.quadrotor.env import QuadrotorEnv
@@ -355,6 +365,7 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, fore
         v.action_low,
         v.action_high,
         [v.hover_thrust, 0, 0, 0],
+        stride=stride,
     )
     ref = np.zeros((e, h, 10), np.float32)
     ref[..., 9] = 1.0
@@ -373,16 +384,17 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, fore
         total, u_prev = np.zeros(e), last.copy()
         for step in range(h):
             u = np.clip(nominal[:, step] + noise[:, s, step], lo, hi).astype(np.float32)
-            copy.step(u)
+            for _ in range(stride):
+                copy.step(u)
             x = copy.x.numpy()
             w = cfg.cost
             c = w["w_position"] * np.sum((x[:, :3] - ref[:, step, :3]) ** 2, 1) + w["w_attitude"] * (
                 1 - np.sum(x[:, 6:10] * ref[:, step, 6:], 1) ** 2
             )
             c += w["w_velocity"] * np.sum(x[:, 3:6] ** 2, 1)
-            c += cfg.w_action_rate * np.sum(((u - u_prev) * scale) ** 2, 1) + cfg.w_action * np.sum(
+            c += cfg.w_action_rate / stride**2 * np.sum(((u - u_prev) * scale) ** 2, 1) + cfg.w_action * np.sum(
                 ((u - u_ref) * scale) ** 2, 1
             )
-            total += c * cfg.discount**step * (1 + cfg.terminal_scale if step == h - 1 else 1)
+            total += stride * c * cfg.discount ** (stride * step) * (1 + cfg.terminal_scale if step == h - 1 else 1)
             u_prev = u
         np.testing.assert_allclose(cost[:, s], total, rtol=1e-4)

@@ -40,8 +40,9 @@ def context_loss(model: ContextDynamics, history, x0, u, target, training: bool)
     return loss + extra
 
 
-def window_loss(m: ContextDynamics, traj: Trajectories, horizon: int, t, k, training: bool) -> torch.Tensor:
-    """context_loss of the windows (t, k) of ``traj`` with their histories."""
+def window_loss(m: ContextDynamics, traj: Trajectories, horizon: int, index, training: bool) -> torch.Tensor:
+    """context_loss of the windows index = (t, k) of ``traj`` with their histories."""
+    t, k = index
     x0, u, _, target = windows(traj, horizon, t, k)
     return context_loss(m, history_windows(m, traj, t, k), x0, u, target, training)
 

@@ -3,6 +3,9 @@
 
 - State Net f(x, u, z) -> x_dot, an MLP; integrated over one control step with u held
   (``kind = "node"``), or the discrete-time ablation x_next = x + MLP(x, u, z) (``kind = "mlp"``).
+  Time-conditioned (``strides`` other than [1], beyond the paper): f(x, u, z, tau) with tau = log2 of the step in
+  control steps, trained on windows at each of the strides, so one integrator step of any of them is accurate
+  (the planner's mppi.plan_dt; docs/models.md, "The time-conditioned NODE").
 - Environment encoder g(e) -> z (Phase 1, privileged information).
 - Adaptive module h({(x_i, u_i)}_{i=k-M}^{k-1}) -> z~, a 1-D CNN with every state and action
   component its own channel (the RMA/DATT template), trained in Phase 2 to regress g(e).
@@ -24,7 +27,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from ..core.config import check, non_negative, positive
+from ..core.config import ConfigError, check, non_negative, positive
 from ..robot import Layout
 from .integrators import INTEGRATORS
 
@@ -61,12 +64,30 @@ class ModelConfig:
     context_hidden: tuple[int, ...] = field(default=(256, 128, 64), metadata=check(positive))
     backward_weight: float = field(default=0.5, metadata=check(non_negative))
     kl_weight: float = field(default=0.01, metadata=check(non_negative))
+    # The model steps Phase 1 trains on, in control steps, one drawn per window (its actions averaged over each step:
+    # the zero-order hold a planner with a longer step applies). Other than [1]: the State Net takes the step as an
+    # input, tau = log2(step / dt) (the time-conditioned NODE; the two-phase node kind only).
+    strides: tuple[int, ...] = field(default=(1,), metadata=check(positive, "control steps per model step"))
+
+    @property
+    def time_conditioned(self) -> bool:
+        """The State Net takes the step's length as an input (``strides`` other than [1])."""
+        return tuple(self.strides) != (1,)
 
     def __post_init__(self):
         if self.kind not in ("node", "mlp"):
             raise ValueError(f"kind = {self.kind!r}: expected 'node' or 'mlp'")
         if self.context not in CONTEXTS:
             raise ValueError(f"context = {self.context!r}: expected one of {', '.join(CONTEXTS)}")
+        if not self.strides or len(set(self.strides)) != len(self.strides):
+            raise ValueError(
+                f"strides = {list(self.strides)}: expected distinct control-step counts, e.g. [1, 2, 4, 8]"
+            )
+        if self.time_conditioned and (self.kind != "node" or self.context != "two-phase"):
+            raise ValueError(
+                f"strides = {list(self.strides)}: a time-conditioned model is a two-phase node (kind = {self.kind!r}, "
+                f"context = {self.context!r}); expected strides = [1] for this model"
+            )
         if self.context != "two-phase":
             return  # the transition encoder takes any history length
         if self.integrator not in INTEGRATORS:
@@ -143,7 +164,7 @@ class ContextDynamics(nn.Module):
         q = layout.block("quaternion")
         error = [i for i in range(nx) if not (q and q[0] <= i < q[1])]
         self.register_buffer("_error_index", torch.tensor(error, dtype=torch.long), persistent=False)
-        n_in = len(kept) + nu + self.nz
+        n_in = len(kept) + nu + self.nz + int(config.time_conditioned)
         self.state_net = mlp(n_in, config.hidden, nx, config.activation)
         if config.context == "two-phase":
             self.encoder = mlp(ne, config.encoder_hidden, self.nz, config.activation)
@@ -234,22 +255,36 @@ class ContextDynamics(nn.Module):
         as indices (capturable, as state_input_index)."""
         return self._error_index
 
-    def network_input(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """The State Net's input: the normalised state components it sees, the normalised action, z."""
+    def network_input(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, tau=None) -> torch.Tensor:
+        """The State Net's input: the normalised state components it sees, the normalised action, z, and for a
+        time-conditioned model tau (B, 1) (``step_input``)."""
         xn = ((x - self.x_mean) / self.x_std).index_select(-1, self.state_input_index())
-        return torch.cat([xn, (u - self.u_mean) / self.u_std, z], dim=-1)
+        return torch.cat([xn, (u - self.u_mean) / self.u_std, z] + ([tau] if tau is not None else []), dim=-1)
 
-    def network(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def network(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, tau=None) -> torch.Tensor:
         """The State Net in physical units: x_dot (node) or x_next - x (mlp)."""
-        return self.out_mean + self.out_std * self.state_net(self.network_input(x, u, z))
+        return self.out_mean + self.out_std * self.state_net(self.network_input(x, u, z, tau))
 
-    def step(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, network=None) -> torch.Tensor:
-        """x_{k+1} from x_k (B, nx), u_k (B, nu) held over dt, z (B, nz); ``network``: another evaluation
-        of ``self.network`` (the same function; InferenceNetwork)."""
+    def step_input(self, stride, x: torch.Tensor) -> torch.Tensor | None:
+        """A time-conditioned State Net's step input tau = log2(stride) (B, 1) for a step of ``stride`` control
+        steps (a number or a (B, 1) tensor); None for a model of the control step alone."""
+        if not self.config.time_conditioned:
+            return None
+        stride = torch.as_tensor(stride, dtype=x.dtype, device=x.device)
+        return torch.log2(stride).expand(x.shape[0], 1) if stride.dim() < 2 else torch.log2(stride)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, network=None, stride=1.0) -> torch.Tensor:
+        """x after ``stride`` control steps (a number, or (B, 1) per row) from x (B, nx) with u (B, nu) held and z (B,
+        nz): the integrator over stride x dt (a time-conditioned model is told the step, ``step_input``; a fixed-dt
+        node is only integrated further, the paper's mismatch); ``network``: another evaluation of ``self.network``
+        (the same function; InferenceNetwork)."""
         network = network or self.network
         if self.config.kind == "node":
-            x1 = INTEGRATORS[self.config.integrator](lambda s: network(s, u, z), x, self.dt)
+            tau = self.step_input(stride, x)
+            x1 = INTEGRATORS[self.config.integrator](lambda s: network(s, u, z, tau), x, self.dt * stride)
         else:
+            if not isinstance(stride, (int, float)) or stride != 1:
+                raise ConfigError(f"stride {stride}: a discrete-time mlp model steps one control step; expected 1")
             x1 = x + network(x, u, z)
         return self.renormalise(x1)
 
@@ -264,13 +299,14 @@ class ContextDynamics(nn.Module):
             x = torch.cat([x[..., :a], q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12), x[..., b:]], dim=-1)
         return x
 
-    def rollout(self, x0: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """Autoregressive prediction: x0 (B, nx), u (B, H, nu), z (B, H, nz) or (B, nz) -> (B, H, nx)."""
+    def rollout(self, x0: torch.Tensor, u: torch.Tensor, z: torch.Tensor, stride=1.0) -> torch.Tensor:
+        """Autoregressive prediction: x0 (B, nx), u (B, H, nu), z (B, H, nz) or (B, nz) -> (B, H, nx), every step
+        ``stride`` control steps long (a number or (B, 1); ``step``)."""
         if z.dim() == 2:
             z = z.unsqueeze(1).expand(-1, u.shape[1], -1)
         out, x = [], x0
         for k in range(u.shape[1]):
-            x = self.step(x, u[:, k], z[:, k])
+            x = self.step(x, u[:, k], z[:, k], stride=stride)
             out.append(x)
         return torch.stack(out, dim=1)
 
@@ -300,9 +336,9 @@ class InferenceNetwork:
         self.layers = [(m.weight.t(), m.bias) for m in model.state_net if isinstance(m, nn.Linear)]
         self.activation = ACTIVATIONS_INPLACE[model.config.activation]
 
-    def __call__(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def __call__(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, tau=None) -> torch.Tensor:
         m = self.model
-        y = m.network_input(x, u, z)
+        y = m.network_input(x, u, z, tau)
         for i, (weight, bias) in enumerate(self.layers):
             y = torch.addmm(bias, y, weight)
             if i < len(self.layers) - 1:

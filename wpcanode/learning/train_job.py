@@ -83,6 +83,19 @@ def with_adaptive(model: ContextDynamics, config: ModelConfig, seed: int) -> Con
     return fresh
 
 
+def time_conditioned(model: ContextDynamics, strides: tuple[int, ...]) -> ContextDynamics:
+    """A time-conditioned copy of a fixed-dt ``model`` for ``strides``: every weight and normaliser ``model``'s, the
+    State Net's step input (its last input) with zero weights, so at any step it starts as ``model`` integrated over
+    it (Phase 1 from a fixed-dt checkpoint, ``--init``: the paper's model fine-tuned on the longer steps)."""
+    config = dataclasses.replace(model.config, strides=tuple(strides))
+    fresh = ContextDynamics(config, model.layout, model.dt).to(model.x_mean.device)
+    state = model.state_dict()
+    first = state["state_net.0.weight"]
+    state["state_net.0.weight"] = torch.cat([first, torch.zeros_like(first[:, :1])], dim=1)
+    fresh.load_state_dict(state)
+    return fresh
+
+
 def run_training(
     phase: int,
     data: str | list[str],
@@ -133,7 +146,23 @@ def run_training(
     traj = Trajectories(*(torch.cat([getattr(q, k) for q in parts]) for k in ("X", "U", "E"))).to(device)
     phase_cfg = cfg.phase1 if phase == 1 else cfg.phase2
     train, val = split_by_trajectory(traj, phase_cfg.val_fraction, phase_cfg.seed)
-    if phase == 1:
+    if phase == 1 and init:
+        torch.manual_seed(phase_cfg.seed)
+        base, init_meta = load_checkpoint(init, robot=robot, dt=dt, device=device)
+        same = dataclasses.replace(cfg.model, strides=base.config.strides)
+        if (
+            init_meta["phase"] != 1
+            or base.config.time_conditioned
+            or not cfg.model.time_conditioned
+            or (same != base.config or base.layout != layout)
+        ):
+            raise ConfigError(
+                f"--phase 1 --init {init}: a phase {init_meta['phase']} checkpoint of strides "
+                f"{list(base.config.strides)}; expected a fixed-dt Phase 1 checkpoint of this config's architecture "
+                f"and model.strides other than [1] (a time-conditioned NODE fine-tuned from it)"
+            )
+        model = time_conditioned(base, cfg.model.strides)
+    elif phase == 1:
         torch.manual_seed(phase_cfg.seed)
         model = fitted_model(cfg.model, layout, dt, train)
     else:

@@ -89,6 +89,14 @@ class Trajectories:
     X: torch.Tensor
     U: torch.Tensor
     E: torch.Tensor
+    _sums: torch.Tensor | None = field(default=None, repr=False)
+
+    def action_sums(self) -> torch.Tensor:
+        """(T, S + 1, nu): the actions' running sums from step 0 (float64; computed once), for mean actions."""
+        if self._sums is None:
+            zero = torch.zeros_like(self.U[:, :1], dtype=torch.float64)
+            self._sums = torch.cat([zero, self.U.double().cumsum(1)], dim=1)
+        return self._sums
 
     @property
     def steps(self) -> int:
@@ -155,6 +163,18 @@ def _draw(traj: Trajectories, batch: int, g: torch.Generator, part: tuple[int, i
     return t.to(traj.X.device), s.to(traj.X.device)
 
 
+def _draw_strided(traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part, strides: tuple[int, ...]):
+    """A time-conditioned model's batch: trajectories t, a stride m per window (uniform over ``strides``) and a first
+    step s where ``horizon`` steps of m fit (from 0 where they do not: its late steps are masked, strided_windows)."""
+    t = torch.randint(0, len(traj), (batch,), generator=g, device="cpu")
+    m = torch.tensor(strides, dtype=torch.long)[torch.randint(0, len(strides), (batch,), generator=g, device="cpu")]
+    span = (traj.steps - m * horizon).clamp_min(0) + 1
+    s = (torch.rand(batch, generator=g, device="cpu") * span).long().clamp_max(span - 1)
+    if part is not None:
+        t, s, m = t[part[0] : part[1]], s[part[0] : part[1]], m[part[0] : part[1]]
+    return t.to(traj.X.device), s.to(traj.X.device), m.to(traj.X.device)
+
+
 def windows(traj: Trajectories, horizon: int, t: torch.Tensor, s: torch.Tensor):
     """The windows of ``horizon`` steps of trajectories ``t`` from steps ``s``: x0 (B, nx),
     u (B, H, nu), e (B, H, ne), target (B, H, nx)."""
@@ -162,8 +182,25 @@ def windows(traj: Trajectories, horizon: int, t: torch.Tensor, s: torch.Tensor):
     return traj.X[t, s], traj.U[t[:, None], k], traj.E[t[:, None], k], traj.X[t[:, None], k + 1]
 
 
-def draw_windows(traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part=None):
-    """A batch's (t, s) of random windows of ``horizon`` steps (``part``: as in _draw)."""
+def strided_windows(traj: Trajectories, horizon: int, t: torch.Tensor, s: torch.Tensor, m: torch.Tensor):
+    """Windows of ``horizon`` model steps of m (B,) control steps each from steps s: x0 (B, nx), u (B, H, nu) the
+    actions averaged over each model step (what a held action would be), e (B, H, ne) at each step's start, target
+    (B, H, nx), valid (B, H) the steps that end inside the trajectory (the rest repeat its last state)."""
+    steps = traj.steps
+    start = s[:, None] + m[:, None] * torch.arange(horizon, device=s.device)[None]
+    stop = (start + m[:, None]).clamp_max(steps)
+    start = start.clamp_max(steps - 1)
+    sums = traj.action_sums()
+    u = (sums[t[:, None], stop] - sums[t[:, None], start]) / (stop - start)[..., None].to(sums.dtype)
+    valid = (s[:, None] + m[:, None] * torch.arange(1, horizon + 1, device=s.device)[None]) <= steps
+    return traj.X[t, s], u, traj.E[t[:, None], start], traj.X[t[:, None], stop], valid
+
+
+def draw_windows(traj: Trajectories, horizon: int, batch: int, g: torch.Generator, part=None, strides=None):
+    """A batch's (t, s) of random windows of ``horizon`` steps (``part``: as in _draw); with ``strides`` (a
+    time-conditioned model's) (t, s, m), m each window's stride (_draw_strided)."""
+    if strides is not None:
+        return _draw_strided(traj, horizon, batch, g, part, strides)
     return _draw(traj, batch, g, part, 0, traj.steps - horizon + 1)
 
 
@@ -191,9 +228,16 @@ def history_windows(model: ContextDynamics, traj: Trajectories, t: torch.Tensor,
 
 @torch.no_grad()
 def open_loop_errors(
-    model: ContextDynamics, traj: Trajectories, horizons=(1, 10, 25, 50), latent: str = "privileged", start: int = 0
+    model: ContextDynamics,
+    traj: Trajectories,
+    horizons=(1, 10, 25, 50),
+    latent: str = "privileged",
+    start: int = 0,
+    stride: int = 1,
 ) -> dict:
-    """Open-loop prediction error from every trajectory's state at step ``start`` over the rest of it.
+    """Open-loop prediction error from every trajectory's state at step ``start`` over the rest of it, in model steps
+    of ``stride`` control steps (the actions averaged over each, z at each one's start: strided_windows); horizons
+    in control steps (those a multiple of the stride).
 
     latent: "privileged" (z_k = g(e_k), Phase 1), "fixed" (z = g(e_0), the environment at the
     episode's first step: the Fixed NODE ablation) or "adaptive" (z_k = h(history up to k), Phase 2;
@@ -214,13 +258,20 @@ def open_loop_errors(
         z = model.adapt(history_windows(model, traj, t, k), traj.X[t, k]).reshape(n, s, -1)
     else:
         raise ConfigError(f"latent = {latent!r}: expected privileged, fixed or adaptive")
-    pred = model.rollout(traj.X[:, start], traj.U[:, start:], z[:, start:])
+    if stride == 1:
+        pred = model.rollout(traj.X[:, start], traj.U[:, start:], z[:, start:])
+    else:
+        steps = (s - start) // stride
+        t, m = torch.arange(n, device=traj.X.device), torch.full((n,), stride, device=traj.X.device)
+        x0, u, _, _, _ = strided_windows(traj, steps, t, torch.full_like(t, start), m)
+        zs = z[:, start : start + steps * stride : stride]
+        pred = model.rollout(x0, u.to(x0.dtype), zs, float(stride))
     s -= start
     out = {}
     for h in horizons:
-        if h > s:
+        if h > s or h % stride:
             continue
-        p, q = pred[:, h - 1], traj.X[:, start + h]
+        p, q = pred[:, h // stride - 1], traj.X[:, start + h]
         row = {}
         lay = model.layout
         if lay.block("position"):
@@ -503,8 +554,9 @@ def train_windows(
     resume=None,
 ) -> dict:
     """The horizon-curriculum loop over random windows that Phase 1 and the end-to-end baselines
-    share: ``loss(model, traj, horizon, t, s, training)`` is the mean loss of the windows (t, s) of
-    ``traj``; validation uses fixed windows of ``val`` per horizon with training=False."""
+    share: ``loss(model, traj, horizon, index, training)`` is the mean loss of the windows ``index`` = (t, s) of
+    ``traj`` ((t, s, m) for a time-conditioned model, draw_windows); validation uses fixed windows of ``val`` per
+    horizon with training=False."""
     ranks = ranks or Ranks()
     if cfg.final_horizon > train.steps:
         raise ConfigError(
@@ -513,29 +565,39 @@ def train_windows(
     g = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     part, scale = _share(ranks, cfg.batch_size)
+    strides = tuple(model.config.strides) if model.config.time_conditioned else None
 
     def draw(horizon):
-        return draw_windows(train, horizon, cfg.batch_size, g, part)
+        return draw_windows(train, horizon, cfg.batch_size, g, part, strides)
 
-    def batch_loss(m, horizon, t, s):
-        return scale * loss(m, train, horizon, t, s, True)
+    def batch_loss(m, horizon, *index):
+        return scale * loss(m, train, horizon, index, True)
 
     vg = torch.Generator().manual_seed(cfg.seed + 1)
     val_windows = {
-        h: draw_windows(val, h, min(cfg.batch_size, 8192), vg) for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}
+        h: draw_windows(val, h, min(cfg.batch_size, 8192), vg, None, strides)
+        for h in {cfg.horizon(ep) for ep in range(cfg.epochs)}
     }
 
     @torch.no_grad()
     def val_loss(horizon):
         model.eval()
-        return float(loss(model, val, horizon, *val_windows[horizon], False))
+        return float(loss(model, val, horizon, val_windows[horizon], False))
 
     return _loop(model, params, cfg, draw, batch_loss, val_loss, log, 1, progress, ranks, g, resume)
 
 
-def phase1_loss(m: ContextDynamics, traj: Trajectories, horizon: int, t, s, training: bool) -> torch.Tensor:
-    """Phase 1's loss: the autoregressive H-step error from x0 with z = g(e_k)."""
-    x0, u, e, target = windows(traj, horizon, t, s)
+def phase1_loss(m: ContextDynamics, traj: Trajectories, horizon: int, index, training: bool) -> torch.Tensor:
+    """Phase 1's loss: the autoregressive H-step error from x0 with z = g(e_k); for a time-conditioned model's
+    windows (t, s, m) of H steps of m control steps each, the mean over the steps inside the trajectories of the error
+    over m^2: state_error measures in one-step changes, a step of m control steps changes the state ~m times as much
+    (so every stride weighs alike; weighed as they come, the longest steps' errors drown the control step's)."""
+    if len(index) == 3:
+        x0, u, e, target, valid = strided_windows(traj, horizon, *index)
+        err = state_error(m, m.rollout(x0, u.to(x0.dtype), m.encode(e), index[2][:, None].to(x0.dtype)), target)
+        w = valid / index[2][:, None].to(err.dtype) ** 2  # each in units of its own step's change (m one-step ones)
+        return (err * w).sum() / valid.sum()
+    x0, u, e, target = windows(traj, horizon, *index)
     return state_error(m, m.rollout(x0, u, m.encode(e)), target).mean()
 
 

@@ -65,6 +65,12 @@ class LearnedMPPI(Controller):
             )
         e = env.num_worlds
         config = env.scene.mppi.for_task(task.name, learned=True)
+        stride = config.stride(env.dt)
+        if stride != 1 and self.model.config.kind != "node":
+            raise ConfigError(
+                f"mppi.plan_dt = {config.plan_dt:g}: --model {checkpoint} is a discrete-time {self.model.config.kind} "
+                f"model of the control step {env.dt:g} s; expected mppi.plan_dt = 0 or a node model"
+            )
         self.horizon_trend = config.latent_lead_horizon > 0
         use_torch = config.rollouts == "torch" or (config.rollouts == "auto" and env.device.is_cpu)
         dynamics = None
@@ -87,6 +93,7 @@ class LearnedMPPI(Controller):
             robot.nominal_action(env.scene),
             obstacles=task.obstacles,
             env_offset=env.world_offset,
+            stride=stride,
         )
         self.columns = wp.array(self.model.layout.columns_in(robot.layout), dtype=wp.int32, device=env.device)
         self.state = wp.zeros((e, self.model.nx), dtype=float, device=env.device)
@@ -175,7 +182,8 @@ class LearnedMPPI(Controller):
         x, z = t(self.state)[world : world + 1], t(self.z)[world : world + 1]
         rate = t(p.z_rate)[world : world + 1] if p.z_rate is not None else None
         with torch.inference_mode():
-            states = [x.expand(u.shape[1], -1)] + [xs for _, xs in rollout_states(self.model, x, z, u, rate, p.z_steps)]
+            rolled = rollout_states(self.model, x, z, u, rate, p.z_steps, None, p.stride)
+            states = [x.expand(u.shape[1], -1)] + [xs for _, xs in rolled]
         paths = torch.stack(states, dim=1).cpu().numpy()  # (F + 1, H + 1, nx)
         return paths[:-1], t(p.cost)[world, pick].cpu().numpy(), paths[-1]
 
@@ -203,7 +211,7 @@ class LearnedMPPI(Controller):
                 z = self.lead.lead(z)
         else:
             z = self.fixed_z if self.fixed else self.encoder.encode(env.privileged)
-        self.task.write_horizon_reference(env.step_count, self.planner.reference)
+        self.task.write_horizon_reference(env.step_count, self.planner.reference, self.planner.stride)
         self.z = z
         rate = self.lead.rate if self.from_history and self.lead is not None and self.horizon_trend else None
         action = self.planner.command(self.state, z, self.planner.reference, rate)
@@ -259,9 +267,16 @@ class OracleMPPI(Controller):
         robot = get_robot(env.scene.robot)
         self.env, self.task, self.robot = env, task, robot
         low, high = robot.action_bounds(env.scene)
+        config = env.scene.mppi.for_task(task.name, learned=False)
+        stride = config.stride(env.dt)
+        if abs(stride - round(stride)) > 1e-6 or round(stride) < 1:
+            raise ConfigError(
+                f"mppi.plan_dt = {config.plan_dt:g}: the oracle planner holds each action for whole control steps of "
+                f"the simulator ({env.dt:g} s); expected a multiple of it"
+            )
         self.planner = MPPI(
             robot.oracle_dynamics(env),
-            env.scene.mppi.for_task(task.name, learned=False),
+            config,
             robot.stage_cost(robot.layout),
             env.num_worlds,
             low,
@@ -269,13 +284,14 @@ class OracleMPPI(Controller):
             robot.nominal_action(env.scene),
             obstacles=task.obstacles,
             env_offset=env.world_offset,
+            stride=round(stride),
         )
 
     def reset(self) -> None:
         self.planner.reset()
 
     def __call__(self) -> wp.array:
-        self.task.write_horizon_reference(self.env.step_count, self.planner.reference)
+        self.task.write_horizon_reference(self.env.step_count, self.planner.reference, self.planner.stride)
         return self.planner.command(self.env.x, self.env.privileged, self.planner.reference)
 
 

@@ -93,6 +93,14 @@ class MPPIConfig:
     # The latent along the horizon: the led z~ continued along its trend for this many of the horizon's steps
     # (then held), for contexts that change along the path (docs/mppi.md). 0: the led z~ at every step.
     latent_lead_horizon: int = field(default=0, metadata=check(non_negative, "horizon steps"))
+    # The rollouts' step (beyond the paper): each of the H steps plan_dt long, its action held, so the look-ahead is
+    # H plan_dt for the work of H steps; the planner still replans every control step (the warm start shifted by
+    # dt / plan_dt of a step). Every step's cost weighs its duration, the discount, the noise's correlation and the
+    # action-rate term are per unit time (MPPIConfig.weight_row); the horizon reference is at the predicted states'
+    # times. A time-conditioned model (model.strides) is told the step; a fixed-dt NODE is only integrated over it (the
+    # paper's mismatch); the oracle holds each action for the whole planner step (a multiple of the control step).
+    # 0: the control step.
+    plan_dt: float = field(default=0.0, metadata=check(non_negative, "s; 0: the control step"))
     # Where a learned model's rollouts run: "warp" (the fused tile kernel, kernels/node.py; capturable),
     # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
     # "auto" (torch on the CPU device, warp on CUDA).
@@ -117,10 +125,14 @@ class MPPIConfig:
             for learned in (True, False):
                 self.for_task(name, learned)  # every override names a known key with a valid value
 
-    @property
-    def step_discount(self) -> float:
-        """The discount the rollouts apply: ``discount`` at a horizon of at least ``discount_horizon``, else 1."""
-        return self.discount if self.horizon >= self.discount_horizon else 1.0
+    def stride(self, dt: float) -> float:
+        """The rollouts' step in control steps of ``dt``: plan_dt / dt (1 for plan_dt = 0)."""
+        return self.plan_dt / dt if self.plan_dt else 1.0
+
+    def step_discount(self, stride: float = 1.0) -> float:
+        """The discount per rollout step of ``stride`` control steps: discount^stride where the look-ahead is at least
+        ``discount_horizon`` control steps, else 1."""
+        return self.discount**stride if self.horizon * stride >= self.discount_horizon else 1.0
 
     def for_task(self, task: str, learned: bool) -> MPPIConfig:
         """This config with the overrides of ``task`` for a learned-model (or oracle) planner."""
@@ -144,22 +156,25 @@ class MPPIConfig:
             MPPIConfig, {**dataclasses.asdict(self), **values, "cost": cost, "tasks": {}}, f"mppi.tasks.{task}"
         )
 
-    def weight_row(self, terms: tuple[str, ...]) -> np.ndarray:
-        """The rollout kernels' weight row (kernels/costs.py): generic terms, then ``terms`` of the cost."""
+    def weight_row(self, terms: tuple[str, ...], stride: float = 1.0) -> np.ndarray:
+        """The rollout kernels' weight row (kernels/costs.py): generic terms, then ``terms`` of the cost, for
+        rollout steps of ``stride`` control steps: each step's cost times its duration ``stride``, the discount per
+        step (step_discount), the action-rate term on the change per control step (w_action_rate / stride^2)."""
         missing = [t for t in terms if t not in self.cost]
         if missing:
             raise ConfigError(f"mppi.{missing[0]}: missing; expected the cost weights {', '.join(terms)}")
         row = np.zeros(cost_kernels.COST_STATE + len(terms), np.float32)
         row[cost_kernels.COST_ACTION], row[cost_kernels.COST_ACTION_RATE], row[cost_kernels.COST_TERMINAL_SCALE] = (
             self.w_action,
-            self.w_action_rate,
+            self.w_action_rate / stride**2,
             self.terminal_scale,
         )
         row[cost_kernels.COST_OBSTACLE_LAMBDA], row[cost_kernels.COST_OBSTACLE_KAPPA] = (
             self.obstacle_lambda,
             self.obstacle_kappa,
         )
-        row[cost_kernels.COST_DISCOUNT] = self.step_discount
+        row[cost_kernels.COST_DISCOUNT] = self.step_discount(stride)
+        row[cost_kernels.COST_STEP_TIME] = stride
         row[cost_kernels.COST_STATE :] = [self.cost[t] for t in terms]
         return row
 
@@ -213,15 +228,17 @@ class TorchDynamics:
                 t(planner.z_rate) if planner.z_rate is not None else None,
                 planner.z_steps,
                 self.network,
+                planner.stride,
             )
             t(planner.cost).copy_(cost)
 
 
 class KernelRollouts:
     """MPPI's dynamics as a robot's oracle rollout kernel (kernels/oracle.py: the true simulator), launched
-    over the E K samples as kernel(model, *planner.planner_inputs(), worlds, nominal, last_action, noise,
-    reference) -> cost (E K,). ``model`` is the robot's model struct or a function returning it, called
-    at every launch (for arrays the env replaces); ``worlds`` the struct of the env's live state arrays."""
+    over the E K samples as kernel(model, *planner.planner_inputs(), stride, worlds, nominal, last_action, noise,
+    reference) -> cost (E K,), each action held for the planner's stride (a whole number of control steps).
+    ``model`` is the robot's model struct or a function returning it, called at every launch (for arrays the env
+    replaces); ``worlds`` the struct of the env's live state arrays."""
 
     def __init__(self, kernel, device, nx: int, nu: int, model, worlds):
         self.kernel, self.device, self.nx, self.nu = kernel, device, nx, nu
@@ -236,6 +253,7 @@ class KernelRollouts:
             inputs=[
                 self.model() if callable(self.model) else self.model,
                 *planner.planner_inputs(),
+                int(round(planner.stride)),
                 self.worlds,
                 planner.nominal,
                 planner.last_action,
@@ -254,7 +272,8 @@ class MPPI:
     cost: the robot's StageCost for the dynamics' state layout; its weights come from ``config``.
     u_low, u_high, u_ref: (nu,) action bounds and the action the magnitude term pulls towards (also
     the sequences' start). obstacles: (O, 4) rows [centre xyz, radius] for the barrier term.
-    env_offset: global index of environment 0 (the noise streams follow it, for scale-out)."""
+    env_offset: global index of environment 0 (the noise streams follow it, for scale-out). stride: the
+    rollouts' step in control steps (MPPIConfig.stride; the dynamics read it as ``planner.stride``)."""
 
     def __init__(
         self,
@@ -267,6 +286,7 @@ class MPPI:
         u_ref,
         obstacles=None,
         env_offset: int = 0,
+        stride: float = 1.0,
     ):
         if num_envs < 1:
             raise ConfigError(f"num_envs = {num_envs}: expected >= 1")
@@ -281,7 +301,15 @@ class MPPI:
                 raise ConfigError(f"{name}: expected {nu} values (the model's action size), got {len(v)}")
         if np.any(np.asarray(u_low) >= np.asarray(u_high)):
             raise ConfigError("u_low: expected every bound below u_high")
+        if not stride > 0:
+            raise ConfigError(f"mppi.plan_dt: a rollout step of {stride} control steps; expected a positive step")
+        if stride != 1 and config.latent_lead_horizon:
+            raise ConfigError(
+                f"mppi.latent_lead_horizon = {config.latent_lead_horizon} with mppi.plan_dt = {config.plan_dt:g}: the "
+                "latent's trend along the horizon is per control step; expected one of them at its default"
+            )
         self.dynamics, self.config, self.stage_cost, self.num_envs = dynamics, config, cost, num_envs
+        self.stride = float(stride)
         self.env_offset = int(env_offset)
         dev = self.device = dynamics.device
         e, k, h = num_envs, config.num_samples, config.horizon
@@ -289,7 +317,7 @@ class MPPI:
         self.u_high = wp.array(np.asarray(u_high, np.float32), dtype=float, device=dev)
         self.u_ref = wp.array(np.asarray(u_ref, np.float32), dtype=float, device=dev)
         self.sigma = wp.array(np.asarray(config.noise_sigma, np.float32), dtype=float, device=dev)
-        self.cost_weights = wp.array(config.weight_row(cost.terms), dtype=float, device=dev)
+        self.cost_weights = wp.array(config.weight_row(cost.terms, self.stride), dtype=float, device=dev)
         self.obstacles = wp.array(
             np.zeros((0, 4), np.float32) if obstacles is None else np.asarray(obstacles, np.float32),
             dtype=float,
@@ -340,11 +368,15 @@ class MPPI:
         """The planner's arguments of every rollout kernel: bounds, action reference, cost weights, obstacles, K."""
         return [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, self.cost.shape[1]]
 
+    def noise_correlation(self) -> float:
+        """The noise's AR(1) coefficient per rollout step: mppi.noise_correlation per control step, over ``stride``."""
+        return self.config.noise_correlation**self.stride
+
     def sample(self) -> None:
         wp.launch(
             mppi_kernels.sample_noise,
             dim=self.noise.shape[:2],
-            inputs=[self.sigma, self.config.noise_correlation, self.config.seed, self.env_offset, self.counter],
+            inputs=[self.sigma, self.noise_correlation(), self.config.seed, self.env_offset, self.counter],
             outputs=[self.noise],
             device=self.device,
         )
@@ -380,7 +412,7 @@ class MPPI:
         wp.launch(
             mppi_kernels.apply_and_shift,
             dim=(e, h, nu),
-            inputs=[self.updated, self.flags],
+            inputs=[self.updated, self.flags, 1.0 / self.stride],
             outputs=[self.last_action, self.nominal, self.flagged_steps],
             device=self.device,
         )
@@ -434,8 +466,10 @@ def rollout_costs_torch(
     z_rate=None,
     z_steps: int = 0,
     network=None,
+    stride: float = 1.0,
 ):
-    """The samples' costs in plain torch, the same math as kernels/node.py + kernels/costs.py: x (E, nx),
+    """The samples' costs in plain torch, the same math as kernels/node.py + kernels/costs.py, rollout steps of
+    ``stride`` control steps (MPPI): x (E, nx),
     z (E, nz) (+ min(h, z_steps) z_rate (E, nz) at step h), nominal (E, H, nu), last_action (E, nu), noise
     (E, K, H, nu), reference (E, H, R); ``state_cost`` the robot's StageCost.torch; ``network`` the
     model's network for ``model.step`` (default its own). Returns (costs (E, K), the clamped actions
@@ -443,25 +477,26 @@ def rollout_costs_torch(
     e, k, h, nu = noise.shape
     n = e * k
     u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
-    step_scale = config.step_discount ** torch.arange(h, dtype=x.dtype, device=x.device)  # kernels/costs.py step_scale
-    step_scale[-1] *= 1 + config.terminal_scale
+    step_scale = stride * config.step_discount(stride) ** torch.arange(h, dtype=x.dtype, device=x.device)
+    step_scale[-1] *= 1 + config.terminal_scale  # kernels/costs.py step_scale
     total = torch.zeros(n, dtype=x.dtype, device=x.device)
     if config.w_action or config.w_action_rate:  # the action terms of every step at once
         scale = 2.0 / (u_high - u_low)
         before = torch.cat([last_action[:, None, None].expand(e, k, 1, nu), u[:, :, :-1]], dim=2)
-        terms = config.w_action_rate * (((u - before) * scale) ** 2).sum(-1)
+        terms = config.w_action_rate / stride**2 * (((u - before) * scale) ** 2).sum(-1)
         terms = terms + config.w_action * (((u - u_ref) * scale) ** 2).sum(-1)  # (E, K, H)
         total = total + (terms * step_scale).sum(-1).reshape(n)
-    for step, xs in rollout_states(model, x, z, u, z_rate, z_steps, network):
+    for step, xs in rollout_states(model, x, z, u, z_rate, z_steps, network, stride):
         ref = reference[:, step, None].expand(e, k, -1)
         c = state_cost(xs, ref[0] if e == 1 else ref.reshape(n, -1), config, obstacles)
         total = total + c * step_scale[step]
     return total.reshape(e, k), u
 
 
-def rollout_states(model: ContextDynamics, x, z, u, z_rate=None, z_steps: int = 0, network=None):
+def rollout_states(model: ContextDynamics, x, z, u, z_rate=None, z_steps: int = 0, network=None, stride: float = 1.0):
     """The model's states along action sequences u (E, K, H, nu) from x (E, nx) with z (E, nz) (+ min(h,
-    z_steps) z_rate (E, nz) at step h): yields (h, the states (E K, nx) after step h) for h = 0 .. H - 1."""
+    z_steps) z_rate (E, nz) at step h), steps of ``stride`` control steps: yields (h, the states (E K, nx) after
+    step h) for h = 0 .. H - 1."""
     e, k, h, nu = u.shape
     n = e * k
     xs = x[:, None].expand(e, k, -1).reshape(n, -1)
@@ -469,7 +504,7 @@ def rollout_states(model: ContextDynamics, x, z, u, z_rate=None, z_steps: int = 
     for step in range(h):
         if z_rate is not None and step:
             zs = (z + min(step, z_steps) * z_rate)[:, None].expand(e, k, -1).reshape(n, -1)
-        xs = model.step(xs, u[:, :, step].reshape(n, nu), zs, network)
+        xs = model.step(xs, u[:, :, step].reshape(n, nu), zs, network, stride)
         yield step, xs
 
 
@@ -517,16 +552,28 @@ def mppi_step_torch(
     u_ref,
     obstacles=None,
     z_rate=None,
+    stride: float = 1.0,
 ):
     """The same MPPI step in plain torch (float64 welcome). x (E, nx), z (E, nz), nominal (E, H, nu),
-    last_action (E, nu), noise (E, K, H, nu), reference (E, H, R), z_rate (E, nz) or None (MPPI.command).
-    Returns (action (E, nu), next nominal (E, H, nu), costs (E, K))."""
+    last_action (E, nu), noise (E, K, H, nu), reference (E, H, R), z_rate (E, nz) or None (MPPI.command),
+    rollout steps of ``stride`` control steps. Returns (action (E, nu), next nominal (E, H, nu), costs (E, K))."""
     steps = config.latent_lead_horizon if z_rate is not None else 0
     cost, u = rollout_costs_torch(
         model, config, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref, obstacles,
-        z_rate, steps
+        z_rate, steps, None, stride
     )  # fmt: skip
     w = torch.softmax(-(cost - cost.min(1, keepdim=True).values) / temperature_torch(cost, config), dim=1)
     updated = nominal + (w[:, :, None, None] * (u - nominal[:, None])).sum(1)
-    next_nominal = torch.cat([updated[:, 1:], updated[:, -1:]], dim=1)
-    return updated[:, 0], next_nominal, cost
+    return updated[:, 0], shifted_warm_start(updated, 1.0 / stride), cost
+
+
+def shifted_warm_start(updated, shift: float):
+    """The next call's warm start: the sequence (E, H, nu) moved ``shift`` steps earlier (dt / plan_dt: one control
+    step), linear between steps, its last step held (kernels/mppi.py apply_and_shift)."""
+    h = updated.shape[1]
+    at = torch.arange(h, dtype=torch.float64, device=updated.device) + shift
+    lo = at.floor().long().clamp_max(h - 1)
+    hi = (lo + 1).clamp_max(h - 1)
+    frac = (at - at.floor()).to(updated.dtype)[None, :, None]
+    frac = torch.where((at.floor().long() >= h - 1)[None, :, None], torch.zeros_like(frac), frac)
+    return updated[:, lo] * (1 - frac) + updated[:, hi] * frac

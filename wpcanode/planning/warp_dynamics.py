@@ -229,21 +229,29 @@ class WarpStateNet:
                 layout,
                 state_cost,
                 self.precision,
+                cfg.time_conditioned,
             )
         return self._kernels[key]
 
-    def model_inputs(self) -> list:
-        return [self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt]
+    def model_inputs(self, stride: float = 1.0) -> list:
+        """The kernels' model arguments for steps of ``stride`` control steps (ContextDynamics.step)."""
+        if stride != 1 and self.model.config.kind != "node":
+            raise ConfigError(f"stride {stride}: a discrete-time mlp model steps one control step; expected 1")
+        tau = float(np.log2(stride)) if self.model.config.time_conditioned else 0.0
+        return [self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt * stride, tau]
 
-    def launch(self, kernel, n: int, planner_inputs: list, data_inputs: list, outputs: list, layout=None) -> None:
-        """``kernel`` (built for ``layout``, default self.layout) over n samples."""
+    def launch(
+        self, kernel, n: int, planner_inputs: list, data_inputs: list, outputs: list, layout=None, stride: float = 1.0
+    ) -> None:
+        """``kernel`` (built for ``layout``, default self.layout) over n samples, model steps of ``stride`` control
+        steps."""
         rows, threads, _ = layout or self.layout
         wp.launch_tiled(
             kernel,
             dim=[(n + rows - 1) // rows],
             block_dim=threads,
             device=self.device,
-            inputs=self.model_inputs() + planner_inputs + data_inputs,
+            inputs=self.model_inputs(stride) + planner_inputs + data_inputs,
             outputs=outputs,
         )
 
@@ -269,6 +277,7 @@ class WarpStateNet:
             [x, z, rate, planner.z_steps, planner.nominal, planner.last_action, planner.noise, reference],
             [self._final_state[n], planner.cost.reshape((n,))],
             layout,
+            planner.stride,
         )
 
     def rollout_layout(self, samples: int):
@@ -285,8 +294,9 @@ class WarpStateNet:
                 self._batch_layout = self.layout
         return self._batch_layout
 
-    def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None) -> wp.array:
-        """x (N, nx), u (N, nu), z (N, nz) -> x_next (N, nx) (written into ``out`` if given)."""
+    def step(self, x: wp.array, u: wp.array, z: wp.array, out: wp.array | None = None, stride: float = 1.0) -> wp.array:
+        """x (N, nx), u (N, nu), z (N, nz) -> x after ``stride`` control steps with u held (N, nx) (written into
+        ``out`` if given; ContextDynamics.step)."""
         n = x.shape[0]
         out = out if out is not None else wp.empty((n, self.nx), dtype=float, device=self.device)
         if n not in self._zero_noise:
@@ -298,6 +308,7 @@ class WarpStateNet:
             [*self._no_bounds, u_ref, weights, obstacles, 1, n],
             [x, z, self._zeros(n, self.nz), 0, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference],
             [out, cost],
+            stride=stride,
         )
         return out
 

@@ -1,6 +1,6 @@
 """The pushing robot's true dynamics as MPPI's model: E K mujoco-warp worlds (kernels/push/oracle.py)
-that replay world e's next H pushes for each of the K samples. Exact, and as costly as K H pushes per
-control step: a GPU's work (on the CPU device a step at K = 16, H = 2 takes seconds)."""
+that replay world e's next H pushes (each held for the planner's stride) for each of the K samples. Exact, and as
+costly as K H pushes per control step: a GPU's work (on the CPU device a step at K = 16, H = 2 takes seconds)."""
 
 from __future__ import annotations
 
@@ -57,7 +57,8 @@ class PushOracle:
                 inputs=[k, h, u_low, u_high, planner.nominal, planner.noise],
                 outputs=[sim.action],
             )
-            sim.step(sim.action)
+            for _ in range(int(round(planner.stride))):  # the action held for the planner's step (mppi.plan_dt)
+                sim.step(sim.action)
             wp.launch(
                 oracle_kernels.add_costs,
                 dim=n,

@@ -53,8 +53,8 @@ class Task:
     def write_reference(self, step_count: wp.array) -> None:
         """The goal does not move: written once."""
 
-    def write_horizon_reference(self, step_count: wp.array, out: wp.array) -> None:
-        """out (E, H, 2): the goal at every step of the horizon."""
+    def write_horizon_reference(self, step_count: wp.array, out: wp.array, stride: float = 1.0) -> None:
+        """out (E, H, 2): the goal at every step of the horizon (whatever the planner's step)."""
         wp.launch(task_kernels.write_goal, dim=out.shape[:2], inputs=[self.param], outputs=[out], device=self.device)
 
     def accumulate(self, env) -> None:

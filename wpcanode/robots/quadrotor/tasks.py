@@ -89,12 +89,13 @@ class Task:
             device=self.device,
         )
 
-    def write_horizon_reference(self, step_count: wp.array, out: wp.array) -> None:
-        """out (E, H, 10) = [p, v, q] of the reference at the next H steps (the planner's)."""
+    def write_horizon_reference(self, step_count: wp.array, out: wp.array, stride: float = 1.0) -> None:
+        """out (E, H, 10) = [p, v, q] of the reference at the planner's H predicted states, ``stride`` control steps
+        apart."""
         wp.launch(
             task_kernels.write_horizon_reference,
             dim=out.shape[:2],
-            inputs=[self.kind, self.param, self.scene.simulation.dt, step_count],
+            inputs=[self.kind, self.param, self.scene.simulation.dt, float(stride), step_count],
             outputs=[out],
             device=self.device,
         )

@@ -59,12 +59,13 @@ class Task:
             device=self.device,
         )
 
-    def write_horizon_reference(self, step_count: wp.array, out: wp.array) -> None:
-        """out (E, H, 6): the reference at the times of the planner's predicted states."""
+    def write_horizon_reference(self, step_count: wp.array, out: wp.array, stride: float = 1.0) -> None:
+        """out (E, H, 6): the reference at the times of the planner's predicted states, ``stride`` control steps
+        apart."""
         wp.launch(
             task_kernels.write_horizon_reference,
             dim=out.shape[:2],
-            inputs=[self.kind, self.param, self.scene.dt, step_count],
+            inputs=[self.kind, self.param, self.scene.dt, float(stride), step_count],
             outputs=[out],
             device=self.device,
         )
