@@ -119,8 +119,8 @@ for step in "$@"; do
              phase1) rows+=(--row "Ours (Phase 1)=mppi:$models/phase1") ;;
              phase2) rows+=(--row "Ours (Phase 2)=mppi:$models/phase2") ;;
              fixed) rows+=(--row "Fixed NODE=mppi-fixed:$models/phase1") ;;
-             tc-phase1) rows+=(--row "Time-conditioned (Phase 1)=mppi:$models/tc-phase1") ;;
-             tc-phase2) rows+=(--row "Time-conditioned (Phase 2)=mppi:$models/tc-phase2") ;;
+             tc-phase1) rows+=(--row "Time-conditioned NODE (Phase 1)=mppi:$models/tc-phase1") ;;
+             tc-phase2) rows+=(--row "Time-conditioned NODE (Phase 2)=mppi:$models/tc-phase2") ;;
              *) echo "SWEEP_ROWS: unknown row $r (expected oracle, phase1, phase2, fixed, tc-phase1, tc-phase2)" ;;
            esac; done
            python3 "$repo/tools/mppi_sweep.py" --out "$OUT/sweep${SWEEP_TAG:-}" --device cuda:0 --seeds "${SWEEP_SEEDS:-2}" \

@@ -80,7 +80,7 @@ def rises(cells: list[dict]) -> list[dict]:
     for g in groups.values():
         g = sorted(g, key=lambda c: c["samples"])
         for a, b in zip(g, g[1:]):
-            slack = np.nanmax([a["seed_std"], b["seed_std"], 0.0])
+            slack = np.nanmax([a["seed_std"] or 0.0, b["seed_std"] or 0.0, 0.0])  # (null: read back from a NaN)
             if b["mean"] - a["mean"] > slack:
                 out.append({**{k: a.get(k, 1) for k in ("rule", "row", "condition", "horizon", "stride")},
                             "samples": [a["samples"], b["samples"]], "means": [a["mean"], b["mean"]],
@@ -110,7 +110,8 @@ def markdown(cells: list[dict], conditions: list[str]) -> str:
                     for k in ks:
                         c = found.get((cond, k))
                         fail = f", {c['failed']} failed" if c and c["failed"] else ""
-                        out.append(f"{c['mean']:.3f} ± {c['seed_std']:.3f} (ESS {c['ess']:.0f}{fail})" if c else "-")
+                        spread = c["seed_std"] or np.nan if c else np.nan
+                        out.append(f"{c['mean']:.3f} ± {spread:.3f} (ESS {c['ess']:.0f}{fail})" if c else "-")
                 lines.append(f"| {rule} | {h} | {stride:g} | " + " | ".join(out) + " |")
     lines.append(
         "\nEach cell: the headline metric's mean over all episodes ± the std of the per-seed means, m; ESS: the "
@@ -129,7 +130,15 @@ def main() -> None:
     p.add_argument("--robot", default="quadrotor")
     p.add_argument("--out", required=True, help="output directory (sweep.json, sweep.md)")
     p.add_argument("--conditions", required=True, help="comma-separated CONTEXT/TASK pairs")
-    p.add_argument("--row", action="append", required=True, help="NAME=CONTROLLER[:MODEL], repeated")
+    p.add_argument("--row", action="append", default=[], help="NAME=CONTROLLER[:MODEL], repeated")
+    p.add_argument(
+        "--merge",
+        nargs="+",
+        default=[],
+        metavar="JSON",
+        help="no runs: the cells of these sweep.json "
+        "files (their conditions in --conditions' order) into OUT/sweep.md and sweep.png",
+    )
     p.add_argument("--samples", default="128,512,4096", help="comma-separated K")
     p.add_argument("--horizons", default="20,30,40", help="comma-separated H")
     p.add_argument("--rules", default="fixed,ess:1", help="comma-separated temperature rules (fixed, ess:F)")
@@ -155,6 +164,16 @@ def main() -> None:
     wp.config.log_level = wp.LOG_WARNING
     robot = get_robot(args.robot)
     conditions = args.conditions.split(",")
+    if args.merge:
+        cells = [
+            c for f in args.merge for c in json.loads(Path(f).read_text())["cells"] if c["condition"] in conditions
+        ]
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "sweep.md").write_text(markdown(cells, conditions) + "\n")
+        plot_strides(cells, conditions, Path(args.out) / "sweep.png", by_horizon=not args.look_ahead)
+        return
+    if not args.row:
+        raise SystemExit("mppi_sweep: expected --row NAME=CONTROLLER[:MODEL] (or --merge)")
     rows = []
     for spec in args.row:
         name, _, what = spec.partition("=")
@@ -219,11 +238,12 @@ def main() -> None:
     (out / "sweep.md").write_text(table + "\n")
     print(table)
     if len(strides) > 1:
-        plot_strides(cells, conditions, out / "sweep.png")
+        plot_strides(cells, conditions, out / "sweep.png", by_horizon=not args.look_ahead)
 
 
-def plot_strides(cells: list[dict], conditions: list[str], path: Path) -> None:
-    """The error against the planner's step, a panel per condition, a line per row (and K, H where several)."""
+def plot_strides(cells: list[dict], conditions: list[str], path: Path, by_horizon: bool = False) -> None:
+    """The error against the planner's step, a panel per condition, a line per row and K and look-ahead (with
+    ``by_horizon``: and H, the same work at every step)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -234,14 +254,21 @@ def plot_strides(cells: list[dict], conditions: list[str], path: Path) -> None:
         lines: dict[tuple, list[dict]] = {}
         for c in cells:
             if c["condition"] == cond:
-                key = (c["row"], c["rule"], c["samples"], c["horizon"] * c.get("stride", 1))
+                key = (
+                    c["row"],
+                    c["rule"],
+                    c["samples"],
+                    c["horizon"] if by_horizon else c["horizon"] * c.get("stride", 1),
+                )
                 lines.setdefault(key, []).append(c)
-        for (row, rule, k, ahead), group in lines.items():
+        for (row, rule, k, size), group in lines.items():
             group = sorted(group, key=lambda c: c.get("stride", 1))
             x = [c.get("stride", 1) for c in group]
-            ax.errorbar(x, [c["mean"] for c in group], yerr=[c["seed_std"] for c in group], marker="o", capsize=3,
-                        label=f"{row} (K {k}, look-ahead {ahead:g} dt)")  # fmt: skip
+            what = f"H = {size}" if by_horizon else f"look-ahead {size:g} dt"
+            ax.errorbar(x, [c["mean"] for c in group], yerr=[c["seed_std"] or 0.0 for c in group], marker="o",
+                        capsize=3, label=f"{row} (K {k}, {what})")  # fmt: skip
         ax.set_xscale("log", base=2)
+        ax.set_yscale("log")  # (lost episodes run to metres)
         ax.set_title(cond)
         ax.set_xlabel("planner step / control step")
         ax.set_ylabel("error (m)")
