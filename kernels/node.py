@@ -27,11 +27,10 @@ fp32 (layer outputs, bias, activation, state, integrator, cost). On the CPU devi
 tf32 computes in fp32, fp16/bf16 with half-precision operands and fp32 accumulation (the same
 rounding of weights and inputs as on CUDA).
 
-Sample n = e K + k of environment e starts from x0[e] and applies, at step h,
-u = clamp(nominal[e, h] + noise[e, k, h], u_low, u_high) with the latent z[e] + min(h, z_steps) z_rate[e]
-(a latent that changes along the horizon; z_steps = 0: z[e] at every step). A single model step is the case
-K = H = 1 with zero noise.
-"""
+Sample n = e K + k of environment e starts from x0[e] and applies, at step h, u = clamp(nominal[e, h] + noise[e, k,
+h], u_low, u_high) (with a ramp r > 0, a linear hold over a longer step: u_h + r (u_{h+1} - u_h), the mean of the
+control steps' actions, the last step held) with the latent z[e] + min(h, z_steps) z_rate[e] (a latent that changes
+along the horizon; z_steps = 0: z[e] at every step). A single model step is the case K = H = 1 with zero noise."""
 
 from typing import NamedTuple
 
@@ -147,6 +146,7 @@ def node_rollout_kernel(
         u_ref: wp.array(dtype=float),  # the action the magnitude term pulls towards (e.g. hover)
         cost_weights: wp.array(dtype=float),  # kernels/costs.py row
         obstacles: wp.array2d(dtype=float),
+        ramp: float,  # the next step's share in a step's action (MPPI.ramp; 0: each step's own, held)
         samples: int,  # K per environment
         n: int,  # E K
         # Data in:
@@ -202,6 +202,9 @@ def node_rollout_kernel(
             u = vec_u()
             for j in range(wp.static(nu)):
                 u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])
+                if ramp > 0.0 and h + 1 < horizon:  # a linear hold: the mean of the control steps' actions
+                    u_next = wp.clamp(nominal[e, h + 1, j] + noise[e, k, h + 1, j], u_low[j], u_high[j])
+                    u[j] = u[j] + ramp * (u_next - u[j])
                 wp.tile_scatter_masked(
                     inp_t, wp.static(n_state_in) + j, col, wtype((u[j] - norm[2, j]) / norm[3, j]), owner
                 )

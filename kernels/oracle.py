@@ -1,8 +1,8 @@
-"""MPPI rollouts through a robot's true dynamics (its "oracle" model), one kernel for every robot that
-steps in a Warp function: sample n = e K + k starts from world e's state, flies its sampled actions
-(the nominal plus the noise, clamped to the bounds, each held for ``stride`` control steps: the planner's step
-mppi.plan_dt) with the robot's own step and sums the stage cost at the end of every planner step as the learned
-model's kernel does (kernels/node.py: the robot's state cost, the generic action terms,
+"""MPPI rollouts through a robot's true dynamics (its "oracle" model), one kernel for every robot that steps in a Warp
+function: sample n = e K + k starts from world e's state, flies its sampled actions (the nominal plus the noise,
+clamped to the bounds, each held for ``stride`` control steps: the planner's step mppi.plan_dt; with mppi.plan_hold =
+linear ramping to the next step's over them) with the robot's own step and sums the stage cost at the end of every
+planner step as the learned model's kernel does (kernels/node.py: the robot's state cost, the generic action terms,
 kernels/costs.py step_scale). A robot gives three wp.funcs over its own structs (kernels/quadrotor/oracle.py,
 kernels/sphero/oracle.py):
 
@@ -32,6 +32,7 @@ def oracle_rollout_kernel(nu: int, model_type, worlds_type, start, advance, stat
         u_ref: wp.array(dtype=float),
         cost_weights: wp.array(dtype=float),
         obstacles: wp.array2d(dtype=float),
+        ramp: float,  # > 0: the action ramps linearly to the next step's over the planner step (MPPI.ramp)
         samples: int,
         stride: int,  # control steps per planner step
         # Data in:
@@ -54,14 +55,19 @@ def oracle_rollout_kernel(nu: int, model_type, worlds_type, start, advance, stat
         total = float(0.0)
         for h in range(horizon):
             u = vec_u()
+            u_next = vec_u()
             for j in range(wp.static(nu)):
                 u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])
-            for j in range(stride):
-                s = advance(model, worlds, s, u, e, h * stride + j)
+                u_next[j] = u[j]
+                if ramp > 0.0 and h + 1 < horizon:
+                    u_next[j] = wp.clamp(nominal[e, h + 1, j] + noise[e, k, h + 1, j], u_low[j], u_high[j])
+            for j in range(stride):  # control step j of the planner step: its share j / stride of the ramp
+                s = advance(model, worlds, s, u + (float(j) / float(stride)) * (u_next - u), e, h * stride + j)
+            applied = u + ramp * (u_next - u)  # the step's mean action, as the learned model's kernel scores it
             c = state_cost(s, reference, e, h, cost_weights, obstacles)
-            c += action_cost(u, u_prev, wp.static(nu), cost_weights, u_ref, u_low, u_high)
+            c += action_cost(applied, u_prev, wp.static(nu), cost_weights, u_ref, u_low, u_high)
             total += step_scale(c, h, horizon, cost_weights)
-            u_prev = u
+            u_prev = applied
         cost_out[i] = total
 
     return oracle_rollout

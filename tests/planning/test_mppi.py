@@ -327,13 +327,22 @@ def test_bad_planner_arguments():
     assert c.step_discount(1.0) == 1.0  # 15 control steps: below discount_horizon
 
 
-@pytest.mark.parametrize("wind,foresight,stride", [("constant:0.8", False, 1), ("fan", True, 1), ("fan", True, 3)])
-def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, foresight, stride):
+@pytest.mark.parametrize(
+    "wind,foresight,stride,hold",
+    [
+        ("constant:0.8", False, 1, "zero"),
+        ("fan", True, 1, "zero"),
+        ("fan", True, 3, "zero"),
+        ("fan", True, 3, "linear"),
+    ],
+)
+def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, foresight, stride, hold):
     """The oracle's fused rollout against flying copies of the world with the same clamped actions
     and computing the same cost in numpy: a constant wind held, and the fan's field (turbulence included)
     along the horizon with ``winds.oracle_foresight`` (each copy's world then meets the same wind); at a planner step
-    of ``stride`` control steps each action held that long, the cost at the step's end (x stride, the discount per
-    control step, the action rate per control step)."""
+    of ``stride`` control steps each action held that long (or ramping to the next step's: a linear hold, the action
+    terms on the step's mean action), the cost at the step's end (x stride, the discount per control step, the action
+    rate per control step)."""
     from conftest import hover_rows
 
     from wpcanode.robots.quadrotor.env import QuadrotorEnv
@@ -356,6 +365,7 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, fore
         terminal_scale=2.0,
         discount=0.8,
         seed=1,
+        plan_hold=hold,
     )
     planner = MPPI(
         oracle_dynamics(env),
@@ -384,8 +394,11 @@ def test_oracle_rollout_costs_match_stepping_the_world(scene, device, wind, fore
         total, u_prev = np.zeros(e), last.copy()
         for step in range(h):
             u = np.clip(nominal[:, step] + noise[:, s, step], lo, hi).astype(np.float32)
-            for _ in range(stride):
-                copy.step(u)
+            u_next = np.clip(nominal[:, step + 1] + noise[:, s, step + 1], lo, hi) if step + 1 < h else u
+            u_next = u_next if hold == "linear" else u
+            for j in range(stride):
+                copy.step((u + j / stride * (u_next - u)).astype(np.float32))
+            u = u + (stride - 1) / (2 * stride) * (u_next - u)  # the step's mean action: its action terms
             x = copy.x.numpy()
             w = cfg.cost
             c = w["w_position"] * np.sum((x[:, :3] - ref[:, step, :3]) ** 2, 1) + w["w_attitude"] * (

@@ -63,23 +63,27 @@ def test_the_kernels_step_is_the_torch_models_at_every_stride(strides, integrato
         assert integrator != "euler" or np.abs(net.step(*arrays, stride=8.0).numpy() - tau0).max() > 1e-3
 
 
-def planner_case(stride, strides, device, e=3, k=48, h=6):
+def planner_case(stride, strides, device, e=3, k=48, h=6, hold="zero"):
     model = model_of(strides, "rk4")
     cfg = MPPIConfig(
         num_samples=k, horizon=h, lambda_=0.5, noise_sigma=(2.45, 0.7, 0.7, 0.7), noise_correlation=0.8,
         cost={"w_position": 5.0, "w_attitude": 0.05, "w_velocity": 0.3}, w_action=0.1, w_action_rate=0.2,
-        terminal_scale=1.0, discount=0.9, discount_horizon=8, seed=3, plan_dt=0.02 * stride,
+        terminal_scale=1.0, discount=0.9, discount_horizon=8, seed=3, plan_dt=0.02 * stride, plan_hold=hold,
     )  # fmt: skip
     planner = MPPI(WarpStateNet(model, device), cfg, COST, e, U_LOW, U_HIGH, HOVER, stride=cfg.stride(0.02))
     return model, cfg, planner
 
 
-@pytest.mark.parametrize("stride,strides", [(2.0, (1, 2, 4)), (1.5, (1, 2)), (4.0, (1,))])
-def test_the_planner_at_a_longer_step_is_the_torch_step(stride, strides, device):
+@pytest.mark.parametrize(
+    "stride,strides,hold",
+    [(2.0, (1, 2, 4), "zero"), (1.5, (1, 2), "zero"), (4.0, (1,), "zero"), (4.0, (1, 4), "linear")],
+)
+def test_the_planner_at_a_longer_step_is_the_torch_step(stride, strides, hold, device):
     """One MPPI call at plan_dt = stride x dt against mppi_step_torch in float64 with the same noise: the costs (each
-    step's cost x stride, the discount per time, the rate term per control step), the action and the warm start
-    moved 1 / stride of a step (interpolated)."""
-    model, cfg, planner = planner_case(stride, strides, device)
+    step's cost x stride, the discount per time, the rate term per control step; with a linear hold each step's mean
+    action), the action and the warm start moved 1 / stride of a step (interpolated)."""
+    model, cfg, planner = planner_case(stride, strides, device, hold=hold)
+    assert planner.ramp == (pytest.approx(3.0 / 8.0) if hold == "linear" else 0.0)
     e, h = 3, cfg.horizon
     assert planner.stride == stride and planner.noise_correlation() == pytest.approx(0.8**stride)
     row = planner.cost_weights.numpy()
@@ -99,7 +103,7 @@ def test_the_planner_at_a_longer_step_is_the_torch_step(stride, strides, device)
     with torch.no_grad():
         ref_action, ref_nominal, ref_cost = mppi_step_torch(
             model.double(), cfg, COST.torch, x.to(d), z.to(d), nominal0.to(d), last0.to(d), noise.to(d), ref.to(d),
-            *(torch.tensor(v, dtype=d) for v in (U_LOW, U_HIGH, HOVER)), None, None, stride,
+            *(torch.tensor(v, dtype=d) for v in (U_LOW, U_HIGH, HOVER)), None, None, stride, planner.ramp,
         )  # fmt: skip
         held, _, _ = mppi_step_torch(
             model.double(), cfg, COST.torch, x.to(d), z.to(d), nominal0.to(d), last0.to(d), noise.to(d), ref.to(d),
@@ -109,6 +113,11 @@ def test_the_planner_at_a_longer_step_is_the_torch_step(stride, strides, device)
     np.testing.assert_allclose(action, ref_action.numpy(), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(planner.nominal.numpy(), ref_nominal.numpy(), rtol=1e-4, atol=1e-4)
     assert np.abs(held.numpy() - ref_action.numpy()).max() > 1e-4  # the step changes the plan
+
+
+def test_the_stride_is_plan_dt_over_the_control_step():
+    assert MPPIConfig(plan_dt=0.06).stride(0.02) == 3.0 and MPPIConfig().stride(0.02) == 1.0
+    assert MPPIConfig(plan_dt=0.03).stride(0.02) == pytest.approx(1.5)
 
 
 def test_the_warm_start_shift_interpolates_and_holds_the_last_step():

@@ -170,7 +170,7 @@ class LearnedMPPI(Controller):
         Returns (paths (F, H + 1, nx), costs (F,), plan (H + 1, nx)) of the model's state layout."""
         import torch
 
-        from .mppi import rollout_states
+        from .mppi import held_actions, rollout_states
 
         p, t = self.planner, wp.to_torch
         k = p.cost.shape[1]
@@ -178,7 +178,7 @@ class LearnedMPPI(Controller):
         pick = pick.to(t(p.noise).device)
         start = torch.as_tensor(warm_start, dtype=torch.float32, device=pick.device)
         u = torch.minimum(torch.maximum(start + t(p.noise)[world, pick], t(p.u_low)), t(p.u_high))
-        u = torch.cat([u, t(p.updated)[world][None]])[None]  # (1, F + 1, H, nu): the samples, then the plan
+        u = held_actions(torch.cat([u, t(p.updated)[world][None]])[None], p.ramp)  # (1, F + 1, H, nu): samples, plan
         x, z = t(self.state)[world : world + 1], t(self.z)[world : world + 1]
         rate = t(p.z_rate)[world : world + 1] if p.z_rate is not None else None
         with torch.inference_mode():

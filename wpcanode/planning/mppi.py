@@ -101,6 +101,9 @@ class MPPIConfig:
     # paper's mismatch); the oracle holds each action for the whole planner step (a multiple of the control step).
     # 0: the control step.
     plan_dt: float = field(default=0.0, metadata=check(non_negative, "s; 0: the control step"))
+    # How the action goes over a planner step longer than the control step: "zero" (held), "linear" (ramping to the
+    # next step's: the control steps apply it sampled, a learned model sees their mean; docs/mppi.md).
+    plan_hold: str = "zero"
     # Where a learned model's rollouts run: "warp" (the fused tile kernel, kernels/node.py; capturable),
     # "torch" (batched GEMMs; about 10x faster on the CPU device, where Warp runs one scalar thread),
     # "auto" (torch on the CPU device, warp on CUDA).
@@ -115,6 +118,8 @@ class MPPIConfig:
     def __post_init__(self):
         if self.rollouts not in ("auto", "warp", "torch"):
             raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
+        if self.plan_hold not in ("zero", "linear"):
+            raise ValueError(f"plan_hold = {self.plan_hold!r}: expected zero or linear")
         if self.precision not in ("auto", *node_kernels.PRECISIONS):
             raise ValueError(f"precision = {self.precision!r}: expected auto, {', '.join(node_kernels.PRECISIONS)}")
         for name, table in self.tasks.items():
@@ -126,8 +131,10 @@ class MPPIConfig:
                 self.for_task(name, learned)  # every override names a known key with a valid value
 
     def stride(self, dt: float) -> float:
-        """The rollouts' step in control steps of ``dt``: plan_dt / dt (1 for plan_dt = 0)."""
-        return self.plan_dt / dt if self.plan_dt else 1.0
+        """The rollouts' step in control steps of ``dt``: plan_dt / dt (1 for plan_dt = 0; a whole number where it is
+        one to rounding, e.g. 0.06 / 0.02 = 3)."""
+        ratio = self.plan_dt / dt if self.plan_dt else 1.0
+        return float(round(ratio)) if abs(ratio - round(ratio)) < 1e-9 else ratio
 
     def step_discount(self, stride: float = 1.0) -> float:
         """The discount per rollout step of ``stride`` control steps: discount^stride where the look-ahead is at least
@@ -229,6 +236,7 @@ class TorchDynamics:
                 planner.z_steps,
                 self.network,
                 planner.stride,
+                planner.ramp,
             )
             t(planner.cost).copy_(cost)
 
@@ -310,6 +318,8 @@ class MPPI:
             )
         self.dynamics, self.config, self.stage_cost, self.num_envs = dynamics, config, cost, num_envs
         self.stride = float(stride)
+        # a linear hold: the mean of a step's control-step actions u_h + j / stride (u_{h+1} - u_h), j = 0 .. stride - 1
+        self.ramp = (self.stride - 1.0) / (2.0 * self.stride) if config.plan_hold == "linear" else 0.0
         self.env_offset = int(env_offset)
         dev = self.device = dynamics.device
         e, k, h = num_envs, config.num_samples, config.horizon
@@ -365,8 +375,9 @@ class MPPI:
             self.offset.zero_()
 
     def planner_inputs(self) -> list:
-        """The planner's arguments of every rollout kernel: bounds, action reference, cost weights, obstacles, K."""
-        return [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, self.cost.shape[1]]
+        """The planner's arguments of every rollout kernel: bounds, action reference, cost weights, obstacles, the
+        hold's ramp, K."""
+        return [self.u_low, self.u_high, self.u_ref, self.cost_weights, self.obstacles, self.ramp, self.cost.shape[1]]
 
     def noise_correlation(self) -> float:
         """The noise's AR(1) coefficient per rollout step: mppi.noise_correlation per control step, over ``stride``."""
@@ -467,16 +478,18 @@ def rollout_costs_torch(
     z_steps: int = 0,
     network=None,
     stride: float = 1.0,
+    ramp: float = 0.0,
 ):
     """The samples' costs in plain torch, the same math as kernels/node.py + kernels/costs.py, rollout steps of
-    ``stride`` control steps (MPPI): x (E, nx),
+    ``stride`` control steps and the hold's ``ramp`` (MPPI; held_actions): x (E, nx),
     z (E, nz) (+ min(h, z_steps) z_rate (E, nz) at step h), nominal (E, H, nu), last_action (E, nu), noise
     (E, K, H, nu), reference (E, H, R); ``state_cost`` the robot's StageCost.torch; ``network`` the
     model's network for ``model.step`` (default its own). Returns (costs (E, K), the clamped actions
     (E, K, H, nu))."""
     e, k, h, nu = noise.shape
     n = e * k
-    u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu)
+    u = torch.minimum(torch.maximum(nominal[:, None] + noise, u_low), u_high)  # (E, K, H, nu): the steps' actions
+    knots, u = u, held_actions(u, ramp)  # what each step applies; the update averages the knots
     step_scale = stride * config.step_discount(stride) ** torch.arange(h, dtype=x.dtype, device=x.device)
     step_scale[-1] *= 1 + config.terminal_scale  # kernels/costs.py step_scale
     total = torch.zeros(n, dtype=x.dtype, device=x.device)
@@ -490,7 +503,15 @@ def rollout_costs_torch(
         ref = reference[:, step, None].expand(e, k, -1)
         c = state_cost(xs, ref[0] if e == 1 else ref.reshape(n, -1), config, obstacles)
         total = total + c * step_scale[step]
-    return total.reshape(e, k), u
+    return total.reshape(e, k), knots
+
+
+def held_actions(u, ramp: float):
+    """What each of the steps (..., H, nu) applies: its own action, or with a ramp r > 0 (a linear hold, MPPI.ramp)
+    u_h + r (u_{h+1} - u_h), the last step's held."""
+    if not ramp:
+        return u
+    return torch.cat([u[..., :-1, :] + ramp * (u[..., 1:, :] - u[..., :-1, :]), u[..., -1:, :]], dim=-2)
 
 
 def rollout_states(model: ContextDynamics, x, z, u, z_rate=None, z_steps: int = 0, network=None, stride: float = 1.0):
@@ -553,6 +574,7 @@ def mppi_step_torch(
     obstacles=None,
     z_rate=None,
     stride: float = 1.0,
+    ramp: float = 0.0,
 ):
     """The same MPPI step in plain torch (float64 welcome). x (E, nx), z (E, nz), nominal (E, H, nu),
     last_action (E, nu), noise (E, K, H, nu), reference (E, H, R), z_rate (E, nz) or None (MPPI.command),
@@ -560,7 +582,7 @@ def mppi_step_torch(
     steps = config.latent_lead_horizon if z_rate is not None else 0
     cost, u = rollout_costs_torch(
         model, config, state_cost, x, z, nominal, last_action, noise, reference, u_low, u_high, u_ref, obstacles,
-        z_rate, steps, None, stride
+        z_rate, steps, None, stride, ramp
     )  # fmt: skip
     w = torch.softmax(-(cost - cost.min(1, keepdim=True).values) / temperature_torch(cost, config), dim=1)
     updated = nominal + (w[:, :, None, None] * (u - nominal[:, None])).sum(1)

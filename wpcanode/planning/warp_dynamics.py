@@ -305,7 +305,7 @@ class WarpStateNet:
         self.launch(
             self._step_kernel,
             n,
-            [*self._no_bounds, u_ref, weights, obstacles, 1, n],
+            [*self._no_bounds, u_ref, weights, obstacles, 0.0, 1, n],
             [x, z, self._zeros(n, self.nz), 0, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference],
             [out, cost],
             stride=stride,

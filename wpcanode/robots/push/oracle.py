@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from ...core.config import ConfigError
 from ...kernels.push import oracle as oracle_kernels
 
 
@@ -48,7 +49,9 @@ class PushOracle:
                 m.body_invweight0,
             ],
         )
-        u_low, u_high, u_ref, weights, obstacles, _ = planner.planner_inputs()
+        u_low, u_high, u_ref, weights, obstacles, ramp, _ = planner.planner_inputs()
+        if ramp:
+            raise ConfigError("mppi.plan_hold = linear: the pushing oracle holds each push; expected zero")
         for h in range(horizon):
             wp.launch(
                 oracle_kernels.sample_actions,
