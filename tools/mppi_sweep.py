@@ -92,13 +92,13 @@ def markdown(cells: list[dict], conditions: list[str]) -> str:
     """One table per row: a line per (rule, H, planner step), a column per condition x K."""
     ks = sorted({c["samples"] for c in cells})
     lines = []
+    rules = list(dict.fromkeys(c["rule"] for c in cells))
     for row in dict.fromkeys(c["row"] for c in cells):
         lines += [
             f"\n### {row}\n",
             "| rule | H | step / dt | " + " | ".join(f"{cond} K={k}" for cond in conditions for k in ks) + " |",
         ]
         lines.append("| --- | --- | --- | " + " | ".join("---" for _ in conditions for _ in ks) + " |")
-        rules = list(dict.fromkeys(c["rule"] for c in cells))
         lines_of = sorted({(c["rule"], c["horizon"], c.get("stride", 1)) for c in cells},
                           key=lambda r: (rules.index(r[0]), r[2], r[1]))  # fmt: skip
         for rule, h, stride in lines_of:

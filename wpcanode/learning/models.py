@@ -273,6 +273,12 @@ class ContextDynamics(nn.Module):
         stride = torch.as_tensor(stride, dtype=x.dtype, device=x.device)
         return torch.log2(stride).expand(x.shape[0], 1) if stride.dim() < 2 else torch.log2(stride)
 
+    def check_stride(self, stride) -> None:
+        """ConfigError unless this model can step ``stride`` control steps: any for a node, one for the discrete-time
+        mlp (its network is the control step's change)."""
+        if self.config.kind != "node" and (not isinstance(stride, (int, float)) or stride != 1):
+            raise ConfigError(f"stride {stride}: a discrete-time mlp model steps one control step; expected 1")
+
     def step(self, x: torch.Tensor, u: torch.Tensor, z: torch.Tensor, network=None, stride=1.0) -> torch.Tensor:
         """x after ``stride`` control steps (a number, or (B, 1) per row) from x (B, nx) with u (B, nu) held and z (B,
         nz): the integrator over stride x dt (a time-conditioned model is told the step, ``step_input``; a fixed-dt
@@ -283,8 +289,7 @@ class ContextDynamics(nn.Module):
             tau = self.step_input(stride, x)
             x1 = INTEGRATORS[self.config.integrator](lambda s: network(s, u, z, tau), x, self.dt * stride)
         else:
-            if not isinstance(stride, (int, float)) or stride != 1:
-                raise ConfigError(f"stride {stride}: a discrete-time mlp model steps one control step; expected 1")
+            self.check_stride(stride)
             x1 = x + network(x, u, z)
         return self.renormalise(x1)
 

@@ -146,8 +146,9 @@ def run_training(
     traj = Trajectories(*(torch.cat([getattr(q, k) for q in parts]) for k in ("X", "U", "E"))).to(device)
     phase_cfg = cfg.phase1 if phase == 1 else cfg.phase2
     train, val = split_by_trajectory(traj, phase_cfg.val_fraction, phase_cfg.seed)
-    if phase == 1 and init:
+    if phase == 1:
         torch.manual_seed(phase_cfg.seed)
+    if phase == 1 and init:
         base, init_meta = load_checkpoint(init, robot=robot, dt=dt, device=device)
         same = dataclasses.replace(cfg.model, strides=base.config.strides)
         if (
@@ -163,7 +164,6 @@ def run_training(
             )
         model = time_conditioned(base, cfg.model.strides)
     elif phase == 1:
-        torch.manual_seed(phase_cfg.seed)
         model = fitted_model(cfg.model, layout, dt, train)
     else:
         model, init_meta = load_checkpoint(init, robot=robot, dt=dt, device=device)

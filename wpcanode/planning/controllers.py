@@ -269,7 +269,7 @@ class OracleMPPI(Controller):
         low, high = robot.action_bounds(env.scene)
         config = env.scene.mppi.for_task(task.name, learned=False)
         stride = config.stride(env.dt)
-        if abs(stride - round(stride)) > 1e-6 or round(stride) < 1:
+        if stride != round(stride) or stride < 1:  # (MPPIConfig.stride rounds whole ratios)
             raise ConfigError(
                 f"mppi.plan_dt = {config.plan_dt:g}: the oracle planner holds each action for whole control steps of "
                 f"the simulator ({env.dt:g} s); expected a multiple of it"
@@ -284,7 +284,7 @@ class OracleMPPI(Controller):
             robot.nominal_action(env.scene),
             obstacles=task.obstacles,
             env_offset=env.world_offset,
-            stride=round(stride),
+            stride=stride,
         )
 
     def reset(self) -> None:

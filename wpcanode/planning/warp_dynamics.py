@@ -235,8 +235,7 @@ class WarpStateNet:
 
     def model_inputs(self, stride: float = 1.0) -> list:
         """The kernels' model arguments for steps of ``stride`` control steps (ContextDynamics.step)."""
-        if stride != 1 and self.model.config.kind != "node":
-            raise ConfigError(f"stride {stride}: a discrete-time mlp model steps one control step; expected 1")
+        self.model.check_stride(stride)
         tau = float(np.log2(stride)) if self.model.config.time_conditioned else 0.0
         return [self.weights, self.biases, self.state_index, self.norm, self.rk, self.dt * stride, tau]
 
