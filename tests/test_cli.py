@@ -296,7 +296,9 @@ def test_console_script_is_installed():
 
 
 def small_overrides() -> list[str]:
-    return ["mppi.num_samples=16", "mppi.horizon=5", "task.duration=0.3", "task.final_window=0.1", "mppi.rollouts=warp"]
+    # the paper's Phase 2 latent (h, capturable) and the fused rollouts, last (the tests drop it for torch rollouts)
+    return ["mppi.num_samples=16", "mppi.horizon=5", "task.duration=0.3", "task.final_window=0.1",
+            "mppi.latent_estimate=module", "mppi.rollouts=warp"]  # fmt: skip
 
 
 @pytest.mark.parametrize("phase", [1, 2])

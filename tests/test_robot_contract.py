@@ -233,7 +233,7 @@ def test_learned_closed_loop_captures_like_eager(robot, trained):
     from wpcanode.evaluate import evaluate
 
     root, _, _ = trained[robot.name]
-    scene = small_scene(robot, "mppi.rollouts=warp")
+    scene = small_scene(robot, "mppi.rollouts=warp", "mppi.latent_estimate=module")  # the paper's h: capturable
     context = robot.cli.default_context
     runs = [
         evaluate(scene, robot.tasks[0], context, "mppi", device="cpu", model=str(root / "p2"), capture=c)[0]

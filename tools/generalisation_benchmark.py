@@ -25,8 +25,8 @@ Pushing (goal reaching, the minimum distance to the goal; trained with the weigh
   moving           the weight from X to Y (-5..5 cm, at least 2 apart) at push 5-15
 Scored by the task's own episode metric.
 
-Ours (Phase 2) is paired with the Fixed NODE and with Ours (Phase 1) episode by episode (sign tests,
-two-sided). JSON, a markdown table and a PNG.
+Each Phase 2 row (the scene's latent estimate, h, the fitted context) is paired with the Fixed NODE and with Ours
+(Phase 1) episode by episode (sign tests, two-sided). JSON, a markdown table and a PNG.
 
     python tools/generalisation_benchmark.py --out OUT --seeds 1 --set mppi.num_samples=128 --set mppi.horizon=30
     python tools/generalisation_benchmark.py --robot sphero --out OUT
@@ -54,20 +54,27 @@ SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
 def rows_of(robot: str) -> dict:
-    """name: (controller, model) of every row the robot has."""
+    """name: (controller, model, scene overrides) of every row the robot has. Ours (Phase 2) plans with the scene's
+    latent estimate; the two rows after it with each one: the adaptive module h (the paper) and the context fitted
+    through f and g (docs/models.md)."""
     m = SCENES / robot / "models"
-    rows = {"PID": ("pid", None)} if robot == "quadrotor" else {}
+    rows = {"PID": ("pid", None, [])} if robot == "quadrotor" else {}
     rows |= {
-        "Oracle MPPI": ("mppi-oracle", None),
-        "Ours (Phase 1)": ("mppi", m / "phase1"),
-        "Ours (Phase 2)": ("mppi", m / "phase2"),
-        "Fixed NODE": ("mppi-fixed", m / "phase1"),
+        "Oracle MPPI": ("mppi-oracle", None, []),
+        "Ours (Phase 1)": ("mppi", m / "phase1", []),
+        "Ours (Phase 2)": ("mppi", m / "phase2", []),
+        "Ours (Phase 2, h)": ("mppi", m / "phase2", ["mppi.latent_estimate=module"]),
+        "Ours (Phase 2, fit)": ("mppi", m / "phase2", ["mppi.latent_estimate=fit", "mppi.latent_lead=0"]),
+        "Fixed NODE": ("mppi-fixed", m / "phase1", []),
     }
     if robot in ("quadrotor", "push"):
-        rows["RMA"] = ("rma", m / "rma")
+        rows["RMA"] = ("rma", m / "rma", [])
     if robot == "quadrotor":
-        rows["DATT"] = ("datt", m / "datt")
+        rows["DATT"] = ("datt", m / "datt", [])
     return rows
+
+
+PHASE2 = ("Ours (Phase 2)", "Ours (Phase 2, h)", "Ours (Phase 2, fit)")  # the rows paired with the Fixed NODE, Phase 1
 
 
 TASKS = {"quadrotor": "goal", "sphero": "circle", "push": "goal"}
@@ -266,21 +273,24 @@ def main() -> int:
         if args.robot != "quadrotor":
             cell["contexts"] = contexts
         for row in rows:
-            controller, model = known[row]
-            c = run_row(robot, scene, task_name, contexts, controller, model, args.seeds, args.device, changes)
+            controller, model, overrides = known[row]
+            row_scene = robot.load_scene(overrides=[*args.set, *overrides]) if overrides else scene
+            c = run_row(robot, row_scene, task_name, contexts, controller, model, args.seeds, args.device, changes)
             cell["rows"][row] = c
-            print(f"{family:14s} {row:16s} {c['metric']} {c[c['metric'] + '_mean_m']:.4f}"
+            print(f"{family:14s} {row:20s} {c['metric']} {c[c['metric'] + '_mean_m']:.4f}"
                   + (f"  after {c['after_change_mean_m']}  settled {c['settled_mean_m']:.4f}" if changes else "")
                   + f"  failed {c['failed']}", flush=True)  # fmt: skip
-        ours = cell["rows"].get("Ours (Phase 2)")
-        for other in ("Fixed NODE", "Ours (Phase 1)"):
-            if ours is None or other not in cell["rows"]:
-                continue
-            key = score_key(args.robot, cell, ours)
-            a, b = np.array(ours[key], float), np.array(cell["rows"][other][key], float)
-            wins, losses = int(np.sum(a < b)), int(np.sum(a > b))
-            cell[f"phase2_vs_{other}"] = {"score": key, "wins": wins, "losses": losses,
-                                          "sign_test_p": sign_test(wins, losses)}  # fmt: skip
+        for name in PHASE2:
+            ours = cell["rows"].get(name)
+            for other in ("Fixed NODE", "Ours (Phase 1)"):
+                if ours is None or other not in cell["rows"]:
+                    continue
+                key = score_key(args.robot, cell, ours)
+                a, b = np.array(ours[key], float), np.array(cell["rows"][other][key], float)
+                wins, losses = int(np.sum(a < b)), int(np.sum(a > b))
+                tag = "phase2" + name[len("Ours (Phase 2"):-1].replace(", ", "_")  # phase2, phase2_h, phase2_fit
+                cell[f"{tag}_vs_{other}"] = {"score": key, "wins": wins, "losses": losses,
+                                             "sign_test_p": sign_test(wins, losses)}  # fmt: skip
         result["families"][family] = cell
         write_json(out / "benchmark.json", result)
     atomic_write(out / "benchmark.md", lambda tmp: tmp.write_text(table(result, rows)))
@@ -302,7 +312,7 @@ def _cells(result: dict, rows: list[str]):
 
 
 def table(result: dict, rows: list[str]) -> str:
-    head = "| family | score (m) | " + " | ".join(rows) + " | Phase 2 vs Fixed NODE (wins, p) |\n"
+    head = "| family | score (m) | " + " | ".join(rows) + " | Phase 2 vs the Fixed NODE (wins, p) |\n"
     head += "| --- | --- | " + " | ".join("---" for _ in rows) + " | --- |\n"
     lines = []
     for family, label, key, paired in _cells(result, rows):
@@ -311,10 +321,13 @@ def table(result: dict, rows: list[str]) -> str:
         for r in rows:
             v, failed = cell["rows"][r].get(key), cell["rows"][r]["failed"]
             vals.append("-" if v is None else f"{v:.3f}" + (f" ({failed} failed)" if failed else ""))
-        pair = cell.get("phase2_vs_Fixed NODE")
-        pv = pair and (f"p = {pair['sign_test_p']:.3f}" if pair["sign_test_p"] >= 0.001 else "p < 0.001")
-        vs = f"{pair['wins']} of {result['episodes']}, {pv}" if pair and paired else ""
-        lines.append(f"| {family} | {label} | " + " | ".join(vals) + f" | {vs} |")
+        pairs = []
+        for name in (r for r in PHASE2 if r in rows):
+            pair = cell.get("phase2" + name[len("Ours (Phase 2"):-1].replace(", ", "_") + "_vs_Fixed NODE")
+            if pair and paired:
+                p = f"p = {pair['sign_test_p']:.3f}" if pair["sign_test_p"] >= 0.001 else "p < 0.001"
+                pairs.append(f"{name[len('Ours ('):-1]}: {pair['wins']} of {result['episodes']}, {p}")
+        lines.append(f"| {family} | {label} | " + " | ".join(vals) + f" | {'; '.join(pairs)} |")
     return head + "\n".join(lines) + "\n"
 
 

@@ -5,8 +5,9 @@ time_varying weight), and for every change of the privileged e the latent z~ = h
 projected on the step it should make, f_k = <z~_k - g(e_before), g(e_after) - g(e_before)> /
 |g(e_after) - g(e_before)|^2 (0 before, 1 once adapted). Per change: the steps until f first reaches
 0.9 (time to 90 %), the overshoot max f - 1 until the next change, and in the settled window before it
-the noise (std of f there, in units of the step). z~ is the module's own output, before the planner's
-latent lead. JSON with every episode's numbers and the medians.
+the noise (std of f there, in units of the step). z~ is the planner's estimate before its latent lead:
+h's output, or with --set mppi.latent_estimate=fit the context fitted through f and g. JSON with every
+episode's numbers and the medians.
 
 --shorten TAU (an experiment, 0 = off): when f's one-step residual with the last z~ leaves its robust
 band (each state dimension's |r - median| / (1.4826 MAD) over the last M steps above TAU, two steps in
@@ -19,11 +20,13 @@ the episode's start, until its window has refilled.
         --context layout1 --json out.json
     python tools/latent_step_response.py --robot push --model scenes/push/models/phase2 --task goal \
         --context time_varying --json out.json
+    python tools/latent_step_response.py --plot out.png A.json B.json ...   (the mean f after the changes of each)
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 
@@ -34,8 +37,10 @@ import warp as wp
 from wpcanode import get_robot
 from wpcanode.core.fileio import write_json
 from wpcanode.evaluate import make_controller
+from wpcanode.render import pyplot, save_png
 
 SETTLED = 0.9  # the fraction of the step that counts as adapted
+TRACE = (10, 60)  # steps before / after a change kept as its f trace (the figure)
 
 
 def changes(e: np.ndarray, threshold: float) -> list[int]:
@@ -74,6 +79,7 @@ def responses(z: np.ndarray, g: np.ndarray, e: np.ndarray, threshold: float, his
                 "overshoot": float(after.max() - 1.0),
                 "noise_before": float(settled.std()),
                 "offset_before": float(settled.mean()),
+                "trace": f[max(k - TRACE[0], 0) : min(k + TRACE[1], end)].tolist(),  # from step k - TRACE[0]
             }
         )
     return out
@@ -110,7 +116,41 @@ class Shortened:
         return wp.from_torch(h.contiguous())
 
 
+def plot(paths: list[str], out: str) -> None:
+    """--plot: f against the time after the change (the mean over every change of a run), one panel per robot,
+    one line per JSON (labelled by its latent estimate and context)."""
+    runs = [json.loads(open(p).read()) for p in paths]
+    robots = list(dict.fromkeys(r["robot"] for r in runs))
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(robots), figsize=(5 * len(robots), 3.6), squeeze=False)
+    for ax, robot in zip(axes[0], robots):
+        for r in (r for r in runs if r["robot"] == robot):
+            traces = [c["trace"] for ep in r["per_episode"] for c in ep if c["step"] >= TRACE[0]]
+            n = max(map(len, traces))
+            f = np.nanmean([t + [np.nan] * (n - len(t)) for t in traces], axis=0)
+            t = (np.arange(n) - TRACE[0]) * r["dt_s"]
+            ax.plot(
+                t, f, label=f"{r.get('latent_estimate', 'module')}, {r['context']} ({r['median_steps_to_90']} steps)"
+            )
+        ax.axhline(SETTLED, color="0.6", lw=0.8, ls="--")
+        ax.axvline(0.0, color="0.6", lw=0.8)
+        ax.set(
+            title=f"{robot}: z~ after a change", xlabel="time after the change (s)", ylabel="f (0: before, 1: after)"
+        )
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_png(fig, out)
+
+
 def main() -> int:
+    if "--plot" in sys.argv:
+        p = argparse.ArgumentParser(description="the step responses of earlier runs as a figure")
+        p.add_argument("--plot", required=True, help="the PNG to write")
+        p.add_argument("runs", nargs="+", help="JSON files of this tool")
+        args = p.parse_args()
+        plot(args.runs, args.plot)
+        print(f"-> {args.plot}")
+        return 0
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="quadrotor")
     p.add_argument("--model", required=True, help="a Phase 2 checkpoint directory")
@@ -134,15 +174,13 @@ def main() -> int:
     ctrl = make_controller("mppi", env, task, args.model)
     if getattr(ctrl, "phase", None) != 2:
         raise SystemExit(f"--model {args.model}: expected a Phase 2 checkpoint")
-    model, adapt = ctrl.model, ctrl.adaptive.adapt
+    model, adapt, estimate = ctrl.model, ctrl.adaptive.adapt, ctrl.estimate
     model.requires_grad_(False)
     z_seen, g_seen, e_seen = [], [], []
     shorten = Shortened(model, n, args.shorten) if args.shorten > 0 else None
 
-    def recorded(history, x):  # z~ as the module gives it (before any lead), g(e_k) and e_k beside it
-        if shorten is not None:
-            history = shorten(history, x, z_seen[-1] if z_seen else None)
-        z = adapt(history, x)
+    def recorded():  # z~ as the planner estimates it (before any lead), g(e_k) and e_k beside it
+        z = estimate()
         with torch.no_grad():
             e = wp.to_torch(env.privileged).clone()
             z_seen.append(wp.to_torch(z).clone())
@@ -150,7 +188,9 @@ def main() -> int:
             e_seen.append(e)
         return z
 
-    ctrl.adaptive.adapt = recorded
+    ctrl.estimate = recorded
+    if shorten is not None:
+        ctrl.adaptive.adapt = lambda history, x: adapt(shorten(history, x, z_seen[-1] if z_seen else None), x)
     starts = task.episode_starts(args.seeds, 0)
     env.reset(0, initial_state=starts)
     task.reset()
@@ -186,6 +226,7 @@ def main() -> int:
         "history": history,
         "dt_s": scene.dt,
         "threshold": threshold,
+        "latent_estimate": ctrl.planner.config.latent_estimate,
         "shorten_tau": args.shorten,
         "shorten_triggers": shorten.triggers if shorten is not None else None,
         "changes": len(found),

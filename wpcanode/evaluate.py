@@ -289,6 +289,11 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
         if capture:
             raise ConfigError("--online and --graph are exclusive (fine-tuning steps are eager torch work)")
         learner = OnlineLearning(ctrl, online)
+    if capture and getattr(ctrl, "fit", None) is not None:
+        raise ConfigError(
+            "--graph: this planner's latent is fitted in torch (mppi.latent_estimate = fit); expected --set "
+            "mppi.latent_estimate=module (and mppi.rollouts=warp) to capture the control step"
+        )
     if capture and not ctrl.capturable:
         raise ConfigError(
             "--graph: this controller's rollouts run in torch (mppi.rollouts = auto on the CPU device, or torch); "

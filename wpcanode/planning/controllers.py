@@ -19,7 +19,8 @@ __all__ = ["CONTROLLERS", "CaDMMPPI", "FixedNODEMPPI", "LearnedMPPI", "MetaMPPI"
 class LearnedMPPI(Controller):
     """MPPI with a trained context-aware model (``--model CKPT``): a Phase 1 checkpoint plans with the
     privileged latent z = g(e_k); a Phase 2 checkpoint with z~ = h(history), the (x, u) history kept on
-    the device, carried mppi.latent_lead steps ahead along its trend where that is set (LatentLead).
+    the device, carried mppi.latent_lead steps ahead along its trend where that is set (LatentLead), or
+    with mppi.latent_estimate = fit the context fitted through f and g (ContextFit).
     The model's state is its blocks of the robot's observed state. Samples stay inside the action
     range the model was trained on (the checkpoint's). The rollouts run where the scene's
     mppi.rollouts says (auto: torch GEMMs on the CPU device, the fused Warp kernel on CUDA); the
@@ -31,6 +32,7 @@ class LearnedMPPI(Controller):
 
     def __init__(self, env, task, checkpoint: str | None):
         from ..learning.checkpoint import load_checkpoint
+        from .context_fit import ContextFit
         from .mppi import MPPI, TorchDynamics
         from .warp_dynamics import LatentLead, WarpAdaptiveModule, WarpEncoder, WarpStateNet, WarpTransitionEncoder
 
@@ -81,7 +83,9 @@ class LearnedMPPI(Controller):
                 if config.rollouts == "warp":
                     raise
                 use_torch = True
-        self.capturable = not use_torch  # torch rollouts are not part of a Warp graph
+        # z fitted through f and g (Phase 2, mppi.latent_estimate = fit): torch, not part of a Warp graph either
+        fit = config.latent_estimate == "fit" and self.phase == 2 and not self.model.end_to_end
+        self.capturable = not use_torch and not fit  # torch rollouts are not part of a Warp graph
         dynamics = dynamics or TorchDynamics(self.model, env.device)
         self.planner = MPPI(
             dynamics,
@@ -105,6 +109,16 @@ class LearnedMPPI(Controller):
                 (e, self.model.config.history, self.model.nx + self.model.nu), dtype=float, device=env.device
             )
             self.lead = None
+            self.fit = None
+            if fit:
+                self.fit = ContextFit(
+                    self.model,
+                    e,
+                    config.latent_fit_gamma,
+                    env.device,
+                    config.latent_fit_order,
+                    config.latent_fit_window,
+                )
             # the adaptive module's z~ (not the baselines' encoders): led, and its trend along the horizon
             if (config.latent_lead or config.latent_lead_horizon) and self.phase == 2:
                 self.lead = LatentLead(
@@ -136,6 +150,8 @@ class LearnedMPPI(Controller):
             self.history.assign(np.ascontiguousarray(np.repeat(rows[:, None], m, axis=1)))
             if self.lead is not None:
                 self.lead.reset()
+            if self.fit is not None:
+                self.fit.reset()
         elif self.fixed:
             e = self.env.privileged if self.assumed_e is None else self.assumed_e
             wp.copy(self.fixed_z, self.encoder.encode(e))
@@ -200,13 +216,22 @@ class LearnedMPPI(Controller):
             )
             if self.lead is not None:
                 self.lead.pushed(call=False)
+            if self.fit is not None:
+                self.fit.pushed()
+
+    def estimate(self) -> wp.array:
+        """A history-based planner's latent from its history and ``self.state``, before any lead: h's z~ (or a
+        baseline's encoder), or where mppi.latent_estimate = fit the context fitted through f and g (ContextFit)."""
+        z = self.adaptive.adapt(self.history, self.state)
+        return z if self.fit is None else self.fit(self.history, self.state, z)
 
     def __call__(self) -> wp.array:
-        """Warp launches only (capturable): state, latent, horizon reference, MPPI, history."""
+        """State, latent, horizon reference, MPPI, history: Warp launches only (capturable) unless the latent is
+        fitted."""
         env = self.env
         self.observe()
         if self.from_history:
-            z = self.adaptive.adapt(self.history, self.state)
+            z = self.estimate()
             if self.lead is not None:
                 z = self.lead.lead(z)
         else:
@@ -227,6 +252,8 @@ class LearnedMPPI(Controller):
             )
             if self.lead is not None:
                 self.lead.pushed(call=True)
+            if self.fit is not None:
+                self.fit.pushed()
         return action
 
 

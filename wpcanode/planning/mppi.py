@@ -93,6 +93,15 @@ class MPPIConfig:
     # The latent along the horizon: the led z~ continued along its trend for this many of the horizon's steps
     # (then held), for contexts that change along the path (docs/mppi.md). 0: the led z~ at every step.
     latent_lead_horizon: int = field(default=0, metadata=check(non_negative, "horizon steps"))
+    # Where Phase 2's latent comes from: "fit" (e fitted through f and g to the recent transitions, over windows of 2,
+    # 4, 8, ... up to latent_fit_window transitions (0: the model's history M), the window chosen per step by the
+    # intersection of confidence intervals of width latent_fit_gamma standard deviations, the context over a window
+    # constant (latent_fit_order 0) or linear in time (1); planning/context_fit.py, docs/models.md) or "module" (the
+    # adaptive module h, the paper's Phase 2).
+    latent_estimate: str = "fit"
+    latent_fit_gamma: float = field(default=2.5, metadata=check(positive, "standard deviations"))
+    latent_fit_order: int = 0
+    latent_fit_window: int = field(default=16, metadata=check(non_negative, "transitions; 0: the model's history M"))
     # The rollouts' step (beyond the paper): each of the H steps plan_dt long, its action held, so the look-ahead is
     # H plan_dt for the work of H steps; the planner still replans every control step (the warm start shifted by
     # dt / plan_dt of a step). Every step's cost weighs its duration, the discount, the noise's correlation and the
@@ -118,6 +127,10 @@ class MPPIConfig:
     def __post_init__(self):
         if self.rollouts not in ("auto", "warp", "torch"):
             raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
+        if self.latent_estimate not in ("module", "fit"):
+            raise ValueError(f"latent_estimate = {self.latent_estimate!r}: expected module or fit")
+        if self.latent_fit_order not in (0, 1):
+            raise ValueError(f"latent_fit_order = {self.latent_fit_order}: expected 0 (a level) or 1 (level and slope)")
         if self.plan_hold not in ("zero", "linear"):
             raise ValueError(f"plan_hold = {self.plan_hold!r}: expected zero or linear")
         if self.precision not in ("auto", *node_kernels.PRECISIONS):

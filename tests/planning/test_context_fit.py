@@ -1,0 +1,183 @@
+"""The context fitted through f and g (planning/context_fit.py, mppi.latent_estimate = fit): on transitions the
+shipped models themselves generate it recovers the context they were made with, after a change inside the history it
+answers from the transitions since (the short window chosen), its Gauss-Newton estimate is the minimum a dense grid
+search of the same objective finds, it holds the components that never varied in training, and in the loop it
+follows a real step of the pushing robot's weight faster than the adaptive module."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from wpcanode.core.config import ConfigError, from_dict
+from wpcanode.evaluate import make_controller
+from wpcanode.learning.checkpoint import load_checkpoint
+from wpcanode.planning.context_fit import ContextFit, fit_windows, varied_context
+from wpcanode.planning.mppi import MPPIConfig
+from wpcanode.robot import get_robot
+
+
+def shipped(robot: str):
+    r = get_robot(robot)
+    model, _ = load_checkpoint(r.scenes_dir() / "models" / "phase2", robot=r, dt=r.load_scene().dt, device="cpu")
+    return model.requires_grad_(False)
+
+
+def flown(model, e_rows: torch.Tensor, seed: int = 0, noise: float = 0.0):
+    """A history (E, M, nx + nu) and the current state made by the model itself: random actions about the data's
+    mean, e_rows (E, M, ne) the context of each transition, plus ``noise`` x delta_std on every next state."""
+    g = torch.Generator().manual_seed(seed)
+    worlds, m = e_rows.shape[:2]
+    x = model.x_mean + 0.3 * model.x_std * torch.randn(worlds, model.nx, generator=g)
+    x = model.renormalise(x)
+    rows = []
+    with torch.no_grad():
+        for i in range(m):
+            u = model.u_mean + 0.5 * model.u_std * torch.randn(worlds, model.nu, generator=g)
+            rows.append(torch.cat([x, u], dim=-1))
+            x = model.step(x, u, model.encode(e_rows[:, i]))
+            x = model.renormalise(x + noise * model.delta_std * torch.randn(x.shape, generator=g))
+    return torch.stack(rows, dim=1), x
+
+
+def fitted(model, history, x, gamma=2.5, calls=3):
+    fit = ContextFit(model, history.shape[0], gamma, "cpu")
+    fit.seen = history.shape[1]
+    for _ in range(calls):  # a few control steps on the same history: the Gauss-Newton iterations converge
+        z = fit.fit(history, x)
+    return fit, z
+
+
+def test_the_windows_double_up_to_the_history():
+    assert fit_windows(50) == [2, 4, 8, 16, 32, 50]
+    assert fit_windows(16) == [2, 4, 8, 16] and fit_windows(8) == [2, 4, 8] and fit_windows(2) == [2]
+
+
+@pytest.mark.parametrize("robot", ["push", "sphero", "quadrotor"])
+def test_it_recovers_the_context_the_model_made_the_transitions_with(robot):
+    model = shipped(robot)
+    dims = varied_context(model)
+    m, worlds = model.config.history, 6
+    e = model.e_mean.repeat(worlds, 1)
+    e[:, dims] += model.e_std[dims] * torch.linspace(-1.5, 1.5, worlds)[:, None]
+    history, x = flown(model, e[:, None].expand(-1, m, -1))
+    fit, z = fitted(model, history, x)
+    got = model.e_mean + model.e_std * fit.estimate()
+    assert torch.allclose(got[:, dims], e[:, dims], atol=0.02 * float(model.e_std[dims].min())), (got, e)
+    assert torch.allclose(z, model.encode(e), atol=1e-3)
+    assert (fit.window == len(fit.windows) - 1).all()  # one context throughout: the longest window
+
+
+def test_after_a_change_it_answers_from_the_transitions_since():
+    model = shipped("quadrotor")  # M = 50; the wind along x is the trained component
+    dims = varied_context(model)
+    m = model.config.history
+    before, after = model.e_mean.clone(), model.e_mean.clone()
+    before[dims], after[dims] = -0.8, 0.8
+    for since in (4, 8, 12):
+        e_rows = torch.stack([before if i < m - since else after for i in range(m)])[None]
+        history, x = flown(model, e_rows, seed=since, noise=0.02)
+        fit, z = fitted(model, history, x)
+        got = float(model.e_mean[dims[0]] + model.e_std[dims[0]] * fit.estimate()[0, dims[0]])
+        assert abs(got - 0.8) < 0.1, (since, got)  # the new wind, not an average with the old
+        assert fit.windows[int(fit.window[0])] <= since  # a window inside the new context
+    # the same history through h: the module still averages the old wind in
+    frac = (model.adapt(history, x) - model.encode(before[None])).norm() / (
+        model.encode(after[None]) - model.encode(before[None])
+    ).norm()
+    assert float(frac) < 0.8
+
+
+def test_the_gauss_newton_estimate_is_the_minimum_of_the_objective():
+    """Against a plain dense grid search of the same sum of squared one-step residuals (noisy transitions, where
+    the minimum is not the generating context)."""
+    model = shipped("push")
+    (d,) = varied_context(model)
+    m = model.config.history
+    e = model.e_mean.clone()
+    e[d] += 0.7 * model.e_std[d]
+    history, x = flown(model, e[None, None].expand(1, m, -1), seed=3, noise=0.3)
+    fit, _ = fitted(model, history, x, calls=6)
+    nx = model.nx
+    states = torch.cat([history[..., :nx], x[:, None]], dim=1)[0]
+    grid = model.e_mean[d] + model.e_std[d] * torch.linspace(-3, 3, 6001)
+    es = model.e_mean.repeat(len(grid), 1)
+    es[:, d] = grid
+    objective = torch.zeros(len(grid))
+    with torch.no_grad():
+        for i in range(m):
+            pred = model.step(
+                states[i].expand(len(grid), -1), history[0, i, nx:].expand(len(grid), -1), model.encode(es)
+            )
+            objective += (((pred - states[i + 1]) / model.delta_std) ** 2).sum(-1)
+    best = float(grid[objective.argmin()])
+    got = float(model.e_mean[d] + model.e_std[d] * fit.params[0, -1, 0])  # the longest window: all M transitions
+    assert abs(got - best) < 2e-3 * float(model.e_std[d]), (got, best)
+
+
+def test_components_that_never_varied_in_training_stay_at_their_value():
+    model = shipped("quadrotor")
+    assert varied_context(model) == [0]  # the training winds: along x only
+    m = model.config.history
+    e = model.e_mean.clone()
+    e[0] = 0.5
+    e[1] = 0.9  # a y wind the model never saw: the fit does not chase it with the untrained direction of g
+    history, x = flown(model, e[None, None].expand(1, m, -1))
+    fit, _ = fitted(model, history, x)
+    assert float(fit.estimate()[0, 1]) == 0.0 and float(fit.estimate()[0, 2]) == 0.0
+
+
+def test_the_setting_is_checked():
+    with pytest.raises(ConfigError, match="^mppi.latent_estimate = 'h': expected module or fit$"):
+        from_dict(MPPIConfig, {"latent_estimate": "h"}, "mppi")
+    with pytest.raises(ConfigError, match="^mppi.latent_fit_gamma = 0.0: expected a positive number$"):
+        from_dict(MPPIConfig, {"latent_fit_gamma": 0.0}, "mppi")
+
+
+def test_a_planner_with_the_fit_is_not_captured():
+    from wpcanode.evaluate import evaluate
+
+    robot = get_robot("quadrotor")
+    scene = robot.load_scene(
+        overrides=["mppi.num_samples=8", "mppi.horizon=3", "mppi.rollouts=warp", "mppi.latent_estimate=fit"]
+    )
+    with pytest.raises(ConfigError, match=r"^--graph: this planner's latent is fitted in torch"):
+        evaluate(scene, "goal", "sinusoid", "mppi", device="cpu", model=str(robot.scenes_dir() / "models" / "phase2"),
+                 capture=True)  # fmt: skip
+
+
+def test_in_the_loop_it_follows_the_pushing_weight_faster_than_the_module():
+    """The pushing robot's time_varying weight (it moves once, at push 10): a Phase 2 planner flying with each
+    estimate; the steps until z is 90 % of the way from g(e_before) to g(e_after)."""
+    robot = get_robot("push")
+    steps = {}
+    for estimate in ("module", "fit"):
+        scene = robot.load_scene(overrides=["mppi.num_samples=32", f"mppi.latent_estimate={estimate}"])
+        task = robot.make_task(scene, "goal", 1, "cpu")
+        n = task.starts_per_seed
+        env = robot.make_env(scene, n, context="time_varying", device="cpu")
+        task = robot.make_task(scene, "goal", n, env.device)
+        ctrl = make_controller("mppi", env, task, str(robot.scenes_dir() / "models" / "phase2"))
+        assert estimate == "module" or not ctrl.capturable  # torch on the planner's device: not in a Warp graph
+        env.reset(0, initial_state=task.episode_starts(1, 0))
+        task.reset()
+        ctrl.reset()
+        zs, es = [], []
+        for _ in range(env.max_steps):
+            task.write_reference(env.step_count)
+            action = ctrl()
+            zs.append(wp.to_torch(ctrl.z).clone())
+            es.append(wp.to_torch(env.privileged).clone())
+            env.step(action)
+        z, e = torch.stack(zs, 1), torch.stack(es, 1)  # (E, T, .)
+        g = ctrl.model.encode(e)
+        reached = []
+        for w in range(n):
+            k = int(torch.nonzero((e[w, 1:] - e[w, :-1]).abs().sum(-1) > 1e-4)[0]) + 1
+            step = g[w, k] - g[w, k - 1]
+            f = (z[w, k:] - g[w, k - 1]) @ step / (step @ step)
+            reached.append(int(torch.nonzero(f >= 0.9)[0]) if (f >= 0.9).any() else len(f))
+        steps[estimate] = float(np.median(reached))
+    assert steps["fit"] <= steps["module"] / 2, steps
