@@ -288,7 +288,7 @@ def main() -> int:
                 key = score_key(args.robot, cell, ours)
                 a, b = np.array(ours[key], float), np.array(cell["rows"][other][key], float)
                 wins, losses = int(np.sum(a < b)), int(np.sum(a > b))
-                tag = "phase2" + name[len("Ours (Phase 2"):-1].replace(", ", "_")  # phase2, phase2_h, phase2_fit
+                tag = "phase2" + name[len("Ours (Phase 2") : -1].replace(", ", "_")  # phase2, phase2_h, phase2_fit
                 cell[f"{tag}_vs_{other}"] = {"score": key, "wins": wins, "losses": losses,
                                              "sign_test_p": sign_test(wins, losses)}  # fmt: skip
         result["families"][family] = cell
@@ -323,10 +323,10 @@ def table(result: dict, rows: list[str]) -> str:
             vals.append("-" if v is None else f"{v:.3f}" + (f" ({failed} failed)" if failed else ""))
         pairs = []
         for name in (r for r in PHASE2 if r in rows):
-            pair = cell.get("phase2" + name[len("Ours (Phase 2"):-1].replace(", ", "_") + "_vs_Fixed NODE")
+            pair = cell.get("phase2" + name[len("Ours (Phase 2") : -1].replace(", ", "_") + "_vs_Fixed NODE")
             if pair and paired:
                 p = f"p = {pair['sign_test_p']:.3f}" if pair["sign_test_p"] >= 0.001 else "p < 0.001"
-                pairs.append(f"{name[len('Ours ('):-1]}: {pair['wins']} of {result['episodes']}, {p}")
+                pairs.append(f"{name[len('Ours (') : -1]}: {pair['wins']} of {result['episodes']}, {p}")
         lines.append(f"| {family} | {label} | " + " | ".join(vals) + f" | {'; '.join(pairs)} |")
     return head + "\n".join(lines) + "\n"
 
