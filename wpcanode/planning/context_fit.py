@@ -33,6 +33,7 @@ BOUND = 3.0  # the fitted e within the training mean +- BOUND training standard 
 ITERATIONS = 2  # Gauss-Newton steps per window and control step (each from the window's last estimate)
 DAMPING = 1e-6  # Levenberg's term on J^T J (in normalised e units)
 SCALE_ROWS = 4  # transitions needed before the residuals' scale is measured (before: 1, in delta_std units)
+STEP = 1e-3  # the forward differences' step (normalised e units: a thousandth of the training spread)
 
 
 def fit_windows(history: int) -> list[int]:
@@ -60,6 +61,7 @@ class ContextFit:
 
     def __init__(self, model: ContextDynamics, worlds: int, gamma: float, device, order: int = 0, longest: int = 0):
         self.model, self.gamma, self.device, self.order = model, float(gamma), wp.get_device(device), int(order)
+        self.network = model.inference_network()  # f without autograd (the planner's torch rollouts' own)
         m, dev = model.config.history, model.e_mean.device
         top = min(longest, m) if longest > 0 else m
         self.windows = [w for w in fit_windows(top) if w >= 2 * (self.order + 1)] or [top]
@@ -104,7 +106,8 @@ class ContextFit:
             level = level + params[..., nd:][:, self.segment] * self.time[None, :, None]
         z = m.encode(m.e_mean + m.e_std * self.context(level))  # (E, S, nz)
         e, s = x0.shape[:2]
-        pred = m.step(x0.reshape(e * s, -1), u0.reshape(e * s, -1), z.reshape(e * s, -1)).reshape(x1.shape)
+        pred = m.step(x0.reshape(e * s, -1), u0.reshape(e * s, -1), z.reshape(e * s, -1), self.network)
+        pred = pred.reshape(x1.shape)
         return (pred - x1) / m.delta_std * valid[None, :, None]
 
     def __call__(self, history: wp.array, x: wp.array, z_module: wp.array) -> wp.array:
@@ -134,12 +137,12 @@ class ContextFit:
         params, n = self.params, self.params.shape[-1]
         eye = torch.eye(n, device=x0.device)
         for _ in range(ITERATIONS):
-            jac = []
+            r = self.residuals(params, x0, u0, x1, valid)
+            jac = []  # forward differences: one plain pass per parameter (5x cheaper on the CPU than forward-mode AD)
             for i in range(n):
-                tangent = torch.zeros_like(params)
-                tangent[..., i] = 1.0
-                r, jr = torch.func.jvp(lambda p: self.residuals(p, x0, u0, x1, valid), (params,), (tangent,))
-                jac.append(jr)
+                moved = params.clone()
+                moved[..., i] += STEP
+                jac.append((self.residuals(moved, x0, u0, x1, valid) - r) / STEP)
             jac = torch.stack(jac, dim=-1)  # (E, S, nx, P)
             jtj = torch.zeros(*params.shape[:2], n, n, device=x0.device).index_add_(
                 1, self.segment, torch.einsum("esxa,esxb->esab", jac, jac)

@@ -93,12 +93,12 @@ class MPPIConfig:
     # The latent along the horizon: the led z~ continued along its trend for this many of the horizon's steps
     # (then held), for contexts that change along the path (docs/mppi.md). 0: the led z~ at every step.
     latent_lead_horizon: int = field(default=0, metadata=check(non_negative, "horizon steps"))
-    # Where Phase 2's latent comes from: "fit" (e fitted through f and g to the recent transitions, over windows of 2,
-    # 4, 8, ... up to latent_fit_window transitions (0: the model's history M), the window chosen per step by the
-    # intersection of confidence intervals of width latent_fit_gamma standard deviations, the context over a window
-    # constant (latent_fit_order 0) or linear in time (1); planning/context_fit.py, docs/models.md) or "module" (the
-    # adaptive module h, the paper's Phase 2).
-    latent_estimate: str = "fit"
+    # Where Phase 2's latent comes from: "module" (the adaptive module h, the paper's Phase 2; capturable) or "fit" (e
+    # fitted through f and g to the recent transitions, over windows of 2, 4, 8, ... up to latent_fit_window
+    # transitions (0: the model's history M), the window chosen per step by the intersection of confidence intervals
+    # of width latent_fit_gamma standard deviations, the context over a window constant (latent_fit_order 0) or linear
+    # in time (1): 2-4x faster after a change; planning/context_fit.py, docs/models.md).
+    latent_estimate: str = "module"
     latent_fit_gamma: float = field(default=2.5, metadata=check(positive, "standard deviations"))
     latent_fit_order: int = 0
     latent_fit_window: int = field(default=16, metadata=check(non_negative, "transitions; 0: the model's history M"))
