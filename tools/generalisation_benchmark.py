@@ -63,8 +63,8 @@ def rows_of(robot: str) -> dict:
         "Oracle MPPI": ("mppi-oracle", None, []),
         "Ours (Phase 1)": ("mppi", m / "phase1", []),
         "Ours (Phase 2)": ("mppi", m / "phase2", []),
-        "Ours (Phase 2, h)": ("mppi", m / "phase2", ["mppi.latent_estimate=module"]),
-        "Ours (Phase 2, fit)": ("mppi", m / "phase2", ["mppi.latent_estimate=fit", "mppi.latent_lead=0"]),
+        "Ours (Phase 2: h)": ("mppi", m / "phase2", ["mppi.latent_estimate=module"]),
+        "Ours (Phase 2: fit)": ("mppi", m / "phase2", ["mppi.latent_estimate=fit", "mppi.latent_lead=0"]),
         "Fixed NODE": ("mppi-fixed", m / "phase1", []),
     }
     if robot in ("quadrotor", "push"):
@@ -74,7 +74,12 @@ def rows_of(robot: str) -> dict:
     return rows
 
 
-PHASE2 = ("Ours (Phase 2)", "Ours (Phase 2, h)", "Ours (Phase 2, fit)")  # the rows paired with the Fixed NODE, Phase 1
+PHASE2 = ("Ours (Phase 2)", "Ours (Phase 2: h)", "Ours (Phase 2: fit)")  # the rows paired with the Fixed NODE, Phase 1
+
+
+def pair_key(name: str, other: str) -> str:
+    """The result key of Phase 2 row ``name`` paired with row ``other``: phase2_vs_Fixed NODE, phase2: fit_vs_..."""
+    return "phase2" + name[len("Ours (Phase 2") : -1] + "_vs_" + other
 
 
 TASKS = {"quadrotor": "goal", "sphero": "circle", "push": "goal"}
@@ -288,8 +293,7 @@ def main() -> int:
                 key = score_key(args.robot, cell, ours)
                 a, b = np.array(ours[key], float), np.array(cell["rows"][other][key], float)
                 wins, losses = int(np.sum(a < b)), int(np.sum(a > b))
-                tag = "phase2" + name[len("Ours (Phase 2") : -1].replace(", ", "_")  # phase2, phase2_h, phase2_fit
-                cell[f"{tag}_vs_{other}"] = {"score": key, "wins": wins, "losses": losses,
+                cell[pair_key(name, other)] = {"score": key, "wins": wins, "losses": losses,
                                              "sign_test_p": sign_test(wins, losses)}  # fmt: skip
         result["families"][family] = cell
         write_json(out / "benchmark.json", result)
@@ -323,10 +327,11 @@ def table(result: dict, rows: list[str]) -> str:
             vals.append("-" if v is None else f"{v:.3f}" + (f" ({failed} failed)" if failed else ""))
         pairs = []
         for name in (r for r in PHASE2 if r in rows):
-            pair = cell.get("phase2" + name[len("Ours (Phase 2") : -1].replace(", ", "_") + "_vs_Fixed NODE")
+            pair = cell.get(pair_key(name, "Fixed NODE"))
             if pair and paired:
                 p = f"p = {pair['sign_test_p']:.3f}" if pair["sign_test_p"] >= 0.001 else "p < 0.001"
-                pairs.append(f"{name[len('Ours (') : -1]}: {pair['wins']} of {result['episodes']}, {p}")
+                who = name[len("Ours (Phase 2") : -1].lstrip(": ") or "Phase 2"  # Phase 2, h, fit
+                pairs.append(f"{who} {pair['wins']} of {result['episodes']} ({p})")
         lines.append(f"| {family} | {label} | " + " | ".join(vals) + f" | {'; '.join(pairs)} |")
     return head + "\n".join(lines) + "\n"
 

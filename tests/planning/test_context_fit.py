@@ -6,6 +6,9 @@ follows a real step of the pushing robot's weight faster than the adaptive modul
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -13,33 +16,15 @@ import warp as wp
 
 from wpcanode.core.config import ConfigError, from_dict
 from wpcanode.evaluate import make_controller
-from wpcanode.learning.checkpoint import load_checkpoint
 from wpcanode.planning.context_fit import ContextFit, fit_windows, varied_context
 from wpcanode.planning.mppi import MPPIConfig
 from wpcanode.robot import get_robot
 
-
-def shipped(robot: str):
-    r = get_robot(robot)
-    model, _ = load_checkpoint(r.scenes_dir() / "models" / "phase2", robot=r, dt=r.load_scene().dt, device="cpu")
-    return model.requires_grad_(False)
-
-
-def flown(model, e_rows: torch.Tensor, seed: int = 0, noise: float = 0.0):
-    """A history (E, M, nx + nu) and the current state made by the model itself: random actions about the data's
-    mean, e_rows (E, M, ne) the context of each transition, plus ``noise`` x delta_std on every next state."""
-    g = torch.Generator().manual_seed(seed)
-    worlds, m = e_rows.shape[:2]
-    x = model.x_mean + 0.3 * model.x_std * torch.randn(worlds, model.nx, generator=g)
-    x = model.renormalise(x)
-    rows = []
-    with torch.no_grad():
-        for i in range(m):
-            u = model.u_mean + 0.5 * model.u_std * torch.randn(worlds, model.nu, generator=g)
-            rows.append(torch.cat([x, u], dim=-1))
-            x = model.step(x, u, model.encode(e_rows[:, i]))
-            x = model.renormalise(x + noise * model.delta_std * torch.randn(x.shape, generator=g))
-    return torch.stack(rows, dim=1), x
+TOOL = Path(__file__).resolve().parents[2] / "tools" / "context_fit_cost.py"
+spec = importlib.util.spec_from_file_location("context_fit_cost", TOOL)
+cost = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(cost)
+shipped, flown = cost.shipped, cost.model_history  # the shipped models and histories they make themselves
 
 
 def fitted(model, history, x, gamma=2.5, calls=3):
