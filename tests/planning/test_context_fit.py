@@ -27,8 +27,8 @@ spec.loader.exec_module(cost)
 shipped, flown = cost.shipped, cost.model_history  # the shipped models and histories they make themselves
 
 
-def fitted(model, history, x, gamma=2.5, calls=3):
-    fit = ContextFit(model, history.shape[0], gamma, "cpu")
+def fitted(model, history, x, gamma=2.5, calls=3, order=0):
+    fit = ContextFit(model, history.shape[0], gamma, "cpu", order)
     fit.seen = history.shape[1]
     for _ in range(calls):  # a few control steps on the same history: the Gauss-Newton iterations converge
         z = fit.fit(history, x)
@@ -73,6 +73,25 @@ def test_after_a_change_it_answers_from_the_transitions_since():
         model.encode(after[None]) - model.encode(before[None])
     ).norm()
     assert float(frac) < 0.8
+
+
+def test_a_context_linear_in_time_is_recovered_at_its_latest_value_by_the_first_order_fit():
+    """A wind ramping over the whole history: the level-and-slope fit (latent_fit_order = 1) gives its value at the
+    latest transition; the level-only fit over the same windows lags behind it."""
+    model = shipped("quadrotor")
+    (d,) = varied_context(model)
+    m = model.config.history
+    ramp = torch.linspace(-0.6, 0.9, m)  # N along x, one value per transition, the last 0.9
+    e_rows = model.e_mean.repeat(1, m, 1)
+    e_rows[0, :, d] = ramp
+    history, x = flown(model, e_rows, seed=5)
+    got = {}
+    for order in (0, 1):
+        fit, _ = fitted(model, history, x, gamma=1e6, calls=4, order=order)  # gamma huge: the longest window
+        assert fit.windows[int(fit.window[0])] == m
+        got[order] = float(model.e_mean[d] + model.e_std[d] * fit.estimate()[0, d])
+    assert abs(got[1] - 0.9) < 0.03, got
+    assert abs(got[0] - float(ramp.mean())) < 0.05 and got[0] < 0.5, got  # the window's mean: lagging by M / 2
 
 
 def test_the_gauss_newton_estimate_is_the_minimum_of_the_objective():

@@ -7,7 +7,8 @@ and takes the longest window whose estimate still agrees with every shorter one 
 confidence intervals rule, Goldenshluger & Nemirovski 1997; Katkovnik 1999): in a steady context the longest
 window (least noise), right after a change a short one (no lag).
 
-Per world and window w (2, 4, 8, ... below M, and M), a Gauss-Newton fit from that window's last estimate:
+Per world and window w (2, 4, 8, ... up to the longest: mppi.latent_fit_window, at most the history M), a
+Gauss-Newton fit from that window's last estimate:
 
     e_w = argmin_e sum over the last w transitions |(f-step(x_i, u_i, g(e)) - x_{i+1}) / delta_std|^2
 
@@ -138,7 +139,7 @@ class ContextFit:
         eye = torch.eye(n, device=x0.device)
         for _ in range(ITERATIONS):
             r = self.residuals(params, x0, u0, x1, valid)
-            jac = []  # forward differences: one plain pass per parameter (5x cheaper on the CPU than forward-mode AD)
+            jac = []  # forward differences: one plain pass per parameter (a fifth of a forward-mode pass's CPU time)
             for i in range(n):
                 moved = params.clone()
                 moved[..., i] += STEP
