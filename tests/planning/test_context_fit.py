@@ -133,6 +133,31 @@ def test_components_that_never_varied_in_training_stay_at_their_value():
     assert float(fit.estimate()[0, 1]) == 0.0 and float(fit.estimate()[0, 2]) == 0.0
 
 
+def test_the_planner_call_on_every_device_is_the_fit(device):
+    """``ContextFit.__call__`` on the planner's Warp arrays (zero-copy, torch on Warp's stream on CUDA) gives the
+    host fit's z; before any transition it passes h's z through."""
+    model = shipped("push")
+    m, worlds = model.config.history, 5
+    e = model.e_mean.repeat(worlds, 1)
+    e[:, 0] += model.e_std[0] * torch.linspace(-1.0, 1.0, worlds)
+    history, x = flown(model, e[:, None].expand(-1, m, -1), seed=2, noise=0.05)
+    host = ContextFit(model, worlds, 2.5, "cpu")
+    host.seen = m
+    expected = [host.fit(history, x) for _ in range(3)]
+    dev = wp.get_device(device)
+    on = model.to("cpu" if dev.is_cpu else f"cuda:{dev.ordinal}")
+    fit = ContextFit(on, worlds, 2.5, device)
+    z_module = wp.zeros((worlds, model.nz), dtype=float, device=device)
+    h_wp, x_wp = wp.from_torch(history.to(on.e_mean.device)), wp.from_torch(x.to(on.e_mean.device))
+    assert fit(h_wp, x_wp, z_module) is z_module  # nothing seen yet
+    for _ in range(m):
+        fit.pushed()
+    for want in expected:
+        got = wp.to_torch(fit(h_wp, x_wp, z_module)).cpu()
+        np.testing.assert_allclose(got.numpy(), want.numpy(), atol=2e-4)
+    model.to("cpu")
+
+
 def test_the_setting_is_checked():
     with pytest.raises(ConfigError, match="^mppi.latent_estimate = 'h': expected module or fit$"):
         from_dict(MPPIConfig, {"latent_estimate": "h"}, "mppi")
