@@ -258,6 +258,7 @@ def main() -> int:
         if f not in FAMILIES[args.robot]:
             raise SystemExit(f"--families: unknown {f!r}; expected some of {', '.join(FAMILIES[args.robot])}")
     scene = robot.load_scene(overrides=args.set)
+    scenes = {r: robot.load_scene(overrides=[*args.set, *known[r][2]]) if known[r][2] else scene for r in rows}
     task_name = TASKS[args.robot]
     n = robot.make_task(scene, task_name, 1, args.device).starts_per_seed * args.seeds
     out = Path(args.out)
@@ -278,9 +279,8 @@ def main() -> int:
         if args.robot != "quadrotor":
             cell["contexts"] = contexts
         for row in rows:
-            controller, model, overrides = known[row]
-            row_scene = robot.load_scene(overrides=[*args.set, *overrides]) if overrides else scene
-            c = run_row(robot, row_scene, task_name, contexts, controller, model, args.seeds, args.device, changes)
+            controller, model, _ = known[row]
+            c = run_row(robot, scenes[row], task_name, contexts, controller, model, args.seeds, args.device, changes)
             cell["rows"][row] = c
             print(f"{family:14s} {row:20s} {c['metric']} {c[c['metric'] + '_mean_m']:.4f}"
                   + (f"  after {c['after_change_mean_m']}  settled {c['settled_mean_m']:.4f}" if changes else "")

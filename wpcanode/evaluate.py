@@ -289,16 +289,8 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
         if capture:
             raise ConfigError("--online and --graph are exclusive (fine-tuning steps are eager torch work)")
         learner = OnlineLearning(ctrl, online)
-    if capture and getattr(ctrl, "fit", None) is not None:
-        raise ConfigError(
-            "--graph: this planner's latent is fitted in torch (mppi.latent_estimate = fit); expected --set "
-            "mppi.latent_estimate=module (and mppi.rollouts=warp) to capture the control step"
-        )
     if capture and not ctrl.capturable:
-        raise ConfigError(
-            "--graph: this controller's rollouts run in torch (mppi.rollouts = auto on the CPU device, or torch); "
-            "expected --set mppi.rollouts=warp to capture the control step"
-        )
+        raise ConfigError(f"--graph: {ctrl.capture_refusal}")
     steps = env.max_steps
     frames = steps + 1 if record else 0
     position = robot.layout.block("position") or (0, 0)

@@ -15,10 +15,11 @@ import warp as wp
 
 class Controller(ABC):
     """``name``: its --controller name; ``capturable``: the call is Warp launches only, so a captured
-    graph can replay it (evaluate --graph)."""
+    graph can replay it (evaluate --graph); ``capture_refusal``: why not, where it is not (evaluate's one line)."""
 
     name = ""
     capturable = True
+    capture_refusal = "this controller's call is host or torch work, not Warp launches only"
 
     @abstractmethod
     def reset(self) -> None:

@@ -73,7 +73,6 @@ class ContextFit:
         self.rows = torch.cat([torch.arange(m - w, m, device=dev) for w in self.windows])
         self.segment = torch.repeat_interleave(torch.arange(len(self.windows), device=dev), sizes)
         self.time = (self.rows + 1 - m).float() / m  # each transition's time before the latest, in histories
-        self.longest = self.segment == len(self.windows) - 1
         nd = len(self.dims)
         # per window, normalised: the context's level at the latest transition (and its slope per history)
         self.params = torch.zeros(worlds, len(self.windows), nd * (self.order + 1), device=dev)
@@ -98,18 +97,23 @@ class ContextFit:
         e[..., self.dims] = level
         return e
 
+    def step_residuals(self, e: torch.Tensor, x0, u0, x1) -> torch.Tensor:
+        """(E, S, nx) one-step residuals in delta_std units of transitions (E, S, .) for their normalised contexts
+        e (E, S, ne)."""
+        m = self.model
+        z = m.encode(m.e_mean + m.e_std * e)
+        n, s = x0.shape[:2]
+        pred = m.step(x0.reshape(n * s, -1), u0.reshape(n * s, -1), z.reshape(n * s, -1), self.network)
+        return (pred.reshape(x1.shape) - x1) / m.delta_std
+
     def residuals(self, params: torch.Tensor, x0, u0, x1, valid) -> torch.Tensor:
-        """(E, S, nx) one-step residuals in delta_std units of every window's rows for the parameters ``params``
-        (E, J, P) (masked rows zero)."""
-        m, nd = self.model, len(self.dims)
+        """(E, S, nx) ``step_residuals`` of every window's rows for the parameters ``params`` (E, J, P) (masked
+        rows zero)."""
+        nd = len(self.dims)
         level = params[..., :nd][:, self.segment]  # (E, S, nd)
         if self.order:
             level = level + params[..., nd:][:, self.segment] * self.time[None, :, None]
-        z = m.encode(m.e_mean + m.e_std * self.context(level))  # (E, S, nz)
-        e, s = x0.shape[:2]
-        pred = m.step(x0.reshape(e * s, -1), u0.reshape(e * s, -1), z.reshape(e * s, -1), self.network)
-        pred = pred.reshape(x1.shape)
-        return (pred - x1) / m.delta_std * valid[None, :, None]
+        return self.step_residuals(self.context(level), x0, u0, x1) * valid[None, :, None]
 
     def __call__(self, history: wp.array, x: wp.array, z_module: wp.array) -> wp.array:
         if self.seen == 0:
@@ -130,8 +134,12 @@ class ContextFit:
         valid = (self.rows >= m.config.history - self.seen).to(x0.dtype)
         # the residuals' scale: at the last chosen estimate, over the longest window
         if self.seen >= SCALE_ROWS:
-            r = self.residuals(self.chosen[:, None].expand_as(self.params).contiguous(), x0, u0, x1, valid)
-            r = r[:, self.longest & (valid > 0)]
+            count = min(self.windows[-1], self.seen)  # the longest window's seen rows: the last of self.rows
+            rows = slice(len(self.rows) - count, None)
+            level = self.chosen[:, None, :nd].expand(-1, count, -1)
+            if self.order:
+                level = level + self.chosen[:, None, nd:] * self.time[None, rows, None]
+            r = self.step_residuals(self.context(level), x0[:, rows], u0[:, rows], x1[:, rows])
             scale = 1.4826 * r.abs().flatten(1).median(1).values.clamp_min(1e-3)
         else:
             scale = torch.ones(x0.shape[0], device=x0.device)

@@ -83,9 +83,19 @@ class LearnedMPPI(Controller):
                 if config.rollouts == "warp":
                     raise
                 use_torch = True
-        # z fitted through f and g (Phase 2, mppi.latent_estimate = fit): torch, not part of a Warp graph either
+        # torch rollouts, or z fitted through f and g (Phase 2, mppi.latent_estimate = fit): not part of a Warp graph
         fit = config.latent_estimate == "fit" and self.phase == 2 and not self.model.end_to_end
-        self.capturable = not use_torch and not fit  # torch rollouts are not part of a Warp graph
+        self.capturable = not use_torch and not fit
+        if fit:
+            self.capture_refusal = (
+                "this planner's latent is fitted in torch (mppi.latent_estimate = fit); expected --set "
+                "mppi.latent_estimate=module (and mppi.rollouts=warp) to capture the control step"
+            )
+        elif use_torch:
+            self.capture_refusal = (
+                "this controller's rollouts run in torch (mppi.rollouts = auto on the CPU device, or torch); "
+                "expected --set mppi.rollouts=warp to capture the control step"
+            )
         dynamics = dynamics or TorchDynamics(self.model, env.device)
         self.planner = MPPI(
             dynamics,
