@@ -35,6 +35,23 @@ def check_inputs(
         flags[e] = PLANNER_NONFINITE_INPUT
 
 
+@wp.func
+def noise_stream(seed: int, call: int, env_offset: int, e: int, samples: int, k: int):
+    """The random stream of sample k of environment e in call ``call``: a fresh stream per call, hashed from (seed,
+    call index), then one per global sample (its stream does not depend on how environments are split)."""
+    calls = wp.rand_init(seed, call)
+    return wp.rand_init(wp.randi(calls), (env_offset + e) * samples + k)
+
+
+@wp.func
+def noise_step(previous: float, sigma: float, correlation: float, draw: float, first: bool):
+    """The AR(1) noise along the horizon, stationary with std sigma: eps_0 = sigma n_0, eps_h = rho eps_{h-1} +
+    sqrt(1 - rho^2) sigma n_h, from the draw n_h ~ N(0, 1)."""
+    if first:
+        return sigma * draw
+    return correlation * previous + wp.sqrt(1.0 - correlation * correlation) * sigma * draw
+
+
 @wp.kernel
 def sample_noise(
     # Model:
@@ -47,17 +64,17 @@ def sample_noise(
     # Data out:
     noise: wp.array4d(dtype=float),  # (E, K, H, nu)
 ):
-    """eps_h = rho eps_{h-1} + sqrt(1 - rho^2) sigma n_h, n_h ~ N(0, 1): stationary with std sigma."""
+    """The noise of every sample (noise_step along the horizon, on noise_stream's draws); the fused rollout kernel
+    (kernels/node.py, ``draw``) draws the same noise as it rolls out."""
     e, k = wp.tid()
     samples, horizon, nu = noise.shape[1], noise.shape[2], noise.shape[3]
-    call = wp.rand_init(seed, counter[0])  # a fresh stream per call, hashed from (seed, call index)
-    rng = wp.rand_init(wp.randi(call), (env_offset + e) * samples + k)
-    innovation = wp.sqrt(1.0 - correlation * correlation)
-    for j in range(nu):
-        noise[e, k, 0, j] = sigma[j] * wp.randn(rng)
-    for h in range(1, horizon):
+    rng = noise_stream(seed, counter[0], env_offset, e, samples, k)
+    for h in range(horizon):
         for j in range(nu):
-            noise[e, k, h, j] = correlation * noise[e, k, h - 1, j] + innovation * sigma[j] * wp.randn(rng)
+            previous = float(0.0)
+            if h > 0:
+                previous = noise[e, k, h - 1, j]
+            noise[e, k, h, j] = noise_step(previous, sigma[j], correlation, wp.randn(rng), h == 0)
 
 
 @wp.kernel
@@ -80,6 +97,12 @@ TEMPERATURE_ITERATIONS = 20
 def block_sum(value: float):
     """The sum of ``value`` over the threads of the block (every thread gets it)."""
     return wp.tile_extract(wp.tile_sum(wp.tile(value)), 0)
+
+
+@wp.func
+def block_sum2(value: wp.vec2):
+    """block_sum of two values at once (one reduction's synchronisations)."""
+    return wp.tile_extract(wp.tile_sum(wp.tile(value, preserve_type=True)), 0)
 
 
 @functools.cache
@@ -135,16 +158,13 @@ def sample_weights(threads: int):
                 for _it in range(TEMPERATURE_ITERATIONS):
                     mid = 0.5 * (lo + hi)
                     inv = 1.0 / (scale * wp.exp(mid))
-                    s1 = float(0.0)
-                    s2 = float(0.0)
+                    s = wp.vec2(0.0, 0.0)  # sum w, sum w^2
                     for k in range(lane, samples, wp.static(threads)):
                         if wp.isfinite(cost[e, k]):
                             w = wp.exp(-(cost[e, k] - j_min) * inv)
-                            s1 += w
-                            s2 += w * w
-                    s1 = block_sum(s1)
-                    s2 = block_sum(s2)
-                    if s1 * s1 < target * s2:
+                            s = s + wp.vec2(w, w * w)
+                    s = block_sum2(s)
+                    if s[0] * s[0] < target * s[1]:
                         lo = mid
                     else:
                         hi = mid

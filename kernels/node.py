@@ -30,13 +30,16 @@ rounding of weights and inputs as on CUDA).
 Sample n = e K + k of environment e starts from x0[e] and applies, at step h, u = clamp(nominal[e, h] + noise[e, k,
 h], u_low, u_high) (with a ramp r > 0, a linear hold over a longer step: u_h + r (u_{h+1} - u_h), the mean of the
 control steps' actions, the last step held) with the latent z[e] + min(h, z_steps) z_rate[e] (a latent that changes
-along the horizon; z_steps = 0: z[e] at every step). A single model step is the case K = H = 1 with zero noise."""
+along the horizon; z_steps = 0: z[e] at every step). The noise is read, or with ``draw`` drawn as the rollout goes
+(kernels/mppi.py noise_stream and noise_step, sample_noise's stream and recursion: the same values) and written to
+``noise`` for the update. A single model step is the case K = H = 1 with zero noise."""
 
 from typing import NamedTuple
 
 import warp as wp
 
 from .costs import action_cost, step_scale
+from .mppi import noise_step, noise_stream
 
 RK_STAGES = {
     "euler": ((0.0,), (1.0,)),
@@ -149,6 +152,13 @@ def node_rollout_kernel(
         ramp: float,  # the next step's share in a step's action (MPPI.ramp; 0: each step's own, held)
         samples: int,  # K per environment
         n: int,  # E K
+        # (the noise's, kernels/mppi.py sample_noise, used with draw)
+        sigma: wp.array(dtype=float),  # (nu,)
+        correlation: float,
+        seed: int,
+        env_offset: int,
+        counter: wp.array(dtype=wp.int32),  # (1,): the call's index
+        draw: int,  # 1: draw the noise here (and write it); 0: read it
         # Data in:
         x0: wp.array2d(dtype=float),  # (E, nx)
         z: wp.array2d(dtype=float),  # (E, nz): the latent at the horizon's first step
@@ -156,8 +166,9 @@ def node_rollout_kernel(
         z_steps: int,  # the steps it changes for (then held); 0: z all along the horizon
         nominal: wp.array3d(dtype=float),  # (E, H, nu)
         last_action: wp.array2d(dtype=float),  # (E, nu): the action applied before, for the rate term
-        noise: wp.array4d(dtype=float),  # (E, K, H, nu)
         reference: wp.array3d(dtype=float),  # (E, H, the cost's reference width), with_cost only
+        # Data in/out:
+        noise: wp.array4d(dtype=float),  # (E, K, H, nu): read, or written with draw
         # Data out:
         x_out: wp.array2d(dtype=float),  # (E K, nx): the final state
         cost_out: wp.array(dtype=float),  # (E K,), with_cost only
@@ -189,6 +200,18 @@ def node_rollout_kernel(
             u_prev[j] = last_action[e, j]
         total = float(0.0)
         horizon = nominal.shape[1]
+        writer = owner and blk * wp.static(rows) + lane < n  # the lane that owns sample i (writes its results)
+        rng = wp.uint32(0)
+        if draw != 0:
+            rng = noise_stream(seed, counter[0], env_offset, e, samples, k)
+        eps = vec_u()  # this step's noise; eps_next the next step's (drawn, or read, a step ahead)
+        for j in range(wp.static(nu)):
+            if draw != 0:
+                eps[j] = noise_step(0.0, sigma[j], correlation, wp.randn(rng), True)
+                if writer:
+                    noise[e, k, 0, j] = eps[j]
+            else:
+                eps[j] = noise[e, k, 0, j]
         n_mid = int(0)
         if wp.static(looped):  # = mid, from a runtime shape: Warp unrolls loops over constant ranges
             n_mid = (weights.shape[0] - wp.static(dims[1] + dims[-1])) / wp.static(width)
@@ -199,11 +222,20 @@ def node_rollout_kernel(
                 for j in range(wp.static(nz)):
                     zj = z[e, j] + float(h) * z_rate[e, j]
                     wp.tile_scatter_masked(inp_t, wp.static(n_state_in + nu) + j, col, wtype(zj), owner)
+            eps_next = vec_u()
+            if h + 1 < horizon:
+                for j in range(wp.static(nu)):
+                    if draw != 0:
+                        eps_next[j] = noise_step(eps[j], sigma[j], correlation, wp.randn(rng), False)
+                        if writer:
+                            noise[e, k, h + 1, j] = eps_next[j]
+                    else:
+                        eps_next[j] = noise[e, k, h + 1, j]
             u = vec_u()
             for j in range(wp.static(nu)):
-                u[j] = wp.clamp(nominal[e, h, j] + noise[e, k, h, j], u_low[j], u_high[j])
+                u[j] = wp.clamp(nominal[e, h, j] + eps[j], u_low[j], u_high[j])
                 if ramp > 0.0 and h + 1 < horizon:  # a linear hold: the mean of the control steps' actions
-                    u_next = wp.clamp(nominal[e, h + 1, j] + noise[e, k, h + 1, j], u_low[j], u_high[j])
+                    u_next = wp.clamp(nominal[e, h + 1, j] + eps_next[j], u_low[j], u_high[j])
                     u[j] = u[j] + ramp * (u_next - u[j])
                 wp.tile_scatter_masked(
                     inp_t, wp.static(n_state_in) + j, col, wtype((u[j] - norm[2, j]) / norm[3, j]), owner
@@ -303,7 +335,8 @@ def node_rollout_kernel(
                 c += action_cost(u, u_prev, nu, cost_weights, u_ref, u_low, u_high)
                 total += step_scale(c, h, horizon, cost_weights)
             u_prev = u
-        if owner and blk * wp.static(rows) + lane < n:
+            eps = eps_next
+        if writer:
             for j in range(nx):
                 x_out[i, j] = x[j]
             if wp.static(with_cost):

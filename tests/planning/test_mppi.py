@@ -278,6 +278,35 @@ def test_noise_is_fresh_on_every_call_and_reproducible(device):
     np.testing.assert_array_equal(draws[0][1], draws[1][1])
 
 
+@pytest.mark.parametrize("stride,hold", [(1.0, "zero"), (2.0, "linear")])
+def test_the_fused_rollouts_draw_the_noise_of_sample(stride, hold, device):
+    """MPPI.command on the fused kernel draws its noise as the rollouts go (no noise launch): bit for bit the noise
+    MPPI.sample draws for the same call (one home for the stream and the AR(1) recursion: kernels/mppi.py
+    noise_stream, noise_step), also where a linear hold reads the next step's noise; the costs equal those of the
+    kernel reading that noise back, and the counter advances once per call. K = 37: a partial last block on CUDA."""
+    model = small_model()
+    cfg = config(num_samples=37, horizon=5, noise_correlation=0.6, seed=4, plan_hold=hold)
+    e = 2
+    drawn = MPPI(WarpStateNet(model, device), cfg, COST, e, U_LOW, U_HIGH, HOVER, env_offset=3, stride=stride)
+    read = MPPI(WarpStateNet(model, device), cfg, COST, e, U_LOW, U_HIGH, HOVER, env_offset=3, stride=stride)
+    assert drawn.ramp == (0.25 if hold == "linear" else 0.0)
+    x = wp.array(
+        np.tile(np.array([0.1, 0.0, 0.2, 0, 0, 0, 0, 0, 0, 1], np.float32), (e, 1)), dtype=float, device=device
+    )
+    z = wp.zeros((e, 4), dtype=float, device=device)
+    for call in range(2):
+        action = drawn.command(x, z, drawn.reference).numpy()
+        read.sample()
+        read.evaluate(x, z, read.reference)
+        np.testing.assert_array_equal(drawn.noise.numpy(), read.noise.numpy())
+        np.testing.assert_array_equal(drawn.cost.numpy(), read.cost.numpy())
+        np.testing.assert_array_equal(action, read.update().numpy())
+        assert drawn.counter.numpy()[0] == read.counter.numpy()[0] == call + 1
+    noise = drawn.noise.numpy()
+    lag1 = np.corrcoef(noise[..., :-1, 0].ravel(), noise[..., 1:, 0].ravel())[0, 1]
+    assert abs(lag1 - 0.6**stride) < 0.15 and abs(noise[..., 1].std() - 0.7) < 0.1
+
+
 def test_bad_planner_arguments():
     model = small_model()
     net = WarpStateNet(model, "cpu")

@@ -4,9 +4,9 @@
     planner = MPPI(WarpStateNet(model, device), scene.mppi, cost, num_envs=E, u_low=..., u_high=..., u_ref=...)
     action = planner.command(x, z, reference)                  # wp.arrays on the device; no host sync
 
-One command is five launches (noise, rollouts with costs, weights, weighted update, apply and
-shift) on preallocated arrays, so it can be captured in a graph. ``mppi_step_torch`` is the same
-step in plain torch, the correctness reference and the benchmark baseline.
+One command is a few launches (noise, rollouts with costs, weights, weighted update, apply and shift; the fused Warp
+rollouts draw the noise themselves) on preallocated arrays, so it can be captured in a graph. ``mppi_step_torch`` is
+the same step in plain torch, the correctness reference and the benchmark baseline.
 """
 
 from __future__ import annotations
@@ -396,22 +396,31 @@ class MPPI:
         """The noise's AR(1) coefficient per rollout step: mppi.noise_correlation per control step, over ``stride``."""
         return self.config.noise_correlation**self.stride
 
+    def noise_inputs(self) -> list:
+        """The noise's arguments (kernels/mppi.py sample_noise; the fused rollout kernel's ``draw``): sigma, the AR(1)
+        coefficient per rollout step, seed, the global index of environment 0, the call counter."""
+        return [self.sigma, self.noise_correlation(), self.config.seed, self.env_offset, self.counter]
+
     def sample(self) -> None:
+        """Draw this call's noise (E, K, H, nu) into self.noise and advance the call counter."""
         wp.launch(
-            mppi_kernels.sample_noise,
-            dim=self.noise.shape[:2],
-            inputs=[self.sigma, self.noise_correlation(), self.config.seed, self.env_offset, self.counter],
-            outputs=[self.noise],
+            mppi_kernels.sample_noise, dim=self.noise.shape[:2], inputs=self.noise_inputs(), outputs=[self.noise],
             device=self.device,
-        )
+        )  # fmt: skip
         wp.launch(mppi_kernels.advance_counter, dim=1, inputs=[self.counter], device=self.device)
 
-    def evaluate(self, x: wp.array, z: wp.array, reference: wp.array) -> None:
+    def evaluate(self, x: wp.array, z: wp.array, reference: wp.array, draw: bool = False) -> None:
         """Costs (E, K) of the current noise around the nominal sequences from x (E, nx) with z (E, nz)
         against reference (E, H, reference_width); environments whose x or z is not finite are
-        flagged (they hold their last action)."""
+        flagged (they hold their last action). ``draw`` (dynamics whose rollouts draw the noise, ``draws_noise``):
+        this call's noise drawn by the rollouts themselves, the counter advanced (sample then evaluate, one launch
+        less)."""
         wp.launch(mppi_kernels.check_inputs, dim=self.num_envs, inputs=[x, z], outputs=[self.flags], device=self.device)
-        self.dynamics.rollout_costs(self, x, z, reference)
+        if draw:
+            self.dynamics.rollout_costs(self, x, z, reference, draw=True)
+            wp.launch(mppi_kernels.advance_counter, dim=1, inputs=[self.counter], device=self.device)
+        else:
+            self.dynamics.rollout_costs(self, x, z, reference)
 
     def update(self) -> wp.array:
         """Weights, the nominal update, the action to apply (E, nu) and the shifted warm start."""
@@ -468,8 +477,10 @@ class MPPI:
                 device=self.device,
             )
             reference = self.shifted
-        self.sample()
-        self.evaluate(x, z, reference)
+        drawn = getattr(self.dynamics, "draws_noise", False)
+        if not drawn:
+            self.sample()
+        self.evaluate(x, z, reference, draw=drawn)
         return self.update()
 
 

@@ -182,6 +182,8 @@ class WarpStateNet:
             wp.zeros((1, 1, 1), dtype=float, device=dev),
             wp.zeros(1, dtype=float, device=dev),
         )
+        # the noise arguments of a bare step (read, not drawn: the zero noise of _zero_noise)
+        self._no_noise = (self._no_cost[0], 0.0, 0, 0, wp.zeros(1, dtype=wp.int32, device=dev), 0)
         self._zero_noise: dict[int, wp.array] = {}
         self._zero_rows: dict[tuple[int, int], wp.array] = {}
         self._final_state: dict[int, wp.array] = {}
@@ -260,9 +262,13 @@ class WarpStateNet:
             self._zero_rows[n, width] = wp.zeros((n, width), dtype=float, device=self.device)
         return self._zero_rows[n, width]
 
-    def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array) -> None:
+    draws_noise = True  # rollout_costs can draw MPPI's noise as it rolls out (MPPI.command)
+
+    def rollout_costs(self, planner, x: wp.array, z: wp.array, reference: wp.array, draw: bool = False) -> None:
         """MPPI's sample costs (planner.cost, (E, K)) from x (E, nx) with z (E, nz) at the horizon's first
-        step, changing by planner.z_rate (E, nz) per step for planner.z_steps steps (MPPI.command)."""
+        step, changing by planner.z_rate (E, nz) per step for planner.z_steps steps (MPPI.command); the noise
+        planner.noise, or with ``draw`` drawn here into it (the stream of MPPI.sample; the caller advances the
+        counter)."""
         e, k = planner.cost.shape
         n = e * k
         if n not in self._final_state:
@@ -272,8 +278,8 @@ class WarpStateNet:
         self.launch(
             self._kernel(layout, planner.stage_cost.func),
             n,
-            [*planner.planner_inputs(), n],
-            [x, z, rate, planner.z_steps, planner.nominal, planner.last_action, planner.noise, reference],
+            [*planner.planner_inputs(), n, *planner.noise_inputs(), int(draw)],
+            [x, z, rate, planner.z_steps, planner.nominal, planner.last_action, reference, planner.noise],
             [self._final_state[n], planner.cost.reshape((n,))],
             layout,
             planner.stride,
@@ -304,8 +310,8 @@ class WarpStateNet:
         self.launch(
             self._step_kernel,
             n,
-            [*self._no_bounds, u_ref, weights, obstacles, 0.0, 1, n],
-            [x, z, self._zeros(n, self.nz), 0, u.reshape((n, 1, self.nu)), u, self._zero_noise[n], reference],
+            [*self._no_bounds, u_ref, weights, obstacles, 0.0, 1, n, *self._no_noise],
+            [x, z, self._zeros(n, self.nz), 0, u.reshape((n, 1, self.nu)), u, reference, self._zero_noise[n]],
             [out, cost],
             stride=stride,
         )
