@@ -23,6 +23,8 @@ Rolling robot (circle tracking, the mean distance to the path; trained on unifor
 Pushing (goal reaching, the minimum distance to the goal; trained with the weight at 0, 1.8 and 3.6 cm):
   offset_beyond    the weight fixed at -6..-1 or 4.5..6 cm
   moving           the weight from X to Y (-5..5 cm, at least 2 apart) at push 5-15
+  across           the weight off the long axis: along it in the training range 0..3.6 cm, across it 1-2.5 cm
+                   either way (the models' e is the long-axis position: no row, not even Phase 1, is told this)
 Scored by the task's own episode metric.
 
 Each Phase 2 row (the scene's latent estimate, h, the fitted context) is paired with the Fixed NODE and with Ours
@@ -86,7 +88,7 @@ TASKS = {"quadrotor": "goal", "sphero": "circle", "push": "goal"}
 FAMILIES = {
     "quadrotor": ("step", "step_beyond", "square", "gusts", "ramp", "rotating", "turbulent"),
     "sphero": ("patches", "patches_beyond", "uniform_beyond"),
-    "push": ("offset_beyond", "moving"),
+    "push": ("offset_beyond", "moving", "across"),
 }
 CONTINUOUS = ("ramp", "rotating", "turbulent")
 DURATION = 5.0  # s: the quadrotor's goal episode
@@ -163,6 +165,8 @@ def context_spec(robot: str, family: str, rng: np.random.Generator, scene) -> st
         return f"patches:{scene.floor.cloth};" + ";".join(rects)
     if family == "offset_beyond":
         return f"com:{rng.uniform(-6, -1) if rng.uniform() < 0.5 else rng.uniform(4.5, 6):.3f}"
+    if family == "across":
+        return f"com:{rng.uniform(0, 3.6):.3f}/{rng.choice([-1, 1]) * rng.uniform(1.0, 2.5):.3f}"
     x = rng.uniform(-5, 5)
     y = x
     while abs(y - x) < 2:

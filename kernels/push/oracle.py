@@ -21,16 +21,19 @@ def clone_worlds(
     # Data in (the worlds' state):
     src_qpos: wp.array2d(dtype=float),  # (E, 7)
     privileged: wp.array2d(dtype=float),  # (E, 1) the weight of the next push
+    src_across: wp.array(dtype=float),  # (E,) its offset across the long axis
     # Data out (the E K rollout worlds):
     qpos: wp.array2d(dtype=float),
     qvel: wp.array2d(dtype=float),
     weight_start: wp.array(dtype=float),
     weight_now: wp.array(dtype=float),
+    weight_across: wp.array(dtype=float),
     step_count: wp.array(dtype=wp.int32),
     status: wp.array(dtype=wp.int32),
     cost: wp.array(dtype=float),  # (E K,)
     body_ipos: wp.array2d(dtype=wp.vec3),
     body_inertia: wp.array2d(dtype=wp.vec3),
+    body_iquat: wp.array2d(dtype=wp.quat),
     body_invweight0: wp.array2d(dtype=wp.vec2),
 ):
     n = wp.tid()
@@ -42,7 +45,8 @@ def clone_worlds(
     d = privileged[e, 0]
     weight_start[n] = d
     weight_now[n] = d
-    write_weight(prm, n, d, body_ipos, body_inertia, body_invweight0)
+    weight_across[n] = src_across[e]
+    write_weight(prm, n, d, src_across[e], body_ipos, body_inertia, body_iquat, body_invweight0)
     step_count[n] = 0
     status[n] = 0
     cost[n] = 0.0

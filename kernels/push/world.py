@@ -13,13 +13,16 @@ speed profile (it starts and stops at rest: quasi-static), withdraws (parked abo
 box settles for ``settle_steps`` (the Disturbance condition's force acts in their first
 ``kick_steps``). The push is planned in the box's frame at its pose when the push starts.
 
-The hidden centre of mass: the weight's position d along the box's long axis (the privileged e). The
-box body's inertial fields are the composite of the shell (its centred inertia) and the weight at d:
-centre of mass c = m_w d / M, inertia I0 + [0, 1, 1] (m_s c^2 + m_w (d - c)^2) about it, and the
-contact regularisation's body_invweight0 = (1 / M, mean(1 / I)) (what mujoco_warp.set_const computes
-for a free body with a diagonal inertia; tests/robots/push check both against MuJoCo). Each world's
-weight follows its schedule: d_0 from its condition at reset, then (time varying) d_after from the
-push ``switch_step`` on.
+The hidden centre of mass: the weight's position d along the box's long axis (the privileged e) and a across it
+(toward the box's +y; a context outside e, constant per episode, 0 in the paper's conditions). The box body's
+inertial fields are the composite of the shell (its centred inertia) and the weight at r = (d, a): centre of mass
+c = m_w r / M, about it the inertia I0 + sum over shell and weight of m (|s|^2 1 - s s^T) with s their centres
+relative to c (in the box's plane: no xz, yz products), diagonalised by a turn phi about z (tan 2 phi = 2 I_xy /
+(I_xx - I_yy), |phi| <= pi / 4: body_inertia the principal moments, body_iquat the turn; a = 0 gives the box's axes,
+the moments I0 + [0, 1, 1] (m_s c^2 + m_w (d - c)^2)), and the contact regularisation's body_invweight0 = (1 / M,
+mean(1 / I)) (what mujoco_warp.set_const computes for a free body; tests/robots/push check them against MuJoCo
+compiling the moved weight). Each world's weight follows its schedule: d_0 from its condition at reset, then (time
+varying) d_after from the push ``switch_step`` on.
 """
 
 import warp as wp
@@ -78,17 +81,36 @@ def yaw_of(q0: float, q1: float, q2: float, q3: float) -> float:
 
 
 @wp.func
-def composite_com(prm: PushParams, d: float) -> float:
-    """The box's centre of mass along its long axis with the weight at d."""
-    return prm.mass_weight * d / (prm.mass_shell + prm.mass_weight)
+def composite_com(prm: PushParams, d: float, a: float) -> wp.vec2:
+    """The box's centre of mass in its plane (box axes) with the weight at (d, a)."""
+    mass = prm.mass_shell + prm.mass_weight
+    return wp.vec2(prm.mass_weight * d / mass, prm.mass_weight * a / mass)
 
 
 @wp.func
-def composite_inertia(prm: PushParams, d: float) -> wp.vec3:
-    """The box's diagonal inertia about its centre of mass with the weight at d."""
-    c = composite_com(prm, d)
-    shift = prm.mass_shell * c * c + prm.mass_weight * (d - c) * (d - c)
-    return prm.inertia0 + wp.vec3(0.0, shift, shift)
+def composite_inertia(prm: PushParams, d: float, a: float) -> wp.vec4:
+    """The box's principal moments of inertia about its centre of mass with the weight at (d, a), and the turn phi
+    about z of their axes from the box's: [I_1, I_2, I_3, phi] (the module docstring)."""
+    c = composite_com(prm, d, a)
+    ex = d - c[0]
+    ey = a - c[1]
+    sx = prm.mass_shell * c[0] * c[0] + prm.mass_weight * ex * ex  # sum m s_x^2
+    sy = prm.mass_shell * c[1] * c[1] + prm.mass_weight * ey * ey
+    ixx = prm.inertia0[0] + sy
+    iyy = prm.inertia0[1] + sx
+    izz = prm.inertia0[2] + (sx + sy)
+    ixy = -(prm.mass_shell * c[0] * c[1] + prm.mass_weight * ex * ey)
+    phi = float(0.0)
+    if ixy != 0.0:
+        if ixx != iyy:
+            phi = 0.5 * wp.atan(2.0 * ixy / (ixx - iyy))
+        else:
+            phi = wp.sign(ixy) * 0.25 * wp.pi
+    cs = wp.cos(phi)
+    sn = wp.sin(phi)
+    i1 = cs * cs * ixx + sn * sn * iyy + 2.0 * sn * cs * ixy
+    i2 = sn * sn * ixx + cs * cs * iyy - 2.0 * sn * cs * ixy
+    return wp.vec4(i1, i2, izz, phi)
 
 
 @wp.func
@@ -96,14 +118,20 @@ def write_weight(
     prm: PushParams,
     i: int,
     d: float,
+    a: float,
     body_ipos: wp.array2d(dtype=wp.vec3),
     body_inertia: wp.array2d(dtype=wp.vec3),
+    body_iquat: wp.array2d(dtype=wp.quat),
     body_invweight0: wp.array2d(dtype=wp.vec2),
 ):
+    """World i's box with the weight at (d, a): its centre of mass, principal inertia and axes, regularisation."""
     b = prm.box_body
-    inertia = composite_inertia(prm, d)
-    body_ipos[i, b] = wp.vec3(composite_com(prm, d), 0.0, 0.0)
+    moments = composite_inertia(prm, d, a)
+    c = composite_com(prm, d, a)
+    body_ipos[i, b] = wp.vec3(c[0], c[1], 0.0)
+    inertia = wp.vec3(moments[0], moments[1], moments[2])
     body_inertia[i, b] = inertia
+    body_iquat[i, b] = wp.quat(wp.cos(0.5 * moments[3]), 0.0, 0.0, wp.sin(0.5 * moments[3]))  # (w, x, y, z)
     rot = (1.0 / inertia[0] + 1.0 / inertia[1] + 1.0 / inertia[2]) / 3.0
     body_invweight0[i, b] = wp.vec2(1.0 / (prm.mass_shell + prm.mass_weight), rot)
 
@@ -149,6 +177,7 @@ def push_begin(
     step_count: wp.array(dtype=wp.int32),
     weight_start: wp.array(dtype=float),
     weight_after: wp.array(dtype=float),
+    weight_across: wp.array(dtype=float),
     switch_step: wp.array(dtype=wp.int32),
     # Data in/out:
     last_command: wp.array(dtype=wp.vec3),
@@ -157,6 +186,7 @@ def push_begin(
     # Model out (batched per world):
     body_ipos: wp.array2d(dtype=wp.vec3),
     body_inertia: wp.array2d(dtype=wp.vec3),
+    body_iquat: wp.array2d(dtype=wp.quat),
     body_invweight0: wp.array2d(dtype=wp.vec2),
     # Data out:
     plan: wp.array2d(dtype=float),  # (E, PLAN_WIDTH)
@@ -183,7 +213,7 @@ def push_begin(
     d = weight_at(step_count[i], weight_start[i], weight_after[i], switch_step[i])
     if d != weight_now[i]:
         weight_now[i] = d
-        write_weight(prm, i, d, body_ipos, body_inertia, body_invweight0)
+        write_weight(prm, i, d, weight_across[i], body_ipos, body_inertia, body_iquat, body_invweight0)
     yaw = yaw_of(qpos[i, 3], qpos[i, 4], qpos[i, 5], qpos[i, 6])
     p = plan_push(prm, qpos[i, 0], qpos[i, 1], yaw, u)
     for j in range(PLAN_WIDTH):
@@ -314,6 +344,7 @@ def push_reset(
     choices: wp.array2d(dtype=float),  # (E, MAX_CHOICES) values d_0 is drawn from
     choice_count: wp.array(dtype=wp.int32),  # (E,) how many (0: uniform in [choices[0], choices[1]])
     after_range: wp.array2d(dtype=float),  # (E, 2) d_after uniform in it
+    across: wp.array(dtype=float),  # (E,) the weight's offset across the long axis
     # Data out:
     seed: wp.array(dtype=wp.int32),
     qpos: wp.array2d(dtype=float),
@@ -322,6 +353,7 @@ def push_reset(
     weight_start: wp.array(dtype=float),
     weight_after: wp.array(dtype=float),
     weight_now: wp.array(dtype=float),
+    weight_across: wp.array(dtype=float),
     last_command: wp.array(dtype=wp.vec3),
     step_count: wp.array(dtype=wp.int32),
     status: wp.array(dtype=wp.int32),
@@ -368,8 +400,8 @@ def push_reset(
     weight_start[i] = d
     weight_after[i] = after
     weight_now[i] = d
-    body_iquat[i, prm.box_body] = wp.quat(1.0, 0.0, 0.0, 0.0)  # (w, x, y, z): the box's axes
-    write_weight(prm, i, d, body_ipos, body_inertia, body_invweight0)
+    weight_across[i] = across[i]
+    write_weight(prm, i, d, across[i], body_ipos, body_inertia, body_iquat, body_invweight0)
     last_command[i] = wp.vec3(0.0)
     step_count[i] = 0
     status[i] = 0

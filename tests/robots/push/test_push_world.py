@@ -64,12 +64,55 @@ def test_per_world_inertia_matches_mujoco_compiling_the_moved_weight(quiet, devi
     assert quiet.max_offset == pytest.approx(0.06)
 
 
+ACROSS = (("com:1.8/1.5", 0.018, 0.015), ("com:-4/-2.5", -0.04, -0.025), ("com:0/2", 0.0, 0.02))
+
+
+def test_a_weight_across_the_axis_matches_mujoco(quiet, device):
+    """The weight anywhere in the box's plane (com:X/A): the centre of mass, the full inertia tensor (products of
+    inertia, principal axes turned about z) and the pushes against MuJoCo compiling the moved weight; e stays the
+    long-axis position; a weight that moves along the axis keeps its offset across it; a weight outside the cavity
+    is refused in one line."""
+    specs = [spec for spec, _, _ in ACROSS] + ["com:-2>3@2/1"]
+    env = offsets_env(quiet, device, specs)
+    b = quiet.model.box_body
+    ipos, inertia, iquat = (getattr(env.model, f).numpy()[:, b] for f in ("body_ipos", "body_inertia", "body_iquat"))
+
+    def tensor(quat, moments):
+        r = np.zeros(9)
+        mujoco.mju_quat2Mat(r, np.asarray(quat, np.float64))
+        r = r.reshape(3, 3)
+        return r @ np.diag(moments) @ r.T
+
+    for i, (_, d, a) in enumerate(ACROSS):
+        m = mujoco_model(quiet, d, across=a)
+        np.testing.assert_allclose(ipos[i], m.body_ipos[b], atol=1e-7)
+        ref = tensor(m.body_iquat[b], m.body_inertia[b])
+        assert abs(ref[0, 1]) > 1e-6 or d == 0.0  # a product of inertia where both offsets are non-zero
+        np.testing.assert_allclose(tensor(iquat[i], inertia[i]), ref, rtol=1e-5, atol=1e-9)
+    got = run(env, PUSHES)
+    assert (env.status.numpy() == 0).all()
+    for i, (_, d, a) in enumerate(ACROSS):
+        ref = push_sequence(quiet, d, START, PUSHES, across=a)
+        np.testing.assert_allclose(got[i, :, :2], ref[:, :2], atol=1e-5)
+        np.testing.assert_allclose(np.cos(got[i, :, 2] - ref[:, 2]), 1.0, atol=1e-7)
+    ref = push_sequence(quiet, [-0.02, -0.02, 0.03, 0.03], START, PUSHES, across=0.01)
+    np.testing.assert_allclose(got[3, :, :2], ref[:, :2], atol=1e-5)
+    np.testing.assert_allclose(env.privileged.numpy()[:, 0], [0.018, -0.04, 0.0, 0.03], atol=1e-7)
+    # the offset across turns a centre push: the same push as the centred box's, a different path
+    centred = push_sequence(quiet, 0.0, START, PUSHES)
+    assert np.abs(got[2, 1:, :2] - centred[1:, :2]).max() > 1e-3
+    with pytest.raises(ConfigError, match=r"--com 'com:1/3': across = 3.0 cm: expected within \+-2.50 cm"):
+        parse_condition("com:1/3", quiet)
+    with pytest.raises(ConfigError, match="--com 'com:1/x'"):
+        parse_condition("com:1/x", quiet)
+
+
 def test_contact_regularisation_matches_set_const(quiet, device):
     """body_invweight0 (what the contact solver's regularisation reads) as mujoco_warp.set_const
-    computes it from the same inertial fields."""
+    computes it from the same inertial fields (the weight along the axis and across it)."""
     import mujoco_warp as mjw
 
-    env = offsets_env(quiet, device)
+    env = offsets_env(quiet, device, [f"com:{o}" for o in OFFSETS_CM] + [spec for spec, _, _ in ACROSS])
     ours = env.model.body_invweight0.numpy().copy()
     with wp.ScopedDevice(env.device):
         mjw.set_const(env.model, env.data)
@@ -281,7 +324,7 @@ def test_oracle_costs_match_pushing_copies(quiet, device):
             "mppi.discount=0.7",
         ]
     )
-    env = offsets_env(scene, device, ["com:3.6", "com:-2.5"])
+    env = offsets_env(scene, device, ["com:3.6", "com:-2.5/2"])  # the true weight, across the axis too
     config = scene.mppi
     low, high = scene.action_bounds()
     nominal = ROBOT.nominal_action(scene)

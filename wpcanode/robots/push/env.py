@@ -104,6 +104,7 @@ class PushEnv(VectorEnv):
         self.weight_start = wp.zeros(e, dtype=float, device=dev)
         self.weight_after = wp.zeros(e, dtype=float, device=dev)
         self.weight_now = wp.zeros(e, dtype=float, device=dev)
+        self.weight_across = wp.zeros(e, dtype=float, device=dev)  # m: the episode's, from its condition at reset
         self.plan = wp.zeros((e, push_kernels.PLAN_WIDTH), dtype=float, device=dev)
         self.kick = wp.zeros((e, self.mjmodel.nbody), dtype=wp.spatial_vector, device=dev)
         self.action = wp.zeros((e, push_kernels.ACTION_WIDTH), dtype=float, device=dev)
@@ -128,6 +129,7 @@ class PushEnv(VectorEnv):
         self.after_range = wp.array(np.stack([r[2] for r in rows]), dtype=float, device=dev)
         self.switch_step = wp.array(np.array([r[3] for r in rows], np.int32), dtype=wp.int32, device=dev)
         self.kicks = wp.array(np.stack([r[4] for r in rows]), dtype=wp.int32, device=dev)
+        self.across = wp.array(np.array([r[5] for r in rows], np.float32), dtype=float, device=dev)
         self._graph = None  # the captured push reads these arrays
 
     # -- episode control -----------------------------------------------------------------------
@@ -157,6 +159,7 @@ class PushEnv(VectorEnv):
                 self.choices,
                 self.choice_count,
                 self.after_range,
+                self.across,
             ],
             outputs=[
                 self.seed,
@@ -166,6 +169,7 @@ class PushEnv(VectorEnv):
                 self.weight_start,
                 self.weight_after,
                 self.weight_now,
+                self.weight_across,
                 self.last_command,
                 self.step_count,
                 self.status,
@@ -217,6 +221,7 @@ class PushEnv(VectorEnv):
                 self.step_count,
                 self.weight_start,
                 self.weight_after,
+                self.weight_across,
                 self.switch_step,
             ],
             outputs=[
@@ -225,6 +230,7 @@ class PushEnv(VectorEnv):
                 self.weight_now,
                 m.body_ipos,
                 m.body_inertia,
+                m.body_iquat,
                 m.body_invweight0,
                 self.plan,
                 d.mocap_pos,

@@ -15,8 +15,9 @@ from ...kernels.push import world as push_kernels
 from ...robot import SimBaseline
 
 
-def mujoco_model(scene, offset: float, tolerance: float | None = 1e-10):
-    """The scene's MjModel with the weight ``offset`` m along the box's long axis. ``tolerance``: the
+def mujoco_model(scene, offset: float, tolerance: float | None = 1e-10, across: float = 0.0):
+    """The scene's MjModel with the weight ``offset`` m along the box's long axis (and ``across`` m across it).
+    ``tolerance``: the
     solver's, None for the MJCF's (its default 1e-8 stops MuJoCo C's float64 Newton early on a pusher
     sliding along the face, ~0.8 mm from the converged push, where mujoco-warp's float32 Newton, which
     stops on its own floor, lands on the converged one: the reference converges)."""
@@ -25,7 +26,7 @@ def mujoco_model(scene, offset: float, tolerance: float | None = 1e-10):
     spec = mujoco.MjSpec.from_file(scene.model.xml)
     for g in spec.geoms:
         if g.name == "weight":
-            g.pos = [offset, 0.0, 0.0]
+            g.pos = [offset, across, 0.0]
     m = spec.compile()
     if tolerance is not None:
         m.opt.tolerance = tolerance
@@ -68,16 +69,16 @@ def box_pose(data) -> np.ndarray:
     return np.array([q[0], q[1], np.arctan2(2 * (q[3] * q[6] + q[4] * q[5]), 1 - 2 * (q[5] ** 2 + q[6] ** 2))])
 
 
-def push_sequence(scene, offsets, start: np.ndarray, actions: np.ndarray, kicks=()) -> np.ndarray:
+def push_sequence(scene, offsets, start: np.ndarray, actions: np.ndarray, kicks=(), across: float = 0.0) -> np.ndarray:
     """One world in MuJoCo C: the box at rest at ``start`` [x, y, yaw], pushed by ``actions`` (P, 3)
     one after the other with the weight at ``offsets`` m (one value, or one per push: a weight that
-    moves between pushes) and the disturbance after the pushes in ``kicks``; returns the poses
-    (P + 1, 3) before the first and after every push."""
+    moves between pushes) along the long axis and ``across`` m across it, and the disturbance after the pushes in
+    ``kicks``; returns the poses (P + 1, 3) before the first and after every push."""
     import mujoco
 
     actions = np.asarray(actions, np.float64)
     offsets = np.broadcast_to(np.asarray(offsets, np.float64), (len(actions),))
-    models = {d: mujoco_model(scene, float(d)) for d in np.unique(offsets)}
+    models = {d: mujoco_model(scene, float(d), across=across) for d in np.unique(offsets)}
     m = models[offsets[0]]
     d = mujoco.MjData(m)
     box = scene.model.box_body

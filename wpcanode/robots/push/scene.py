@@ -63,14 +63,16 @@ class LimitsConfig:
 
 @dataclass(frozen=True)
 class ConditionConfig:
-    """Where the weight is (cm): d_0 from ``com`` (or uniform in ``com_range``), then from push
-    ``switch_step`` on a draw from ``after``; the disturbance after the pushes in ``kicks``."""
+    """Where the weight is (cm): along the box's long axis d_0 from ``com`` (or uniform in ``com_range``), then from
+    push ``switch_step`` on a draw from ``after``; ``across`` it (toward the box's +y, the whole episode; 0 in the
+    paper's conditions, and outside the models' e); the disturbance after the pushes in ``kicks``."""
 
     com: tuple[float, ...] = ()
     com_range: tuple[float, ...] = ()
     switch_step: int = -1
     after: tuple[float, ...] = ()
     kicks: tuple[int, ...] = ()
+    across: float = 0.0
 
     def __post_init__(self):
         if bool(self.com) == bool(self.com_range):
@@ -135,6 +137,7 @@ class BoxModel:
     mass_shell: float  # kg
     mass_weight: float  # kg
     weight_half_length: float  # m
+    weight_half_width: float  # m
     inertia0: tuple[float, float, float]  # kg m^2 about the centre, box axes, weight centred
     pusher_radius: float  # m
     pusher_height: float  # m, its centre above the table
@@ -186,6 +189,11 @@ class PushScene:
     def max_offset(self) -> float:
         """m: the weight's centre can move this far either way (the cavity's half length minus its own)."""
         return self.model.half_size[0] - self.box.wall - self.model.weight_half_length
+
+    @property
+    def max_across(self) -> float:
+        """m: ... and this far across the long axis (the cavity's half width minus the weight's)."""
+        return self.model.half_size[1] - self.box.wall - self.model.weight_half_width
 
     def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         p = self.primitive
@@ -256,10 +264,23 @@ def read_box_model(xml: Path) -> BoxModel:
         mass_shell=float(shell.mass),
         mass_weight=float(weight.mass),
         weight_half_length=float(weight.size[0]),
+        weight_half_width=float(weight.size[1]),
         inertia0=tuple(float(v) for v in np.diag(inertia)),
         pusher_radius=float(pusher.size[0]),
         pusher_height=float(m.body_pos[pusher_body][2]),
     )
+
+
+def offset_problem(condition: ConditionConfig, scene: PushScene) -> str | None:
+    """What puts a condition's weight outside the box's cavity (one line), or None."""
+    limit = scene.max_offset * 100.0
+    bad = [v for v in condition.offsets_cm() if not abs(v) <= limit + 1e-9]
+    if bad:
+        return f"offset {bad[0]} cm: expected within +-{limit:.2f} cm (the weight inside the box)"
+    across = scene.max_across * 100.0
+    if not abs(condition.across) <= across + 1e-9:
+        return f"across = {condition.across} cm: expected within +-{across:.2f} cm (the weight inside the box)"
+    return None
 
 
 def _check_scene(scene: PushScene, where: str) -> None:
@@ -276,14 +297,10 @@ def _check_scene(scene: PushScene, where: str) -> None:
             f"{where}: primitive.u_loc = {list(scene.primitive.u_loc)}: expected contact points on the face, "
             f"within +-{half_length - scene.model.pusher_radius:.3f} m"
         )
-    limit = scene.max_offset * 100.0
     for name, c in scene.conditions.items():
-        bad = [v for v in c.offsets_cm() if abs(v) > limit + 1e-9]
-        if bad:
-            raise ConfigError(
-                f"{where}: conditions.{name}: offset {bad[0]} cm: expected within +-{limit:.2f} cm (the weight "
-                "inside the box)"
-            )
+        problem = offset_problem(c, scene)
+        if problem:
+            raise ConfigError(f"{where}: conditions.{name}: {problem}")
     missing = [c for c in (*CONDITIONS, "train", "centred") if c not in scene.conditions]
     if missing:
         raise ConfigError(f"{where}: conditions.{missing[0]}: missing; expected the paper's conditions and train")
