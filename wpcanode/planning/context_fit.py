@@ -18,10 +18,6 @@ standard deviation is s sqrt(diag (J^T J)^-1), s the residuals' robust scale (1.
 value over the longest window at the last chosen estimate). The chosen window is the longest j for which the
 intervals e_i +- gamma sigma_i, i <= j, still intersect in every component. z = g(e_chosen).
 
-With ``latent_fit_order`` 2 (``EitherOrder``) both fits run side by side, a constant context per window (order 0) and
-one linear in time (order 1), each choosing its own window, and per world the one whose chosen estimate has the
-smaller standard deviation is taken.
-
 It needs f and g only (h gives z before the first transition is seen). Torch on the planner's device, on
 Warp's stream; not capturable in a Warp graph."""
 
@@ -39,13 +35,6 @@ ITERATIONS = 2  # Gauss-Newton steps per window and control step (each from the 
 DAMPING = 1e-6  # Levenberg's term on J^T J (in normalised e units)
 SCALE_ROWS = 4  # transitions needed before the residuals' scale is measured (before: 1, in delta_std units)
 STEP = 1e-3  # the forward differences' step (normalised e units: a thousandth of the training spread)
-
-
-def context_fit(model: ContextDynamics, worlds: int, gamma: float, device, order: int = 0, longest: int = 0):
-    """The fit of ``order`` (mppi.latent_fit_order: 0, 1, or 2 for EitherOrder) for ``worlds`` worlds."""
-    if order == 2:
-        return EitherOrder(model, worlds, gamma, device, longest)
-    return ContextFit(model, worlds, gamma, device, order, longest)
 
 
 def fit_windows(history: int) -> list[int]:
@@ -89,7 +78,6 @@ class ContextFit:
         self.params = torch.zeros(worlds, len(self.windows), nd * (self.order + 1), device=dev)
         self.chosen = torch.zeros(worlds, self.params.shape[-1], device=dev)
         self.window = torch.zeros(worlds, dtype=torch.long, device=dev)  # the chosen window's index
-        self.variance = torch.zeros(worlds, device=dev)  # the chosen level's variance, summed over its components
         self.seen = 0
 
     def reset(self) -> None:
@@ -182,44 +170,5 @@ class ContextFit:
         high = (level + self.gamma * sigma).cummin(dim=1).values
         agree = (low <= high).all(dim=-1).long().cumprod(dim=1)  # (E, J): windows <= j all intersect
         self.window = (agree.sum(dim=1) - 1).clamp_min(0)
-        worlds = torch.arange(params.shape[0], device=params.device)
-        self.chosen = params[worlds, self.window]
-        self.variance = (sigma[worlds, self.window] ** 2).sum(-1)
+        self.chosen = params[torch.arange(params.shape[0], device=params.device), self.window]
         return m.encode(m.e_mean + m.e_std * self.estimate())
-
-
-class EitherOrder:
-    """latent_fit_order = 2: ContextFit of order 0 and of order 1 side by side; per world the estimate of the one whose
-    chosen window's level has the smaller variance (a prototype, measured: docs/models.md)."""
-
-    def __init__(self, model: ContextDynamics, worlds: int, gamma: float, device, longest: int = 0):
-        self.fits = [ContextFit(model, worlds, gamma, device, order, longest) for order in (0, 1)]
-        self.device = self.fits[0].device
-        self.trend = torch.zeros(worlds, dtype=torch.bool, device=model.e_mean.device)
-
-    @property
-    def seen(self) -> int:
-        return self.fits[0].seen
-
-    def reset(self) -> None:
-        for f in self.fits:
-            f.reset()
-        self.trend.zero_()
-
-    def pushed(self) -> None:
-        for f in self.fits:
-            f.pushed()
-
-    def __call__(self, history: wp.array, x: wp.array, z_module: wp.array) -> wp.array:
-        if self.seen == 0:
-            return z_module
-        stream = nullcontext() if self.device.is_cpu else torch.cuda.stream(wp.stream_to_torch(self.device))
-        with torch.no_grad(), stream:
-            h, now = wp.to_torch(history), wp.to_torch(x)
-            level, trend = (f.fit(h, now) for f in self.fits)
-            self.trend = self.fits[1].variance < self.fits[0].variance
-            return wp.from_torch(torch.where(self.trend[:, None], trend, level).contiguous())
-
-    def estimate(self) -> torch.Tensor:
-        level, trend = (f.estimate() for f in self.fits)
-        return torch.where(self.trend[:, None], trend, level)

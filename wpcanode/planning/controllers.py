@@ -32,7 +32,7 @@ class LearnedMPPI(Controller):
 
     def __init__(self, env, task, checkpoint: str | None):
         from ..learning.checkpoint import load_checkpoint
-        from .context_fit import context_fit
+        from .context_fit import ContextFit
         from .mppi import MPPI, TorchDynamics
         from .warp_dynamics import LatentLead, WarpAdaptiveModule, WarpEncoder, WarpStateNet, WarpTransitionEncoder
 
@@ -121,7 +121,7 @@ class LearnedMPPI(Controller):
             self.lead = None
             self.fit = None
             if fit:
-                self.fit = context_fit(
+                self.fit = ContextFit(
                     self.model,
                     e,
                     config.latent_fit_gamma,

@@ -129,7 +129,7 @@ class MPPIConfig:
             raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
         if self.latent_estimate not in ("module", "fit"):
             raise ValueError(f"latent_estimate = {self.latent_estimate!r}: expected module or fit")
-        if self.latent_fit_order not in (0, 1, 2):
+        if self.latent_fit_order not in (0, 1):
             raise ValueError(f"latent_fit_order = {self.latent_fit_order}: expected 0 (a level) or 1 (level and slope)")
         if self.plan_hold not in ("zero", "linear"):
             raise ValueError(f"plan_hold = {self.plan_hold!r}: expected zero or linear")
