@@ -94,13 +94,16 @@ def node_rollout_kernel(
     state_cost=None,
     precision: str = "fp32",
     time_input: bool = False,
+    fast_math: bool = False,
 ):
     """Build the rollout kernel for one architecture. dims = (inputs, hidden..., nx) of the State Net, whose last
     input is the step input tau (the kernel's ``step_input``) where ``time_input`` (a time-conditioned NODE);
     unit_blocks: up to two [start, stop) ranges of the state renormalised after every step (quaternion,
     heading); state_cost: a robot's wp.func state_cost(x, reference, e, h, weights, obstacles) (adds
     the MPPI cost with the generic action and terminal terms), or None for the bare model step;
-    precision: one of PRECISIONS (the module docstring)."""
+    precision: one of PRECISIONS (the module docstring); fast_math: CUDA's fast math (hardware tanh, exp and division
+    approximations; WarpStateNet sets it for the half precisions on CUDA, where it changes the sample costs by less than
+    the half-precision operands do: docs/benchmarks.md)."""
     if precision not in PRECISIONS:
         raise ValueError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
     rows, threads, preload = layout
@@ -132,6 +135,8 @@ def node_rollout_kernel(
     # fp32: Warp's own tile GEMM, not MathDx, which compiles for tens of seconds per GEMM shape on the
     # GPU (tools/bench_mppi's first-call rows); the tensor-core precisions need MathDx.
     options = {"block_dim": threads, "enable_mathdx_gemm": precision != "fp32", "enable_backward": False}
+    if fast_math:
+        options["fast_math"] = True
 
     @wp.kernel(enable_backward=False, module="unique", module_options=options)
     def node_rollout(

@@ -346,8 +346,11 @@ def test_reduced_precision_state_net_matches_its_rounded_torch_math(precision, d
         rms = lambda a: np.sqrt(np.mean(np.square(a)))  # noqa: E731
         rounding = rms(ref - fp32)
         assert rounding > 1e-6 * delta  # the rounding is real: the reference is not fp32
-        # the same math up to the summation order: a rare layer input rounds the other way (<1 % of outputs)
-        assert rms(out - ref) <= 0.1 * rounding, (rms(out - ref), rounding)
+        # the same math up to the summation order: a rare layer input rounds the other way (<1 % of outputs); with
+        # CUDA's fast math (half precisions on CUDA) the hardware tanh's error, below a half-precision ulp, moves some
+        # more layer inputs to the neighbouring value: still well inside the rounding's own effect
+        bound = 0.5 if net.fast_math else 0.1
+        assert rms(out - ref) <= bound * rounding, (rms(out - ref), rounding)
         assert np.abs(out - ref).max() <= np.abs(ref - fp32).max()
         np.testing.assert_allclose(np.linalg.norm(out[:, 6:], axis=1), 1.0, atol=1e-6)
 

@@ -133,6 +133,9 @@ class WarpStateNet:
     ):
         self.device = wp.get_device(device)
         self.precision = resolve_precision(precision, self.device)
+        # CUDA's fast math with half-precision operands (hardware tanh, exp, division): the rollout 18 % faster on an
+        # H100 at E = 1, K = 4096, H = 40, the sample costs as close to fp32 as without it (docs/benchmarks.md)
+        self.fast_math = self.device.is_cuda and self.precision in node_kernels.HALF_TYPES
         cfg = model.config
         linears = [m for m in model.state_net if isinstance(m, torch.nn.Linear)]
         self.dims = (linears[0].in_features, *[m.out_features for m in linears])
@@ -232,6 +235,7 @@ class WarpStateNet:
                 state_cost,
                 self.precision,
                 cfg.time_conditioned,
+                fast_math=self.fast_math,
             )
         return self._kernels[key]
 
