@@ -41,6 +41,8 @@
 #   viewer-cost tools/viewer_cost.py on cuda:0: eval episodes/s with the 3-D viewer off / recording / recording without the
 #               fan, Phase 2 of the quadrotor ($VIEW_ARGS, default K = 4096, H = 40, 128 episodes) and the rolling robot:
 #               $OUT/viewer_cost_gpu.json (rerun-sdk is 187 MB: pack it with `../shared/tools/gpu-pack rerun-sdk==0.47.0 pyarrow`)
+#   profile     tools/lab/rollout_profile.py: the rollout kernel's variants $PROFILE_VARIANTS (default "base fast_math
+#               no_mid relu no_cost") at $PROFILE_PRECISIONS (default "fp32 fp16"), then the whole iteration's split
 #   tests       the device-parametrised tests on cuda:0 (a pytest -k expression in $TESTS_K narrows them)
 set -uo pipefail
 repo=$PWD
@@ -133,6 +135,12 @@ for step in "$@"; do
     # gpu-pack drops Warp's CPU compiler: the device-parametrised tests run on cuda:0 only there (the fuzz
     # suite needs hypothesis, which is not carried, and has no device cases; rsl-rl comes from .whl/). A pack without
     # newton or pymavlink leaves the files that import them uncollected (reported), the others run.
+    profile) for p in ${PROFILE_PRECISIONS:-fp32 fp16}; do for v in ${PROFILE_VARIANTS:-base fast_math no_mid relu no_cost}; do
+               python3 "$repo/tools/lab/rollout_profile.py" build "$v" "$p" > "$OUT/profile_build_${v}_$p.log" 2>&1 &
+             done; done; wait  # compiled in parallel, timed one at a time
+             pv=${PROFILE_VARIANTS:-base fast_math no_mid relu no_cost}; pp=${PROFILE_PRECISIONS:-fp32 fp16}
+             python3 "$repo/tools/lab/rollout_profile.py" variants "$OUT/profile_variants.json" "${pp// /,}" "${pv// /,}" 2>&1 | tee "$OUT/profile.log"
+             python3 "$repo/tools/lab/rollout_profile.py" iteration "$OUT/profile_iteration.json" "${pp// /,}" 2>&1 | tee -a "$OUT/profile.log" ;;
     tests) WPCANODE_TEST_DEVICES=cuda:0 python3 -m pytest -q -p no:cacheprovider --continue-on-collection-errors --rootdir="$repo/tests" -k "${TESTS_K:-cuda}" --ignore="$repo/tests/test_fuzz.py" "$repo/tests" 2>&1 | tee "$OUT/tests_gpu.log" | tail -30 ;;
     *) echo "unknown step $step" ;;
   esac
