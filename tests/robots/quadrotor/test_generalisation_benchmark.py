@@ -65,6 +65,8 @@ def test_the_other_robots_contexts_are_in_their_ranges_and_parse():
             c = parse_condition(gb.context_spec("push", family, np.random.default_rng([5, i]), push), push).config
             if family == "offset_beyond":
                 assert -6 <= c.com[0] <= -1 or 4.5 <= c.com[0] <= 6
+            elif family == "across":  # along the axis in the training range, across it 1-2.5 cm either way
+                assert 0 <= c.com[0] <= 3.6 and 1 <= abs(c.across) <= 2.5 and c.switch_step < 0
             else:
                 assert (
                     5 <= c.switch_step <= 15 and abs(c.after[0] - c.com[0]) >= 2 and max(map(abs, c.offsets_cm())) <= 5
