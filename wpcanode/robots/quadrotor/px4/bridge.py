@@ -232,6 +232,9 @@ class Bridge:
                     f"--model {model}: a Phase 1 checkpoint plans with privileged wind information that a vehicle "
                     "does not report; expected a Phase 2 (or CaDM / meta) checkpoint or 'oracle'"
                 )
+        # one control step at rest, then forgotten: every kernel is compiled or loaded here, on the ground, not in the
+        # first control step of a flight (a cold kernel cache takes seconds on the CPU device)
+        self.controller()
         self.controller.reset()
 
     def delay_steps(self, now: float) -> int:
