@@ -172,6 +172,24 @@ def test_the_pusher_stands_where_the_push_starts():
     np.testing.assert_allclose(pusher[1, :2], [0.1 + back, 0.2 + 0.03], atol=1e-6)
 
 
+def test_the_weight_is_drawn_where_it_is():
+    """Pushing's weight in the viewer at its offset along the box's long axis and across it (drawn_context: e and the
+    condition's offset across, which e does not hold), turned with the box; against the env's own placement."""
+    from wpcanode.robots.push.env import PushEnv, states
+
+    robot = get_robot("push")
+    scene = robot.load_scene(None, [])
+    env = PushEnv(scene, 2, ["com:1.8/2", "com:-3"], device="cpu")
+    env.reset(0, initial_state=states(np.array([[0.1, 0.2], [0.0, 0.0]]), np.array([0.0, np.pi / 2])))
+    e = robot.view.drawn_context(env)
+    np.testing.assert_allclose(e, [[0.018, 0.02], [-0.03, 0.0]], atol=1e-7)
+    weight = robot.view.body_shapes(scene, env.x.numpy(), e)["weight"].centers
+    np.testing.assert_allclose(weight[0, :2], [0.1 + 0.018, 0.2 + 0.02], atol=1e-6)
+    np.testing.assert_allclose(weight[1, :2], [0.0, -0.03], atol=1e-6)  # a quarter turn: the long axis along +y
+    np.testing.assert_allclose(robot.view.body_shapes(scene, env.x.numpy(), e[:, :1])["weight"].centers[0, :2],
+                               [0.1 + 0.018, 0.2], atol=1e-6)  # fmt: skip
+
+
 def test_one_context_per_episode_draws_world_zeros_scene(tmp_path):
     """A context per episode (evaluate's list form): the still scene is the first episode's (layout 2's two patches)."""
     robot = get_robot("sphero")

@@ -308,7 +308,7 @@ def _run_share(robot, request: Evaluation, start: int, stop: int) -> tuple[dict,
     def frame(k: int, u: wp.array | None) -> None:
         if viewer is not None:
             reference = task.reference.numpy()[:, :npos]
-            viewer.frame(k, env.x.numpy(), reference, env.privileged.numpy(), None if u is None else u.numpy())
+            viewer.frame(k, env.x.numpy(), reference, robot.view.drawn_context(env), None if u is None else u.numpy())
 
     def control_step(k: int) -> None:
         if on_step is not None:

@@ -416,6 +416,11 @@ class ViewFacet(Facet):
         start, stop = self.robot.layout.block("position")
         return {"body": Shapes("ellipsoid", self.lift(scene, x[:, start:stop]), np.full(3, 0.02))}
 
+    def drawn_context(self, env) -> np.ndarray:
+        """(E, .) the context the viewer's solids are drawn with (body_shapes' e): the privileged e by default; a robot
+        whose true context holds more than e draws that (host copy)."""
+        return env.privileged.numpy()
+
     def context_arrows(self, scene, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Arrows (origins (N, 3), vectors (N, 3)) that show the context acting on each robot (the quadrotor's
         wind), or None where the solids show it."""

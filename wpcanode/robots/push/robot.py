@@ -197,16 +197,23 @@ class PushView(ViewFacet):
             )
         return shapes
 
+    def drawn_context(self, env) -> np.ndarray:
+        """(E, 2) where the weight is: along the box's long axis (e) and across it (the condition's, outside e)."""
+        return np.concatenate([env.privileged.numpy(), env.weight_across.numpy()[:, None]], axis=1)
+
     def body_shapes(self, scene, x: np.ndarray, e: np.ndarray, u: np.ndarray | None = None) -> dict[str, Shapes]:
-        """The box, inside it the weight at the privileged centre-of-mass offset along the box's long axis, and with an
-        action the pusher where that push starts (kernels/push/world.py plan_push: u_loc along the face, gap in front
-        of it, tilted u_angle from its normal)."""
+        """The box, inside it the weight at e's offset along the box's long axis (and e[:, 1] across it where given:
+        drawn_context), and with an action the pusher where that push starts (kernels/push/world.py plan_push: u_loc
+        along the face, gap in front of it, tilted u_angle from its normal)."""
         m, p = scene.model, scene.primitive
         centre = self.lift(scene, x[:, 0:2])
         h = x[:, 2:4] / np.maximum(np.linalg.norm(x[:, 2:4], axis=-1, keepdims=True), 1e-9)
         half = 0.5 * np.arctan2(h[:, 1], h[:, 0])
         quats = np.stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)], axis=-1)
-        weight = centre + np.stack([h[:, 0] * e[:, 0], h[:, 1] * e[:, 0], np.zeros(len(x))], axis=-1)
+        across = e[:, 1] if e.shape[1] > 1 else np.zeros(len(x))  # along the box's y: the heading turned a quarter
+        weight = centre + np.stack(
+            [h[:, 0] * e[:, 0] - h[:, 1] * across, h[:, 1] * e[:, 0] + h[:, 0] * across, np.zeros(len(x))], axis=-1
+        )
         shapes = {
             "box": Shapes("box", centre, np.asarray(m.half_size), quats, (204, 166, 102)),
             "weight": Shapes("box", weight, np.array([m.weight_half_length, 0.02, 0.015]), quats, (100, 100, 115)),
