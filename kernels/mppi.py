@@ -52,6 +52,30 @@ def noise_step(previous: float, sigma: float, correlation: float, draw: float, f
     return correlation * previous + wp.sqrt(1.0 - correlation * correlation) * sigma * draw
 
 
+@wp.func
+def rollout_noise(
+    noise: wp.array4d(dtype=float),
+    e: int,
+    k: int,
+    t: int,
+    j: int,
+    previous: float,
+    sigma: float,
+    correlation: float,
+    draw: int,
+    n: float,
+    writer: bool,
+):
+    """Sample k's noise at step t, component j, in the fused rollout: with ``draw`` noise_step from ``previous`` and
+    the draw n (written by the ``writer`` lane for the update), otherwise read."""
+    if draw != 0:
+        value = noise_step(previous, sigma, correlation, n, t == 0)
+        if writer:
+            noise[e, k, t, j] = value
+        return value
+    return noise[e, k, t, j]
+
+
 @wp.kernel
 def sample_noise(
     # Model:

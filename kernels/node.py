@@ -39,7 +39,7 @@ from typing import NamedTuple
 import warp as wp
 
 from .costs import action_cost, step_scale
-from .mppi import noise_step, noise_stream
+from .mppi import noise_stream, rollout_noise
 
 RK_STAGES = {
     "euler": ((0.0,), (1.0,)),
@@ -211,12 +211,8 @@ def node_rollout_kernel(
             rng = noise_stream(seed, counter[0], env_offset, e, samples, k)
         eps = vec_u()  # this step's noise; eps_next the next step's (drawn, or read, a step ahead)
         for j in range(wp.static(nu)):
-            if draw != 0:
-                eps[j] = noise_step(0.0, sigma[j], correlation, wp.randn(rng), True)
-                if writer:
-                    noise[e, k, 0, j] = eps[j]
-            else:
-                eps[j] = noise[e, k, 0, j]
+            draw_n = wp.where(draw != 0, wp.randn(rng), 0.0)
+            eps[j] = rollout_noise(noise, e, k, 0, j, 0.0, sigma[j], correlation, draw, draw_n, writer)
         n_mid = int(0)
         if wp.static(looped):  # = mid, from a runtime shape: Warp unrolls loops over constant ranges
             n_mid = (weights.shape[0] - wp.static(dims[1] + dims[-1])) / wp.static(width)
@@ -230,12 +226,10 @@ def node_rollout_kernel(
             eps_next = vec_u()
             if h + 1 < horizon:
                 for j in range(wp.static(nu)):
-                    if draw != 0:
-                        eps_next[j] = noise_step(eps[j], sigma[j], correlation, wp.randn(rng), False)
-                        if writer:
-                            noise[e, k, h + 1, j] = eps_next[j]
-                    else:
-                        eps_next[j] = noise[e, k, h + 1, j]
+                    draw_n = wp.where(draw != 0, wp.randn(rng), 0.0)
+                    eps_next[j] = rollout_noise(
+                        noise, e, k, h + 1, j, eps[j], sigma[j], correlation, draw, draw_n, writer
+                    )
             u = vec_u()
             for j in range(wp.static(nu)):
                 u[j] = wp.clamp(nominal[e, h, j] + eps[j], u_low[j], u_high[j])
