@@ -18,15 +18,6 @@ standard deviation is s sqrt(diag (J^T J)^-1), s the residuals' robust scale (1.
 value over the longest window at the last chosen estimate). The chosen window is the longest j for which the
 intervals e_i +- gamma sigma_i, i <= j, still intersect in every component. z = g(e_chosen).
 
-With a memory (``mppi.latent_fit_radius`` > 0; beyond the paper) the fit also keeps the last
-``latent_fit_memory`` transitions with where they happened, each linearised once when it enters (its normal
-equations at the estimate of that step), and estimates the context *at the current position* from all of them,
-each weighted by a Gaussian of its distance (width the radius): a context that is a field over space (a fan's jet,
-a patch of floor) is then known again where the robot has been, without the time windows' lag. That estimate is
-used only where its interval e_s +- gamma sigma_s meets the intersection of the chosen window's (the same rule), and
-then combined with the chosen window's estimate by inverse variance; where the context changed in time since, the
-short windows contradict it and it is left out.
-
 It needs f and g only (h gives z before the first transition is seen). Torch on the planner's device, on
 Warp's stream; not capturable in a Warp graph."""
 
@@ -69,17 +60,7 @@ class ContextFit:
     one context per window, 1 a context changing linearly in time over it (its value at the latest transition
     is the estimate: no lag on a trend, more noise where there is none)."""
 
-    def __init__(
-        self,
-        model: ContextDynamics,
-        worlds: int,
-        gamma: float,
-        device,
-        order: int = 0,
-        longest: int = 0,
-        radius: float = 0.0,
-        memory: int = 0,
-    ):
+    def __init__(self, model: ContextDynamics, worlds: int, gamma: float, device, order: int = 0, longest: int = 0):
         self.model, self.gamma, self.device, self.order = model, float(gamma), wp.get_device(device), int(order)
         self.network = model.inference_network()  # f without autograd (the planner's torch rollouts' own)
         m, dev = model.config.history, model.e_mean.device
@@ -98,23 +79,6 @@ class ContextFit:
         self.chosen = torch.zeros(worlds, self.params.shape[-1], device=dev)
         self.window = torch.zeros(worlds, dtype=torch.long, device=dev)  # the chosen window's index
         self.seen = 0
-        self.radius, self.memory = float(radius), int(memory)
-        if self.radius > 0:
-            where = model.layout.block("position")
-            if where is None or self.memory < 1 or self.order:
-                raise ValueError(
-                    f"latent_fit_radius = {radius:g} needs a model state with a position block (this one: "
-                    f"{[b[0] for b in model.layout.blocks]}), latent_fit_memory >= 1 (got {memory}) and "
-                    f"latent_fit_order 0 (got {order})"
-                )
-            self.position = slice(*where)
-            # per world and remembered transition: where it started, its normal equations (J^T J / s^2 and
-            # J^T J e0 / s^2 - J^T r / s^2 at the estimate e0 of the step it entered), whether it is filled
-            self.place = torch.zeros(worlds, self.memory, where[1] - where[0], device=dev)
-            self.normal = torch.zeros(worlds, self.memory, nd, nd, device=dev)
-            self.target = torch.zeros(worlds, self.memory, nd, device=dev)
-            self.filled = torch.zeros(worlds, self.memory, device=dev)
-            self.slot = 0
 
     def reset(self) -> None:
         """A new episode: every window's estimate at the training mean, no transitions seen."""
@@ -122,9 +86,6 @@ class ContextFit:
         self.chosen.zero_()
         self.window.zero_()
         self.seen = 0
-        if self.radius > 0:  # a new episode's world: nothing remembered
-            self.filled.zero_()
-            self.slot = 0
 
     def pushed(self) -> None:
         """One more (x, u) row in the history: one more transition once the next state is seen."""
@@ -182,8 +143,6 @@ class ContextFit:
             scale = 1.4826 * r.abs().flatten(1).median(1).values.clamp_min(1e-3)
         else:
             scale = torch.ones(x0.shape[0], device=x0.device)
-        if self.radius > 0:
-            self.remember(states, history[..., nx:], scale)
         params, n = self.params, self.params.shape[-1]
         eye = torch.eye(n, device=x0.device)
         for _ in range(ITERATIONS):
@@ -211,60 +170,5 @@ class ContextFit:
         high = (level + self.gamma * sigma).cummin(dim=1).values
         agree = (low <= high).all(dim=-1).long().cumprod(dim=1)  # (E, J): windows <= j all intersect
         self.window = (agree.sum(dim=1) - 1).clamp_min(0)
-        pick = torch.arange(params.shape[0], device=params.device), self.window
-        self.chosen = params[pick]
-        if self.radius > 0:
-            self.chosen = self.recalled(x[:, self.position], self.chosen, sigma[pick], low[pick], high[pick])
+        self.chosen = params[torch.arange(params.shape[0], device=params.device), self.window]
         return m.encode(m.e_mean + m.e_std * self.estimate())
-
-    def remember(self, states: torch.Tensor, actions: torch.Tensor, scale: torch.Tensor) -> None:
-        """The newest transition (history row M - 1 to the current state) into the memory, linearised at the last
-        chosen estimate: one forward difference per fitted component."""
-        nd = len(self.dims)
-        x0, u0, x1 = states[:, -2:-1], actions[:, -1:], states[:, -1:]
-        level = self.chosen[:, None, :nd]
-        r = self.step_residuals(self.context(level), x0, u0, x1)[:, 0]  # (E, nx)
-        jac = []
-        for i in range(nd):
-            moved = level.clone()
-            moved[..., i] += STEP
-            jac.append((self.step_residuals(self.context(moved), x0, u0, x1)[:, 0] - r) / STEP)
-        jac = torch.stack(jac, dim=-1)  # (E, nx, nd)
-        weight = scale.square()[:, None, None]
-        normal = torch.einsum("exa,exb->eab", jac, jac) / weight
-        self.normal[:, self.slot] = normal
-        self.target[:, self.slot] = (normal @ level[:, 0, :, None])[..., 0] - torch.einsum(
-            "exa,ex->ea", jac, r
-        ) / weight[..., 0]
-        self.place[:, self.slot] = x0[:, 0, self.position]
-        self.filled[:, self.slot] = 1.0
-        self.slot = (self.slot + 1) % self.memory
-
-    def recalled(self, here, level, sigma, low, high) -> torch.Tensor:
-        """The chosen level (E, nd) combined with what the memory says of position ``here`` (E, npos): the
-        remembered transitions older than the longest window, in bins of that window's length by age, each bin's
-        estimate weighted by a Gaussian of the distance; the bins from the youngest taken while their intervals
-        keep meeting the chosen window's intersection [low, high] (E, nd) and each other (a context that changed
-        in time since leaves the older bins out), combined with the chosen level by inverse variance."""
-        nd, width = len(self.dims), self.windows[-1]
-        age = (self.slot - 1 - torch.arange(self.memory, device=here.device)) % self.memory  # 0: the newest
-        bins = (self.memory - 1) // width  # ages width .. memory - 1; younger ones are the windows' own
-        kept = (age >= width) & (age < width * (bins + 1))
-        index = ((age // width) - 1).clamp(0, max(bins - 1, 0))
-        distance2 = (self.place - here[:, None]).square().sum(-1)
-        w = torch.exp(-0.5 * distance2 / self.radius**2) * self.filled * kept  # (E, B)
-        count = max(bins, 1)
-        a = here.new_zeros(here.shape[0], count, nd, nd).index_add_(1, index, w[..., None, None] * self.normal)
-        a2 = here.new_zeros(a.shape).index_add_(1, index, w.square()[..., None, None] * self.normal)
-        b = here.new_zeros(here.shape[0], count, nd).index_add_(1, index, w[..., None] * self.target)
-        inverse = torch.linalg.inv(a + DAMPING * torch.eye(nd, device=w.device))
-        estimate = (inverse @ b[..., None])[..., 0].clamp(-BOUND, BOUND)  # (E, bins, nd)
-        spread = (inverse @ a2 @ inverse).diagonal(dim1=-2, dim2=-1).clamp_min(1e-12).sqrt()
-        seen = here.new_zeros(here.shape[0], count).index_add_(1, index, w) > 1e-3  # bins with data near here
-        spread = torch.where(seen[..., None], spread, torch.full_like(spread, 1e6))
-        lows = torch.maximum((estimate - self.gamma * spread).cummax(dim=1).values, low[:, None])
-        highs = torch.minimum((estimate + self.gamma * spread).cummin(dim=1).values, high[:, None])
-        agree = (lows <= highs).all(-1).cumprod(dim=1) * seen  # (E, bins): every younger bin agrees too
-        precision = agree[..., None] / spread.square()
-        own = 1.0 / sigma.square().clamp_min(1e-12)
-        return (own * level + (precision * estimate).sum(1)) / (own + precision.sum(1))

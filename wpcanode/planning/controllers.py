@@ -128,8 +128,6 @@ class LearnedMPPI(Controller):
                     env.device,
                     config.latent_fit_order,
                     config.latent_fit_window,
-                    config.latent_fit_radius,
-                    config.latent_fit_memory,
                 )
             # the adaptive module's z~ (not the baselines' encoders): led, and its trend along the horizon
             if (config.latent_lead or config.latent_lead_horizon) and self.phase == 2:

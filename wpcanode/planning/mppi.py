@@ -102,11 +102,6 @@ class MPPIConfig:
     latent_fit_gamma: float = field(default=2.5, metadata=check(positive, "standard deviations"))
     latent_fit_order: int = 0
     latent_fit_window: int = field(default=16, metadata=check(non_negative, "transitions; 0: the model's history M"))
-    # The fit's memory of where the context was (beyond the paper): the last latent_fit_memory transitions with their
-    # positions, the context at the current position estimated from them by a Gaussian of the distance of width
-    # latent_fit_radius (m) and used where it agrees with the time windows (planning/context_fit.py). 0: off.
-    latent_fit_radius: float = field(default=0.0, metadata=check(non_negative, "m; 0: off"))
-    latent_fit_memory: int = field(default=150, metadata=check(positive, "transitions"))
     # The rollouts' step (beyond the paper): each of the H steps plan_dt long, its action held, so the look-ahead is
     # H plan_dt for the work of H steps; the planner still replans every control step (the warm start shifted by
     # dt / plan_dt of a step). Every step's cost weighs its duration, the discount, the noise's correlation and the
