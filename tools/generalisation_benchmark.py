@@ -28,7 +28,11 @@ Pushing (goal reaching, the minimum distance to the goal; trained with the weigh
 Scored by the task's own episode metric.
 
 Each Phase 2 row (the scene's latent estimate, h, the fitted context) is paired with the Fixed NODE and with Ours
-(Phase 1) episode by episode (sign tests, two-sided). JSON, a markdown table and a PNG.
+(Phase 1) episode by episode (sign tests, two-sided), over all episodes and over those where the Fixed NODE's context
+is wrong: the RMS over the scored steps of the difference between the privileged context it met (env.privileged,
+recorded per step on its own episode: a floor's friction depends on the path) and the one it holds (the robot's assumed
+context, or e at the episode's start), in training standard deviations of its model's e (a component that never
+varied in training: their mean), above WRONG. JSON, a markdown table and a PNG.
 
     python tools/generalisation_benchmark.py --out OUT --seeds 1 --set mppi.num_samples=128 --set mppi.horizon=30
     python tools/generalisation_benchmark.py --robot sphero --out OUT
@@ -49,6 +53,8 @@ import warp as wp
 from wpcanode import get_robot
 from wpcanode.core.fileio import atomic_write, write_json
 from wpcanode.evaluate import evaluate
+from wpcanode.learning.checkpoint import load_checkpoint
+from wpcanode.planning.context_fit import varied_context
 from wpcanode.render import pyplot, save_png
 from wpcanode.robots.quadrotor.winds import wind_series
 
@@ -85,6 +91,7 @@ def pair_key(name: str, other: str) -> str:
 
 
 TASKS = {"quadrotor": "goal", "sphero": "circle", "push": "goal"}
+WRONG = 0.5  # training standard deviations: the Fixed NODE's context is wrong in an episode where it errs by more
 FAMILIES = {
     "quadrotor": ("step", "step_beyond", "square", "gusts", "ramp", "rotating", "turbulent"),
     "sphero": ("patches", "patches_beyond", "uniform_beyond"),
@@ -201,21 +208,34 @@ def sign_test(wins: int, losses: int) -> float:
     return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
 
 
+def context_error(met: np.ndarray, held: np.ndarray, model, scored: np.ndarray) -> list[float]:
+    """Per episode, the RMS over the ``scored`` steps (steps,) of |met - held| (met (E, steps, ne), held (E, ne)) with
+    each component in training standard deviations of ``model``'s e (a component that never varied: their mean)."""
+    varied = varied_context(model)
+    std = model.e_std.detach().cpu().numpy().astype(float)
+    std[[i for i in range(len(std)) if i not in varied]] = std[varied].mean()
+    d = np.linalg.norm((met - held[:, None]) / std, axis=-1)[:, scored]
+    return np.sqrt(np.mean(d**2, axis=1)).tolist()
+
+
 def run_row(robot, scene, task_name, contexts, controller, model, seeds, device, changes=None) -> dict:
     """One row over the episodes: the quadrotor's after-change and settled RMS from its error per step, or
-    the task's own metric per episode."""
-    errs = []
-    on_step = None
-    if robot.name == "quadrotor":
-        reference = robot.make_task(scene, task_name, len(contexts), device)
+    the task's own metric per episode; for the Fixed NODE also how wrong its context was (``context_error``)."""
+    errs, met = [], []
+    reference = robot.make_task(scene, task_name, len(contexts), device) if robot.name == "quadrotor" else None
+    fixed = controller == "mppi-fixed"
 
-        def on_step(k, env):  # |p_k - p_ref,k| before control step k
+    def on_step(k, env):
+        if reference is not None:  # |p_k - p_ref,k| before control step k
             reference.write_reference(env.step_count)
             errs.append(np.linalg.norm(env.x.numpy()[:, :3] - reference.reference.numpy()[:, :3], axis=1))
+        if fixed:  # the context it met
+            met.append(env.privileged.numpy().copy())
 
     t0 = time.perf_counter()
     metrics, _ = evaluate(scene, task_name, contexts, controller, seeds=seeds, device=device,
-                          model=str(model) if model else None, on_step=on_step)  # fmt: skip
+                          model=str(model) if model else None,
+                          on_step=on_step if reference is not None or fixed else None)  # fmt: skip
     name = metrics["metric"]
     out = {"metric": name, f"{name}_m": metrics[f"{name}_episode_m"], f"{name}_mean_m": metrics[f"{name}_mean_m"],
            "failed": metrics["failed_episodes"], "wall_time_s": time.perf_counter() - t0}  # fmt: skip
@@ -229,6 +249,14 @@ def run_row(robot, scene, task_name, contexts, controller, model, seeds, device,
             "settled_mean_m": float(np.nanmean(settled)),
             "max_error_scored_m": float(err[:, int(SCORED_FROM / scene.dt) :].max()),
         }
+    if fixed:
+        met = np.stack(met, axis=1)  # (E, steps, ne)
+        assumed = robot.control.fixed_node_context(scene)
+        held = met[:, 0] if assumed is None else np.broadcast_to(np.asarray(assumed, float), met[:, 0].shape)
+        scored = np.ones(met.shape[1], bool)
+        if reference is not None:
+            scored = np.arange(met.shape[1]) * scene.dt >= SCORED_FROM
+        out["context_error_std"] = context_error(met, held, load_checkpoint(model, device="cpu")[0], scored)
     return out
 
 
@@ -270,8 +298,10 @@ def main() -> int:
               "overrides": args.set, "episodes": n, "seed": args.seed, "families": {}}  # fmt: skip
     if args.robot == "quadrotor":
         result |= {"after_window_s": AFTER, "scored_from_s": SCORED_FROM}
-    for fi, family in enumerate(families):
-        rng = np.random.default_rng([args.seed, fi])
+    for (
+        family
+    ) in families:  # a family's draws depend on the seed and the family only (a --families subset repeats them)
+        rng = np.random.default_rng([args.seed, FAMILIES[args.robot].index(family)])
         changes = None
         if args.robot == "quadrotor":
             draws = [draw(family, rng, scene.dt) for _ in range(n)]
@@ -297,8 +327,13 @@ def main() -> int:
                 key = score_key(args.robot, cell, ours)
                 a, b = np.array(ours[key], float), np.array(cell["rows"][other][key], float)
                 wins, losses = int(np.sum(a < b)), int(np.sum(a > b))
-                cell[pair_key(name, other)] = {"score": key, "wins": wins, "losses": losses,
-                                             "sign_test_p": sign_test(wins, losses)}  # fmt: skip
+                pair = {"score": key, "wins": wins, "losses": losses, "sign_test_p": sign_test(wins, losses)}
+                if other == "Fixed NODE":  # the episodes where its context is wrong
+                    wrong = np.array(cell["rows"][other]["context_error_std"]) > WRONG
+                    w, lo = int(np.sum((a < b) & wrong)), int(np.sum((a > b) & wrong))
+                    pair["context_wrong"] = {"episodes": int(wrong.sum()), "wins": w, "losses": lo,
+                                             "sign_test_p": sign_test(w, lo)}  # fmt: skip
+                cell[pair_key(name, other)] = pair
         result["families"][family] = cell
         write_json(out / "benchmark.json", result)
     atomic_write(out / "benchmark.md", lambda tmp: tmp.write_text(table(result, rows)))
@@ -320,7 +355,11 @@ def _cells(result: dict, rows: list[str]):
 
 
 def table(result: dict, rows: list[str]) -> str:
-    head = "| family | score (m) | " + " | ".join(rows) + " | Phase 2 vs the Fixed NODE (wins, p) |\n"
+    head = (
+        "| family | score (m) | "
+        + " | ".join(rows)
+        + " | Phase 2 vs the Fixed NODE (wins, p; where its context is wrong) |\n"
+    )
     head += "| --- | --- | " + " | ".join("---" for _ in rows) + " | --- |\n"
     lines = []
     for family, label, key, paired in _cells(result, rows):
@@ -335,7 +374,10 @@ def table(result: dict, rows: list[str]) -> str:
             if pair and paired:
                 p = f"p = {pair['sign_test_p']:.3f}" if pair["sign_test_p"] >= 0.001 else "p < 0.001"
                 who = name[len("Ours (Phase 2") : -1].lstrip(": ") or "Phase 2"  # Phase 2, h, fit
-                pairs.append(f"{who} {pair['wins']} of {result['episodes']} ({p})")
+                wrong = pair["context_wrong"]
+                pairs.append(
+                    f"{who} {pair['wins']} of {result['episodes']} ({p}; {wrong['wins']} of {wrong['episodes']})"
+                )
         lines.append(f"| {family} | {label} | " + " | ".join(vals) + f" | {'; '.join(pairs)} |")
     return head + "\n".join(lines) + "\n"
 

@@ -97,3 +97,9 @@ def test_the_tool_runs_a_family_for_the_reference_controller(tmp_path):
     assert len(step["after_change_rms_m"]) == 8 and step["failed"] == 0 and 0 < step["after_change_mean_m"] < 0.2
     assert rotating["after_change_mean_m"] is None and 0 < rotating["settled_mean_m"] < 0.2
     assert (tmp_path / "benchmark.png").stat().st_size > 0 and "| step |" in (tmp_path / "benchmark.md").read_text()
+    # a family's episodes depend on the seed and the family, not on which others run beside it (PID repeats itself)
+    alone = tmp_path / "alone"
+    subprocess.run([sys.executable, str(TOOL), "--out", str(alone), "--families", "rotating", "--rows", "PID"],
+                   check=True, cwd=TOOL.parents[1], capture_output=True)  # fmt: skip
+    again = json.loads((alone / "benchmark.json").read_text())["families"]["rotating"]["rows"]["PID"]
+    assert again["settled_rms_m"] == rotating["settled_rms_m"]
