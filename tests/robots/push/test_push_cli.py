@@ -39,6 +39,19 @@ def test_oracle_and_render_on_the_obstacle_task(tmp_path):
     assert files["png"].stat().st_size > 10_000 and files["gif"].read_bytes()[:3] == b"GIF"
 
 
+def test_the_usd_animation_puts_the_weight_where_the_condition_has_it(tmp_path):
+    """A weight 1.8 cm along the long axis and 2 cm across it: the USD weight at (0.018, 0.02) m in the box frame."""
+    from pxr import Usd, UsdGeom
+
+    usd = tmp_path / "r.usda"
+    argv = ["render", "--robot", "push", "--com", "com:1.8/2", "--controller", "mppi-oracle", "--device", "cpu", *FAST]
+    assert main([*argv, "--usd", str(usd)]) == 0
+    stage = Usd.Stage.Open(str(usd))  # held: the prim is valid while its stage lives
+    weight = UsdGeom.Xformable(stage.GetPrimAtPath("/World/box_000/weight"))
+    offset = weight.GetOrderedXformOps()[0].Get(0)
+    assert offset[0] == pytest.approx(0.018, abs=1e-6) and offset[1] == pytest.approx(0.02, abs=1e-6)
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

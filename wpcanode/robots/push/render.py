@@ -52,9 +52,9 @@ def draw_boxes(ax, scene, states: np.ndarray, color, every: int = 3) -> None:
         ax.plot(corners[:, 0], corners[:, 1], color=color, lw=0.6, alpha=0.25 + 0.75 * k / max(len(states) - 1, 1))
 
 
-def write_usd(path: str | Path, rollout: Rollout, scene, max_boxes: int = 64) -> Path:
-    """The table, one animated box per episode (its weight inside at the privileged offset) and its
-    path, the goal and the obstacle."""
+def write_usd(path: str | Path, rollout: Rollout, scene, across: float = 0.0, max_boxes: int = 64) -> Path:
+    """The table, one animated box per episode (its weight inside at the privileged offset along the long axis and
+    ``across`` m across it, the condition's) and its path, the goal and the obstacle."""
     from pxr import Gf, UsdGeom
 
     def fill(stage) -> None:
@@ -87,7 +87,7 @@ def write_usd(path: str | Path, rollout: Rollout, scene, max_boxes: int = 64) ->
                 s = rollout.states[k, e]
                 translate.Set(Gf.Vec3d(float(s[0]), float(s[1]), c), k)
                 rotate.Set(float(np.degrees(np.arctan2(s[3], s[2]))), k)
-                offset.Set(Gf.Vec3d(float(rollout.privileged[k, e, 0]), 0.0, 0.0), k)
+                offset.Set(Gf.Vec3d(float(rollout.privileged[k, e, 0]), across, 0.0), k)
             shell = UsdGeom.Cube.Define(stage, f"/World/box_{e:03d}/shell")
             shell.CreateSizeAttr(1.0)
             shell.AddScaleOp().Set(Gf.Vec3f(2 * a, 2 * b, 2 * c))

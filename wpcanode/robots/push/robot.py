@@ -170,9 +170,10 @@ class PushView(ViewFacet):
         return np.stack([-h[..., 1], h[..., 0]], axis=-1)
 
     def write_usd(self, path, rollout, scene, context: str):
+        from .conditions import parse_condition
         from .render import write_usd
 
-        return write_usd(path, rollout, scene)
+        return write_usd(path, rollout, scene, parse_condition(context, scene).config.across / 100.0)
 
     def lift(self, scene, positions: np.ndarray) -> np.ndarray:
         """The box centre at its half height."""
