@@ -298,9 +298,8 @@ def main() -> int:
               "overrides": args.set, "episodes": n, "seed": args.seed, "families": {}}  # fmt: skip
     if args.robot == "quadrotor":
         result |= {"after_window_s": AFTER, "scored_from_s": SCORED_FROM}
-    for (
-        family
-    ) in families:  # a family's draws depend on the seed and the family only (a --families subset repeats them)
+    for family in families:
+        # a family's draws depend on the seed and the family only: a --families subset repeats them
         rng = np.random.default_rng([args.seed, FAMILIES[args.robot].index(family)])
         changes = None
         if args.robot == "quadrotor":

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 TOOL = Path(__file__).resolve().parents[3] / "tools" / "generalisation_benchmark.py"
 spec = importlib.util.spec_from_file_location("generalisation_benchmark", TOOL)
@@ -87,6 +88,22 @@ def test_the_sign_test_is_the_binomial_tail():
     assert gb.sign_test(8, 0) == pytest.approx(2 / 2**8)
     assert gb.sign_test(6, 2) == pytest.approx(2 * (1 + 8 + 28) / 256)
     assert gb.sign_test(4, 4) == 1.0 and gb.sign_test(0, 0) == 1.0
+
+
+def test_the_context_error_is_the_rms_in_training_standard_deviations():
+    """Two components, the second never varied (its std 1, counted at the first's 0.5): a hand-made trace."""
+
+    class Model:
+        e_std = torch.tensor([0.5, 1.0])
+        e_mean = torch.zeros(2)
+        ne = 2
+
+    met = np.zeros((2, 4, 2))
+    met[0, 2:, 0] = 1.0  # world 0: 1 (2 std) off in the first component on the last two steps
+    met[1, :, 1] = 0.25  # world 1: 0.25 off in the never-varied one on every step (0.5 std)
+    scored = np.array([False, True, True, True])
+    err = gb.context_error(met, np.zeros((2, 2)), Model(), scored)
+    assert err == pytest.approx([math.sqrt((0 + 4 + 4) / 3), 0.5])
 
 
 def test_the_tool_runs_a_family_for_the_reference_controller(tmp_path):
