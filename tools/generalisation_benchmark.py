@@ -63,8 +63,8 @@ SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 def rows_of(robot: str) -> dict:
     """name: (controller, model, scene overrides) of every row the robot has. Ours (Phase 2) plans with the scene's
-    latent estimate; the two rows after it with each one: the adaptive module h (the paper) and the context fitted
-    through f and g (docs/models.md)."""
+    latent estimate; the three rows after it with each one: the adaptive module h (the paper), the context fitted
+    through f and g, and h handing over to the fit after a change (docs/models.md)."""
     m = SCENES / robot / "models"
     rows = {"PID": ("pid", None, [])} if robot == "quadrotor" else {}
     rows |= {
@@ -73,6 +73,7 @@ def rows_of(robot: str) -> dict:
         "Ours (Phase 2)": ("mppi", m / "phase2", []),
         "Ours (Phase 2: h)": ("mppi", m / "phase2", ["mppi.latent_estimate=module"]),
         "Ours (Phase 2: fit)": ("mppi", m / "phase2", ["mppi.latent_estimate=fit", "mppi.latent_lead=0"]),
+        "Ours (Phase 2: handover)": ("mppi", m / "phase2", ["mppi.latent_estimate=handover"]),
         "Fixed NODE": ("mppi-fixed", m / "phase1", []),
     }
     if robot in ("quadrotor", "push"):
@@ -82,7 +83,12 @@ def rows_of(robot: str) -> dict:
     return rows
 
 
-PHASE2 = ("Ours (Phase 2)", "Ours (Phase 2: h)", "Ours (Phase 2: fit)")  # the rows paired with the Fixed NODE, Phase 1
+PHASE2 = (
+    "Ours (Phase 2)",
+    "Ours (Phase 2: h)",
+    "Ours (Phase 2: fit)",
+    "Ours (Phase 2: handover)",
+)  # the rows paired with the Fixed NODE, Phase 1
 
 
 def pair_key(name: str, other: str) -> str:

@@ -94,6 +94,38 @@ def test_a_context_linear_in_time_is_recovered_at_its_latest_value_by_the_first_
     assert abs(got[0] - float(ramp.mean())) < 0.05 and got[0] < 0.5, got  # the window's mean: lagging by M / 2
 
 
+def test_the_handover_gives_h_until_a_detected_change_and_the_fit_for_m_steps_after():
+    """mppi.latent_estimate = handover: in one wind h's z at every call (the rule keeps the longest window); a history
+    whose wind changed 8 transitions ago makes the rule choose a short window, and the fit's z is given from that
+    call for at least M calls, and h's again once the new wind has held that long."""
+    model = shipped("quadrotor")  # M = 50; windows up to 16
+    dims = varied_context(model)
+    m = model.config.history
+    steady, changed = model.e_mean.clone(), model.e_mean.clone()
+    steady[dims], changed[dims] = -0.8, 0.8
+    history, x = flown(model, steady[None, None].expand(1, m, -1), seed=1, noise=0.02)
+    e_rows = torch.stack([steady if i < m - 8 else changed for i in range(m)])[None]
+    history_changed, x_changed = flown(model, e_rows, seed=1, noise=0.02)
+    history_new, x_new = flown(model, changed[None, None].expand(1, m, -1), seed=2, noise=0.02)
+    fit = ContextFit(model, 1, 2.5, "cpu", 0, 16)
+    z_h = wp.from_torch(model.encode(steady[None]) + 0.05)  # h's z: anything the fit would not give
+
+    def fit_given(history, x):
+        z_fit = wp.from_torch(fit.fit(history, x).contiguous())
+        return torch.equal(wp.to_torch(fit.handover(z_h, z_fit)), wp.to_torch(z_fit))
+
+    assert fit.handover(z_h, z_h) is z_h  # nothing seen: h's z
+    for _ in range(m):
+        fit.pushed()
+    assert not any(fit_given(history, x) for _ in range(10))  # one wind: h's z
+    assert (fit.window == len(fit.windows) - 1).all()  # the longest window, no change detected
+    given = [fit_given(history_changed, x_changed) for _ in range(3)]
+    assert fit.windows[int(fit.window[0])] <= 8 and given[-1]  # the change seen (within the Gauss-Newton steps)
+    given += [fit_given(history_new, x_new) for _ in range(m + 5)]  # the new wind settled: no change detected
+    first, last = given.index(True), len(given) - 1 - given[::-1].index(True)
+    assert all(given[first : last + 1]) and last - first + 1 >= m and not any(given[last + 1 :]), given
+
+
 def test_the_gauss_newton_estimate_is_the_minimum_of_the_objective():
     """Against a plain dense grid search of the same sum of squared one-step residuals (noisy transitions, where
     the minimum is not the generating context)."""
@@ -159,7 +191,7 @@ def test_the_planner_call_on_every_device_is_the_fit(device):
 
 
 def test_the_setting_is_checked():
-    with pytest.raises(ConfigError, match="^mppi.latent_estimate = 'h': expected module or fit$"):
+    with pytest.raises(ConfigError, match="^mppi.latent_estimate = 'h': expected module, fit or handover$"):
         from_dict(MPPIConfig, {"latent_estimate": "h"}, "mppi")
     with pytest.raises(ConfigError, match="^mppi.latent_fit_gamma = 0.0: expected a positive number$"):
         from_dict(MPPIConfig, {"latent_fit_gamma": 0.0}, "mppi")
@@ -179,10 +211,11 @@ def test_a_planner_with_the_fit_is_not_captured():
 
 def test_in_the_loop_it_follows_the_pushing_weight_faster_than_the_module():
     """The pushing robot's time_varying weight (it moves once, at push 10): a Phase 2 planner flying with each
-    estimate; the steps until z is 90 % of the way from g(e_before) to g(e_after)."""
+    estimate (the handover's z the fit's once the change is detected); the steps until z is 90 % of the way from
+    g(e_before) to g(e_after)."""
     robot = get_robot("push")
     steps = {}
-    for estimate in ("module", "fit"):
+    for estimate in ("module", "fit", "handover"):
         scene = robot.load_scene(overrides=["mppi.num_samples=32", f"mppi.latent_estimate={estimate}"])
         task = robot.make_task(scene, "goal", 1, "cpu")
         n = task.starts_per_seed
@@ -209,4 +242,4 @@ def test_in_the_loop_it_follows_the_pushing_weight_faster_than_the_module():
             f = (z[w, k:] - g[w, k - 1]) @ step / (step @ step)
             reached.append(int(torch.nonzero(f >= 0.9)[0]) if (f >= 0.9).any() else len(f))
         steps[estimate] = float(np.median(reached))
-    assert steps["fit"] <= steps["module"] / 2, steps
+    assert steps["fit"] <= steps["module"] / 2 and steps["handover"] <= steps["module"] / 2, steps

@@ -78,6 +78,9 @@ class ContextFit:
         self.params = torch.zeros(worlds, len(self.windows), nd * (self.order + 1), device=dev)
         self.chosen = torch.zeros(worlds, self.params.shape[-1], device=dev)
         self.window = torch.zeros(worlds, dtype=torch.long, device=dev)  # the chosen window's index
+        # per world, the control steps since the last change the rule detected (M at the start: h's z~ until the
+        # first): the handover's mask
+        self.since = torch.full((worlds,), m, dtype=torch.long, device=dev)
         self.seen = 0
 
     def reset(self) -> None:
@@ -85,11 +88,21 @@ class ContextFit:
         self.params.zero_()
         self.chosen.zero_()
         self.window.zero_()
+        self.since.fill_(self.model.config.history)
         self.seen = 0
 
     def pushed(self) -> None:
         """One more (x, u) row in the history: one more transition once the next state is seen."""
         self.seen += 1
+
+    def handover(self, z_module: wp.array, z_fit: wp.array) -> wp.array:
+        """``mppi.latent_estimate = handover``: per world h's z (led) unless the rule detected a change (a chosen
+        window shorter than the longest, once the longest has seen its transitions) in the last M control steps,
+        the fit's z from the change until h's history of M transitions holds only transitions since."""
+        if self.seen == 0:
+            return z_module
+        settled = (self.since >= self.model.config.history)[:, None]
+        return wp.from_torch(torch.where(settled, wp.to_torch(z_module), wp.to_torch(z_fit)).contiguous())
 
     def context(self, level: torch.Tensor) -> torch.Tensor:
         """The full normalised e (..., ne) with the fitted components at ``level`` (..., nd), the others at 0."""
@@ -171,4 +184,6 @@ class ContextFit:
         agree = (low <= high).all(dim=-1).long().cumprod(dim=1)  # (E, J): windows <= j all intersect
         self.window = (agree.sum(dim=1) - 1).clamp_min(0)
         self.chosen = params[torch.arange(params.shape[0], device=params.device), self.window]
+        changed = (self.window < len(self.windows) - 1) & (self.seen >= self.windows[-1])
+        self.since = torch.where(changed, 0, self.since + 1)
         return m.encode(m.e_mean + m.e_std * self.estimate())

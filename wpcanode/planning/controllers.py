@@ -84,7 +84,8 @@ class LearnedMPPI(Controller):
                     raise
                 use_torch = True
         # torch rollouts, or z fitted through f and g (Phase 2, mppi.latent_estimate = fit): not part of a Warp graph
-        fit = config.latent_estimate == "fit" and self.phase == 2 and not self.model.end_to_end
+        fit = config.latent_estimate in ("fit", "handover") and self.phase == 2 and not self.model.end_to_end
+        self.handover = fit and config.latent_estimate == "handover"
         self.capturable = not use_torch and not fit
         if fit:
             self.capture_refusal = (
@@ -233,7 +234,10 @@ class LearnedMPPI(Controller):
         """A history-based planner's latent from its history and ``self.state``, before any lead: h's z~ (or a
         baseline's encoder), or where mppi.latent_estimate = fit the context fitted through f and g (ContextFit)."""
         z = self.adaptive.adapt(self.history, self.state)
-        return z if self.fit is None else self.fit(self.history, self.state, z)
+        if self.fit is None:
+            return z
+        self.z_module, self.z_fit = z, self.fit(self.history, self.state, z)
+        return self.fit.handover(z, self.z_fit) if self.handover else self.z_fit
 
     def __call__(self) -> wp.array:
         """State, latent, horizon reference, MPPI, history: Warp launches only (capturable) unless the latent is
@@ -242,8 +246,8 @@ class LearnedMPPI(Controller):
         self.observe()
         if self.from_history:
             z = self.estimate()
-            if self.lead is not None:
-                z = self.lead.lead(z)
+            if self.lead is not None:  # with the handover the lead follows h's z~ alone
+                z = self.fit.handover(self.lead.lead(self.z_module), self.z_fit) if self.handover else self.lead.lead(z)
         else:
             z = self.fixed_z if self.fixed else self.encoder.encode(env.privileged)
         self.task.write_horizon_reference(env.step_count, self.planner.reference, self.planner.stride)

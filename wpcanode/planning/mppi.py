@@ -97,7 +97,8 @@ class MPPIConfig:
     # fitted through f and g to the recent transitions, over windows of 2, 4, 8, ... up to latent_fit_window
     # transitions (0: the model's history M), the window chosen per step by the intersection of confidence intervals
     # of width latent_fit_gamma standard deviations, the context over a window constant (latent_fit_order 0) or linear
-    # in time (1): 2-4x faster after a change; planning/context_fit.py, docs/models.md).
+    # in time (1): 2-4x faster after a change; planning/context_fit.py, docs/models.md); or "handover" (h's z~, led,
+    # in a settled context, the fit from a change the fit detects until h's history holds only transitions since).
     latent_estimate: str = "module"
     latent_fit_gamma: float = field(default=2.5, metadata=check(positive, "standard deviations"))
     latent_fit_order: int = 0
@@ -127,8 +128,8 @@ class MPPIConfig:
     def __post_init__(self):
         if self.rollouts not in ("auto", "warp", "torch"):
             raise ValueError(f"rollouts = {self.rollouts!r}: expected auto, warp or torch")
-        if self.latent_estimate not in ("module", "fit"):
-            raise ValueError(f"latent_estimate = {self.latent_estimate!r}: expected module or fit")
+        if self.latent_estimate not in ("module", "fit", "handover"):
+            raise ValueError(f"latent_estimate = {self.latent_estimate!r}: expected module, fit or handover")
         if self.latent_fit_order not in (0, 1):
             raise ValueError(f"latent_fit_order = {self.latent_fit_order}: expected 0 (a level) or 1 (level and slope)")
         if self.plan_hold not in ("zero", "linear"):
