@@ -197,14 +197,16 @@ def test_the_setting_is_checked():
         from_dict(MPPIConfig, {"latent_fit_gamma": 0.0}, "mppi")
 
 
-def test_a_planner_with_the_fit_is_not_captured():
+@pytest.mark.parametrize("estimate", ["fit", "handover"])
+def test_a_planner_with_the_fit_is_not_captured(estimate):
     from wpcanode.evaluate import evaluate
 
     robot = get_robot("quadrotor")
     scene = robot.load_scene(
-        overrides=["mppi.num_samples=8", "mppi.horizon=3", "mppi.rollouts=warp", "mppi.latent_estimate=fit"]
+        overrides=["mppi.num_samples=8", "mppi.horizon=3", "mppi.rollouts=warp", f"mppi.latent_estimate={estimate}"]
     )
-    with pytest.raises(ConfigError, match=r"^--graph: this planner's latent is fitted in torch"):
+    match = rf"^--graph: this planner's latent is fitted in torch \(mppi.latent_estimate = {estimate}\)"
+    with pytest.raises(ConfigError, match=match):
         evaluate(scene, "goal", "sinusoid", "mppi", device="cpu", model=str(robot.scenes_dir() / "models" / "phase2"),
                  capture=True)  # fmt: skip
 

@@ -20,8 +20,9 @@ class LearnedMPPI(Controller):
     """MPPI with a trained context-aware model (``--model CKPT``): a Phase 1 checkpoint plans with the
     privileged latent z = g(e_k); a Phase 2 checkpoint with z~ = h(history), the (x, u) history kept on
     the device, carried mppi.latent_lead steps ahead along its trend where that is set (LatentLead), or
-    with mppi.latent_estimate = fit the context fitted through f and g (ContextFit).
-    The model's state is its blocks of the robot's observed state. Samples stay inside the action
+    with mppi.latent_estimate = fit the context fitted through f and g (ContextFit), or with handover h's
+    led z~ in a settled context and the fit's from a change it detects (ContextFit.handover). The model's
+    state is its blocks of the robot's observed state. Samples stay inside the action
     range the model was trained on (the checkpoint's). The rollouts run where the scene's
     mppi.rollouts says (auto: torch GEMMs on the CPU device, the fused Warp kernel on CUDA); the
     scene's per-task overrides for learned planners apply."""
@@ -83,14 +84,15 @@ class LearnedMPPI(Controller):
                 if config.rollouts == "warp":
                     raise
                 use_torch = True
-        # torch rollouts, or z fitted through f and g (Phase 2, mppi.latent_estimate = fit): not part of a Warp graph
+        # torch rollouts, or z fitted through f and g (Phase 2, mppi.latent_estimate = fit or handover): not part of a
+        # Warp graph
         fit = config.latent_estimate in ("fit", "handover") and self.phase == 2 and not self.model.end_to_end
         self.handover = fit and config.latent_estimate == "handover"
         self.capturable = not use_torch and not fit
         if fit:
             self.capture_refusal = (
-                "this planner's latent is fitted in torch (mppi.latent_estimate = fit); expected --set "
-                "mppi.latent_estimate=module (and mppi.rollouts=warp) to capture the control step"
+                f"this planner's latent is fitted in torch (mppi.latent_estimate = {config.latent_estimate}); "
+                "expected --set mppi.latent_estimate=module (and mppi.rollouts=warp) to capture the control step"
             )
         elif use_torch:
             self.capture_refusal = (
@@ -232,7 +234,8 @@ class LearnedMPPI(Controller):
 
     def estimate(self) -> wp.array:
         """A history-based planner's latent from its history and ``self.state``, before any lead: h's z~ (or a
-        baseline's encoder), or where mppi.latent_estimate = fit the context fitted through f and g (ContextFit)."""
+        baseline's encoder), or where mppi.latent_estimate = fit the context fitted through f and g (ContextFit), or
+        with handover the one of the two ContextFit.handover takes."""
         z = self.adaptive.adapt(self.history, self.state)
         if self.fit is None:
             return z
