@@ -6,8 +6,8 @@ projected on the step it should make, f_k = <z~_k - g(e_before), g(e_after) - g(
 |g(e_after) - g(e_before)|^2 (0 before, 1 once adapted). Per change: the steps until f first reaches
 0.9 (time to 90 %), the overshoot max f - 1 until the next change, and in the settled window before it
 the noise (std of f there, in units of the step). z~ is the planner's estimate before its latent lead:
-h's output, or with --set mppi.latent_estimate=fit the context fitted through f and g. JSON with every
-episode's numbers and the medians.
+h's output, or with --set mppi.latent_estimate=fit the context fitted through f and g (=handover: the one of the
+two the planner takes, h's unled). JSON with every episode's numbers and the medians.
 
 --shorten TAU (an experiment, 0 = off): when f's one-step residual with the last z~ leaves its robust
 band (each state dimension's |r - median| / (1.4826 MAD) over the last M steps above TAU, two steps in
