@@ -18,6 +18,9 @@ standard deviation is s sqrt(diag (J^T J)^-1), s the residuals' robust scale (1.
 value over the longest window at the last chosen estimate). The chosen window is the longest j for which the
 intervals e_i +- gamma sigma_i, i <= j, still intersect in every component. z = g(e_chosen).
 
+``mppi.latent_estimate = handover`` takes h's z~ (led) in a settled context and this fit's z from a change the rule
+detects (a chosen window shorter than the longest) until h's history holds only transitions since (``handover``).
+
 It needs f and g only (h gives z before the first transition is seen). Torch on the planner's device, on
 Warp's stream; not capturable in a Warp graph."""
 
